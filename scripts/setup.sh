@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# Set up a development workspace from scratch, idempotently:
+#   1. a virtual environment in .venv (Python 3.11 or newer; override with PYTHON=...),
+#   2. every pinned dependency of requirements.txt (ROS 2 Jazzy wheels included),
+#   3. `colcon build` of this package into ./install, as on a ROS 2 machine.
+# Works from any directory; touches nothing outside the repository.
+set -euo pipefail
+repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$repo"
+python="${PYTHON:-python3}"
+venv="$repo/.venv"
+
+if [[ ! -x "$venv/bin/python" ]]; then
+  echo "[setup] creating virtual environment in $venv"
+  "$python" -m venv "$venv"
+fi
+# colcon crawls the workspace for package.xml files; the ROS wheels install some under .venv/share.
+touch "$venv/COLCON_IGNORE"
+
+stamp="$venv/.requirements.sha256"
+want="$(sha256sum requirements.txt | cut -d' ' -f1)"
+if [[ ! -f "$stamp" || "$(cat "$stamp")" != "$want" ]]; then
+  echo "[setup] installing requirements.txt"
+  "$venv/bin/python" -m pip install --disable-pip-version-check -q --upgrade pip 2>&1 | { grep -v "^WARNING: Location" || true; }
+  "$venv/bin/python" -m pip install --disable-pip-version-check -q -r requirements.txt 2>&1 | { grep -v "^WARNING: Location" || true; }
+  echo "$want" > "$stamp"
+fi
+
+echo "[setup] colcon build"
+# shellcheck disable=SC1091
+source "$venv/bin/activate"
+colcon --log-base log build --base-paths "$repo" --build-base build --install-base install \
+  --event-handlers console_direct- >/dev/null
+echo "[setup] done: installed into $repo/install"
