@@ -1,0 +1,406 @@
+"""
+Scenarios: the vehicle's task, every constant, and moving spherical obstacles; YAML I/O.
+
+The paper (Section 4) gives 45 spherical obstacles of radius 0.5 m, 5 of them static, but not
+their positions or motions. :func:`generate_scenario` supplies them from a seed:
+
+* The corridor is the segment from the start (0, 0, 5) m to the target (22, 0, 5) m.
+* **Static** obstacles sit on or near it: x uniform in [x_lo + 2, x_hi - 2] m
+  (x_lo = 2, x_hi = 20 along the corridor), at a distance uniform in [0, 1] m from the corridor
+  line in a uniformly random direction.
+* **Moving** obstacles each cross the corridor: a crossing point at x uniform in [x_lo, x_hi],
+  within 0.5 m of the line; a crossing time ``x / v_max + U(-2, 6)`` s (at least 1 s), i.e.
+  around when the vehicle flying at v_max would be there; a speed uniform in [0.3, 1.0] m/s and a
+  uniformly random direction with |cos| to the corridor axis at most 0.6. The initial position
+  follows back from the crossing.
+* A random ``n_switching`` of the moving obstacles **change velocity** once, ``U(0.5, 4)`` s
+  after their crossing, to a new random velocity drawn the same way.
+* Draws are rejected and redrawn until, at t = 0, no obstacle is within rho_AB + 0.5 m of the
+  vehicle, none within 0.5 m plus the sum of radii of another one, and no static one within
+  rho_AB + 0.5 m of the target.
+
+Unless ``params`` are given, the scenario takes the paper's constants with
+``guidance.safety_margin_m`` set to :meth:`MethodParams.discretization_margin_m` (1.03 mm), the
+bound on the one-step deviation of the discrete loop from the AVO's continuous prediction.
+
+All randomness comes from ``numpy.random.default_rng(seed)``; the same seed gives the same
+scenario. ``config/paper_scenario.yaml`` is ``generate_scenario(seed=2023)``, written by
+``python -m avo_ismc.core.scenario config/paper_scenario.yaml``.
+
+An obstacle's velocity is piecewise constant (``velocity_schedule``); its position is the exact
+integral, evaluated by :class:`ObstacleField` for many obstacles at once.
+"""
+
+from dataclasses import asdict, dataclass, field, fields, replace
+import math
+import os
+from typing import List, Tuple
+
+import numpy as np
+import yaml
+
+from .params import (ControllerParams, DisturbanceParams, GuidanceParams, MethodParams,
+                     SimulationParams, VehicleParams)
+
+FORMAT_VERSION = 1
+DEFAULT_SEED = 2023
+DEFAULT_SCENARIO_FILE = 'paper_scenario.yaml'
+
+
+class ScenarioError(ValueError):
+    """A scenario file or dictionary that does not describe a valid scenario."""
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """
+    A sphere of ``radius_m`` at ``position_m`` at t = 0 with a piecewise-constant velocity.
+
+    ``velocity_schedule`` is a tuple of ``(t_start_s, (vx, vy, vz))`` with t_start increasing
+    from 0; each velocity holds from its start until the next one.
+    """
+
+    id: str
+    radius_m: float
+    position_m: Tuple[float, float, float]
+    velocity_schedule: Tuple[Tuple[float, Tuple[float, float, float]], ...]
+
+    @property
+    def is_static(self) -> bool:
+        """Whether the obstacle never moves."""
+        return all(not any(v) for _, v in self.velocity_schedule)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A complete, reproducible run description: constants, task and obstacles."""
+
+    name: str
+    params: MethodParams
+    start_position_m: Tuple[float, float, float]
+    start_velocity_mps: Tuple[float, float, float]
+    target_position_m: Tuple[float, float, float]
+    obstacles: Tuple[Obstacle, ...]
+    generator: dict = field(default_factory=dict)
+
+    def obstacle_field(self) -> 'ObstacleField':
+        """Return the obstacles as a vectorised :class:`ObstacleField`."""
+        return ObstacleField(self.obstacles)
+
+
+class ObstacleField:
+    """Vectorised positions and velocities of many obstacles at a time t."""
+
+    def __init__(self, obstacles):
+        self.ids = [o.id for o in obstacles]
+        self.radius = np.array([o.radius_m for o in obstacles], dtype=float)
+        m = len(obstacles)
+        k = max((len(o.velocity_schedule) for o in obstacles), default=1)
+        self.p0 = np.array([o.position_m for o in obstacles], dtype=float).reshape(m, 3)
+        self.t_start = np.full((m, k), np.inf)
+        self.vel = np.zeros((m, k, 3))
+        for i, o in enumerate(obstacles):
+            for j, (t0, v) in enumerate(o.velocity_schedule):
+                self.t_start[i, j] = t0
+                self.vel[i, j] = v
+        self.t_end = np.concatenate([self.t_start[:, 1:], np.full((m, 1), np.inf)], axis=1)
+
+    def __len__(self):
+        return len(self.ids)
+
+    def state(self, t: float):
+        """Positions (M, 3) [m] and velocities (M, 3) [m/s] at time ``t`` [s]."""
+        dur = np.clip(np.minimum(t, self.t_end) - self.t_start, 0.0, None)
+        dur = np.where(np.isfinite(self.t_start), dur, 0.0)
+        pos = self.p0 + np.einsum('mk,mkd->md', dur, self.vel)
+        current = (self.t_start <= t) & (t < self.t_end)
+        vel = np.einsum('mk,mkd->md', current.astype(float), self.vel)
+        return pos, vel
+
+
+def _direction(rng, axis_cos_max):
+    while True:
+        u = rng.standard_normal(3)
+        u /= np.linalg.norm(u)
+        if abs(u[0]) <= axis_cos_max:
+            return u
+
+
+def generate_scenario(seed: int = DEFAULT_SEED, n_obstacles: int = 45, n_static: int = 5,
+                      n_switching: int = 12, params: MethodParams = None,
+                      start=(0.0, 0.0, 5.0), target=(22.0, 0.0, 5.0),
+                      obstacle_radius_m: float = 0.5, name: str = None) -> Scenario:
+    """Draw a scenario of the paper's kind from ``seed``; see the module docstring."""
+    if not (0 <= n_static <= n_obstacles and 0 <= n_switching <= n_obstacles - n_static):
+        raise ValueError('need 0 <= n_static <= n_obstacles and '
+                         '0 <= n_switching <= n_obstacles - n_static')
+    if params is None:
+        params = MethodParams()
+        guidance = replace(params.guidance, safety_margin_m=params.discretization_margin_m())
+        params = replace(params, guidance=guidance)
+    rng = np.random.default_rng(seed)
+    start = np.asarray(start, dtype=float)
+    target = np.asarray(target, dtype=float)
+    length = float(np.linalg.norm(target - start))
+    axis = (target - start) / length
+    # an orthonormal frame around the corridor
+    ref = np.array([0.0, 0.0, 1.0]) if abs(axis[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(axis, ref)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(axis, e1)
+    frame = np.stack([axis, e1, e2])   # rows: corridor axis, two normals
+    x_lo, x_hi = 2.0 / 22.0 * length, 20.0 / 22.0 * length
+    v_max = params.guidance.v_max_mps
+    rho_ab = params.vehicle.radius_m + obstacle_radius_m
+    clearance = 0.5
+
+    def lateral(max_offset):
+        ang = rng.uniform(0.0, 2.0 * math.pi)
+        rad = rng.uniform(0.0, max_offset)
+        return rad * (math.cos(ang) * e1 + math.sin(ang) * e2)
+
+    def velocity():
+        return rng.uniform(0.3, 1.0) * (_direction(rng, 0.6) @ frame)
+
+    switching = set(rng.choice(np.arange(n_static, n_obstacles), size=n_switching,
+                               replace=False).tolist())
+    obstacles: List[Obstacle] = []
+    placed = []
+    for i in range(n_obstacles):
+        for _attempt in range(10_000):
+            if i < n_static:
+                x = rng.uniform(x_lo + 2.0, x_hi - 2.0)
+                p0 = start + x * axis + lateral(1.0)
+                schedule = ((0.0, (0.0, 0.0, 0.0)),)
+            else:
+                x = rng.uniform(x_lo, x_hi)
+                crossing = start + x * axis + lateral(0.5)
+                t_cross = max(1.0, x / v_max + rng.uniform(-2.0, 6.0))
+                v = velocity()
+                p0 = crossing - t_cross * v
+                schedule = ((0.0, tuple(float(c) for c in v)),)
+                if i in switching:
+                    t_switch = round(t_cross + rng.uniform(0.5, 4.0), 2)
+                    schedule += ((t_switch, tuple(float(c) for c in velocity())),)
+            ok = np.linalg.norm(p0 - start) >= rho_ab + clearance
+            if i < n_static:
+                ok = ok and np.linalg.norm(p0 - target) >= rho_ab + clearance
+            ok = ok and all(np.linalg.norm(p0 - q) >= 2 * obstacle_radius_m + clearance
+                            for q in placed)
+            if ok:
+                break
+        else:
+            raise RuntimeError(f'could not place obstacle {i} without overlap')
+        placed.append(p0)
+        obstacles.append(Obstacle(id=f'obs_{i:02d}' if n_obstacles <= 100 else f'obs_{i:04d}',
+                                  radius_m=float(obstacle_radius_m),
+                                  position_m=tuple(float(c) for c in p0),
+                                  velocity_schedule=schedule))
+    generator = dict(function='avo_ismc.core.scenario.generate_scenario', seed=int(seed),
+                     n_obstacles=n_obstacles, n_static=n_static, n_switching=n_switching,
+                     obstacle_radius_m=float(obstacle_radius_m))
+    return Scenario(name=name or f'generated-seed-{seed}', params=params,
+                    start_position_m=tuple(float(c) for c in start),
+                    start_velocity_mps=(0.0, 0.0, 0.0),
+                    target_position_m=tuple(float(c) for c in target),
+                    obstacles=tuple(obstacles), generator=generator)
+
+
+# ----------------------------------------------------------------------------- YAML
+
+_SECTIONS = (('vehicle', VehicleParams), ('disturbance', DisturbanceParams),
+             ('controller', ControllerParams), ('guidance', GuidanceParams),
+             ('simulation', SimulationParams))
+_TOP_KEYS = {'format_version', 'name', 'generator', 'start_position_m', 'start_velocity_mps',
+             'target_position_m', 'obstacles'} | {s for s, _ in _SECTIONS}
+_REQUIRED_TOP = {'format_version', 'start_position_m', 'target_position_m', 'obstacles'}
+
+
+def _listify(value):
+    if isinstance(value, (tuple, list)):
+        return [_listify(v) for v in value]
+    return value
+
+
+def scenario_to_dict(scenario: Scenario) -> dict:
+    """Return a plain dictionary of ``scenario``, as written to YAML."""
+    out = {'format_version': FORMAT_VERSION, 'name': scenario.name,
+           'generator': dict(scenario.generator)}
+    for section, _cls in _SECTIONS:
+        values = asdict(getattr(scenario.params, section))
+        out[section] = {k: _listify(v) for k, v in values.items()}
+    out['start_position_m'] = list(scenario.start_position_m)
+    out['start_velocity_mps'] = list(scenario.start_velocity_mps)
+    out['target_position_m'] = list(scenario.target_position_m)
+    out['obstacles'] = [
+        {'id': o.id, 'radius_m': o.radius_m, 'position_m': list(o.position_m),
+         'velocity_schedule': [{'t_s': t, 'velocity_mps': list(v)}
+                               for t, v in o.velocity_schedule]}
+        for o in scenario.obstacles]
+    return out
+
+
+def _err(source, key, expected, got=None):
+    tail = '' if got is None else f', got {got!r}'
+    return ScenarioError(f'{source}: {key}: expected {expected}{tail}')
+
+
+def _vec(source, key, value):
+    if (not isinstance(value, (list, tuple)) or len(value) != 3
+            or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                       and math.isfinite(x) for x in value)):
+        raise _err(source, key, 'a list of 3 finite numbers', value)
+    return tuple(float(x) for x in value)
+
+
+def _number(source, key, value):
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+        raise _err(source, key, 'a finite number', value)
+    return float(value)
+
+
+def _section(source, name, cls, data):
+    if data is None:
+        return cls()
+    if not isinstance(data, dict):
+        raise _err(source, name, 'a mapping')
+    known = {f.name: f for f in fields(cls)}
+    unknown = sorted(set(data) - set(known))
+    if unknown:
+        raise _err(source, f'{name}.{unknown[0]}', f'one of {sorted(known)} (unknown key)')
+    try:
+        return cls(**data)
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f'{source}: {exc}') from None
+
+
+def scenario_from_dict(data: dict, source: str = '<dict>') -> Scenario:
+    """Build and validate a :class:`Scenario`; errors name ``source`` and the key."""
+    if not isinstance(data, dict):
+        raise ScenarioError(f'{source}: expected a mapping at the top level')
+    unknown = sorted(set(data) - _TOP_KEYS)
+    if unknown:
+        raise _err(source, unknown[0], f'one of {sorted(_TOP_KEYS)} (unknown key)')
+    missing = sorted(_REQUIRED_TOP - set(data))
+    if missing:
+        raise _err(source, missing[0], 'a value (missing key)')
+    if data['format_version'] != FORMAT_VERSION:
+        raise _err(source, 'format_version', FORMAT_VERSION, data['format_version'])
+    sections = {name: _section(source, name, cls, data.get(name)) for name, cls in _SECTIONS}
+    params = MethodParams(**sections)
+    obstacles = []
+    raw_obstacles = data['obstacles']
+    if not isinstance(raw_obstacles, list):
+        raise _err(source, 'obstacles', 'a list')
+    seen = set()
+    for i, raw in enumerate(raw_obstacles):
+        where = f'obstacles[{i}]'
+        if not isinstance(raw, dict):
+            raise _err(source, where, 'a mapping')
+        extra = sorted(set(raw) - {'id', 'radius_m', 'position_m', 'velocity_schedule'})
+        if extra:
+            raise _err(source, f'{where}.{extra[0]}',
+                       'one of id, radius_m, position_m, velocity_schedule (unknown key)')
+        for key in ('id', 'radius_m', 'position_m'):
+            if key not in raw:
+                raise _err(source, f'{where}.{key}', 'a value (missing key)')
+        oid = raw['id']
+        if not isinstance(oid, str) or not oid or oid in seen:
+            raise _err(source, f'{where}.id', 'a unique non-empty string', oid)
+        seen.add(oid)
+        radius = _number(source, f'{where}.radius_m', raw['radius_m'])
+        if radius <= 0:
+            raise _err(source, f'{where}.radius_m', 'a number > 0', radius)
+        sched_raw = raw.get('velocity_schedule') or [{'t_s': 0.0, 'velocity_mps': [0, 0, 0]}]
+        schedule = []
+        for j, entry in enumerate(sched_raw):
+            key = f'{where}.velocity_schedule[{j}]'
+            if not isinstance(entry, dict) or set(entry) != {'t_s', 'velocity_mps'}:
+                raise _err(source, key, 'a mapping with exactly t_s and velocity_mps', entry)
+            t0 = _number(source, key + '.t_s', entry['t_s'])
+            if (j == 0 and t0 != 0.0) or (j > 0 and t0 <= schedule[-1][0]):
+                raise _err(source, key + '.t_s', 'times starting at 0 and increasing', t0)
+            schedule.append((t0, _vec(source, key + '.velocity_mps', entry['velocity_mps'])))
+        position = _vec(source, f'{where}.position_m', raw['position_m'])
+        obstacles.append(Obstacle(oid, radius, position, tuple(schedule)))
+    generator = data.get('generator') or {}
+    if not isinstance(generator, dict):
+        raise _err(source, 'generator', 'a mapping')
+    return Scenario(name=str(data.get('name', os.path.basename(source))), params=params,
+                    start_position_m=_vec(source, 'start_position_m', data['start_position_m']),
+                    start_velocity_mps=_vec(source, 'start_velocity_mps',
+                                            data.get('start_velocity_mps', [0.0, 0.0, 0.0])),
+                    target_position_m=_vec(source, 'target_position_m',
+                                           data['target_position_m']),
+                    obstacles=tuple(obstacles), generator=generator)
+
+
+HEADER = """\
+# avo_ismc scenario (format {version}). Units are SI and in the key names.
+# Obstacles: piecewise-constant velocities; position at t is the exact integral.
+# {note}
+"""
+
+
+def save_scenario(scenario: Scenario, path: str, note: str = '') -> None:
+    """Write ``scenario`` to YAML at ``path``; floats round-trip exactly."""
+    text = yaml.safe_dump(scenario_to_dict(scenario), sort_keys=False, default_flow_style=None,
+                          width=100)
+    with open(path, 'w', encoding='utf-8') as f:
+        f.write(HEADER.format(version=FORMAT_VERSION, note=note or scenario.name))
+        f.write(text)
+
+
+def load_scenario(path: str = None) -> Scenario:
+    """Load a scenario from YAML; ``None`` loads the installed default (the paper's)."""
+    path = path or default_scenario_path()
+    try:
+        with open(path, encoding='utf-8') as f:
+            data = yaml.safe_load(f)
+    except OSError as exc:
+        raise ScenarioError(f'{path}: cannot read: {exc.strerror}') from None
+    except yaml.YAMLError as exc:
+        raise ScenarioError(f'{path}: not valid YAML: {exc}') from None
+    return scenario_from_dict(data, source=path)
+
+
+def config_dirs():
+    """Directories searched for config files, most specific first."""
+    here = os.path.dirname(os.path.abspath(__file__))
+    dirs = [os.path.normpath(os.path.join(here, '..', '..', 'config'))]   # source checkout
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        dirs.append(os.path.join(get_package_share_directory('avo_ismc'), 'config'))
+    except Exception:   # no ament index (plain pip install) or package not on it
+        pass
+    # installed layout: <prefix>/lib/pythonX.Y/site-packages/avo_ismc/core
+    prefix = os.path.normpath(os.path.join(here, *(['..'] * 5)))
+    dirs.append(os.path.join(prefix, 'share', 'avo_ismc', 'config'))
+    return dirs
+
+
+def default_scenario_path() -> str:
+    """Path of the paper's scenario file, from the source tree or the installed share."""
+    for d in config_dirs():
+        candidate = os.path.join(d, DEFAULT_SCENARIO_FILE)
+        if os.path.isfile(candidate):
+            return candidate
+    raise ScenarioError(f'{DEFAULT_SCENARIO_FILE} not found in any of {config_dirs()}')
+
+
+def main(argv=None):
+    """Write the paper's scenario (or a seeded one) to a YAML file."""
+    import argparse
+    parser = argparse.ArgumentParser(description=main.__doc__)
+    parser.add_argument('output')
+    parser.add_argument('--seed', type=int, default=DEFAULT_SEED)
+    args = parser.parse_args(argv)
+    scenario = generate_scenario(seed=args.seed,
+                                 name='paper' if args.seed == DEFAULT_SEED else None)
+    save_scenario(scenario, args.output,
+                  note=f'Generated by: python -m avo_ismc.core.scenario {args.output} '
+                       f'--seed {args.seed}')
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,122 @@
+"""Layer 1: plant, filter and controllers against analytic facts."""
+
+import numpy as np
+import pytest
+
+from avo_ismc.core.dynamics import (E3, Disturbance, IntegralSlidingModeController,
+                                    PlantState, ProportionalController, VelocityFilter,
+                                    filtered_position, plant_step)
+from avo_ismc.core.params import ControllerParams, DisturbanceParams, VehicleParams
+
+VEHICLE = VehicleParams()
+
+
+def test_plant_euler_step_is_newton_second_law():
+    state = PlantState(0.0, np.array([1.0, 2.0, 3.0]), np.array([0.5, -0.5, 0.0]))
+    u, d = np.array([0.1, 0.2, 9.0]), np.array([0.3, 0.0, -0.2])
+    nxt = plant_step(state, u, d, 0.01, VehicleParams(mass_kg=2.0))
+    np.testing.assert_allclose(nxt.r, state.r + 0.01 * state.v)
+    np.testing.assert_allclose(nxt.v, state.v + 0.01 * (-9.81 * E3 + (u + d) / 2.0))
+    assert nxt.t == pytest.approx(0.01)
+
+
+def test_disturbance_models():
+    sin = Disturbance(DisturbanceParams())
+    np.testing.assert_allclose(sin(2.0), np.array([0.6, -0.6, 0.6]) * np.sin(0.4))
+    const = Disturbance(DisturbanceParams(kind='constant', amplitude_n=(0.1, 0.2, 0.3)))
+    np.testing.assert_allclose(const(7.0), [0.1, 0.2, 0.3])
+    np.testing.assert_array_equal(Disturbance(DisturbanceParams(kind='none'))(1.0), 0.0)
+    np.testing.assert_allclose(DisturbanceParams().d_max_n, [0.6, 0.6, 0.6])
+    with pytest.raises(ValueError, match='disturbance.kind'):
+        DisturbanceParams(kind='gust')
+
+
+def test_eq9_closed_form_matches_integrated_trajectory():
+    """Eq. (9) against a fine Euler integration of the filter (8) with r' = vbar."""
+    rng = np.random.default_rng(1)
+    delta, dt, horizon = 0.2, 1e-5, 2.0
+    for _ in range(3):
+        r0, v_check, v_bar0 = rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
+        filt = VelocityFilter(delta, v_bar0)
+        r = r0.copy()
+        n = int(round(horizon / dt))
+        samples = {}
+        for k in range(1, n + 1):
+            v_bar, _ = filt.output(v_check)
+            filt.advance(dt)
+            r = r + dt * v_bar
+            if k % 20000 == 0:
+                samples[k * dt] = r.copy()
+        ts = np.array(sorted(samples))
+        expected = filtered_position(ts, r0, v_check, v_bar0, delta)
+        got = np.array([samples[t] for t in ts])
+        # Euler's global error is O(dt): about dt * |vcheck - vbar0| here
+        np.testing.assert_allclose(got, expected, atol=5 * dt * np.linalg.norm(v_check - v_bar0))
+
+
+def test_ismc_keeps_s_in_the_discrete_sliding_band_under_disturbance():
+    """Each |s_i| <= dt (K_ii + d_max,i) / m at every step, for a switching target velocity."""
+    dt, m = 0.01, 1.3
+    vehicle = VehicleParams(mass_kg=m)
+    gains = ControllerParams(k_gain_n=(1.0, 1.2, 0.9))
+    dist = DisturbanceParams(amplitude_n=(0.6, -0.6, 0.6), angular_frequency_radps=0.7)
+    ctrl = IntegralSlidingModeController(vehicle, gains, dist.d_max_n)
+    disturbance = Disturbance(dist)
+    rng = np.random.default_rng(5)
+    state = PlantState(0.0, np.zeros(3), np.array([0.2, 0.0, -0.1]))
+    filt = VelocityFilter(0.2, state.v)
+    band = dt * (np.asarray(gains.k_gain_n) + dist.d_max_n) / m
+    v_check = np.zeros(3)
+    worst = np.zeros(3)
+    for k in range(3000):
+        if k % 150 == 0:
+            v_check = rng.uniform(-1.5, 1.5, size=3)
+        v_bar, v_bar_dot = filt.output(v_check)
+        s = state.v - v_bar
+        assert np.all(np.abs(s) <= band + 1e-12), (k, s, band)
+        worst = np.maximum(worst, np.abs(s))
+        u = ctrl.force(state.v, v_bar, v_bar_dot)
+        filt.advance(dt)
+        state = plant_step(state, u, disturbance(k * dt), dt, vehicle)
+    # the band is reached (the bound is tight), so the test can fail
+    assert np.all(worst > 0.5 * band)
+
+
+def test_ismc_requires_gain_above_disturbance_bound():
+    with pytest.raises(ValueError, match=r'K\[1\]=0.5 <= d_max\[1\]=0.6'):
+        IntegralSlidingModeController(VEHICLE, ControllerParams(k_gain_n=(1.0, 0.5, 1.0)),
+                                      [0.6, 0.6, 0.6])
+    with pytest.raises(ValueError, match='K'):
+        IntegralSlidingModeController(VEHICLE, ControllerParams(), [1.0, 0.0, 0.0])
+
+
+def test_ismc_force_at_zero_error_is_feedforward():
+    ctrl = IntegralSlidingModeController(VEHICLE, ControllerParams(), [0.6] * 3)
+    u = ctrl.force(np.ones(3), np.ones(3), np.array([0.1, 0.2, 0.3]))
+    np.testing.assert_allclose(u, [0.1, 0.2, 9.81 + 0.3])
+
+
+def test_baseline_steady_state_error_is_delta_d_over_m():
+    """Proportional law with a constant disturbance: v - vcheck -> delta d / m."""
+    dt, delta, m = 0.01, 0.2, 1.0
+    d = np.array([0.6, -0.6, 0.6])
+    ctrl = ProportionalController(VEHICLE, delta)
+    state = PlantState(0.0, np.zeros(3), np.zeros(3))
+    v_check = np.array([1.0, 0.5, -0.2])
+    for _ in range(1000):
+        u = ctrl.force(state.v, v_check)
+        state = plant_step(state, u, d, dt, VEHICLE)
+    np.testing.assert_allclose(state.v - v_check, delta * d / m, atol=1e-9)
+    assert np.linalg.norm(state.v - v_check) == pytest.approx(0.2078, abs=1e-3)
+
+
+def test_filter_starts_at_vehicle_velocity_and_stays_in_the_speed_ball():
+    v0 = np.array([0.3, -0.2, 0.1])
+    filt = VelocityFilter(0.2, v0)
+    v_bar, v_bar_dot = filt.output(np.array([1.5, 0.0, 0.0]))
+    np.testing.assert_array_equal(v_bar, v0)
+    np.testing.assert_allclose(v_bar_dot, (np.array([1.5, 0, 0]) - v0) / 0.2)
+    for _ in range(500):
+        v_bar, _ = filt.output(np.array([1.5, 0.0, 0.0]))
+        filt.advance(0.01)
+        assert np.linalg.norm(v_bar) <= 1.5 + 1e-12

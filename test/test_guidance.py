@@ -1,0 +1,186 @@
+"""Layer 1: the AVO test and the minimisers against brute-force rollouts."""
+
+import numpy as np
+import pytest
+
+from avo_ismc.core.guidance import AvoGuidance, AvoTest, preferred_velocity, uniform_ball
+from avo_ismc.core.params import GuidanceParams
+from rollout import rollout_min_distance
+
+DELTA, TAU, RHO = 0.2, 5.0, 1.0
+INT_TOL = 2e-4    # error of the brute-force rollout at dt = 1e-4
+
+
+def _random_cases(rng, n):
+    """Relative states where roughly half of the candidates collide within tau."""
+    direction = rng.normal(size=(n, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    r_ab = direction * rng.uniform(1.05, 5.0, size=(n, 1))
+    v_b = uniform_ball(rng, n, 1.0)
+    v_ref0 = uniform_ball(rng, n, 1.5)
+    # aim some candidates at the obstacle
+    toward = v_b - direction * rng.uniform(0.2, 1.5, size=(n, 1))
+    v = np.where(rng.random((n, 1)) < 0.6, toward + 0.3 * rng.normal(size=(n, 3)),
+                 uniform_ball(rng, n, 1.5))
+    return v, r_ab, v_b, v_ref0
+
+
+def test_avo_membership_matches_brute_force_rollout():
+    rng = np.random.default_rng(42)
+    test = AvoTest(DELTA, TAU)
+    v, r_ab, v_b, v_ref0 = _random_cases(rng, 400)
+    inside = np.array([test.evaluate(v[i:i + 1], r_ab[i:i + 1], v_b[i:i + 1], v_ref0[i],
+                                     np.array([RHO]))[0] for i in range(len(v))])
+    dmin, _ = rollout_min_distance(v, r_ab, v_b, v_ref0, DELTA, TAU)
+    collides = dmin < RHO - INT_TOL
+    # conservative: no collision of the rollout is missed
+    assert not np.any(collides & ~inside), np.flatnonzero(collides & ~inside)
+    # and tight: what is excluded comes within rho plus the stated inflation bound
+    slack = test.c_max * np.linalg.norm(v - v_ref0, axis=1) + INT_TOL
+    assert not np.any(inside & (dmin >= RHO + slack))
+    # both classes are well represented, so the test can fail
+    assert 100 < np.count_nonzero(inside) < 300
+    assert np.count_nonzero(collides) > 100
+
+
+def test_inflation_bound_is_the_documented_figure():
+    test = AvoTest(0.2, 15.0, 0.02)
+    assert test.c_max * 3.0 <= 0.75e-3 + 1e-12      # 0.75 mm at |v - vbar0| = 3 m/s
+    assert test.c_tail * 3.0 < 3e-5                 # 27 micrometres
+    assert test.breaks[0] == 0.0 and test.breaks[-1] == pytest.approx(2.0)
+
+
+def test_grazing_between_time_samples_is_not_missed():
+    """A fast pass whose closest approach falls between chord breakpoints is still caught."""
+    test = AvoTest(DELTA, TAU)
+    v_ref0 = np.array([1.5, 0.0, 0.0])
+    v = np.array([1.5, 0.0, 0.0])
+    for t_close in np.linspace(0.04, 1.9, 37):
+        # obstacle ahead, passing so that the closest approach is rho - 1 mm at t_close
+        r_ab = np.array([-1.5 * t_close, RHO - 1e-3, 0.0])
+        assert np.linalg.norm(r_ab) > RHO      # not overlapping now
+        dmin, when = rollout_min_distance(v, r_ab, np.zeros(3), v_ref0, DELTA, TAU)
+        assert dmin[0] < RHO and when[0] == pytest.approx(t_close, abs=1e-3)
+        assert test.evaluate(v[None], r_ab[None], np.zeros((1, 3)), v_ref0,
+                             np.array([RHO]))[0]
+
+
+def _scene(rng, n_obs):
+    r = np.zeros(3)
+    direction = rng.normal(size=(n_obs, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    obs_pos = direction * rng.uniform(1.3, 6.0, size=(n_obs, 1))
+    obs_vel = uniform_ball(rng, n_obs, 0.8)
+    target = np.array([8.0, 0.0, 0.0])
+    v_ref0 = uniform_ball(rng, 1, 1.5)[0]
+    return r, v_ref0, target, obs_pos, obs_vel, np.full(n_obs, 0.5)
+
+
+@pytest.mark.parametrize('minimizer', ['uniform', 'refined'])
+def test_chosen_velocity_is_admissible_by_rollout_and_within_speed_bound(minimizer):
+    rng = np.random.default_rng(7)
+    params = GuidanceParams(tau_s=TAU, minimizer=minimizer, seed=3)
+    guide = AvoGuidance(params, vehicle_radius_m=0.5)
+    admissible = 0
+    for _ in range(25):
+        r, v_ref0, target, obs_pos, obs_vel, radius = _scene(rng, 8)
+        dec = guide.decide(r, v_ref0, target, obs_pos, obs_vel, radius)
+        assert np.linalg.norm(dec.v_check) <= params.v_max_mps + 1e-12
+        assert np.all(np.isfinite(dec.v_check))
+        if not dec.admissible:
+            continue
+        admissible += 1
+        n = len(obs_pos)
+        dmin, _ = rollout_min_distance(np.tile(dec.v_check, (n, 1)), r - obs_pos, obs_vel,
+                                       v_ref0, DELTA, TAU)
+        assert np.all(dmin >= 1.0 - INT_TOL), dmin.min()
+    assert admissible >= 20
+
+
+def test_refined_minimizer_is_closer_to_the_optimum_than_uniform_samples():
+    """Both against a dense brute-force optimum of (12) over the same conservative set."""
+    rng = np.random.default_rng(11)
+    dense = uniform_ball(np.random.default_rng(0), 200_000, 1.5)
+    gaps = {'uniform': [], 'refined': []}
+    for _ in range(8):
+        r, v_ref0, target, obs_pos, obs_vel, radius = _scene(rng, 10)
+        ref = AvoGuidance(GuidanceParams(tau_s=TAU), 0.5)
+        ok = ~ref.inside_avo(dense, r, v_ref0, obs_pos, obs_vel, radius)
+        v_pref = preferred_velocity(r, target, 1.5, 2.0)
+        if not ok.any():
+            continue
+        best = np.linalg.norm(dense[ok] - v_pref, axis=1).min()
+        for name in gaps:
+            guide = AvoGuidance(GuidanceParams(tau_s=TAU, minimizer=name), 0.5)
+            dec = guide.decide(r, v_ref0, target, obs_pos, obs_vel, radius)
+            gaps[name].append(np.linalg.norm(dec.v_check - v_pref) - best)
+    assert len(gaps['refined']) >= 6
+    assert np.median(gaps['refined']) < 0.02
+    assert np.median(gaps['refined']) < np.median(gaps['uniform'])
+
+
+def test_decisions_are_deterministic_for_a_seed():
+    rng = np.random.default_rng(3)
+    scene = _scene(rng, 12)
+
+    def picks(seed):
+        guide = AvoGuidance(GuidanceParams(tau_s=TAU, minimizer='uniform', seed=seed), 0.5)
+        return np.array([guide.decide(*scene).v_check for _ in range(5)])
+
+    np.testing.assert_array_equal(picks(1), picks(1))
+    assert not np.array_equal(picks(1), picks(2))
+
+
+def test_empty_admissible_set_falls_back_to_least_penetration():
+    """Boxed in by obstacles closing from every side: report it, pick the least penetration."""
+    rng = np.random.default_rng(0)
+    direction = rng.normal(size=(60, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    obs_pos = direction * 1.6
+    obs_vel = -direction * 0.4
+    guide = AvoGuidance(GuidanceParams(tau_s=TAU), 0.5)
+    dec = guide.decide(np.zeros(3), np.zeros(3), np.array([5.0, 0, 0]), obs_pos, obs_vel,
+                       np.full(60, 0.5))
+    assert not dec.admissible
+    assert np.all(np.isfinite(dec.v_check)) and np.linalg.norm(dec.v_check) <= 1.5
+    assert dec.predicted_clearance_m < 0.0
+    # the reported clearance is the rollout's (from delta on), to the inflation bound
+    dmin, when = rollout_min_distance(np.tile(dec.v_check, (60, 1)), -obs_pos, obs_vel,
+                                      np.zeros(3), DELTA, TAU)
+    assert dmin.min() - 1.0 == pytest.approx(dec.predicted_clearance_m, abs=2e-3)
+    assert when[np.argmin(dmin)] > DELTA
+    # no other velocity of a dense sample would have kept further from the obstacles
+    cands = uniform_ball(np.random.default_rng(9), 3000, 1.5)
+    _, clearance = guide.test.evaluate(cands, -obs_pos, obs_vel, np.zeros(3),
+                                       np.full(60, 1.0), need_clearance=True,
+                                       clearance_from_s=DELTA)
+    assert np.all(clearance < 0.0)
+    assert dec.predicted_clearance_m >= clearance.max() - 0.02
+
+
+def test_overlapping_obstacle_gives_the_fastest_way_out():
+    """Already overlapping (rho_AB = 1, distance 0.9): every velocity is in the AVO."""
+    guide = AvoGuidance(GuidanceParams(tau_s=TAU), 0.5)
+    obs = np.array([[0.9, 0.0, 0.0]])
+    dec = guide.decide(np.zeros(3), np.zeros(3), np.array([5.0, 0, 0]), obs, np.zeros((1, 3)),
+                       [0.5])
+    assert not dec.admissible
+    # straight out, away from the obstacle, although the target is behind it
+    assert dec.v_check[0] < -1.3          # within 30 degrees of straight out
+    assert dec.predicted_clearance_m > -0.1      # clearing up after delta
+
+
+def test_preferred_velocity_law():
+    np.testing.assert_allclose(preferred_velocity([0, 0, 0], [10, 0, 0], 1.5, 2.0), [1.5, 0, 0])
+    np.testing.assert_allclose(preferred_velocity([9, 0, 0], [10, 0, 0], 1.5, 2.0),
+                               [0.75, 0, 0])
+    np.testing.assert_array_equal(preferred_velocity([1, 1, 1], [1, 1, 1], 1.5, 2.0), 0.0)
+
+
+def test_free_space_decision_is_the_preferred_velocity():
+    guide = AvoGuidance(GuidanceParams(), 0.5)
+    far = np.array([[100.0, 100.0, 100.0]])
+    dec = guide.decide(np.zeros(3), np.zeros(3), np.array([22.0, 0, 0]), far, np.zeros((1, 3)),
+                       [0.5])
+    np.testing.assert_allclose(dec.v_check, [1.5, 0, 0])
+    assert dec.n_obstacles == 0       # pruned: unreachable within tau

@@ -1,0 +1,142 @@
+"""Layer 1: the scenario generator, the paper's scenario file and YAML validation."""
+
+import dataclasses
+import os
+
+import numpy as np
+import pytest
+import yaml
+
+from avo_ismc.core.scenario import (DEFAULT_SEED, ObstacleField, ScenarioError,
+                                    default_scenario_path, generate_scenario, load_scenario,
+                                    save_scenario, scenario_to_dict)
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+PAPER_FILE = os.path.join(REPO, 'config', 'paper_scenario.yaml')
+
+
+@pytest.fixture(scope='module')
+def paper():
+    return load_scenario(PAPER_FILE)
+
+
+def test_generator_is_deterministic_by_seed():
+    a, b = generate_scenario(seed=5), generate_scenario(seed=5)
+    assert scenario_to_dict(a) == scenario_to_dict(b)
+    assert scenario_to_dict(generate_scenario(seed=6))['obstacles'] != \
+        scenario_to_dict(a)['obstacles']
+
+
+def test_paper_file_is_the_documented_generator_output(paper):
+    fresh = generate_scenario(seed=DEFAULT_SEED, name='paper')
+    assert scenario_to_dict(paper) == scenario_to_dict(fresh)
+
+
+def test_paper_scenario_holds_every_constant_of_section_4(paper):
+    p = paper.params
+    assert (p.vehicle.mass_kg, p.vehicle.gravity_mps2, p.vehicle.radius_m) == (1.0, 9.81, 0.5)
+    assert paper.start_position_m == (0.0, 0.0, 5.0)
+    assert paper.target_position_m == (22.0, 0.0, 5.0)
+    assert p.disturbance.kind == 'sinusoid'
+    assert p.disturbance.amplitude_n == (0.6, -0.6, 0.6)
+    assert p.disturbance.angular_frequency_radps == 0.2
+    assert p.guidance.v_max_mps == 1.5 and p.guidance.delta_s == 0.2
+    assert p.guidance.tau_s == 15.0
+    assert p.controller.k_gain_n == (1.0, 1.0, 1.0)
+    assert p.simulation.dt_s == 0.01
+    assert len(paper.obstacles) == 45
+    assert sum(o.is_static for o in paper.obstacles) == 5
+    assert all(o.radius_m == 0.5 for o in paper.obstacles)
+
+
+def test_no_overlap_at_start(paper):
+    pos, _ = paper.obstacle_field().state(0.0)
+    rho_ab = paper.params.vehicle.radius_m + 0.5
+    assert np.linalg.norm(pos - np.array(paper.start_position_m), axis=1).min() > rho_ab
+    pair = np.linalg.norm(pos[:, None] - pos[None], axis=2) + 1e9 * np.eye(len(pos))
+    assert pair.min() > 1.0
+
+
+def test_obstacles_cross_the_corridor_and_some_change_velocity(paper):
+    field = paper.obstacle_field()
+    start, target = np.array(paper.start_position_m), np.array(paper.target_position_m)
+    axis = (target - start) / np.linalg.norm(target - start)
+    ts = np.arange(0.0, 40.0, 0.01)
+    pos = np.array([field.state(t)[0] for t in ts])          # (T, M, 3)
+    along = np.clip((pos - start) @ axis, 0.0, np.linalg.norm(target - start))
+    closest = start + along[..., None] * axis
+    dist_to_corridor = np.linalg.norm(pos - closest, axis=2).min(axis=0)
+    moving = [i for i, o in enumerate(paper.obstacles) if not o.is_static]
+    assert len(moving) == 40
+    # every moving obstacle passes within its radius of the start-target segment
+    assert np.all(dist_to_corridor[moving] <= 0.5 + 1e-9)
+    switching = [o for o in paper.obstacles if len(o.velocity_schedule) > 1]
+    assert len(switching) == 12
+    # a switch really changes the velocity
+    o = switching[0]
+    i = paper.obstacles.index(o)
+    t_switch = o.velocity_schedule[1][0]
+    before = field.state(t_switch - 0.01)[1][i]
+    after = field.state(t_switch)[1][i]
+    assert np.linalg.norm(after - before) > 0.05
+
+
+def test_obstacle_field_integrates_piecewise_constant_velocity():
+    sc = generate_scenario(seed=1)
+    field = ObstacleField(sc.obstacles)
+    o = next(o for o in sc.obstacles if len(o.velocity_schedule) > 1)
+    i = sc.obstacles.index(o)
+    (t0, v0), (t1, v1) = o.velocity_schedule
+    t = t1 + 2.5
+    expected = np.array(o.position_m) + t1 * np.array(v0) + 2.5 * np.array(v1)
+    np.testing.assert_allclose(field.state(t)[0][i], expected, atol=1e-12)
+    np.testing.assert_allclose(field.state(t)[1][i], v1)
+
+
+def test_yaml_round_trip_is_exact(tmp_path):
+    sc = generate_scenario(seed=9)
+    path = tmp_path / 'sc.yaml'
+    save_scenario(sc, str(path))
+    assert scenario_to_dict(load_scenario(str(path))) == scenario_to_dict(sc)
+
+
+def test_default_scenario_path_finds_the_paper_file():
+    assert os.path.basename(default_scenario_path()) == 'paper_scenario.yaml'
+
+
+def _write(tmp_path, data):
+    path = tmp_path / 'bad.yaml'
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
+@pytest.mark.parametrize('mutate, message', [
+    (lambda d: d.update(colour='red'), r"bad.yaml: colour: expected one of .*unknown key"),
+    (lambda d: d['guidance'].update(v_maxx=1.0), r'guidance.v_maxx: expected one of'),
+    (lambda d: d.pop('target_position_m'), r'target_position_m: expected a value \(missing'),
+    (lambda d: d.update(target_position_m=[1, 2]), r'target_position_m: expected a list of 3'),
+    (lambda d: d['guidance'].update(delta_s=-0.2), r'guidance.delta_s must be a finite number'),
+    (lambda d: d['obstacles'][3].update(radius_m='big'), r'obstacles\[3\].radius_m: expected a'),
+    (lambda d: d['obstacles'][3].pop('position_m'), r'obstacles\[3\].position_m: expected a'),
+    (lambda d: d['obstacles'][4].update(id='obs_00'), r'obstacles\[4\].id: expected a unique'),
+    (lambda d: d['controller'].update(k_gain_n=[1, 1]), r'controller.k_gain_n must be 3'),
+])
+def test_bad_scenario_files_name_the_file_and_key(tmp_path, mutate, message):
+    data = scenario_to_dict(generate_scenario(seed=2))
+    mutate(data)
+    with pytest.raises(ScenarioError, match=message):
+        load_scenario(_write(tmp_path, data))
+
+
+def test_unreadable_and_invalid_yaml(tmp_path):
+    with pytest.raises(ScenarioError, match='cannot read'):
+        load_scenario(str(tmp_path / 'missing.yaml'))
+    bad = tmp_path / 'broken.yaml'
+    bad.write_text('obstacles: [\n')
+    with pytest.raises(ScenarioError, match='not valid YAML'):
+        load_scenario(str(bad))
+
+
+def test_params_are_frozen(paper):
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        paper.params.guidance.v_max_mps = 3.0
