@@ -1,0 +1,116 @@
+"""Layer 4: the package as ROS tools see it: package.xml, colcon build, `ros2 run` lookup."""
+
+import configparser
+import os
+import shutil
+import subprocess
+import sys
+
+from catkin_pkg.package import parse_package
+import pytest
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# Every executable `ros2 run avo_ismc <name>` must find.
+EXECUTABLES = ['simulate']
+ROS_DEPENDENCIES = {'rclpy', 'nav_msgs', 'geometry_msgs', 'rosgraph_msgs', 'visualization_msgs',
+                    'python3-numpy'}
+
+
+def test_package_xml_is_valid_for_catkin_pkg():
+    pkg = parse_package(os.path.join(REPO, 'package.xml'))
+    pkg.validate()      # raises on an invalid maintainer e-mail, missing license, ...
+    assert pkg.package_format == 3
+    assert pkg.name == 'avo_ismc'
+    assert pkg.get_build_type() == 'ament_python'
+    assert pkg.licenses and pkg.maintainers and pkg.maintainers[0].email
+    assert ROS_DEPENDENCIES <= {d.name for d in pkg.exec_depends}
+
+
+def test_setup_cfg_installs_scripts_where_ros2_run_looks():
+    cfg = configparser.ConfigParser()
+    cfg.read(os.path.join(REPO, 'setup.cfg'))
+    assert cfg['develop']['script_dir'] == '$base/lib/avo_ismc'
+    assert cfg['install']['install_scripts'] == '$base/lib/avo_ismc'
+
+
+@pytest.fixture(scope='module')
+def colcon_install(tmp_path_factory):
+    """A fresh `colcon build` of the package into a temporary install base."""
+    colcon = shutil.which('colcon')
+    assert colcon, 'colcon is not on PATH (run the tests through scripts/env.sh)'
+    base = tmp_path_factory.mktemp('colcon')
+    # build a copy of the sources, as a user's workspace would hold them
+    src = base / 'src' / 'avo_ismc'
+    shutil.copytree(REPO, src, ignore=shutil.ignore_patterns(
+        '.venv', 'build', 'install', 'log', '.git', '__pycache__', '*.egg-info', 'runs'))
+    proc = subprocess.run(
+        [colcon, '--log-base', str(base / 'log'), 'build', '--base-paths', str(base / 'src'),
+         '--build-base', str(base / 'build'), '--install-base', str(base / 'install')],
+        cwd=base, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert 'avo_ismc' in proc.stdout
+    return base / 'install'
+
+
+def _env_with_prefix(install):
+    env = dict(os.environ)
+    underlay = [p for p in env.get('AMENT_PREFIX_PATH', '').split(os.pathsep)
+                if p and not p.startswith(REPO + os.sep + 'install')]
+    env['AMENT_PREFIX_PATH'] = os.pathsep.join([str(install / 'avo_ismc')] + underlay)
+    site = install / 'avo_ismc' / 'lib' / f'python{sys.version_info[0]}.{sys.version_info[1]}'
+    env['PYTHONPATH'] = str(site / 'site-packages')
+    return env
+
+
+def test_ros2_run_lookup_finds_every_executable(colcon_install):
+    """What `ros2 run avo_ismc <exe>` does: ament index -> <prefix>/lib/avo_ismc/<exe>."""
+    env = _env_with_prefix(colcon_install)
+    code = ('import os, sys\n'
+            'from ament_index_python.packages import get_package_prefix\n'
+            'prefix = get_package_prefix("avo_ismc")\n'
+            'for exe in sys.argv[1:]:\n'
+            '    path = os.path.join(prefix, "lib", "avo_ismc", exe)\n'
+            '    assert os.path.isfile(path) and os.access(path, os.X_OK), path\n'
+            '    print(path)\n')
+    proc = subprocess.run([sys.executable, '-c', code] + EXECUTABLES, env=env,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    paths = proc.stdout.split()
+    assert len(paths) == len(EXECUTABLES)
+    for path in paths:
+        assert path.startswith(str(colcon_install))
+        run = subprocess.run([path, '--help'], env=env, capture_output=True, text=True,
+                             timeout=60)
+        assert run.returncode == 0, run.stderr
+        assert 'usage:' in run.stdout
+
+
+def test_installed_share_holds_package_xml_and_config(colcon_install):
+    env = _env_with_prefix(colcon_install)
+    code = ('from ament_index_python.packages import get_package_share_directory as g\n'
+            'import os\n'
+            'share = g("avo_ismc")\n'
+            'print(os.path.isfile(os.path.join(share, "package.xml")))\n'
+            'print(os.path.isfile(os.path.join(share, "config", "paper_scenario.yaml")))\n')
+    proc = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True,
+                          text=True, timeout=60)
+    assert proc.stdout.split() == ['True', 'True'], proc.stderr
+
+
+def test_console_scripts_are_the_executables_listed_here():
+    import ast
+    tree = ast.parse(open(os.path.join(REPO, 'setup.py')).read())
+    scripts = [n.value for n in ast.walk(tree) if isinstance(n, ast.Constant)
+               and isinstance(n.value, str) and ' = avo_ismc.' in n.value]
+    assert sorted(s.split(' = ')[0] for s in scripts) == sorted(EXECUTABLES)
+
+
+def test_ros2_run_script_of_the_readme():
+    """scripts/ros2_run.sh, the README's stand-in for `ros2 run`, uses the same lookup."""
+    proc = subprocess.run(['bash', os.path.join(REPO, 'scripts', 'ros2_run.sh'), 'avo_ismc',
+                           'simulate', '--help'], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert 'usage: simulate' in proc.stdout
+    bad = subprocess.run(['bash', os.path.join(REPO, 'scripts', 'ros2_run.sh'), 'avo_ismc',
+                          'no_such_exe'], capture_output=True, text=True, timeout=60)
+    assert bad.returncode != 0 and 'no executable no_such_exe' in bad.stderr
