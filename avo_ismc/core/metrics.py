@@ -43,29 +43,47 @@ def clearances(r, obstacle_position, vehicle_radius, obstacle_radius):
 
 
 def summarize(result) -> RunSummary:
-    """Summarise a :class:`~avo_ismc.core.simulation.RunResult`."""
+    """Summarise a :class:`~avo_ismc.core.simulation.RunResult` of the reference loop."""
     sc = result.scenario
-    clear = clearances(result.r, result.obstacle_position, sc.params.vehicle.radius_m,
-                       result.obstacle_radius)
+    return summarize_series(
+        method=result.method, t=result.t, r=result.r, v=result.v, v_bar=result.v_bar,
+        obstacle_position=result.obstacle_position, obstacle_radius=result.obstacle_radius,
+        obstacle_ids=[o.id for o in sc.obstacles], vehicle_radius_m=sc.params.vehicle.radius_m,
+        v_max_mps=sc.params.guidance.v_max_mps, reached=result.reached,
+        admissible=result.admissible, wall_time_s=result.wall_time_s)
+
+
+def summarize_series(method, t, r, v, v_bar, obstacle_position, obstacle_radius, obstacle_ids,
+                     vehicle_radius_m, v_max_mps, reached, admissible=None,
+                     wall_time_s=math.nan) -> RunSummary:
+    """
+    Summarise time series: states (K+1 rows), commands ``v_bar`` (K or K+1 rows).
+
+    ``admissible`` (per decision) may be None when it was not recorded; the count is then -1.
+    """
+    t, r, v = np.asarray(t), np.asarray(r), np.asarray(v)
+    clear = clearances(r, obstacle_position, vehicle_radius_m, obstacle_radius)
     if clear.size:
-        per_instant = clear.min(axis=1)
-        j = np.unravel_index(np.argmin(clear), clear.shape)[1]
-        min_clear, closest = float(clear.min()), sc.obstacles[j].id
+        per_instant = np.nanmin(clear, axis=1)
+        j = np.unravel_index(np.nanargmin(clear), clear.shape)[1]
+        min_clear, closest = float(np.nanmin(clear)), obstacle_ids[j]
     else:
         per_instant, min_clear, closest = np.zeros(0), math.inf, ''
-    s = result.s
-    s_norm = np.linalg.norm(s[1:], axis=1) if len(s) > 1 else np.zeros(1)
+    n = min(len(v_bar), len(v))
+    s = v[:n] - np.asarray(v_bar)[:n]
+    s_norm = np.linalg.norm(s[1:], axis=1) if n > 1 else np.zeros(1)
     return RunSummary(
-        method=result.method, reached=bool(result.reached),
-        time_to_target_s=float(result.t[-1]) if result.reached else math.nan,
-        steps=result.steps, min_clearance_m=min_clear, closest_obstacle=closest,
+        method=method, reached=bool(reached),
+        time_to_target_s=float(t[-1]) if reached else math.nan,
+        steps=len(t) - 1, min_clearance_m=min_clear, closest_obstacle=closest,
         collision_steps=int(np.count_nonzero(per_instant < 0.0)),
         max_penetration_m=float(max(0.0, -min_clear)),
-        max_speed_mps=float(np.linalg.norm(result.v, axis=1).max()),
-        v_max_mps=sc.params.guidance.v_max_mps,
-        max_s_norm_mps=float(s_norm.max()),
-        empty_set_decisions=int(np.count_nonzero(~result.admissible)),
-        wall_time_s=float(result.wall_time_s))
+        max_speed_mps=float(np.linalg.norm(v, axis=1).max()),
+        v_max_mps=float(v_max_mps),
+        max_s_norm_mps=float(np.nanmax(s_norm)) if np.any(np.isfinite(s_norm)) else math.nan,
+        empty_set_decisions=(-1 if admissible is None
+                             else int(np.count_nonzero(~np.asarray(admissible)))),
+        wall_time_s=float(wall_time_s))
 
 
 def format_summary(summary: RunSummary, label: str = '') -> str:
@@ -85,7 +103,9 @@ def format_summary(summary: RunSummary, label: str = '') -> str:
         f'({"above" if over > 0 else "within"} by {abs(over):.4f} m/s)',
         f'  max |s| after t = 0   : {s.max_s_norm_mps:.4f} m/s' + (
             ' (baseline: |v - vcheck|, it has no filter)' if s.method == 'avo' else ''),
-        f'  empty admissible set  : {s.empty_set_decisions} decisions',
+        '  empty admissible set  : ' + (
+            f'{s.empty_set_decisions} decisions' if s.empty_set_decisions >= 0
+            else 'not recorded'),
         f'  wall time             : {s.wall_time_s:.2f} s',
     ]
     return '\n'.join(lines)
