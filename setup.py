@@ -25,6 +25,11 @@ setup(
     entry_points={
         'console_scripts': [
             'simulate = avo_ismc.cli.simulate:main',
+            'guidance_node = avo_ismc.ros.guidance_node:main',
+            'velocity_controller_node = avo_ismc.ros.velocity_controller_node:main',
+            'plant_simulator_node = avo_ismc.ros.plant_simulator_node:main',
+            'obstacle_publisher_node = avo_ismc.ros.obstacle_publisher_node:main',
+            'orchestrator = avo_ismc.ros.orchestrator:main',
         ],
     },
 )

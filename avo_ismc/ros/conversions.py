@@ -1,0 +1,124 @@
+"""
+Message <-> numpy mapping for the nodes, and stamp <-> integer nanosecond conversion.
+
+The vehicle model is translational (3-DOF), so ``base_link`` keeps the identity orientation:
+its axes are the ``world`` axes, and the Odometry twist (which ROS defines in the child frame)
+is the world-frame velocity. Every float that goes into a message passes through ``float()``.
+"""
+
+import math
+
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import AccelStamped, TwistStamped, Vector3, WrenchStamped
+from nav_msgs.msg import Odometry
+import numpy as np
+from rosgraph_msgs.msg import Clock
+from visualization_msgs.msg import Marker
+
+WORLD_FRAME = 'world'
+BODY_FRAME = 'base_link'
+
+
+def ns_to_stamp(t_ns: int) -> Time:
+    """Convert integer nanoseconds to a builtin_interfaces/Time."""
+    t_ns = int(t_ns)
+    return Time(sec=t_ns // 1_000_000_000, nanosec=t_ns % 1_000_000_000)
+
+
+def stamp_to_ns(stamp) -> int:
+    """Convert a builtin_interfaces/Time to integer nanoseconds."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def vector3(v) -> Vector3:
+    """Convert a 3-vector to geometry_msgs/Vector3."""
+    return Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
+
+
+def from_vector3(msg) -> np.ndarray:
+    """Convert a geometry_msgs/Vector3 or Point to a numpy 3-vector."""
+    return np.array([msg.x, msg.y, msg.z], dtype=float)
+
+
+def all_finite(*arrays) -> bool:
+    """Whether every value of every array is finite."""
+    return all(np.all(np.isfinite(a)) for a in arrays)
+
+
+def odometry(t_ns, r, v, frame_id=WORLD_FRAME, child_frame_id=BODY_FRAME) -> Odometry:
+    """Position and velocity as nav_msgs/Odometry (identity orientation)."""
+    msg = Odometry()
+    msg.header.stamp = ns_to_stamp(t_ns)
+    msg.header.frame_id = frame_id
+    msg.child_frame_id = child_frame_id
+    p = msg.pose.pose.position
+    p.x, p.y, p.z = float(r[0]), float(r[1]), float(r[2])
+    msg.pose.pose.orientation.w = 1.0
+    msg.twist.twist.linear = vector3(v)
+    return msg
+
+
+def from_odometry(msg):
+    """Return (t_ns, r, v, child_frame_id) of a nav_msgs/Odometry."""
+    p = msg.pose.pose.position
+    return (stamp_to_ns(msg.header.stamp), np.array([p.x, p.y, p.z], dtype=float),
+            from_vector3(msg.twist.twist.linear), msg.child_frame_id)
+
+
+def twist_stamped(t_ns, v, frame_id=WORLD_FRAME) -> TwistStamped:
+    """Build a geometry_msgs/TwistStamped of a linear velocity."""
+    msg = TwistStamped()
+    msg.header.stamp = ns_to_stamp(t_ns)
+    msg.header.frame_id = frame_id
+    msg.twist.linear = vector3(v)
+    return msg
+
+
+def accel_stamped(t_ns, a, frame_id=WORLD_FRAME) -> AccelStamped:
+    """Build a geometry_msgs/AccelStamped of a linear acceleration."""
+    msg = AccelStamped()
+    msg.header.stamp = ns_to_stamp(t_ns)
+    msg.header.frame_id = frame_id
+    msg.accel.linear = vector3(a)
+    return msg
+
+
+def wrench_stamped(t_ns, force, frame_id=WORLD_FRAME) -> WrenchStamped:
+    """Build a geometry_msgs/WrenchStamped of a force (zero torque)."""
+    msg = WrenchStamped()
+    msg.header.stamp = ns_to_stamp(t_ns)
+    msg.header.frame_id = frame_id
+    msg.wrench.force = vector3(force)
+    return msg
+
+
+def clock(t_ns) -> Clock:
+    """Build a rosgraph_msgs/Clock."""
+    return Clock(clock=ns_to_stamp(t_ns))
+
+
+def sphere_marker(t_ns, ident, index, position, radius, ns='obstacles', rgba=(0.9, 0.3, 0.2, 0.6),
+                  frame_id=WORLD_FRAME) -> Marker:
+    """Build a sphere marker of diameter 2 radius; ``text`` carries the obstacle's id."""
+    m = Marker()
+    m.header.stamp = ns_to_stamp(t_ns)
+    m.header.frame_id = frame_id
+    m.ns = ns
+    m.id = int(index)
+    m.type = Marker.SPHERE
+    m.action = Marker.ADD
+    m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(c) for c in position)
+    m.pose.orientation.w = 1.0
+    d = float(2.0 * radius)
+    m.scale.x = m.scale.y = m.scale.z = d
+    m.color.r, m.color.g, m.color.b, m.color.a = (float(c) for c in rgba)
+    m.text = str(ident)
+    return m
+
+
+def marker_radius(marker) -> float:
+    """Return a sphere marker's radius (half its x scale), nan if not a valid sphere."""
+    d = marker.scale.x
+    if marker.type != Marker.SPHERE or not math.isfinite(d) or d <= 0:
+        return math.nan
+    return 0.5 * d

@@ -1,0 +1,138 @@
+"""
+``velocity_controller_node``: the velocity controller, publishing the force on ``wrench``.
+
+``law: ismc`` (default) is the integral sliding mode law (6),
+``u = m (g e3 + dvbar/dt) - K sign(v - vbar)``, with vbar from ``cmd_vel`` and dvbar/dt from
+``cmd_accel``. ``law: proportional`` is the original AVO's law, ``u = m g e3 + m (vcheck - v) /
+delta``, with vcheck from ``cmd_vel``. ``v`` comes from ``odom``. The torque is zero.
+
+**lockstep**: one force per stamp, once ``odom``, ``cmd_vel`` (and for ismc ``cmd_accel``) of
+that stamp have arrived; the wrench carries the same stamp. **realtime**: a timer at ``rate_hz``
+uses the latest messages; a command older than ``command_timeout_s`` is dropped and replaced by a
+zero-velocity command (hold position).
+"""
+
+import numpy as np
+from rclpy.node import Node
+
+from avo_ismc.core.dynamics import IntegralSlidingModeController, ProportionalController
+from avo_ismc.core.params import ControllerParams, VehicleParams
+from avo_ismc.ros import conversions as cv
+from avo_ismc.ros.common import ConfigError, MODES, STREAM_QOS, declare, run_node
+from geometry_msgs.msg import AccelStamped, TwistStamped, WrenchStamped
+from nav_msgs.msg import Odometry
+
+LAWS = ('ismc', 'proportional')
+
+
+class VelocityControllerNode(Node):
+    """The velocity controller; see the module docstring."""
+
+    NODE_NAME = 'velocity_controller'
+
+    def __init__(self, **kwargs):
+        super().__init__(self.NODE_NAME, **kwargs)
+        self.mode = declare(self, 'mode', 'lockstep', 'lockstep or realtime', choices=MODES,
+                            read_only=True)
+        self.law = declare(self, 'law', 'ismc', 'ismc or proportional', choices=LAWS,
+                           read_only=True)
+        mass = declare(self, 'mass_kg', 1.0, 'vehicle mass [kg]', low=1e-6, read_only=True)
+        gravity = declare(self, 'gravity_mps2', 9.81, 'gravity [m/s^2]', low=0.0, high=100.0,
+                          read_only=True)
+        k_gain = declare(self, 'k_gain_n', [1.0, 1.0, 1.0], 'sliding mode gain diag(K) [N]',
+                         low=0.0, high=1e6, read_only=True)
+        d_max = declare(self, 'd_max_n', [0.6, 0.6, 0.6], 'disturbance bound [N]', low=0.0,
+                        high=1e6, read_only=True)
+        delta = declare(self, 'delta_s', 0.2, 'proportional: time constant [s]', low=1e-6,
+                        high=1e3, read_only=True)
+        rate = declare(self, 'rate_hz', 100.0, 'realtime: control rate [Hz]', low=0.1,
+                       high=1e4, read_only=True)
+        self.command_timeout_s = declare(self, 'command_timeout_s', 0.1,
+                                         'realtime: drop a command older than this [s]',
+                                         low=0.0, high=1e3)
+        try:
+            vehicle = VehicleParams(mass_kg=mass, gravity_mps2=gravity)
+            if self.law == 'ismc':
+                self.controller = IntegralSlidingModeController(
+                    vehicle, ControllerParams(k_gain_n=tuple(k_gain)), d_max)
+            else:
+                self.controller = ProportionalController(vehicle, delta)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+        self.odom, self.cmd_vel, self.cmd_accel = {}, {}, {}
+        self.last_ns = -1
+        self._received = {}     # topic -> node-clock ns of the latest message (realtime)
+        self.wrench_pub = self.create_publisher(WrenchStamped, 'wrench', STREAM_QOS)
+        self.create_subscription(Odometry, 'odom', self._on_odom, STREAM_QOS)
+        self.create_subscription(TwistStamped, 'cmd_vel', self._on_cmd_vel, STREAM_QOS)
+        self.create_subscription(AccelStamped, 'cmd_accel', self._on_cmd_accel, STREAM_QOS)
+        if self.mode == 'realtime':
+            self._timer = self.create_timer(1.0 / rate, self._tick)
+        self.get_logger().info(f'{self.mode} {self.law} controller')
+
+    def _store(self, buf, topic, t_ns, value):
+        if self.mode == 'lockstep' and t_ns <= self.last_ns:
+            return
+        buf[t_ns] = value
+        self._received[topic] = self.get_clock().now().nanoseconds
+        if self.mode == 'lockstep':
+            self._try_control(t_ns)
+
+    def _on_odom(self, msg):
+        t_ns, _, v, _ = cv.from_odometry(msg)
+        self._store(self.odom, 'odom', t_ns, v)
+
+    def _on_cmd_vel(self, msg):
+        self._store(self.cmd_vel, 'cmd_vel', cv.stamp_to_ns(msg.header.stamp),
+                    cv.from_vector3(msg.twist.linear))
+
+    def _on_cmd_accel(self, msg):
+        self._store(self.cmd_accel, 'cmd_accel', cv.stamp_to_ns(msg.header.stamp),
+                    cv.from_vector3(msg.accel.linear))
+
+    def _force(self, v, cmd, accel):
+        if self.law == 'ismc':
+            return self.controller.force(v, cmd, accel)
+        return self.controller.force(v, cmd)
+
+    def _try_control(self, t_ns):
+        needed = (self.odom, self.cmd_vel) + ((self.cmd_accel,) if self.law == 'ismc' else ())
+        if any(t_ns not in buf for buf in needed):
+            return
+        accel = self.cmd_accel.get(t_ns, np.zeros(3))
+        u = self._force(self.odom[t_ns], self.cmd_vel[t_ns], accel)
+        self.wrench_pub.publish(cv.wrench_stamped(t_ns, u))
+        self.last_ns = t_ns
+        for buf in (self.odom, self.cmd_vel, self.cmd_accel):
+            for key in [k for k in buf if k <= t_ns]:
+                del buf[key]
+
+    def _tick(self):
+        if not self.odom:
+            return
+        now_ns = self.get_clock().now().nanoseconds
+        v = self.odom[max(self.odom)]
+        fresh = (self.cmd_vel and now_ns - self._received.get('cmd_vel', -10**18)
+                 <= self.command_timeout_s * 1e9)
+        if fresh:
+            cmd = self.cmd_vel[max(self.cmd_vel)]
+            accel = self.cmd_accel[max(self.cmd_accel)] if self.cmd_accel else np.zeros(3)
+        else:
+            cmd, accel = np.zeros(3), np.zeros(3)
+            self.get_logger().warning('no fresh cmd_vel: holding position (zero velocity)',
+                                      throttle_duration_sec=1.0)
+        self.wrench_pub.publish(cv.wrench_stamped(now_ns, self._force(v, cmd, accel)))
+        for buf in (self.odom, self.cmd_vel, self.cmd_accel):
+            if buf:
+                newest = max(buf)
+                for key in [k for k in buf if k != newest]:
+                    del buf[key]
+
+
+def main(args=None):
+    """Entry point of ``velocity_controller_node``."""
+    return run_node(VelocityControllerNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
