@@ -18,6 +18,6 @@ def test_flake8():
 def test_pep257():
     # the conventions of ament_pep257: pep257 minus the checks ROS code does not follow
     ignore = 'D100,D101,D102,D103,D104,D105,D106,D107,D203,D212,D404'
-    proc = subprocess.run([sys.executable, '-m', 'pydocstyle', f'--ignore={ignore}',
-                           'avo_ismc'], cwd=REPO, capture_output=True, text=True, timeout=300)
+    proc = subprocess.run([sys.executable, '-m', 'pydocstyle', f'--ignore={ignore}'] + PATHS,
+                          cwd=REPO, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, 'pydocstyle found problems:\n' + proc.stdout + proc.stderr

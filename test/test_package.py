@@ -3,6 +3,7 @@
 import configparser
 import os
 import shutil
+import signal
 import subprocess
 import sys
 
@@ -11,7 +12,9 @@ import pytest
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # Every executable `ros2 run avo_ismc <name>` must find.
-EXECUTABLES = ['simulate']
+EXECUTABLES = ['simulate', 'guidance_node', 'velocity_controller_node',
+               'plant_simulator_node', 'obstacle_publisher_node', 'orchestrator']
+CLI_EXECUTABLES = {'simulate', 'orchestrator'}
 ROS_DEPENDENCIES = {'rclpy', 'nav_msgs', 'geometry_msgs', 'rosgraph_msgs', 'visualization_msgs',
                     'python3-numpy'}
 
@@ -79,10 +82,33 @@ def test_ros2_run_lookup_finds_every_executable(colcon_install):
     assert len(paths) == len(EXECUTABLES)
     for path in paths:
         assert path.startswith(str(colcon_install))
-        run = subprocess.run([path, '--help'], env=env, capture_output=True, text=True,
-                             timeout=60)
-        assert run.returncode == 0, run.stderr
-        assert 'usage:' in run.stdout
+        if os.path.basename(path) in CLI_EXECUTABLES:
+            run = subprocess.run([path, '--help'], env=env, capture_output=True, text=True,
+                                 timeout=60)
+            assert run.returncode == 0, run.stderr
+            assert 'usage:' in run.stdout
+        else:
+            _node_starts_and_stops(path, env)
+
+
+def _node_starts_and_stops(path, env):
+    """Run a node executable on an isolated domain until it logs, then Ctrl-C it."""
+    from ros_helpers import Deadline, IsolatedDomain
+    domain = IsolatedDomain()
+    try:
+        node_env = dict(env, ROS_DOMAIN_ID=str(domain.domain_id),
+                        ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
+        proc = subprocess.Popen([path], env=node_env, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, text=True)
+        deadline = Deadline(60)
+        first = proc.stdout.readline()      # the node's start-up log line
+        assert '[INFO]' in first, first + proc.stdout.read() if proc.poll() is not None else first
+        assert not deadline.passed()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=30) == 0
+        proc.stdout.close()
+    finally:
+        domain.release()
 
 
 def test_installed_share_holds_package_xml_and_config(colcon_install):

@@ -1,0 +1,177 @@
+"""
+Layers 2 and 3: the nodes spun for real in separate processes, on isolated domains.
+
+The orchestrated lockstep runs of the paper's scenario are compared with the in-process
+reference loop, and their bags are read back with two independent readers (rosbags' AnyReader
+and mcap + mcap_ros2).
+"""
+
+import os
+import subprocess
+import sys
+
+from mcap.reader import make_reader
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+
+from avo_ismc.bag_io import read_run
+from avo_ismc.core.scenario import load_scenario
+from avo_ismc.core.simulation import run_reference
+from ros_helpers import Deadline, IsolatedDomain, REPO, start_node, stop
+
+TOPICS = ['/odom', '/obstacles/odom', '/obstacles/markers', '/cmd_vel', '/cmd_accel',
+          '/target_vel', '/wrench', '/disturbance', '/clock']
+
+
+def _orchestrate(tmp_path, *args, timeout=900):
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([REPO, os.environ.get('PYTHONPATH', '')]),
+               PYTHONUNBUFFERED='1')
+    return subprocess.run([sys.executable, '-m', 'avo_ismc.ros.orchestrator',
+                           '--output', str(tmp_path), *args], env=env, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+@pytest.fixture(scope='module', params=['ismc', 'avo'])
+def lockstep_run(request, tmp_path_factory):
+    method = request.param
+    out = tmp_path_factory.mktemp(f'runs_{method}')
+    proc = _orchestrate(out, '--method', method)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    last = proc.stdout.strip().splitlines()[-1]
+    assert last.startswith('bag: ')
+    bag = last[len('bag: '):]
+    ref = run_reference(load_scenario(), method)
+    return method, bag, proc.stdout, ref
+
+
+def test_lockstep_run_over_dds_reproduces_the_reference_loop(lockstep_run):
+    method, bag, stdout, ref = lockstep_run
+    rec = read_run(bag)
+    assert rec.r.shape == ref.r.shape, (rec.r.shape, ref.r.shape)
+    assert np.max(np.abs(rec.r - ref.r)) <= 1e-9
+    np.testing.assert_array_equal(rec.t_ns, np.arange(len(ref.t)) * 10_000_000)
+    k = ref.steps
+    assert np.max(np.abs(rec.v_check[:k] - ref.v_check)) <= 1e-9
+    assert np.max(np.abs(rec.u[:k] - ref.u)) <= 1e-9
+    assert np.max(np.abs(rec.d[:k] - ref.d)) <= 1e-12
+    assert np.max(np.abs(rec.obstacle_position - ref.obstacle_position)) <= 1e-12
+    assert 'reached target        : yes' in stdout
+
+
+def test_bag_holds_every_message_exactly_once(lockstep_run):
+    method, bag, _, ref = lockstep_run
+    k, m = ref.steps, len(ref.obstacle_radius)
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    stamps = {t: [] for t in TOPICS}
+    obstacle_ids = {}
+    with AnyReader([__import__('pathlib').Path(bag)], default_typestore=typestore) as reader:
+        assert {c.topic for c in reader.connections} == set(TOPICS)
+        for conn, log_time, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == '/clock':
+                stamp = msg.clock
+            elif conn.topic == '/obstacles/markers':
+                stamp = msg.markers[0].header.stamp
+                assert len(msg.markers) == m
+                assert all(mk.scale.x == 1.0 for mk in msg.markers)    # diameter
+            else:
+                stamp = msg.header.stamp
+            t_ns = stamp.sec * 10**9 + stamp.nanosec
+            assert log_time == t_ns                   # log time = simulated time
+            stamps[conn.topic].append(t_ns)
+            if conn.topic == '/obstacles/odom':
+                obstacle_ids.setdefault(t_ns, []).append(msg.child_frame_id)
+    step_ns = [i * 10_000_000 for i in range(k)]
+    state_ns = step_ns + [k * 10_000_000]
+    assert sorted(stamps['/odom']) == state_ns              # steps + 1, each once
+    assert sorted(stamps['/clock']) == state_ns
+    assert sorted(stamps['/obstacles/markers']) == state_ns
+    assert sorted(stamps['/disturbance']) == step_ns
+    for topic in ('/wrench', '/cmd_vel', '/cmd_accel', '/target_vel'):
+        # every step has its message; the final state has one as well (no step follows it)
+        assert sorted(stamps[topic]) == state_ns, topic
+    assert len(obstacle_ids) == k + 1
+    assert all(sorted(ids) == sorted(set(ids)) and len(ids) == m
+               for ids in obstacle_ids.values())
+
+
+def test_bag_schemas_and_encodings(lockstep_run):
+    _, bag, _, _ = lockstep_run
+    files = [f for f in os.listdir(bag) if f.endswith('.mcap')]
+    assert len(files) == 1 and os.path.isfile(os.path.join(bag, 'metadata.yaml'))
+    with open(os.path.join(bag, files[0]), 'rb') as f:
+        summary = make_reader(f).get_summary()
+    assert {s.encoding for s in summary.schemas.values()} == {'ros2msg'}
+    assert {c.message_encoding for c in summary.channels.values()} == {'cdr'}
+    odom_schema = next(s for s in summary.schemas.values() if s.name == 'nav_msgs/msg/Odometry')
+    text = odom_schema.data.decode()
+    for dep in ('MSG: std_msgs/Header', 'MSG: builtin_interfaces/Time',
+                'MSG: geometry_msgs/PoseWithCovariance', 'MSG: geometry_msgs/Quaternion'):
+        assert dep in text
+
+
+def test_nodes_run_on_their_own_beside_other_ros_tools(tmp_path):
+    """Each node started alone with defaults; an echo-like process with default QoS listens."""
+    domain = IsolatedDomain()
+    logs = {n: open(tmp_path / f'{n}.log', 'wb') for n in
+            ('plant', 'obstacles', 'guidance', 'controller')}
+    procs = []
+    try:
+        procs = [
+            start_node('avo_ismc.ros.plant_simulator_node', domain, '-p', 't_final_s:=10.0',
+                       log=logs['plant']),
+            start_node('avo_ismc.ros.obstacle_publisher_node', domain, log=logs['obstacles']),
+            start_node('avo_ismc.ros.guidance_node', domain, log=logs['guidance']),
+            start_node('avo_ismc.ros.velocity_controller_node', domain, log=logs['controller']),
+        ]
+        specs = ['/odom:nav_msgs/msg/Odometry', '/cmd_vel:geometry_msgs/msg/TwistStamped',
+                 '/cmd_accel:geometry_msgs/msg/AccelStamped',
+                 '/target_vel:geometry_msgs/msg/TwistStamped',
+                 '/wrench:geometry_msgs/msg/WrenchStamped',
+                 '/disturbance:geometry_msgs/msg/WrenchStamped',
+                 '/obstacles/odom:nav_msgs/msg/Odometry',
+                 '/obstacles/markers:visualization_msgs/msg/MarkerArray',
+                 '/clock:rosgraph_msgs/msg/Clock']
+        deadline = Deadline(120)
+        probe = subprocess.run([sys.executable, os.path.join(REPO, 'test', 'echo_probe.py'),
+                                '60', *specs], env=domain.env(), capture_output=True, text=True,
+                               timeout=deadline.left())
+        assert probe.returncode == 0, probe.stderr
+        counts = {line.split()[0]: int(line.split()[1]) for line in probe.stdout.splitlines()}
+        assert all(counts[s.split(':')[0]] >= 5 for s in specs), counts
+        assert all(p.poll() is None for p in procs), 'a node died'
+    finally:
+        codes = [stop(p) for p in procs]
+        for f in logs.values():
+            f.close()
+        domain.release()
+    # a clean Ctrl-C of every node
+    assert codes == [0, 0, 0, 0], [open(tmp_path / f'{n}.log').read() for n in logs]
+
+
+@pytest.mark.parametrize('module, override, needle', [
+    ('avo_ismc.ros.plant_simulator_node', 'mass_kg:=-1.0', 'mass_kg'),
+    ('avo_ismc.ros.guidance_node', 'delta_s:=0.0', 'delta_s'),
+    ('avo_ismc.ros.guidance_node', 'minimizer:=best', 'minimizer'),
+    ('avo_ismc.ros.velocity_controller_node', 'k_gain_n:=[0.5,0.5,0.5]', 'K*1 > d_max'),
+    ('avo_ismc.ros.obstacle_publisher_node', 'scenario_file:=/nonexistent.yaml', 'cannot read'),
+])
+def test_invalid_parameter_exits_at_once_with_one_line_error(module, override, needle):
+    domain = IsolatedDomain()
+    try:
+        proc = subprocess.run([sys.executable, '-m', module, '--ros-args', '-p', override],
+                              env=domain.env(), capture_output=True, text=True, timeout=60)
+    finally:
+        domain.release()
+    assert proc.returncode == 2
+    errors = [line for line in proc.stderr.splitlines() if 'invalid configuration' in line]
+    assert len(errors) == 1 and needle in errors[0], proc.stderr
+
+
+def test_orchestrator_rejects_bad_arguments(tmp_path):
+    assert _orchestrate(tmp_path, '--method', 'ismc', '--time-limit', '-1').returncode == 2
+    assert _orchestrate(tmp_path, '--method', 'pid').returncode == 2
+    proc = _orchestrate(tmp_path, '--method', 'ismc', '--scenario', str(tmp_path / 'no.yaml'))
+    assert proc.returncode == 2 and 'cannot read' in proc.stderr
