@@ -1,4 +1,5 @@
-"""Collision and speed-bound rates of both methods over seeded scenarios (reference loop).
+"""
+Collision and speed-bound rates of both methods over seeded scenarios (reference loop).
 
 Usage: python benchmarks/seed_sweep.py [--seeds 20] [--first-seed 0] [--jobs 2]
                                        [--safety-margin M]
