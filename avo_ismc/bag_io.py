@@ -2,8 +2,8 @@
 Read an avo_ismc run back from its rosbag2 MCAP bag into aligned numpy time series.
 
 No rclpy: messages are decoded with ``mcap_ros2`` from the schemas stored in the file. Rows are
-aligned on the ``odom`` stamps: a per-step quantity (command, force, ...) of stamp t_k lands in
-row k, and rows with no such message are NaN.
+aligned on the ``odom`` stamps, by sample and hold: row k holds the latest message of each topic
+stamped at or before t_k (in lockstep, the one stamped t_k), and NaN before the first one.
 """
 
 from dataclasses import dataclass
@@ -110,19 +110,20 @@ def read_run(bag_dir) -> RecordedRun:
     radius = np.array([r for _, r in first_markers], dtype=float)
 
     def rows(table):
+        # sample and hold: row k gets the latest message stamped at or before t_k
         out = np.full((len(t_ns), 3), np.nan)
-        for i, stamp in enumerate(t_ns):
-            if stamp in table:
-                out[i] = table[stamp]
+        if table:
+            stamps = np.array(sorted(table), dtype=np.int64)
+            values = np.array([table[s] for s in stamps], dtype=float)
+            idx = np.searchsorted(stamps, t_ns, side='right') - 1
+            out[idx >= 0] = values[idx[idx >= 0]]
         return out
 
     pos = np.full((len(t_ns), len(ids), 3), np.nan)
     vel = np.full_like(pos, np.nan)
-    for i, stamp in enumerate(t_ns):
-        states = obstacles.get(int(stamp), {})
-        for j, ident in enumerate(ids):
-            if ident in states:
-                pos[i, j], vel[i, j] = states[ident]
+    for j, ident in enumerate(ids):
+        pos[:, j] = rows({s: st[ident][0] for s, st in obstacles.items() if ident in st})
+        vel[:, j] = rows({s: st[ident][1] for s, st in obstacles.items() if ident in st})
     _, info = mcap_files(bag_dir)
     return RecordedRun(
         t_ns=t_ns, t=t_ns / 1e9,

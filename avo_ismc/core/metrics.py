@@ -63,12 +63,12 @@ def summarize_series(method, t, r, v, v_bar, obstacle_position, obstacle_radius,
     """
     t, r, v = np.asarray(t), np.asarray(r), np.asarray(v)
     clear = clearances(r, obstacle_position, vehicle_radius_m, obstacle_radius)
-    if clear.size:
-        per_instant = np.nanmin(clear, axis=1)
+    if np.any(np.isfinite(clear)):
+        per_instant = np.where(np.isfinite(clear), clear, np.inf).min(axis=1)
         j = np.unravel_index(np.nanargmin(clear), clear.shape)[1]
         min_clear, closest = float(np.nanmin(clear)), obstacle_ids[j]
     else:
-        per_instant, min_clear, closest = np.zeros(0), math.inf, ''
+        per_instant, min_clear, closest = np.zeros(0), math.inf, '(none)'
     n = min(len(v_bar), len(v))
     s = v[:n] - np.asarray(v_bar)[:n]
     s_norm = np.linalg.norm(s[1:], axis=1) if n > 1 else np.zeros(1)
