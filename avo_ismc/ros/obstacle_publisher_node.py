@@ -11,12 +11,13 @@ for each update time t:
   published after the burst of odometry, so it closes the burst.
 
 **lockstep**: an update for every new time on ``/clock``. **realtime**: a timer at ``rate_hz``,
-stamped with the node's clock.
+stamped with the node's clock; the scenario's time 0 is the first update.
 """
 
 from rclpy.node import Node
 
 from avo_ismc.core.scenario import ScenarioError, load_scenario
+from avo_ismc.core.simulation import ns_to_s
 from avo_ismc.ros import conversions as cv
 from avo_ismc.ros.common import ConfigError, MODES, STREAM_QOS, declare, run_node
 from nav_msgs.msg import Odometry
@@ -44,6 +45,7 @@ class ObstaclePublisherNode(Node):
             raise ConfigError(f"parameter 'scenario_file': {exc}") from None
         self.field = scenario.obstacle_field()
         self.last_t_ns = -1
+        self._t0_ns = None      # realtime: scenario time 0 is the first update
         self.odom_pub = self.create_publisher(Odometry, 'obstacles/odom', STREAM_QOS)
         self.marker_pub = self.create_publisher(MarkerArray, 'obstacles/markers', STREAM_QOS)
         if self.mode == 'lockstep':
@@ -60,12 +62,15 @@ class ObstaclePublisherNode(Node):
             self.publish_at(t_ns)
 
     def _tick(self):
-        self.publish_at(self.get_clock().now().nanoseconds)
+        now_ns = self.get_clock().now().nanoseconds
+        if self._t0_ns is None:
+            self._t0_ns = now_ns
+        self.publish_at(now_ns, scenario_t_ns=now_ns - self._t0_ns)
 
-    def publish_at(self, t_ns):
-        """Publish every obstacle's state at ``t_ns``, then the markers."""
+    def publish_at(self, t_ns, scenario_t_ns=None):
+        """Publish every obstacle's state at ``t_ns`` (scenario time, if other), then markers."""
         self.last_t_ns = t_ns
-        pos, vel = self.field.state(t_ns / 1e9)
+        pos, vel = self.field.state(ns_to_s(t_ns if scenario_t_ns is None else scenario_t_ns))
         markers = MarkerArray()
         for i, ident in enumerate(self.field.ids):
             self.odom_pub.publish(cv.odometry(t_ns, pos[i], vel[i], child_frame_id=ident))

@@ -16,7 +16,8 @@ the last step the recorder has completely written) has reached step k - L. The r
 never lags by more than L steps, so no publisher's history can overflow before it is recorded.
 
 **realtime**: a timer at 1/dt_s on the node's clock steps the plant with the last wrench; a
-wrench older than ``command_timeout_s`` is dropped and the plant gets zero force.
+wrench older than ``command_timeout_s`` is dropped and the plant gets zero force. Until the first
+wrench arrives the plant holds its initial state (and publishes it).
 """
 
 import numpy as np
@@ -104,6 +105,7 @@ class PlantSimulatorNode(Node):
             self.create_subscription(ClockMsg, 'recorder/progress', self._on_progress,
                                      STREAM_QOS)
         self._last_wrench = None        # (receive time ns on the node clock, force)
+        self._t0_ns = None              # realtime: d(t) counts from the first step
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self.mode == 'lockstep':
             self._start_timer = self.create_timer(0.05, self._maybe_autostart, clock=steady)
@@ -182,15 +184,20 @@ class PlantSimulatorNode(Node):
     # ------------------------------------------------------------------ realtime
     def _realtime_tick(self):
         now_ns = self.get_clock().now().nanoseconds
+        if self._last_wrench is None:
+            # hold the initial state until a controller is there, rather than free-fall
+            self.odom_pub.publish(cv.odometry(now_ns, self.state.r, self.state.v))
+            return
         force = np.zeros(3)
-        if self._last_wrench is not None:
-            age = (now_ns - self._last_wrench[0]) * 1e-9
-            if age <= self.command_timeout_s:
-                force = self._last_wrench[1]
-            else:
-                self.get_logger().warning('wrench: stale, applying zero force',
-                                          throttle_duration_sec=1.0)
-        d = self.disturbance(now_ns * 1e-9)
+        age = (now_ns - self._last_wrench[0]) * 1e-9
+        if age <= self.command_timeout_s:
+            force = self._last_wrench[1]
+        else:
+            self.get_logger().warning('wrench: stale, applying zero force',
+                                      throttle_duration_sec=1.0)
+        if self._t0_ns is None:
+            self._t0_ns = now_ns
+        d = self.disturbance(ns_to_s(now_ns - self._t0_ns))
         self.state = plant_step(self.state, force, d, self.dt, self.vehicle)
         self.dist_pub.publish(cv.wrench_stamped(now_ns, d))
         self.odom_pub.publish(cv.odometry(now_ns, self.state.r, self.state.v))
