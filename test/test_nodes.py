@@ -9,6 +9,7 @@ and mcap + mcap_ros2).
 import os
 import subprocess
 import sys
+import time
 
 from mcap.reader import make_reader
 import numpy as np
@@ -17,10 +18,12 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from avo_ismc.bag_io import read_run
+from avo_ismc.ros.orchestrator import write_default_params
 from avo_ismc.core.scenario import load_scenario
 from avo_ismc.core.simulation import run_reference
 from ros_helpers import Deadline, IsolatedDomain, REPO, start_node, stop
 
+NODE_PARAMS = os.path.join(REPO, 'config', 'node_params.yaml')
 TOPICS = ['/odom', '/obstacles/odom', '/obstacles/markers', '/cmd_vel', '/cmd_accel',
           '/target_vel', '/wrench', '/disturbance', '/clock']
 
@@ -119,12 +122,14 @@ def test_nodes_run_on_their_own_beside_other_ros_tools(tmp_path):
             ('plant', 'obstacles', 'guidance', 'controller')}
     procs = []
     try:
+        params = ('--params-file', NODE_PARAMS)
         procs = [
-            start_node('avo_ismc.ros.plant_simulator_node', domain, '-p', 't_final_s:=10.0',
-                       log=logs['plant']),
+            start_node('avo_ismc.ros.plant_simulator_node', domain, *params,
+                       '-p', 't_final_s:=10.0', log=logs['plant']),
             start_node('avo_ismc.ros.obstacle_publisher_node', domain, log=logs['obstacles']),
-            start_node('avo_ismc.ros.guidance_node', domain, log=logs['guidance']),
-            start_node('avo_ismc.ros.velocity_controller_node', domain, log=logs['controller']),
+            start_node('avo_ismc.ros.guidance_node', domain, *params, log=logs['guidance']),
+            start_node('avo_ismc.ros.velocity_controller_node', domain, *params,
+                       log=logs['controller']),
         ]
         specs = ['/odom:nav_msgs/msg/Odometry', '/cmd_vel:geometry_msgs/msg/TwistStamped',
                  '/cmd_accel:geometry_msgs/msg/AccelStamped',
@@ -175,3 +180,71 @@ def test_orchestrator_rejects_bad_arguments(tmp_path):
     assert _orchestrate(tmp_path, '--method', 'pid').returncode == 2
     proc = _orchestrate(tmp_path, '--method', 'ismc', '--scenario', str(tmp_path / 'no.yaml'))
     assert proc.returncode == 2 and 'cannot read' in proc.stderr
+
+
+def test_installed_node_params_file_is_the_paper_scenario(tmp_path):
+    fresh = tmp_path / 'node_params.yaml'
+    write_default_params(str(fresh))
+    assert fresh.read_text() == open(NODE_PARAMS).read()
+
+
+def _children_of(out_dir):
+    """PIDs of node processes whose command line names a file under ``out_dir``."""
+    pids = {}
+    for pid in os.listdir('/proc'):
+        if not pid.isdigit():
+            continue
+        try:
+            with open(f'/proc/{pid}/cmdline', 'rb') as f:
+                cmd = f.read().split(b'\0')
+        except OSError:
+            continue
+        if any(str(out_dir).encode() in part for part in cmd):
+            for part in cmd:
+                if part.startswith(b'avo_ismc.ros.') and part.endswith(b'_node'):
+                    pids[part.decode().rsplit('.', 1)[-1]] = int(pid)
+    return pids
+
+
+def test_orchestrator_reports_a_dead_node_and_keeps_the_bag(tmp_path):
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([REPO, os.environ.get('PYTHONPATH', '')]),
+               PYTHONUNBUFFERED='1')
+    proc = subprocess.Popen([sys.executable, '-m', 'avo_ismc.ros.orchestrator', '--method',
+                             'ismc', '--output', str(tmp_path)], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = Deadline(120)
+    killed = False
+    while not deadline.passed() and proc.poll() is None:
+        bags = [d for d in tmp_path.iterdir() if d.is_dir()]
+        # wait until the run is under way: some steps recorded
+        if bags and any(f.suffix == '.mcap' and f.stat().st_size > 200_000
+                        for f in bags[0].iterdir()):
+            pid = _children_of(tmp_path).get('guidance_node')
+            if pid:
+                os.kill(pid, 9)
+                killed = True
+                break
+        time.sleep(0.2)
+    assert killed, 'the run did not get under way'
+    out, err = proc.communicate(timeout=deadline.left() + 30)
+    assert proc.returncode == 1
+    assert 'node guidance died' in err
+    bag = out.strip().splitlines()[-1][len('bag: '):]
+    rec = read_run(bag)                       # readable, with the steps up to the failure
+    assert len(rec.t) > 10
+    assert not _children_of(tmp_path), 'orphan node processes'
+
+
+def test_realtime_mode_runs_on_wall_clock_timers(tmp_path):
+    proc = _orchestrate(tmp_path, '--method', 'ismc', '--realtime', '--time-limit', '4',
+                        timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    bag = proc.stdout.strip().splitlines()[-1][len('bag: '):]
+    rec = read_run(bag)
+    assert len(rec.t) > 100                   # about 100 Hz for 4 s
+    assert np.all(np.isfinite(rec.r))
+    assert rec.r[-1, 0] - rec.r[0, 0] > 0.5   # flying towards the target
+    # asynchronous 100 Hz timers give no exact tracking, and on a loaded 2-core machine a
+    # starved controller lets the plant apply zero force for a moment; the loop stays bounded
+    assert np.linalg.norm(rec.v, axis=1).max() < 2 * 1.5
+    np.testing.assert_array_equal(rec.r[0], [0.0, 0.0, 5.0])   # held until the first wrench
