@@ -93,7 +93,8 @@ def read_run(bag_dir) -> RecordedRun:
         elif topic.endswith('obstacles/markers'):
             if msg.markers:
                 markers[stamp_ns(msg.markers[0].header.stamp)] = [
-                    (m.text, 0.5 * m.scale.x) for m in msg.markers]
+                    (m.text, 0.5 * m.scale.x) for m in msg.markers
+                    if m.action == 0 and m.type == 2]      # added spheres, not DELETEALL
         else:
             key = topic.rsplit('/', 1)[-1]
             if key in per_step:

@@ -248,3 +248,19 @@ def test_realtime_mode_runs_on_wall_clock_timers(tmp_path):
     # starved controller lets the plant apply zero force for a moment; the loop stays bounded
     assert np.linalg.norm(rec.v, axis=1).max() < 2 * 1.5
     np.testing.assert_array_equal(rec.r[0], [0.0, 0.0, 5.0])   # held until the first wrench
+
+
+def test_scenario_without_obstacles_runs_over_dds(tmp_path):
+    """No obstacle at all: the guidance still decides every step (the DELETEALL marker)."""
+    import dataclasses
+    from avo_ismc.core.scenario import save_scenario
+    empty = dataclasses.replace(load_scenario(), obstacles=(), name='empty')
+    path = tmp_path / 'empty.yaml'
+    save_scenario(empty, str(path))
+    proc = _orchestrate(tmp_path, '--method', 'ismc', '--scenario', str(path),
+                        '--time-limit', '1.0', timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    rec = read_run(proc.stdout.strip().splitlines()[-1][len('bag: '):])
+    ref = run_reference(empty, 'ismc', t_final_s=1.0)
+    assert len(rec.t) == 101 and rec.obstacle_ids == []
+    assert np.max(np.abs(rec.r - ref.r)) <= 1e-9

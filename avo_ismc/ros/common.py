@@ -61,6 +61,12 @@ def declare(node, name, default, description, low=None, high=None, read_only=Fal
     return list(value) if is_array else value
 
 
+def declare_mode(node):
+    """Declare the read-only ``mode`` parameter (lockstep or realtime) and return it."""
+    return declare(node, 'mode', 'lockstep', 'lockstep or realtime', choices=MODES,
+                   read_only=True)
+
+
 def check(name, value, default, low=None, high=None, choices=None):
     """Validate one value as :func:`declare` does; raise :class:`ConfigError`."""
     if isinstance(default, (list, tuple)):

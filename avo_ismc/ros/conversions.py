@@ -47,9 +47,7 @@ def all_finite(*arrays) -> bool:
 
 def odometry(t_ns, r, v, frame_id=WORLD_FRAME, child_frame_id=BODY_FRAME) -> Odometry:
     """Position and velocity as nav_msgs/Odometry (identity orientation)."""
-    msg = Odometry()
-    msg.header.stamp = ns_to_stamp(t_ns)
-    msg.header.frame_id = frame_id
+    msg = _stamped(Odometry(), t_ns, frame_id)
     msg.child_frame_id = child_frame_id
     p = msg.pose.pose.position
     p.x, p.y, p.z = float(r[0]), float(r[1]), float(r[2])
@@ -65,29 +63,29 @@ def from_odometry(msg):
             from_vector3(msg.twist.twist.linear), msg.child_frame_id)
 
 
-def twist_stamped(t_ns, v, frame_id=WORLD_FRAME) -> TwistStamped:
-    """Build a geometry_msgs/TwistStamped of a linear velocity."""
-    msg = TwistStamped()
+def _stamped(msg, t_ns, frame_id):
     msg.header.stamp = ns_to_stamp(t_ns)
     msg.header.frame_id = frame_id
+    return msg
+
+
+def twist_stamped(t_ns, v, frame_id=WORLD_FRAME) -> TwistStamped:
+    """Build a geometry_msgs/TwistStamped of a linear velocity."""
+    msg = _stamped(TwistStamped(), t_ns, frame_id)
     msg.twist.linear = vector3(v)
     return msg
 
 
 def accel_stamped(t_ns, a, frame_id=WORLD_FRAME) -> AccelStamped:
     """Build a geometry_msgs/AccelStamped of a linear acceleration."""
-    msg = AccelStamped()
-    msg.header.stamp = ns_to_stamp(t_ns)
-    msg.header.frame_id = frame_id
+    msg = _stamped(AccelStamped(), t_ns, frame_id)
     msg.accel.linear = vector3(a)
     return msg
 
 
 def wrench_stamped(t_ns, force, frame_id=WORLD_FRAME) -> WrenchStamped:
     """Build a geometry_msgs/WrenchStamped of a force (zero torque)."""
-    msg = WrenchStamped()
-    msg.header.stamp = ns_to_stamp(t_ns)
-    msg.header.frame_id = frame_id
+    msg = _stamped(WrenchStamped(), t_ns, frame_id)
     msg.wrench.force = vector3(force)
     return msg
 
@@ -114,6 +112,21 @@ def sphere_marker(t_ns, ident, index, position, radius, ns='obstacles', rgba=(0.
     m.color.r, m.color.g, m.color.b, m.color.a = (float(c) for c in rgba)
     m.text = str(ident)
     return m
+
+
+def delete_all_marker(t_ns, ns='obstacles', frame_id=WORLD_FRAME) -> Marker:
+    """Build a DELETEALL marker (clears the namespace in RViz and Foxglove)."""
+    m = Marker()
+    m.header.stamp = ns_to_stamp(t_ns)
+    m.header.frame_id = frame_id
+    m.ns = ns
+    m.action = Marker.DELETEALL
+    return m
+
+
+def is_obstacle_marker(marker) -> bool:
+    """Whether a marker describes an obstacle (an added sphere), not a DELETEALL."""
+    return marker.action == Marker.ADD and marker.type == Marker.SPHERE
 
 
 def marker_radius(marker) -> float:

@@ -27,7 +27,7 @@ from avo_ismc.core.guidance import AvoGuidance
 from avo_ismc.core.params import GuidanceParams, MINIMIZERS
 from avo_ismc.core.simulation import METHODS, dt_to_ns, ns_to_s
 from avo_ismc.ros import conversions as cv
-from avo_ismc.ros.common import ConfigError, MODES, STREAM_QOS, declare, run_node
+from avo_ismc.ros.common import ConfigError, STREAM_QOS, declare, declare_mode, run_node
 from geometry_msgs.msg import AccelStamped, TwistStamped
 from nav_msgs.msg import Odometry
 from visualization_msgs.msg import MarkerArray
@@ -72,8 +72,7 @@ class GuidanceNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
-        self.mode = declare(self, 'mode', 'lockstep', 'lockstep or realtime', choices=MODES,
-                            read_only=True)
+        self.mode = declare_mode(self)
         self.method = declare(self, 'method', 'ismc',
                               'ismc (filter, for the sliding mode controller) or avo (baseline)',
                               choices=METHODS, read_only=True)
@@ -127,8 +126,9 @@ class GuidanceNode(Node):
         t_ns = cv.stamp_to_ns(msg.markers[0].header.stamp)
         if t_ns <= self.last_decided_ns and self.mode == 'lockstep':
             return
-        ids = [m.text for m in msg.markers]
-        radii = np.array([cv.marker_radius(m) for m in msg.markers])
+        spheres = [m for m in msg.markers if cv.is_obstacle_marker(m)]
+        ids = [m.text for m in spheres]
+        radii = np.array([cv.marker_radius(m) for m in spheres])
         self.markers[t_ns] = (ids, radii)
         self._try_decide(t_ns)
 

@@ -8,7 +8,8 @@ for each update time t:
   ``child_frame_id`` = the obstacle's id, the position and the (piecewise-constant) velocity;
 * ``obstacles/markers``: one visualization_msgs/MarkerArray with a sphere per obstacle
   (``ns`` "obstacles", ``id`` = index, ``text`` = obstacle id, scale = its diameter). It is
-  published after the burst of odometry, so it closes the burst.
+  published after the burst of odometry, so it closes the burst. A scenario without obstacles
+  gets a single DELETEALL marker, whose stamp still closes the (empty) update.
 
 **lockstep**: an update for every new time on ``/clock``. **realtime**: a timer at ``rate_hz``,
 stamped with the node's clock; the scenario's time 0 is the first update.
@@ -19,7 +20,7 @@ from rclpy.node import Node
 from avo_ismc.core.scenario import ScenarioError, load_scenario
 from avo_ismc.core.simulation import ns_to_s
 from avo_ismc.ros import conversions as cv
-from avo_ismc.ros.common import ConfigError, MODES, STREAM_QOS, declare, run_node
+from avo_ismc.ros.common import ConfigError, STREAM_QOS, declare, declare_mode, run_node
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock as ClockMsg
 from visualization_msgs.msg import MarkerArray
@@ -32,8 +33,7 @@ class ObstaclePublisherNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
-        self.mode = declare(self, 'mode', 'lockstep', 'lockstep or realtime', choices=MODES,
-                            read_only=True)
+        self.mode = declare_mode(self)
         path = declare(self, 'scenario_file', '',
                        'scenario YAML with the obstacles ("" = the installed paper scenario)',
                        read_only=True)
@@ -76,6 +76,9 @@ class ObstaclePublisherNode(Node):
             self.odom_pub.publish(cv.odometry(t_ns, pos[i], vel[i], child_frame_id=ident))
             markers.markers.append(cv.sphere_marker(t_ns, ident, i, pos[i],
                                                     self.field.radius[i]))
+        if not markers.markers:
+            # no obstacle: a DELETEALL marker still carries the stamp that closes the update
+            markers.markers.append(cv.delete_all_marker(t_ns))
         self.marker_pub.publish(markers)
 
 

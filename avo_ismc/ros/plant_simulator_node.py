@@ -29,7 +29,7 @@ from avo_ismc.core.dynamics import Disturbance, PlantState, plant_step
 from avo_ismc.core.params import DISTURBANCE_KINDS, DisturbanceParams, VehicleParams
 from avo_ismc.core.simulation import dt_to_ns, ns_to_s
 from avo_ismc.ros import conversions as cv
-from avo_ismc.ros.common import ConfigError, MODES, STREAM_QOS, declare, run_node
+from avo_ismc.ros.common import ConfigError, STREAM_QOS, declare, declare_mode, run_node
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -42,8 +42,7 @@ class PlantSimulatorNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
-        self.mode = declare(self, 'mode', 'lockstep', 'lockstep or realtime', choices=MODES,
-                            read_only=True)
+        self.mode = declare_mode(self)
         mass = declare(self, 'mass_kg', 1.0, 'vehicle mass [kg]', low=1e-6, read_only=True)
         gravity = declare(self, 'gravity_mps2', 9.81, 'gravity [m/s^2]', low=0.0, high=100.0,
                           read_only=True)

@@ -18,7 +18,7 @@ from rclpy.node import Node
 from avo_ismc.core.dynamics import IntegralSlidingModeController, ProportionalController
 from avo_ismc.core.params import ControllerParams, VehicleParams
 from avo_ismc.ros import conversions as cv
-from avo_ismc.ros.common import ConfigError, MODES, STREAM_QOS, declare, run_node
+from avo_ismc.ros.common import ConfigError, STREAM_QOS, declare, declare_mode, run_node
 from geometry_msgs.msg import AccelStamped, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 
@@ -32,8 +32,7 @@ class VelocityControllerNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
-        self.mode = declare(self, 'mode', 'lockstep', 'lockstep or realtime', choices=MODES,
-                            read_only=True)
+        self.mode = declare_mode(self)
         self.law = declare(self, 'law', 'ismc', 'ismc or proportional', choices=LAWS,
                            read_only=True)
         mass = declare(self, 'mass_kg', 1.0, 'vehicle mass [kg]', low=1e-6, read_only=True)
