@@ -264,3 +264,70 @@ def test_scenario_without_obstacles_runs_over_dds(tmp_path):
     ref = run_reference(empty, 'ismc', t_final_s=1.0)
     assert len(rec.t) == 101 and rec.obstacle_ids == []
     assert np.max(np.abs(rec.r - ref.r)) <= 1e-9
+
+
+def _start_orchestrator(out_dir, *args):
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([REPO, os.environ.get('PYTHONPATH', '')]),
+               PYTHONUNBUFFERED='1')
+    return subprocess.Popen([sys.executable, '-m', 'avo_ismc.ros.orchestrator', '--method',
+                             'ismc', '--output', str(out_dir), *args], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _wait_until_recording(out_dir, proc, deadline, min_bytes=200_000):
+    while not deadline.passed() and proc.poll() is None:
+        for bag in (d for d in out_dir.iterdir() if d.is_dir()):
+            for f in bag.iterdir():
+                if f.suffix == '.mcap' and f.stat().st_size > min_bytes:
+                    return bag
+        time.sleep(0.1)
+    raise AssertionError('the run did not get under way')
+
+
+def test_ctrl_c_stops_cleanly_with_a_readable_bag_and_no_orphans(tmp_path):
+    proc = _start_orchestrator(tmp_path)
+    deadline = Deadline(120)
+    _wait_until_recording(tmp_path, proc, deadline)
+    assert _children_of(tmp_path)
+    proc.send_signal(2)
+    start = time.monotonic()
+    out, err = proc.communicate(timeout=30)
+    assert time.monotonic() - start < 5.0 + 3.0      # SIGINT timeout of the children + slack
+    assert proc.returncode == 1 and 'interrupted' in err
+    bag = out.strip().splitlines()[-1][len('bag: '):]
+    rec = read_run(bag)
+    assert len(rec.t) > 10
+    np.testing.assert_array_equal(rec.t_ns, np.arange(len(rec.t)) * 10_000_000)
+    assert not _children_of(tmp_path)
+
+
+def test_sigkill_of_the_orchestrator_leaves_recoverable_messages(tmp_path):
+    """No metadata.yaml and no MCAP summary: recover_messages reads the complete chunks."""
+    from avo_ismc.recording import recover_messages
+    proc = _start_orchestrator(tmp_path)
+    deadline = Deadline(120)
+    bag = _wait_until_recording(tmp_path, proc, deadline, min_bytes=600_000)
+    proc.kill()
+    proc.wait(timeout=10)
+    while _children_of(tmp_path) and not deadline.passed():   # they die with it
+        time.sleep(0.1)
+    assert not _children_of(tmp_path), 'orphan node processes'
+    mcap_file = next(f for f in bag.iterdir() if f.suffix == '.mcap')
+    messages = list(recover_messages(str(mcap_file)))
+    odom = sorted(t for topic, _, t, _ in messages if topic == '/odom')
+    assert len(odom) > 10
+    assert odom == [i * 10_000_000 for i in range(len(odom))]    # contiguous from step 0
+    assert {schema for _, schema, _, _ in messages} >= {'nav_msgs/msg/Odometry'}
+
+
+def test_two_runs_at_once_use_different_domains(tmp_path):
+    a, b = tmp_path / 'a', tmp_path / 'b'
+    procs = [_start_orchestrator(d, '--time-limit', '1.0') for d in (a, b)]
+    outs = [p.communicate(timeout=300) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outs
+    domains = [o.split('ROS_DOMAIN_ID=')[1].split()[0] for o, _ in outs]
+    assert domains[0] != domains[1]
+    for out, _ in outs:
+        rec = read_run(out.strip().splitlines()[-1][len('bag: '):])
+        # each bag holds its own run only: one odom per step, no message of the other run
+        assert len(rec.t) == 101 and rec.counts['/odom'] == 101
