@@ -34,7 +34,10 @@ class RecordedRun:
     ``t`` [s], ``r`` [m], ``v``, ``v_bar`` (cmd_vel), ``v_check`` (target_vel) [m/s],
     ``v_bar_dot`` (cmd_accel) [m/s^2], ``u`` (wrench force) and ``d`` (disturbance) [N];
     ``obstacle_position`` and ``obstacle_velocity`` (K+1, M, 3) in the order of ``obstacle_ids``;
-    ``obstacle_radius`` (M,) from the markers; ``counts``: messages per topic.
+    ``obstacle_radius`` (M,) from the markers; ``admissible`` (K+1,) 1.0/0.0 per guidance
+    decision (NaN without one); ``info``: the guidance's method, v_max_mps and
+    vehicle_radius_m, and the target position from the vehicle markers; ``counts``: messages
+    per topic.
     """
 
     t_ns: np.ndarray
@@ -50,6 +53,8 @@ class RecordedRun:
     obstacle_radius: np.ndarray
     obstacle_position: np.ndarray
     obstacle_velocity: np.ndarray
+    admissible: np.ndarray
+    info: dict
     counts: dict
     metadata: dict
 
@@ -79,7 +84,8 @@ def read_run(bag_dir) -> RecordedRun:
     """Load a run's bag into a :class:`RecordedRun`."""
     odom, per_step = {}, {k: {} for k in ('cmd_vel', 'cmd_accel', 'target_vel', 'wrench',
                                           'disturbance')}
-    obstacles, markers = {}, {}
+    obstacles, markers, status = {}, {}, {}
+    info = {}
     counts = {}
     for topic, _log_ns, msg in iter_messages(bag_dir):
         counts[topic] = counts.get(topic, 0) + 1
@@ -90,6 +96,18 @@ def read_run(bag_dir) -> RecordedRun:
             p = msg.pose.pose.position
             obstacles.setdefault(stamp_ns(msg.header.stamp), {})[msg.child_frame_id] = (
                 (p.x, p.y, p.z), _vec(msg.twist.twist.linear))
+        elif topic.endswith('guidance/status'):
+            values = {kv.key: kv.value for kv in msg.status[0].values} if msg.status else {}
+            status[stamp_ns(msg.header.stamp)] = (values.get('admissible') == 'true',)
+            if not info and values:
+                info = dict(method=values.get('method'),
+                            v_max_mps=float(values.get('v_max_mps', 'nan')),
+                            vehicle_radius_m=float(values.get('vehicle_radius_m', 'nan')))
+        elif topic.endswith('vehicle/markers'):
+            goal = [m for m in msg.markers if m.ns == 'target']
+            if goal:
+                p = goal[0].pose.position
+                info['target_position_m'] = (p.x, p.y, p.z)
         elif topic.endswith('obstacles/markers'):
             if msg.markers:
                 markers[stamp_ns(msg.markers[0].header.stamp)] = [
@@ -110,9 +128,9 @@ def read_run(bag_dir) -> RecordedRun:
     ids = [i for i, _ in first_markers]
     radius = np.array([r for _, r in first_markers], dtype=float)
 
-    def rows(table):
+    def rows(table, width=3):
         # sample and hold: row k gets the latest message stamped at or before t_k
-        out = np.full((len(t_ns), 3), np.nan)
+        out = np.full((len(t_ns), width), np.nan)
         if table:
             stamps = np.array(sorted(table), dtype=np.int64)
             values = np.array([table[s] for s in stamps], dtype=float)
@@ -125,7 +143,7 @@ def read_run(bag_dir) -> RecordedRun:
     for j, ident in enumerate(ids):
         pos[:, j] = rows({s: st[ident][0] for s, st in obstacles.items() if ident in st})
         vel[:, j] = rows({s: st[ident][1] for s, st in obstacles.items() if ident in st})
-    _, info = mcap_files(bag_dir)
+    _, meta = mcap_files(bag_dir)
     return RecordedRun(
         t_ns=t_ns, t=t_ns / 1e9,
         r=np.array([odom[s][0] for s in t_ns], dtype=float).reshape(-1, 3),
@@ -133,4 +151,6 @@ def read_run(bag_dir) -> RecordedRun:
         v_bar=rows(per_step['cmd_vel']), v_bar_dot=rows(per_step['cmd_accel']),
         v_check=rows(per_step['target_vel']), u=rows(per_step['wrench']),
         d=rows(per_step['disturbance']), obstacle_ids=ids, obstacle_radius=radius,
-        obstacle_position=pos, obstacle_velocity=vel, counts=counts, metadata=info)
+        obstacle_position=pos, obstacle_velocity=vel,
+        admissible=rows({s: (1.0 if a else 0.0,) for s, (a,) in status.items()}, 1)[:, 0],
+        info=info, counts=counts, metadata=meta)

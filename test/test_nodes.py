@@ -25,7 +25,8 @@ from ros_helpers import Deadline, IsolatedDomain, REPO, start_node, stop
 
 NODE_PARAMS = os.path.join(REPO, 'config', 'node_params.yaml')
 TOPICS = ['/odom', '/obstacles/odom', '/obstacles/markers', '/cmd_vel', '/cmd_accel',
-          '/target_vel', '/wrench', '/disturbance', '/clock']
+          '/target_vel', '/wrench', '/disturbance', '/clock', '/guidance/status',
+          '/vehicle/markers']
 
 
 def _orchestrate(tmp_path, *args, timeout=900):
@@ -79,6 +80,10 @@ def test_bag_holds_every_message_exactly_once(lockstep_run):
                 stamp = msg.markers[0].header.stamp
                 assert len(msg.markers) == m
                 assert all(mk.scale.x == 1.0 for mk in msg.markers)    # diameter
+            elif conn.topic == '/vehicle/markers':
+                stamp = msg.markers[0].header.stamp
+                namespaces = [mk.ns for mk in msg.markers]
+                assert namespaces == ['vehicle', 'velocity', 'target_velocity', 'target']
             else:
                 stamp = msg.header.stamp
             t_ns = stamp.sec * 10**9 + stamp.nanosec
@@ -92,7 +97,8 @@ def test_bag_holds_every_message_exactly_once(lockstep_run):
     assert sorted(stamps['/clock']) == state_ns
     assert sorted(stamps['/obstacles/markers']) == state_ns
     assert sorted(stamps['/disturbance']) == step_ns
-    for topic in ('/wrench', '/cmd_vel', '/cmd_accel', '/target_vel'):
+    for topic in ('/wrench', '/cmd_vel', '/cmd_accel', '/target_vel', '/guidance/status',
+                  '/vehicle/markers'):
         # every step has its message; the final state has one as well (no step follows it)
         assert sorted(stamps[topic]) == state_ns, topic
     assert len(obstacle_ids) == k + 1

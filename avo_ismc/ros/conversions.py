@@ -9,11 +9,12 @@ is the world-frame velocity. Every float that goes into a message passes through
 import math
 
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import AccelStamped, TwistStamped, Vector3, WrenchStamped
 from nav_msgs.msg import Odometry
 import numpy as np
 from rosgraph_msgs.msg import Clock
-from visualization_msgs.msg import Marker
+from visualization_msgs.msg import Marker, MarkerArray
 
 WORLD_FRAME = 'world'
 BODY_FRAME = 'base_link'
@@ -135,3 +136,60 @@ def marker_radius(marker) -> float:
     if marker.type != Marker.SPHERE or not math.isfinite(d) or d <= 0:
         return math.nan
     return 0.5 * d
+
+
+def decision_status(t_ns, admissible, predicted_clearance_m, n_candidates, n_obstacles, method,
+                    v_max_mps, vehicle_radius_m) -> DiagnosticArray:
+    """
+    Build the guidance's per-decision status as diagnostic_msgs/DiagnosticArray.
+
+    One DiagnosticStatus named ``avo_ismc/guidance``: level OK with message "admissible", or
+    WARN with "empty admissible set" when the least-penetration fallback was used. Its values
+    carry what an analysis of the bag needs besides the topics: ``admissible``,
+    ``predicted_clearance_m``, ``n_candidates``, ``n_obstacles``, ``method``, ``v_max_mps`` and
+    ``vehicle_radius_m``.
+    """
+    msg = DiagnosticArray()
+    msg.header.stamp = ns_to_stamp(t_ns)
+    msg.header.frame_id = WORLD_FRAME
+    st = DiagnosticStatus(name='avo_ismc/guidance', hardware_id='guidance')
+    st.level = DiagnosticStatus.OK if admissible else DiagnosticStatus.WARN
+    st.message = 'admissible' if admissible else 'empty admissible set'
+    values = dict(admissible=str(bool(admissible)).lower(),
+                  predicted_clearance_m=repr(float(predicted_clearance_m)),
+                  n_candidates=str(int(n_candidates)), n_obstacles=str(int(n_obstacles)),
+                  method=str(method), v_max_mps=repr(float(v_max_mps)),
+                  vehicle_radius_m=repr(float(vehicle_radius_m)))
+    st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+    msg.status = [st]
+    return msg
+
+
+def _arrow(t_ns, ns, ident, start, vector, rgba, frame_id=WORLD_FRAME) -> Marker:
+    m = Marker()
+    m.header.stamp = ns_to_stamp(t_ns)
+    m.header.frame_id = frame_id
+    m.ns, m.id, m.type, m.action = ns, int(ident), Marker.ARROW, Marker.ADD
+    m.pose.orientation.w = 1.0
+    tail = vector3(start)
+    head = vector3(np.asarray(start, dtype=float) + np.asarray(vector, dtype=float))
+    m.points = [tail, head]
+    m.scale.x, m.scale.y, m.scale.z = 0.05, 0.1, 0.15     # shaft, head diameters, head length
+    m.color.r, m.color.g, m.color.b, m.color.a = (float(c) for c in rgba)
+    return m
+
+
+def vehicle_markers(t_ns, r, v, v_check, target, radius) -> MarkerArray:
+    """
+    Build the vehicle's visualisation markers.
+
+    A sphere of radius rho_A at r (ns ``vehicle``), arrows for v (``velocity``) and vcheck
+    (``target_velocity``), 1 m per m/s from r, and the target as a small sphere (``target``).
+    """
+    body = sphere_marker(t_ns, 'vehicle', 0, r, radius, ns='vehicle', rgba=(0.2, 0.5, 0.9, 0.8))
+    goal = sphere_marker(t_ns, 'target', 0, target, 0.15, ns='target', rgba=(0.1, 0.8, 0.2, 0.9))
+    return MarkerArray(markers=[
+        body,
+        _arrow(t_ns, 'velocity', 0, r, v, (0.1, 0.1, 0.9, 1.0)),
+        _arrow(t_ns, 'target_velocity', 0, r, v_check, (0.9, 0.6, 0.0, 1.0)),
+        goal])

@@ -7,7 +7,10 @@ states and radii). Publishes, stamped with the time of the state they were compu
 * ``cmd_vel`` (TwistStamped): the command vbar. With ``method: avo`` (the baseline, no filter)
   it is vcheck itself;
 * ``cmd_accel`` (AccelStamped): dvbar/dt, the controller's feed-forward (zero for ``avo``);
-* ``target_vel`` (TwistStamped): vcheck, the AVO decision.
+* ``target_vel`` (TwistStamped): vcheck, the AVO decision;
+* ``guidance/status`` (diagnostic_msgs/DiagnosticArray): whether the decision was admissible,
+  its predicted clearance if not, and the figures an analysis needs (method, v_max, rho_A);
+* ``vehicle/markers`` (MarkerArray): the vehicle's sphere, arrows for v and vcheck, the target.
 
 **lockstep**: one decision per stamp, once the vehicle's ``odom`` and the state of every
 obstacle of that stamp's ``obstacles/markers`` have arrived; the filter then advances by
@@ -28,6 +31,7 @@ from avo_ismc.core.params import GuidanceParams, MINIMIZERS
 from avo_ismc.core.simulation import METHODS, dt_to_ns, ns_to_s
 from avo_ismc.ros import conversions as cv
 from avo_ismc.ros.common import ConfigError, STREAM_QOS, declare, declare_mode, run_node
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import AccelStamped, TwistStamped
 from nav_msgs.msg import Odometry
 from visualization_msgs.msg import MarkerArray
@@ -97,6 +101,8 @@ class GuidanceNode(Node):
         self.cmd_vel_pub = self.create_publisher(TwistStamped, 'cmd_vel', STREAM_QOS)
         self.cmd_accel_pub = self.create_publisher(AccelStamped, 'cmd_accel', STREAM_QOS)
         self.target_pub = self.create_publisher(TwistStamped, 'target_vel', STREAM_QOS)
+        self.status_pub = self.create_publisher(DiagnosticArray, 'guidance/status', STREAM_QOS)
+        self.marker_pub = self.create_publisher(MarkerArray, 'vehicle/markers', STREAM_QOS)
         self.create_subscription(Odometry, 'odom', self._on_odom, STREAM_QOS)
         self.create_subscription(Odometry, 'obstacles/odom', self._on_obstacle, STREAM_QOS)
         self.create_subscription(MarkerArray, 'obstacles/markers', self._on_markers, STREAM_QOS)
@@ -167,6 +173,11 @@ class GuidanceNode(Node):
         self.cmd_vel_pub.publish(cv.twist_stamped(t_ns, v_bar))
         self.cmd_accel_pub.publish(cv.accel_stamped(t_ns, v_bar_dot))
         self.target_pub.publish(cv.twist_stamped(t_ns, dec.v_check))
+        self.status_pub.publish(cv.decision_status(
+            t_ns, dec.admissible, dec.predicted_clearance_m, dec.n_candidates, dec.n_obstacles,
+            self.method, self.params.v_max_mps, self.guidance.vehicle_radius_m))
+        self.marker_pub.publish(cv.vehicle_markers(t_ns, r, v, dec.v_check, self.target,
+                                                   self.guidance.vehicle_radius_m))
 
     # ------------------------------------------------------------------ realtime
     def _tick(self):

@@ -21,6 +21,8 @@ TOPICS = (
     Topic('cmd_vel', 'geometry_msgs/msg/TwistStamped', GUIDANCE, (CONTROLLER,)),
     Topic('cmd_accel', 'geometry_msgs/msg/AccelStamped', GUIDANCE, (CONTROLLER,)),
     Topic('target_vel', 'geometry_msgs/msg/TwistStamped', GUIDANCE, ()),
+    Topic('guidance/status', 'diagnostic_msgs/msg/DiagnosticArray', GUIDANCE, ()),
+    Topic('vehicle/markers', 'visualization_msgs/msg/MarkerArray', GUIDANCE, ()),
     Topic('wrench', 'geometry_msgs/msg/WrenchStamped', CONTROLLER, (PLANT,)),
     Topic('disturbance', 'geometry_msgs/msg/WrenchStamped', PLANT, ()),
     Topic('/clock', 'rosgraph_msgs/msg/Clock', PLANT, (OBSTACLES,)),

@@ -38,6 +38,7 @@ import sys
 import tempfile
 import time
 
+import numpy as np
 import yaml
 
 from avo_ismc.core.metrics import format_summary, summarize_series
@@ -502,6 +503,7 @@ class Run:
             obstacle_position=rec.obstacle_position, obstacle_radius=rec.obstacle_radius,
             obstacle_ids=rec.obstacle_ids, vehicle_radius_m=sc.params.vehicle.radius_m,
             v_max_mps=sc.params.guidance.v_max_mps, reached=reached,
+            admissible=rec.admissible[np.isfinite(rec.admissible)] > 0.5,
             wall_time_s=self.wall_ended - self.wall_started)
 
 
