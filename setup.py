@@ -30,6 +30,7 @@ setup(
             'plant_simulator_node = avo_ismc.ros.plant_simulator_node:main',
             'obstacle_publisher_node = avo_ismc.ros.obstacle_publisher_node:main',
             'orchestrator = avo_ismc.ros.orchestrator:main',
+            'analyze = avo_ismc.cli.analyze:main',
         ],
     },
 )

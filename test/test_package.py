@@ -13,8 +13,8 @@ import pytest
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # Every executable `ros2 run avo_ismc <name>` must find.
 EXECUTABLES = ['simulate', 'guidance_node', 'velocity_controller_node',
-               'plant_simulator_node', 'obstacle_publisher_node', 'orchestrator']
-CLI_EXECUTABLES = {'simulate', 'orchestrator'}
+               'plant_simulator_node', 'obstacle_publisher_node', 'orchestrator', 'analyze']
+CLI_EXECUTABLES = {'simulate', 'orchestrator', 'analyze'}
 ROS_DEPENDENCIES = {'rclpy', 'nav_msgs', 'geometry_msgs', 'rosgraph_msgs', 'visualization_msgs',
                     'python3-numpy'}
 

@@ -1,0 +1,142 @@
+"""Analysis of bags: metrics on synthetic bags with known answers, figures, campaigns."""
+
+import json
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from rclpy.serialization import serialize_message
+from visualization_msgs.msg import MarkerArray
+
+from avo_ismc import analysis, campaign
+from avo_ismc.bag_io import read_run
+from avo_ismc.recording import BagWriter
+from avo_ismc.ros import conversions as cv
+from avo_ismc.ros.interface import TOPIC_TYPES
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+DT_NS = 10_000_000
+EMPTY_AT = (10, 20, 30)
+
+
+def write_synthetic_bag(path, method='ismc'):
+    """
+    A straight flight along x at 1 m/s past a static obstacle, with known answers.
+
+    Vehicle x_k = 0.01 k m (k = 0..200), reported speed 1.6 m/s for k in [50, 100) (0.5 s above
+    v_max = 1.5) and 1.0 m/s otherwise; command vbar = v - (0.01, 0, 0), so |s| = 0.01; force
+    (0, 0, 9.81). Obstacle 'obs_a' of radius 0.5 at (1, 0.9, 0), rho_AB = 1: distance
+    sqrt((x - 1)^2 + 0.81) < 1 for |x - 1| < 0.43589, k = 57..143 (87 instants), deepest
+    0.1 m at k = 100. Target (1.5, 0, 0): within 0.1 m from k = 140. Decisions not admissible
+    at k in EMPTY_AT.
+    """
+    w = BagWriter(path)
+    for topic, type_name in TOPIC_TYPES.items():
+        w.add_topic('/' + topic.lstrip('/'), type_name)
+
+    def put(topic, msg, t_ns):
+        w.write(topic, serialize_message(msg), t_ns)
+
+    for k in range(201):
+        t = k * DT_NS
+        r = np.array([0.01 * k, 0.0, 0.0])
+        v = np.array([1.6 if 50 <= k < 100 else 1.0, 0.0, 0.0])
+        put('/odom', cv.odometry(t, r, v), t)
+        put('/obstacles/odom', cv.odometry(t, [1.0, 0.9, 0.0], [0, 0, 0],
+                                           child_frame_id='obs_a'), t)
+        put('/obstacles/markers', MarkerArray(markers=[
+            cv.sphere_marker(t, 'obs_a', 0, [1.0, 0.9, 0.0], 0.5)]), t)
+        put('/cmd_vel', cv.twist_stamped(t, v - [0.01, 0, 0]), t)
+        put('/target_vel', cv.twist_stamped(t, v), t)
+        put('/wrench', cv.wrench_stamped(t, [0.0, 0.0, 9.81]), t)
+        put('/guidance/status', cv.decision_status(t, k not in EMPTY_AT, math.inf, 10, 1,
+                                                   method, 1.5, 0.5), t)
+        put('/vehicle/markers', cv.vehicle_markers(t, r, v, v, [1.5, 0.0, 0.0], 0.5), t)
+    w.close()
+    return path
+
+
+@pytest.fixture(scope='module')
+def synthetic(tmp_path_factory):
+    base = tmp_path_factory.mktemp('synthetic')
+    return {m: write_synthetic_bag(str(base / f'run_{m}'), m) for m in ('ismc', 'avo')}
+
+
+def test_metrics_of_a_synthetic_bag_match_the_known_answers(synthetic):
+    m = analysis.metrics_of_recording(read_run(synthetic['ismc']))
+    assert m['method'] == 'ismc' and m['steps'] == 200
+    assert m['reached'] and m['time_to_target_s'] == pytest.approx(1.40)
+    assert m['min_clearance_m'] == pytest.approx(-0.1, abs=1e-12)
+    assert m['min_clearance_per_obstacle_m'] == {'obs_a': pytest.approx(-0.1, abs=1e-12)}
+    assert m['collision_steps'] == 87
+    assert m['collision_time_s'] == pytest.approx(0.87)
+    assert m['max_penetration_m'] == pytest.approx(0.1, abs=1e-12)
+    assert m['max_speed_mps'] == pytest.approx(1.6)
+    assert m['time_above_v_max_s'] == pytest.approx(0.5)
+    assert m['s_max_mps'] == pytest.approx(0.01) and m['s_rms_mps'] == pytest.approx(0.01)
+    assert m['chattering_amplitude_mps'] == pytest.approx(0.01)
+    assert m['control_effort_ns'] == pytest.approx(201 * 9.81 * 0.01)
+    assert m['max_abs_u_n'] == pytest.approx([0.0, 0.0, 9.81])
+    assert m['empty_set_decisions'] == len(EMPTY_AT)
+
+
+def test_figures_have_the_papers_panels(synthetic, tmp_path):
+    series = {m: analysis.series_of_recording(read_run(b)) for m, b in synthetic.items()}
+    for method in ('ismc', 'avo'):
+        path = tmp_path / f'{method}.png'
+        fig = analysis.method_figure(series[method], str(path))
+        assert len(fig.axes) == 5                      # (a)-(e) of Figure 3 / Figure 4
+        assert all(ax.get_xlabel() and ax.get_ylabel() for ax in fig.axes)
+        assert all(ax.get_legend() is not None for ax in fig.axes)
+        assert path.stat().st_size > 10_000
+    fig = analysis.comparison_figure(series, str(tmp_path / 'cmp.png'))
+    assert len(fig.axes) == 2 and (tmp_path / 'cmp.png').stat().st_size > 10_000
+
+
+def test_analyze_command_writes_metrics_figures_and_comparison(synthetic, tmp_path):
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([REPO, os.environ.get('PYTHONPATH', '')]))
+    proc = subprocess.run([sys.executable, '-m', 'avo_ismc.cli.analyze', synthetic['ismc'],
+                           synthetic['avo'], '--out', str(tmp_path)], env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    for m in ('ismc', 'avo'):
+        d = tmp_path / f'run_{m}'
+        assert json.loads((d / 'metrics.json').read_text())['collision_steps'] == 87
+        assert (d / 'figure.png').stat().st_size > 10_000
+    table = (tmp_path / 'comparison.md').read_text()
+    assert '| collision steps | 87 | 87 |' in table
+    assert (tmp_path / 'comparison.png').is_file()
+    assert 'chattering amplitude' in proc.stdout
+    bad = subprocess.run([sys.executable, '-m', 'avo_ismc.cli.analyze', str(tmp_path / 'nope')],
+                         env=env, capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and 'cannot analyse' in bad.stderr
+
+
+def test_campaign_is_reproducible_by_seed_whatever_the_parallelism():
+    a = campaign.run_campaign(2, first_seed=5, jobs=2, time_limit=0.5, progress=None)
+    b = campaign.run_campaign(2, first_seed=5, jobs=1, time_limit=0.5, progress=None)
+    assert repr(a) == repr(b)        # NaN-aware: equal to the last digit
+    expected = [(5, 'ismc'), (5, 'avo'), (6, 'ismc'), (6, 'avo')]
+    assert [(r['seed'], r['method']) for r in a] == expected
+    c = campaign.run_campaign(1, first_seed=7, jobs=1, time_limit=0.5, progress=None)
+    assert c[0]['min_clearance_m'] != a[0]['min_clearance_m']
+
+
+def test_campaign_cases_differ_in_obstacles_and_disturbance_phase():
+    s5, s6 = campaign.campaign_scenario(5), campaign.campaign_scenario(6)
+    assert s5.params.disturbance.phase_rad != s6.params.disturbance.phase_rad
+    assert s5.obstacles != s6.obstacles
+    assert campaign.campaign_scenario(5) == s5
+
+
+def test_campaign_tables(tmp_path):
+    rows = campaign.run_campaign(1, first_seed=3, jobs=1, time_limit=0.3, progress=None)
+    agg = campaign.aggregate(rows)
+    table = campaign.markdown_table(agg)
+    assert table.count('\n') == 3 and '| ismc | 1 |' in table and '| avo | 1 |' in table
+    campaign.write_csv(rows, str(tmp_path / 'c.csv'))
+    lines = (tmp_path / 'c.csv').read_text().splitlines()
+    assert lines[0].startswith('seed,method,') and len(lines) == 3
