@@ -30,8 +30,8 @@ def compute_metrics(method, t, r, v, v_bar, u, obstacle_position, obstacle_ids, 
     """
     Return the metrics of one run as a JSON-ready dictionary; see the module docstring.
 
-    States ``t``, ``r``, ``v`` and ``obstacle_position`` have one row per instant; ``v_bar`` and
-    ``u`` one per step (rows beyond them, or NaN rows, are ignored).
+    States ``t``, ``r``, ``v`` and ``obstacle_position`` have one row per instant t_0..t_K;
+    ``v_bar`` and ``u`` one per step: rows from K on, and NaN rows, are ignored.
     """
     t, r, v = np.asarray(t, float), np.asarray(r, float), np.asarray(v, float)
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
@@ -42,10 +42,13 @@ def compute_metrics(method, t, r, v, v_bar, u, obstacle_position, obstacle_ids, 
     per_instant = clear.min(axis=1) if clear.shape[1] else np.full(len(t), np.inf)
     in_collision = per_instant < 0.0
     speed = np.linalg.norm(v, axis=1)
-    n = min(len(v_bar), len(v))
+    # per-step quantities of steps 0..K-1 only: a bag also holds the final state's command,
+    # which no step follows
+    steps = max(0, len(t) - 1)
+    n = min(len(v_bar), steps)
     s = np.linalg.norm(v[:n] - np.asarray(v_bar, float)[:n], axis=1)[1:]
     s = s[np.isfinite(s)]
-    u = np.asarray(u, float)
+    u = np.asarray(u, float)[:steps]
     u = u[np.all(np.isfinite(u), axis=1)] if len(u) else np.zeros((0, 3))
     per_obstacle = clear.min(axis=0) if len(t) else np.zeros(len(obstacle_ids))
     empty = (-1 if admissible is None

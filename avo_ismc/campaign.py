@@ -14,7 +14,7 @@ excess), the minimum and mean over runs of the minimum clearance, the mean time 
 the max |s|.
 """
 
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import as_completed, ProcessPoolExecutor
 import csv
 import dataclasses
 import math
@@ -93,8 +93,8 @@ def run_campaign(n, first_seed=0, jobs=2, dds_dir=None, time_limit=None, progres
     if progress:
         _progress(0, len(cases), progress)
     with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
-        for row in pool.map(run_case, cases):
-            rows.append(row)
+        for future in as_completed([pool.submit(run_case, case) for case in cases]):
+            rows.append(future.result())
             if progress:
                 _progress(len(rows), len(cases), progress)
     return sorted(rows, key=lambda r: (r['seed'], METHODS.index(r['method'])))

@@ -78,7 +78,7 @@ def test_metrics_of_a_synthetic_bag_match_the_known_answers(synthetic):
     assert m['time_above_v_max_s'] == pytest.approx(0.5)
     assert m['s_max_mps'] == pytest.approx(0.01) and m['s_rms_mps'] == pytest.approx(0.01)
     assert m['chattering_amplitude_mps'] == pytest.approx(0.01)
-    assert m['control_effort_ns'] == pytest.approx(201 * 9.81 * 0.01)
+    assert m['control_effort_ns'] == pytest.approx(200 * 9.81 * 0.01)   # steps 0..199
     assert m['max_abs_u_n'] == pytest.approx([0.0, 0.0, 9.81])
     assert m['empty_set_decisions'] == len(EMPTY_AT)
 
@@ -140,3 +140,13 @@ def test_campaign_tables(tmp_path):
     campaign.write_csv(rows, str(tmp_path / 'c.csv'))
     lines = (tmp_path / 'c.csv').read_text().splitlines()
     assert lines[0].startswith('seed,method,') and len(lines) == 3
+
+
+def test_a_campaign_case_through_dds_matches_the_in_process_case(tmp_path):
+    """--dds: the orchestrator runs the case; lockstep makes it equal to the reference."""
+    dds = campaign.run_case((4, 'ismc', 0.5, str(tmp_path)))
+    ref = campaign.run_case((4, 'ismc', 0.5, None))
+    for key in ('min_clearance_m', 'max_speed_mps', 's_max_mps', 'control_effort_ns'):
+        assert dds[key] == pytest.approx(ref[key], abs=1e-9), key
+    assert dds['empty_set_decisions'] == ref['empty_set_decisions']
+    assert (tmp_path / 'scenarios' / 'seed_4.yaml').is_file()
