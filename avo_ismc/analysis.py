@@ -219,7 +219,7 @@ def method_figure(series, path):
     ax.legend(ncol=3)
     ax = panels.pop(0)
     ax.plot(t, np.linalg.norm(v, axis=1), label=r'$\|v\|$')
-    ax.plot(tk, np.linalg.norm(v_check, axis=1), '--', label=r'$\|\check v\|$')
+    ax.plot(tk, np.linalg.norm(v_check, axis=1), '--', label='target speed \u2016v\u030c\u2016')
     ax.axhline(series['v_max_mps'], color='k', lw=0.8, label='$v^{max}$')
     ax.set(title=f'({"d" if ismc else "c"}) speed and target speed', xlabel='t [s]',
            ylabel='[m/s]')
