@@ -256,6 +256,8 @@ class Run:
         self.per_stamp = {}
         self.progress_ns = -self.dt_ns
         self.per_step_messages = len(TOPICS) - 1 + len(scenario.obstacles)
+        time_limit = args.time_limit or scenario.params.simulation.t_final_s
+        self.limit_ns = int(round(time_limit / (self.dt_ns / 1e9))) * self.dt_ns
         self.wall_started = self.wall_ended = time.monotonic()
 
     # -- signals
@@ -352,8 +354,12 @@ class Run:
         from rosgraph_msgs.msg import Clock
         from avo_ismc.ros.common import STREAM_QOS
         self.start_client = node.create_client(Trigger, f'/{PLANT}/start')
+        from nav_msgs.msg import Odometry
+        from rclpy.serialization import deserialize_message
+        from avo_ismc.ros import conversions
         self.progress_pub = node.create_publisher(Clock, 'recorder/progress', STREAM_QOS)
-        self._clock_msg = Clock
+        self._clock = conversions.clock
+        self._odometry = lambda data: deserialize_message(data, Odometry)
         return node
 
     def _record(self, full, topic, data, is_marker_array):
@@ -363,11 +369,8 @@ class Run:
         self.writer.write(full, data, t_ns)
         self.last_progress = time.monotonic()
         if topic.name == 'odom':
-            from nav_msgs.msg import Odometry
-            from rclpy.serialization import deserialize_message
-            msg = deserialize_message(data, Odometry)
             self.last_stamp = t_ns
-            self._check_done(t_ns, msg)
+            self._check_done(t_ns, self._odometry(data))
         if not self.args.realtime:
             self._count_for_progress(t_ns)
 
@@ -381,10 +384,7 @@ class Run:
             del self.per_stamp[self.progress_ns]
             advanced = True
         if advanced:
-            from builtin_interfaces.msg import Time
-            self.progress_pub.publish(self._clock_msg(clock=Time(
-                sec=self.progress_ns // 1_000_000_000,
-                nanosec=self.progress_ns % 1_000_000_000)))
+            self.progress_pub.publish(self._clock(self.progress_ns))
 
     def _recorded_through_final(self):
         # every step before the final one is complete, and the final state has all its
@@ -393,17 +393,12 @@ class Run:
                 and self.per_stamp.get(self.final_stamp, 0) >= self.per_step_messages - 1)
 
     def _check_done(self, t_ns, msg):
-        sc = self.scenario
+        # the plant's own stopping rule: the target within tolerance, or the last step
+        sim = self.scenario.params.simulation
         p = msg.pose.pose.position
-        target = sc.target_position_m
-        dist = math.dist((p.x, p.y, p.z), target)
-        time_limit = self.args.time_limit or sc.params.simulation.t_final_s
-        dt_ns = dt_to_ns(sc.params.simulation.dt_s)
-        if self.args.realtime:
-            reached_limit = False
-        else:
-            reached_limit = t_ns >= int(round(time_limit / (dt_ns / 1e9))) * dt_ns
-        if dist <= sc.params.simulation.target_tolerance_m or reached_limit:
+        dist = math.dist((p.x, p.y, p.z), self.scenario.target_position_m)
+        reached_limit = not self.args.realtime and t_ns >= self.limit_ns
+        if dist <= sim.target_tolerance_m or reached_limit:
             self.final_stamp = t_ns
 
     def _start_children(self, params_path):
