@@ -1,18 +1,8 @@
 """
 Run metrics and the paper's figures, from time series of a recorded (or reference) run.
 
-No rclpy. The metrics (all SI, time in s):
-
-* ``time_to_target_s``: the first instant within ``tolerance_m`` of the target (NaN if never).
-* ``min_clearance_m`` (overall) and ``min_clearance_per_obstacle_m``: distance - rho_AB.
-* ``collision_steps``, ``collision_time_s`` (steps x dt) and ``max_penetration_m``.
-* ``max_speed_mps`` and ``time_above_v_max_s``.
-* ``s_max_mps``, ``s_rms_mps`` and ``chattering_amplitude_mps`` of |s| = |v - vbar| over
-  t > 0. The chattering amplitude is the 99th percentile of |s(t)| over t > 0: the height of
-  the band that |s| chatters in, as in the paper's Figure 3(b), whose "maximum amplitude" is
-  0.055 m/s, without the single worst sample. For the baseline, vbar is its command vcheck.
-* ``control_effort_ns``: the integral of |u| dt [N s]; ``max_abs_u_n``: max |u_i| per axis.
-* ``empty_set_decisions``: guidance decisions where no admissible velocity was found.
+No rclpy. The metrics are those of :func:`avo_ismc.core.metrics.compute_metrics`, whose
+module docstring defines each of them.
 """
 
 import json
@@ -20,64 +10,7 @@ import math
 
 import numpy as np
 
-from avo_ismc.core.metrics import clearances
-
-CHATTER_PERCENTILE = 99.0
-
-
-def compute_metrics(method, t, r, v, v_bar, u, obstacle_position, obstacle_ids, obstacle_radius,
-                    vehicle_radius_m, v_max_mps, target, tolerance_m=0.1, admissible=None):
-    """
-    Return the metrics of one run as a JSON-ready dictionary; see the module docstring.
-
-    States ``t``, ``r``, ``v`` and ``obstacle_position`` have one row per instant t_0..t_K;
-    ``v_bar`` and ``u`` one per step: rows from K on, and NaN rows, are ignored.
-    """
-    t, r, v = np.asarray(t, float), np.asarray(r, float), np.asarray(v, float)
-    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
-    dist = np.linalg.norm(r - np.asarray(target, float), axis=1)
-    within = np.flatnonzero(dist <= tolerance_m)
-    clear = clearances(r, obstacle_position, vehicle_radius_m, obstacle_radius)
-    clear = np.where(np.isfinite(clear), clear, np.inf)
-    per_instant = clear.min(axis=1) if clear.shape[1] else np.full(len(t), np.inf)
-    in_collision = per_instant < 0.0
-    speed = np.linalg.norm(v, axis=1)
-    # per-step quantities of steps 0..K-1 only: a bag also holds the final state's command,
-    # which no step follows
-    steps = max(0, len(t) - 1)
-    n = min(len(v_bar), steps)
-    s = np.linalg.norm(v[:n] - np.asarray(v_bar, float)[:n], axis=1)[1:]
-    s = s[np.isfinite(s)]
-    u = np.asarray(u, float)[:steps]
-    u = u[np.all(np.isfinite(u), axis=1)] if len(u) else np.zeros((0, 3))
-    per_obstacle = clear.min(axis=0) if len(t) else np.zeros(len(obstacle_ids))
-    empty = (-1 if admissible is None
-             else int(np.count_nonzero(np.asarray(admissible)[np.isfinite(admissible)] < 0.5)))
-    return {
-        'method': method,
-        'steps': int(len(t) - 1),
-        'dt_s': dt,
-        'reached': bool(len(within)),
-        'time_to_target_s': float(t[within[0]]) if len(within) else math.nan,
-        'final_distance_to_target_m': float(dist[-1]) if len(dist) else math.nan,
-        'min_clearance_m': float(per_instant.min()) if len(t) else math.inf,
-        'closest_obstacle': (obstacle_ids[int(np.argmin(per_obstacle))]
-                             if len(obstacle_ids) else ''),
-        'min_clearance_per_obstacle_m': dict(zip(obstacle_ids, map(float, per_obstacle))),
-        'collision_steps': int(np.count_nonzero(in_collision)),
-        'collision_time_s': float(np.count_nonzero(in_collision) * dt),
-        'max_penetration_m': float(max(0.0, -per_instant.min())) if len(t) else 0.0,
-        'max_speed_mps': float(speed.max()) if len(speed) else 0.0,
-        'v_max_mps': float(v_max_mps),
-        'time_above_v_max_s': float(np.count_nonzero(speed > v_max_mps) * dt),
-        's_max_mps': float(s.max()) if len(s) else math.nan,
-        's_rms_mps': float(np.sqrt(np.mean(s ** 2))) if len(s) else math.nan,
-        'chattering_amplitude_mps': (float(np.percentile(s, CHATTER_PERCENTILE)) if len(s)
-                                     else math.nan),
-        'control_effort_ns': float(np.linalg.norm(u, axis=1).sum() * dt),
-        'max_abs_u_n': [float(x) for x in (np.abs(u).max(axis=0) if len(u) else np.zeros(3))],
-        'empty_set_decisions': empty,
-    }
+from avo_ismc.core.metrics import compute_metrics
 
 
 def metrics_of_recording(rec, tolerance_m=0.1):

@@ -1,9 +1,28 @@
-"""Run metrics of Section 4 from time series (of the reference loop or of a recording)."""
+"""
+Run metrics of Section 4 from time series (of the reference loop or of a recording).
+
+The metrics of :func:`compute_metrics` (all SI, time in s):
+
+* ``time_to_target_s``: the first instant within ``tolerance_m`` of the target (NaN if never).
+* ``min_clearance_m`` (overall) and ``min_clearance_per_obstacle_m``: distance - rho_AB.
+* ``collision_steps``, ``collision_time_s`` (steps x dt) and ``max_penetration_m``.
+* ``max_speed_mps`` and ``time_above_v_max_s``.
+* ``s_max_mps``, ``s_rms_mps`` and ``chattering_amplitude_mps`` of |s| = |v - vbar| over
+  t > 0. The chattering amplitude is the 99th percentile of |s(t)| over t > 0: the height of
+  the band that |s| chatters in, as in the paper's Figure 3(b), whose "maximum amplitude" is
+  0.055 m/s, without the single worst sample. For the baseline, vbar is its command vcheck.
+* ``control_effort_ns``: the integral of |u| dt [N s]; ``max_abs_u_n``: max |u_i| per axis.
+* ``empty_set_decisions``: guidance decisions where no admissible velocity was found.
+
+:class:`RunSummary`, what ``simulate`` and the orchestrator print, is a subset of them.
+"""
 
 from dataclasses import asdict, dataclass
 import math
 
 import numpy as np
+
+CHATTER_PERCENTILE = 99.0
 
 
 @dataclass(frozen=True)
@@ -49,41 +68,95 @@ def summarize(result) -> RunSummary:
         method=result.method, t=result.t, r=result.r, v=result.v, v_bar=result.v_bar,
         obstacle_position=result.obstacle_position, obstacle_radius=result.obstacle_radius,
         obstacle_ids=[o.id for o in sc.obstacles], vehicle_radius_m=sc.params.vehicle.radius_m,
-        v_max_mps=sc.params.guidance.v_max_mps, reached=result.reached,
-        admissible=result.admissible, wall_time_s=result.wall_time_s)
+        v_max_mps=sc.params.guidance.v_max_mps, target=sc.target_position_m,
+        tolerance_m=sc.params.simulation.target_tolerance_m, admissible=result.admissible,
+        wall_time_s=result.wall_time_s)
 
 
 def summarize_series(method, t, r, v, v_bar, obstacle_position, obstacle_radius, obstacle_ids,
-                     vehicle_radius_m, v_max_mps, reached, admissible=None,
+                     vehicle_radius_m, v_max_mps, target, tolerance_m, admissible=None,
                      wall_time_s=math.nan) -> RunSummary:
     """
-    Summarise time series: states (K+1 rows), commands ``v_bar`` (K or K+1 rows).
+    Summarise time series (states K+1 rows, commands per step) with :func:`compute_metrics`.
 
     ``admissible`` (per decision) may be None when it was not recorded; the count is then -1.
     """
-    t, r, v = np.asarray(t), np.asarray(r), np.asarray(v)
-    clear = clearances(r, obstacle_position, vehicle_radius_m, obstacle_radius)
-    if np.any(np.isfinite(clear)):
-        per_instant = np.where(np.isfinite(clear), clear, np.inf).min(axis=1)
-        j = np.unravel_index(np.nanargmin(clear), clear.shape)[1]
-        min_clear, closest = float(np.nanmin(clear)), obstacle_ids[j]
-    else:
-        per_instant, min_clear, closest = np.zeros(0), math.inf, '(none)'
-    n = min(len(v_bar), len(v))
-    s = v[:n] - np.asarray(v_bar)[:n]
-    s_norm = np.linalg.norm(s[1:], axis=1) if n > 1 else np.zeros(1)
+    m = compute_metrics(method, t, r, v, v_bar, None, obstacle_position, obstacle_ids,
+                        obstacle_radius, vehicle_radius_m, v_max_mps, target, tolerance_m,
+                        admissible)
     return RunSummary(
-        method=method, reached=bool(reached),
-        time_to_target_s=float(t[-1]) if reached else math.nan,
-        steps=len(t) - 1, min_clearance_m=min_clear, closest_obstacle=closest,
-        collision_steps=int(np.count_nonzero(per_instant < 0.0)),
-        max_penetration_m=float(max(0.0, -min_clear)),
-        max_speed_mps=float(np.linalg.norm(v, axis=1).max()),
-        v_max_mps=float(v_max_mps),
-        max_s_norm_mps=float(np.nanmax(s_norm)) if np.any(np.isfinite(s_norm)) else math.nan,
-        empty_set_decisions=(-1 if admissible is None
-                             else int(np.count_nonzero(~np.asarray(admissible)))),
+        method=method, reached=m['reached'], time_to_target_s=m['time_to_target_s'],
+        steps=m['steps'], min_clearance_m=m['min_clearance_m'],
+        closest_obstacle=m['closest_obstacle'] or '(none)',
+        collision_steps=m['collision_steps'], max_penetration_m=m['max_penetration_m'],
+        max_speed_mps=m['max_speed_mps'], v_max_mps=m['v_max_mps'],
+        max_s_norm_mps=m['s_max_mps'], empty_set_decisions=m['empty_set_decisions'],
         wall_time_s=float(wall_time_s))
+
+
+def compute_metrics(method, t, r, v, v_bar, u, obstacle_position, obstacle_ids, obstacle_radius,
+                    vehicle_radius_m, v_max_mps, target, tolerance_m=0.1, admissible=None):
+    """
+    Return the metrics of one run as a JSON-ready dictionary; see the module docstring.
+
+    States ``t``, ``r``, ``v`` and ``obstacle_position`` have one row per instant t_0..t_K;
+    ``v_bar``, ``u`` and ``admissible`` one per step: rows from K on, and NaN rows, are
+    ignored. ``u`` or ``admissible`` may be None (not recorded): effort and forces are then NaN,
+    the empty-set count -1.
+    """
+    t, r, v = np.asarray(t, float), np.asarray(r, float), np.asarray(v, float)
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    dist = np.linalg.norm(r - np.asarray(target, float), axis=1)
+    within = np.flatnonzero(dist <= tolerance_m)
+    clear = clearances(r, obstacle_position, vehicle_radius_m, obstacle_radius)
+    clear = np.where(np.isfinite(clear), clear, np.inf)
+    per_instant = clear.min(axis=1) if clear.shape[1] else np.full(len(t), np.inf)
+    in_collision = per_instant < 0.0
+    speed = np.linalg.norm(v, axis=1)
+    # per-step quantities of steps 0..K-1 only: a bag also holds the final state's command,
+    # which no step follows
+    steps = max(0, len(t) - 1)
+    n = min(len(v_bar), steps)
+    s = np.linalg.norm(v[:n] - np.asarray(v_bar, float)[:n], axis=1)[1:]
+    s = s[np.isfinite(s)]
+    if u is None:
+        effort, max_u = math.nan, [math.nan] * 3
+    else:
+        u = np.asarray(u, float)[:steps]
+        u = u[np.all(np.isfinite(u), axis=1)] if len(u) else np.zeros((0, 3))
+        effort = float(np.linalg.norm(u, axis=1).sum() * dt)
+        max_u = [float(x) for x in (np.abs(u).max(axis=0) if len(u) else np.zeros(3))]
+    per_obstacle = clear.min(axis=0) if len(t) else np.zeros(len(obstacle_ids))
+    if admissible is None:
+        empty = -1
+    else:
+        decided = np.asarray(admissible, float)[:steps]
+        empty = int(np.count_nonzero(decided[np.isfinite(decided)] < 0.5))
+    return {
+        'method': method,
+        'steps': int(len(t) - 1),
+        'dt_s': dt,
+        'reached': bool(len(within)),
+        'time_to_target_s': float(t[within[0]]) if len(within) else math.nan,
+        'final_distance_to_target_m': float(dist[-1]) if len(dist) else math.nan,
+        'min_clearance_m': float(per_instant.min()) if len(t) else math.inf,
+        'closest_obstacle': (obstacle_ids[int(np.argmin(per_obstacle))]
+                             if len(obstacle_ids) else ''),
+        'min_clearance_per_obstacle_m': dict(zip(obstacle_ids, map(float, per_obstacle))),
+        'collision_steps': int(np.count_nonzero(in_collision)),
+        'collision_time_s': float(np.count_nonzero(in_collision) * dt),
+        'max_penetration_m': float(max(0.0, -per_instant.min())) if len(t) else 0.0,
+        'max_speed_mps': float(speed.max()) if len(speed) else 0.0,
+        'v_max_mps': float(v_max_mps),
+        'time_above_v_max_s': float(np.count_nonzero(speed > v_max_mps) * dt),
+        's_max_mps': float(s.max()) if len(s) else math.nan,
+        's_rms_mps': float(np.sqrt(np.mean(s ** 2))) if len(s) else math.nan,
+        'chattering_amplitude_mps': (float(np.percentile(s, CHATTER_PERCENTILE)) if len(s)
+                                     else math.nan),
+        'control_effort_ns': effort,
+        'max_abs_u_n': max_u,
+        'empty_set_decisions': empty,
+    }
 
 
 def format_summary(summary: RunSummary, label: str = '') -> str:

@@ -38,7 +38,6 @@ import sys
 import tempfile
 import time
 
-import numpy as np
 import yaml
 
 from avo_ismc.core.metrics import format_summary, summarize_series
@@ -491,14 +490,12 @@ class Run:
         if len(rec.t) == 0:
             return None
         sc = self.scenario
-        reached = math.dist(rec.r[-1], sc.target_position_m) <= \
-            sc.params.simulation.target_tolerance_m
         return summarize_series(
             method=self.method, t=rec.t, r=rec.r, v=rec.v, v_bar=rec.v_bar,
             obstacle_position=rec.obstacle_position, obstacle_radius=rec.obstacle_radius,
             obstacle_ids=rec.obstacle_ids, vehicle_radius_m=sc.params.vehicle.radius_m,
-            v_max_mps=sc.params.guidance.v_max_mps, reached=reached,
-            admissible=rec.admissible[np.isfinite(rec.admissible)] > 0.5,
+            v_max_mps=sc.params.guidance.v_max_mps, target=sc.target_position_m,
+            tolerance_m=sc.params.simulation.target_tolerance_m, admissible=rec.admissible,
             wall_time_s=self.wall_ended - self.wall_started)
 
 
