@@ -52,8 +52,8 @@ guidance:
     tau_s: 15.0
     minimizer: refined
     n_samples: 600
-    refine_rounds: 5
-    refine_samples: 48
+    refine_rounds: 2
+    refine_samples: 32
     slowdown_radius_m: 2.0
     safety_margin_m: 0.0010271281292110203
     chord_step_s: 0.02

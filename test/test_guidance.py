@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from avo_ismc.core.guidance import AvoGuidance, AvoTest, preferred_velocity, uniform_ball
+from avo_ismc.core.guidance import (_nearest_outside_two_halfspaces, AvoGuidance, AvoTest,
+                                    ConeSet, preferred_velocity, uniform_ball)
 from avo_ismc.core.params import GuidanceParams
 from rollout import rollout_min_distance
 
@@ -63,6 +64,103 @@ def test_grazing_between_time_samples_is_not_missed():
         assert dmin[0] < RHO and when[0] == pytest.approx(t_close, abs=1e-3)
         assert test.evaluate(v[None], r_ab[None], np.zeros((1, 3)), v_ref0,
                              np.array([RHO]))[0]
+
+
+def test_velocity_space_hulls_match_the_segment_test_and_the_rollout():
+    """The round-cone form excludes what the p-space segments exclude, and no more."""
+    rng = np.random.default_rng(7)
+    test = AvoTest(DELTA, TAU)
+    v, r_ab, v_b, v_ref0 = _random_cases(rng, 400)
+    v = v / np.maximum(1.0, np.linalg.norm(v, axis=1) / 1.5)[:, None]     # inside V
+    hull = np.array([test.cones(r_ab[i:i + 1], v_b[i:i + 1], v_ref0[i], np.array([RHO]),
+                                1.5).inside(v[i:i + 1])[0] for i in range(len(v))])
+    seg = np.array([test.evaluate(v[i:i + 1], r_ab[i:i + 1], v_b[i:i + 1], v_ref0[i],
+                                  np.array([RHO]))[0] for i in range(len(v))])
+    assert not np.any(seg & ~hull)
+    dmin, _ = rollout_min_distance(v, r_ab, v_b, v_ref0, DELTA, TAU)
+    assert not np.any((dmin < RHO - INT_TOL) & ~hull)
+    # the hulls' inflation uses the bound v_max + |vbar0| for |v - vbar0|
+    slack = test.c_max * (1.5 + np.linalg.norm(v_ref0, axis=1)) + INT_TOL
+    assert not np.any(hull & (dmin >= RHO + slack))
+    assert 80 < np.count_nonzero(hull) < 320
+
+
+def _random_hulls(rng, n):
+    c0 = rng.normal(size=(n, 3)) * 2.0
+    c1 = c0 + rng.normal(size=(n, 3))
+    r0 = rng.uniform(0.3, 1.5, n)
+    r1 = r0 * rng.uniform(0.05, 1.0, n)
+    return ConeSet(c0, r0, c1, r1, np.arange(n), 10.0)
+
+
+def _points_near(rng, hulls, n):
+    """Points scattered around the hulls' axes, about half of them inside their hull."""
+    j = rng.integers(len(hulls), size=n)
+    mu = rng.uniform(-0.3, 1.3, size=(n, 1))
+    axis_point = hulls.c0[j] + mu * (hulls.c1[j] - hulls.c0[j])
+    return axis_point + rng.normal(size=(n, 3)) * hulls.r0[j, None]
+
+
+def test_hull_membership_is_the_union_of_balls_along_the_axis():
+    rng = np.random.default_rng(1)
+    hulls = _random_hulls(rng, 30)
+    pts = _points_near(rng, hulls, 600)
+    mu = np.linspace(0.0, 1.0, 1001)
+    margin = np.full((len(pts), len(hulls)), np.inf)
+    for m in mu:                               # min over the balls along each axis
+        centres = hulls.c0 + m * (hulls.c1 - hulls.c0)
+        radii = hulls.r0 + m * (hulls.r1 - hulls.r0)
+        dist = np.linalg.norm(pts[:, None] - centres[None], axis=2) - radii[None]
+        margin = np.minimum(margin, dist)
+    got = hulls.inside_matrix(pts)
+    clear = np.abs(margin) > 1e-3              # away from the sampled boundary
+    np.testing.assert_array_equal(got[clear], (margin < 0)[clear])
+    assert np.count_nonzero(got) > 300 and np.count_nonzero(~got) > 300
+    # the union over hulls
+    np.testing.assert_array_equal(hulls.inside(pts), got.any(axis=1))
+
+
+def test_projection_is_the_nearest_boundary_point():
+    rng = np.random.default_rng(2)
+    hulls = _random_hulls(rng, 60)
+    pts = _points_near(rng, hulls, 2000)
+    k, j = np.nonzero(hulls.inside_matrix(pts))
+    feet, normals = hulls.project(pts[k], j)
+    depth = np.linalg.norm(feet - pts[k], axis=1)
+    assert len(k) > 500
+    # on the boundary: just outside along the normal, just inside against it
+    row = np.arange(len(j))
+    assert not hulls.inside_matrix(feet + 1e-7 * normals)[row, j].any()
+    assert hulls.inside_matrix(feet - 1e-7 * normals)[row, j].all()
+    # nearest: the sphere of radius (1 - 1e-6) depth around the point stays inside the hull
+    for n in rng.choice(len(k), 300, replace=False):
+        direction = rng.normal(size=(500, 3))
+        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+        sphere = pts[k[n]] + depth[n] * (1 - 1e-6) * direction
+        assert hulls.subset(np.array([j[n]])).inside(sphere).all()
+    # the outward normal points from the point to its foot
+    deep = depth > 1e-9
+    np.testing.assert_allclose(normals[deep], ((feet - pts[k]) / depth[:, None])[deep],
+                               atol=1e-9)
+
+
+def test_nearest_point_outside_two_halfspaces_matches_brute_force():
+    rng = np.random.default_rng(3)
+    n1 = rng.normal(size=(200, 3))
+    n1 /= np.linalg.norm(n1, axis=1, keepdims=True)
+    n2 = rng.normal(size=(200, 3))
+    n2 /= np.linalg.norm(n2, axis=1, keepdims=True)
+    b1, b2 = rng.uniform(-0.5, 1.0, 200), rng.uniform(-0.5, 1.0, 200)
+    o = np.zeros(3)
+    x, valid = _nearest_outside_two_halfspaces(o, n1, b1, n2, b2)
+    assert valid.all()
+    tol = 1e-9
+    assert np.all(np.einsum('pk,pk->p', n1, x) >= b1 - tol)
+    assert np.all(np.einsum('pk,pk->p', n2, x) >= b2 - tol)
+    dense = rng.normal(size=(200_000, 3)) * 1.5
+    for i in range(0, 200, 10):
+        feasible = (dense @ n1[i] >= b1[i]) & (dense @ n2[i] >= b2[i])
+        assert np.linalg.norm(x[i]) <= np.linalg.norm(dense[feasible], axis=1).min() + 1e-12
 
 
 def _scene(rng, n_obs):

@@ -36,13 +36,35 @@ rho_AB + 0.75 mm}`` with the defaults.
 
 An obstacle that already overlaps the vehicle at t0 (``|r_AB| < rho_AB``, after a disturbance
 or an obstacle's manoeuvre) puts every velocity in the AVO, so the decision is the fallback below,
-which then picks the fastest way out.
+which then picks the fastest way out. So does a segment within reach that starts before
+``h = 1e-6 s`` (``s < 0.63 ms``), which V can reach only within micrometres of contact: its hull
+would have a radius over 1e6 m/s, and it is treated as containing every velocity.
 
-Pruning, by ``|p(s) - r_AB| <= s (|v| + |v_B| + |v - vbar0|)`` (as ``|gamma(s)| <= s``): no
-contact with obstacle B is possible before ``s_min = (|r_AB| - rho_AB - inflation) / (max|v| +
-|v_B| + max|v - vbar0|)``. Segments that end before ``s_min`` are skipped, and so are obstacles
-with ``s_min > tau``. This keeps the test exact in what it decides and cuts most of the chords of
-the obstacles that are not close.
+Velocity space
+--------------
+Segment j of obstacle B excludes ``{v : min_lambda |a_lambda + h_lambda v| < thr_j}``, and that
+set is the convex hull of two balls (a "round cone", :class:`ConeSet`), ``thr_j = rho_AB +
+c_j (v_max + |vbar0|)`` (the largest inflation over V). The decisions test candidates against
+these hulls in closed form, and project onto their boundaries; the p-space form
+(:meth:`AvoTest.evaluate`) is kept for the fallback's clearance. The tail segment is the
+truncated velocity obstacle of the asymptote: its hull is the classical VO cone with apex v_B,
+cut at ``s = t_s`` and at ``tau``.
+
+Pruning, all of it exact (nothing that could be inside is dropped):
+
+* obstacles, by ``|p(s) - r_AB| <= s (|v| + |v_B| + |v - vbar0|)`` (as ``|gamma(s)| <= s``):
+  no contact with B is possible before ``s_min = (|r_AB| - rho_AB - inflation) / (v_max + |v_B|
+  + v_max + |vbar0|)``, so obstacles with ``s_min > tau`` are dropped (an obstacle further than
+  ``(2 v_max + |v_B| + |vbar0|) tau + rho_AB`` away: 83.5 m at full speed with the defaults and
+  a 1 m/s obstacle), and
+  so are the segments that end before ``s_min``;
+* segments that no ``|v| <= v_max`` reaches: ``dist(0, [a_0, a_1]) - h_1 v_max >= thr_j``;
+* during the search, hulls further from v^p than the incumbent: candidates closer to v^p than the
+  incumbent are only tested against hulls that come that close (a lower bound on the distance
+  from v^p to a hull: to its axis, minus the larger radius).
+
+The cost is linear in the obstacles that survive the first rule and, for the rest, in the
+hulls that the speed ball reaches.
 
 The minimiser (12)
 ------------------
@@ -50,15 +72,20 @@ The minimiser (12)
 
 * ``uniform`` (the paper): ``n_samples`` uniform samples of the ball V, plus v^p itself; the
   admissible sample closest to v^p wins.
-* ``refined``: the same samples and the previous decision (warm start), then ``refine_rounds``
-  rounds of ``refine_samples`` uniform samples in a ball around the incumbent whose radius halves
-  each round, plus points of the segment from the incumbent to v^p (a bisection towards v^p).
+* ``refined`` (default): v^p, then the previous decision (warm start), then geometric candidates
+  built from the structure of the AVO: the foot of v^p on the boundary of each hull that contains
+  it (the optimum when one hull is active) and, for each foot blocked by another hull, the nearest
+  point to v^p outside both tangent half-spaces (the optimum when two hulls are active, to first
+  order; a tangent half-space lies outside its convex hull). If none of these is admissible,
+  ``n_samples`` uniform samples of V, nearest to v^p first. Then ``refine_rounds`` rounds of
+  ``refine_samples`` samples in a ball around the incumbent whose radius halves each round, and
+  points of the segment from the incumbent to v^p. See :meth:`AvoGuidance._refined`.
 
 Both draw from one seeded ``numpy.random.Generator``: a guidance object gives the same decisions
 for the same seed and the same sequence of inputs.
 
-When no sample is admissible (V_AV empty, or too thin for the samples), the decision is the
-sample with the **largest predicted minimum clearance** from ``delta`` to ``tau`` (the least
+When no candidate is admissible (V_AV empty, or too thin for the samples), the decision is the
+candidate with the **largest predicted minimum clearance** from ``delta`` to ``tau`` (the least
 penetration: min over obstacles and segments of ``distance - inflation - rho_AB``; ties broken by
 closeness to v^p), and :class:`Decision` reports ``admissible=False`` with that clearance. Before
 ``delta`` the filter has not yet moved the vehicle much whatever vcheck is, so that part would
@@ -142,6 +169,162 @@ class _Segments:
     t0: np.ndarray      # (P,) segment start times [s]
     t1: np.ndarray      # (P,) segment end times [s]
     rho: np.ndarray     # (P,) rho_AB + margin of the pair's obstacle [m]
+    obstacle: np.ndarray  # (P,) index of the pair's obstacle
+
+
+# Elements of one (candidates x cones) block of the v-space test.
+_CONE_BLOCK = 200_000
+# Candidates on a cone's boundary are moved this far outwards [m/s].
+_PUSH_MPS = 1e-9
+# Uniform samples are tested in chunks of this many, nearest to v^p first.
+_SAMPLE_CHUNK = 100
+# At most this many (foot, blocking cone) pairs per decision.
+_MAX_PAIRS = 128
+# Segments that start this close to s = 0 would map to balls of radius > rho / _H_MIN_S in
+# velocity space; the test treats them as containing every velocity (see ConeSet).
+_H_MIN_S = 1e-6
+
+
+class ConeSet:
+    r"""
+    The conservative test in velocity space: each segment excludes a convex "round cone".
+
+    For a segment with ends ``a_k + h_k v`` (k = 0, 1; ``h_1 > h_0 > 0``) and threshold
+    ``thr``, ``min_lambda |a_lambda + h_lambda v| < thr`` holds exactly when ``v`` lies in a
+    ball ``B(-a_lambda / h_lambda, thr / h_lambda)``. Centre and radius are both affine in
+    ``1 / h_lambda``, so the union of these balls is the convex hull of the two end balls
+    ``B(c_k, R_k)``, ``c_k = -a_k / h_k``, ``R_k = thr / h_k`` (``R_0 > R_1``). Membership of
+    this hull and the nearest point of its boundary have closed forms, in the plane through
+    the axis: ``y`` the axial and ``x`` the radial coordinate from ``c_0``, ``l = |c_1 - c_0|``
+    and ``sin(phi) = (R_0 - R_1) / l``. The lateral surface is the line
+    ``y sin(phi) + x cos(phi) = R_0`` between its tangent points; a point belongs to the
+    lateral part when ``0 <= y cos(phi) - x sin(phi) <= l cos(phi)``, otherwise to a cap.
+    When one ball contains the other (``l <= R_0 - R_1``) the hull is ``B(c_0, R_0)``.
+
+    The threshold is ``rho + c_j (v_max + |vbar0|)``, the largest inflation over V, so this
+    set contains the p-space test's set of :meth:`AvoTest.evaluate`.
+    """
+
+    def __init__(self, c0, r0, c1, r1, obstacle, v_max, contains_all=False):
+        self.c0, self.r0, self.c1, self.r1 = c0, r0, c1, r1
+        self.obstacle = obstacle
+        self.v_max = float(v_max)
+        #: a segment that starts at s < _H_MIN_S is within reach: every velocity is inside
+        self.contains_all = bool(contains_all)
+        ba = c1 - c0
+        length = np.sqrt(np.einsum('pk,pk->p', ba, ba))
+        self.length = length
+        self.axis = ba / np.maximum(length, 1e-300)[:, None]
+        self.nested = length <= r0 - r1
+        self.sin_phi = np.where(self.nested, 0.0, (r0 - r1) / np.maximum(length, 1e-300))
+        self.cos_phi = np.sqrt(np.maximum(1.0 - self.sin_phi ** 2, 0.0))
+        # v @ _lin gives (v.axis, v.c0) for every cone at once
+        self._lin = np.concatenate([self.axis, c0]).T
+        self._y_off = np.einsum('pk,pk->p', c0, self.axis)
+        self._c0_sq = np.einsum('pk,pk->p', c0, c0)
+        self._r0_sq, self._r1_sq, self._l_sq = r0 * r0, r1 * r1, length * length
+        self._lat_end = np.where(self.nested, -1.0, length * self.cos_phi)
+
+    def __len__(self):
+        return len(self.r0)
+
+    def subset(self, keep):
+        """Return the cones ``keep`` (an index or mask array)."""
+        out = ConeSet.__new__(ConeSet)
+        for name, value in vars(self).items():
+            if name == '_lin':
+                continue
+            out.__dict__[name] = value[keep] if isinstance(value, np.ndarray) else value
+        out._lin = np.concatenate([out.axis, out.c0]).T
+        return out
+
+    def _inside_block(self, v):
+        n = len(self)
+        lin = v @ self._lin
+        y = lin[:, :n] - self._y_off
+        q2 = np.einsum('nk,nk->n', v, v)[:, None] - 2.0 * lin[:, n:] + self._c0_sq
+        x = np.sqrt(np.maximum(q2 - y * y, 0.0))
+        w = y * self.cos_phi - x * self.sin_phi
+        inside = q2 < self._r0_sq
+        inside |= q2 - 2.0 * self.length * y + self._l_sq < self._r1_sq
+        inside |= ((w >= 0.0) & (w <= self._lat_end)
+                   & (y * self.sin_phi + x * self.cos_phi < self.r0))
+        return inside
+
+    def inside_matrix(self, v):
+        """(N, P) membership of candidates v (N, 3) in each cone (the open hulls)."""
+        v = np.asarray(v, dtype=float).reshape(-1, 3)
+        if self.contains_all:
+            return np.ones((len(v), len(self)), dtype=bool)
+        return self._inside_block(v)
+
+    def inside(self, v):
+        """(N,) whether each candidate lies in the union of the cones."""
+        v = np.asarray(v, dtype=float).reshape(-1, 3)
+        if self.contains_all:
+            return np.ones(len(v), dtype=bool)
+        if len(self) == 0:
+            return np.zeros(len(v), dtype=bool)
+        step = max(1, _CONE_BLOCK // len(self))
+        if len(v) <= step:
+            return self._inside_block(v).any(axis=1)
+        return np.concatenate([self._inside_block(v[lo:lo + step]).any(axis=1)
+                               for lo in range(0, len(v), step)])
+
+    def distance_lower_bound(self, point):
+        """(P,) a lower bound on the distance from ``point`` (3,) to each cone, <= 0 inside."""
+        q = np.asarray(point, dtype=float) - self.c0
+        lam = np.clip(np.einsum('pk,pk->p', q, self.axis), 0.0, self.length)
+        return np.linalg.norm(q - lam[:, None] * self.axis, axis=1) - self.r0
+
+    def project(self, points, cone):
+        """
+        Nearest boundary point of cone ``cone[k]`` to ``points[k]``, a point inside it.
+
+        ``points`` (K, 3), ``cone`` (K,) indices. Returns ``(feet (K, 3), normals (K, 3))``,
+        the foot and the outward unit normal there. Of the three pieces of the boundary
+        (cap 0, lateral surface, cap 1), the nearest foot that lies on its own piece is taken.
+        """
+        points = np.asarray(points, dtype=float).reshape(-1, 3)
+        c0, c1, axis = self.c0[cone], self.c1[cone], self.axis[cone]
+        r0, r1, length = self.r0[cone], self.r1[cone], self.length[cone]
+        sin_phi, cos_phi, nested = self.sin_phi[cone], self.cos_phi[cone], self.nested[cone]
+        q = points - c0
+        y = np.einsum('pk,pk->p', q, axis)
+        radial = q - y[:, None] * axis
+        x = np.linalg.norm(radial, axis=1)
+        on_axis = x <= 1e-12
+        radial = radial / np.maximum(x, 1e-300)[:, None]
+        if on_axis.any():
+            # on the axis any unit vector normal to it will do
+            ortho = np.cross(axis, np.array([1.0, 0.0, 0.0]))
+            alt = np.cross(axis, np.array([0.0, 1.0, 0.0]))
+            ortho = np.where((np.linalg.norm(ortho, axis=1) > 0.5)[:, None], ortho, alt)
+            ortho /= np.linalg.norm(ortho, axis=1, keepdims=True)
+            radial[on_axis] = ortho[on_axis]
+        # lateral foot, valid between the two tangent circles
+        w = y * cos_phi - x * sin_phi
+        ok_lat = (w >= 0.0) & (w <= length * cos_phi) & ~nested
+        depth_lat = np.where(ok_lat, r0 - (y * sin_phi + x * cos_phi), np.inf)
+        normal_lat = cos_phi[:, None] * radial + sin_phi[:, None] * axis
+        # cap feet, radially from either centre; a direction d is on cap 0 when
+        # d_axial cos(phi) - d_radial sin(phi) <= 0 and on cap 1 when >= 0
+        qn = np.linalg.norm(q, axis=1)
+        dir0 = np.where((qn > 1e-12)[:, None], q / np.maximum(qn, 1e-300)[:, None], -axis)
+        depth0 = np.where(nested | (w <= 0.0), r0 - qn, np.inf)
+        qb = points - c1
+        qbn = np.linalg.norm(qb, axis=1)
+        dir1 = np.where((qbn > 1e-12)[:, None], qb / np.maximum(qbn, 1e-300)[:, None], axis)
+        depth1 = np.where(~nested & ((y - length) * cos_phi - x * sin_phi >= 0.0),
+                          r1 - qbn, np.inf)
+        depth = np.stack([depth_lat, depth0, depth1])
+        depth = np.where(depth < 0.0, np.inf, depth)
+        which = np.argmin(depth, axis=0)
+        rows = np.arange(len(which))
+        normals = np.stack([normal_lat, dir0, dir1])[which, rows]
+        best = depth[which, rows]
+        feet = points + np.where(np.isfinite(best), best, 0.0)[:, None] * normals
+        return feet, normals
 
 
 class AvoTest:
@@ -163,6 +346,18 @@ class AvoTest:
         self.c_chord = width ** 2 * np.exp(-self.breaks[:-1] / delta_s) / (8.0 * delta_s)
         self.c_tail = delta_s * math.exp(-t_s / delta_s)
         self.c_max = float(max(self.c_chord.max(initial=0.0), self.c_tail))
+        # Segment table: segment j runs from s = t0[j] to t1[j]; its ends are
+        # a = r_AB - s v_B - G vbar0 and h (the gain of v), with G = gamma(s), h = s + gamma(s)
+        # on the chords and G = -delta, h = s - delta on the asymptote of the tail.
+        g = gamma(self.breaks, delta_s)
+        t0, t1, g0, g1 = self.breaks[:-1], self.breaks[1:], g[:-1], g[1:]
+        c = self.c_chord
+        if tau_s > t_s + 1e-12:
+            t0, t1 = np.append(t0, t_s), np.append(t1, tau_s)
+            g0, g1 = np.append(g0, -delta_s), np.append(g1, -delta_s)
+            c = np.append(c, self.c_tail)
+        self._t0, self._t1, self._g0, self._g1, self._c = t0, t1, g0, g1, c
+        self._h0, self._h1 = t0 + g0, t1 + g1
 
     def earliest_contact(self, r_ab, v_b, rho, speed_max, dv_max):
         """
@@ -182,39 +377,43 @@ class AvoTest:
         return np.flatnonzero(self.earliest_contact(r_ab, v_b, rho, v_max, dv_max)
                               <= self.tau_s)
 
-    def _segments(self, r_ab, v_b, v_ref0, rho, s_min) -> _Segments:
-        d = self.delta_s
-        s = self.breaks
-        g = gamma(s, d)
-        # exact curve points a(s) + h(s) v on [0, t_s]
-        a = (r_ab[:, None, :] - s[None, :, None] * v_b[:, None, :]
-             - g[None, :, None] * v_ref0[None, None, :])
-        h = s + g
-        a0, a1, h0, h1 = [a[:, :-1]], [a[:, 1:]], [h[:-1]], [h[1:]]
-        c, t0, t1 = [self.c_chord], [s[:-1]], [s[1:]]
-        if self.tau_s > self.t_switch + 1e-12:
-            st = np.array([self.t_switch, self.tau_s])
-            at = (r_ab[:, None, :] + d * v_ref0[None, None, :]
-                  - st[None, :, None] * v_b[:, None, :])
-            ht = st - d
-            a0.append(at[:, :-1])
-            a1.append(at[:, 1:])
-            h0.append(ht[:-1])
-            h1.append(ht[1:])
-            c.append([self.c_tail])
-            t0.append(st[:-1])
-            t1.append(st[1:])
-        t0, t1 = np.concatenate(t0), np.concatenate(t1)
+    def cones(self, r_ab, v_b, v_ref0, rho, v_max) -> ConeSet:
+        """
+        Build the velocity-space form of the test for candidates with ``|v| <= v_max``.
+
+        Segments that no ``|v| <= v_max`` can bring within their threshold are dropped
+        (``dist(0, [a_0, a_1]) - h_1 v_max >= thr``, as ``|a_lambda + h_lambda v| >=
+        |a_lambda| - h_1 |v|``), so what is left are the segments that V can reach.
+        """
+        v_ref0 = np.asarray(v_ref0, dtype=float)
+        dv_max = v_max + float(np.linalg.norm(v_ref0))
+        s_min = self.earliest_contact(r_ab, v_b, rho, v_max, dv_max)
+        seg = self._segments(r_ab, v_b, v_ref0, rho, s_min, nearest_first=False)
+        thr = seg.rho + seg.c * dv_max
+        d = seg.a1 - seg.a0
+        lam = np.clip(-np.einsum('pk,pk->p', seg.a0, d)
+                      / np.maximum(np.einsum('pk,pk->p', d, d), 1e-300), 0.0, 1.0)
+        near = np.linalg.norm(seg.a0 + lam[:, None] * d, axis=1)
+        keep = near - seg.h1 * v_max < thr
+        h0, h1, thr = seg.h0[keep], seg.h1[keep], thr[keep]
+        contains_all = bool(np.any(h0 < _H_MIN_S))
+        h0 = np.maximum(h0, _H_MIN_S)
+        return ConeSet(-seg.a0[keep] / h0[:, None], thr / h0, -seg.a1[keep] / h1[:, None],
+                       thr / h1, seg.obstacle[keep], v_max, contains_all)
+
+    def _segments(self, r_ab, v_b, v_ref0, rho, s_min, nearest_first=True) -> _Segments:
         # a segment is needed only if its obstacle may be reached before the segment ends
-        active = t1[None, :] >= s_min[:, None]
-        obs, seg = np.nonzero(active)
-        # nearest obstacles first: the candidates they exclude are not tested again
-        order = np.argsort(s_min[obs], kind='stable')
-        obs, seg = obs[order], seg[order]
-        a0, a1 = np.concatenate(a0, axis=1), np.concatenate(a1, axis=1)
-        return _Segments(a0[obs, seg], a1[obs, seg], np.concatenate(h0)[seg],
-                         np.concatenate(h1)[seg], np.concatenate(c)[seg], t0[seg], t1[seg],
-                         rho[obs])
+        obs, seg = np.nonzero(self._t1[None, :] >= s_min[:, None])
+        if nearest_first:
+            # the candidates that the nearest obstacles exclude are not tested again
+            order = np.argsort(s_min[obs], kind='stable')
+            obs, seg = obs[order], seg[order]
+        r, vb = r_ab[obs], v_b[obs]
+        t0, t1 = self._t0[seg], self._t1[seg]
+        a0 = r - t0[:, None] * vb - self._g0[seg, None] * v_ref0
+        a1 = r - t1[:, None] * vb - self._g1[seg, None] * v_ref0
+        return _Segments(a0, a1, self._h0[seg], self._h1[seg], self._c[seg], t0, t1,
+                         rho[obs], obs)
 
     def evaluate(self, candidates, r_ab, v_b, v_ref0, rho, need_clearance=False,
                  clearance_from_s=0.0):
@@ -300,7 +499,10 @@ class AvoGuidance:
     def inside_avo(self, candidates, r, v_ref0, obs_pos, obs_vel, obs_radius):
         """Whether each candidate (N, 3) lies in the (conservative) union of AVOs."""
         r_ab, v_b, rho = self._relative(r, obs_pos, obs_vel, obs_radius)
-        return self.test.evaluate(candidates, r_ab, v_b, np.asarray(v_ref0, dtype=float), rho)
+        candidates = np.asarray(candidates, dtype=float).reshape(-1, 3)
+        bound = float(np.linalg.norm(candidates, axis=1).max(initial=0.0)) * (1.0 + 1e-12)
+        cones = self.test.cones(r_ab, v_b, v_ref0, rho, max(bound, 1e-12))
+        return cones.inside(candidates)
 
     def decide(self, r, v_ref0, target, obs_pos, obs_vel, obs_radius) -> Decision:
         """
@@ -315,53 +517,142 @@ class AvoGuidance:
         r_ab, v_b, rho = self._relative(r, obs_pos, obs_vel, obs_radius)
         keep = self.test.prune(r_ab, v_b, v_ref0, rho, p.v_max_mps)
         r_ab, v_b, rho = r_ab[keep], v_b[keep], rho[keep]
-
-        def admissible(cands):
-            return ~self.test.evaluate(cands, r_ab, v_b, v_ref0, rho)
-
-        seeds = [v_pref[None, :]]
-        if p.minimizer == 'refined' and self._previous is not None:
-            seeds.append(clip_to_ball(self._previous, p.v_max_mps))
-        seeds.append(uniform_ball(self.rng, p.n_samples, p.v_max_mps))
-        cands = np.concatenate(seeds)
-        ok = admissible(cands)
-        n_tested = len(cands)
-        if not ok.any():
+        cones = self.test.cones(r_ab, v_b, v_ref0, rho, p.v_max_mps)
+        if p.minimizer == 'uniform':
+            cands = np.concatenate([v_pref[None], uniform_ball(self.rng, p.n_samples,
+                                                               p.v_max_mps)])
+            ok = ~cones.inside(cands)
+            best, tested = None, [cands]
+            if ok.any():
+                cost = np.where(ok, np.linalg.norm(cands - v_pref, axis=1), np.inf)
+                best = cands[np.argmin(cost)]
+        else:
+            best, tested = self._refined(cones, v_pref)
+        n_tested = sum(len(c) for c in tested)
+        if best is None:
+            cands = np.concatenate(tested)
             _, clearance = self.test.evaluate(cands, r_ab, v_b, v_ref0, rho,
                                               need_clearance=True,
                                               clearance_from_s=min(p.delta_s, p.tau_s))
             cost = np.linalg.norm(cands - v_pref, axis=1)
             top = clearance.max()
-            best = np.flatnonzero(clearance >= top - 1e-12)
-            pick = best[np.argmin(cost[best])]
-            v_check = clip_to_ball(cands[pick], p.v_max_mps)[0]
+            near_top = np.flatnonzero(clearance >= top - 1e-12)
+            v_check = clip_to_ball(cands[near_top[np.argmin(cost[near_top])]], p.v_max_mps)[0]
             self._previous = v_check
             return Decision(v_check, v_pref, False, float(top), n_tested, len(keep))
-
-        cost = np.linalg.norm(cands - v_pref, axis=1)
-        cost[~ok] = np.inf
-        best = cands[np.argmin(cost)]
-        best_cost = float(cost.min())
-        if p.minimizer == 'refined' and best_cost > 0.0:
-            radius = 2.0 * p.v_max_mps * p.n_samples ** (-1.0 / 3.0)
-            fractions = 0.5 ** np.arange(1, 7)
-            for _ in range(p.refine_rounds):
-                local = uniform_ball(self.rng, p.refine_samples, min(radius, best_cost), best)
-                toward = best + fractions[:, None] * (v_pref - best)
-                cands = clip_to_ball(np.concatenate([local, toward]), p.v_max_mps)
-                n_tested += len(cands)
-                cost = np.linalg.norm(cands - v_pref, axis=1)
-                better = cost < best_cost
-                if better.any():
-                    cand_ok = np.zeros(len(cands), dtype=bool)
-                    cand_ok[better] = admissible(cands[better])
-                    if cand_ok.any():
-                        cost[~cand_ok] = np.inf
-                        i = int(np.argmin(cost))
-                        best, best_cost = cands[i], float(cost[i])
-                radius *= 0.5
-                if best_cost == 0.0:
-                    break
         v_check = clip_to_ball(best, p.v_max_mps)[0]
         self._previous = v_check
         return Decision(v_check, v_pref, True, math.inf, n_tested, len(keep))
+
+    def _refined(self, cones: ConeSet, v_pref):
+        """
+        Run the ``refined`` minimiser; return ``(best or None, [candidate arrays tested])``.
+
+        1. v^p and the previous decision (warm start).
+        2. The foot of v^p on the boundary of every cone that contains it (the optimum when
+           one cone is active), and for each foot blocked by another cone, the nearest point
+           to v^p outside both tangent half-spaces (the optimum when two cones are active,
+           to first order; a tangent half-space lies outside its convex cone).
+        3. If none of these is admissible, ``n_samples`` uniform samples of V.
+        4. ``refine_rounds`` rounds of ``refine_samples`` samples in a ball around the
+           incumbent, radius halving each round, and points on the segment to v^p.
+
+        Once there is an incumbent at distance D from v^p, only candidates closer than D are
+        tested, and only against the cones that come closer than D to v^p.
+        """
+        p = self.params
+        v_max = p.v_max_mps
+        seeds = [v_pref]
+        if self._previous is not None:
+            seeds.append(clip_to_ball(self._previous, v_max)[0])
+        seeds = np.array(seeds)
+        tested = [seeds]
+        blocking = cones.inside_matrix(seeds)
+        ok = ~blocking.any(axis=1)
+        if ok[0]:
+            return v_pref, tested
+        state = dict(best=None, cost=math.inf, near=cones)
+
+        def consider(cands, cand_ok):
+            if cand_ok.any():
+                cost = np.where(cand_ok, np.linalg.norm(cands - v_pref, axis=1), np.inf)
+                i = int(np.argmin(cost))
+                if cost[i] < state['cost']:
+                    state['best'], state['cost'] = cands[i], float(cost[i])
+                    near = state['near']
+                    state['near'] = near.subset(near.distance_lower_bound(v_pref) < cost[i])
+
+        def test(cands):
+            """Test the candidates closer than the incumbent; return them."""
+            cands = cands[np.linalg.norm(cands - v_pref, axis=1) < state['cost']]
+            if len(cands):
+                tested.append(cands)
+                consider(cands, ~state['near'].inside(cands))
+            return cands
+
+        consider(seeds, ok)
+        if not cones.contains_all:
+            containing = np.flatnonzero(blocking[0])
+            feet, normals = cones.project(np.repeat(v_pref[None], len(containing), 0),
+                                          containing)
+            first = clip_to_ball(feet + _PUSH_MPS * normals, v_max)
+            cost = np.linalg.norm(first - v_pref, axis=1)
+            order = np.argsort(cost)[:np.count_nonzero(cost < state['cost'])]
+            first, feet, normals = first[order], feet[order], normals[order]
+            if len(first):
+                near = state['near']
+                inside = near.inside_matrix(first)
+                tested.append(first)
+                consider(first, ~inside.any(axis=1))
+                # pairs of the nearest feet first (np.nonzero is row-major)
+                i, j = np.nonzero(inside)
+                i, j = i[:_MAX_PAIRS], j[:_MAX_PAIRS]
+                if len(i):
+                    feet2, normals2 = near.project(first[i], j)
+                    n1, n2 = normals[i], normals2
+                    x, valid = _nearest_outside_two_halfspaces(
+                        v_pref, n1, np.einsum('pk,pk->p', n1, feet[i]),
+                        n2, np.einsum('pk,pk->p', n2, feet2))
+                    test(clip_to_ball(x[valid] + _PUSH_MPS * (n1[valid] + n2[valid]), v_max))
+        if state['best'] is None:
+            # nearest samples first: the first admissible chunk bounds the rest of the search
+            cands = uniform_ball(self.rng, p.n_samples, v_max)
+            cands = cands[np.argsort(np.linalg.norm(cands - v_pref, axis=1))]
+            for lo in range(0, len(cands), _SAMPLE_CHUNK):
+                test(cands[lo:lo + _SAMPLE_CHUNK])
+        if state['best'] is None:
+            return None, tested
+        radius = min(state['cost'], 0.25 * v_max)
+        fractions = 0.5 ** np.arange(1, 7)
+        for _ in range(p.refine_rounds):
+            best = state['best']
+            if state['cost'] == 0.0:
+                break
+            local = uniform_ball(self.rng, p.refine_samples, radius, best)
+            toward = best + fractions[:, None] * (v_pref - best)
+            test(clip_to_ball(np.concatenate([local, toward]), v_max))
+            radius *= 0.5
+        return state['best'], tested
+
+
+def _nearest_outside_two_halfspaces(o, n1, b1, n2, b2):
+    """
+    Nearest point to ``o`` of ``{v : n1.v >= b1, n2.v >= b2}`` for rows of unit normals.
+
+    Returns ``(points (K, 3), valid (K,))``; invalid where the planes are parallel and both
+    constraints bind.
+    """
+    g1 = b1 - n1 @ o
+    g2 = b2 - n2 @ o
+    x1 = o + np.maximum(g1, 0.0)[:, None] * n1
+    x2 = o + np.maximum(g2, 0.0)[:, None] * n2
+    ok1 = np.einsum('pk,pk->p', n2, x1) >= b2
+    ok2 = np.einsum('pk,pk->p', n1, x2) >= b1
+    c = np.einsum('pk,pk->p', n1, n2)
+    det = 1.0 - c * c
+    safe = np.maximum(det, 1e-12)
+    alpha = (g1 - c * g2) / safe
+    beta = (g2 - c * g1) / safe
+    line = o + alpha[:, None] * n1 + beta[:, None] * n2
+    x = np.where(ok1[:, None], x1, np.where(ok2[:, None], x2, line))
+    return x, ok1 | ok2 | (det > 1e-9)

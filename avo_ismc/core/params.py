@@ -108,9 +108,10 @@ class GuidanceParams:
     delta_s: time constant of the velocity reference filter (8), and of the baseline law.
     tau_s: AVO time horizon.
     minimizer: ``'uniform'`` (the paper: uniform samples inside V_AV) or ``'refined'``
-        (uniform samples, then local refinement around the best admissible one and a
-        bisection towards v^p; see :mod:`avo_ismc.core.guidance`).
-    n_samples: uniform samples of V per decision.
+        (warm start, projections onto the AVO's boundary, then local refinement; uniform
+        samples only when those fail; see :mod:`avo_ismc.core.guidance`).
+    n_samples: uniform samples of V per decision (``'refined'``: only when its geometric
+        candidates are all inadmissible).
     refine_rounds: local refinement rounds of ``'refined'``.
     refine_samples: samples per refinement round.
     slowdown_radius_m: v^p has magnitude v_max * min(1, distance to target / slowdown_radius_m).
@@ -125,8 +126,8 @@ class GuidanceParams:
     tau_s: float = 15.0
     minimizer: str = 'refined'
     n_samples: int = 600
-    refine_rounds: int = 5
-    refine_samples: int = 48
+    refine_rounds: int = 2
+    refine_samples: int = 32
     slowdown_radius_m: float = 2.0
     safety_margin_m: float = 0.0
     chord_step_s: float = 0.02
