@@ -1,0 +1,348 @@
+"""
+AVO decision speed, accuracy against a brute-force optimum, memory, and the end-to-end rate.
+
+Usage (from the repository, in the workspace environment)::
+
+    bash scripts/env.sh python benchmarks/guidance.py [--quick] [--no-dds] [--repeats 3]
+
+1. **Speed.** Wall time of ``AvoGuidance.decide`` (pruning, eq. (12) and the membership tests)
+   at states of closed-loop runs: the paper's default scenario (45 obstacles), then scenarios
+   of 200 and 1,000 obstacles from the same generator in a corridor whose length grows with the
+   obstacle count (22 m x N / 45: the same density). Each decision gets the previous decision
+   of the run as its warm start, as it would in operation. Median and p99 over states and
+   repeats.
+2. **Accuracy.** At a subset of the 45-obstacle states, a brute-force optimum of (12) over the
+   *exact* AVO (no chords, no inflation): eq. (9) on a fine time grid (1 ms on [0, 2 s],
+   2 ms after), uniform samples of V, then shrinking-ball searches around the best few.
+   Sub-optimality is ``|vcheck - v^p| - |vcheck* - v^p|`` (negative when the brute force did
+   worse). A pick is unsafe when it lies inside the exact AVO, with the time of closest
+   approach refined by a bounded scalar search around the grid minimum.
+3. **Memory.** Peak of numpy's allocations (tracemalloc) during one 1,000-obstacle decision.
+4. **End to end.** The lockstep DDS run of the default scenario (the orchestrator), its
+   real-time factor, and its per-step wall time over a bare two-process rclpy ping-pong round
+   trip measured in the same run (``benchmarks/lockstep.py``).
+
+``--quick`` takes few states and a short DDS run, to check that it works. The last line is
+one JSON object of the figures.
+"""
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+import tracemalloc
+
+import numpy as np
+
+REPO = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
+sys.path.insert(0, REPO)
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from avo_ismc.core.guidance import AvoGuidance, gamma, preferred_velocity, uniform_ball  # noqa
+from avo_ismc.core.scenario import generate_scenario, load_scenario  # noqa: E402
+from avo_ismc.core.simulation import ClosedLoop  # noqa: E402
+
+DEFAULT_SCENARIO = os.path.join(REPO, 'config', 'paper_scenario.yaml')
+
+
+@dataclasses.dataclass
+class State:
+    """One guidance input of a closed-loop run, with the decision made there before it."""
+
+    r: np.ndarray
+    v_ref0: np.ndarray
+    target: np.ndarray
+    obs_pos: np.ndarray
+    obs_vel: np.ndarray
+    obs_radius: np.ndarray
+    previous: np.ndarray
+
+
+def scaled_scenario(n_obstacles):
+    """Return the generator's scenario of ``n_obstacles`` in a corridor of 22 m x n / 45."""
+    if n_obstacles == 45:
+        return load_scenario(DEFAULT_SCENARIO)
+    length = 22.0 * n_obstacles / 45.0
+    return generate_scenario(seed=2023, n_obstacles=n_obstacles,
+                             n_static=round(5 * n_obstacles / 45),
+                             n_switching=round(12 * n_obstacles / 45),
+                             target=(length, 0.0, 5.0))
+
+
+def collect_states(scenario, n_states, t_final_s, t_first_s=0.0):
+    """Run the ISMC loop to ``t_final_s`` (or the target); take ``n_states`` evenly spaced."""
+    loop = ClosedLoop(scenario, 'ismc')
+    n_max = int(round(t_final_s / loop.dt))
+    k_first = int(round(t_first_s / loop.dt))
+    every = max(1, (n_max - k_first) // n_states)
+    states, previous = [], None
+    tol = scenario.params.simulation.target_tolerance_m
+    for k in range(n_max):
+        if k >= k_first and (k - k_first) % every == 0 and len(states) < n_states:
+            obs_pos, obs_vel = loop.obstacles.state(k * loop.dt)
+            states.append(State(loop.state.r.copy(), loop.filter.v_bar.copy(), loop.target,
+                                obs_pos, obs_vel, loop.obstacles.radius.copy(),
+                                None if previous is None else previous.copy()))
+        out = loop.step(k)
+        previous = out['v_check']
+        if np.linalg.norm(loop.state.r - loop.target) <= tol:
+            break
+    return states
+
+
+def decide(guidance, st):
+    """One decision at ``st``, warm-started from the run's previous decision."""
+    guidance._previous = st.previous
+    return guidance.decide(st.r, st.v_ref0, st.target, st.obs_pos, st.obs_vel, st.obs_radius)
+
+
+def time_decisions(guidance, states, repeats):
+    """Wall time [ms] of every decision, ``repeats`` times per state."""
+    times = []
+    for _ in range(repeats):
+        for st in states:
+            start = time.perf_counter()
+            decide(guidance, st)
+            times.append((time.perf_counter() - start) * 1e3)
+    return np.array(times)
+
+
+# ----------------------------------------------------------------------- brute-force reference
+
+class ExactAvo:
+    """
+    The exact AVO of one state on a fine time grid (no chords, no inflation).
+
+    Between grid times (1 ms, then 2 ms) the sampled minimum of ``|p(s)|`` exceeds the true
+    one by at most ``(spacing / 2)^2 / 2 (|p''| + |p'|^2 / |p|)``, under ``GRID_ERROR_M`` here;
+    the brute force accepts a velocity only with a sampled clearance above that.
+    """
+
+    GRID_ERROR_M = 1e-5
+
+    def __init__(self, st, params, vehicle_radius_m):
+        self.p = params
+        self.s = np.concatenate([np.arange(0.0, 2.0, 1e-3),
+                                 np.arange(2.0, params.tau_s, 2e-3), [params.tau_s]])[1:]
+        self.h = self.s + gamma(self.s, params.delta_s)
+        self.g = gamma(self.s, params.delta_s)
+        self.r_ab = st.r[None] - st.obs_pos
+        self.v_b = st.obs_vel
+        self.v_ref0 = st.v_ref0
+        self.rho = vehicle_radius_m + st.obs_radius + params.safety_margin_m
+        # a(s) per obstacle: p(s) = a(s) + h(s) v, (M, S, 3)
+        self.a = (self.r_ab[:, None, :] - self.s[None, :, None] * self.v_b[:, None, :]
+                  - self.g[None, :, None] * self.v_ref0[None, None, :])
+
+    def clearance(self, cands, centre, radius):
+        """Min over obstacles and the grid of |p(s)| - rho for candidates in B(centre, r)."""
+        cands = np.atleast_2d(cands)
+        out = np.full(len(cands), np.inf)
+        # only times where some candidate of the ball can be within rho: |p(s; c)| - h r < rho
+        pc = self.a + self.h[None, :, None] * centre[None, None, :]
+        reach = np.linalg.norm(pc, axis=2) - self.h[None] * radius < self.rho[:, None]
+        vv = np.einsum('nk,nk->n', cands, cands)
+        for m in np.flatnonzero(reach.any(axis=1)):
+            idx = np.flatnonzero(reach[m])
+            a, h = self.a[m, idx], self.h[idx]
+            for lo in range(0, len(idx), 400):
+                sl = slice(lo, lo + 400)
+                d2 = (np.einsum('sk,sk->s', a[sl], a[sl])[:, None]
+                      + 2.0 * h[sl, None] * (a[sl] @ cands.T) + (h[sl] ** 2)[:, None] * vv)
+                out = np.minimum(out, np.sqrt(np.maximum(d2.min(axis=0), 0.0))
+                                 - self.rho[m])
+        return out
+
+    def precise_clearance(self, v):
+        """Min of |p(s)| - rho for one velocity, each obstacle's minimum refined in time."""
+        p_all = self.a + self.h[None, :, None] * v[None, None, :]
+        dist = np.linalg.norm(p_all, axis=2)
+        d = self.p.delta_s
+        best = np.inf
+        for m in range(len(self.rho)):
+            k = int(np.argmin(dist[m]))
+            lo = self.s[k - 1] if k > 0 else 0.0
+            hi = self.s[min(k + 1, len(self.s) - 1)]
+
+            def f(s, m=m):
+                g = d * (math.exp(-s / d) - 1.0)
+                return float(np.linalg.norm(self.r_ab[m] - s * self.v_b[m] - g * self.v_ref0
+                                            + (s + g) * v))
+            best = min(best, min(golden_minimum(f, lo, hi), float(dist[m, k])) - self.rho[m])
+        return best
+
+
+def golden_minimum(f, lo, hi, tol=1e-9):
+    """Minimum of ``f`` on [lo, hi] by golden-section search (f unimodal there)."""
+    ratio = (math.sqrt(5.0) - 1.0) / 2.0
+    a, b = lo, hi
+    c, d = b - ratio * (b - a), a + ratio * (b - a)
+    fc, fd = f(c), f(d)
+    while b - a > tol:
+        if fc < fd:
+            b, d, fd = d, c, fc
+            c = b - ratio * (b - a)
+            fc = f(c)
+        else:
+            a, c, fc = c, d, fd
+            d = a + ratio * (b - a)
+            fd = f(d)
+    return min(fc, fd, f(lo), f(hi))
+
+
+def reference_optimum(exact, v_pref, v_max, rng, n_global, n_local, rounds):
+    """Brute-force (12) over the exact AVO; returns the best admissible velocity or None."""
+    cands = np.concatenate([v_pref[None], uniform_ball(rng, n_global, v_max)])
+    ok = exact.clearance(cands, np.zeros(3), v_max) >= exact.GRID_ERROR_M
+    if not ok.any():
+        return None
+    cost = np.linalg.norm(cands - v_pref, axis=1)
+    order = np.argsort(np.where(ok, cost, np.inf))
+    seeds = [cands[i] for i in order[:4] if ok[i]]
+    best, best_cost = seeds[0], float(cost[order[0]])
+    if best_cost == 0.0:
+        return best
+    for seed in seeds:
+        centre, radius = seed, 0.25 * v_max
+        for _ in range(rounds):
+            local = uniform_ball(rng, n_local, radius, centre)
+            local = local[(np.linalg.norm(local, axis=1) <= v_max)
+                          & (np.linalg.norm(local - v_pref, axis=1) < best_cost)]
+            if len(local):
+                good = exact.clearance(local, centre, radius) >= exact.GRID_ERROR_M
+                if good.any():
+                    c = np.where(good, np.linalg.norm(local - v_pref, axis=1), np.inf)
+                    i = int(np.argmin(c))
+                    best, best_cost, centre = local[i], float(c[i]), local[i]
+            radius *= 0.6
+    return best
+
+
+def accuracy(guidance, states, rng, n_global, n_local, rounds):
+    """Sub-optimality [m/s] per state with an admissible optimum, and the unsafe pick count."""
+    p = guidance.params
+    gaps, unsafe, fallbacks, missed = [], 0, 0, 0
+    for st in states:
+        dec = decide(guidance, st)
+        exact = ExactAvo(st, p, guidance.vehicle_radius_m)
+        v_pref = preferred_velocity(st.r, st.target, p.v_max_mps, p.slowdown_radius_m)
+        ref = reference_optimum(exact, v_pref, p.v_max_mps, rng, n_global, n_local, rounds)
+        if not dec.admissible:
+            fallbacks += 1
+            missed += ref is not None
+            continue
+        if exact.precise_clearance(dec.v_check) < 0.0 or np.linalg.norm(dec.v_check) > \
+                p.v_max_mps * (1.0 + 1e-12):
+            unsafe += 1
+        if ref is not None:
+            gaps.append(np.linalg.norm(dec.v_check - v_pref) - np.linalg.norm(ref - v_pref))
+    return np.array(gaps), unsafe, fallbacks, missed
+
+
+def peak_memory_mib(guidance, st):
+    """Peak traced allocation [MiB] of one decision."""
+    decide(guidance, st)
+    tracemalloc.start()
+    tracemalloc.reset_peak()
+    decide(guidance, st)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    return peak / 2 ** 20
+
+
+def end_to_end(time_limit, round_trips):
+    """RTF of the orchestrated lockstep run and its step time over a ping-pong round trip."""
+    import lockstep
+    rtt, _ = lockstep.ping(round_trips)
+    steps, wall = lockstep.orchestrated('ismc', time_limit)
+    per_step = wall / steps
+    return steps * 0.01 / wall, per_step / rtt, per_step, rtt
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    parser.add_argument('--quick', action='store_true',
+                        help='few states, a small reference search and a short DDS run')
+    parser.add_argument('--repeats', type=int, default=3)
+    parser.add_argument('--no-dds', action='store_true', help='skip the end-to-end DDS run')
+    parser.add_argument('--minimizer', choices=('refined', 'uniform'), default=None,
+                        help="override the scenario's guidance.minimizer")
+    args = parser.parse_args(argv)
+    quick = args.quick
+    rng = np.random.default_rng(12345)
+    figures = {}
+    speed = {}
+    states_by_n = {}
+    for n in (45, 200, 1000):
+        scenario = scaled_scenario(n)
+        if args.minimizer:
+            scenario = dataclasses.replace(scenario, params=dataclasses.replace(
+                scenario.params, guidance=dataclasses.replace(scenario.params.guidance,
+                                                              minimizer=args.minimizer)))
+        p = scenario.params
+        n_states = {45: 12 if quick else 120, 200: 4 if quick else 40,
+                    1000: 2 if quick else 20}[n]
+        # the obstacles' corridor starts at 2/22 of its length: sample states past that
+        t_first = {45: 0.0, 200: 8.0, 1000: 30.0}[n]
+        t_final = 18.0 if n == 45 else t_first + (3.0 if quick else 30.0)
+        start = time.perf_counter()
+        states = collect_states(scenario, n_states, t_final, t_first)
+        guidance = AvoGuidance(p.guidance, p.vehicle.radius_m)
+        times = time_decisions(guidance, states, 1 if quick else args.repeats)
+        states_by_n[n] = (states, guidance)
+        speed[n] = times
+        kept = np.mean([decide(guidance, st).n_obstacles for st in states])
+        print(f'{n:5d} obstacles: {len(states)} states ({time.perf_counter() - start:.1f} s to '
+              f'collect), decision median {np.median(times):.3f} ms, p99 '
+              f'{np.percentile(times, 99):.3f} ms, max {times.max():.3f} ms; '
+              f'{kept:.1f} obstacles left after pruning on average', flush=True)
+    figures['decision_ms_median_45'] = round(float(np.median(speed[45])), 4)
+    figures['decision_ms_p99_45'] = round(float(np.percentile(speed[45], 99)), 4)
+    figures['decision_ms_median_200'] = round(float(np.median(speed[200])), 4)
+    figures['decision_ms_median_1000'] = round(float(np.median(speed[1000])), 4)
+    figures['growth_1000_over_45'] = round(figures['decision_ms_median_1000']
+                                           / figures['decision_ms_median_45'], 2)
+
+    states, guidance = states_by_n[45]
+    subset = states[::max(1, len(states) // (6 if quick else 40))]
+    start = time.perf_counter()
+    gaps, unsafe, fallbacks, missed = accuracy(
+        guidance, subset, rng, n_global=1000 if quick else 4000,
+        n_local=100 if quick else 400, rounds=6 if quick else 14)
+    hard = gaps[np.abs(gaps) > 0] if len(gaps) else gaps
+    print(f'accuracy at {len(subset)} states ({time.perf_counter() - start:.1f} s): '
+          f'sub-optimality median {np.median(gaps):.5f} m/s, max {gaps.max():.5f} m/s, '
+          f'min {gaps.min():.5f} m/s; {len(hard)} states where v^p was not admissible '
+          f'(median {np.median(hard) if len(hard) else 0.0:.5f} m/s there); '
+          f'{unsafe} unsafe picks; {fallbacks} fallback decisions, {missed} of them where '
+          f'the brute force found an admissible velocity', flush=True)
+    figures['suboptimality_median_mps'] = round(float(np.median(gaps)), 6)
+    figures['suboptimality_max_mps'] = round(float(gaps.max()), 6)
+    figures['suboptimality_median_blocked_mps'] = round(
+        float(np.median(hard)) if len(hard) else 0.0, 6)
+    figures['unsafe_picks'] = int(unsafe)
+    figures['fallbacks_missed'] = int(missed)
+
+    states, guidance = states_by_n[1000]
+    figures['peak_mib_1000'] = round(max(peak_memory_mib(guidance, st) for st in states), 3)
+    print(f'peak memory of a 1000-obstacle decision: {figures["peak_mib_1000"]:.2f} MiB',
+          flush=True)
+
+    figures['rtf_lockstep'] = figures['step_over_pingpong'] = None
+    if not args.no_dds:
+        rtf, ratio, per_step, rtt = end_to_end(2.0 if quick else None,
+                                               100 if quick else 1000)
+        print(f'lockstep DDS run: {per_step * 1e3:.2f} ms per step, real-time factor '
+              f'{rtf:.2f}; ping-pong round trip {rtt * 1e3:.3f} ms; step / round trip '
+              f'{ratio:.1f}', flush=True)
+        figures['rtf_lockstep'] = round(rtf, 3)
+        figures['step_over_pingpong'] = round(ratio, 2)
+    print(json.dumps(figures))
+    return figures
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,24 @@
+"""The guidance benchmark runs, and its quick run makes no unsafe pick (no timing asserted)."""
+
+import json
+import os
+import subprocess
+import sys
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+KEYS = ('decision_ms_median_45', 'decision_ms_p99_45', 'decision_ms_median_200',
+        'decision_ms_median_1000', 'suboptimality_median_mps', 'suboptimality_max_mps',
+        'unsafe_picks', 'peak_mib_1000', 'rtf_lockstep', 'step_over_pingpong')
+
+
+def test_guidance_benchmark_quick_run():
+    proc = subprocess.run([sys.executable, os.path.join(REPO, 'benchmarks', 'guidance.py'),
+                           '--quick'], cwd=REPO, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    figures = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert set(KEYS) <= set(figures)
+    assert figures['unsafe_picks'] == 0
+    assert figures['fallbacks_missed'] == 0
+    for key in KEYS:
+        assert figures[key] is not None and figures[key] == figures[key], key   # not NaN
+        assert figures[key] >= 0 or key.startswith('suboptimality'), (key, figures[key])
