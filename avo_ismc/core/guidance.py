@@ -255,7 +255,7 @@ class ConeSet:
         """(N, P) membership of candidates v (N, 3) in each cone (the open hulls)."""
         v = np.asarray(v, dtype=float).reshape(-1, 3)
         if self.contains_all:
-            return np.ones((len(v), len(self)), dtype=bool)
+            return np.ones((len(v), max(len(self), 1)), dtype=bool)
         return self._inside_block(v)
 
     def inside(self, v):
@@ -396,10 +396,13 @@ class AvoTest:
         near = np.linalg.norm(seg.a0 + lam[:, None] * d, axis=1)
         keep = near - seg.h1 * v_max < thr
         h0, h1, thr = seg.h0[keep], seg.h1[keep], thr[keep]
-        contains_all = bool(np.any(h0 < _H_MIN_S))
-        h0 = np.maximum(h0, _H_MIN_S)
+        if np.any(h0 < _H_MIN_S):
+            # within micrometres of contact: every velocity counts as inside
+            empty = np.zeros((0, 3))
+            return ConeSet(empty, np.zeros(0), empty, np.zeros(0), np.zeros(0, dtype=int),
+                           v_max, contains_all=True)
         return ConeSet(-seg.a0[keep] / h0[:, None], thr / h0, -seg.a1[keep] / h1[:, None],
-                       thr / h1, seg.obstacle[keep], v_max, contains_all)
+                       thr / h1, seg.obstacle[keep], v_max)
 
     def _segments(self, r_ab, v_b, v_ref0, rho, s_min, nearest_first=True) -> _Segments:
         # a segment is needed only if its obstacle may be reached before the segment ends

@@ -1,0 +1,101 @@
+"""
+Layer 1: property tests of the core with hypothesis (derandomised, so every run is the same).
+
+Random states, obstacles and disturbances never give a NaN command; the chosen vcheck always
+satisfies |vcheck| <= v_max; when the decision is admissible, vcheck is outside every AVO, by an
+independent check on a fine time grid of eq. (9).
+"""
+
+import math
+
+from hypothesis import given, HealthCheck, settings, strategies as st
+import numpy as np
+
+from avo_ismc.core.dynamics import (Disturbance, IntegralSlidingModeController, PlantState,
+                                    plant_step, ProportionalController, VelocityFilter)
+from avo_ismc.core.guidance import AvoGuidance, gamma
+from avo_ismc.core.params import (ControllerParams, DisturbanceParams, GuidanceParams,
+                                  VehicleParams)
+
+SETTINGS = settings(max_examples=80, deadline=None, derandomize=True, database=None,
+                    suppress_health_check=[HealthCheck.too_slow])
+TAU = 5.0
+GRID = np.concatenate([np.arange(0.0, 2.0, 2e-4), np.arange(2.0, TAU, 1e-3), [TAU]])[1:]
+# the sampled minimum of |p(s)| exceeds the true one by at most (spacing/2)^2/2 (|p''| +
+# |p'|^2/|p|) <= 1e-6 m here; the test's own inflation makes picks clear by more than that
+GRID_TOL_M = 1e-6
+
+finite = st.floats(-1.0, 1.0, allow_nan=False, allow_infinity=False)
+vec = st.tuples(finite, finite, finite).map(np.array)
+
+
+@st.composite
+def scenes(draw):
+    n = draw(st.integers(0, 10))
+    pos = np.array([draw(vec) for _ in range(n)]).reshape(-1, 3) * 6.0
+    vel = np.array([draw(vec) for _ in range(n)]).reshape(-1, 3) * 1.2
+    radius = np.array([draw(st.floats(0.1, 1.0)) for _ in range(n)])
+    r = draw(vec) * 2.0
+    v_ref0 = draw(vec) * 1.5 / math.sqrt(3)
+    target = draw(vec) * 20.0
+    minimizer = draw(st.sampled_from(['refined', 'uniform']))
+    return r, v_ref0, target, pos, vel, radius, minimizer
+
+
+def _exact_clearance(v, r, v_ref0, pos, vel, radius, rho_a, delta):
+    """min over obstacles and the grid of |p(s)| - rho_AB, eq. (9)."""
+    g = gamma(GRID, delta)
+    h = GRID + g
+    p = ((r - pos)[:, None, :] - GRID[None, :, None] * vel[:, None, :]
+         - g[None, :, None] * v_ref0 + h[None, :, None] * v)
+    return (np.linalg.norm(p, axis=2).min(axis=1) - (radius + rho_a)).min(initial=np.inf)
+
+
+@SETTINGS
+@given(scenes())
+def test_decisions_are_finite_bounded_and_outside_every_avo(scene):
+    r, v_ref0, target, pos, vel, radius, minimizer = scene
+    params = GuidanceParams(tau_s=TAU, minimizer=minimizer, n_samples=200)
+    guide = AvoGuidance(params, 0.5)
+    dec = guide.decide(r, v_ref0, target, pos, vel, radius)
+    assert np.all(np.isfinite(dec.v_check)) and np.all(np.isfinite(dec.v_pref))
+    assert np.linalg.norm(dec.v_check) <= params.v_max_mps * (1 + 1e-12)
+    if dec.admissible:
+        clearance = _exact_clearance(dec.v_check, r, v_ref0, pos, vel, radius, 0.5,
+                                     params.delta_s)
+        assert clearance >= -GRID_TOL_M, clearance
+    else:
+        assert math.isfinite(dec.predicted_clearance_m)
+    # a second decision warm-starts from the first and keeps the same guarantees
+    again = guide.decide(r, v_ref0, target, pos, vel, radius)
+    assert np.linalg.norm(again.v_check) <= params.v_max_mps * (1 + 1e-12)
+
+
+@SETTINGS
+@given(vec, vec, vec, st.floats(0.61, 5.0), st.floats(0.0, 100.0))
+def test_sliding_mode_force_is_finite_and_equals_eq_6(v, v_bar, v_bar_dot, k, t):
+    vehicle = VehicleParams()
+    d_max = np.array([0.6, 0.6, 0.6])
+    ctrl = IntegralSlidingModeController(vehicle, ControllerParams(k_gain_n=(k, k, k)), d_max)
+    u = ctrl.force(v * 10, v_bar * 10, v_bar_dot * 10)
+    assert np.all(np.isfinite(u))
+    s = v * 10 - v_bar * 10
+    expected = vehicle.mass_kg * (np.array([0, 0, vehicle.gravity_mps2]) + v_bar_dot * 10) \
+        - k * np.sign(s)
+    np.testing.assert_allclose(u, expected, rtol=0, atol=1e-12)
+    # the plant stays finite under that force and the disturbance
+    d = Disturbance(DisturbanceParams())(t)
+    state = plant_step(PlantState(0.0, v, v), u, d, 0.01, vehicle)
+    assert np.all(np.isfinite(state.r)) and np.all(np.isfinite(state.v))
+
+
+@SETTINGS
+@given(vec, vec, st.floats(0.01, 2.0))
+def test_filter_and_baseline_law_are_finite(v, v_check, delta):
+    filt = VelocityFilter(delta, v)
+    for _ in range(5):
+        v_bar, v_bar_dot = filt.output(v_check * 1.5)
+        filt.advance(0.01)
+        assert np.all(np.isfinite(v_bar)) and np.all(np.isfinite(v_bar_dot))
+    u = ProportionalController(VehicleParams(), delta).force(v, v_check)
+    assert np.all(np.isfinite(u))
