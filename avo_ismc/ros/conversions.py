@@ -10,10 +10,11 @@ import math
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import AccelStamped, TwistStamped, Vector3, WrenchStamped
+from geometry_msgs.msg import AccelStamped, Transform, Twist, TwistStamped, Vector3, WrenchStamped
 from nav_msgs.msg import Odometry
 import numpy as np
 from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import MultiDOFJointState
 from visualization_msgs.msg import Marker, MarkerArray
 
 WORLD_FRAME = 'world'
@@ -62,6 +63,47 @@ def from_odometry(msg):
     p = msg.pose.pose.position
     return (stamp_to_ns(msg.header.stamp), np.array([p.x, p.y, p.z], dtype=float),
             from_vector3(msg.twist.twist.linear), msg.child_frame_id)
+
+
+def obstacle_states(t_ns, ids, positions, velocities,
+                    frame_id=WORLD_FRAME) -> MultiDOFJointState:
+    """
+    Build the states of many obstacles as one sensor_msgs/MultiDOFJointState.
+
+    ``joint_names[i]`` is obstacle i's id, ``transforms[i].translation`` its position (identity
+    rotation) and ``twist[i].linear`` its velocity, all in ``frame_id``; ``wrench`` is empty.
+    """
+    msg = _stamped(MultiDOFJointState(), t_ns, frame_id)
+    msg.joint_names = [str(i) for i in ids]
+    transforms, twists = [], []
+    for p, v in zip(np.asarray(positions, dtype=float).reshape(-1, 3).tolist(),
+                    np.asarray(velocities, dtype=float).reshape(-1, 3).tolist()):
+        tf = Transform()
+        tf.translation.x, tf.translation.y, tf.translation.z = p
+        tf.rotation.w = 1.0
+        tw = Twist()
+        tw.linear.x, tw.linear.y, tw.linear.z = v
+        transforms.append(tf)
+        twists.append(tw)
+    msg.transforms, msg.twist = transforms, twists
+    return msg
+
+
+def from_obstacle_states(msg):
+    """
+    Return (t_ns, ids, positions (M, 3), velocities (M, 3)) of a MultiDOFJointState.
+
+    Raises ``ValueError`` when the three arrays differ in length.
+    """
+    n = len(msg.joint_names)
+    if len(msg.transforms) != n or len(msg.twist) != n:
+        raise ValueError(f'joint_names, transforms and twist differ in length '
+                         f'({n}, {len(msg.transforms)}, {len(msg.twist)})')
+    pos = np.array([(t.translation.x, t.translation.y, t.translation.z)
+                    for t in msg.transforms], dtype=float).reshape(-1, 3)
+    vel = np.array([(t.linear.x, t.linear.y, t.linear.z) for t in msg.twist],
+                   dtype=float).reshape(-1, 3)
+    return stamp_to_ns(msg.header.stamp), list(msg.joint_names), pos, vel
 
 
 def _stamped(msg, t_ns, frame_id):
@@ -139,27 +181,57 @@ def marker_radius(marker) -> float:
 
 
 def decision_status(t_ns, admissible, predicted_clearance_m, n_candidates, n_obstacles, method,
-                    v_max_mps, vehicle_radius_m) -> DiagnosticArray:
+                    v_max_mps, vehicle_radius_m, extra=None, message=None) -> DiagnosticArray:
     """
     Build the guidance's per-decision status as diagnostic_msgs/DiagnosticArray.
 
     One DiagnosticStatus named ``avo_ismc/guidance``: level OK with message "admissible", or
-    WARN with "empty admissible set" when the least-penetration fallback was used. Its values
-    carry what an analysis of the bag needs besides the topics: ``admissible``,
-    ``predicted_clearance_m``, ``n_candidates``, ``n_obstacles``, ``method``, ``v_max_mps`` and
-    ``vehicle_radius_m``.
+    WARN with "empty admissible set" when the least-penetration fallback was used (or with
+    ``message``, as for a safe stop). Its values carry what an analysis of the bag needs besides
+    the topics: ``admissible``, ``predicted_clearance_m``, ``n_candidates``, ``n_obstacles``,
+    ``method``, ``v_max_mps`` and ``vehicle_radius_m``, then the items of ``extra``.
     """
     msg = DiagnosticArray()
     msg.header.stamp = ns_to_stamp(t_ns)
     msg.header.frame_id = WORLD_FRAME
     st = DiagnosticStatus(name='avo_ismc/guidance', hardware_id='guidance')
     st.level = DiagnosticStatus.OK if admissible else DiagnosticStatus.WARN
-    st.message = 'admissible' if admissible else 'empty admissible set'
+    st.message = message or ('admissible' if admissible else 'empty admissible set')
     values = dict(admissible=str(bool(admissible)).lower(),
                   predicted_clearance_m=repr(float(predicted_clearance_m)),
                   n_candidates=str(int(n_candidates)), n_obstacles=str(int(n_obstacles)),
                   method=str(method), v_max_mps=repr(float(v_max_mps)),
                   vehicle_radius_m=repr(float(vehicle_radius_m)))
+    values.update({str(k): str(v) for k, v in (extra or {}).items()})
+    st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+    msg.status = [st]
+    return msg
+
+
+def controller_status(t_ns, saturated, saturation_count, rejected, command_stale,
+                      odom_stale=False) -> DiagnosticArray:
+    """
+    Build the controller's per-wrench status (DiagnosticArray, status ``avo_ismc/controller``).
+
+    Level WARN with the reason when the force was saturated or a command or the odometry was
+    stale; values ``saturated``, ``saturation_count``, ``rejected_messages``,
+    ``command_stale``, ``odom_stale``.
+    """
+    msg = DiagnosticArray()
+    msg.header.stamp = ns_to_stamp(t_ns)
+    msg.header.frame_id = WORLD_FRAME
+    st = DiagnosticStatus(name='avo_ismc/controller', hardware_id='velocity_controller')
+    reasons = [text for flag, text in ((saturated, 'force saturated'),
+                                       (command_stale, 'stale command: holding position'),
+                                       (odom_stale, 'stale odometry: hover thrust'))
+               if flag]
+    st.level = DiagnosticStatus.WARN if reasons else DiagnosticStatus.OK
+    st.message = '; '.join(reasons) or 'ok'
+    values = dict(saturated=str(bool(saturated)).lower(),
+                  saturation_count=str(int(saturation_count)),
+                  rejected_messages=str(int(rejected)),
+                  command_stale=str(bool(command_stale)).lower(),
+                  odom_stale=str(bool(odom_stale)).lower())
     st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
     msg.status = [st]
     return msg

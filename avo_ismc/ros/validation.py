@@ -1,0 +1,199 @@
+"""
+Checks of every input message before a node uses it.
+
+Each ``check_*`` function takes a message and returns the arrays the node needs, or raises
+:class:`Rejected` naming the offending field and why. What is rejected:
+
+* a NaN or an infinity in any numeric field the message carries (covariances, orientations and
+  angular parts included, even where the node does not use them);
+* absurd magnitudes: ``|position| > POSITION_LIMIT_M``, ``|velocity| > VELOCITY_LIMIT_MPS``,
+  ``|acceleration| > ACCEL_LIMIT_MPS2``, ``|force| > FORCE_LIMIT_N``;
+* an obstacle radius that is not a finite number > 0, a MarkerArray with no marker or more than
+  ``max_obstacles``, obstacle states with mismatched arrays, repeated ids or more than
+  ``max_obstacles`` entries;
+* a stamp older than the last accepted one on the same stream (:class:`StampOrder`);
+* an obstacle id that no marker has given a radius (checked by the guidance).
+
+The module has no rclpy import; the nodes count the rejections and warn (``common.InputGuard``).
+"""
+
+import math
+
+import numpy as np
+
+POSITION_LIMIT_M = 1e6
+VELOCITY_LIMIT_MPS = 1e3
+ACCEL_LIMIT_MPS2 = 1e4
+FORCE_LIMIT_N = 1e6
+DEFAULT_MAX_OBSTACLES = 10_000
+_SPHERE, _ADD, _DELETEALL = 2, 0, 3        # visualization_msgs/Marker constants
+
+
+class Rejected(ValueError):
+    """An input message that a node will not use: its fault ``kind``, ``field`` and ``reason``."""
+
+    KINDS = ('non-finite', 'absurd magnitude', 'bad radius', 'unknown id', 'out of order',
+             'empty', 'oversized', 'malformed')
+
+    def __init__(self, kind, field, reason):
+        super().__init__(f'{field}: {reason}')
+        self.kind, self.field, self.reason = kind, field, reason
+
+
+def _finite(field, values):
+    arr = np.asarray(values, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise Rejected('non-finite', field, 'not finite (NaN or Inf)')
+    return arr
+
+
+def _bounded(field, vec, limit, unit):
+    norm = float(np.linalg.norm(vec))
+    if norm > limit:
+        raise Rejected('absurd magnitude', field,
+                       f'magnitude {norm:.3g} {unit} exceeds the limit {limit:.0e} {unit}')
+    return vec
+
+
+def _xyz(v):
+    return (v.x, v.y, v.z)
+
+
+def _stamp(field, stamp):
+    sec, nanosec = int(stamp.sec), int(stamp.nanosec)
+    if sec < 0 or not 0 <= nanosec < 1_000_000_000:
+        raise Rejected('malformed', field, f'invalid time (sec {sec}, nanosec {nanosec})')
+    return sec * 1_000_000_000 + nanosec
+
+
+def check_odometry(msg):
+    """Return ``(t_ns, r, v, child_frame_id)`` of a nav_msgs/Odometry, or raise Rejected."""
+    t_ns = _stamp('header.stamp', msg.header.stamp)
+    pose, twist = msg.pose.pose, msg.twist.twist
+    r = _finite('pose.pose.position', _xyz(pose.position))
+    q = pose.orientation
+    _finite('pose.pose.orientation', (q.x, q.y, q.z, q.w))
+    v = _finite('twist.twist.linear', _xyz(twist.linear))
+    _finite('twist.twist.angular', _xyz(twist.angular))
+    _finite('pose.covariance', msg.pose.covariance)
+    _finite('twist.covariance', msg.twist.covariance)
+    _bounded('pose.pose.position', r, POSITION_LIMIT_M, 'm')
+    _bounded('twist.twist.linear', v, VELOCITY_LIMIT_MPS, 'm/s')
+    return t_ns, r, v, msg.child_frame_id
+
+
+def _vector_pair(msg, body, main, other, limit, unit):
+    """Check the stamp and both vectors of ``msg.<body>``; return (t_ns, the main vector)."""
+    t_ns = _stamp('header.stamp', msg.header.stamp)
+    part = getattr(msg, body)
+    vec = _finite(f'{body}.{main}', _xyz(getattr(part, main)))
+    _finite(f'{body}.{other}', _xyz(getattr(part, other)))
+    return t_ns, _bounded(f'{body}.{main}', vec, limit, unit)
+
+
+def check_twist_stamped(msg):
+    """Return ``(t_ns, linear velocity)`` of a geometry_msgs/TwistStamped."""
+    return _vector_pair(msg, 'twist', 'linear', 'angular', VELOCITY_LIMIT_MPS, 'm/s')
+
+
+def check_accel_stamped(msg):
+    """Return ``(t_ns, linear acceleration)`` of a geometry_msgs/AccelStamped."""
+    return _vector_pair(msg, 'accel', 'linear', 'angular', ACCEL_LIMIT_MPS2, 'm/s^2')
+
+
+def check_wrench_stamped(msg):
+    """Return ``(t_ns, force)`` of a geometry_msgs/WrenchStamped."""
+    return _vector_pair(msg, 'wrench', 'force', 'torque', FORCE_LIMIT_N, 'N')
+
+
+def check_clock(msg):
+    """Return the time of a rosgraph_msgs/Clock in ns."""
+    return _stamp('clock', msg.clock)
+
+
+def check_obstacle_states(msg, max_obstacles=DEFAULT_MAX_OBSTACLES):
+    """Return ``(t_ns, ids, positions, velocities)`` of a sensor_msgs/MultiDOFJointState."""
+    t_ns = _stamp('header.stamp', msg.header.stamp)
+    n = len(msg.joint_names)
+    if n > max_obstacles:
+        raise Rejected('oversized', 'joint_names',
+                       f'{n} obstacles, more than max_obstacles ({max_obstacles})')
+    if len(msg.transforms) != n or len(msg.twist) != n:
+        raise Rejected('malformed', 'transforms/twist',
+                       f'lengths ({len(msg.transforms)}, {len(msg.twist)}) differ from '
+                       f'joint_names ({n})')
+    if len(set(msg.joint_names)) != n:
+        raise Rejected('malformed', 'joint_names', 'repeated obstacle id')
+    if msg.wrench and len(msg.wrench) != n:
+        raise Rejected('malformed', 'wrench',
+                       f'length {len(msg.wrench)} differs from joint_names ({n})')
+    pos = _finite('transforms[].translation', [_xyz(t.translation) for t in msg.transforms])
+    _finite('transforms[].rotation', [(t.rotation.x, t.rotation.y, t.rotation.z, t.rotation.w)
+                                      for t in msg.transforms])
+    vel = _finite('twist[].linear', [_xyz(t.linear) for t in msg.twist])
+    _finite('twist[].angular', [_xyz(t.angular) for t in msg.twist])
+    pos, vel = pos.reshape(-1, 3), vel.reshape(-1, 3)
+    _bounded_rows('transforms', 'translation', pos, POSITION_LIMIT_M, 'm')
+    _bounded_rows('twist', 'linear', vel, VELOCITY_LIMIT_MPS, 'm/s')
+    return t_ns, list(msg.joint_names), pos, vel
+
+
+def _bounded_rows(array, member, rows, limit, unit):
+    if len(rows):
+        norms = np.linalg.norm(rows, axis=1)
+        i = int(np.argmax(norms))
+        if norms[i] > limit:
+            raise Rejected('absurd magnitude', f'{array}[{i}].{member}',
+                           f'magnitude {norms[i]:.3g} {unit} exceeds the limit {limit:.0e} {unit}')
+
+
+def check_obstacle_markers(msg, max_obstacles=DEFAULT_MAX_OBSTACLES):
+    """
+    Return ``(t_ns, {id: radius}, clear)`` of the obstacles' MarkerArray.
+
+    ``clear`` is True when the array holds a DELETEALL marker (the obstacle set is replaced,
+    possibly by none). Only added spheres describe obstacles; other markers are ignored.
+    """
+    markers = msg.markers
+    if not markers:
+        raise Rejected('empty', 'markers', 'empty MarkerArray')
+    if len(markers) > max_obstacles + 1:
+        raise Rejected('oversized', 'markers',
+                       f'{len(markers)} markers, more than max_obstacles ({max_obstacles})')
+    t_ns = _stamp('markers[0].header.stamp', markers[0].header.stamp)
+    radii, clear = {}, False
+    for i, m in enumerate(markers):
+        if m.action == _DELETEALL:
+            clear = True
+            continue
+        if m.action != _ADD or m.type != _SPHERE:
+            continue
+        d = m.scale.x
+        if not (math.isfinite(d) and d > 0):
+            raise Rejected('bad radius', f'markers[{i}].scale.x',
+                           f'radius {d / 2:g} m is not a finite number > 0')
+        p = _finite(f'markers[{i}].pose.position', _xyz(m.pose.position))
+        _bounded(f'markers[{i}].pose.position', p, POSITION_LIMIT_M, 'm')
+        if not m.text:
+            raise Rejected('malformed', f'markers[{i}].text', 'no obstacle id')
+        if m.text in radii:
+            raise Rejected('malformed', f'markers[{i}].text', f'repeated obstacle id {m.text!r}')
+        radii[m.text] = 0.5 * d
+    return t_ns, radii, clear
+
+
+class StampOrder:
+    """The last accepted stamp per stream; a strictly older one is rejected."""
+
+    def __init__(self):
+        self.last = {}
+
+    def check(self, key, t_ns):
+        """Raise Rejected if ``t_ns`` is older than the last accepted stamp of ``key``."""
+        last = self.last.get(key)
+        if last is not None and t_ns < last:
+            raise Rejected('out of order', 'header.stamp', f'{t_ns} ns after {last} ns')
+
+    def accept(self, key, t_ns):
+        """Record ``t_ns`` as the last accepted stamp of ``key``."""
+        self.last[key] = max(t_ns, self.last.get(key, t_ns))
