@@ -92,6 +92,12 @@ def read_run(bag_dir) -> RecordedRun:
         if topic == 'odom' or topic.endswith('/odom') and not topic.endswith('obstacles/odom'):
             p = msg.pose.pose.position
             odom[stamp_ns(msg.header.stamp)] = ((p.x, p.y, p.z), _vec(msg.twist.twist.linear))
+        elif topic.endswith('obstacles/states'):
+            stamp = stamp_ns(msg.header.stamp)
+            obstacles[stamp] = {name: ((tf.translation.x, tf.translation.y, tf.translation.z),
+                                       _vec(tw.linear))
+                                for name, tf, tw in zip(msg.joint_names, msg.transforms,
+                                                        msg.twist)}
         elif topic.endswith('obstacles/odom'):
             p = msg.pose.pose.position
             obstacles.setdefault(stamp_ns(msg.header.stamp), {})[msg.child_frame_id] = (

@@ -36,12 +36,15 @@ obstacle_publisher:
     mode: lockstep
     use_sim_time: true
     scenario_file: ''
+    markers_every_n: 10
+    odometry_every_n: 10
 guidance:
   ros__parameters:
     mode: lockstep
     use_sim_time: true
     method: ismc
     vehicle_radius_m: 0.5
+    markers_every_n: 10
     target_position_m:
     - 22.0
     - 0.0

@@ -24,9 +24,10 @@ from avo_ismc.core.simulation import run_reference
 from ros_helpers import Deadline, IsolatedDomain, REPO, start_node, stop
 
 NODE_PARAMS = os.path.join(REPO, 'config', 'node_params.yaml')
-TOPICS = ['/odom', '/obstacles/odom', '/obstacles/markers', '/cmd_vel', '/cmd_accel',
+TOPICS = ['/odom', '/obstacles/states', '/obstacles/odom', '/obstacles/markers', '/cmd_vel',
+          '/cmd_accel',
           '/target_vel', '/wrench', '/disturbance', '/clock', '/guidance/status',
-          '/vehicle/markers']
+          '/vehicle/markers', '/controller/status']
 
 
 def _orchestrate(tmp_path, *args, timeout=900):
@@ -91,17 +92,23 @@ def test_bag_holds_every_message_exactly_once(lockstep_run):
             stamps[conn.topic].append(t_ns)
             if conn.topic == '/obstacles/odom':
                 obstacle_ids.setdefault(t_ns, []).append(msg.child_frame_id)
+            if conn.topic == '/obstacles/states':
+                assert len(msg.joint_names) == len(msg.transforms) == len(msg.twist) == m
+                assert sorted(msg.joint_names) == sorted(set(msg.joint_names))
     step_ns = [i * 10_000_000 for i in range(k)]
     state_ns = step_ns + [k * 10_000_000]
     assert sorted(stamps['/odom']) == state_ns              # steps + 1, each once
     assert sorted(stamps['/clock']) == state_ns
-    assert sorted(stamps['/obstacles/markers']) == state_ns
+    assert sorted(stamps['/obstacles/states']) == state_ns
+    # markers and per-obstacle odometry every 10th update (the installed defaults)
+    assert sorted(stamps['/obstacles/markers']) == state_ns[::10]
     assert sorted(stamps['/disturbance']) == step_ns
+    assert sorted(stamps['/vehicle/markers']) == state_ns[::10]
     for topic in ('/wrench', '/cmd_vel', '/cmd_accel', '/target_vel', '/guidance/status',
-                  '/vehicle/markers'):
+                  '/controller/status'):
         # every step has its message; the final state has one as well (no step follows it)
         assert sorted(stamps[topic]) == state_ns, topic
-    assert len(obstacle_ids) == k + 1
+    assert sorted(obstacle_ids) == state_ns[::10]
     assert all(sorted(ids) == sorted(set(ids)) and len(ids) == m
                for ids in obstacle_ids.values())
 
@@ -142,6 +149,7 @@ def test_nodes_run_on_their_own_beside_other_ros_tools(tmp_path):
                  '/target_vel:geometry_msgs/msg/TwistStamped',
                  '/wrench:geometry_msgs/msg/WrenchStamped',
                  '/disturbance:geometry_msgs/msg/WrenchStamped',
+                 '/obstacles/states:sensor_msgs/msg/MultiDOFJointState',
                  '/obstacles/odom:nav_msgs/msg/Odometry',
                  '/obstacles/markers:visualization_msgs/msg/MarkerArray',
                  '/clock:rosgraph_msgs/msg/Clock']
@@ -166,6 +174,11 @@ def test_nodes_run_on_their_own_beside_other_ros_tools(tmp_path):
     ('avo_ismc.ros.plant_simulator_node', 'mass_kg:=-1.0', 'mass_kg'),
     ('avo_ismc.ros.guidance_node', 'delta_s:=0.0', 'delta_s'),
     ('avo_ismc.ros.guidance_node', 'minimizer:=best', 'minimizer'),
+    ('avo_ismc.ros.guidance_node', 'tau_s:=0.0', 'tau_s'),
+    ('avo_ismc.ros.guidance_node', 'v_max_mps:=-1.5', 'v_max_mps'),
+    ('avo_ismc.ros.plant_simulator_node', 'dt_s:=0.0', 'dt_s'),
+    ('avo_ismc.ros.velocity_controller_node', 'mass_kg:=0.0', 'mass_kg'),
+    ('avo_ismc.ros.velocity_controller_node', 'force_limit_n:=[1.0,1.0,5.0]', 'hover thrust'),
     ('avo_ismc.ros.velocity_controller_node', 'k_gain_n:=[0.5,0.5,0.5]', 'K*1 > d_max'),
     ('avo_ismc.ros.obstacle_publisher_node', 'scenario_file:=/nonexistent.yaml', 'cannot read'),
 ])

@@ -16,7 +16,8 @@ NODES = (PLANT, OBSTACLES, GUIDANCE, CONTROLLER)
 
 TOPICS = (
     Topic('odom', 'nav_msgs/msg/Odometry', PLANT, (GUIDANCE, CONTROLLER)),
-    Topic('obstacles/odom', 'nav_msgs/msg/Odometry', OBSTACLES, (GUIDANCE,)),
+    Topic('obstacles/states', 'sensor_msgs/msg/MultiDOFJointState', OBSTACLES, (GUIDANCE,)),
+    Topic('obstacles/odom', 'nav_msgs/msg/Odometry', OBSTACLES, ()),
     Topic('obstacles/markers', 'visualization_msgs/msg/MarkerArray', OBSTACLES, (GUIDANCE,)),
     Topic('cmd_vel', 'geometry_msgs/msg/TwistStamped', GUIDANCE, (CONTROLLER,)),
     Topic('cmd_accel', 'geometry_msgs/msg/AccelStamped', GUIDANCE, (CONTROLLER,)),
@@ -24,6 +25,7 @@ TOPICS = (
     Topic('guidance/status', 'diagnostic_msgs/msg/DiagnosticArray', GUIDANCE, ()),
     Topic('vehicle/markers', 'visualization_msgs/msg/MarkerArray', GUIDANCE, ()),
     Topic('wrench', 'geometry_msgs/msg/WrenchStamped', CONTROLLER, (PLANT,)),
+    Topic('controller/status', 'diagnostic_msgs/msg/DiagnosticArray', CONTROLLER, ()),
     Topic('disturbance', 'geometry_msgs/msg/WrenchStamped', PLANT, ()),
     Topic('/clock', 'rosgraph_msgs/msg/Clock', PLANT, (OBSTACLES,)),
 )

@@ -56,6 +56,7 @@ STALL_TIMEOUT_S = 60.0
 STOP_TIMEOUTS_S = (5.0, 3.0)      # after SIGINT, after SIGTERM; then SIGKILL
 FINAL_TIMEOUT_S = 10.0
 RECORDER_WINDOW_STEPS = 5         # the plant never runs further ahead of the recorder
+MARKER_DECIMATION = 10            # markers and obstacles/odom: every 10th step
 
 
 def message_class(type_name):
@@ -128,8 +129,10 @@ def node_parameters(scenario, method, realtime, scenario_path, time_limit_s):
                  target_tolerance_m=p.simulation.target_tolerance_m,
                  t_final_s=time_limit_s, autostart=False,
                  recorder_window_steps=0 if realtime else RECORDER_WINDOW_STEPS)
-    obstacles = dict(common, scenario_file=scenario_path)
+    obstacles = dict(common, scenario_file=scenario_path, markers_every_n=MARKER_DECIMATION,
+                     odometry_every_n=MARKER_DECIMATION)
     guidance = dict(common, method=method, vehicle_radius_m=p.vehicle.radius_m,
+                    markers_every_n=MARKER_DECIMATION,
                     target_position_m=list(scenario.target_position_m), dt_s=p.simulation.dt_s,
                     v_max_mps=g.v_max_mps, delta_s=g.delta_s, tau_s=g.tau_s,
                     minimizer=g.minimizer, n_samples=g.n_samples,
@@ -254,7 +257,7 @@ class Run:
         self.dt_ns = dt_to_ns(scenario.params.simulation.dt_s)
         self.per_stamp = {}
         self.progress_ns = -self.dt_ns
-        self.per_step_messages = len(TOPICS) - 1 + len(scenario.obstacles)
+        self.n_obstacles = len(scenario.obstacles)
         time_limit = args.time_limit or scenario.params.simulation.t_final_s
         self.limit_ns = int(round(time_limit / (self.dt_ns / 1e9))) * self.dt_ns
         self.wall_started = self.wall_ended = time.monotonic()
@@ -293,6 +296,9 @@ class Run:
         time_limit = args.time_limit or self.scenario.params.simulation.t_final_s
         params = node_parameters(self.scenario, self.method, args.realtime, scenario_copy,
                                  time_limit)
+        if args.force_limit:
+            params[CONTROLLER]['ros__parameters']['force_limit_n'] = [
+                float(x) for x in args.force_limit]
         params_path = os.path.join(self.bag_dir, 'run_params.yaml')
         with open(params_path, 'w', encoding='utf-8') as f:
             yaml.safe_dump(params, f, sort_keys=False)
@@ -374,11 +380,12 @@ class Run:
             self._count_for_progress(t_ns)
 
     def _count_for_progress(self, t_ns):
-        # A step is completely recorded once every message stamped with it is: one per topic
-        # and one per obstacle. Report the newest step up to which all steps are complete.
+        # A step is completely recorded once every message stamped with it is (_expected).
+        # Report the newest step up to which all steps are complete.
         self.per_stamp[t_ns] = self.per_stamp.get(t_ns, 0) + 1
         advanced = False
-        while self.per_stamp.get(self.progress_ns + self.dt_ns, 0) >= self.per_step_messages:
+        while (self.per_stamp.get(self.progress_ns + self.dt_ns, 0)
+               >= self._expected(self.progress_ns + self.dt_ns)):
             self.progress_ns += self.dt_ns
             del self.per_stamp[self.progress_ns]
             advanced = True
@@ -388,8 +395,15 @@ class Run:
     def _recorded_through_final(self):
         # every step before the final one is complete, and the final state has all its
         # messages but the disturbance (the plant does not step from it)
-        return (self.progress_ns >= self.final_stamp - self.dt_ns
-                and self.per_stamp.get(self.final_stamp, 0) >= self.per_step_messages - 1)
+        final = self.final_stamp
+        return (self.progress_ns >= final - self.dt_ns
+                and self.per_stamp.get(final, 0) >= self._expected(final) - 1)
+
+    def _expected(self, t_ns):
+        # one message per topic, but the two MarkerArrays (one each) and obstacles/odom (one
+        # per obstacle) only every MARKER_DECIMATION-th step
+        decimated = (t_ns // self.dt_ns) % MARKER_DECIMATION == 0
+        return len(TOPICS) - 3 + (2 + self.n_obstacles if decimated else 0)
 
     def _check_done(self, t_ns, msg):
         # the plant's own stopping rule: the target within tolerance, or the last step
@@ -515,6 +529,8 @@ def build_parser():
     p.add_argument('--realtime', action='store_true',
                    help='wall-clock mode at 100 Hz instead of lockstep simulated time')
     p.add_argument('--domain-id', type=int, metavar='N', help='ROS_DOMAIN_ID to use')
+    p.add_argument('--force-limit', type=float, nargs=3, metavar=('FX', 'FY', 'FZ'),
+                   help="the controller's per-axis actuator bound [N] (0: none on that axis)")
     return p
 
 
@@ -543,6 +559,10 @@ def main(argv=None):
     if args.time_limit is not None and not (math.isfinite(args.time_limit)
                                             and args.time_limit > 0):
         print(f'orchestrator: --time-limit must be > 0, got {args.time_limit}', file=sys.stderr)
+        return 2
+    if args.force_limit and not all(math.isfinite(x) and x >= 0 for x in args.force_limit):
+        print(f'orchestrator: --force-limit values must be finite and >= 0, got '
+              f'{args.force_limit}', file=sys.stderr)
         return 2
     if args.domain_id is not None and args.domain_id not in DOMAIN_RANGE:
         print(f'orchestrator: --domain-id must be in {DOMAIN_RANGE.start}..'

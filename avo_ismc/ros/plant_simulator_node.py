@@ -18,6 +18,10 @@ never lags by more than L steps, so no publisher's history can overflow before i
 **realtime**: a timer at 1/dt_s on the node's clock steps the plant with the last wrench; a
 wrench older than ``command_timeout_s`` is dropped and the plant gets zero force. Until the first
 wrench arrives the plant holds its initial state (and publishes it).
+
+Inputs are checked (:mod:`avo_ismc.ros.validation`): a ``wrench`` with a NaN or Inf, a force above
+1e6 N or a stamp older than the last one is rejected, counted and warned about, and never reaches
+the plant; the counts go to ``/diagnostics``.
 """
 
 import numpy as np
@@ -29,7 +33,9 @@ from avo_ismc.core.dynamics import Disturbance, PlantState, plant_step
 from avo_ismc.core.params import DISTURBANCE_KINDS, DisturbanceParams, VehicleParams
 from avo_ismc.core.simulation import dt_to_ns, ns_to_s
 from avo_ismc.ros import conversions as cv
-from avo_ismc.ros.common import ConfigError, STREAM_QOS, declare, declare_mode, run_node
+from avo_ismc.ros.common import (ConfigError, InputGuard, STREAM_QOS, declare, declare_mode,
+                                 run_node, validate_updates)
+from avo_ismc.ros.validation import check_clock, check_wrench_stamped
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -90,19 +96,22 @@ class PlantSimulatorNode(Node):
         self.k = 0
         self.started = False
         self.done = False
-        self.rejected = 0
         self.recorded_ns = -1
         self.pending = False
 
         self.odom_pub = self.create_publisher(Odometry, 'odom', STREAM_QOS)
         self.dist_pub = self.create_publisher(WrenchStamped, 'disturbance', STREAM_QOS)
         self.clock_pub = self.create_publisher(ClockMsg, '/clock', STREAM_QOS)
-        self.wrench_sub = self.create_subscription(WrenchStamped, 'wrench', self._on_wrench,
-                                                   STREAM_QOS)
+        self.guard = InputGuard(self)
+        self.wrench_sub = self.create_subscription(
+            WrenchStamped, 'wrench',
+            self.guard.callback('wrench', check_wrench_stamped, self._on_wrench), STREAM_QOS)
         self.start_srv = self.create_service(Trigger, '~/start', self._on_start)
         if self.window:
-            self.create_subscription(ClockMsg, 'recorder/progress', self._on_progress,
-                                     STREAM_QOS)
+            self.create_subscription(
+                ClockMsg, 'recorder/progress',
+                self.guard.callback('recorder/progress', lambda m: (check_clock(m),),
+                                    self._on_progress), STREAM_QOS)
         self._last_wrench = None        # (receive time ns on the node clock, force)
         self._t0_ns = None              # realtime: d(t) counts from the first step
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -112,8 +121,15 @@ class PlantSimulatorNode(Node):
             self._start_timer = None
             self.started = True
             self._timer = self.create_timer(self.dt, self._realtime_tick)
+        validate_updates(self, self._apply_updates)
         self.get_logger().info(f'{self.mode} plant, dt {self.dt} s, mass {mass} kg, '
                                f'disturbance {kind}')
+
+    def _apply_updates(self, values):
+        if 'command_timeout_s' in values:
+            self.command_timeout_s = values['command_timeout_s']
+        if 'autostart' in values:
+            self.autostart = values['autostart']
 
     # ------------------------------------------------------------------ lockstep
     def _maybe_autostart(self):
@@ -138,8 +154,8 @@ class PlantSimulatorNode(Node):
             self._start_timer.cancel()
         self._publish_state()
 
-    def _on_progress(self, msg):
-        self.recorded_ns = max(self.recorded_ns, cv.stamp_to_ns(msg.clock))
+    def _on_progress(self, t_ns):
+        self.recorded_ns = max(self.recorded_ns, t_ns)
         if self.pending:
             self._publish_state()
 
@@ -156,14 +172,7 @@ class PlantSimulatorNode(Node):
         reached = np.linalg.norm(self.state.r - self.target) <= self.tolerance
         return bool(reached) or self.k >= self.n_max
 
-    def _on_wrench(self, msg):
-        t_ns = cv.stamp_to_ns(msg.header.stamp)
-        force = cv.from_vector3(msg.wrench.force)
-        if not cv.all_finite(force):
-            self.rejected += 1
-            self.get_logger().warning('wrench: non-finite force rejected',
-                                      throttle_duration_sec=1.0)
-            return
+    def _on_wrench(self, t_ns, force):
         if self.mode == 'realtime':
             self._last_wrench = (self.get_clock().now().nanoseconds, force)
             return

@@ -1,0 +1,161 @@
+"""
+Publish bad messages into a running lockstep run, from a separate process (issue: robustness).
+
+Usage: python fault_injector.py SECONDS; the domain comes from the environment. Waits until the
+run is past t = 2 s (so that every input stream has accepted stamps), then publishes each fault
+of ``faults()`` once, spins a while so that reliable delivery completes, and prints one JSON
+object: ``{topic: {kind: count}}`` of what it sent.
+
+The stamps of the faults never equal a step's stamp (they are offset by 1 ns), so the recorder's
+per-step bookkeeping is not disturbed; the recorder still records them, as it records everything
+on the wire.
+"""
+
+import json
+import math
+import sys
+import time
+
+import numpy as np
+import rclpy
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from avo_ismc.core.scenario import load_scenario
+from avo_ismc.ros import conversions as cv
+from geometry_msgs.msg import AccelStamped, TwistStamped, WrenchStamped
+from nav_msgs.msg import Odometry
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import MultiDOFJointState
+from visualization_msgs.msg import MarkerArray
+
+QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                 depth=1000, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+NAN, INF = math.nan, math.inf
+# topic -> (type, subscribers to wait for, the recorder included where it records the topic)
+TOPICS = {'odom': (Odometry, 3), 'obstacles/states': (MultiDOFJointState, 2),
+          'obstacles/markers': (MarkerArray, 2), 'cmd_vel': (TwistStamped, 2),
+          'cmd_accel': (AccelStamped, 2), 'wrench': (WrenchStamped, 2), '/clock': (Clock, 2),
+          'recorder/progress': (Clock, 1)}
+
+
+def faults(now_ns):
+    """(topic, kind, message) of every fault, built around the run's current time."""
+    past = 1                                   # older than anything accepted; not a step
+    later = now_ns + 5_000_000_000 + 1         # in the future; not a step
+    field = load_scenario().obstacle_field()
+    ids, radius = field.ids, field.radius
+    pos, vel = field.state(now_ns / 1e9)
+    out = []
+
+    def odom(r=(0.0, 0.0, 5.0), v=(0.0, 0.0, 0.0), t=past):
+        return cv.odometry(t, r, v)
+
+    out += [('odom', 'non-finite', odom(r=(NAN, 0, 5))),
+            ('odom', 'non-finite', odom(v=(0, INF, 0)))]
+    m = odom()
+    m.pose.pose.orientation.z = NAN
+    out.append(('odom', 'non-finite', m))
+    m = odom()
+    m.twist.covariance = np.full(36, NAN)
+    out.append(('odom', 'non-finite', m))
+    out += [('odom', 'absurd magnitude', odom(r=(2e6, 0, 0))),
+            ('odom', 'absurd magnitude', odom(v=(0, 0, -5e3))),
+            ('odom', 'out of order', odom(r=(0.0, 0.0, 5.0), t=past))]
+
+    def states(p=pos, v=vel, names=ids, t=past):
+        return cv.obstacle_states(t, names, p, v)
+
+    bad = pos.copy()
+    bad[3, 1] = NAN
+    out.append(('obstacles/states', 'non-finite', states(p=bad)))
+    bad = vel.copy()
+    bad[0, 2] = -INF
+    out.append(('obstacles/states', 'non-finite', states(v=bad)))
+    bad = pos.copy()
+    bad[7] = (0.0, 5e6, 0.0)
+    out.append(('obstacles/states', 'absurd magnitude', states(p=bad)))
+    bad = vel.copy()
+    bad[1] = (2e3, 0.0, 0.0)
+    out.append(('obstacles/states', 'absurd magnitude', states(v=bad)))
+    out.append(('obstacles/states', 'unknown id',
+                states(names=list(ids[:-1]) + ['intruder'], t=later)))
+    out.append(('obstacles/states', 'out of order', states(t=past)))
+    m = states()
+    m.twist = m.twist[:-1]
+    out.append(('obstacles/states', 'malformed', m))
+    n = 10_001
+    out.append(('obstacles/states', 'oversized',
+                cv.obstacle_states(past, [f'x{i}' for i in range(n)], np.zeros((n, 3)),
+                                   np.zeros((n, 3)))))
+
+    def markers(r=radius, t=past, names=ids):
+        return MarkerArray(markers=[cv.sphere_marker(t, i, k, pos[k], r[k])
+                                    for k, i in enumerate(names)])
+
+    out.append(('obstacles/markers', 'empty', MarkerArray()))
+    for value in (0.0, -0.5, NAN):
+        r = radius.copy()
+        r[2] = value
+        out.append(('obstacles/markers', 'bad radius', markers(r=r)))
+    m = markers()
+    m.markers[4].pose.position.x = INF
+    out.append(('obstacles/markers', 'non-finite', m))
+    out.append(('obstacles/markers', 'out of order', markers(t=past)))
+    big = MarkerArray(markers=[cv.sphere_marker(past, f'x{i}', i, (i, 0.0, 0.0), 0.5)
+                               for i in range(10_002)])
+    out.append(('obstacles/markers', 'oversized', big))
+
+    for topic, make, limit in (('cmd_vel', cv.twist_stamped, 2e3),
+                               ('cmd_accel', cv.accel_stamped, 2e4),
+                               ('wrench', cv.wrench_stamped, 2e6)):
+        out += [(topic, 'non-finite', make(past, (NAN, 0.0, 0.0))),
+                (topic, 'non-finite', make(past, (0.0, 0.0, -INF))),
+                (topic, 'absurd magnitude', make(past, (0.0, limit, 0.0))),
+                (topic, 'out of order', make(past, (0.0, 0.0, 0.0)))]
+    clock = Clock()
+    clock.clock.sec, clock.clock.nanosec = 0, 1
+    out.append(('/clock', 'out of order', clock))
+    bad_time = Clock()
+    bad_time.clock.sec, bad_time.clock.nanosec = 3, 1_500_000_001
+    out += [('/clock', 'malformed', bad_time), ('recorder/progress', 'malformed', bad_time)]
+    return out
+
+
+def main():
+    seconds = float(sys.argv[1])
+    rclpy.init()
+    node = Node('fault_injector')
+    latest = [0]
+    node.create_subscription(Odometry, 'odom', lambda m: latest.__setitem__(
+        0, max(latest[0], cv.stamp_to_ns(m.header.stamp))), 10)
+    pubs = {t: node.create_publisher(cls, t, QOS) for t, (cls, _) in TOPICS.items()}
+    end = time.monotonic() + seconds
+
+    def spin_until(cond):
+        while not cond() and time.monotonic() < end:
+            rclpy.spin_once(node, timeout_sec=0.02)
+        return cond()
+
+    ok = spin_until(lambda: latest[0] >= 2_000_000_000 and all(
+        pubs[t].get_subscription_count() >= n for t, (_, n) in TOPICS.items()))
+    if not ok:
+        print(json.dumps({'error': 'the run did not get under way'}), flush=True)
+        return 1
+    sent = {}
+    for topic, kind, msg in faults(latest[0]):
+        pubs[topic].publish(msg)
+        sent.setdefault(topic, {}).setdefault(kind, 0)
+        sent[topic][kind] += 1
+        rclpy.spin_once(node, timeout_sec=0.002)
+    linger = time.monotonic() + 2.0
+    while time.monotonic() < linger:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    print(json.dumps(sent), flush=True)
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,410 @@
+"""
+Layers 2 and 3: bad input, stale data, limits, parameters and processes, with real nodes.
+
+Every test runs its processes on an isolated domain (a unique ROS_DOMAIN_ID, localhost-only
+discovery) against steady-clock deadlines.
+"""
+
+import json
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import get_typestore, Stores
+
+from ros_helpers import Deadline, IsolatedDomain, REPO, start_node, stop
+
+NODE_PARAMS = os.path.join(REPO, 'config', 'node_params.yaml')
+STEP_NS = 10_000_000
+# which node subscribes to which input topic
+RECEIVERS = {'odom': ('guidance', 'velocity_controller'),
+             'obstacles/states': ('guidance',), 'obstacles/markers': ('guidance',),
+             'cmd_vel': ('velocity_controller',), 'cmd_accel': ('velocity_controller',),
+             'wrench': ('plant_simulator',), 'recorder/progress': ('plant_simulator',),
+             '/clock': ('obstacle_publisher',)}
+
+
+def _env(**extra):
+    return dict(os.environ, PYTHONPATH=os.pathsep.join([REPO, os.environ.get('PYTHONPATH', '')]),
+                PYTHONUNBUFFERED='1', **extra)
+
+
+def _orchestrator(out_dir, *args):
+    cmd = [sys.executable, '-m', 'avo_ismc.ros.orchestrator', '--method', 'ismc', '--output',
+           str(out_dir), *args]
+    return subprocess.Popen(cmd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+
+
+def _rejections(log_file):
+    """{(topic, kind): n} from a node's shutdown summary line."""
+    counts = {}
+    for line in pathlib.Path(log_file).read_text().splitlines():
+        if 'rejected input messages:' in line:
+            for item in line.split('rejected input messages:', 1)[1].split(','):
+                words = item.split()
+                counts[(words[0], ' '.join(words[1:-1]))] = int(words[-1])
+    return counts
+
+
+def _read_bag(bag):
+    """{topic: [(log time, message)]} through rosbags, an independent reader."""
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    out = {}
+    with AnyReader([pathlib.Path(bag)], default_typestore=typestore) as reader:
+        for conn, log_time, raw in reader.messages():
+            out.setdefault(conn.topic, []).append((log_time,
+                                                   reader.deserialize(raw, conn.msgtype)))
+    return out
+
+
+def _vec(v):
+    return np.array([v.x, v.y, v.z])
+
+
+def test_bad_messages_on_every_input_are_rejected_counted_and_the_run_goes_on(tmp_path):
+    """Faults from a separate process, into every input topic of the four running nodes."""
+    orch = _orchestrator(tmp_path)
+    first = orch.stdout.readline()                 # run: ..., ROS_DOMAIN_ID=<n> (its domain)
+    domain_id = first.strip().rsplit('ROS_DOMAIN_ID=', 1)[-1]
+    assert domain_id.isdigit(), first
+    injector = subprocess.run(
+        [sys.executable, os.path.join(REPO, 'test', 'fault_injector.py'), '120'],
+        env=_env(ROS_DOMAIN_ID=domain_id, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST'),
+        capture_output=True, text=True, timeout=180)
+    out, err = orch.communicate(timeout=300)
+    out = first + out
+    sent = json.loads(injector.stdout.strip().splitlines()[-1])
+    assert 'error' not in sent, injector.stdout + injector.stderr
+    # the run went on to the target, as without the faults
+    assert orch.returncode == 0, out + err
+    assert 'reached target        : yes' in out
+    bag = out.strip().splitlines()[-1][len('bag: '):]
+    logs = pathlib.Path(bag) / 'logs'
+    counted = {node: _rejections(logs / f'{node}.log') for node in
+               ('guidance', 'velocity_controller', 'plant_simulator', 'obstacle_publisher')}
+    # every fault was rejected and counted by every node that subscribes to its topic
+    assert set(sent) == set(RECEIVERS)
+    for topic, kinds in sent.items():
+        for node in RECEIVERS[topic]:
+            for kind, n in kinds.items():
+                assert counted[node].get((topic, kind)) == n, (node, topic, kind, counted[node])
+    assert sum(n for kinds in sent.values() for n in kinds.values()) >= 30
+    # with a warning naming the topic and the field (the first one of each topic; the rest
+    # are throttled to one per second)
+    guidance_log = (logs / 'guidance.log').read_text()
+    assert ('obstacles/states: rejected a message (non-finite): transforms[].translation'
+            in guidance_log)
+    assert 'obstacles/markers: rejected a message (empty): markers' in guidance_log
+    controller_log = (logs / 'velocity_controller.log').read_text()
+    assert 'odom: rejected a message (non-finite): pose.pose.position' in controller_log
+    assert 'cmd_vel: rejected a message (non-finite): twist.linear' in controller_log
+    plant_log = (logs / 'plant_simulator.log').read_text()
+    assert 'wrench: rejected a message (non-finite): wrench.force' in plant_log
+    # nothing lost: the bag has every genuine per-step message, and the faults as well
+    msgs = _read_bag(bag)
+    steps = len([t for t, _ in msgs['/odom'] if t % STEP_NS == 0])
+    for topic in ('/cmd_vel', '/cmd_accel', '/wrench', '/guidance/status',
+                  '/controller/status', '/obstacles/states'):
+        stamps = sorted(t for t, _ in msgs[topic] if t % STEP_NS == 0)
+        assert stamps == [k * STEP_NS for k in range(steps)], topic
+    injected = {t.lstrip('/'): sum(k.values()) for t, k in sent.items()}
+    for topic, n in injected.items():
+        if topic != 'recorder/progress':        # not a recorded topic
+            # (an empty MarkerArray has no stamp: it is logged at the latest odom's time)
+            extra = [t for t, m in msgs['/' + topic] if t % STEP_NS != 0 or (
+                topic == 'obstacles/markers' and not m.markers)]
+            assert len(extra) == n, topic
+    # the nodes never published a non-finite value
+    for topic, field in (('/cmd_vel', 'twist'), ('/cmd_accel', 'accel'), ('/wrench', 'wrench')):
+        for t, m in msgs[topic]:
+            if t % STEP_NS == 0:
+                part = getattr(m, field)
+                vec = _vec(part.force if field == 'wrench' else part.linear)
+                assert np.all(np.isfinite(vec)), (topic, t)
+
+
+def _realtime_nodes(domain, logs, *extra_guidance):
+    params = ('--params-file', NODE_PARAMS, '-p', 'mode:=realtime', '-p', 'use_sim_time:=false')
+    return {
+        'plant': start_node('avo_ismc.ros.plant_simulator_node', domain, *params,
+                            log=logs['plant']),
+        'obstacles': start_node('avo_ismc.ros.obstacle_publisher_node', domain, '-p',
+                                'mode:=realtime', log=logs['obstacles']),
+        'guidance': start_node('avo_ismc.ros.guidance_node', domain, *params,
+                               *extra_guidance, log=logs['guidance']),
+        'controller': start_node('avo_ismc.ros.velocity_controller_node', domain, *params,
+                                 log=logs['controller']),
+    }
+
+
+def test_stale_obstacles_stop_the_guidance_and_a_dead_guidance_makes_the_controller_hold(
+        tmp_path):
+    """Realtime nodes; the obstacle publisher, then the guidance, stopped in mid-run."""
+    domain = IsolatedDomain()
+    names = ('plant', 'obstacles', 'guidance', 'controller')
+    logs = {n: open(tmp_path / f'{n}.log', 'wb') for n in names}
+    procs = {}
+    try:
+        procs = _realtime_nodes(domain, logs)
+        watch_out = open(tmp_path / 'watch.jsonl', 'w')      # a file: a pipe would fill up
+        watch = subprocess.Popen([sys.executable, os.path.join(REPO, 'test', 'topic_watch.py'),
+                                  '40'], env=domain.env(), stdout=watch_out, text=True)
+        deadline = Deadline(60)
+        time.sleep(8.0)                              # flying towards the target
+        t_obstacles = time.monotonic()
+        assert stop(procs['obstacles']) == 0
+        time.sleep(6.0)
+        t_guidance = time.monotonic()
+        assert stop(procs['guidance']) == 0
+        time.sleep(10.0)
+        t_end = time.monotonic()
+        watch.send_signal(signal.SIGINT)
+        watch.wait(timeout=deadline.left())
+        watch_out.close()
+        lines = (tmp_path / 'watch.jsonl').read_text()
+        alive = {n: p.poll() is None for n, p in procs.items()}
+    finally:
+        for p in procs.values():
+            stop(p)
+        for f in logs.values():
+            f.close()
+        domain.release()
+    assert alive['plant'] and alive['controller']
+    events = [json.loads(line) for line in lines.splitlines() if line.startswith('{')]
+
+    def during(topic, start, end):
+        return [e for e in events if e['topic'] == topic and start <= e['t'] <= end]
+
+    # before: guidance decisions, a moving vehicle
+    before = during('guidance/status', t_obstacles - 3.0, t_obstacles)
+    assert before and all(e['values']['stale_inputs'] == '' for e in before)
+    assert max(e['speed'] for e in during('odom', t_obstacles - 3.0, t_obstacles)) > 0.3
+    # obstacles stale: within the timeout (0.5 s) and a few ticks, a safe stop is published
+    stale = during('guidance/status', t_obstacles + 1.0, t_guidance)
+    assert stale and all(e['message'].startswith('safe stop: stale') and
+                         'obstacles' in e['values']['stale_inputs'] for e in stale)
+    # and vbar goes to zero through the filter (delta = 0.2 s)
+    late_cmd = during('cmd_vel', t_obstacles + 3.0, t_guidance)
+    assert late_cmd and max(e['speed'] for e in late_cmd) < 0.02
+    # guidance dead: the controller holds position with a zero velocity command
+    held = during('controller/status', t_guidance + 1.0, t_end)
+    assert held and all(e['values']['command_stale'] == 'true' for e in held)
+    assert max(e['speed'] for e in during('odom', t_end - 3.0, t_end)) < 0.1
+    guidance_log = (tmp_path / 'guidance.log').read_text()
+    assert 'safe stop: no fresh obstacles' in guidance_log
+
+
+def test_force_saturation_is_applied_flagged_and_counted(tmp_path):
+    limit = (1.5, 1.5, 11.0)       # bites while accelerating, as an actuator bound would
+    proc = _orchestrator(tmp_path, '--time-limit', '3', '--force-limit', *map(str, limit))
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, out + err
+    msgs = _read_bag(out.strip().splitlines()[-1][len('bag: '):])
+    forces = np.array([_vec(m.wrench.force) for _, m in msgs['/wrench']])
+    assert np.all(np.abs(forces) <= np.array(limit) + 1e-12)
+    values = [{kv.key: kv.value for kv in m.status[0].values} for _, m in
+              msgs['/controller/status']]
+    flags = [v['saturated'] == 'true' for v in values]
+    assert 10 < sum(flags) < len(flags)          # saturated at the start, not throughout
+    assert int(values[-1]['saturation_count']) == sum(flags)
+    # the flag is set exactly when a component sits on its bound
+    on_bound = np.any(np.isclose(np.abs(forces), limit, rtol=0, atol=1e-12), axis=1)
+    np.testing.assert_array_equal(on_bound, flags)
+
+
+SET_PARAMS = r'''
+import sys, rclpy
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rcl_interfaces.srv import SetParameters
+rclpy.init()
+node = Node('param_client')
+client = node.create_client(SetParameters, '/guidance/set_parameters')
+assert client.wait_for_service(timeout_sec=30)
+for name, value in [('v_max_mps', -1.0), ('tau_s', float('nan')), ('minimizer', 'best'),
+                    ('chord_step_s', 0.5), ('delta_s', 0.3), ('v_max_mps', 'fast'),
+                    ('target_position_m', [1.0, 2.0]), ('v_max_mps', 1.2),
+                    ('target_position_m', [5.0, 1.0, 2.0])]:
+    request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
+    future = client.call_async(request)
+    rclpy.spin_until_future_complete(node, future, timeout_sec=10)
+    result = future.result().results[0]
+    print(name, repr(value), result.successful, result.reason.replace('\n', ' '), sep='|',
+          flush=True)
+'''
+
+
+def test_parameter_updates_at_run_time_are_validated(tmp_path):
+    domain = IsolatedDomain()
+    node = None
+    try:
+        node = start_node('avo_ismc.ros.guidance_node', domain, log=open(tmp_path / 'g.log', 'wb'))
+        proc = subprocess.run([sys.executable, '-c', SET_PARAMS], env=domain.env(),
+                              capture_output=True, text=True, timeout=120)
+        alive = node.poll() is None
+    finally:
+        if node is not None:
+            stop(node)
+        domain.release()
+    assert proc.returncode == 0, proc.stderr
+    rows = [line.split('|') for line in proc.stdout.splitlines()]
+    results = [(r[0], r[2] == 'True', r[3]) for r in rows]
+    assert [ok for _, ok, _ in results] == [False] * 7 + [True, True]
+    reasons = [reason for _, _, reason in results]
+    assert 'v_max_mps' in reasons[0]
+    assert 'tau_s' in reasons[1]
+    assert 'minimizer' in reasons[2]
+    assert 'chord_step_s' in reasons[3]            # the combination: chord_step_s <= delta_s
+    assert 'read-only' in reasons[4].lower() or 'read only' in reasons[4].lower()
+    assert 'type' in reasons[5].lower()
+    assert '3 elements' in reasons[6]
+    assert alive
+
+
+@pytest.mark.parametrize('content, needle', [
+    ('guidance:\n  ros__parameters:\n    v_max_mps: 1.5\n    tau_horizon: 3.0\n',
+     "unknown parameter(s) 'tau_horizon'"),
+    ('guidance:\n  ros__parameters:\n    v_max_mps: fast\n', 'v_max_mps'),
+    ('guidance:\n  ros__parameters:\n    target_position_m: [1.0, 2.0]\n',
+     'target_position_m'),
+])
+def test_parameter_file_errors_name_the_key(tmp_path, content, needle):
+    path = tmp_path / 'params.yaml'
+    path.write_text(content)
+    domain = IsolatedDomain()
+    try:
+        proc = subprocess.run([sys.executable, '-m', 'avo_ismc.ros.guidance_node', '--ros-args',
+                               '--params-file', str(path)], env=domain.env(),
+                              capture_output=True, text=True, timeout=60)
+    finally:
+        domain.release()
+    assert proc.returncode == 2
+    errors = [line for line in proc.stderr.splitlines() if 'invalid configuration' in line]
+    assert len(errors) == 1 and needle in errors[0], proc.stderr
+
+
+def _wait_for_steps(out_dir, proc, deadline, min_bytes=300_000):
+    while not deadline.passed() and proc.poll() is None:
+        for bag in (d for d in out_dir.iterdir() if d.is_dir()):
+            if any(f.suffix == '.mcap' and f.stat().st_size > min_bytes for f in bag.iterdir()):
+                return bag
+        time.sleep(0.1)
+    raise AssertionError('the run did not get under way')
+
+
+def _node_pids(out_dir):
+    pids = []
+    for pid in filter(str.isdigit, os.listdir('/proc')):
+        try:
+            cmd = open(f'/proc/{pid}/cmdline', 'rb').read()
+        except OSError:
+            continue
+        if str(out_dir).encode() in cmd and b'avo_ismc.ros.' in cmd and b'_node' in cmd:
+            pids.append(int(pid))
+    return pids
+
+
+def _contiguous_odom(bag):
+    stamps = sorted(t for t, _ in _read_bag(bag)['/odom'])
+    assert stamps == [k * STEP_NS for k in range(len(stamps))]
+    return len(stamps)
+
+
+def test_sigterm_stops_cleanly_with_a_readable_bag(tmp_path):
+    proc = _orchestrator(tmp_path)
+    deadline = Deadline(120)
+    _wait_for_steps(tmp_path, proc, deadline)
+    proc.send_signal(signal.SIGTERM)
+    start = time.monotonic()
+    out, err = proc.communicate(timeout=30)
+    assert time.monotonic() - start < 5.0
+    assert proc.returncode == 1 and 'interrupted' in err
+    assert _contiguous_odom(out.strip().splitlines()[-1][len('bag: '):]) > 10
+    assert not _node_pids(tmp_path)
+
+
+def test_second_ctrl_c_kills_at_once(tmp_path):
+    proc = _orchestrator(tmp_path)
+    deadline = Deadline(120)
+    bag = _wait_for_steps(tmp_path, proc, deadline)
+    proc.send_signal(signal.SIGINT)
+    time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    start = time.monotonic()
+    proc.communicate(timeout=30)
+    assert time.monotonic() - start < 1.0
+    assert proc.returncode == 130
+    end = Deadline(10)
+    while _node_pids(tmp_path) and not end.passed():
+        time.sleep(0.1)
+    assert not _node_pids(tmp_path), 'orphan node processes'
+    from avo_ismc.recording import recover_messages
+    mcap_file = next(f for f in bag.iterdir() if f.suffix == '.mcap')
+    assert any(topic == '/odom' for topic, _, _, _ in recover_messages(str(mcap_file)))
+
+
+@pytest.mark.parametrize('victim', ['plant_simulator_node', 'obstacle_publisher_node',
+                                    'velocity_controller_node'])
+def test_a_killed_child_ends_the_run_naming_it_with_every_message_up_to_the_failure(
+        tmp_path, victim):
+    proc = _orchestrator(tmp_path)
+    deadline = Deadline(120)
+    _wait_for_steps(tmp_path, proc, deadline)
+    pids = [p for p in _node_pids(tmp_path)
+            if victim.encode() in open(f'/proc/{p}/cmdline', 'rb').read()]
+    assert pids
+    os.kill(pids[0], signal.SIGKILL)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1
+    name = victim[:-len('_node')]
+    assert f'node {name} died' in err
+    bag = out.strip().splitlines()[-1][len('bag: '):]
+    msgs = _read_bag(bag)                        # rosbags reads it: metadata and summary
+    n = _contiguous_odom(bag)
+    assert n > 10
+    # every step before the last recorded state has its command and its force
+    for topic in ('/cmd_vel', '/wrench'):
+        stamps = sorted(t for t, _ in msgs[topic])
+        assert stamps[:n - 2] == [k * STEP_NS for k in range(n - 2)], topic
+    assert not _node_pids(tmp_path)
+
+
+def test_guidance_takes_per_obstacle_odometry_in_lockstep(tmp_path):
+    """``obstacle_input: odometry``: one Odometry per obstacle and step, as a tracker sends."""
+    domain = IsolatedDomain()
+    names = ('plant', 'obstacles', 'guidance', 'controller')
+    logs = {n: open(tmp_path / f'{n}.log', 'wb') for n in names}
+    procs = []
+    try:
+        params = ('--params-file', NODE_PARAMS)
+        procs = [
+            start_node('avo_ismc.ros.plant_simulator_node', domain, *params, '-p',
+                       't_final_s:=1.0', log=logs['plant']),
+            start_node('avo_ismc.ros.obstacle_publisher_node', domain, *params, '-p',
+                       'odometry_every_n:=1', log=logs['obstacles']),
+            start_node('avo_ismc.ros.guidance_node', domain, *params, '-p',
+                       'obstacle_input:=odometry', log=logs['guidance']),
+            start_node('avo_ismc.ros.velocity_controller_node', domain, *params,
+                       log=logs['controller']),
+        ]
+        watch = subprocess.run([sys.executable, os.path.join(REPO, 'test', 'topic_watch.py'),
+                                '25'], env=domain.env(), capture_output=True, text=True,
+                               timeout=120)
+    finally:
+        for p in procs:
+            stop(p)
+        for f in logs.values():
+            f.close()
+        domain.release()
+    events = [json.loads(line) for line in watch.stdout.splitlines() if line.startswith('{')]
+    status = [e for e in events if e['topic'] == 'guidance/status']
+    assert len(status) == 101                      # every step of 1 s, and the final state
+    assert all(e['values']['n_obstacles'] == '45' and e['message'] == 'admissible'
+               for e in status)
