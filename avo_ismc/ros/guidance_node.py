@@ -21,8 +21,14 @@ from:
 obstacles of that stamp have arrived: its ``obstacles/states`` message, or (``odometry``) an
 Odometry of that stamp for every obstacle whose radius is known; the radii are those of the
 latest markers. The filter then advances by ``dt_s``. **realtime**: a timer at ``rate_hz``
-decides from the latest data and advances the
-filter by the measured time since the last decision.
+decides from the latest data and advances the filter by the measured time since the last
+decision. Without odometry or obstacle states for ``input_timeout_s`` (or before the first
+markers) it commands a **safe stop** instead: vcheck = 0, so vbar goes to zero through the
+filter, and ``guidance/status`` says ``safe stop: stale ...``.
+
+Every input is checked (:mod:`avo_ismc.ros.validation`); a rejected message is counted and
+warned about and changes nothing. A state naming an obstacle that no marker has given a radius
+is rejected as an unknown id.
 
 The first odometry initialises the filter, vbar(0) = v(0) (Assumption 2).
 """
@@ -326,8 +332,11 @@ class GuidanceNode(Node):
         self._stale = stale
         r, v = self.odom[max(self.odom)]
         latest = {}
-        for stamp in sorted(self.obstacles):
-            latest.update(self.obstacles[stamp])
+        if self.obstacle_input == 'states' and self.obstacles:
+            latest = self.obstacles[max(self.obstacles)]     # each message is the whole set
+        else:
+            for stamp in sorted(self.obstacles):
+                latest.update(self.obstacles[stamp])
         known = [i for i in latest if i in self.radii]
         pos = np.array([latest[i][0] for i in known]).reshape(-1, 3)
         vel = np.array([latest[i][1] for i in known]).reshape(-1, 3)
@@ -338,7 +347,8 @@ class GuidanceNode(Node):
                      stale)
         # keep only the newest of each buffer
         self.odom = {max(self.odom): self.odom[max(self.odom)]}
-        self.obstacles = {0: latest}
+        newest = max(self.obstacles, default=0)
+        self.obstacles = {newest: latest} if latest else {}
         self._complete.clear()
 
 
