@@ -1,12 +1,13 @@
 """
-Message <-> numpy mapping for the nodes, and stamp <-> integer nanosecond conversion.
+numpy -> message mapping for the nodes, and stamp <-> integer nanosecond conversion.
+
+The other direction, message -> numpy, goes through the checks of
+:mod:`avo_ismc.ros.validation`, which return the arrays of a message or reject it.
 
 The vehicle model is translational (3-DOF), so ``base_link`` keeps the identity orientation:
 its axes are the ``world`` axes, and the Odometry twist (which ROS defines in the child frame)
 is the world-frame velocity. Every float that goes into a message passes through ``float()``.
 """
-
-import math
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -37,11 +38,6 @@ def vector3(v) -> Vector3:
     return Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
 
-def from_vector3(msg) -> np.ndarray:
-    """Convert a geometry_msgs/Vector3 or Point to a numpy 3-vector."""
-    return np.array([msg.x, msg.y, msg.z], dtype=float)
-
-
 def all_finite(*arrays) -> bool:
     """Whether every value of every array is finite."""
     return all(np.all(np.isfinite(a)) for a in arrays)
@@ -56,13 +52,6 @@ def odometry(t_ns, r, v, frame_id=WORLD_FRAME, child_frame_id=BODY_FRAME) -> Odo
     msg.pose.pose.orientation.w = 1.0
     msg.twist.twist.linear = vector3(v)
     return msg
-
-
-def from_odometry(msg):
-    """Return (t_ns, r, v, child_frame_id) of a nav_msgs/Odometry."""
-    p = msg.pose.pose.position
-    return (stamp_to_ns(msg.header.stamp), np.array([p.x, p.y, p.z], dtype=float),
-            from_vector3(msg.twist.twist.linear), msg.child_frame_id)
 
 
 def obstacle_states(t_ns, ids, positions, velocities,
@@ -87,23 +76,6 @@ def obstacle_states(t_ns, ids, positions, velocities,
         twists.append(tw)
     msg.transforms, msg.twist = transforms, twists
     return msg
-
-
-def from_obstacle_states(msg):
-    """
-    Return (t_ns, ids, positions (M, 3), velocities (M, 3)) of a MultiDOFJointState.
-
-    Raises ``ValueError`` when the three arrays differ in length.
-    """
-    n = len(msg.joint_names)
-    if len(msg.transforms) != n or len(msg.twist) != n:
-        raise ValueError(f'joint_names, transforms and twist differ in length '
-                         f'({n}, {len(msg.transforms)}, {len(msg.twist)})')
-    pos = np.array([(t.translation.x, t.translation.y, t.translation.z)
-                    for t in msg.transforms], dtype=float).reshape(-1, 3)
-    vel = np.array([(t.linear.x, t.linear.y, t.linear.z) for t in msg.twist],
-                   dtype=float).reshape(-1, 3)
-    return stamp_to_ns(msg.header.stamp), list(msg.joint_names), pos, vel
 
 
 def _stamped(msg, t_ns, frame_id):
@@ -165,19 +137,6 @@ def delete_all_marker(t_ns, ns='obstacles', frame_id=WORLD_FRAME) -> Marker:
     m.ns = ns
     m.action = Marker.DELETEALL
     return m
-
-
-def is_obstacle_marker(marker) -> bool:
-    """Whether a marker describes an obstacle (an added sphere), not a DELETEALL."""
-    return marker.action == Marker.ADD and marker.type == Marker.SPHERE
-
-
-def marker_radius(marker) -> float:
-    """Return a sphere marker's radius (half its x scale), nan if not a valid sphere."""
-    d = marker.scale.x
-    if marker.type != Marker.SPHERE or not math.isfinite(d) or d <= 0:
-        return math.nan
-    return 0.5 * d
 
 
 def decision_status(t_ns, admissible, predicted_clearance_m, n_candidates, n_obstacles, method,
