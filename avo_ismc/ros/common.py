@@ -1,9 +1,9 @@
 """
-What the four nodes share: QoS, parameter declaration with descriptors, and the main() runner.
+What the four nodes share: QoS, parameters, the input guard, and the main() runner.
 
 QoS of every topic: reliable, keep-last with a depth of ``STREAM_DEPTH`` (2000) samples, and
-transient-local durability. A lockstep step publishes one ``obstacles/odom`` message per
-obstacle, so the depth holds the bursts of dozens of steps of a 1,000-obstacle scene: a burst is
+transient-local durability. The largest burst is one ``obstacles/odom`` message per obstacle
+(every 10th update by default), so the depth holds the bursts of 1,000 obstacles: a burst is
 never dropped by the history. Transient-local means a subscriber that matches late still gets
 the samples that were published before it matched. A ``ros2 topic echo`` with default QoS
 (reliable, volatile) is compatible with these publishers.
