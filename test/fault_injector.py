@@ -3,8 +3,8 @@ Publish bad messages into a running lockstep run, from a separate process (issue
 
 Usage: python fault_injector.py SECONDS; the domain comes from the environment. Waits until the
 run is past t = 2 s (so that every input stream has accepted stamps), then publishes each fault
-of ``faults()`` once, spins a while so that reliable delivery completes, and prints one JSON
-object: ``{topic: {kind: count}}`` of what it sent.
+of ``faults()`` once, stays until every reader has acknowledged every message (reliable QoS),
+and prints one JSON object: ``{topic: {kind: count}}`` of what it sent.
 
 The stamps of the faults never equal a step's stamp (they are offset by 1 ns), so the recorder's
 per-step bookkeeping is not disturbed; the recorder still records them, as it records everything
@@ -18,6 +18,7 @@ import time
 
 import numpy as np
 import rclpy
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -142,14 +143,23 @@ def main():
     if not ok:
         print(json.dumps({'error': 'the run did not get under way'}), flush=True)
         return 1
+    # a writer sees a reader matched before that reader has matched the writer; give discovery
+    # a second on both sides, then publish at a moderate pace
+    settle = time.monotonic() + 1.0
+    while time.monotonic() < settle:
+        rclpy.spin_once(node, timeout_sec=0.05)
     sent = {}
     for topic, kind, msg in faults(latest[0]):
         pubs[topic].publish(msg)
         sent.setdefault(topic, {}).setdefault(kind, 0)
         sent[topic][kind] += 1
-        rclpy.spin_once(node, timeout_sec=0.002)
-    linger = time.monotonic() + 2.0
-    while time.monotonic() < linger:
+        pause = time.monotonic() + 0.01
+        while time.monotonic() < pause:
+            rclpy.spin_once(node, timeout_sec=0.005)
+    # stay until every reliable reader has acknowledged, or give up after 10 s
+    linger = time.monotonic() + 10.0
+    while time.monotonic() < linger and not all(
+            p.wait_for_all_acked(Duration(seconds=0.1)) for p in pubs.values()):
         rclpy.spin_once(node, timeout_sec=0.05)
     print(json.dumps(sent), flush=True)
     node.destroy_node()
