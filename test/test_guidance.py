@@ -90,7 +90,7 @@ def _random_hulls(rng, n):
     c1 = c0 + rng.normal(size=(n, 3))
     r0 = rng.uniform(0.3, 1.5, n)
     r1 = r0 * rng.uniform(0.05, 1.0, n)
-    return ConeSet(c0, r0, c1, r1, np.arange(n), 10.0)
+    return ConeSet(c0, r0, c1, r1)
 
 
 def _points_near(rng, hulls, n):

@@ -166,10 +166,8 @@ class _Segments:
     h0: np.ndarray      # (P,) gains of v at segment starts
     h1: np.ndarray      # (P,)
     c: np.ndarray       # (P,) inflation per unit |v - vbar0| [s]
-    t0: np.ndarray      # (P,) segment start times [s]
     t1: np.ndarray      # (P,) segment end times [s]
     rho: np.ndarray     # (P,) rho_AB + margin of the pair's obstacle [m]
-    obstacle: np.ndarray  # (P,) index of the pair's obstacle
 
 
 # Elements of one (candidates x cones) block of the v-space test.
@@ -205,10 +203,8 @@ class ConeSet:
     set contains the p-space test's set of :meth:`AvoTest.evaluate`.
     """
 
-    def __init__(self, c0, r0, c1, r1, obstacle, v_max, contains_all=False):
+    def __init__(self, c0, r0, c1, r1, contains_all=False):
         self.c0, self.r0, self.c1, self.r1 = c0, r0, c1, r1
-        self.obstacle = obstacle
-        self.v_max = float(v_max)
         #: a segment that starts at s < _H_MIN_S is within reach: every velocity is inside
         self.contains_all = bool(contains_all)
         ba = c1 - c0
@@ -304,7 +300,7 @@ class ConeSet:
             radial[on_axis] = ortho[on_axis]
         # lateral foot, valid between the two tangent circles
         w = y * cos_phi - x * sin_phi
-        ok_lat = (w >= 0.0) & (w <= length * cos_phi) & ~nested
+        ok_lat = (w >= 0.0) & (w <= self._lat_end[cone])
         depth_lat = np.where(ok_lat, r0 - (y * sin_phi + x * cos_phi), np.inf)
         normal_lat = cos_phi[:, None] * radial + sin_phi[:, None] * axis
         # cap feet, radially from either centre; a direction d is on cap 0 when
@@ -341,7 +337,6 @@ class AvoTest:
                         chord_step_s * math.exp(s[-1] / (2.0 * delta_s)))
             s.append(min(t_s, s[-1] + width))
         self.breaks = np.array(s)
-        self.t_switch = t_s
         width = np.diff(self.breaks)
         self.c_chord = width ** 2 * np.exp(-self.breaks[:-1] / delta_s) / (8.0 * delta_s)
         self.c_tail = delta_s * math.exp(-t_s / delta_s)
@@ -399,10 +394,9 @@ class AvoTest:
         if np.any(h0 < _H_MIN_S):
             # within micrometres of contact: every velocity counts as inside
             empty = np.zeros((0, 3))
-            return ConeSet(empty, np.zeros(0), empty, np.zeros(0), np.zeros(0, dtype=int),
-                           v_max, contains_all=True)
+            return ConeSet(empty, np.zeros(0), empty, np.zeros(0), contains_all=True)
         return ConeSet(-seg.a0[keep] / h0[:, None], thr / h0, -seg.a1[keep] / h1[:, None],
-                       thr / h1, seg.obstacle[keep], v_max)
+                       thr / h1)
 
     def _segments(self, r_ab, v_b, v_ref0, rho, s_min, nearest_first=True) -> _Segments:
         # a segment is needed only if its obstacle may be reached before the segment ends
@@ -415,8 +409,7 @@ class AvoTest:
         t0, t1 = self._t0[seg], self._t1[seg]
         a0 = r - t0[:, None] * vb - self._g0[seg, None] * v_ref0
         a1 = r - t1[:, None] * vb - self._g1[seg, None] * v_ref0
-        return _Segments(a0, a1, self._h0[seg], self._h1[seg], self._c[seg], t0, t1,
-                         rho[obs], obs)
+        return _Segments(a0, a1, self._h0[seg], self._h1[seg], self._c[seg], t1, rho[obs])
 
     def evaluate(self, candidates, r_ab, v_b, v_ref0, rho, need_clearance=False,
                  clearance_from_s=0.0):
@@ -586,12 +579,11 @@ class AvoGuidance:
                     state['near'] = near.subset(near.distance_lower_bound(v_pref) < cost[i])
 
         def test(cands):
-            """Test the candidates closer than the incumbent; return them."""
+            """Test the candidates closer than the incumbent."""
             cands = cands[np.linalg.norm(cands - v_pref, axis=1) < state['cost']]
             if len(cands):
                 tested.append(cands)
                 consider(cands, ~state['near'].inside(cands))
-            return cands
 
         consider(seeds, ok)
         if not cones.contains_all:
