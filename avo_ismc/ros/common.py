@@ -83,14 +83,15 @@ def reject_unknown_parameters(node):
                           f'{node.get_name()!r}; it declares: {known}')
 
 
-def validate_updates(node, apply=None):
+def validate_updates(node, apply=None, attributes=()):
     """
     Validate parameter updates at run time (a set-parameters callback).
 
     Each new value is checked as at start-up (type, finiteness, range, choices); then
     ``apply(values)`` with the dict of the new values may check the combination (raising
-    ``ValueError``/``ConfigError``) and take it into use. A rejected update is reported to the
-    caller with the reason, and changes nothing.
+    ``ValueError``/``ConfigError``) and take it into use. Last, each parameter named in
+    ``attributes`` that changed is set on the node as the attribute of the same name. A
+    rejected update is reported to the caller with the reason, and changes nothing.
     """
     from rcl_interfaces.msg import SetParametersResult
     specs = getattr(node, '_avo_specs', {})
@@ -110,6 +111,9 @@ def validate_updates(node, apply=None):
         except (ConfigError, ValueError, TypeError) as exc:
             node.get_logger().warning(f'parameter update rejected: {exc}')
             return SetParametersResult(successful=False, reason=str(exc))
+        for name in attributes:
+            if name in values:
+                setattr(node, name, values[name])
         return SetParametersResult(successful=True)
 
     node.add_on_set_parameters_callback(on_set)
@@ -189,7 +193,8 @@ class InputGuard:
 
     :meth:`callback` wraps a subscription callback: the message goes through a ``check_*``
     function of :mod:`avo_ismc.ros.validation` and the stamp-order check, and reaches the
-    handler only if both pass. A rejected message is counted per (topic, kind) and logged as a
+    handler only if both pass, and the node-clock time of the latest accepted message of each
+    topic is kept (:meth:`stale`). A rejected message is counted per (topic, kind) and logged as a
     warning that names the topic and the field, at most once per second per topic. The counts
     are published once per second (steady clock) on ``/diagnostics`` as a DiagnosticArray with
     one status named after the node, and logged when the node stops.
@@ -201,6 +206,7 @@ class InputGuard:
         self.node = node
         self.counts = Counter()
         self.order = StampOrder()
+        self.heard_ns = {}      # topic -> node-clock ns of its latest accepted message
         self._last_warn = {}
         self._extra = extra or (lambda: {})
         from diagnostic_msgs.msg import DiagnosticArray
@@ -244,7 +250,12 @@ class InputGuard:
                 self.reject(topic, exc)
                 return
             self.order.accept(key, values[0])
+            self.heard_ns[topic] = self.node.get_clock().now().nanoseconds
         return on_message
+
+    def stale(self, topic, now_ns, timeout_s):
+        """Whether ``topic`` has had no accepted message for more than ``timeout_s``."""
+        return now_ns - self.heard_ns.get(topic, -math.inf) > timeout_s * 1e9
 
     def diagnostics(self):
         """Return the status values: rejections per topic and kind, then the node's extras."""

@@ -135,7 +135,6 @@ class GuidanceNode(Node):
         self.decisions = 0
         self.safe_stops = 0     # realtime decisions replaced by a safe stop
         self._stale = ()        # the inputs that were stale at the last realtime tick
-        self._heard = {}        # input -> node-clock ns of its latest accepted message
         self._complete = set()  # stamps whose obstacles/states message has arrived
         self._last_tick_ns = None
 
@@ -164,7 +163,8 @@ class GuidanceNode(Node):
             g.callback('obstacles/markers',
                        lambda m: check_obstacle_markers(m, self.max_obstacles),
                        self._on_markers), STREAM_QOS)
-        validate_updates(self, self._apply_updates)
+        validate_updates(self, self._apply_updates,
+                         attributes=('markers_every_n', 'input_timeout_s', 'max_obstacles'))
         if self.mode == 'realtime':
             self._timer = self.create_timer(1.0 / rate, self._tick)
         self.get_logger().info(f'{self.mode} guidance for {self.method}, minimizer '
@@ -180,14 +180,8 @@ class GuidanceNode(Node):
             self.params, self.guidance = params, guidance
         if 'target_position_m' in values:
             self.target = np.array(values['target_position_m'], dtype=float)
-        for name in ('markers_every_n', 'input_timeout_s', 'max_obstacles'):
-            if name in values:
-                setattr(self, name, values[name])
 
     # ------------------------------------------------------------------ inputs
-    def _heard_now(self, name):
-        self._heard[name] = self.get_clock().now().nanoseconds
-
     def _unknown(self, topic, ids):
         """Return the Rejected for obstacles without a radius, once markers have come."""
         unknown = [i for i in ids if i not in self.radii]
@@ -198,7 +192,6 @@ class GuidanceNode(Node):
         return None
 
     def _on_odom(self, t_ns, r, v, _child):
-        self._heard_now('odom')
         if t_ns <= self.last_decided_ns and self.mode == 'lockstep':
             return
         self.odom[t_ns] = (r, v)
@@ -208,7 +201,6 @@ class GuidanceNode(Node):
         unknown = self._unknown('obstacles/odom', [ident])
         if unknown:
             raise unknown
-        self._heard_now('obstacles')
         if t_ns <= self.last_decided_ns and self.mode == 'lockstep':
             return
         self.obstacles.setdefault(t_ns, {})[ident] = (r, v)
@@ -218,7 +210,6 @@ class GuidanceNode(Node):
         unknown = self._unknown('obstacles/states', ids)
         if unknown:
             raise unknown
-        self._heard_now('obstacles')
         if t_ns <= self.last_decided_ns and self.mode == 'lockstep':
             return
         # one message is the whole update: a later one of the same stamp replaces it
@@ -316,9 +307,10 @@ class GuidanceNode(Node):
         if not self.odom:
             return          # no state to act on yet
         now_ns = self.get_clock().now().nanoseconds
-        limit_ns = self.input_timeout_s * 1e9
-        stale = tuple(name for name in ('odom', 'obstacles')
-                      if now_ns - self._heard.get(name, -math.inf) > limit_ns)
+        obstacle_topic = ('obstacles/states' if self.obstacle_input == 'states'
+                          else 'obstacles/odom')
+        stale = tuple(name for name, topic in (('odom', 'odom'), ('obstacles', obstacle_topic))
+                      if self.guard.stale(topic, now_ns, self.input_timeout_s))
         if not self._markers_seen:
             stale += ('obstacles/markers',)
         if stale:

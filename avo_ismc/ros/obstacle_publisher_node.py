@@ -71,7 +71,7 @@ class ObstaclePublisherNode(Node):
         self.odom_pub = self.create_publisher(Odometry, 'obstacles/odom', STREAM_QOS)
         self.marker_pub = self.create_publisher(MarkerArray, 'obstacles/markers', STREAM_QOS)
         self.guard = InputGuard(self)
-        validate_updates(self, self._apply_updates)
+        validate_updates(self, attributes=('markers_every_n', 'odometry_every_n'))
         if self.mode == 'lockstep':
             self.clock_sub = self.create_subscription(
                 ClockMsg, '/clock',
@@ -81,11 +81,6 @@ class ObstaclePublisherNode(Node):
             self._timer = self.create_timer(1.0 / rate, self._tick)
         self.get_logger().info(f'{len(self.field)} obstacles from {path or "paper scenario"}, '
                                f'{self.mode}')
-
-    def _apply_updates(self, values):
-        for name in ('markers_every_n', 'odometry_every_n'):
-            if name in values:
-                setattr(self, name, values[name])
 
     def _on_clock(self, t_ns):
         if t_ns > self.last_t_ns:

@@ -121,15 +121,9 @@ class PlantSimulatorNode(Node):
             self._start_timer = None
             self.started = True
             self._timer = self.create_timer(self.dt, self._realtime_tick)
-        validate_updates(self, self._apply_updates)
+        validate_updates(self, attributes=('command_timeout_s', 'autostart'))
         self.get_logger().info(f'{self.mode} plant, dt {self.dt} s, mass {mass} kg, '
                                f'disturbance {kind}')
-
-    def _apply_updates(self, values):
-        if 'command_timeout_s' in values:
-            self.command_timeout_s = values['command_timeout_s']
-        if 'autostart' in values:
-            self.autostart = values['autostart']
 
     # ------------------------------------------------------------------ lockstep
     def _maybe_autostart(self):

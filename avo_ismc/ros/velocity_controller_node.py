@@ -78,7 +78,6 @@ class VelocityControllerNode(Node):
             raise ConfigError(str(exc)) from None
         self.odom, self.cmd_vel, self.cmd_accel = {}, {}, {}
         self.last_ns = -1
-        self._received = {}     # topic -> node-clock ns of the latest message (realtime)
         self.guard = InputGuard(self, extra=lambda: {'saturations': self.saturations})
         self.wrench_pub = self.create_publisher(WrenchStamped, 'wrench', STREAM_QOS)
         self.status_pub = self.create_publisher(DiagnosticArray, 'controller/status', STREAM_QOS)
@@ -91,7 +90,7 @@ class VelocityControllerNode(Node):
         self.create_subscription(AccelStamped, 'cmd_accel',
                                  g.callback('cmd_accel', check_accel_stamped,
                                             self._on_cmd_accel), STREAM_QOS)
-        validate_updates(self, self._apply_updates)
+        validate_updates(self, self._apply_updates, attributes=('command_timeout_s',))
         if self.mode == 'realtime':
             self._timer = self.create_timer(1.0 / rate, self._tick)
         self.get_logger().info(f'{self.mode} {self.law} controller')
@@ -106,11 +105,8 @@ class VelocityControllerNode(Node):
     def _apply_updates(self, values):
         if 'force_limit_n' in values:
             self.force_limit = self._check_limit(values['force_limit_n'])
-        if 'command_timeout_s' in values:
-            self.command_timeout_s = values['command_timeout_s']
 
-    def _store(self, buf, topic, t_ns, value):
-        self._received[topic] = self.get_clock().now().nanoseconds
+    def _store(self, buf, t_ns, value):
         if self.mode == 'lockstep' and t_ns <= self.last_ns:
             return
         buf[t_ns] = value
@@ -118,13 +114,13 @@ class VelocityControllerNode(Node):
             self._try_control(t_ns)
 
     def _on_odom(self, t_ns, _r, v, _child):
-        self._store(self.odom, 'odom', t_ns, v)
+        self._store(self.odom, t_ns, v)
 
     def _on_cmd_vel(self, t_ns, v):
-        self._store(self.cmd_vel, 'cmd_vel', t_ns, v)
+        self._store(self.cmd_vel, t_ns, v)
 
     def _on_cmd_accel(self, t_ns, a):
-        self._store(self.cmd_accel, 'cmd_accel', t_ns, a)
+        self._store(self.cmd_accel, t_ns, a)
 
     def _force(self, v, cmd, accel):
         if self.law == 'ismc':
@@ -159,16 +155,14 @@ class VelocityControllerNode(Node):
             for key in [k for k in buf if k <= t_ns]:
                 del buf[key]
 
-    def _fresh(self, topic, now_ns):
-        return now_ns - self._received.get(topic, -10**18) <= self.command_timeout_s * 1e9
-
     def _tick(self):
         if not self.odom:
             return
         now_ns = self.get_clock().now().nanoseconds
         v = self.odom[max(self.odom)]
-        command_stale = not (self.cmd_vel and self._fresh('cmd_vel', now_ns))
-        odom_stale = not self._fresh('odom', now_ns)
+        command_stale = (not self.cmd_vel
+                         or self.guard.stale('cmd_vel', now_ns, self.command_timeout_s))
+        odom_stale = self.guard.stale('odom', now_ns, self.command_timeout_s)
         if command_stale:
             cmd, accel = np.zeros(3), np.zeros(3)
             self.get_logger().warning('no fresh cmd_vel: holding position (zero velocity)',
