@@ -10,6 +10,16 @@ from avo_ismc.ros.orchestrator import acquire_domain_id
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
+def repo_env(**extra):
+    """Return this environment with the repository first on PYTHONPATH, unbuffered output."""
+    env = dict(os.environ)
+    env['PYTHONPATH'] = os.pathsep.join([REPO] + [p for p in env.get('PYTHONPATH', '')
+                                                  .split(os.pathsep) if p])
+    env['PYTHONUNBUFFERED'] = '1'
+    env.update(extra)
+    return env
+
+
 class IsolatedDomain:
     """A ROS_DOMAIN_ID held for the test (lock file), with localhost-only discovery."""
 
@@ -18,14 +28,8 @@ class IsolatedDomain:
 
     def env(self, **extra):
         """Return the environment for a child process on this domain."""
-        env = dict(os.environ)
-        env['ROS_DOMAIN_ID'] = str(self.domain_id)
-        env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-        env['PYTHONPATH'] = os.pathsep.join([REPO] + [p for p in env.get('PYTHONPATH', '')
-                                                      .split(os.pathsep) if p])
-        env['PYTHONUNBUFFERED'] = '1'
-        env.update(extra)
-        return env
+        return repo_env(ROS_DOMAIN_ID=str(self.domain_id),
+                        ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', **extra)
 
     def release(self):
         """Give the domain back."""
@@ -67,3 +71,39 @@ class Deadline:
     def passed(self):
         """Whether the deadline has passed."""
         return time.monotonic() >= self.end
+
+
+def start_orchestrator(out_dir, *args):
+    """Start an orchestrated ``ismc`` run writing under ``out_dir`` (stdout/stderr piped)."""
+    return subprocess.Popen([sys.executable, '-m', 'avo_ismc.ros.orchestrator', '--method',
+                             'ismc', '--output', str(out_dir), *args], env=repo_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def wait_until_recording(out_dir, proc, deadline, min_bytes=200_000):
+    """Return the bag directory once its .mcap holds ``min_bytes``: steps are being recorded."""
+    while not deadline.passed() and proc.poll() is None:
+        for bag in (d for d in out_dir.iterdir() if d.is_dir()):
+            for f in bag.iterdir():
+                if f.suffix == '.mcap' and f.stat().st_size > min_bytes:
+                    return bag
+        time.sleep(0.1)
+    raise AssertionError('the run did not get under way')
+
+
+def node_pids(out_dir):
+    """{node module (``guidance_node``, ...): pid} of node processes of a run in ``out_dir``."""
+    pids = {}
+    for pid in os.listdir('/proc'):
+        if not pid.isdigit():
+            continue
+        try:
+            with open(f'/proc/{pid}/cmdline', 'rb') as f:
+                cmd = f.read().split(b'\0')
+        except OSError:
+            continue
+        if any(str(out_dir).encode() in part for part in cmd):
+            for part in cmd:
+                if part.startswith(b'avo_ismc.ros.') and part.endswith(b'_node'):
+                    pids[part.decode().rsplit('.', 1)[-1]] = int(pid)
+    return pids

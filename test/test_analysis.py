@@ -2,7 +2,6 @@
 
 import json
 import math
-import os
 import subprocess
 import sys
 
@@ -16,8 +15,8 @@ from avo_ismc.bag_io import read_run
 from avo_ismc.recording import BagWriter
 from avo_ismc.ros import conversions as cv
 from avo_ismc.ros.interface import TOPIC_TYPES
+from ros_helpers import repo_env
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DT_NS = 10_000_000
 EMPTY_AT = (10, 20, 30)
 
@@ -97,9 +96,8 @@ def test_figures_have_the_papers_panels(synthetic, tmp_path):
 
 
 def test_analyze_command_writes_metrics_figures_and_comparison(synthetic, tmp_path):
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([REPO, os.environ.get('PYTHONPATH', '')]))
     proc = subprocess.run([sys.executable, '-m', 'avo_ismc.cli.analyze', synthetic['ismc'],
-                           synthetic['avo'], '--out', str(tmp_path)], env=env,
+                           synthetic['avo'], '--out', str(tmp_path)], env=repo_env(),
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     for m in ('ismc', 'avo'):
@@ -111,7 +109,7 @@ def test_analyze_command_writes_metrics_figures_and_comparison(synthetic, tmp_pa
     assert (tmp_path / 'comparison.png').is_file()
     assert 'chattering amplitude' in proc.stdout
     bad = subprocess.run([sys.executable, '-m', 'avo_ismc.cli.analyze', str(tmp_path / 'nope')],
-                         env=env, capture_output=True, text=True, timeout=60)
+                         env=repo_env(), capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and 'cannot analyse' in bad.stderr
 
 

@@ -18,7 +18,8 @@ import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import get_typestore, Stores
 
-from ros_helpers import Deadline, IsolatedDomain, REPO, start_node, stop
+from ros_helpers import (Deadline, IsolatedDomain, node_pids, REPO, repo_env, start_node,
+                         start_orchestrator, stop, wait_until_recording)
 
 NODE_PARAMS = os.path.join(REPO, 'config', 'node_params.yaml')
 STEP_NS = 10_000_000
@@ -28,18 +29,6 @@ RECEIVERS = {'odom': ('guidance', 'velocity_controller'),
              'cmd_vel': ('velocity_controller',), 'cmd_accel': ('velocity_controller',),
              'wrench': ('plant_simulator',), 'recorder/progress': ('plant_simulator',),
              '/clock': ('obstacle_publisher',)}
-
-
-def _env(**extra):
-    return dict(os.environ, PYTHONPATH=os.pathsep.join([REPO, os.environ.get('PYTHONPATH', '')]),
-                PYTHONUNBUFFERED='1', **extra)
-
-
-def _orchestrator(out_dir, *args):
-    cmd = [sys.executable, '-m', 'avo_ismc.ros.orchestrator', '--method', 'ismc', '--output',
-           str(out_dir), *args]
-    return subprocess.Popen(cmd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
 
 
 def _rejections(log_file):
@@ -70,13 +59,13 @@ def _vec(v):
 
 def test_bad_messages_on_every_input_are_rejected_counted_and_the_run_goes_on(tmp_path):
     """Faults from a separate process, into every input topic of the four running nodes."""
-    orch = _orchestrator(tmp_path)
+    orch = start_orchestrator(tmp_path)
     first = orch.stdout.readline()                 # run: ..., ROS_DOMAIN_ID=<n> (its domain)
     domain_id = first.strip().rsplit('ROS_DOMAIN_ID=', 1)[-1]
     assert domain_id.isdigit(), first
     injector = subprocess.run(
         [sys.executable, os.path.join(REPO, 'test', 'fault_injector.py'), '120'],
-        env=_env(ROS_DOMAIN_ID=domain_id, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST'),
+        env=repo_env(ROS_DOMAIN_ID=domain_id, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST'),
         capture_output=True, text=True, timeout=180)
     out, err = orch.communicate(timeout=300)
     out = first + out
@@ -203,7 +192,7 @@ def test_stale_obstacles_stop_the_guidance_and_a_dead_guidance_makes_the_control
 
 def test_force_saturation_is_applied_flagged_and_counted(tmp_path):
     limit = (1.5, 1.5, 11.0)       # bites while accelerating, as an actuator bound would
-    proc = _orchestrator(tmp_path, '--time-limit', '3', '--force-limit', *map(str, limit))
+    proc = start_orchestrator(tmp_path, '--time-limit', '3', '--force-limit', *map(str, limit))
     out, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, out + err
     msgs = _read_bag(out.strip().splitlines()[-1][len('bag: '):])
@@ -290,27 +279,6 @@ def test_parameter_file_errors_name_the_key(tmp_path, content, needle):
     assert len(errors) == 1 and needle in errors[0], proc.stderr
 
 
-def _wait_for_steps(out_dir, proc, deadline, min_bytes=300_000):
-    while not deadline.passed() and proc.poll() is None:
-        for bag in (d for d in out_dir.iterdir() if d.is_dir()):
-            if any(f.suffix == '.mcap' and f.stat().st_size > min_bytes for f in bag.iterdir()):
-                return bag
-        time.sleep(0.1)
-    raise AssertionError('the run did not get under way')
-
-
-def _node_pids(out_dir):
-    pids = []
-    for pid in filter(str.isdigit, os.listdir('/proc')):
-        try:
-            cmd = open(f'/proc/{pid}/cmdline', 'rb').read()
-        except OSError:
-            continue
-        if str(out_dir).encode() in cmd and b'avo_ismc.ros.' in cmd and b'_node' in cmd:
-            pids.append(int(pid))
-    return pids
-
-
 def _contiguous_odom(bag):
     stamps = sorted(t for t, _ in _read_bag(bag)['/odom'])
     assert stamps == [k * STEP_NS for k in range(len(stamps))]
@@ -318,22 +286,22 @@ def _contiguous_odom(bag):
 
 
 def test_sigterm_stops_cleanly_with_a_readable_bag(tmp_path):
-    proc = _orchestrator(tmp_path)
+    proc = start_orchestrator(tmp_path)
     deadline = Deadline(120)
-    _wait_for_steps(tmp_path, proc, deadline)
+    wait_until_recording(tmp_path, proc, deadline, min_bytes=300_000)
     proc.send_signal(signal.SIGTERM)
     start = time.monotonic()
     out, err = proc.communicate(timeout=30)
     assert time.monotonic() - start < 5.0
     assert proc.returncode == 1 and 'interrupted' in err
     assert _contiguous_odom(out.strip().splitlines()[-1][len('bag: '):]) > 10
-    assert not _node_pids(tmp_path)
+    assert not node_pids(tmp_path)
 
 
 def test_second_ctrl_c_kills_at_once(tmp_path):
-    proc = _orchestrator(tmp_path)
+    proc = start_orchestrator(tmp_path)
     deadline = Deadline(120)
-    bag = _wait_for_steps(tmp_path, proc, deadline)
+    bag = wait_until_recording(tmp_path, proc, deadline, min_bytes=300_000)
     proc.send_signal(signal.SIGINT)
     time.sleep(0.05)
     proc.send_signal(signal.SIGINT)
@@ -342,9 +310,9 @@ def test_second_ctrl_c_kills_at_once(tmp_path):
     assert time.monotonic() - start < 1.0
     assert proc.returncode == 130
     end = Deadline(10)
-    while _node_pids(tmp_path) and not end.passed():
+    while node_pids(tmp_path) and not end.passed():
         time.sleep(0.1)
-    assert not _node_pids(tmp_path), 'orphan node processes'
+    assert not node_pids(tmp_path), 'orphan node processes'
     from avo_ismc.recording import recover_messages
     mcap_file = next(f for f in bag.iterdir() if f.suffix == '.mcap')
     assert any(topic == '/odom' for topic, _, _, _ in recover_messages(str(mcap_file)))
@@ -354,13 +322,12 @@ def test_second_ctrl_c_kills_at_once(tmp_path):
                                     'velocity_controller_node'])
 def test_a_killed_child_ends_the_run_naming_it_with_every_message_up_to_the_failure(
         tmp_path, victim):
-    proc = _orchestrator(tmp_path)
+    proc = start_orchestrator(tmp_path)
     deadline = Deadline(120)
-    _wait_for_steps(tmp_path, proc, deadline)
-    pids = [p for p in _node_pids(tmp_path)
-            if victim.encode() in open(f'/proc/{p}/cmdline', 'rb').read()]
-    assert pids
-    os.kill(pids[0], signal.SIGKILL)
+    wait_until_recording(tmp_path, proc, deadline, min_bytes=300_000)
+    pid = node_pids(tmp_path).get(victim)
+    assert pid
+    os.kill(pid, signal.SIGKILL)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 1
     name = victim[:-len('_node')]
@@ -373,7 +340,7 @@ def test_a_killed_child_ends_the_run_naming_it_with_every_message_up_to_the_fail
     for topic in ('/cmd_vel', '/wrench'):
         stamps = sorted(t for t, _ in msgs[topic])
         assert stamps[:n - 2] == [k * STEP_NS for k in range(n - 2)], topic
-    assert not _node_pids(tmp_path)
+    assert not node_pids(tmp_path)
 
 
 def test_guidance_takes_per_obstacle_odometry_in_lockstep(tmp_path):

@@ -21,7 +21,8 @@ from avo_ismc.bag_io import read_run
 from avo_ismc.ros.orchestrator import write_default_params
 from avo_ismc.core.scenario import load_scenario
 from avo_ismc.core.simulation import run_reference
-from ros_helpers import Deadline, IsolatedDomain, REPO, start_node, stop
+from ros_helpers import (Deadline, IsolatedDomain, node_pids, REPO, repo_env, start_node,
+                         start_orchestrator, stop, wait_until_recording)
 
 NODE_PARAMS = os.path.join(REPO, 'config', 'node_params.yaml')
 TOPICS = ['/odom', '/obstacles/states', '/obstacles/odom', '/obstacles/markers', '/cmd_vel',
@@ -31,11 +32,9 @@ TOPICS = ['/odom', '/obstacles/states', '/obstacles/odom', '/obstacles/markers',
 
 
 def _orchestrate(tmp_path, *args, timeout=900):
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([REPO, os.environ.get('PYTHONPATH', '')]),
-               PYTHONUNBUFFERED='1')
     return subprocess.run([sys.executable, '-m', 'avo_ismc.ros.orchestrator',
-                           '--output', str(tmp_path), *args], env=env, capture_output=True,
-                          text=True, timeout=timeout)
+                           '--output', str(tmp_path), *args], env=repo_env(),
+                          capture_output=True, text=True, timeout=timeout)
 
 
 @pytest.fixture(scope='module', params=['ismc', 'avo'])
@@ -207,43 +206,14 @@ def test_installed_node_params_file_is_the_paper_scenario(tmp_path):
     assert fresh.read_text() == open(NODE_PARAMS).read()
 
 
-def _children_of(out_dir):
-    """PIDs of node processes whose command line names a file under ``out_dir``."""
-    pids = {}
-    for pid in os.listdir('/proc'):
-        if not pid.isdigit():
-            continue
-        try:
-            with open(f'/proc/{pid}/cmdline', 'rb') as f:
-                cmd = f.read().split(b'\0')
-        except OSError:
-            continue
-        if any(str(out_dir).encode() in part for part in cmd):
-            for part in cmd:
-                if part.startswith(b'avo_ismc.ros.') and part.endswith(b'_node'):
-                    pids[part.decode().rsplit('.', 1)[-1]] = int(pid)
-    return pids
-
-
 def test_orchestrator_reports_a_dead_node_and_keeps_the_bag(tmp_path):
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([REPO, os.environ.get('PYTHONPATH', '')]),
-               PYTHONUNBUFFERED='1')
-    proc = subprocess.Popen([sys.executable, '-m', 'avo_ismc.ros.orchestrator', '--method',
-                             'ismc', '--output', str(tmp_path)], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = start_orchestrator(tmp_path)
     deadline = Deadline(120)
-    killed = False
-    while not deadline.passed() and proc.poll() is None:
-        bags = [d for d in tmp_path.iterdir() if d.is_dir()]
-        # wait until the run is under way: some steps recorded
-        if bags and any(f.suffix == '.mcap' and f.stat().st_size > 200_000
-                        for f in bags[0].iterdir()):
-            pid = _children_of(tmp_path).get('guidance_node')
-            if pid:
-                os.kill(pid, 9)
-                killed = True
-                break
-        time.sleep(0.2)
+    wait_until_recording(tmp_path, proc, deadline)
+    pid = node_pids(tmp_path).get('guidance_node')
+    killed = pid is not None
+    if killed:
+        os.kill(pid, 9)
     assert killed, 'the run did not get under way'
     out, err = proc.communicate(timeout=deadline.left() + 30)
     assert proc.returncode == 1
@@ -251,7 +221,7 @@ def test_orchestrator_reports_a_dead_node_and_keeps_the_bag(tmp_path):
     bag = out.strip().splitlines()[-1][len('bag: '):]
     rec = read_run(bag)                       # readable, with the steps up to the failure
     assert len(rec.t) > 10
-    assert not _children_of(tmp_path), 'orphan node processes'
+    assert not node_pids(tmp_path), 'orphan node processes'
 
 
 def test_realtime_mode_runs_on_wall_clock_timers(tmp_path):
@@ -285,29 +255,11 @@ def test_scenario_without_obstacles_runs_over_dds(tmp_path):
     assert np.max(np.abs(rec.r - ref.r)) <= 1e-9
 
 
-def _start_orchestrator(out_dir, *args):
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([REPO, os.environ.get('PYTHONPATH', '')]),
-               PYTHONUNBUFFERED='1')
-    return subprocess.Popen([sys.executable, '-m', 'avo_ismc.ros.orchestrator', '--method',
-                             'ismc', '--output', str(out_dir), *args], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
-def _wait_until_recording(out_dir, proc, deadline, min_bytes=200_000):
-    while not deadline.passed() and proc.poll() is None:
-        for bag in (d for d in out_dir.iterdir() if d.is_dir()):
-            for f in bag.iterdir():
-                if f.suffix == '.mcap' and f.stat().st_size > min_bytes:
-                    return bag
-        time.sleep(0.1)
-    raise AssertionError('the run did not get under way')
-
-
 def test_ctrl_c_stops_cleanly_with_a_readable_bag_and_no_orphans(tmp_path):
-    proc = _start_orchestrator(tmp_path)
+    proc = start_orchestrator(tmp_path)
     deadline = Deadline(120)
-    _wait_until_recording(tmp_path, proc, deadline)
-    assert _children_of(tmp_path)
+    wait_until_recording(tmp_path, proc, deadline)
+    assert node_pids(tmp_path)
     proc.send_signal(2)
     start = time.monotonic()
     out, err = proc.communicate(timeout=30)
@@ -317,20 +269,20 @@ def test_ctrl_c_stops_cleanly_with_a_readable_bag_and_no_orphans(tmp_path):
     rec = read_run(bag)
     assert len(rec.t) > 10
     np.testing.assert_array_equal(rec.t_ns, np.arange(len(rec.t)) * 10_000_000)
-    assert not _children_of(tmp_path)
+    assert not node_pids(tmp_path)
 
 
 def test_sigkill_of_the_orchestrator_leaves_recoverable_messages(tmp_path):
     """No metadata.yaml and no MCAP summary: recover_messages reads the complete chunks."""
     from avo_ismc.recording import recover_messages
-    proc = _start_orchestrator(tmp_path)
+    proc = start_orchestrator(tmp_path)
     deadline = Deadline(120)
-    bag = _wait_until_recording(tmp_path, proc, deadline, min_bytes=600_000)
+    bag = wait_until_recording(tmp_path, proc, deadline, min_bytes=600_000)
     proc.kill()
     proc.wait(timeout=10)
-    while _children_of(tmp_path) and not deadline.passed():   # they die with it
+    while node_pids(tmp_path) and not deadline.passed():   # they die with it
         time.sleep(0.1)
-    assert not _children_of(tmp_path), 'orphan node processes'
+    assert not node_pids(tmp_path), 'orphan node processes'
     mcap_file = next(f for f in bag.iterdir() if f.suffix == '.mcap')
     messages = list(recover_messages(str(mcap_file)))
     odom = sorted(t for topic, _, t, _ in messages if topic == '/odom')
@@ -341,7 +293,7 @@ def test_sigkill_of_the_orchestrator_leaves_recoverable_messages(tmp_path):
 
 def test_two_runs_at_once_use_different_domains(tmp_path):
     a, b = tmp_path / 'a', tmp_path / 'b'
-    procs = [_start_orchestrator(d, '--time-limit', '1.0') for d in (a, b)]
+    procs = [start_orchestrator(d, '--time-limit', '1.0') for d in (a, b)]
     outs = [p.communicate(timeout=300) for p in procs]
     assert [p.returncode for p in procs] == [0, 0], outs
     domains = [o.split('ROS_DOMAIN_ID=')[1].split()[0] for o, _ in outs]

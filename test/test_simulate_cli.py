@@ -1,16 +1,14 @@
 """The `simulate` executable: output, JSON and errors."""
 
 import json
-import os
 import subprocess
 import sys
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from ros_helpers import repo_env
 
 
 def _simulate(*args):
-    env = dict(os.environ, PYTHONPATH=REPO)
-    return subprocess.run([sys.executable, '-m', 'avo_ismc.cli.simulate', *args], env=env,
+    return subprocess.run([sys.executable, '-m', 'avo_ismc.cli.simulate', *args], env=repo_env(),
                           capture_output=True, text=True, timeout=300)
 
 
