@@ -22,6 +22,7 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from avo_ismc.bag_io import stamp_ns
 from avo_ismc.core.scenario import load_scenario
 from avo_ismc.ros import conversions as cv
 from geometry_msgs.msg import AccelStamped, TwistStamped, WrenchStamped
@@ -129,7 +130,7 @@ def main():
     node = Node('fault_injector')
     latest = [0]
     node.create_subscription(Odometry, 'odom', lambda m: latest.__setitem__(
-        0, max(latest[0], cv.stamp_to_ns(m.header.stamp))), 10)
+        0, max(latest[0], stamp_ns(m.header.stamp))), 10)
     pubs = {t: node.create_publisher(cls, t, QOS) for t, (cls, _) in TOPICS.items()}
     end = time.monotonic() + seconds
 

@@ -1,5 +1,5 @@
 """
-numpy -> message mapping for the nodes, and stamp <-> integer nanosecond conversion.
+numpy -> message mapping for the nodes, and integer nanoseconds -> stamp.
 
 The other direction, message -> numpy, goes through the checks of
 :mod:`avo_ismc.ros.validation`, which return the arrays of a message or reject it.
@@ -26,11 +26,6 @@ def ns_to_stamp(t_ns: int) -> Time:
     """Convert integer nanoseconds to a builtin_interfaces/Time."""
     t_ns = int(t_ns)
     return Time(sec=t_ns // 1_000_000_000, nanosec=t_ns % 1_000_000_000)
-
-
-def stamp_to_ns(stamp) -> int:
-    """Convert a builtin_interfaces/Time to integer nanoseconds."""
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
 def vector3(v) -> Vector3:
