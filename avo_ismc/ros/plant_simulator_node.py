@@ -112,7 +112,7 @@ class PlantSimulatorNode(Node):
                 ClockMsg, 'recorder/progress',
                 self.guard.callback('recorder/progress', lambda m: (check_clock(m),),
                                     self._on_progress), STREAM_QOS)
-        self._last_wrench = None        # (receive time ns on the node clock, force)
+        self._last_force = None         # realtime: the latest wrench's force
         self._t0_ns = None              # realtime: d(t) counts from the first step
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self.mode == 'lockstep':
@@ -168,7 +168,7 @@ class PlantSimulatorNode(Node):
 
     def _on_wrench(self, t_ns, force):
         if self.mode == 'realtime':
-            self._last_wrench = (self.get_clock().now().nanoseconds, force)
+            self._last_force = force
             return
         if not self.started or self.done or t_ns != self.k * self.dt_ns:
             return      # not the wrench of the current step (stale or early)
@@ -186,14 +186,13 @@ class PlantSimulatorNode(Node):
     # ------------------------------------------------------------------ realtime
     def _realtime_tick(self):
         now_ns = self.get_clock().now().nanoseconds
-        if self._last_wrench is None:
+        if self._last_force is None:
             # hold the initial state until a controller is there, rather than free-fall
             self.odom_pub.publish(cv.odometry(now_ns, self.state.r, self.state.v))
             return
         force = np.zeros(3)
-        age = (now_ns - self._last_wrench[0]) * 1e-9
-        if age <= self.command_timeout_s:
-            force = self._last_wrench[1]
+        if not self.guard.stale('wrench', now_ns, self.command_timeout_s):
+            force = self._last_force
         else:
             self.get_logger().warning('wrench: stale, applying zero force',
                                       throttle_duration_sec=1.0)
