@@ -41,7 +41,8 @@ REPO = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
 sys.path.insert(0, REPO)
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from avo_ismc.core.guidance import AvoGuidance, gamma, preferred_velocity, uniform_ball  # noqa
+from avo_ismc.core.dynamics import filtered_position, gamma  # noqa: E402
+from avo_ismc.core.guidance import AvoGuidance, preferred_velocity, uniform_ball  # noqa: E402
 from avo_ismc.core.scenario import generate_scenario, load_scenario  # noqa: E402
 from avo_ismc.core.simulation import ClosedLoop  # noqa: E402
 
@@ -127,8 +128,8 @@ class ExactAvo:
         self.p = params
         self.s = np.concatenate([np.arange(0.0, 2.0, 1e-3),
                                  np.arange(2.0, params.tau_s, 2e-3), [params.tau_s]])[1:]
-        self.h = self.s + gamma(self.s, params.delta_s)
         self.g = gamma(self.s, params.delta_s)
+        self.h = self.s + self.g
         self.r_ab = st.r[None] - st.obs_pos
         self.v_b = st.obs_vel
         self.v_ref0 = st.v_ref0
@@ -160,7 +161,6 @@ class ExactAvo:
         """Min of |p(s)| - rho for one velocity, each obstacle's minimum refined in time."""
         p_all = self.a + self.h[None, :, None] * v[None, None, :]
         dist = np.linalg.norm(p_all, axis=2)
-        d = self.p.delta_s
         best = np.inf
         for m in range(len(self.rho)):
             k = int(np.argmin(dist[m]))
@@ -168,9 +168,9 @@ class ExactAvo:
             hi = self.s[min(k + 1, len(self.s) - 1)]
 
             def f(s, m=m):
-                g = d * (math.exp(-s / d) - 1.0)
-                return float(np.linalg.norm(self.r_ab[m] - s * self.v_b[m] - g * self.v_ref0
-                                            + (s + g) * v))
+                # eq. (9) relative to obstacle m
+                rel = filtered_position([s], self.r_ab[m], v, self.v_ref0, self.p.delta_s)[0]
+                return float(np.linalg.norm(rel - s * self.v_b[m]))
             best = min(best, min(golden_minimum(f, lo, hi), float(dist[m, k])) - self.rho[m])
         return best
 

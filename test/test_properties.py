@@ -11,9 +11,10 @@ import math
 from hypothesis import given, HealthCheck, settings, strategies as st
 import numpy as np
 
-from avo_ismc.core.dynamics import (Disturbance, IntegralSlidingModeController, PlantState,
-                                    plant_step, ProportionalController, VelocityFilter)
-from avo_ismc.core.guidance import AvoGuidance, gamma
+from avo_ismc.core.dynamics import (Disturbance, filtered_position,
+                                    IntegralSlidingModeController, PlantState, plant_step,
+                                    ProportionalController, VelocityFilter)
+from avo_ismc.core.guidance import AvoGuidance
 from avo_ismc.core.params import (ControllerParams, DisturbanceParams, GuidanceParams,
                                   VehicleParams)
 
@@ -43,12 +44,11 @@ def scenes(draw):
 
 
 def _exact_clearance(v, r, v_ref0, pos, vel, radius, rho_a, delta):
-    """min over obstacles and the grid of |p(s)| - rho_AB, eq. (9)."""
-    g = gamma(GRID, delta)
-    h = GRID + g
-    p = ((r - pos)[:, None, :] - GRID[None, :, None] * vel[:, None, :]
-         - g[None, :, None] * v_ref0 + h[None, :, None] * v)
-    return (np.linalg.norm(p, axis=2).min(axis=1) - (radius + rho_a)).min(initial=np.inf)
+    """min over obstacles and the grid of |r_A(s) - r_B(s)| - rho_AB, r_A by eq. (9)."""
+    r_a = filtered_position(GRID, r, v, v_ref0, delta)                 # (S, 3)
+    r_b = pos[:, None, :] + GRID[None, :, None] * vel[:, None, :]     # (M, S, 3)
+    return (np.linalg.norm(r_a[None] - r_b, axis=2).min(axis=1)
+            - (radius + rho_a)).min(initial=np.inf)
 
 
 @SETTINGS

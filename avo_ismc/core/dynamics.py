@@ -120,6 +120,11 @@ class ProportionalController:
         return m * g * E3 + m * (np.asarray(v_check) - np.asarray(v)) / self.delta_s
 
 
+def gamma(s, delta_s):
+    """Return the paper's g(t) of eq. (10): ``delta (exp(-s/delta) - 1)``, s = t - t0 >= 0."""
+    return delta_s * (np.exp(-np.asarray(s, dtype=float) / delta_s) - 1.0)
+
+
 def filtered_position(t: np.ndarray, r0: np.ndarray, v_check: np.ndarray,
                       v_bar0: np.ndarray, delta_s: float) -> np.ndarray:
     """
@@ -128,5 +133,4 @@ def filtered_position(t: np.ndarray, r0: np.ndarray, v_check: np.ndarray,
     Returns an array of shape (len(t), 3).
     """
     t = np.asarray(t, dtype=float)[:, None]
-    gamma = delta_s * (np.exp(-t / delta_s) - 1.0)
-    return r0 + t * v_check + gamma * (v_check - v_bar0)
+    return r0 + t * v_check + gamma(t, delta_s) * (v_check - v_bar0)

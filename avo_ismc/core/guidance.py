@@ -101,15 +101,11 @@ import math
 
 import numpy as np
 
+from .dynamics import gamma
 from .params import GuidanceParams
 
 # Elements of one (obstacles x segments x candidates) block; caps peak memory near 20 MiB.
 _BLOCK_ELEMENTS = 250_000
-
-
-def gamma(s, delta_s):
-    """Return the paper's g(t) of eq. (10): ``delta (exp(-s/delta) - 1)``, s = t - t0 >= 0."""
-    return delta_s * (np.exp(-np.asarray(s, dtype=float) / delta_s) - 1.0)
 
 
 def preferred_velocity(r, target, v_max_mps, slowdown_radius_m):
