@@ -30,10 +30,12 @@ _SPHERE, _ADD, _DELETEALL = 2, 0, 3        # visualization_msgs/Marker constants
 
 
 class Rejected(ValueError):
-    """An input message that a node will not use: its fault ``kind``, ``field`` and ``reason``."""
+    """
+    An input message that a node will not use: its fault ``kind``, ``field`` and ``reason``.
 
-    KINDS = ('non-finite', 'absurd magnitude', 'bad radius', 'unknown id', 'out of order',
-             'empty', 'oversized', 'malformed')
+    The kinds, which the nodes count by: non-finite, absurd magnitude, bad radius, unknown id,
+    out of order, empty, oversized, malformed.
+    """
 
     def __init__(self, kind, field, reason):
         super().__init__(f'{field}: {reason}')
