@@ -107,3 +107,19 @@ def node_pids(out_dir):
                 if part.startswith(b'avo_ismc.ros.') and part.endswith(b'_node'):
                     pids[part.decode().rsplit('.', 1)[-1]] = int(pid)
     return pids
+
+
+def config_errors(module, *ros_args):
+    """
+    Run node ``module`` with ``--ros-args ros_args`` on an isolated domain, to its exit.
+
+    Returns ``(exit code, the stderr lines that report an invalid configuration, stderr)``.
+    """
+    domain = IsolatedDomain()
+    try:
+        proc = subprocess.run([sys.executable, '-m', module, '--ros-args', *ros_args],
+                              env=domain.env(), capture_output=True, text=True, timeout=60)
+    finally:
+        domain.release()
+    errors = [line for line in proc.stderr.splitlines() if 'invalid configuration' in line]
+    return proc.returncode, errors, proc.stderr

@@ -18,8 +18,8 @@ import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import get_typestore, Stores
 
-from ros_helpers import (Deadline, IsolatedDomain, node_pids, REPO, repo_env, start_node,
-                         start_orchestrator, stop, wait_until_recording)
+from ros_helpers import (config_errors, Deadline, IsolatedDomain, node_pids, REPO, repo_env,
+                         start_node, start_orchestrator, stop, wait_until_recording)
 
 NODE_PARAMS = os.path.join(REPO, 'config', 'node_params.yaml')
 STEP_NS = 10_000_000
@@ -267,16 +267,9 @@ def test_parameter_updates_at_run_time_are_validated(tmp_path):
 def test_parameter_file_errors_name_the_key(tmp_path, content, needle):
     path = tmp_path / 'params.yaml'
     path.write_text(content)
-    domain = IsolatedDomain()
-    try:
-        proc = subprocess.run([sys.executable, '-m', 'avo_ismc.ros.guidance_node', '--ros-args',
-                               '--params-file', str(path)], env=domain.env(),
-                              capture_output=True, text=True, timeout=60)
-    finally:
-        domain.release()
-    assert proc.returncode == 2
-    errors = [line for line in proc.stderr.splitlines() if 'invalid configuration' in line]
-    assert len(errors) == 1 and needle in errors[0], proc.stderr
+    code, errors, stderr = config_errors('avo_ismc.ros.guidance_node', '--params-file', str(path))
+    assert code == 2
+    assert len(errors) == 1 and needle in errors[0], stderr
 
 
 def _contiguous_odom(bag):

@@ -21,8 +21,8 @@ from avo_ismc.bag_io import read_run
 from avo_ismc.ros.orchestrator import write_default_params
 from avo_ismc.core.scenario import load_scenario
 from avo_ismc.core.simulation import run_reference
-from ros_helpers import (Deadline, IsolatedDomain, node_pids, REPO, repo_env, start_node,
-                         start_orchestrator, stop, wait_until_recording)
+from ros_helpers import (config_errors, Deadline, IsolatedDomain, node_pids, REPO, repo_env,
+                         start_node, start_orchestrator, stop, wait_until_recording)
 
 NODE_PARAMS = os.path.join(REPO, 'config', 'node_params.yaml')
 TOPICS = ['/odom', '/obstacles/states', '/obstacles/odom', '/obstacles/markers', '/cmd_vel',
@@ -182,15 +182,9 @@ def test_nodes_run_on_their_own_beside_other_ros_tools(tmp_path):
     ('avo_ismc.ros.obstacle_publisher_node', 'scenario_file:=/nonexistent.yaml', 'cannot read'),
 ])
 def test_invalid_parameter_exits_at_once_with_one_line_error(module, override, needle):
-    domain = IsolatedDomain()
-    try:
-        proc = subprocess.run([sys.executable, '-m', module, '--ros-args', '-p', override],
-                              env=domain.env(), capture_output=True, text=True, timeout=60)
-    finally:
-        domain.release()
-    assert proc.returncode == 2
-    errors = [line for line in proc.stderr.splitlines() if 'invalid configuration' in line]
-    assert len(errors) == 1 and needle in errors[0], proc.stderr
+    code, errors, stderr = config_errors(module, '-p', override)
+    assert code == 2
+    assert len(errors) == 1 and needle in errors[0], stderr
 
 
 def test_orchestrator_rejects_bad_arguments(tmp_path):
