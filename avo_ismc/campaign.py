@@ -26,7 +26,8 @@ import numpy as np
 
 from avo_ismc.analysis import metrics_of_recording, metrics_of_reference
 from avo_ismc.core.scenario import generate_scenario, save_scenario
-from avo_ismc.core.simulation import METHODS, run_reference
+from avo_ismc.core.method import METHOD_NAMES
+from avo_ismc.core.simulation import run_reference
 
 CSV_FIELDS = ('seed', 'method', 'reached', 'time_to_target_s', 'min_clearance_m',
               'collision_steps', 'max_penetration_m', 'max_speed_mps', 'v_max_mps',
@@ -45,9 +46,7 @@ def campaign_scenario(seed):
 
 def speed_tolerance(sc):
     """Return the sliding band norm |dt (K 1 + d_max) / m| [m/s] of a scenario."""
-    p = sc.params
-    band = p.simulation.dt_s * (np.asarray(p.controller.k_gain_n) + p.disturbance.d_max_n)
-    return float(np.linalg.norm(band) / p.vehicle.mass_kg)
+    return float(np.linalg.norm(sc.params.sliding_band_mps()))
 
 
 def run_case(job):
@@ -88,7 +87,7 @@ def _progress(done, total, stream):
 def run_campaign(n, first_seed=0, jobs=2, dds_dir=None, time_limit=None, progress=sys.stderr):
     """Run ``n`` seeds x both methods; return the rows sorted by (seed, method)."""
     cases = [(s, m, time_limit, dds_dir) for s in range(first_seed, first_seed + n)
-             for m in METHODS]
+             for m in METHOD_NAMES]
     rows = []
     if progress:
         _progress(0, len(cases), progress)
@@ -97,13 +96,13 @@ def run_campaign(n, first_seed=0, jobs=2, dds_dir=None, time_limit=None, progres
             rows.append(future.result())
             if progress:
                 _progress(len(rows), len(cases), progress)
-    return sorted(rows, key=lambda r: (r['seed'], METHODS.index(r['method'])))
+    return sorted(rows, key=lambda r: (r['seed'], METHOD_NAMES.index(r['method'])))
 
 
 def aggregate(rows):
     """Per-method figures of a campaign."""
     out = {}
-    for method in METHODS:
+    for method in METHOD_NAMES:
         rs = [r for r in rows if r['method'] == method]
         if not rs:
             continue

@@ -84,8 +84,8 @@ def collect_states(scenario, n_states, t_final_s, t_first_s=0.0):
     for k in range(n_max):
         if k >= k_first and (k - k_first) % every == 0 and len(states) < n_states:
             obs_pos, obs_vel = loop.obstacles.state(k * loop.dt)
-            states.append(State(loop.state.r.copy(), loop.filter.v_bar.copy(), loop.target,
-                                obs_pos, obs_vel, loop.obstacles.radius.copy(),
+            states.append(State(loop.state.r.copy(), loop.commander.filter.v_bar.copy(),
+                                loop.target, obs_pos, obs_vel, loop.obstacles.radius.copy(),
                                 None if previous is None else previous.copy()))
         out = loop.step(k)
         previous = out['v_check']

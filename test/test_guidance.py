@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from avo_ismc.core.guidance import (_nearest_outside_two_halfspaces, AvoGuidance, AvoTest,
-                                    ConeSet, preferred_velocity, uniform_ball)
+from avo_ismc.core.guidance import (_nearest_outside_two_halfspaces, AvoGuidance, ConeSet,
+                                    ConservativeAvoTest, preferred_velocity, uniform_ball)
 from avo_ismc.core.params import GuidanceParams
 from rollout import rollout_min_distance
 
@@ -28,7 +28,7 @@ def _random_cases(rng, n):
 
 def test_avo_membership_matches_brute_force_rollout():
     rng = np.random.default_rng(42)
-    test = AvoTest(DELTA, TAU)
+    test = ConservativeAvoTest(DELTA, TAU)
     v, r_ab, v_b, v_ref0 = _random_cases(rng, 400)
     inside = np.array([test.evaluate(v[i:i + 1], r_ab[i:i + 1], v_b[i:i + 1], v_ref0[i],
                                      np.array([RHO]))[0] for i in range(len(v))])
@@ -45,7 +45,7 @@ def test_avo_membership_matches_brute_force_rollout():
 
 
 def test_inflation_bound_is_the_documented_figure():
-    test = AvoTest(0.2, 15.0, 0.02)
+    test = ConservativeAvoTest(0.2, 15.0, 0.02)
     assert test.c_max * 3.0 <= 0.75e-3 + 1e-12      # 0.75 mm at |v - vbar0| = 3 m/s
     assert test.c_tail * 3.0 < 3e-5                 # 27 micrometres
     assert test.breaks[0] == 0.0 and test.breaks[-1] == pytest.approx(2.0)
@@ -53,7 +53,7 @@ def test_inflation_bound_is_the_documented_figure():
 
 def test_grazing_between_time_samples_is_not_missed():
     """A fast pass whose closest approach falls between chord breakpoints is still caught."""
-    test = AvoTest(DELTA, TAU)
+    test = ConservativeAvoTest(DELTA, TAU)
     v_ref0 = np.array([1.5, 0.0, 0.0])
     v = np.array([1.5, 0.0, 0.0])
     for t_close in np.linspace(0.04, 1.9, 37):
@@ -69,7 +69,7 @@ def test_grazing_between_time_samples_is_not_missed():
 def test_velocity_space_hulls_match_the_segment_test_and_the_rollout():
     """The round-cone form excludes what the p-space segments exclude, and no more."""
     rng = np.random.default_rng(7)
-    test = AvoTest(DELTA, TAU)
+    test = ConservativeAvoTest(DELTA, TAU)
     v, r_ab, v_b, v_ref0 = _random_cases(rng, 400)
     v = v / np.maximum(1.0, np.linalg.norm(v, axis=1) / 1.5)[:, None]     # inside V
     hull = np.array([test.cones(r_ab[i:i + 1], v_b[i:i + 1], v_ref0[i], np.array([RHO]),
@@ -249,9 +249,9 @@ def test_empty_admissible_set_falls_back_to_least_penetration():
     assert when[np.argmin(dmin)] > DELTA
     # no other velocity of a dense sample would have kept further from the obstacles
     cands = uniform_ball(np.random.default_rng(9), 3000, 1.5)
-    _, clearance = guide.test.evaluate(cands, -obs_pos, obs_vel, np.zeros(3),
-                                       np.full(60, 1.0), need_clearance=True,
-                                       clearance_from_s=DELTA)
+    _, clearance = guide.avo_test.evaluate(cands, -obs_pos, obs_vel, np.zeros(3),
+                                           np.full(60, 1.0), need_clearance=True,
+                                           clearance_from_s=DELTA)
     assert np.all(clearance < 0.0)
     assert dec.predicted_clearance_m >= clearance.max() - 0.02
 

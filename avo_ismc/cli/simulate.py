@@ -14,7 +14,8 @@ import sys
 
 from avo_ismc.core.metrics import format_summary, summarize
 from avo_ismc.core.scenario import ScenarioError, default_scenario_path, load_scenario
-from avo_ismc.core.simulation import METHOD_LABELS, METHODS, run_reference
+from avo_ismc.core.method import get_method, METHOD_NAMES
+from avo_ismc.core.simulation import run_reference
 
 
 def build_parser():
@@ -25,7 +26,7 @@ def build_parser():
                     'controller -> plant) for each method and print its run summary.')
     p.add_argument('--scenario', metavar='FILE',
                    help='scenario YAML (default: the installed paper scenario)')
-    p.add_argument('--method', choices=METHODS + ('both',), default='both',
+    p.add_argument('--method', choices=METHOD_NAMES + ('both',), default='both',
                    help='ismc: proposed; avo: original AVO baseline (default: both)')
     p.add_argument('--minimizer', choices=('uniform', 'refined'),
                    help="override the scenario's guidance.minimizer")
@@ -57,16 +58,16 @@ def main(argv=None):
         return 2
     if args.minimizer:
         scenario = _override_minimizer(scenario, args.minimizer)
-    g = scenario.params.guidance
     print(f'scenario: {path} ({scenario.name}, {len(scenario.obstacles)} obstacles, '
-          f'minimizer {g.minimizer}, dt {scenario.params.simulation.dt_s} s)')
-    methods = METHODS if args.method == 'both' else (args.method,)
+          f'minimizer {scenario.params.guidance.minimizer}, '
+          f'dt {scenario.params.simulation.dt_s} s)')
+    methods = METHOD_NAMES if args.method == 'both' else (args.method,)
     summaries = []
     for method in methods:
         result = run_reference(scenario, method, t_final_s=args.time_limit)
         summary = summarize(result)
         summaries.append(summary)
-        print(format_summary(summary, METHOD_LABELS[method]))
+        print(format_summary(summary, get_method(method).label))
         print(f'  wall time per step    : {1e3 * summary.wall_time_s / max(1, summary.steps):.2f}'
               f' ms (real-time factor {result.t[-1] / max(summary.wall_time_s, 1e-9):.2f})',
               flush=True)

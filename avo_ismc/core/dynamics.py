@@ -114,8 +114,13 @@ class ProportionalController:
         self.vehicle = vehicle
         self.delta_s = float(delta_s)
 
-    def force(self, v: np.ndarray, v_check: np.ndarray) -> np.ndarray:
-        """Return the control force command in newtons."""
+    def force(self, v: np.ndarray, v_check: np.ndarray, v_check_dot=None) -> np.ndarray:
+        """
+        Return the control force command in newtons.
+
+        ``v_check_dot`` is accepted, and ignored, so that both laws are called alike: the
+        baseline has no feed-forward.
+        """
         m, g = self.vehicle.mass_kg, self.vehicle.gravity_mps2
         return m * g * E3 + m * (np.asarray(v_check) - np.asarray(v)) / self.delta_s
 

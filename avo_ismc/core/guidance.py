@@ -46,9 +46,9 @@ Segment j of obstacle B excludes ``{v : min_lambda |a_lambda + h_lambda v| < thr
 set is the convex hull of two balls (a "round cone", :class:`ConeSet`), ``thr_j = rho_AB +
 c_j (v_max + |vbar0|)`` (the largest inflation over V). The decisions test candidates against
 these hulls in closed form, and project onto their boundaries; the p-space form
-(:meth:`AvoTest.evaluate`) is kept for the fallback's clearance. The tail segment is the
-truncated velocity obstacle of the asymptote: its hull is the classical VO cone with apex v_B,
-cut at ``s = t_s`` and at ``tau``.
+(:meth:`ConservativeAvoTest.evaluate`) is kept for the fallback's clearance. The tail segment is
+the truncated velocity obstacle of the asymptote: its hull is the classical VO cone with apex
+v_B, cut at ``s = t_s`` and at ``tau``.
 
 Pruning, all of it exact (nothing that could be inside is dropped):
 
@@ -79,7 +79,7 @@ The minimiser (12)
   order; a tangent half-space lies outside its convex hull). If none of these is admissible,
   ``n_samples`` uniform samples of V, nearest to v^p first. Then ``refine_rounds`` rounds of
   ``refine_samples`` samples in a ball around the incumbent whose radius halves each round, and
-  points of the segment from the incumbent to v^p. See :meth:`AvoGuidance._refined`.
+  points of the segment from the incumbent to v^p. See :class:`_RefinedSearch`.
 
 Both draw from one seeded ``numpy.random.Generator``: a guidance object gives the same decisions
 for the same seed and the same sequence of inputs.
@@ -196,7 +196,7 @@ class ConeSet:
     When one ball contains the other (``l <= R_0 - R_1``) the hull is ``B(c_0, R_0)``.
 
     The threshold is ``rho + c_j (v_max + |vbar0|)``, the largest inflation over V, so this
-    set contains the p-space test's set of :meth:`AvoTest.evaluate`.
+    set contains the p-space test's set of :meth:`ConservativeAvoTest.evaluate`.
     """
 
     def __init__(self, c0, r0, c1, r1, contains_all=False):
@@ -319,7 +319,7 @@ class ConeSet:
         return feet, normals
 
 
-class AvoTest:
+class ConservativeAvoTest:
     """Conservative membership test of the union of AVOs; see the module docstring."""
 
     def __init__(self, delta_s: float, tau_s: float, chord_step_s: float = 0.02):
@@ -340,8 +340,8 @@ class AvoTest:
         # Segment table: segment j runs from s = t0[j] to t1[j]; its ends are
         # a = r_AB - s v_B - G vbar0 and h (the gain of v), with G = gamma(s), h = s + gamma(s)
         # on the chords and G = -delta, h = s - delta on the asymptote of the tail.
-        g = gamma(self.breaks, delta_s)
-        t0, t1, g0, g1 = self.breaks[:-1], self.breaks[1:], g[:-1], g[1:]
+        gammas = gamma(self.breaks, delta_s)
+        t0, t1, g0, g1 = self.breaks[:-1], self.breaks[1:], gammas[:-1], gammas[1:]
         c = self.c_chord
         if tau_s > t_s + 1e-12:
             t0, t1 = np.append(t0, t_s), np.append(t1, tau_s)
@@ -471,14 +471,19 @@ class AvoGuidance:
             raise ValueError(f'vehicle_radius_m must be > 0, got {vehicle_radius_m!r}')
         self.params = params
         self.vehicle_radius_m = float(vehicle_radius_m)
-        self.test = AvoTest(params.delta_s, params.tau_s, params.chord_step_s)
+        self.avo_test = ConservativeAvoTest(params.delta_s, params.tau_s, params.chord_step_s)
         self.rng = np.random.default_rng(params.seed)
         self._previous = None
 
-    def reset(self, seed=None):
-        """Restart the sampler (from ``seed``, default the parameter); forget the warm start."""
-        self.rng = np.random.default_rng(self.params.seed if seed is None else seed)
-        self._previous = None
+    def with_params(self, params: GuidanceParams) -> 'AvoGuidance':
+        """
+        Return a guidance with new parameters that keeps this one's warm start.
+
+        Its sampler starts again from ``params.seed``.
+        """
+        out = AvoGuidance(params, self.vehicle_radius_m)
+        out._previous = self._previous
+        return out
 
     def _relative(self, r, obs_pos, obs_vel, obs_radius):
         obs_pos = np.asarray(obs_pos, dtype=float).reshape(-1, 3)
@@ -493,7 +498,7 @@ class AvoGuidance:
         r_ab, v_b, rho = self._relative(r, obs_pos, obs_vel, obs_radius)
         candidates = np.asarray(candidates, dtype=float).reshape(-1, 3)
         bound = float(np.linalg.norm(candidates, axis=1).max(initial=0.0)) * (1.0 + 1e-12)
-        cones = self.test.cones(r_ab, v_b, v_ref0, rho, max(bound, 1e-12))
+        cones = self.avo_test.cones(r_ab, v_b, v_ref0, rho, max(bound, 1e-12))
         return cones.inside(candidates)
 
     def decide(self, r, v_ref0, target, obs_pos, obs_vel, obs_radius) -> Decision:
@@ -507,9 +512,9 @@ class AvoGuidance:
         v_ref0 = np.asarray(v_ref0, dtype=float)
         v_pref = preferred_velocity(r, target, p.v_max_mps, p.slowdown_radius_m)
         r_ab, v_b, rho = self._relative(r, obs_pos, obs_vel, obs_radius)
-        keep = self.test.prune(r_ab, v_b, v_ref0, rho, p.v_max_mps)
+        keep = self.avo_test.prune(r_ab, v_b, v_ref0, rho, p.v_max_mps)
         r_ab, v_b, rho = r_ab[keep], v_b[keep], rho[keep]
-        cones = self.test.cones(r_ab, v_b, v_ref0, rho, p.v_max_mps)
+        cones = self.avo_test.cones(r_ab, v_b, v_ref0, rho, p.v_max_mps)
         if p.minimizer == 'uniform':
             cands = np.concatenate([v_pref[None], uniform_ball(self.rng, p.n_samples,
                                                                p.v_max_mps)])
@@ -523,9 +528,9 @@ class AvoGuidance:
         n_tested = sum(len(c) for c in tested)
         if best is None:
             cands = np.concatenate(tested)
-            _, clearance = self.test.evaluate(cands, r_ab, v_b, v_ref0, rho,
-                                              need_clearance=True,
-                                              clearance_from_s=min(p.delta_s, p.tau_s))
+            _, clearance = self.avo_test.evaluate(cands, r_ab, v_b, v_ref0, rho,
+                                                  need_clearance=True,
+                                                  clearance_from_s=min(p.delta_s, p.tau_s))
             cost = np.linalg.norm(cands - v_pref, axis=1)
             top = clearance.max()
             near_top = np.flatnonzero(clearance >= top - 1e-12)
@@ -541,89 +546,117 @@ class AvoGuidance:
         Run the ``refined`` minimiser; return ``(best or None, [candidate arrays tested])``.
 
         1. v^p and the previous decision (warm start).
-        2. The foot of v^p on the boundary of every cone that contains it (the optimum when
-           one cone is active), and for each foot blocked by another cone, the nearest point
-           to v^p outside both tangent half-spaces (the optimum when two cones are active,
-           to first order; a tangent half-space lies outside its convex cone).
+        2. The foot of v^p on the boundary of every cone that contains it, and the points
+           outside two tangent half-spaces (:meth:`_RefinedSearch.project_out`).
         3. If none of these is admissible, ``n_samples`` uniform samples of V.
-        4. ``refine_rounds`` rounds of ``refine_samples`` samples in a ball around the
-           incumbent, radius halving each round, and points on the segment to v^p.
-
-        Once there is an incumbent at distance D from v^p, only candidates closer than D are
-        tested, and only against the cones that come closer than D to v^p.
+        4. ``refine_rounds`` rounds of local samples (:meth:`_RefinedSearch.refine`).
         """
         p = self.params
-        v_max = p.v_max_mps
         seeds = [v_pref]
         if self._previous is not None:
-            seeds.append(clip_to_ball(self._previous, v_max)[0])
+            seeds.append(clip_to_ball(self._previous, p.v_max_mps)[0])
         seeds = np.array(seeds)
-        tested = [seeds]
+        search = _RefinedSearch(cones, v_pref, p.v_max_mps)
+        search.tested.append(seeds)
         blocking = cones.inside_matrix(seeds)
         ok = ~blocking.any(axis=1)
         if ok[0]:
-            return v_pref, tested
-        state = dict(best=None, cost=math.inf, near=cones)
-
-        def consider(cands, cand_ok):
-            if cand_ok.any():
-                cost = np.where(cand_ok, np.linalg.norm(cands - v_pref, axis=1), np.inf)
-                i = int(np.argmin(cost))
-                if cost[i] < state['cost']:
-                    state['best'], state['cost'] = cands[i], float(cost[i])
-                    near = state['near']
-                    state['near'] = near.subset(near.distance_lower_bound(v_pref) < cost[i])
-
-        def test(cands):
-            """Test the candidates closer than the incumbent."""
-            cands = cands[np.linalg.norm(cands - v_pref, axis=1) < state['cost']]
-            if len(cands):
-                tested.append(cands)
-                consider(cands, ~state['near'].inside(cands))
-
-        consider(seeds, ok)
+            return v_pref, search.tested
+        search.consider(seeds, ok)
         if not cones.contains_all:
-            containing = np.flatnonzero(blocking[0])
-            feet, normals = cones.project(np.repeat(v_pref[None], len(containing), 0),
-                                          containing)
-            first = clip_to_ball(feet + _PUSH_MPS * normals, v_max)
-            cost = np.linalg.norm(first - v_pref, axis=1)
-            order = np.argsort(cost)[:np.count_nonzero(cost < state['cost'])]
-            first, feet, normals = first[order], feet[order], normals[order]
-            if len(first):
-                near = state['near']
-                inside = near.inside_matrix(first)
-                tested.append(first)
-                consider(first, ~inside.any(axis=1))
-                # pairs of the nearest feet first (np.nonzero is row-major)
-                i, j = np.nonzero(inside)
-                i, j = i[:_MAX_PAIRS], j[:_MAX_PAIRS]
-                if len(i):
-                    feet2, normals2 = near.project(first[i], j)
-                    n1, n2 = normals[i], normals2
-                    x, valid = _nearest_outside_two_halfspaces(
-                        v_pref, n1, np.einsum('pk,pk->p', n1, feet[i]),
-                        n2, np.einsum('pk,pk->p', n2, feet2))
-                    test(clip_to_ball(x[valid] + _PUSH_MPS * (n1[valid] + n2[valid]), v_max))
-        if state['best'] is None:
-            # nearest samples first: the first admissible chunk bounds the rest of the search
-            cands = uniform_ball(self.rng, p.n_samples, v_max)
-            cands = cands[np.argsort(np.linalg.norm(cands - v_pref, axis=1))]
-            for lo in range(0, len(cands), _SAMPLE_CHUNK):
-                test(cands[lo:lo + _SAMPLE_CHUNK])
-        if state['best'] is None:
-            return None, tested
-        radius = min(state['cost'], 0.25 * v_max)
+            search.project_out(cones, np.flatnonzero(blocking[0]))
+        if search.best is None:
+            search.sample(uniform_ball(self.rng, p.n_samples, p.v_max_mps))
+        if search.best is None:
+            return None, search.tested
+        search.refine(self.rng, p.refine_rounds, p.refine_samples)
+        return search.best, search.tested
+
+
+class _RefinedSearch:
+    """
+    One ``refined`` search of (12): the incumbent, its cost, and the hulls that still matter.
+
+    Once there is an incumbent at distance D from v^p, only candidates closer than D are
+    tested, and only against the cones that come closer than D to v^p (``near``).
+    """
+
+    def __init__(self, cones: ConeSet, v_pref, v_max):
+        self.v_pref, self.v_max = v_pref, v_max
+        self.best, self.cost, self.near = None, math.inf, cones
+        self.tested = []
+
+    def consider(self, cands, admissible):
+        """Take the admissible candidate nearest to v^p as incumbent if it beats the current."""
+        if admissible.any():
+            cost = np.where(admissible, np.linalg.norm(cands - self.v_pref, axis=1), np.inf)
+            i = int(np.argmin(cost))
+            if cost[i] < self.cost:
+                self.best, self.cost = cands[i], float(cost[i])
+                self.near = self.near.subset(self.near.distance_lower_bound(self.v_pref)
+                                             < cost[i])
+
+    def test(self, cands):
+        """Test the candidates closer than the incumbent against the hulls near v^p."""
+        cands = cands[np.linalg.norm(cands - self.v_pref, axis=1) < self.cost]
+        if len(cands):
+            self.tested.append(cands)
+            self.consider(cands, ~self.near.inside(cands))
+
+    def project_out(self, cones: ConeSet, containing):
+        """
+        Test the foot of v^p on each cone that contains it, then the two-cone points.
+
+        A foot is the optimum when one cone is active. For each foot blocked by another cone,
+        the nearest point to v^p outside both tangent half-spaces is the optimum when two
+        cones are active, to first order (a tangent half-space lies outside its convex cone).
+        """
+        v_pref = self.v_pref
+        feet, normals = cones.project(np.repeat(v_pref[None], len(containing), 0), containing)
+        first = clip_to_ball(feet + _PUSH_MPS * normals, self.v_max)
+        cost = np.linalg.norm(first - v_pref, axis=1)
+        order = np.argsort(cost)[:np.count_nonzero(cost < self.cost)]
+        first, feet, normals = first[order], feet[order], normals[order]
+        if not len(first):
+            return
+        near = self.near
+        inside = near.inside_matrix(first)
+        self.tested.append(first)
+        self.consider(first, ~inside.any(axis=1))
+        # pairs of the nearest feet first (np.nonzero is row-major)
+        i, j = np.nonzero(inside)
+        i, j = i[:_MAX_PAIRS], j[:_MAX_PAIRS]
+        if len(i):
+            feet2, normals2 = near.project(first[i], j)
+            n1, n2 = normals[i], normals2
+            x, valid = _nearest_outside_two_halfspaces(
+                v_pref, n1, np.einsum('pk,pk->p', n1, feet[i]),
+                n2, np.einsum('pk,pk->p', n2, feet2))
+            self.test(clip_to_ball(x[valid] + _PUSH_MPS * (n1[valid] + n2[valid]),
+                                   self.v_max))
+
+    def sample(self, cands):
+        """Test uniform samples, nearest to v^p first (an admissible chunk bounds the rest)."""
+        cands = cands[np.argsort(np.linalg.norm(cands - self.v_pref, axis=1))]
+        for lo in range(0, len(cands), _SAMPLE_CHUNK):
+            self.test(cands[lo:lo + _SAMPLE_CHUNK])
+
+    def refine(self, rng, rounds, samples):
+        """
+        Local rounds around the incumbent, in a ball whose radius halves each round.
+
+        Each round also tests points of the segment from the incumbent to v^p.
+        """
+        radius = min(self.cost, 0.25 * self.v_max)
         fractions = 0.5 ** np.arange(1, 7)
-        for _ in range(p.refine_rounds):
-            best = state['best']
-            if state['cost'] == 0.0:
+        for _ in range(rounds):
+            best = self.best
+            if self.cost == 0.0:
                 break
-            local = uniform_ball(self.rng, p.refine_samples, radius, best)
-            toward = best + fractions[:, None] * (v_pref - best)
-            test(clip_to_ball(np.concatenate([local, toward]), v_max))
+            local = uniform_ball(rng, samples, radius, best)
+            toward = best + fractions[:, None] * (self.v_pref - best)
+            self.test(clip_to_ball(np.concatenate([local, toward]), self.v_max))
             radius *= 0.5
-        return state['best'], tested
 
 
 def _nearest_outside_two_halfspaces(o, n1, b1, n2, b2):

@@ -1,14 +1,21 @@
 """
-Frozen parameter sets of the method, with SI units in every name.
+Frozen parameter sets of the method, with SI units in every name, and their schema.
 
 Defaults are the numbers of Section 4 of Ricardo Jr and Santos (see the table in
-``shared/paper/NOTES.md``). Every dataclass validates itself on construction and raises
-``ValueError`` with the name of the offending field and the allowed range.
+``shared/paper/NOTES.md``).
+
+**The schema lives in the fields.** Every field is declared with :func:`parameter`, which puts
+its description, unit, allowed range, choices and whether it may change at run time into the
+field's metadata (:class:`Spec`). Construction checks every field against its spec
+(:func:`validate_fields`) and raises ``ValueError`` naming the field and the allowed range; the
+cross-field rules (``chord_step_s <= delta_s``) follow. The ROS parameter declarations, the
+parameters files the orchestrator writes, and the run-time update checks are all derived from
+these specs (:mod:`avo_ismc.ros.parameters`): no other list of ranges exists.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 import math
-from typing import Tuple
+from typing import Optional, Tuple
 
 import numpy as np
 
@@ -16,39 +23,130 @@ Vector3 = Tuple[float, float, float]
 
 DISTURBANCE_KINDS = ('sinusoid', 'constant', 'none')
 MINIMIZERS = ('uniform', 'refined')
+SPEC = 'avo_ismc.spec'
 
 
-def _check_positive(owner, name, value):
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-        raise ValueError(f'{owner}.{name} must be a finite number > 0, got {value!r}')
+@dataclass(frozen=True)
+class Spec:
+    """
+    What a parameter means and which values it takes.
+
+    ``low``/``high`` are inclusive bounds (per element for a 3-vector); ``positive`` is the
+    exclusive lower bound 0; ``choices`` the allowed strings; ``read_only`` whether the value
+    is fixed once a node has started.
+    """
+
+    description: str
+    unit: str = ''
+    low: Optional[float] = None
+    high: Optional[float] = None
+    positive: bool = False
+    choices: Optional[Tuple[str, ...]] = None
+    read_only: bool = False
+
+    def text(self) -> str:
+        """Return the description with its unit, as a parameter descriptor shows it."""
+        return f'{self.description} [{self.unit}]' if self.unit else self.description
 
 
-def _check_nonnegative(owner, name, value):
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-        raise ValueError(f'{owner}.{name} must be a finite number >= 0, got {value!r}')
+def parameter(default, description, **spec):
+    """Declare a dataclass field with its :class:`Spec` (see the module docstring)."""
+    return field(default=default, metadata={SPEC: Spec(description, **spec)})
 
 
-def _vector3(owner, name, value) -> Vector3:
+def kind_of(annotation) -> str:
+    """Return the value kind of a field annotation: float, int, bool, str or vector3."""
+    if annotation is Vector3:
+        return 'vector3'
+    kinds = {float: 'float', int: 'int', bool: 'bool', str: 'str'}
+    if annotation not in kinds:
+        raise TypeError(f'no parameter kind for {annotation!r}')
+    return kinds[annotation]
+
+
+def schema(cls):
+    """Return ``[(name, kind, default, Spec)]`` of the fields of ``cls`` that have a spec."""
+    return [(f.name, kind_of(f.type), f.default, f.metadata[SPEC]) for f in fields(cls)
+            if SPEC in f.metadata]
+
+
+def _range_text(spec):
+    lo = '0' if spec.positive and spec.low is None else spec.low
+    if lo is None and spec.high is None:
+        return ''
+    left = '(' if spec.positive and spec.low is None else '['
+    if spec.high is None:
+        return f' {">" if left == "(" else ">="} {lo}'
+    return f' in {left}{"-inf" if lo is None else lo}, {spec.high}]'
+
+
+def _in_range(x, spec):
+    if spec.positive and not x > 0:
+        return False
+    if spec.low is not None and x < spec.low:
+        return False
+    return spec.high is None or x <= spec.high
+
+
+def check_value(where, kind, spec, value):
+    """
+    Check one value against its spec and return it normalised (floats, tuples).
+
+    Raises ``ValueError`` naming ``where`` (``owner.field``) and what was expected.
+    """
+    if kind == 'bool':
+        if not isinstance(value, bool):
+            raise ValueError(f'{where} must be true or false, got {value!r}')
+        return value
+    if kind == 'str':
+        if not isinstance(value, str):
+            raise ValueError(f'{where} must be a string, got {value!r}')
+        if spec.choices is not None and value not in spec.choices:
+            raise ValueError(f'{where} must be one of {spec.choices}, got {value!r}')
+        return value
+    if kind == 'int':
+        if not isinstance(value, int) or isinstance(value, bool) or not _in_range(value, spec):
+            raise ValueError(f'{where} must be an integer{_range_text(spec)}, got {value!r}')
+        return value
+    if kind == 'float':
+        if (not isinstance(value, (int, float)) or isinstance(value, bool)
+                or not math.isfinite(value) or not _in_range(value, spec)):
+            raise ValueError(f'{where} must be a finite number{_range_text(spec)}, got {value!r}')
+        return float(value)
     try:
         arr = np.asarray(value, dtype=float).reshape(-1)
     except (TypeError, ValueError):
-        raise ValueError(f'{owner}.{name} must be 3 numbers, got {value!r}') from None
-    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
-        raise ValueError(f'{owner}.{name} must be 3 finite numbers, got {value!r}')
+        raise ValueError(f'{where} must be 3 numbers, got {value!r}') from None
+    if arr.shape != (3,):
+        raise ValueError(f'{where} must be 3 finite numbers, got {arr.size} elements: {value!r}')
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f'{where} must be 3 finite numbers, got {value!r}')
+    if not all(_in_range(x, spec) for x in arr):
+        raise ValueError(f'{where} must be 3 finite numbers, each{_range_text(spec)}, '
+                         f'got {value!r}')
     return tuple(float(x) for x in arr)
+
+
+def validate_fields(obj, owner):
+    """Check every spec'd field of a frozen dataclass instance; normalise it in place."""
+    for name, kind, _default, spec in schema(type(obj)):
+        value = check_value(f'{owner}.{name}', kind, spec, getattr(obj, name))
+        object.__setattr__(obj, name, value)
 
 
 @dataclass(frozen=True)
 class VehicleParams:
     """The fully actuated multirotor, a sphere of radius ``radius_m`` (rho_A)."""
 
-    mass_kg: float = 1.0
-    gravity_mps2: float = 9.81
-    radius_m: float = 0.5
+    mass_kg: float = parameter(1.0, 'vehicle mass', unit='kg', positive=True, high=1e6,
+                               read_only=True)
+    gravity_mps2: float = parameter(9.81, 'gravity', unit='m/s^2', positive=True, high=100.0,
+                                    read_only=True)
+    radius_m: float = parameter(0.5, 'vehicle radius rho_A', unit='m', positive=True,
+                                high=1e3, read_only=True)
 
     def __post_init__(self):
-        for name in ('mass_kg', 'gravity_mps2', 'radius_m'):
-            _check_positive('vehicle', name, getattr(self, name))
+        validate_fields(self, 'vehicle')
 
 
 @dataclass(frozen=True)
@@ -60,21 +158,17 @@ class DisturbanceParams:
     default). ``constant``: ``amplitude_n``. ``none``: zero.
     """
 
-    kind: str = 'sinusoid'
-    amplitude_n: Vector3 = (0.6, -0.6, 0.6)
-    angular_frequency_radps: float = 0.2
-    phase_rad: float = 0.0
+    kind: str = parameter('sinusoid', 'disturbance model: sinusoid, constant or none',
+                          choices=DISTURBANCE_KINDS, read_only=True)
+    amplitude_n: Vector3 = parameter((0.6, -0.6, 0.6), 'disturbance amplitude', unit='N',
+                                     low=-1e4, high=1e4, read_only=True)
+    angular_frequency_radps: float = parameter(0.2, 'disturbance angular frequency',
+                                               unit='rad/s', low=0.0, high=1e4, read_only=True)
+    phase_rad: float = parameter(0.0, 'disturbance phase', unit='rad', low=-1e4, high=1e4,
+                                 read_only=True)
 
     def __post_init__(self):
-        if self.kind not in DISTURBANCE_KINDS:
-            raise ValueError(f'disturbance.kind must be one of {DISTURBANCE_KINDS}, '
-                             f'got {self.kind!r}')
-        object.__setattr__(self, 'amplitude_n',
-                           _vector3('disturbance', 'amplitude_n', self.amplitude_n))
-        _check_nonnegative('disturbance', 'angular_frequency_radps',
-                           self.angular_frequency_radps)
-        if not math.isfinite(self.phase_rad):
-            raise ValueError(f'disturbance.phase_rad must be finite, got {self.phase_rad!r}')
+        validate_fields(self, 'disturbance')
 
     @property
     def d_max_n(self) -> np.ndarray:
@@ -88,13 +182,11 @@ class DisturbanceParams:
 class ControllerParams:
     """Integral sliding mode gain K = diag(k_gain_n), in newtons."""
 
-    k_gain_n: Vector3 = (1.0, 1.0, 1.0)
+    k_gain_n: Vector3 = parameter((1.0, 1.0, 1.0), 'integral sliding mode gain diag(K)',
+                                  unit='N', positive=True, high=1e6, read_only=True)
 
     def __post_init__(self):
-        k = _vector3('controller', 'k_gain_n', self.k_gain_n)
-        if min(k) <= 0:
-            raise ValueError(f'controller.k_gain_n must be > 0 componentwise, got {k}')
-        object.__setattr__(self, 'k_gain_n', k)
+        validate_fields(self, 'controller')
 
 
 @dataclass(frozen=True)
@@ -121,31 +213,24 @@ class GuidanceParams:
 
     """
 
-    v_max_mps: float = 1.5
-    delta_s: float = 0.2
-    tau_s: float = 15.0
-    minimizer: str = 'refined'
-    n_samples: int = 600
-    refine_rounds: int = 2
-    refine_samples: int = 32
-    slowdown_radius_m: float = 2.0
-    safety_margin_m: float = 0.0
-    chord_step_s: float = 0.02
-    seed: int = 0
+    v_max_mps: float = parameter(1.5, 'speed bound', unit='m/s', positive=True, high=1e3)
+    delta_s: float = parameter(0.2, 'time constant of the reference filter (8) and of the '
+                               'baseline law', unit='s', positive=True, high=1e3, read_only=True)
+    tau_s: float = parameter(15.0, 'AVO time horizon', unit='s', positive=True, high=1e4)
+    minimizer: str = parameter('refined', 'minimiser of (12): uniform (paper) or refined',
+                               choices=MINIMIZERS)
+    n_samples: int = parameter(600, 'uniform samples per decision', low=1, high=1_000_000)
+    refine_rounds: int = parameter(2, 'refinement rounds (refined)', low=0, high=100)
+    refine_samples: int = parameter(32, 'samples per refinement round', low=1, high=100_000)
+    slowdown_radius_m: float = parameter(2.0, 'v^p ramps down within this distance', unit='m',
+                                         positive=True, high=1e6)
+    safety_margin_m: float = parameter(0.0, 'added to rho_AB', unit='m', low=0.0, high=1e3)
+    chord_step_s: float = parameter(0.02, 'chord length of the AVO test', unit='s',
+                                    positive=True, high=1e3)
+    seed: int = parameter(0, 'seed of the sampler', low=0, high=2 ** 62)
 
     def __post_init__(self):
-        for name in ('v_max_mps', 'delta_s', 'tau_s', 'slowdown_radius_m', 'chord_step_s'):
-            _check_positive('guidance', name, getattr(self, name))
-        _check_nonnegative('guidance', 'safety_margin_m', self.safety_margin_m)
-        if self.minimizer not in MINIMIZERS:
-            raise ValueError(f'guidance.minimizer must be one of {MINIMIZERS}, '
-                             f'got {self.minimizer!r}')
-        for name, low in (('n_samples', 1), ('refine_rounds', 0), ('refine_samples', 1)):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < low:
-                raise ValueError(f'guidance.{name} must be an integer >= {low}, got {value!r}')
-        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
-            raise ValueError(f'guidance.seed must be an integer >= 0, got {self.seed!r}')
+        validate_fields(self, 'guidance')
         if self.chord_step_s > self.delta_s:
             raise ValueError('guidance.chord_step_s must be <= guidance.delta_s '
                              f'({self.delta_s}), got {self.chord_step_s}')
@@ -155,15 +240,32 @@ class GuidanceParams:
 class SimulationParams:
     """Fixed-step simulation: explicit Euler at ``dt_s``, stop at the target or ``t_final_s``."""
 
-    dt_s: float = 0.01
-    t_final_s: float = 60.0
-    target_tolerance_m: float = 0.1
+    dt_s: float = parameter(0.01, 'integration step', unit='s', positive=True, high=1.0,
+                            read_only=True)
+    t_final_s: float = parameter(60.0, 'stop stepping at this time', unit='s', positive=True,
+                                 high=1e7, read_only=True)
+    target_tolerance_m: float = parameter(0.1, 'the target counts as reached within this',
+                                          unit='m', positive=True, high=1e6, read_only=True)
 
     def __post_init__(self):
-        for name in ('dt_s', 't_final_s', 'target_tolerance_m'):
-            _check_positive('simulation', name, getattr(self, name))
+        validate_fields(self, 'simulation')
         if self.dt_s > self.t_final_s:
             raise ValueError('simulation.dt_s must be <= simulation.t_final_s')
+
+
+@dataclass(frozen=True)
+class TaskParams:
+    """A vehicle's task: where it starts, how fast, and where it goes."""
+
+    start_position_m: Vector3 = parameter((0.0, 0.0, 5.0), 'initial position', unit='m',
+                                          low=-1e6, high=1e6, read_only=True)
+    start_velocity_mps: Vector3 = parameter((0.0, 0.0, 0.0), 'initial velocity', unit='m/s',
+                                            low=-1e3, high=1e3, read_only=True)
+    target_position_m: Vector3 = parameter((22.0, 0.0, 5.0), 'target position', unit='m',
+                                           low=-1e6, high=1e6)
+
+    def __post_init__(self):
+        validate_fields(self, 'task')
 
 
 @dataclass(frozen=True)
@@ -175,6 +277,11 @@ class MethodParams:
     controller: ControllerParams = field(default_factory=ControllerParams)
     guidance: GuidanceParams = field(default_factory=GuidanceParams)
     simulation: SimulationParams = field(default_factory=SimulationParams)
+
+    def sliding_band_mps(self) -> np.ndarray:
+        """Per-axis bound ``dt (K_ii + d_max,i) / m`` of the discrete sliding variable [m/s]."""
+        return (self.simulation.dt_s * (np.asarray(self.controller.k_gain_n)
+                                        + self.disturbance.d_max_n) / self.vehicle.mass_kg)
 
     def discretization_margin_m(self) -> float:
         """
@@ -192,7 +299,6 @@ class MethodParams:
         clear of the grazing that the boundary-seeking minimiser otherwise leaves.
         """
         dt = self.simulation.dt_s
-        band = dt * (np.asarray(self.controller.k_gain_n) + self.disturbance.d_max_n) \
-            / self.vehicle.mass_kg
-        g = self.guidance
-        return float(dt * np.linalg.norm(band) + dt * dt * g.v_max_mps / g.delta_s)
+        guidance = self.guidance
+        return float(dt * np.linalg.norm(self.sliding_band_mps())
+                     + dt * dt * guidance.v_max_mps / guidance.delta_s)

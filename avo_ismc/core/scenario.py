@@ -40,7 +40,7 @@ import numpy as np
 import yaml
 
 from .params import (ControllerParams, DisturbanceParams, GuidanceParams, MethodParams,
-                     SimulationParams, VehicleParams)
+                     SimulationParams, TaskParams, VehicleParams)
 
 FORMAT_VERSION = 1
 DEFAULT_SEED = 2023
@@ -86,6 +86,11 @@ class Scenario:
     def obstacle_field(self) -> 'ObstacleField':
         """Return the obstacles as a vectorised :class:`ObstacleField`."""
         return ObstacleField(self.obstacles)
+
+    @property
+    def task(self) -> TaskParams:
+        """The vehicle's start and target as :class:`~avo_ismc.core.params.TaskParams`."""
+        return TaskParams(self.start_position_m, self.start_velocity_mps, self.target_position_m)
 
 
 class ObstacleField:

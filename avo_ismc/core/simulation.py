@@ -2,8 +2,9 @@
 In-process reference closed loop: guidance -> filter -> controller -> plant, Section 4.
 
 Time is counted in integer nanoseconds, ``t_k = k * dt_ns``, and converted to seconds with
-:func:`ns_to_s`, the same way the ROS nodes convert message stamps; so a run over DDS repeats
-this loop's arithmetic exactly.
+:func:`~avo_ismc.core.timebase.ns_to_s`, the same way the ROS nodes convert message stamps; so a
+run over DDS repeats this loop's arithmetic exactly. The method's two halves are those of
+:mod:`avo_ismc.core.method`, which the nodes use as well.
 
 Step k (state r_k, v_k at t_k; obstacles at t_k):
 
@@ -22,24 +23,10 @@ import time
 
 import numpy as np
 
-from .dynamics import (Disturbance, IntegralSlidingModeController, PlantState,
-                       ProportionalController, VelocityFilter, plant_step)
-from .guidance import AvoGuidance
+from .dynamics import Disturbance, PlantState, plant_step
+from .method import get_method
 from .scenario import Scenario
-
-METHODS = ('ismc', 'avo')
-METHOD_LABELS = {'ismc': 'AVO + filter + integral sliding mode (proposed)',
-                 'avo': 'original AVO + proportional law (baseline)'}
-
-
-def dt_to_ns(dt_s: float) -> int:
-    """Return the step in integer nanoseconds."""
-    return int(round(dt_s * 1e9))
-
-
-def ns_to_s(t_ns: int) -> float:
-    """Nanoseconds to seconds, as every component converts stamps."""
-    return t_ns / 1e9
+from .timebase import dt_to_ns, ns_to_s
 
 
 @dataclass
@@ -86,47 +73,34 @@ class ClosedLoop:
     """The components of one method, wired as in Figure 1, stepped one dt at a time."""
 
     def __init__(self, scenario: Scenario, method: str):
-        if method not in METHODS:
-            raise ValueError(f'method must be one of {METHODS}, got {method!r}')
         p = scenario.params
-        self.scenario, self.method = scenario, method
+        self.scenario, self.method = scenario, get_method(method)
         self.dt_ns = dt_to_ns(p.simulation.dt_s)
         self.dt = ns_to_s(self.dt_ns)
-        self.guidance = AvoGuidance(p.guidance, p.vehicle.radius_m)
         self.disturbance = Disturbance(p.disturbance)
         self.target = np.asarray(scenario.target_position_m, dtype=float)
         self.obstacles = scenario.obstacle_field()
         v0 = np.asarray(scenario.start_velocity_mps, dtype=float)
         self.state = PlantState(0.0, np.asarray(scenario.start_position_m, dtype=float), v0)
-        self.filter = VelocityFilter(p.guidance.delta_s, v0)
-        if method == 'ismc':
-            self.controller = IntegralSlidingModeController(p.vehicle, p.controller,
-                                                            p.disturbance.d_max_n)
-        else:
-            self.controller = ProportionalController(p.vehicle, p.guidance.delta_s)
+        self.commander = self.method.commander(p.guidance, p.vehicle.radius_m)
+        self.commander.start(v0)
+        self.controller = self.method.controller(p.vehicle, p.controller, p.disturbance.d_max_n,
+                                                 p.guidance.delta_s)
 
     def step(self, k: int):
         """Advance from t_k to t_{k+1}; return the per-step record."""
         t = ns_to_s(k * self.dt_ns)
         obs_pos, obs_vel = self.obstacles.state(t)
         r, v = self.state.r, self.state.v
-        if self.method == 'ismc':
-            dec = self.guidance.decide(r, self.filter.v_bar, self.target, obs_pos, obs_vel,
-                                       self.obstacles.radius)
-            v_bar, v_bar_dot = self.filter.output(dec.v_check)
-            u = self.controller.force(v, v_bar, v_bar_dot)
-            self.filter.advance(self.dt)
-        else:
-            dec = self.guidance.decide(r, v, self.target, obs_pos, obs_vel,
-                                       self.obstacles.radius)
-            v_bar, v_bar_dot = dec.v_check, np.zeros(3)
-            u = self.controller.force(v, dec.v_check)
+        cmd = self.commander.command(r, v, self.target, obs_pos, obs_vel, self.obstacles.radius,
+                                     self.dt)
+        u = self.controller.force(v, cmd.v_bar, cmd.v_bar_dot).u
         d = self.disturbance(t)
         self.state = plant_step(self.state, u, d, self.dt, self.scenario.params.vehicle)
         self.state = PlantState(ns_to_s((k + 1) * self.dt_ns), self.state.r, self.state.v)
-        return dict(obs_pos=obs_pos, obs_vel=obs_vel, v_bar=v_bar, v_bar_dot=v_bar_dot,
-                    v_check=dec.v_check, v_pref=dec.v_pref, u=u, d=d,
-                    admissible=dec.admissible)
+        return dict(obs_pos=obs_pos, obs_vel=obs_vel, v_bar=cmd.v_bar, v_bar_dot=cmd.v_bar_dot,
+                    v_check=cmd.v_check, v_pref=cmd.decision.v_pref, u=u, d=d,
+                    admissible=cmd.decision.admissible)
 
 
 def run_reference(scenario: Scenario, method: str, t_final_s: float = None) -> RunResult:

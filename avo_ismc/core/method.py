@@ -1,0 +1,184 @@
+"""
+The paper's two methods, each one object: what the guidance commands and which law tracks it.
+
+* ``ismc`` (proposed): the AVO decision (12) is taken from the filter state vbar(t0); the
+  filter (8) turns vcheck into the command vbar and its derivative; the integral sliding mode
+  law (6) tracks it.
+* ``avo`` (baseline, the original AVO): the decision is taken from the measured v(t0); the
+  command is vcheck itself with derivative 0; the proportional law tracks it.
+
+:class:`Commander` is the guidance side (decide, filter) and :class:`Controller` the control
+side (law, actuator bound). The reference loop and the nodes both use them, so the method
+branches in one place, here. Both also guard their outputs: a non-finite command becomes zero
+velocity (and the filter restarts from rest), a non-finite force becomes the hover thrust.
+"""
+
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from .dynamics import E3, IntegralSlidingModeController, ProportionalController, VelocityFilter
+from .guidance import AvoGuidance, Decision
+from .params import ControllerParams, GuidanceParams, VehicleParams
+
+
+@dataclass(frozen=True)
+class Method:
+    """One method: its name, what it is, and whether the reference filter (8) is in the loop."""
+
+    name: str
+    label: str
+    filtered: bool
+
+    def commander(self, params: GuidanceParams, vehicle_radius_m: float) -> 'Commander':
+        """Return the guidance side of this method."""
+        return Commander(self, params, vehicle_radius_m)
+
+    def controller(self, vehicle: VehicleParams, gains: ControllerParams, d_max_n,
+                   delta_s: float, force_limit_n=(0.0, 0.0, 0.0)) -> 'Controller':
+        """Return the control side of this method (raises ValueError for K*1 <= d_max)."""
+        return Controller(self, vehicle, gains, d_max_n, delta_s, force_limit_n)
+
+
+ISMC = Method('ismc', 'AVO + filter + integral sliding mode (proposed)', filtered=True)
+AVO = Method('avo', 'original AVO + proportional law (baseline)', filtered=False)
+METHODS = {m.name: m for m in (ISMC, AVO)}
+METHOD_NAMES = tuple(METHODS)
+
+
+def get_method(name: str) -> Method:
+    """Return the method called ``name``; ValueError names the choices."""
+    if name not in METHODS:
+        raise ValueError(f'method must be one of {METHOD_NAMES}, got {name!r}')
+    return METHODS[name]
+
+
+@dataclass(frozen=True)
+class Command:
+    """
+    What the guidance sends for one decision.
+
+    ``v_check`` the target velocity, ``v_bar`` the command and ``v_bar_dot`` its derivative
+    [m/s, m/s^2]; ``decision`` the AVO decision (None for a safe stop); ``finite`` False when
+    the computed command was not finite and zero velocity was sent instead.
+    """
+
+    v_check: np.ndarray
+    v_bar: np.ndarray
+    v_bar_dot: np.ndarray
+    decision: Optional[Decision]
+    finite: bool = True
+
+
+class Commander:
+    """The guidance side of a method: the AVO decision, then (``ismc``) the filter."""
+
+    def __init__(self, method: Method, params: GuidanceParams, vehicle_radius_m: float):
+        self.method = method
+        self.avo = AvoGuidance(params, vehicle_radius_m)
+        self.filter = None
+
+    @property
+    def params(self) -> GuidanceParams:
+        """The guidance parameters in use."""
+        return self.avo.params
+
+    @property
+    def started(self) -> bool:
+        """Whether the filter has its initial state."""
+        return self.filter is not None
+
+    def start(self, v0):
+        """Start the filter at vbar(0) = v(0) (Assumption 2)."""
+        self.filter = VelocityFilter(self.params.delta_s, v0)
+
+    def with_params(self, params: GuidanceParams):
+        """Take new guidance parameters into use; the filter and the warm start carry over."""
+        self.avo = self.avo.with_params(params)
+
+    def reference_velocity(self, v) -> np.ndarray:
+        """vbar(t0) for ismc, the measured v(t0) for the baseline: where the AVO starts from."""
+        return self.filter.v_bar if self.method.filtered else np.asarray(v, dtype=float)
+
+    def command(self, r, v, target, obs_pos, obs_vel, obs_radius, dt) -> Command:
+        """Decide (12) from the state (r, v) and the obstacles, then advance the filter by dt."""
+        if self.filter is None:
+            self.start(v)
+        dec = self.avo.decide(r, self.reference_velocity(v), target, obs_pos, obs_vel,
+                              obs_radius)
+        return self._send(dec.v_check, dt, dec)
+
+    def safe_stop(self, v, dt) -> Command:
+        """Command vcheck = 0 (through the filter for ismc) without a decision."""
+        if self.filter is None:
+            self.start(v)
+        return self._send(np.zeros(3), dt, None)
+
+    def _send(self, v_check, dt, dec) -> Command:
+        if self.method.filtered:
+            v_bar, v_bar_dot = self.filter.output(v_check)
+            self.filter.advance(dt)
+        else:
+            v_bar, v_bar_dot = np.array(v_check, dtype=float), np.zeros(3)
+        if not (np.all(np.isfinite(v_bar)) and np.all(np.isfinite(v_bar_dot))
+                and np.all(np.isfinite(v_check))):
+            # never send a non-finite command: stop, and restart the filter from rest
+            self.start(np.zeros(3))
+            return Command(np.zeros(3), np.zeros(3), np.zeros(3), dec, finite=False)
+        return Command(np.asarray(v_check, dtype=float), v_bar, v_bar_dot, dec)
+
+
+@dataclass(frozen=True)
+class Force:
+    """A force to apply [N], whether the actuator bound clipped it, and whether it was finite."""
+
+    u: np.ndarray
+    saturated: bool = False
+    finite: bool = True
+
+
+class Controller:
+    """
+    The control side of a method: its law, the per-axis actuator bound, the output guard.
+
+    ``force_limit_n`` bounds each |u_i| (0: no bound on that axis); the z bound must exceed the
+    hover thrust m g.
+    """
+
+    def __init__(self, method: Method, vehicle: VehicleParams, gains: ControllerParams,
+                 d_max_n, delta_s: float, force_limit_n=(0.0, 0.0, 0.0)):
+        self.method = method
+        self.hover_n = vehicle.mass_kg * vehicle.gravity_mps2 * E3
+        if method.filtered:
+            self.law = IntegralSlidingModeController(vehicle, gains, d_max_n)
+        else:
+            self.law = ProportionalController(vehicle, delta_s)
+        self.force_limit_n = self.check_limit(force_limit_n)
+
+    def check_limit(self, force_limit_n) -> np.ndarray:
+        """Return the bound as an array, or raise ValueError if it cannot hold the vehicle."""
+        limit = np.asarray(force_limit_n, dtype=float).reshape(3)
+        if 0.0 < limit[2] <= self.hover_n[2]:
+            raise ValueError(f'force_limit_n: the z bound {limit[2]} N must exceed the hover '
+                             f'thrust m g = {self.hover_n[2]:.3f} N (or be 0)')
+        return limit
+
+    def force(self, v, v_bar, v_bar_dot) -> Force:
+        """Return the law's force for v and the command (v_bar, v_bar_dot), bounded, guarded."""
+        return self._bounded(self.law.force(v, v_bar, v_bar_dot))
+
+    def hover(self) -> Force:
+        """Return the hover thrust m g e3 alone (no feedback)."""
+        return self._bounded(self.hover_n.copy())
+
+    def _bounded(self, u) -> Force:
+        saturated = False
+        bounded = self.force_limit_n > 0.0
+        if bounded.any():
+            clipped = np.where(bounded, np.clip(u, -self.force_limit_n, self.force_limit_n), u)
+            saturated = bool(np.any(clipped != u))
+            u = clipped
+        if not np.all(np.isfinite(u)):
+            return Force(self.hover_n.copy(), saturated, finite=False)
+        return Force(u, saturated)
