@@ -14,6 +14,10 @@ built from the ``.msg`` files of the installed interface packages, in the format
 The MCAP file is written in chunks (zstd) with a summary at the end. A chunk is complete on disk
 once written, so if the recorder dies before ``close()`` the messages of every complete chunk are
 still readable (see :func:`recover_messages`). ``close()`` also writes ``metadata.yaml``.
+
+What describes the run (the scenario, the nodes' parameters, the method, the package version)
+goes into an MCAP metadata record named :data:`RUN_METADATA` (:meth:`BagWriter.add_metadata`),
+written at once, before the first chunk, so a recovered file has it too.
 """
 
 import os
@@ -29,6 +33,7 @@ PRIMITIVES = {'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'in
               'int32', 'uint32', 'int64', 'uint64', 'string', 'wstring'}
 SEPARATOR = '=' * 80
 ROSBAG2_VERSION = 9
+RUN_METADATA = 'avo_ismc.run'
 
 
 def interface_share_dirs():
@@ -104,6 +109,7 @@ class BagWriter:
 
     ``add_topic(name, type, qos_yaml)`` once per topic, then ``write(topic, data, log_time_ns)``
     with serialised CDR bytes; ``close()`` finishes the MCAP summary and writes the metadata.
+    Use it as a context manager: the bag is closed however the block ends.
     """
 
     def __init__(self, path, chunk_size=256 * 1024):
@@ -125,6 +131,18 @@ class BagWriter:
         self._first = None
         self._last = None
         self.closed = False
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *_exc):
+        self.close()
+        return False
+
+    def add_metadata(self, name, data):
+        """Write an MCAP metadata record ``name`` of string keys and values."""
+        self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+        self._stream.flush()
 
     def add_topic(self, topic, type_name, offered_qos=''):
         """Register ``topic`` of ``type_name`` (``pkg/msg/Type``)."""
@@ -209,8 +227,20 @@ def recover_messages(mcap_path):
     and reading stops at the first incomplete record. Every message of a complete chunk is
     returned.
     """
+    for kind, record in _stream_records(mcap_path):
+        if kind == 'message':
+            yield record
+
+
+def recover_metadata(mcap_path):
+    """Return ``{name: {key: value}}`` of the metadata records of a possibly truncated file."""
+    return dict(record for kind, record in _stream_records(mcap_path) if kind == 'metadata')
+
+
+def _stream_records(mcap_path):
+    """Yield ``('message', (topic, schema, time, data))`` and ``('metadata', (name, dict))``."""
     from mcap.exceptions import McapError
-    from mcap.records import Channel, Message, Schema
+    from mcap.records import Channel, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
     schemas, channels = {}, {}
     with open(mcap_path, 'rb') as f:
@@ -221,9 +251,11 @@ def recover_messages(mcap_path):
                     schemas[record.id] = record.name
                 elif isinstance(record, Channel):
                     channels[record.id] = (record.topic, schemas.get(record.schema_id, ''))
+                elif isinstance(record, Metadata):
+                    yield 'metadata', (record.name, dict(record.metadata))
                 elif isinstance(record, Message):
                     topic, schema = channels[record.channel_id]
-                    yield topic, schema, record.log_time, record.data
+                    yield 'message', (topic, schema, record.log_time, record.data)
         except (McapError, EOFError, ValueError, KeyError, struct.error):
             # the first incomplete record: what came before it is all there is
             return

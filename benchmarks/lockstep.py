@@ -33,11 +33,11 @@ def pong():
     """Echo every ``ping`` on ``pong`` until interrupted."""
     import rclpy
     from geometry_msgs.msg import TwistStamped
-    from avo_ismc.ros.common import STREAM_QOS
+    from avo_ismc.ros.common import qos_profile
     rclpy.init()
     node = rclpy.create_node('pong')
-    pub = node.create_publisher(TwistStamped, 'pong', STREAM_QOS)
-    node.create_subscription(TwistStamped, 'ping', pub.publish, STREAM_QOS)
+    pub = node.create_publisher(TwistStamped, 'pong', qos_profile('command'))
+    node.create_subscription(TwistStamped, 'ping', pub.publish, qos_profile('command'))
     try:
         rclpy.spin(node)
     except KeyboardInterrupt:
@@ -51,8 +51,8 @@ def ping(round_trips):
     """Median and mean round trip [s] of ``round_trips`` ping-pongs with a pong process."""
     import rclpy
     from geometry_msgs.msg import TwistStamped
-    from avo_ismc.ros.common import STREAM_QOS
-    from avo_ismc.ros.orchestrator import acquire_domain_id
+    from avo_ismc.ros.common import qos_profile
+    from avo_ismc.ros.supervisor import acquire_domain_id
     domain, lock = acquire_domain_id()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
@@ -60,8 +60,9 @@ def ping(round_trips):
     rclpy.init(domain_id=domain)
     node = rclpy.create_node('ping')
     got = []
-    pub = node.create_publisher(TwistStamped, 'ping', STREAM_QOS)
-    sub = node.create_subscription(TwistStamped, 'pong', lambda m: got.append(m), STREAM_QOS)
+    qos = qos_profile('command')
+    pub = node.create_publisher(TwistStamped, 'ping', qos)
+    sub = node.create_subscription(TwistStamped, 'pong', lambda m: got.append(m), qos)
     deadline = time.monotonic() + 30
     while (pub.get_subscription_count() < 1 or sub.get_publisher_count() < 1) \
             and time.monotonic() < deadline:

@@ -24,7 +24,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from avo_ismc.bag_io import stamp_ns
 from avo_ismc.core.scenario import load_scenario
-from avo_ismc.ros import conversions as cv
+from avo_ismc.ros import conversions
 from geometry_msgs.msg import AccelStamped, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
@@ -51,7 +51,7 @@ def faults(now_ns):
     out = []
 
     def odom(r=(0.0, 0.0, 5.0), v=(0.0, 0.0, 0.0), t=past):
-        return cv.odometry(t, r, v)
+        return conversions.odometry(t, r, v)
 
     out += [('odom', 'non-finite', odom(r=(NAN, 0, 5))),
             ('odom', 'non-finite', odom(v=(0, INF, 0)))]
@@ -66,7 +66,7 @@ def faults(now_ns):
             ('odom', 'out of order', odom(r=(0.0, 0.0, 5.0), t=past))]
 
     def states(p=pos, v=vel, names=ids, t=past):
-        return cv.obstacle_states(t, names, p, v)
+        return conversions.obstacle_states(t, names, p, v)
 
     bad = pos.copy()
     bad[3, 1] = NAN
@@ -88,11 +88,11 @@ def faults(now_ns):
     out.append(('obstacles/states', 'malformed', m))
     n = 10_001
     out.append(('obstacles/states', 'oversized',
-                cv.obstacle_states(past, [f'x{i}' for i in range(n)], np.zeros((n, 3)),
-                                   np.zeros((n, 3)))))
+                conversions.obstacle_states(past, [f'x{i}' for i in range(n)],
+                                            np.zeros((n, 3)), np.zeros((n, 3)))))
 
     def markers(r=radius, t=past, names=ids):
-        return MarkerArray(markers=[cv.sphere_marker(t, i, k, pos[k], r[k])
+        return MarkerArray(markers=[conversions.sphere_marker(t, i, k, pos[k], r[k])
                                     for k, i in enumerate(names)])
 
     out.append(('obstacles/markers', 'empty', MarkerArray()))
@@ -104,13 +104,13 @@ def faults(now_ns):
     m.markers[4].pose.position.x = INF
     out.append(('obstacles/markers', 'non-finite', m))
     out.append(('obstacles/markers', 'out of order', markers(t=past)))
-    big = MarkerArray(markers=[cv.sphere_marker(past, f'x{i}', i, (i, 0.0, 0.0), 0.5)
+    big = MarkerArray(markers=[conversions.sphere_marker(past, f'x{i}', i, (i, 0.0, 0.0), 0.5)
                                for i in range(10_002)])
     out.append(('obstacles/markers', 'oversized', big))
 
-    for topic, make, limit in (('cmd_vel', cv.twist_stamped, 2e3),
-                               ('cmd_accel', cv.accel_stamped, 2e4),
-                               ('wrench', cv.wrench_stamped, 2e6)):
+    for topic, make, limit in (('cmd_vel', conversions.twist_stamped, 2e3),
+                               ('cmd_accel', conversions.accel_stamped, 2e4),
+                               ('wrench', conversions.wrench_stamped, 2e6)):
         out += [(topic, 'non-finite', make(past, (NAN, 0.0, 0.0))),
                 (topic, 'non-finite', make(past, (0.0, 0.0, -INF))),
                 (topic, 'absurd magnitude', make(past, (0.0, limit, 0.0))),

@@ -5,7 +5,7 @@ import subprocess
 import sys
 import time
 
-from avo_ismc.ros.orchestrator import acquire_domain_id
+from avo_ismc.ros.supervisor import acquire_domain_id
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

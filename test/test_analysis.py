@@ -1,5 +1,6 @@
 """Analysis of bags: metrics on synthetic bags with known answers, figures, campaigns."""
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -9,12 +10,14 @@ import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
 from visualization_msgs.msg import MarkerArray
+import yaml
 
 from avo_ismc import analysis, campaign
 from avo_ismc.bag_io import read_run
-from avo_ismc.recording import BagWriter
-from avo_ismc.ros import conversions as cv
-from avo_ismc.ros.interface import TOPIC_TYPES
+from avo_ismc.core.scenario import load_scenario, Obstacle, scenario_to_dict
+from avo_ismc.recording import BagWriter, RUN_METADATA
+from avo_ismc.ros import conversions
+from avo_ismc.ros.interface import recorded_topics
 from ros_helpers import repo_env
 
 DT_NS = 10_000_000
@@ -33,8 +36,13 @@ def write_synthetic_bag(path, method='ismc'):
     at k in EMPTY_AT.
     """
     w = BagWriter(path)
-    for topic, type_name in TOPIC_TYPES.items():
-        w.add_topic('/' + topic.lstrip('/'), type_name)
+    for topic in recorded_topics():
+        w.add_topic('/' + topic.name.lstrip('/'), topic.type_name)
+    scenario = dataclasses.replace(
+        load_scenario(), target_position_m=(1.5, 0.0, 0.0), obstacles=(
+            Obstacle('obs_a', 0.5, (1.0, 0.9, 0.0), ((0.0, (0.0, 0.0, 0.0)),)),))
+    w.add_metadata(RUN_METADATA, {'method': method,
+                                  'scenario': yaml.safe_dump(scenario_to_dict(scenario))})
 
     def put(topic, msg, t_ns):
         w.write(topic, serialize_message(msg), t_ns)
@@ -43,17 +51,18 @@ def write_synthetic_bag(path, method='ismc'):
         t = k * DT_NS
         r = np.array([0.01 * k, 0.0, 0.0])
         v = np.array([1.6 if 50 <= k < 100 else 1.0, 0.0, 0.0])
-        put('/odom', cv.odometry(t, r, v), t)
-        put('/obstacles/odom', cv.odometry(t, [1.0, 0.9, 0.0], [0, 0, 0],
-                                           child_frame_id='obs_a'), t)
+        put('/odom', conversions.odometry(t, r, v), t)
+        put('/obstacles/odom', conversions.odometry(t, [1.0, 0.9, 0.0], [0, 0, 0],
+                                                    child_frame_id='obs_a'), t)
         put('/obstacles/markers', MarkerArray(markers=[
-            cv.sphere_marker(t, 'obs_a', 0, [1.0, 0.9, 0.0], 0.5)]), t)
-        put('/cmd_vel', cv.twist_stamped(t, v - [0.01, 0, 0]), t)
-        put('/target_vel', cv.twist_stamped(t, v), t)
-        put('/wrench', cv.wrench_stamped(t, [0.0, 0.0, 9.81]), t)
-        put('/guidance/status', cv.decision_status(t, k not in EMPTY_AT, math.inf, 10, 1,
-                                                   method, 1.5, 0.5), t)
-        put('/vehicle/markers', cv.vehicle_markers(t, r, v, v, [1.5, 0.0, 0.0], 0.5), t)
+            conversions.sphere_marker(t, 'obs_a', 0, [1.0, 0.9, 0.0], 0.5)]), t)
+        put('/cmd_vel', conversions.twist_stamped(t, v - [0.01, 0, 0]), t)
+        put('/target_vel', conversions.twist_stamped(t, v), t)
+        put('/wrench', conversions.wrench_stamped(t, [0.0, 0.0, 9.81]), t)
+        put('/guidance/status', conversions.decision_status(
+            t, k not in EMPTY_AT, math.inf, 10, 1, method, 1.5, 0.5), t)
+        put('/vehicle/markers',
+            conversions.vehicle_markers(t, r, v, v, [1.5, 0.0, 0.0], 0.5), t)
     w.close()
     return path
 

@@ -253,7 +253,7 @@ def test_parameter_updates_at_run_time_are_validated(tmp_path):
     assert 'chord_step_s' in reasons[3]            # the combination: chord_step_s <= delta_s
     assert 'read-only' in reasons[4].lower() or 'read only' in reasons[4].lower()
     assert 'type' in reasons[5].lower()
-    assert '3 elements' in reasons[6]
+    assert '3 finite numbers, got 2 elements' in reasons[6]
     assert alive
 
 
@@ -346,17 +346,18 @@ def test_guidance_takes_per_obstacle_odometry_in_lockstep(tmp_path):
         params = ('--params-file', NODE_PARAMS)
         procs = [
             start_node('avo_ismc.ros.plant_simulator_node', domain, *params, '-p',
-                       't_final_s:=1.0', log=logs['plant']),
+                       't_final_s:=1.0', '-p', 'autostart:=false', log=logs['plant']),
             start_node('avo_ismc.ros.obstacle_publisher_node', domain, *params, '-p',
-                       'odometry_every_n:=1', log=logs['obstacles']),
+                       'odometry_period_s:=0.01', log=logs['obstacles']),
             start_node('avo_ismc.ros.guidance_node', domain, *params, '-p',
                        'obstacle_input:=odometry', log=logs['guidance']),
             start_node('avo_ismc.ros.velocity_controller_node', domain, *params,
                        log=logs['controller']),
         ]
+        # step 0 once the watcher hears every topic: nothing is published before it listens
         watch = subprocess.run([sys.executable, os.path.join(REPO, 'test', 'topic_watch.py'),
-                                '25'], env=domain.env(), capture_output=True, text=True,
-                               timeout=120)
+                                '25', '--start'], env=domain.env(), capture_output=True,
+                               text=True, timeout=120)
     finally:
         for p in procs:
             stop(p)
@@ -364,7 +365,83 @@ def test_guidance_takes_per_obstacle_odometry_in_lockstep(tmp_path):
             f.close()
         domain.release()
     events = [json.loads(line) for line in watch.stdout.splitlines() if line.startswith('{')]
-    status = [e for e in events if e['topic'] == 'guidance/status']
+    assert {'started': True} in events, watch.stdout + watch.stderr
+    status = [e for e in events if e.get('topic') == 'guidance/status']
     assert len(status) == 101                      # every step of 1 s, and the final state
     assert all(e['values']['n_obstacles'] == '45' and e['message'] == 'admissible'
                for e in status)
+
+
+def test_a_replayed_old_command_is_stale_by_its_stamp(tmp_path):
+    """
+    Commands are transient-local: a publisher's last commands reach a subscriber that matches
+    later, a restarted controller among them. Their stamps are old, so the controller must
+    hold position, not track them, however recently they arrived. A fresh command is tracked.
+    """
+    from geometry_msgs.msg import AccelStamped, TwistStamped, WrenchStamped
+    from nav_msgs.msg import Odometry
+    from rclpy.duration import Duration
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    import rclpy
+    from avo_ismc.ros import conversions
+    from avo_ismc.ros.common import qos_profile
+    domain = IsolatedDomain()
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain.domain_id)
+    node = Node('replayer', context=ctx)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+    controller = None
+    forces = []
+    try:
+        clock = node.get_clock()
+        odom = node.create_publisher(Odometry, 'odom', qos_profile('state'))
+        node.create_subscription(WrenchStamped, 'wrench', lambda m: forces.append(
+            (time.monotonic(), m.wrench.force.x)), qos_profile('command'))
+        controller = start_node('avo_ismc.ros.velocity_controller_node', domain, '-p',
+                                'mode:=realtime', '-p', 'use_sim_time:=false',
+                                log=open(tmp_path / 'controller.log', 'wb'))
+        deadline = Deadline(60)
+
+        def spin_for(seconds):
+            # fresh odometry at 50 Hz; every wrench taken as it comes (one callback per spin)
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                odom.publish(conversions.odometry(clock.now().nanoseconds, (0, 0, 5), (0, 0, 0)))
+                tick = time.monotonic() + 0.02
+                while time.monotonic() < tick:
+                    executor.spin_once(timeout_sec=0.002)
+
+        while len(forces) < 10 and not deadline.passed():
+            spin_for(0.05)              # the controller runs, on fresh odometry, no command
+        assert len(forces) >= 10, 'the controller did not start'
+        # a command publisher whose history holds a command stamped 1.5 s ago: tracking it
+        # would push along +x
+        cmd_vel = node.create_publisher(TwistStamped, 'cmd_vel', qos_profile('command'))
+        cmd_accel = node.create_publisher(AccelStamped, 'cmd_accel', qos_profile('command'))
+        t_old = clock.now().nanoseconds - 1_500_000_000
+        cmd_vel.publish(conversions.twist_stamped(t_old, (1.0, 0.0, 0.0)))
+        cmd_accel.publish(conversions.accel_stamped(t_old, (0.0, 0.0, 0.0)))
+        replayed_from = time.monotonic()
+        while not cmd_vel.get_subscription_count() and not deadline.passed():
+            spin_for(0.05)
+        # the replayed command reached the controller (reliable: it acknowledged it) ...
+        assert cmd_vel.wait_for_all_acked(Duration(seconds=5))
+        spin_for(1.0)
+        held = [x for t, x in forces if t >= replayed_from]
+        # ... and was judged stale: hold position, no force along x
+        assert len(held) > 20 and all(x == 0.0 for x in held), held[:20]
+        fresh_from = time.monotonic()
+        cmd_vel.publish(conversions.twist_stamped(clock.now().nanoseconds, (1.0, 0.0, 0.0)))
+        cmd_accel.publish(conversions.accel_stamped(clock.now().nanoseconds, (0.0, 0.0, 0.0)))
+        spin_for(0.3)
+        tracked = [x for t, x in forces if t >= fresh_from]
+        assert any(x == pytest.approx(1.0) for x in tracked), tracked[:20]
+    finally:
+        if controller is not None:
+            stop(controller)
+        executor.shutdown(timeout_sec=0)
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        domain.release()

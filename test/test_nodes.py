@@ -18,7 +18,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from avo_ismc.bag_io import read_run
-from avo_ismc.ros.orchestrator import write_default_params
+from avo_ismc.ros.run_config import write_default_params
 from avo_ismc.core.scenario import load_scenario
 from avo_ismc.core.simulation import run_reference
 from ros_helpers import (config_errors, Deadline, IsolatedDomain, node_pids, REPO, repo_env,
@@ -28,7 +28,7 @@ NODE_PARAMS = os.path.join(REPO, 'config', 'node_params.yaml')
 TOPICS = ['/odom', '/obstacles/states', '/obstacles/odom', '/obstacles/markers', '/cmd_vel',
           '/cmd_accel',
           '/target_vel', '/wrench', '/disturbance', '/clock', '/guidance/status',
-          '/vehicle/markers', '/controller/status']
+          '/vehicle/markers', '/controller/status', '/plant/status']
 
 
 def _orchestrate(tmp_path, *args, timeout=900):
@@ -70,6 +70,7 @@ def test_bag_holds_every_message_exactly_once(lockstep_run):
     typestore = get_typestore(Stores.ROS2_JAZZY)
     stamps = {t: [] for t in TOPICS}
     obstacle_ids = {}
+    finished = []
     with AnyReader([__import__('pathlib').Path(bag)], default_typestore=typestore) as reader:
         assert {c.topic for c in reader.connections} == set(TOPICS)
         for conn, log_time, raw in reader.messages():
@@ -80,6 +81,10 @@ def test_bag_holds_every_message_exactly_once(lockstep_run):
                 stamp = msg.markers[0].header.stamp
                 assert len(msg.markers) == m
                 assert all(mk.scale.x == 1.0 for mk in msg.markers)    # diameter
+            elif conn.topic == '/plant/status':
+                stamp = msg.header.stamp
+                values = {kv.key: kv.value for kv in msg.status[0].values}
+                finished.append((values['finished'], msg.status[0].message))
             elif conn.topic == '/vehicle/markers':
                 stamp = msg.markers[0].header.stamp
                 namespaces = [mk.ns for mk in msg.markers]
@@ -108,6 +113,9 @@ def test_bag_holds_every_message_exactly_once(lockstep_run):
         # every step has its message; the final state has one as well (no step follows it)
         assert sorted(stamps[topic]) == state_ns, topic
     assert sorted(obstacle_ids) == state_ns[::10]
+    # the plant's status: running from step 0, finished at the final state
+    assert sorted(stamps['/plant/status']) == [0, state_ns[-1]]
+    assert finished == [('false', 'running'), ('true', 'finished: target reached')]
     assert all(sorted(ids) == sorted(set(ids)) and len(ids) == m
                for ids in obstacle_ids.values())
 

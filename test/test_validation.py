@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from avo_ismc.ros import conversions as cv
+from avo_ismc.ros import conversions
 from avo_ismc.ros.validation import (check_accel_stamped, check_clock, check_obstacle_markers,
                                      check_obstacle_states, check_odometry, check_twist_stamped,
                                      check_wrench_stamped, Rejected, StampOrder)
@@ -24,39 +24,39 @@ def _reason(check, msg, *args):
 
 def _states(n=3):
     ids = [f'obs_{i}' for i in range(n)]
-    return cv.obstacle_states(T, ids, np.arange(3 * n).reshape(n, 3), np.ones((n, 3)))
+    return conversions.obstacle_states(T, ids, np.arange(3 * n).reshape(n, 3), np.ones((n, 3)))
 
 
 def _markers(n=3, radius=0.5):
-    return MarkerArray(markers=[cv.sphere_marker(T, f'obs_{i}', i, [i, 0, 0], radius)
+    return MarkerArray(markers=[conversions.sphere_marker(T, f'obs_{i}', i, [i, 0, 0], radius)
                                 for i in range(n)])
 
 
 def test_valid_messages_pass_with_their_values():
-    t, r, v, child = check_odometry(cv.odometry(T, [1, 2, 3], [0.1, 0.2, 0.3]))
+    t, r, v, child = check_odometry(conversions.odometry(T, [1, 2, 3], [0.1, 0.2, 0.3]))
     assert t == T and child == 'base_link'
     np.testing.assert_array_equal(r, [1, 2, 3])
     np.testing.assert_array_equal(v, [0.1, 0.2, 0.3])
-    assert check_twist_stamped(cv.twist_stamped(T, [1, 0, 0]))[0] == T
-    assert check_accel_stamped(cv.accel_stamped(T, [1, 0, 0]))[0] == T
-    np.testing.assert_array_equal(check_wrench_stamped(cv.wrench_stamped(T, [0, 0, 9.81]))[1],
-                                  [0, 0, 9.81])
+    assert check_twist_stamped(conversions.twist_stamped(T, [1, 0, 0]))[0] == T
+    assert check_accel_stamped(conversions.accel_stamped(T, [1, 0, 0]))[0] == T
+    wrench = conversions.wrench_stamped(T, [0, 0, 9.81])
+    np.testing.assert_array_equal(check_wrench_stamped(wrench)[1], [0, 0, 9.81])
     t, ids, pos, vel = check_obstacle_states(_states())
     assert ids == ['obs_0', 'obs_1', 'obs_2'] and pos.shape == vel.shape == (3, 3)
     t, radii, clear = check_obstacle_markers(_markers())
     assert radii == {'obs_0': 0.5, 'obs_1': 0.5, 'obs_2': 0.5} and not clear
-    cleared = check_obstacle_markers(MarkerArray(markers=[cv.delete_all_marker(T)]))
+    cleared = check_obstacle_markers(MarkerArray(markers=[conversions.delete_all_marker(T)]))
     assert cleared[1:] == ({}, True)
-    assert check_clock(cv.clock(T)) == T
-    assert check_obstacle_states(cv.obstacle_states(T, [], np.zeros((0, 3)),
-                                                    np.zeros((0, 3))))[1] == []
+    assert check_clock(conversions.clock(T)) == T
+    empty = conversions.obstacle_states(T, [], np.zeros((0, 3)), np.zeros((0, 3)))
+    assert check_obstacle_states(empty)[1] == []
 
 
 @pytest.mark.parametrize('path', ['pose.pose.position.x', 'pose.pose.orientation.w',
                                   'twist.twist.linear.y', 'twist.twist.angular.z'])
 @pytest.mark.parametrize('bad', [NAN, INF, -INF])
 def test_odometry_with_a_non_finite_field_is_rejected(path, bad):
-    msg = cv.odometry(T, [1, 2, 3], [0, 0, 0])
+    msg = conversions.odometry(T, [1, 2, 3], [0, 0, 0])
     *parents, leaf = path.split('.')
     obj = msg
     for p in parents:
@@ -67,7 +67,7 @@ def test_odometry_with_a_non_finite_field_is_rejected(path, bad):
 
 
 def test_covariance_nan_is_rejected():
-    msg = cv.odometry(T, [1, 2, 3], [0, 0, 0])
+    msg = conversions.odometry(T, [1, 2, 3], [0, 0, 0])
     cov = np.zeros(36)
     cov[7] = NAN
     msg.twist.covariance = cov
@@ -75,26 +75,26 @@ def test_covariance_nan_is_rejected():
 
 
 def test_absurd_magnitudes_are_rejected():
-    assert _reason(check_odometry, cv.odometry(T, [2e6, 0, 0], [0, 0, 0])).kind == \
+    assert _reason(check_odometry, conversions.odometry(T, [2e6, 0, 0], [0, 0, 0])).kind == \
         'absurd magnitude'
-    err = _reason(check_odometry, cv.odometry(T, [0, 0, 0], [0, 2e3, 0]))
+    err = _reason(check_odometry, conversions.odometry(T, [0, 0, 0], [0, 2e3, 0]))
     assert err.kind == 'absurd magnitude' and err.field == 'twist.twist.linear'
-    assert _reason(check_twist_stamped, cv.twist_stamped(T, [1e4, 0, 0])).kind == \
+    assert _reason(check_twist_stamped, conversions.twist_stamped(T, [1e4, 0, 0])).kind == \
         'absurd magnitude'
-    assert _reason(check_accel_stamped, cv.accel_stamped(T, [0, 0, 1e5])).kind == \
+    assert _reason(check_accel_stamped, conversions.accel_stamped(T, [0, 0, 1e5])).kind == \
         'absurd magnitude'
-    assert _reason(check_wrench_stamped, cv.wrench_stamped(T, [0, 0, 1e7])).kind == \
+    assert _reason(check_wrench_stamped, conversions.wrench_stamped(T, [0, 0, 1e7])).kind == \
         'absurd magnitude'
-    states = cv.obstacle_states(T, ['a', 'b'], [[0, 0, 0], [0, 3e6, 0]], np.zeros((2, 3)))
+    states = conversions.obstacle_states(T, ['a', 'b'], [[0, 0, 0], [0, 3e6, 0]], np.zeros((2, 3)))
     err = _reason(check_obstacle_states, states)
     assert err.field == 'transforms[1].translation'
-    states = cv.obstacle_states(T, ['a', 'b'], np.zeros((2, 3)), [[5e3, 0, 0], [0, 0, 0]])
+    states = conversions.obstacle_states(T, ['a', 'b'], np.zeros((2, 3)), [[5e3, 0, 0], [0, 0, 0]])
     assert _reason(check_obstacle_states, states).field == 'twist[0].linear'
     markers = _markers()
     markers.markers[2].pose.position.z = -1e7
     assert _reason(check_obstacle_markers, markers).field == 'markers[2].pose.position'
     # just inside the limits is fine
-    check_odometry(cv.odometry(T, [9.9e5, 0, 0], [0, 999.0, 0]))
+    check_odometry(conversions.odometry(T, [9.9e5, 0, 0], [0, 999.0, 0]))
 
 
 @pytest.mark.parametrize('make', [
@@ -140,11 +140,11 @@ def test_empty_oversized_and_anonymous_marker_arrays_are_rejected():
 
 
 def test_non_finite_commands_and_forces_are_rejected():
-    for check, msg in ((check_twist_stamped, cv.twist_stamped(T, [NAN, 0, 0])),
-                       (check_accel_stamped, cv.accel_stamped(T, [0, INF, 0])),
-                       (check_wrench_stamped, cv.wrench_stamped(T, [0, 0, NAN]))):
+    for check, msg in ((check_twist_stamped, conversions.twist_stamped(T, [NAN, 0, 0])),
+                       (check_accel_stamped, conversions.accel_stamped(T, [0, INF, 0])),
+                       (check_wrench_stamped, conversions.wrench_stamped(T, [0, 0, NAN]))):
         assert _reason(check, msg).kind == 'non-finite'
-    msg = cv.wrench_stamped(T, [0, 0, 1])
+    msg = conversions.wrench_stamped(T, [0, 0, 1])
     msg.wrench.torque.x = NAN
     assert _reason(check_wrench_stamped, msg).field == 'wrench.torque'
 
@@ -153,7 +153,7 @@ def test_invalid_times_are_malformed():
     clock = Clock()
     clock.clock.sec, clock.clock.nanosec = 1, 2_000_000_000
     assert _reason(check_clock, clock).kind == 'malformed'
-    msg = cv.twist_stamped(T, [0, 0, 0])
+    msg = conversions.twist_stamped(T, [0, 0, 0])
     msg.header.stamp.sec = -5
     assert _reason(check_twist_stamped, msg).kind == 'malformed'
 

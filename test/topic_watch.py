@@ -1,10 +1,15 @@
 """
 Print what a few topics carry, one JSON line per message, with the system's monotonic time.
 
-Usage: python topic_watch.py SECONDS. Topics: ``cmd_vel`` and ``odom`` (the norm of the linear
-velocity), ``guidance/status`` and ``controller/status`` (the message and values). The times
-are ``time.monotonic()``, which is the same clock in every process, so a test can line them up
-with the moments it stopped a node.
+Usage: python topic_watch.py SECONDS [--start]. Topics: ``cmd_vel`` and ``odom`` (the norm of
+the linear velocity), ``guidance/status`` and ``controller/status`` (the message and values).
+The times are ``time.monotonic()``, which is the same clock in every process, so a test can line
+them up with the moments it stopped a node.
+
+With ``--start`` (a lockstep plant with ``autostart: false``) it waits until every topic it
+watches has a publisher, then starts step 0 through the plant's ``~/start`` service, so that
+nothing is published before it listens (the status topics are volatile). It prints
+``{"started": true}`` then, or exits 1 if that does not happen within 60 s.
 """
 
 import json
@@ -15,7 +20,7 @@ import time
 import rclpy
 from rclpy.node import Node
 
-from avo_ismc.ros.common import STREAM_QOS
+from avo_ismc.ros.common import qos_profile
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
@@ -32,17 +37,23 @@ def main():
     def speed(v):
         return math.sqrt(v.x * v.x + v.y * v.y + v.z * v.z)
 
+    qos = qos_profile('status')
     node.create_subscription(TwistStamped, 'cmd_vel',
-                             lambda m: emit('cmd_vel', speed=speed(m.twist.linear)), STREAM_QOS)
+                             lambda m: emit('cmd_vel', speed=speed(m.twist.linear)), qos)
     node.create_subscription(Odometry, 'odom',
                              lambda m: emit('odom', speed=speed(m.twist.twist.linear)),
-                             STREAM_QOS)
+                             qos)
     for topic in ('guidance/status', 'controller/status'):
         node.create_subscription(
             DiagnosticArray, topic,
             lambda m, topic=topic: emit(topic, message=m.status[0].message,
                                         values={kv.key: kv.value for kv in m.status[0].values}),
-            STREAM_QOS)
+            qos)
+    if '--start' in sys.argv[2:] and not _start_when_matched(node):
+        print(json.dumps({'started': False}), flush=True)
+        node.destroy_node()
+        rclpy.try_shutdown()
+        return 1
     end = time.monotonic() + seconds
     try:
         while time.monotonic() < end:
@@ -52,7 +63,25 @@ def main():
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
+    return 0
+
+
+def _start_when_matched(node, timeout_s=60.0):
+    from std_srvs.srv import Trigger
+    deadline = time.monotonic() + timeout_s
+    subscriptions = list(node.subscriptions)
+    client = node.create_client(Trigger, '/plant_simulator/start')
+    while time.monotonic() < deadline:
+        rclpy.spin_once(node, timeout_sec=0.05)
+        if all(s.get_publisher_count() > 0 for s in subscriptions) and client.service_is_ready():
+            future = client.call_async(Trigger.Request())
+            while not future.done() and time.monotonic() < deadline:
+                rclpy.spin_once(node, timeout_sec=0.05)
+            ok = future.done() and future.result().success
+            print(json.dumps({'started': bool(ok)}), flush=True)
+            return ok
+    return False
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -191,6 +191,25 @@ def controller_status(t_ns, saturated, saturation_count, rejected, command_stale
     return msg
 
 
+def plant_status(t_ns, finished, message, step) -> DiagnosticArray:
+    """
+    Build the plant's run status (DiagnosticArray, status ``avo_ismc/plant``).
+
+    Stamped with the state it refers to: level OK and ``finished`` false while it steps; once
+    the run is complete, ``finished`` true with the reason as message and the final ``step``.
+    """
+    msg = DiagnosticArray()
+    msg.header.stamp = ns_to_stamp(t_ns)
+    msg.header.frame_id = WORLD_FRAME
+    st = DiagnosticStatus(name='avo_ismc/plant', hardware_id='plant_simulator')
+    st.level = DiagnosticStatus.OK
+    st.message = message
+    st.values = [KeyValue(key='finished', value=str(bool(finished)).lower()),
+                 KeyValue(key='step', value=str(int(step)))]
+    msg.status = [st]
+    return msg
+
+
 def _arrow(t_ns, ns, ident, start, vector, rgba, frame_id=WORLD_FRAME) -> Marker:
     m = Marker()
     m.header.stamp = ns_to_stamp(t_ns)

@@ -1,32 +1,166 @@
 """
-The topic interface of the system, in one table used by the nodes, the recorder and the tests.
+The topic interface of the system: one table, which the nodes, the recorder and the tests use.
 
-Topic names are relative (so a namespace applies), except ``/clock``.
+Each :class:`Topic` gives its name, type, publisher and subscribers, its QoS role, its rate and
+whether it is recorded. The nodes create their publishers and subscriptions through it
+(:func:`topic`), the recorder subscribes to every recorded topic, and the messages the recorder
+expects at each stamp of a lockstep run follow from the rates (:func:`expected_messages`). No
+topic name is written anywhere else.
+
+Names are relative, so a namespace (``__ns:=/uav1``) moves them all, except the absolute
+``/clock`` and ``/diagnostics``.
+
+**Rates.** ``step``: one message per update (per step in lockstep); ``periodic``: one message at
+the first update of each period (by stamp, :func:`avo_ismc.core.timebase.due`), the period being
+the publisher's parameter ``period_param``; ``per_obstacle``: like periodic, one message per
+obstacle; ``event``: now and then (a latched state); ``steady``: on a steady-clock timer.
+
+**QoS roles** (:data:`QOS_ROLES`), all reliable:
+
+* ``state``: what a consumer needs the latest of and, in lockstep, every sample of (odometry,
+  obstacles, ``/clock``): keep-last ``STREAM_DEPTH``, transient-local, so a subscriber that
+  matches late still gets the samples it missed;
+* ``command``: cmd_vel, cmd_accel, wrench: the same history, so a lockstep controller that
+  matches late still gets step 0. Whether a command is fresh is judged from its stamp against
+  the node's clock, never from when it arrived, so a command replayed to a restarted node is
+  stale;
+* ``status``: per-decision records (target velocity, statuses, disturbance): keep-last
+  ``STREAM_DEPTH``, volatile;
+* ``burst``: one message per obstacle (``obstacles/odom``): keep-last ``BURST_DEPTH``, volatile;
+* ``visual``: MarkerArrays: keep-last 10, volatile;
+* ``scene``: what describes the run and changes rarely (the plant's status): keep-last 1,
+  transient-local (latched);
+* ``diagnostics``: ``/diagnostics``, keep-last 10, volatile.
+
+A subscriber with the default QoS (``ros2 topic echo``: reliable, volatile, depth 10) is
+compatible with every one of them. ``STREAM_DEPTH`` holds many steps beyond the recorder's
+window of 5 (the plant never runs further ahead of the recorder), so no history overflows in
+lockstep.
 """
 
-from collections import namedtuple
+from dataclasses import dataclass
+from typing import Tuple
 
-Topic = namedtuple('Topic', 'name type_name publisher subscribers')
+from avo_ismc.core.timebase import due_in_lockstep, dt_to_ns
+from avo_ismc.ros.node_config import CONTROLLER, GUIDANCE, NODES, OBSTACLES, PLANT, RECORDER
 
-PLANT = 'plant_simulator'
-OBSTACLES = 'obstacle_publisher'
-GUIDANCE = 'guidance'
-CONTROLLER = 'velocity_controller'
-NODES = (PLANT, OBSTACLES, GUIDANCE, CONTROLLER)
+__all__ = ['CONTROLLER', 'GUIDANCE', 'NODES', 'OBSTACLES', 'PLANT', 'RECORDER', 'Topic',
+           'TOPICS', 'topic', 'expected_messages', 'QOS_ROLES']
+
+STREAM_DEPTH = 50
+BURST_DEPTH = 10_000
+
+
+@dataclass(frozen=True)
+class QosRole:
+    """History depth and durability of a role (every role is reliable and keep-last)."""
+
+    depth: int
+    transient_local: bool
+
+
+QOS_ROLES = {
+    'state': QosRole(STREAM_DEPTH, True),
+    'command': QosRole(STREAM_DEPTH, True),
+    'status': QosRole(STREAM_DEPTH, False),
+    'burst': QosRole(BURST_DEPTH, False),
+    'visual': QosRole(10, False),
+    'scene': QosRole(1, True),
+    'diagnostics': QosRole(10, False),
+}
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One topic of the interface; see the module docstring for rates and roles."""
+
+    key: str
+    name: str
+    type_name: str
+    publisher: str
+    subscribers: Tuple[str, ...]
+    qos: str
+    rate: str = 'step'
+    period_param: str = ''
+    recorded: bool = True
+    lockstep_only: bool = False
+    final: bool = True          # in lockstep, also sent for the final state (no step follows)
+    stamp: str = 'header'       # where its stamp is: header, clock (a Clock), first_marker
+
+    def __post_init__(self):
+        assert self.qos in QOS_ROLES, self.qos
+        assert self.rate in ('step', 'periodic', 'per_obstacle', 'event', 'steady'), self.rate
+
 
 TOPICS = (
-    Topic('odom', 'nav_msgs/msg/Odometry', PLANT, (GUIDANCE, CONTROLLER)),
-    Topic('obstacles/states', 'sensor_msgs/msg/MultiDOFJointState', OBSTACLES, (GUIDANCE,)),
-    Topic('obstacles/odom', 'nav_msgs/msg/Odometry', OBSTACLES, ()),
-    Topic('obstacles/markers', 'visualization_msgs/msg/MarkerArray', OBSTACLES, (GUIDANCE,)),
-    Topic('cmd_vel', 'geometry_msgs/msg/TwistStamped', GUIDANCE, (CONTROLLER,)),
-    Topic('cmd_accel', 'geometry_msgs/msg/AccelStamped', GUIDANCE, (CONTROLLER,)),
-    Topic('target_vel', 'geometry_msgs/msg/TwistStamped', GUIDANCE, ()),
-    Topic('guidance/status', 'diagnostic_msgs/msg/DiagnosticArray', GUIDANCE, ()),
-    Topic('vehicle/markers', 'visualization_msgs/msg/MarkerArray', GUIDANCE, ()),
-    Topic('wrench', 'geometry_msgs/msg/WrenchStamped', CONTROLLER, (PLANT,)),
-    Topic('controller/status', 'diagnostic_msgs/msg/DiagnosticArray', CONTROLLER, ()),
-    Topic('disturbance', 'geometry_msgs/msg/WrenchStamped', PLANT, ()),
-    Topic('/clock', 'rosgraph_msgs/msg/Clock', PLANT, (OBSTACLES,)),
+    Topic('odom', 'odom', 'nav_msgs/msg/Odometry', PLANT, (GUIDANCE, CONTROLLER), 'state'),
+    Topic('obstacle_states', 'obstacles/states', 'sensor_msgs/msg/MultiDOFJointState', OBSTACLES,
+          (GUIDANCE,), 'state'),
+    Topic('obstacle_odom', 'obstacles/odom', 'nav_msgs/msg/Odometry', OBSTACLES, (), 'burst',
+          rate='per_obstacle', period_param='odometry_period_s'),
+    Topic('obstacle_markers', 'obstacles/markers', 'visualization_msgs/msg/MarkerArray',
+          OBSTACLES, (GUIDANCE,), 'visual', rate='periodic', period_param='markers_period_s',
+          stamp='first_marker'),
+    Topic('cmd_vel', 'cmd_vel', 'geometry_msgs/msg/TwistStamped', GUIDANCE, (CONTROLLER,),
+          'command'),
+    Topic('cmd_accel', 'cmd_accel', 'geometry_msgs/msg/AccelStamped', GUIDANCE, (CONTROLLER,),
+          'command'),
+    Topic('target_vel', 'target_vel', 'geometry_msgs/msg/TwistStamped', GUIDANCE, (), 'status'),
+    Topic('guidance_status', 'guidance/status', 'diagnostic_msgs/msg/DiagnosticArray', GUIDANCE,
+          (), 'status'),
+    Topic('vehicle_markers', 'vehicle/markers', 'visualization_msgs/msg/MarkerArray', GUIDANCE,
+          (), 'visual', rate='periodic', period_param='markers_period_s', stamp='first_marker'),
+    Topic('wrench', 'wrench', 'geometry_msgs/msg/WrenchStamped', CONTROLLER, (PLANT,), 'command'),
+    Topic('controller_status', 'controller/status', 'diagnostic_msgs/msg/DiagnosticArray',
+          CONTROLLER, (), 'status'),
+    Topic('disturbance', 'disturbance', 'geometry_msgs/msg/WrenchStamped', PLANT, (), 'status',
+          final=False),
+    Topic('clock', '/clock', 'rosgraph_msgs/msg/Clock', PLANT, (OBSTACLES,), 'state',
+          lockstep_only=True, stamp='clock'),
+    Topic('plant_status', 'plant/status', 'diagnostic_msgs/msg/DiagnosticArray', PLANT,
+          (RECORDER,), 'scene', rate='event'),
+    Topic('recorder_progress', 'recorder/progress', 'rosgraph_msgs/msg/Clock', RECORDER, (PLANT,),
+          'command', rate='event', recorded=False, lockstep_only=True, stamp='clock'),
+    Topic('diagnostics', '/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', '*', (),
+          'diagnostics', rate='steady', recorded=False),
 )
-TOPIC_TYPES = {t.name: t.type_name for t in TOPICS}
+_BY_KEY = {t.key: t for t in TOPICS}
+
+
+def topic(key) -> Topic:
+    """Return the topic of the table called ``key``."""
+    return _BY_KEY[key]
+
+
+def recorded_topics(realtime=False):
+    """Return the topics the recorder records (``/clock`` only in lockstep)."""
+    return [t for t in TOPICS if t.recorded and not (realtime and t.lockstep_only)]
+
+
+def topic_periods(node_parameters):
+    """
+    Return ``{topic key: period [s]}`` of the periodic topics.
+
+    ``node_parameters`` maps a node name to its ``{parameter: value}``; the period of a topic
+    is its publisher's ``period_param``.
+    """
+    return {t.key: float(node_parameters[t.publisher][t.period_param]) for t in TOPICS
+            if t.period_param}
+
+
+def expected_messages(t_ns, dt_s, periods_s, n_obstacles, final=False):
+    """
+    Return how many recorded messages carry stamp ``t_ns`` in a lockstep run.
+
+    ``periods_s`` is :func:`topic_periods` of the nodes' parameters; ``final`` is True for the
+    final state, which gets no disturbance (no step follows it). Event topics are not counted.
+    """
+    dt_ns = dt_to_ns(dt_s)
+    count = 0
+    for t in recorded_topics():
+        if t.rate == 'step':
+            count += 0 if final and not t.final else 1
+        elif t.rate in ('periodic', 'per_obstacle'):
+            if due_in_lockstep(t_ns, dt_ns, dt_to_ns(periods_s[t.key])):
+                count += n_obstacles if t.rate == 'per_obstacle' else 1
+    return count

@@ -1,0 +1,186 @@
+"""
+The parameters of each node: which parameter sets it declares, under which names.
+
+A node's parameters are groups of dataclass fields. The method's own sets come from
+:mod:`avo_ismc.core.params`; what only a node needs (its mode, rates, timeouts, decimation) is
+declared here, in the same way (:func:`~avo_ismc.core.params.parameter`). Each field's spec
+(description, unit, range, choices, read-only) is the only definition of that parameter: the
+declarations (:mod:`avo_ismc.ros.parameters`), the parameters files that the orchestrator writes
+(:func:`ros_parameters`) and the run-time checks all come from it.
+
+A group may take a subset of a dataclass's fields and prefix their names (the plant's
+``disturbance_kind`` is :class:`~avo_ismc.core.params.DisturbanceParams` ``kind``). No rclpy here.
+"""
+
+from dataclasses import dataclass, is_dataclass
+from typing import Optional, Tuple
+
+from avo_ismc.core.method import METHOD_NAMES
+from avo_ismc.core.params import (ControllerParams, DisturbanceParams, GuidanceParams,
+                                  parameter, schema, SimulationParams, TaskParams,
+                                  validate_fields, VehicleParams, Vector3)
+from avo_ismc.ros.validation import DEFAULT_MAX_OBSTACLES
+
+MODES = ('lockstep', 'realtime')
+OBSTACLE_INPUTS = ('states', 'odometry')
+
+PLANT = 'plant_simulator'
+OBSTACLES = 'obstacle_publisher'
+GUIDANCE = 'guidance'
+CONTROLLER = 'velocity_controller'
+RECORDER = 'avo_ismc_recorder'
+NODES = (PLANT, OBSTACLES, GUIDANCE, CONTROLLER)
+
+#: parameters of earlier versions, with what replaced them (named in the unknown-key error)
+RENAMED = {'law': "'method' (ismc or avo)",
+           'markers_every_n': "'markers_period_s' (a period in seconds, by stamp)",
+           'odometry_every_n': "'odometry_period_s' (a period in seconds, by stamp)"}
+
+
+def _mode():
+    return parameter('lockstep', 'lockstep or realtime', choices=MODES, read_only=True)
+
+
+def _rate(what):
+    return parameter(100.0, f'realtime: {what} rate', unit='Hz', low=0.1, high=1e4,
+                     read_only=True)
+
+
+@dataclass(frozen=True)
+class PlantNodeConfig:
+    """What the plant simulator needs besides the model and the task."""
+
+    mode: str = _mode()
+    autostart: bool = parameter(True, 'lockstep: start step 0 once odom and wrench are matched')
+    recorder_window_steps: int = parameter(
+        0, 'lockstep: wait for the recorder to be within this many steps (0: do not wait)',
+        low=0, high=100_000, read_only=True)
+    command_timeout_s: float = parameter(0.1, 'realtime: a wrench older than this is dropped',
+                                         unit='s', low=0.0, high=1e3)
+
+    def __post_init__(self):
+        validate_fields(self, PLANT)
+
+
+@dataclass(frozen=True)
+class ObstacleNodeConfig:
+    """The obstacle publisher's source, rate and decimation."""
+
+    mode: str = _mode()
+    scenario_file: str = parameter('', 'scenario YAML with the obstacles ("": the installed '
+                                   "paper scenario)", read_only=True)
+    rate_hz: float = _rate('update')
+    markers_period_s: float = parameter(0.1, 'publish obstacles/markers once per period, by '
+                                        'stamp (0: never)', unit='s', low=0.0, high=1e6)
+    odometry_period_s: float = parameter(0.1, 'publish obstacles/odom once per period, by stamp '
+                                         '(0: never)', unit='s', low=0.0, high=1e6)
+
+    def __post_init__(self):
+        validate_fields(self, OBSTACLES)
+
+
+@dataclass(frozen=True)
+class GuidanceNodeConfig:
+    """The guidance node's method, inputs, rate and timeouts."""
+
+    mode: str = _mode()
+    method: str = parameter('ismc', 'ismc (filter, for the sliding mode controller) or avo '
+                            '(baseline)', choices=METHOD_NAMES, read_only=True)
+    obstacle_input: str = parameter(
+        'states', 'states: obstacles/states (one message per update); odometry: obstacles/odom '
+        '(one per obstacle)', choices=OBSTACLE_INPUTS, read_only=True)
+    markers_period_s: float = parameter(0.1, 'publish vehicle/markers once per period, by stamp '
+                                        '(0: never)', unit='s', low=0.0, high=1e6)
+    input_timeout_s: float = parameter(0.5, 'realtime: odom or obstacle data older than this '
+                                       'commands a safe stop', unit='s', low=1e-3, high=1e3)
+    max_obstacles: int = parameter(DEFAULT_MAX_OBSTACLES, 'reject obstacle messages with more '
+                                   'obstacles', low=1, high=10_000_000)
+    rate_hz: float = _rate('decision')
+
+    def __post_init__(self):
+        validate_fields(self, GUIDANCE)
+
+
+@dataclass(frozen=True)
+class ControllerNodeConfig:
+    """The controller node's method, the bound it assumes, its actuator limit and timeouts."""
+
+    mode: str = _mode()
+    method: str = parameter('ismc', 'ismc (integral sliding mode law) or avo (proportional '
+                            'law)', choices=METHOD_NAMES, read_only=True)
+    d_max_n: Vector3 = parameter((0.6, 0.6, 0.6), 'disturbance bound assumed by the law',
+                                 unit='N', low=0.0, high=1e6, read_only=True)
+    force_limit_n: Vector3 = parameter((0.0, 0.0, 0.0), 'per-axis bound on |u_i| (0: no bound '
+                                       'on that axis; z must exceed m g)', unit='N', low=0.0,
+                                       high=1e6)
+    command_timeout_s: float = parameter(0.1, 'realtime: a command older than this is '
+                                         'replaced by zero velocity', unit='s', low=0.0,
+                                         high=1e3)
+    rate_hz: float = _rate('control')
+
+    def __post_init__(self):
+        validate_fields(self, CONTROLLER)
+
+
+@dataclass(frozen=True)
+class Group:
+    """Fields ``only`` (all by default) of dataclass ``cls``, named ``prefix + field``."""
+
+    key: str
+    cls: type
+    prefix: str = ''
+    only: Optional[Tuple[str, ...]] = None
+    read_only: Optional[bool] = None    # overrides the fields' own read-only flags
+
+    def entries(self):
+        """Return ``[(ROS name, field, kind, default, Spec)]`` of the group."""
+        return [(self.prefix + name, name, kind, default, spec)
+                for name, kind, default, spec in schema(self.cls)
+                if self.only is None or name in self.only]
+
+    @property
+    def whole(self) -> bool:
+        """Whether the group takes every field (then it is built as the dataclass itself)."""
+        return self.only is None
+
+
+_VEHICLE_MODEL = Group('vehicle', VehicleParams, only=('mass_kg', 'gravity_mps2'))
+
+SCHEMAS = {
+    PLANT: (Group('node', PlantNodeConfig), _VEHICLE_MODEL, Group('simulation', SimulationParams),
+            Group('disturbance', DisturbanceParams, prefix='disturbance_'),
+            Group('task', TaskParams, read_only=True)),
+    OBSTACLES: (Group('node', ObstacleNodeConfig),),
+    GUIDANCE: (Group('node', GuidanceNodeConfig),
+               Group('vehicle', VehicleParams, prefix='vehicle_', only=('radius_m',)),
+               Group('task', TaskParams, only=('target_position_m',)),
+               Group('simulation', SimulationParams, only=('dt_s',)),
+               Group('guidance', GuidanceParams)),
+    CONTROLLER: (Group('node', ControllerNodeConfig), _VEHICLE_MODEL,
+                 Group('controller', ControllerParams),
+                 Group('guidance', GuidanceParams, only=('delta_s',))),
+}
+
+
+def ros_value(value):
+    """Return a field value as a ROS parameter value: tuples become lists of floats."""
+    if isinstance(value, tuple):
+        return [float(x) for x in value]
+    return value
+
+
+def ros_parameters(node_name, values):
+    """
+    Return ``{ROS name: value}`` of a node from its groups' values.
+
+    ``values`` maps a group key to a dataclass instance of that group (a whole instance for
+    subset groups too: only the group's fields are taken).
+    """
+    out = {}
+    for group in SCHEMAS[node_name]:
+        source = values[group.key]
+        if not is_dataclass(source) or type(source) is not group.cls:
+            raise TypeError(f'{node_name}: group {group.key!r} needs a {group.cls.__name__}')
+        for ros_name, name, _kind, _default, _spec in group.entries():
+            out[ros_name] = ros_value(getattr(source, name))
+    return out

@@ -1,0 +1,241 @@
+"""
+An orchestrated run as an API: :func:`run` starts the four nodes, records the run, summarises.
+
+The ``orchestrator`` command is a thin layer over it (:mod:`avo_ismc.ros.orchestrator`). A run:
+
+1. takes a ``ROS_DOMAIN_ID`` of its own (:func:`~avo_ismc.ros.supervisor.acquire_domain_id`)
+   and localhost-only discovery, which the children inherit;
+2. lays out the bag directory: the bag, ``scenario.yaml``, ``run_params.yaml`` (every
+   parameter of every node, :func:`~avo_ismc.ros.run_config.node_parameters`) and ``logs/``;
+   the scenario, the parameters, the method and the package version also go into the bag as
+   an MCAP metadata record, which :func:`avo_ismc.bag_io.read_run` reads;
+3. starts the recorder and the four nodes, waits until every publisher/subscriber pair of the
+   interface is in the graph, and (lockstep) starts step 0 through the plant's ``~/start``;
+4. records until the plant reports the end of the run (and, in lockstep, the final step is
+   completely recorded), the time limit (realtime), a signal, a dead node, or a stall;
+5. stops the children, closes the bag, and summarises the run from the bag as read back.
+"""
+
+from dataclasses import dataclass
+import datetime
+import os
+import sys
+import time
+from typing import Optional
+
+import yaml
+
+from avo_ismc import __version__
+from avo_ismc.core.method import get_method
+from avo_ismc.core.metrics import format_summary, RunSummary, summarize_series
+from avo_ismc.core.scenario import save_scenario, scenario_to_dict
+from avo_ismc.recording import BagWriter, RUN_METADATA
+from avo_ismc.ros import interface
+from avo_ismc.ros.node_config import NODES
+from avo_ismc.ros.recorder import Recorder, StepProgress
+from avo_ismc.ros.run_config import node_parameters, params_file, run_directory, RunConfig
+from avo_ismc.ros.supervisor import (acquire_domain_id, check_children, Child, Interrupts,
+                                     RunError, stop_children)
+
+NODE_MODULES = {interface.PLANT: 'avo_ismc.ros.plant_simulator_node',
+                interface.OBSTACLES: 'avo_ismc.ros.obstacle_publisher_node',
+                interface.GUIDANCE: 'avo_ismc.ros.guidance_node',
+                interface.CONTROLLER: 'avo_ismc.ros.velocity_controller_node'}
+MATCH_TIMEOUT_S = 60.0
+STALL_TIMEOUT_S = 60.0
+FINAL_TIMEOUT_S = 10.0
+SPIN_S = 0.02
+KILLED = 'killed by a second signal'
+
+
+@dataclass
+class RunOutcome:
+    """The result of a run: exit code, bag directory, the failure if any, the summary."""
+
+    code: int
+    bag_dir: Optional[str]
+    failure: Optional[str]
+    summary: Optional[RunSummary]
+
+
+def run_metadata(config: RunConfig, parameters) -> dict:
+    """Return the MCAP metadata record of a run (string keys and values)."""
+    return {'package_version': __version__, 'method': config.method, 'mode': config.mode,
+            'scenario_source': config.scenario_source,
+            'scenario': yaml.safe_dump(scenario_to_dict(config.scenario), sort_keys=False),
+            'node_parameters': yaml.safe_dump(parameters, sort_keys=False),
+            'recorded_at': datetime.datetime.now(datetime.timezone.utc).isoformat()}
+
+
+class Run:
+    """One orchestrated run; see the module docstring. Call :meth:`execute`."""
+
+    def __init__(self, config: RunConfig, interrupts: Interrupts, out=sys.stdout,
+                 err=sys.stderr):
+        self.config, self.interrupts, self.out, self.err = config, interrupts, out, err
+        self.children = []
+        self.wall_started = self.wall_ended = time.monotonic()
+
+    def _print(self, text, err=False):
+        print(text, file=self.err if err else self.out, flush=True)
+
+    def execute(self) -> RunOutcome:
+        """Run to the end; return the outcome (see :class:`RunOutcome`)."""
+        config = self.config
+        domain_id, _lock = acquire_domain_id(config.domain_id)
+        os.environ['ROS_DOMAIN_ID'] = str(domain_id)
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        bag_dir = run_directory(config, domain_id)
+        os.makedirs(config.output_dir, exist_ok=True)
+        with BagWriter(bag_dir) as writer:
+            scenario_copy = os.path.join(bag_dir, 'scenario.yaml')
+            save_scenario(config.scenario, scenario_copy,
+                          note=f'copy of {config.scenario_source}')
+            parameters = node_parameters(config, scenario_copy)
+            params_path = os.path.join(bag_dir, 'run_params.yaml')
+            with open(params_path, 'w', encoding='utf-8') as f:
+                yaml.safe_dump(params_file(parameters), f, sort_keys=False)
+            writer.add_metadata(RUN_METADATA, run_metadata(config, parameters))
+            self._print(f'run: {get_method(config.method).label}, '
+                        f'{len(config.scenario.obstacles)} obstacles, {config.mode}, '
+                        f'ROS_DOMAIN_ID={domain_id}')
+            failure = self._record(writer, bag_dir, parameters, params_path, domain_id)
+        self.interrupts.release()       # the bag is closed: Ctrl-C may interrupt from here on
+        if self.interrupts.kill:
+            failure = KILLED
+        if failure == KILLED:
+            self._print(f'run failed: {failure}', err=True)
+            self._print(f'bag: {bag_dir}')
+            return RunOutcome(130, bag_dir, failure, None)
+        if self.interrupts.stop and failure is None:
+            failure = 'interrupted'
+        summary = self._summary(bag_dir)
+        if summary is not None:
+            self._print(format_summary(summary, get_method(config.method).label))
+        counts = writer.counts()
+        self._print(f'recorded {writer.message_count} messages: '
+                    + ', '.join(f'{k} {v}' for k, v in counts.items()))
+        if failure:
+            self._print(f'run failed: {failure}', err=True)
+        self._print(f'bag: {bag_dir}')
+        return RunOutcome(1 if failure else 0, bag_dir, failure, summary)
+
+    def _record(self, writer, bag_dir, parameters, params_path, domain_id):
+        import rclpy
+        from rclpy.signals import SignalHandlerOptions
+        sim = self.config.scenario.params.simulation
+        progress = None if self.config.realtime else StepProgress(
+            sim.dt_s, interface.topic_periods(parameters), len(self.config.scenario.obstacles))
+        rclpy.init(domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
+        recorder = None
+        try:
+            recorder = Recorder(writer, self.config.realtime, progress)
+            self._start_children(bag_dir, params_path)
+            return self._loop(recorder)
+        except RunError as exc:
+            return str(exc)
+        finally:
+            self.wall_ended = time.monotonic()
+            stop_children(self.children, interrupts=self.interrupts)
+            if recorder is not None:
+                recorder.destroy()
+            rclpy.try_shutdown()
+
+    def _start_children(self, bag_dir, params_path):
+        log_dir = os.path.join(bag_dir, 'logs')
+        os.makedirs(log_dir, exist_ok=True)
+        env = dict(os.environ)
+        for name in NODES:
+            cmd = [sys.executable, '-m', NODE_MODULES[name], '--ros-args', '--params-file',
+                   params_path]
+            self.children.append(Child(name, cmd, env, os.path.join(log_dir, f'{name}.log')))
+
+    def _spin_until(self, executor, ready, timeout_s, what):
+        deadline = time.monotonic() + timeout_s
+        while not ready():
+            if self.interrupts.stop:
+                return False
+            check_children(self.children)
+            executor.spin_once(timeout_sec=SPIN_S)
+            if time.monotonic() > deadline:
+                raise RunError(f'{what() if callable(what) else what} within {timeout_s:.0f} s')
+        return True
+
+    def _loop(self, recorder):
+        from rclpy.executors import SingleThreadedExecutor
+        from std_srvs.srv import Trigger
+        executor = SingleThreadedExecutor()
+        executor.add_node(recorder.node)
+        missing = ['(not checked yet)']
+
+        def matched():
+            missing[:] = recorder.missing_endpoints()
+            return not missing
+
+        if not self._spin_until(executor, matched, MATCH_TIMEOUT_S,
+                                lambda: 'endpoints not matched: ' + ', '.join(missing)):
+            return 'interrupted before the start'
+        if not self.config.realtime:
+            client = recorder.start_client
+            if not self._spin_until(executor, client.service_is_ready, MATCH_TIMEOUT_S,
+                                    'plant start service not available'):
+                return 'interrupted before the start'
+            future = client.call_async(Trigger.Request())
+            if not self._spin_until(executor, future.done, MATCH_TIMEOUT_S,
+                                    'no answer of the plant start service'):
+                return 'interrupted before the start'
+            if not future.result().success:
+                raise RunError(f'plant refused to start: {future.result().message}')
+        self.wall_started = started = time.monotonic()
+        recorder.last_message_s = started
+        done_at = None
+        while True:
+            executor.spin_once(timeout_sec=SPIN_S)
+            if self.interrupts.stop:
+                return None
+            check_children(self.children)
+            now = time.monotonic()
+            if self.config.realtime and now - started >= self.config.time_limit:
+                return None
+            if recorder.final_ns is not None:
+                done_at = done_at or now
+                if recorder.done():
+                    return None
+                if now - done_at > FINAL_TIMEOUT_S:
+                    return (f'the final step was not completely recorded within '
+                            f'{FINAL_TIMEOUT_S:.0f} s')
+            if recorder.seconds_since_message() > STALL_TIMEOUT_S:
+                raise RunError(f'no message for {STALL_TIMEOUT_S:.0f} s: the run stalled')
+
+    def _summary(self, bag_dir):
+        from avo_ismc.bag_io import read_run
+        try:
+            rec = read_run(bag_dir)
+        except Exception as exc:       # an unreadable bag is itself the failure to report
+            self._print(f'could not read back the bag: {exc}', err=True)
+            return None
+        if len(rec.t) == 0:
+            return None
+        sc = self.config.scenario
+        return summarize_series(
+            method=self.config.method, t=rec.t, r=rec.r, v=rec.v, v_bar=rec.v_bar,
+            obstacle_position=rec.obstacle_position, obstacle_radius=rec.obstacle_radius,
+            obstacle_ids=rec.obstacle_ids, vehicle_radius_m=sc.params.vehicle.radius_m,
+            v_max_mps=sc.params.guidance.v_max_mps, target=sc.target_position_m,
+            tolerance_m=sc.params.simulation.target_tolerance_m, admissible=rec.admissible,
+            wall_time_s=self.wall_ended - self.wall_started)
+
+
+def run(config: RunConfig, interrupts: Interrupts = None, out=sys.stdout,
+        err=sys.stderr) -> RunOutcome:
+    """
+    Run ``config`` to the end (see the module docstring); return its :class:`RunOutcome`.
+
+    ``interrupts`` counts the signals that stop the run; by default SIGINT and SIGTERM are
+    taken over for the duration of the run (which must then be in the main thread).
+    """
+    interrupts = interrupts or Interrupts().install()
+    try:
+        return Run(config, interrupts, out, err).execute()
+    finally:
+        interrupts.release()

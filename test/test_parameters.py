@@ -1,0 +1,169 @@
+"""
+Layer 2: the parameter schema and the interface table as the nodes see them (rclpy in process).
+
+Every ROS parameter comes from one field spec: its descriptor, its range, the parameters file
+the orchestrator writes, and the checks of run-time updates.
+"""
+
+import dataclasses
+
+import pytest
+import rclpy
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from avo_ismc.core.params import schema
+from avo_ismc.core.scenario import load_scenario
+from avo_ismc.ros import interface
+from avo_ismc.ros.node_config import NODES, SCHEMAS
+from avo_ismc.ros.parameters import ConfigError, ParameterSet
+from avo_ismc.ros.run_config import node_parameters, RunConfig
+from ros_helpers import IsolatedDomain
+
+
+@pytest.fixture(scope='module')
+def context():
+    domain = IsolatedDomain()
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain.domain_id)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+    domain.release()
+
+
+def _node(context, name, **overrides):
+    params = [Parameter(k, value=v) for k, v in overrides.items()]
+    return Node(name, context=context, parameter_overrides=params)
+
+
+@pytest.mark.parametrize('name', NODES)
+def test_every_parameter_is_declared_from_its_spec(context, name):
+    node = _node(context, name)
+    try:
+        declared = ParameterSet(node, name)
+        for group in SCHEMAS[name]:
+            for ros_name, _field, kind, default, spec in group.entries():
+                desc = node.describe_parameter(ros_name)
+                assert desc.description == spec.text()
+                read_only = spec.read_only if group.read_only is None else group.read_only
+                assert desc.read_only == read_only, ros_name
+                if kind == 'float' and (spec.high is not None):
+                    assert desc.floating_point_range[0].to_value == spec.high, ros_name
+                if kind == 'int' and spec.low is not None:
+                    assert desc.integer_range[0].from_value == spec.low, ros_name
+                if spec.choices:
+                    assert all(c in desc.additional_constraints for c in spec.choices)
+                value = node.get_parameter(ros_name).value
+                assert (list(value) if kind == 'vector3' else value) == (
+                    list(default) if kind == 'vector3' else default), ros_name
+        assert declared.names() == sorted(declared.entries)
+    finally:
+        node.destroy_node()
+
+
+def test_the_orchestrators_parameters_are_exactly_what_each_node_declares(context):
+    config = RunConfig(method='avo', scenario=load_scenario())
+    parameters = node_parameters(config, '/some/scenario.yaml')
+    for name in NODES:
+        values = parameters[name]
+        assert values.pop('use_sim_time') is True
+        node = _node(context, name, **values)
+        try:
+            declared = ParameterSet(node, name)
+            assert set(values) == set(declared.names()), name
+            declared.reject_unknown()
+            for key, value in values.items():
+                assert node.get_parameter(key).value == value, (name, key)
+        finally:
+            node.destroy_node()
+    assert parameters['velocity_controller']['method'] == 'avo'
+
+
+def test_a_whole_group_is_its_dataclass_with_its_cross_field_rules(context):
+    node = _node(context, 'guidance', chord_step_s=0.5)
+    try:
+        with pytest.raises(ConfigError, match='chord_step_s must be <= guidance.delta_s'):
+            ParameterSet(node, 'guidance')
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.parametrize('name, key, value, needle', [
+    ('plant_simulator', 'mass_kg', -1.0, 'mass_kg'),
+    ('plant_simulator', 'mass_kg', 0.0, "'mass_kg' must be a finite number in (0"),
+    ('guidance', 'minimizer', 'best', "'minimizer' must be one of"),
+    ('velocity_controller', 'k_gain_n', [1.0, 0.0, 1.0], 'each in (0'),
+    ('velocity_controller', 'd_max_n', [1.0, 1.0], 'got 2 elements'),
+])
+def test_invalid_values_name_the_parameter_and_the_range(context, name, key, value, needle):
+    node = _node(context, name, **{key: value})
+    try:
+        with pytest.raises(ConfigError) as err:
+            ParameterSet(node, name)
+        assert needle in str(err.value) and key in str(err.value)
+    finally:
+        node.destroy_node()
+
+
+def test_an_unknown_or_renamed_parameter_is_refused_with_a_hint(context):
+    node = _node(context, 'velocity_controller', law='proportional')
+    try:
+        declared = ParameterSet(node, 'velocity_controller')
+        with pytest.raises(ConfigError, match=r"'law' is now 'method'"):
+            declared.reject_unknown()
+    finally:
+        node.destroy_node()
+
+
+def test_run_time_updates_go_through_the_same_checks(context):
+    node = _node(context, 'guidance')
+    applied = []
+    try:
+        declared = ParameterSet(node, 'guidance')
+        declared.on_update(lambda values, changed: applied.append((values, changed)))
+        bad = node.set_parameters([Parameter('v_max_mps', value=-1.0)])[0]
+        assert not bad.successful and 'v_max_mps' in bad.reason and applied == []
+        combo = node.set_parameters([Parameter('chord_step_s', value=0.5)])[0]
+        assert not combo.successful and 'chord_step_s' in combo.reason
+        good = node.set_parameters([Parameter('v_max_mps', value=1.2)])[0]
+        assert good.successful
+        values, changed = applied[-1]
+        assert changed == {'v_max_mps'} and values['guidance'].v_max_mps == 1.2
+        assert declared.values['guidance'].v_max_mps == 1.2
+        assert values['guidance'].tau_s == 15.0                  # the rest unchanged
+        ro = node.set_parameters([Parameter('delta_s', value=0.3)])[0]
+        assert not ro.successful and 'read-only' in ro.reason.lower()
+    finally:
+        node.destroy_node()
+
+
+def test_every_field_of_the_core_sets_has_a_spec():
+    from avo_ismc.core import params
+    for cls in (params.VehicleParams, params.DisturbanceParams, params.ControllerParams,
+                params.GuidanceParams, params.SimulationParams, params.TaskParams):
+        assert [f.name for f in dataclasses.fields(cls)] == [n for n, *_ in schema(cls)]
+
+
+def test_expected_messages_per_stamp_follow_the_rates_of_the_table():
+    periods = {'obstacle_odom': 0.1, 'obstacle_markers': 0.1, 'vehicle_markers': 0.05}
+    step_topics = [t for t in interface.recorded_topics() if t.rate == 'step']
+    n = len(step_topics)
+    assert interface.expected_messages(0, 0.01, periods, 45) == n + 1 + 1 + 45
+    assert interface.expected_messages(10_000_000, 0.01, periods, 45) == n
+    assert interface.expected_messages(50_000_000, 0.01, periods, 45) == n + 1
+    assert interface.expected_messages(100_000_000, 0.01, periods, 45) == n + 1 + 1 + 45
+    # the final state has everything but the disturbance
+    assert interface.expected_messages(20_000_000, 0.01, periods, 45, final=True) == n - 1
+    assert interface.topic_periods({
+        'obstacle_publisher': {'odometry_period_s': 1.0, 'markers_period_s': 0.5},
+        'guidance': {'markers_period_s': 0.2}}) == {
+        'obstacle_odom': 1.0, 'obstacle_markers': 0.5, 'vehicle_markers': 0.2}
+
+
+def test_recorded_topic_names_map_to_the_table_with_or_without_a_namespace():
+    from avo_ismc.bag_io import topic_keys
+    keys = topic_keys(['/odom', '/uav1/odom', '/uav1/obstacles/odom', '/clock',
+                       '/obstacles/states', '/uav1/guidance/status', '/unrelated'])
+    assert keys == {'/odom': 'odom', '/uav1/odom': 'odom', '/uav1/obstacles/odom': 'obstacle_odom',
+                    '/clock': 'clock', '/obstacles/states': 'obstacle_states',
+                    '/uav1/guidance/status': 'guidance_status'}
