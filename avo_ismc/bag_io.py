@@ -21,6 +21,7 @@ import yaml
 
 from avo_ismc.core.scenario import Scenario, scenario_from_dict
 from avo_ismc.recording import recover_metadata, RUN_METADATA
+from avo_ismc.ros import deadlines, obstacle_cloud
 from avo_ismc.ros.interface import TOPICS
 
 
@@ -48,7 +49,12 @@ class RecordedRun:
     (the scenario's); ``obstacle_radius`` (M,); ``admissible`` (K+1,) 1.0/0.0 per guidance
     decision (NaN without one); ``info``: method, v_max_mps, vehicle_radius_m and
     target_position_m of the run; ``scenario``: the run's scenario; ``run``: the whole run
-    metadata record; ``counts``: messages per topic; ``metadata``: rosbag2's metadata.yaml.
+    metadata record; ``counts``: messages per topic; ``metadata``: rosbag2's metadata.yaml;
+    ``deadlines`` (realtime runs): per node, the figures of
+    :func:`avo_ismc.ros.deadlines.replay` of its outputs.
+
+    ``t`` counts from the start of the run (``t_ns`` are the stamps): from 0 in lockstep, from
+    the start the plant announces on ``plant/status`` in realtime.
     """
 
     t_ns: np.ndarray
@@ -70,6 +76,7 @@ class RecordedRun:
     run: dict
     counts: dict
     metadata: dict
+    deadlines: dict
 
 
 def mcap_files(bag_dir):
@@ -124,7 +131,7 @@ def topic_keys(names):
 
 
 class _Series:
-    """What read_run collects, per topic key (the dispatch table of :func:`read_run`)."""
+    """What read_run collects, per topic key: the dispatch table :attr:`HANDLERS`."""
 
     VECTORS = {'cmd_vel': lambda m: _vec(m.twist.linear),
                'target_vel': lambda m: _vec(m.twist.linear),
@@ -134,26 +141,68 @@ class _Series:
 
     def __init__(self):
         self.odom, self.obstacles, self.status = {}, {}, {}
+        self.clouds, self.names = {}, {}
+        self.unreadable = 0
+        self.start_ns = None
+        self.outputs = {}           # node -> [(stamp, fresh, latency_s)] of its status topic
         self.vectors = {k: {} for k in self.VECTORS}
+        self.handlers = {'odom': self._odom, 'obstacle_states': self._states,
+                         'obstacle_odom': self._obstacle_odom, 'obstacle_cloud': self._cloud,
+                         'obstacle_names': self._names, 'guidance_status': self._guidance,
+                         'controller_status': self._controller, 'plant_status': self._plant}
 
     def take(self, key, msg):
         if key in self.VECTORS:
             self.vectors[key][stamp_ns(msg.header.stamp)] = self.VECTORS[key](msg)
-        elif key == 'odom':
-            p = msg.pose.pose.position
-            self.odom[stamp_ns(msg.header.stamp)] = ((p.x, p.y, p.z),
-                                                     _vec(msg.twist.twist.linear))
-        elif key == 'obstacle_states':
-            self.obstacles[stamp_ns(msg.header.stamp)] = {
-                name: (_vec(tf.translation), _vec(tw.linear))
-                for name, tf, tw in zip(msg.joint_names, msg.transforms, msg.twist)}
-        elif key == 'obstacle_odom':
-            p = msg.pose.pose.position
-            self.obstacles.setdefault(stamp_ns(msg.header.stamp), {})[msg.child_frame_id] = (
-                (p.x, p.y, p.z), _vec(msg.twist.twist.linear))
-        elif key == 'guidance_status':
-            values = {kv.key: kv.value for kv in msg.status[0].values} if msg.status else {}
-            self.status[stamp_ns(msg.header.stamp)] = (values.get('admissible') == 'true',)
+        elif key in self.handlers:
+            self.handlers[key](msg)
+
+    def _odom(self, msg):
+        p = msg.pose.pose.position
+        self.odom[stamp_ns(msg.header.stamp)] = ((p.x, p.y, p.z), _vec(msg.twist.twist.linear))
+
+    def _states(self, msg):
+        self.obstacles[stamp_ns(msg.header.stamp)] = {
+            name: (_vec(tf.translation), _vec(tw.linear))
+            for name, tf, tw in zip(msg.joint_names, msg.transforms, msg.twist)}
+
+    def _obstacle_odom(self, msg):
+        p = msg.pose.pose.position
+        self.obstacles.setdefault(stamp_ns(msg.header.stamp), {})[msg.child_frame_id] = (
+            (p.x, p.y, p.z), _vec(msg.twist.twist.linear))
+
+    def _cloud(self, msg):
+        try:
+            self.clouds[stamp_ns(msg.header.stamp)] = obstacle_cloud.unpack(
+                [(f.name, f.offset, f.datatype, f.count) for f in msg.fields], msg.height,
+                msg.width, msg.point_step, msg.row_step, bytes(msg.data), msg.is_bigendian)[:3]
+        except obstacle_cloud.LayoutError:
+            self.unreadable += 1    # a malformed cloud on the wire, as the nodes saw it
+
+    def _names(self, msg):
+        if msg.status:
+            self.names.update({int(kv.key): kv.value for kv in msg.status[0].values})
+
+    def _values(self, msg):
+        return {kv.key: kv.value for kv in msg.status[0].values} if msg.status else {}
+
+    def _output(self, node, msg, values, fresh):
+        latency = float(values.get('latency_ms', 'nan')) * 1e-3
+        self.outputs.setdefault(node, []).append((stamp_ns(msg.header.stamp), fresh, latency))
+
+    def _guidance(self, msg):
+        values = self._values(msg)
+        self.status[stamp_ns(msg.header.stamp)] = (values.get('admissible') == 'true',)
+        self._output('guidance', msg, values, not values.get('stale_inputs'))
+
+    def _controller(self, msg):
+        values = self._values(msg)
+        self._output('velocity_controller', msg, values,
+                     values.get('command_stale') != 'true' and values.get('odom_stale') != 'true')
+
+    def _plant(self, msg):
+        if self._values(msg).get('finished') == 'false' and self.start_ns is None:
+            self.start_ns = stamp_ns(msg.header.stamp)
 
 
 def _rows(t_ns, table, width=3):
@@ -165,6 +214,46 @@ def _rows(t_ns, table, width=3):
         idx = np.searchsorted(stamps, t_ns, side='right') - 1
         out[idx >= 0] = values[idx[idx >= 0]]
     return out
+
+
+def _named_rows(t_ns, obstacles, ids):
+    """Rows (K+1, M, 3) of positions and velocities from {stamp: {name: (p, v)}}."""
+    pos = np.full((len(t_ns), len(ids), 3), np.nan)
+    vel = np.full_like(pos, np.nan)
+    for j, ident in enumerate(ids):
+        pos[:, j] = _rows(t_ns, {s: st[ident][0] for s, st in obstacles.items() if ident in st})
+        vel[:, j] = _rows(t_ns, {s: st[ident][1] for s, st in obstacles.items() if ident in st})
+    return pos, vel
+
+
+def _cloud_rows(t_ns, clouds, names, ids):
+    """
+    Rows (K+1, M, 3) from {stamp: (cloud ids, positions, velocities)}, in the order of ``ids``.
+
+    A cloud id is matched to a name through ``obstacles/names`` (without it, id i is the i-th
+    obstacle); ids of no known obstacle are left out. Sample and hold, as :func:`_rows`.
+    """
+    column = {name: j for j, name in enumerate(ids)}
+    id_max = max([max((int(c[0].max()) for c in clouds.values() if len(c[0])), default=-1)]
+                 + list(names))
+    lookup = np.full(id_max + 1, -1, dtype=np.int64)
+    for cloud_id in range(id_max + 1):
+        lookup[cloud_id] = column.get(names.get(cloud_id), -1) if names else (
+            cloud_id if cloud_id < len(ids) else -1)
+    stamps = np.array(sorted(clouds), dtype=np.int64)
+    table_pos = np.full((len(stamps), len(ids), 3), np.nan)
+    table_vel = np.full_like(table_pos, np.nan)
+    for k, stamp in enumerate(stamps):
+        cloud_ids, p, v = clouds[stamp]
+        cols = lookup[cloud_ids]
+        known = cols >= 0
+        table_pos[k, cols[known]] = p[known]
+        table_vel[k, cols[known]] = v[known]
+    idx = np.searchsorted(stamps, t_ns, side='right') - 1
+    pos = np.full((len(t_ns), len(ids), 3), np.nan)
+    vel = np.full_like(pos, np.nan)
+    pos[idx >= 0], vel[idx >= 0] = table_pos[idx[idx >= 0]], table_vel[idx[idx >= 0]]
+    return pos, vel
 
 
 def read_run(bag_dir) -> RecordedRun:
@@ -184,20 +273,20 @@ def read_run(bag_dir) -> RecordedRun:
             series.take(keys[topic], msg)
     t_ns = np.array(sorted(series.odom), dtype=np.int64)
     ids = [o.id for o in scenario.obstacles]
-    pos = np.full((len(t_ns), len(ids), 3), np.nan)
-    vel = np.full_like(pos, np.nan)
-    for j, ident in enumerate(ids):
-        pos[:, j] = _rows(t_ns, {s: st[ident][0] for s, st in series.obstacles.items()
-                                 if ident in st})
-        vel[:, j] = _rows(t_ns, {s: st[ident][1] for s, st in series.obstacles.items()
-                                 if ident in st})
+    if series.clouds:
+        pos, vel = _cloud_rows(t_ns, series.clouds, series.names, ids)
+    else:
+        pos, vel = _named_rows(t_ns, series.obstacles, ids)
     _, meta = mcap_files(bag_dir)
+    start_ns = series.start_ns if series.start_ns is not None else (
+        int(t_ns[0]) if len(t_ns) else 0)
+    deadlines = _deadlines(series, run, start_ns) if run.get('mode') == 'realtime' else {}
     p = scenario.params
     info = dict(method=run.get('method'), v_max_mps=p.guidance.v_max_mps,
                 vehicle_radius_m=p.vehicle.radius_m, target_position_m=scenario.target_position_m)
     vectors = series.vectors
     return RecordedRun(
-        t_ns=t_ns, t=t_ns / 1e9,
+        t_ns=t_ns, t=(t_ns - start_ns) / 1e9,
         r=np.array([series.odom[s][0] for s in t_ns], dtype=float).reshape(-1, 3),
         v=np.array([series.odom[s][1] for s in t_ns], dtype=float).reshape(-1, 3),
         v_bar=_rows(t_ns, vectors['cmd_vel']), v_bar_dot=_rows(t_ns, vectors['cmd_accel']),
@@ -207,4 +296,24 @@ def read_run(bag_dir) -> RecordedRun:
         obstacle_position=pos, obstacle_velocity=vel,
         admissible=_rows(t_ns, {s: (1.0 if a else 0.0,) for s, (a,) in series.status.items()},
                          1)[:, 0],
-        info=info, scenario=scenario, run=run, counts=counts, metadata=meta)
+        info=info, scenario=scenario, run=run, counts=counts, metadata=meta,
+        deadlines=deadlines)
+
+
+def _deadlines(series, run, start_ns):
+    """Per node, the deadline figures of its outputs from the start of a realtime run."""
+    params = yaml.safe_load(run.get('node_parameters', '{}')) or {}
+
+    def period(node, key='rate_hz'):
+        values = params.get(node, {})
+        return values['dt_s'] if key == 'dt_s' else 1.0 / values.get(key, 100.0)
+
+    out = {'plant_simulator': deadlines.replay(
+        [t for t in series.odom if t >= start_ns], period('plant_simulator', 'dt_s')),
+        'obstacle_publisher': deadlines.replay(
+            [t for t in series.clouds if t >= start_ns], period('obstacle_publisher'))}
+    for node, rows in series.outputs.items():
+        rows = [row for row in rows if row[0] >= start_ns]
+        stamps, fresh, latency = zip(*rows) if rows else ((), (), ())
+        out[node] = deadlines.replay(stamps, period(node), fresh, latency)
+    return out

@@ -27,31 +27,43 @@ import time
 
 REPO = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
 sys.path.insert(0, REPO)
+PONG_TIMEOUT_S = 10.0
 
 
 def pong():
-    """Echo every ``ping`` on ``pong`` until interrupted."""
+    """Echo every ``ping`` on ``pong`` until interrupted (raw, in the nodes' executor)."""
     import rclpy
     from geometry_msgs.msg import TwistStamped
-    from avo_ismc.ros.common import qos_profile
+    from avo_ismc.ros.common import make_executor, qos_profile, spin_for
     rclpy.init()
     node = rclpy.create_node('pong')
     pub = node.create_publisher(TwistStamped, 'pong', qos_profile('command'))
-    node.create_subscription(TwistStamped, 'ping', pub.publish, qos_profile('command'))
+    node.create_subscription(TwistStamped, 'ping', pub.publish, qos_profile('command'),
+                             raw=True)
+    executor = make_executor()
+    executor.add_node(node)
     try:
-        rclpy.spin(node)
+        while rclpy.ok():
+            spin_for(executor, 1.0)
     except KeyboardInterrupt:
         pass
     finally:
+        executor.shutdown(timeout_sec=0)
         node.destroy_node()
         rclpy.try_shutdown()
 
 
 def ping(round_trips):
-    """Median and mean round trip [s] of ``round_trips`` ping-pongs with a pong process."""
+    """
+    Median and mean round trip [s] of ``round_trips`` ping-pongs with a pong process.
+
+    Both ends take raw messages in the executor the nodes use (the events executor), so that
+    the round trip is the floor of one message each way on this stack.
+    """
     import rclpy
     from geometry_msgs.msg import TwistStamped
-    from avo_ismc.ros.common import qos_profile
+    from rclpy.serialization import serialize_message
+    from avo_ismc.ros.common import make_executor, qos_profile
     from avo_ismc.ros.supervisor import acquire_domain_id
     domain, lock = acquire_domain_id()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
@@ -59,25 +71,32 @@ def ping(round_trips):
     child = subprocess.Popen([sys.executable, os.path.abspath(__file__), '--pong'], env=env)
     rclpy.init(domain_id=domain)
     node = rclpy.create_node('ping')
+    executor = make_executor()
     got = []
     qos = qos_profile('command')
     pub = node.create_publisher(TwistStamped, 'ping', qos)
-    sub = node.create_subscription(TwistStamped, 'pong', lambda m: got.append(m), qos)
+    sub = node.create_subscription(TwistStamped, 'pong', lambda m: got.append(m), qos,
+                                   raw=True)
+    executor.add_node(node)
     deadline = time.monotonic() + 30
     while (pub.get_subscription_count() < 1 or sub.get_publisher_count() < 1) \
             and time.monotonic() < deadline:
-        rclpy.spin_once(node, timeout_sec=0.05)
+        executor.spin_once(timeout_sec=0.05)
     times = []
-    msg = TwistStamped()
+    data = serialize_message(TwistStamped())
     for i in range(round_trips + 20):
         got.clear()
-        msg.header.stamp.nanosec = i
         start = time.perf_counter()
-        pub.publish(msg)
+        pub.publish(data)
         while not got:
-            rclpy.spin_once(node, timeout_sec=1.0)
+            executor.spin_once(timeout_sec=1.0)
+            if time.perf_counter() - start > PONG_TIMEOUT_S:
+                child.kill()
+                raise SystemExit(f'ping-pong: no answer to round trip {i} within '
+                                 f'{PONG_TIMEOUT_S:.0f} s (pong exit code {child.poll()})')
         if i >= 20:                      # warm-up
             times.append(time.perf_counter() - start)
+    executor.shutdown(timeout_sec=0)
     node.destroy_node()
     rclpy.try_shutdown()
     child.send_signal(2)

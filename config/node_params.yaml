@@ -38,15 +38,19 @@ obstacle_publisher:
     mode: lockstep
     scenario_file: ''
     rate_hz: 100.0
-    markers_period_s: 0.1
-    odometry_period_s: 0.1
+    markers_period_s: 1.0
+    odometry_period_s: 1.0
+    states_period_s: 0.0
+    start_with_plant: false
+    lookahead_steps: 0
+    dt_s: 0.01
 guidance:
   ros__parameters:
     use_sim_time: true
     mode: lockstep
     method: ismc
-    obstacle_input: states
-    markers_period_s: 0.1
+    obstacle_input: cloud
+    markers_period_s: 1.0
     input_timeout_s: 0.5
     max_obstacles: 10000
     rate_hz: 100.0

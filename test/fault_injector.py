@@ -28,15 +28,14 @@ from avo_ismc.ros import conversions
 from geometry_msgs.msg import AccelStamped, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import MultiDOFJointState
-from visualization_msgs.msg import MarkerArray
+from sensor_msgs.msg import PointCloud2, PointField
 
 QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                  depth=1000, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 NAN, INF = math.nan, math.inf
 # topic -> (type, subscribers to wait for, the recorder included where it records the topic)
-TOPICS = {'odom': (Odometry, 3), 'obstacles/states': (MultiDOFJointState, 2),
-          'obstacles/markers': (MarkerArray, 2), 'cmd_vel': (TwistStamped, 2),
+TOPICS = {'odom': (Odometry, 3), 'obstacles/cloud': (PointCloud2, 2),
+          'cmd_vel': (TwistStamped, 2),
           'cmd_accel': (AccelStamped, 2), 'wrench': (WrenchStamped, 2), '/clock': (Clock, 2),
           'recorder/progress': (Clock, 1)}
 
@@ -46,7 +45,7 @@ def faults(now_ns):
     past = 1                                   # older than anything accepted; not a step
     later = now_ns + 5_000_000_000 + 1         # in the future; not a step
     field = load_scenario().obstacle_field()
-    ids, radius = field.ids, field.radius
+    radius = field.radius
     pos, vel = field.state(now_ns / 1e9)
     out = []
 
@@ -65,48 +64,48 @@ def faults(now_ns):
             ('odom', 'absurd magnitude', odom(v=(0, 0, -5e3))),
             ('odom', 'out of order', odom(r=(0.0, 0.0, 5.0), t=past))]
 
-    def states(p=pos, v=vel, names=ids, t=past):
-        return conversions.obstacle_states(t, names, p, v)
+    def cloud(p=pos, v=vel, r=radius, cloud_ids=None, t=past):
+        cloud_ids = np.arange(len(p)) if cloud_ids is None else cloud_ids
+        return conversions.obstacle_cloud(t, cloud_ids, p, v, r)
 
     bad = pos.copy()
     bad[3, 1] = NAN
-    out.append(('obstacles/states', 'non-finite', states(p=bad)))
+    out.append(('obstacles/cloud', 'non-finite', cloud(p=bad)))
     bad = vel.copy()
     bad[0, 2] = -INF
-    out.append(('obstacles/states', 'non-finite', states(v=bad)))
+    out.append(('obstacles/cloud', 'non-finite', cloud(v=bad)))
     bad = pos.copy()
     bad[7] = (0.0, 5e6, 0.0)
-    out.append(('obstacles/states', 'absurd magnitude', states(p=bad)))
+    out.append(('obstacles/cloud', 'absurd magnitude', cloud(p=bad)))
     bad = vel.copy()
     bad[1] = (2e3, 0.0, 0.0)
-    out.append(('obstacles/states', 'absurd magnitude', states(v=bad)))
-    out.append(('obstacles/states', 'unknown id',
-                states(names=list(ids[:-1]) + ['intruder'], t=later)))
-    out.append(('obstacles/states', 'out of order', states(t=past)))
-    m = states()
-    m.twist = m.twist[:-1]
-    out.append(('obstacles/states', 'malformed', m))
-    n = 10_001
-    out.append(('obstacles/states', 'oversized',
-                conversions.obstacle_states(past, [f'x{i}' for i in range(n)],
-                                            np.zeros((n, 3)), np.zeros((n, 3)))))
-
-    def markers(r=radius, t=past, names=ids):
-        return MarkerArray(markers=[conversions.sphere_marker(t, i, k, pos[k], r[k])
-                                    for k, i in enumerate(names)])
-
-    out.append(('obstacles/markers', 'empty', MarkerArray()))
+    out.append(('obstacles/cloud', 'absurd magnitude', cloud(v=bad)))
     for value in (0.0, -0.5, NAN):
         r = radius.copy()
         r[2] = value
-        out.append(('obstacles/markers', 'bad radius', markers(r=r)))
-    m = markers()
-    m.markers[4].pose.position.x = INF
-    out.append(('obstacles/markers', 'non-finite', m))
-    out.append(('obstacles/markers', 'out of order', markers(t=past)))
-    big = MarkerArray(markers=[conversions.sphere_marker(past, f'x{i}', i, (i, 0.0, 0.0), 0.5)
-                               for i in range(10_002)])
-    out.append(('obstacles/markers', 'oversized', big))
+        out.append(('obstacles/cloud', 'bad radius', cloud(r=r)))
+    duplicate = np.arange(len(pos))
+    duplicate[5] = 4
+    out.append(('obstacles/cloud', 'malformed', cloud(cloud_ids=duplicate, t=later)))
+    out.append(('obstacles/cloud', 'out of order', cloud(t=past)))
+    m = cloud()
+    m.fields = [f for f in m.fields if f.name != 'radius']                # a field missing
+    out.append(('obstacles/cloud', 'malformed', m))
+    m = cloud()
+    m.fields = [PointField(name=f.name, offset=f.offset, count=f.count,
+                           datatype=(PointField.INT16 if f.name == 'x' else f.datatype))
+                for f in m.fields]                                         # a wrong type
+    out.append(('obstacles/cloud', 'malformed', m))
+    m = cloud()
+    m.point_step += 4                                                      # a wrong step
+    out.append(('obstacles/cloud', 'malformed', m))
+    m = cloud()
+    m.data = bytes(m.data)[:-60]                                           # data too short
+    out.append(('obstacles/cloud', 'malformed', m))
+    n = 10_001
+    out.append(('obstacles/cloud', 'oversized',
+                conversions.obstacle_cloud(past, np.arange(n), np.zeros((n, 3)),
+                                           np.zeros((n, 3)), np.full(n, 0.5))))
 
     for topic, make, limit in (('cmd_vel', conversions.twist_stamped, 2e3),
                                ('cmd_accel', conversions.accel_stamped, 2e4),

@@ -22,3 +22,25 @@ def test_guidance_benchmark_quick_run():
     for key in KEYS:
         assert figures[key] is not None and figures[key] == figures[key], key   # not NaN
         assert figures[key] >= 0 or key.startswith('suboptimality'), (key, figures[key])
+
+
+REALTIME_KEYS = ('decision_hz_45', 'miss_pct_45', 'latency_ms_p99_45', 'collision_steps_45',
+                 'max_speed_mps_45', 'decision_hz_300', 'rtf_lockstep_45', 'rtf_lockstep_1000',
+                 'step_over_pingpong_45', 'cpu_per_step_ms_45', 'cpu_per_step_ms_1000')
+
+
+def test_realtime_benchmark_quick_run():
+    """It runs, reports every figure, and nothing collided in lockstep (no timing asserted)."""
+    proc = subprocess.run([sys.executable, os.path.join(REPO, 'benchmarks', 'realtime.py'),
+                           '--quick'], cwd=REPO, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    figures = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert set(REALTIME_KEYS) <= set(figures)
+    # lockstep is exact: the method's guarantee holds there whatever the machine's load
+    assert figures['collision_steps_lockstep_45'] == 0
+    assert figures['collision_steps_lockstep_1000'] == 0
+    for n in (45, 1000):
+        cpu = figures[f'cpu_per_step_ms_{n}']
+        assert set(cpu) == {'plant_simulator', 'obstacle_publisher', 'guidance',
+                            'velocity_controller', 'recorder'} and min(cpu.values()) > 0
+    assert figures['decision_hz_45'] > 0 and figures['step_over_pingpong_45'] > 0

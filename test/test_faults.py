@@ -24,8 +24,7 @@ from ros_helpers import (config_errors, Deadline, IsolatedDomain, node_pids, REP
 NODE_PARAMS = os.path.join(REPO, 'config', 'node_params.yaml')
 STEP_NS = 10_000_000
 # which node subscribes to which input topic
-RECEIVERS = {'odom': ('guidance', 'velocity_controller'),
-             'obstacles/states': ('guidance',), 'obstacles/markers': ('guidance',),
+RECEIVERS = {'odom': ('guidance', 'velocity_controller'), 'obstacles/cloud': ('guidance',),
              'cmd_vel': ('velocity_controller',), 'cmd_accel': ('velocity_controller',),
              'wrench': ('plant_simulator',), 'recorder/progress': ('plant_simulator',),
              '/clock': ('obstacle_publisher',)}
@@ -88,9 +87,7 @@ def test_bad_messages_on_every_input_are_rejected_counted_and_the_run_goes_on(tm
     # with a warning naming the topic and the field (the first one of each topic; the rest
     # are throttled to one per second)
     guidance_log = (logs / 'guidance.log').read_text()
-    assert ('obstacles/states: rejected a message (non-finite): transforms[].translation'
-            in guidance_log)
-    assert 'obstacles/markers: rejected a message (empty): markers' in guidance_log
+    assert 'obstacles/cloud: rejected a message (non-finite): data[3].x y z' in guidance_log
     controller_log = (logs / 'velocity_controller.log').read_text()
     assert 'odom: rejected a message (non-finite): pose.pose.position' in controller_log
     assert 'cmd_vel: rejected a message (non-finite): twist.linear' in controller_log
@@ -100,15 +97,15 @@ def test_bad_messages_on_every_input_are_rejected_counted_and_the_run_goes_on(tm
     msgs = _read_bag(bag)
     steps = len([t for t, _ in msgs['/odom'] if t % STEP_NS == 0])
     for topic in ('/cmd_vel', '/cmd_accel', '/wrench', '/guidance/status',
-                  '/controller/status', '/obstacles/states'):
+                  '/controller/status', '/obstacles/cloud'):
         stamps = sorted(t for t, _ in msgs[topic] if t % STEP_NS == 0)
-        assert stamps == [k * STEP_NS for k in range(steps)], topic
+        # the obstacle publisher runs one step ahead of the clock (lookahead_steps 1)
+        ahead = 1 if topic == '/obstacles/cloud' else 0
+        assert stamps == [k * STEP_NS for k in range(steps + ahead)], topic
     injected = {t.lstrip('/'): sum(k.values()) for t, k in sent.items()}
     for topic, n in injected.items():
         if topic != 'recorder/progress':        # not a recorded topic
-            # (an empty MarkerArray has no stamp: it is logged at the latest odom's time)
-            extra = [t for t, m in msgs['/' + topic] if t % STEP_NS != 0 or (
-                topic == 'obstacles/markers' and not m.markers)]
+            extra = [t for t, _ in msgs['/' + topic] if t % STEP_NS != 0]
             assert len(extra) == n, topic
     # the nodes never published a non-finite value
     for topic, field in (('/cmd_vel', 'twist'), ('/cmd_accel', 'accel'), ('/wrench', 'wrench')):

@@ -18,6 +18,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from avo_ismc.bag_io import read_run
+from avo_ismc.ros import obstacle_cloud
 from avo_ismc.ros.run_config import write_default_params
 from avo_ismc.core.scenario import load_scenario
 from avo_ismc.core.simulation import run_reference
@@ -25,7 +26,8 @@ from ros_helpers import (config_errors, Deadline, IsolatedDomain, node_pids, REP
                          start_node, start_orchestrator, stop, wait_until_recording)
 
 NODE_PARAMS = os.path.join(REPO, 'config', 'node_params.yaml')
-TOPICS = ['/odom', '/obstacles/states', '/obstacles/odom', '/obstacles/markers', '/cmd_vel',
+TOPICS = ['/odom', '/obstacles/cloud', '/obstacles/names', '/obstacles/states', '/obstacles/odom',
+          '/obstacles/markers', '/cmd_vel',
           '/cmd_accel',
           '/target_vel', '/wrench', '/disturbance', '/clock', '/guidance/status',
           '/vehicle/markers', '/controller/status', '/plant/status']
@@ -70,7 +72,7 @@ def test_bag_holds_every_message_exactly_once(lockstep_run):
     typestore = get_typestore(Stores.ROS2_JAZZY)
     stamps = {t: [] for t in TOPICS}
     obstacle_ids = {}
-    finished = []
+    finished, names = [], {}
     with AnyReader([__import__('pathlib').Path(bag)], default_typestore=typestore) as reader:
         assert {c.topic for c in reader.connections} == set(TOPICS)
         for conn, log_time, raw in reader.messages():
@@ -81,6 +83,9 @@ def test_bag_holds_every_message_exactly_once(lockstep_run):
                 stamp = msg.markers[0].header.stamp
                 assert len(msg.markers) == m
                 assert all(mk.scale.x == 1.0 for mk in msg.markers)    # diameter
+            elif conn.topic == '/obstacles/names':
+                stamp = msg.header.stamp
+                names = {int(kv.key): kv.value for kv in msg.status[0].values}
             elif conn.topic == '/plant/status':
                 stamp = msg.header.stamp
                 values = {kv.key: kv.value for kv in msg.status[0].values}
@@ -96,23 +101,30 @@ def test_bag_holds_every_message_exactly_once(lockstep_run):
             stamps[conn.topic].append(t_ns)
             if conn.topic == '/obstacles/odom':
                 obstacle_ids.setdefault(t_ns, []).append(msg.child_frame_id)
-            if conn.topic == '/obstacles/states':
-                assert len(msg.joint_names) == len(msg.transforms) == len(msg.twist) == m
-                assert sorted(msg.joint_names) == sorted(set(msg.joint_names))
+            if conn.topic == '/obstacles/cloud':
+                assert msg.width == m and msg.height == 1 and msg.point_step == 60
+                points = np.frombuffer(msg.data, dtype=obstacle_cloud.DTYPE)
+                assert points['id'].tolist() == list(range(m))
+                assert np.all(points['radius'] == ref.obstacle_radius)
     step_ns = [i * 10_000_000 for i in range(k)]
     state_ns = step_ns + [k * 10_000_000]
+    # the obstacle publisher runs one step ahead of /clock (lookahead_steps 1)
+    cloud_ns = state_ns + [(k + 1) * 10_000_000]
     assert sorted(stamps['/odom']) == state_ns              # steps + 1, each once
     assert sorted(stamps['/clock']) == state_ns
-    assert sorted(stamps['/obstacles/states']) == state_ns
-    # markers and per-obstacle odometry every 10th update (the installed defaults)
-    assert sorted(stamps['/obstacles/markers']) == state_ns[::10]
+    assert sorted(stamps['/obstacles/cloud']) == cloud_ns
+    assert stamps['/obstacles/states'] == []                # not published by default
+    assert names == dict(enumerate(o.id for o in ref.scenario.obstacles))
+    # markers and per-obstacle odometry once per second of stamps (the defaults)
+    per_second = [t for t in cloud_ns if t % 1_000_000_000 == 0]
+    assert sorted(stamps['/obstacles/markers']) == per_second
     assert sorted(stamps['/disturbance']) == step_ns
-    assert sorted(stamps['/vehicle/markers']) == state_ns[::10]
+    assert sorted(stamps['/vehicle/markers']) == [t for t in state_ns if t % 10**9 == 0]
     for topic in ('/wrench', '/cmd_vel', '/cmd_accel', '/target_vel', '/guidance/status',
                   '/controller/status'):
         # every step has its message; the final state has one as well (no step follows it)
         assert sorted(stamps[topic]) == state_ns, topic
-    assert sorted(obstacle_ids) == state_ns[::10]
+    assert sorted(obstacle_ids) == per_second
     # the plant's status: running from step 0, finished at the final state
     assert sorted(stamps['/plant/status']) == [0, state_ns[-1]]
     assert finished == [('false', 'running'), ('true', 'finished: target reached')]
@@ -145,7 +157,7 @@ def test_nodes_run_on_their_own_beside_other_ros_tools(tmp_path):
         params = ('--params-file', NODE_PARAMS)
         procs = [
             start_node('avo_ismc.ros.plant_simulator_node', domain, *params,
-                       '-p', 't_final_s:=10.0', log=logs['plant']),
+                       '-p', 't_final_s:=30.0', log=logs['plant']),
             start_node('avo_ismc.ros.obstacle_publisher_node', domain, log=logs['obstacles']),
             start_node('avo_ismc.ros.guidance_node', domain, *params, log=logs['guidance']),
             start_node('avo_ismc.ros.velocity_controller_node', domain, *params,
@@ -156,7 +168,7 @@ def test_nodes_run_on_their_own_beside_other_ros_tools(tmp_path):
                  '/target_vel:geometry_msgs/msg/TwistStamped',
                  '/wrench:geometry_msgs/msg/WrenchStamped',
                  '/disturbance:geometry_msgs/msg/WrenchStamped',
-                 '/obstacles/states:sensor_msgs/msg/MultiDOFJointState',
+                 '/obstacles/cloud:sensor_msgs/msg/PointCloud2',
                  '/obstacles/odom:nav_msgs/msg/Odometry',
                  '/obstacles/markers:visualization_msgs/msg/MarkerArray',
                  '/clock:rosgraph_msgs/msg/Clock']
@@ -235,10 +247,22 @@ def test_realtime_mode_runs_on_wall_clock_timers(tmp_path):
     assert len(rec.t) > 100                   # about 100 Hz for 4 s
     assert np.all(np.isfinite(rec.r))
     assert rec.r[-1, 0] - rec.r[0, 0] > 0.5   # flying towards the target
-    # asynchronous 100 Hz timers give no exact tracking, and on a loaded 2-core machine a
-    # starved controller lets the plant apply zero force for a moment; the loop stays bounded
+    # asynchronous nodes give no exact tracking, and on a loaded 2-core machine a node can
+    # stall for tens of milliseconds; the loop stays bounded
     assert np.linalg.norm(rec.v, axis=1).max() < 2 * 1.5
     np.testing.assert_array_equal(rec.r[0], [0.0, 0.0, 5.0])   # held until the first wrench
+    # times count from the plant's start, and the plant keeps to the clock: one step of
+    # 0.01 s for each 0.01 s of the run (late ticks integrate the steps they missed)
+    assert 0.0 < rec.t[0] <= 0.2 and 3.5 < rec.t[-1] <= 4.2
+    np.testing.assert_allclose(np.diff(rec.t_ns) % 10_000_000, 0)
+    # the summary gives each node's rate, missed periods and (guidance, controller) latency
+    for node in ('plant_simulator', 'obstacle_publisher', 'guidance', 'velocity_controller'):
+        line = next(x for x in proc.stdout.splitlines() if x.strip().startswith(node))
+        assert ' Hz, ' in line and 'periods missed' in line, line
+        assert ('p99 latency' in line) == (node in ('guidance', 'velocity_controller')), line
+        assert 50 < rec.deadlines[node]['rate_hz'] < 110, (node, rec.deadlines[node])
+    degraded = any(rec.deadlines[n]['miss_pct'] > 1.0 for n in rec.deadlines)
+    assert ('DEGRADED' in proc.stdout) == degraded
 
 
 def test_scenario_without_obstacles_runs_over_dds(tmp_path):

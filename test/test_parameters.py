@@ -145,7 +145,8 @@ def test_every_field_of_the_core_sets_has_a_spec():
 
 
 def test_expected_messages_per_stamp_follow_the_rates_of_the_table():
-    periods = {'obstacle_odom': 0.1, 'obstacle_markers': 0.1, 'vehicle_markers': 0.05}
+    periods = {'obstacle_odom': 0.1, 'obstacle_markers': 0.1, 'vehicle_markers': 0.05,
+               'obstacle_states': 0.0}
     step_topics = [t for t in interface.recorded_topics() if t.rate == 'step']
     n = len(step_topics)
     assert interface.expected_messages(0, 0.01, periods, 45) == n + 1 + 1 + 45
@@ -155,9 +156,11 @@ def test_expected_messages_per_stamp_follow_the_rates_of_the_table():
     # the final state has everything but the disturbance
     assert interface.expected_messages(20_000_000, 0.01, periods, 45, final=True) == n - 1
     assert interface.topic_periods({
-        'obstacle_publisher': {'odometry_period_s': 1.0, 'markers_period_s': 0.5},
+        'obstacle_publisher': {'odometry_period_s': 1.0, 'markers_period_s': 0.5,
+                               'states_period_s': 0.0},
         'guidance': {'markers_period_s': 0.2}}) == {
-        'obstacle_odom': 1.0, 'obstacle_markers': 0.5, 'vehicle_markers': 0.2}
+        'obstacle_states': 0.0, 'obstacle_odom': 1.0, 'obstacle_markers': 0.5,
+        'vehicle_markers': 0.2}
 
 
 def test_recorded_topic_names_map_to_the_table_with_or_without_a_namespace():

@@ -125,6 +125,20 @@ class ProportionalController:
         return m * g * E3 + m * (np.asarray(v_check) - np.asarray(v)) / self.delta_s
 
 
+def command_after(v_bar, v_bar_dot, delta_s, age_s):
+    """
+    Return the command of the filter (8) ``age_s`` after (vbar, dvbar/dt), its target held.
+
+    With vcheck = vbar + delta dvbar/dt fixed, (8) gives ``vbar + delta dvbar/dt (1 - e)`` and
+    ``dvbar/dt e``, ``e = exp(-age/delta)``: what a controller that gets a command ``age_s``
+    late should track now. Returns ``(vbar, dvbar/dt)``.
+    """
+    decay = np.exp(-max(0.0, float(age_s)) / delta_s)
+    v_bar_dot = np.asarray(v_bar_dot, dtype=float)
+    return np.asarray(v_bar, dtype=float) + delta_s * v_bar_dot * (1.0 - decay), \
+        v_bar_dot * decay
+
+
 def gamma(s, delta_s):
     """Return the paper's g(t) of eq. (10): ``delta (exp(-s/delta) - 1)``, s = t - t0 >= 0."""
     return delta_s * (np.exp(-np.asarray(s, dtype=float) / delta_s) - 1.0)

@@ -18,7 +18,8 @@ from typing import Optional
 
 import numpy as np
 
-from .dynamics import E3, IntegralSlidingModeController, ProportionalController, VelocityFilter
+from .dynamics import (command_after, E3, IntegralSlidingModeController, ProportionalController,
+                       VelocityFilter)
 from .guidance import AvoGuidance, Decision
 from .params import ControllerParams, GuidanceParams, VehicleParams
 
@@ -149,6 +150,7 @@ class Controller:
     def __init__(self, method: Method, vehicle: VehicleParams, gains: ControllerParams,
                  d_max_n, delta_s: float, force_limit_n=(0.0, 0.0, 0.0)):
         self.method = method
+        self.delta_s = float(delta_s)
         self.hover_n = vehicle.mass_kg * vehicle.gravity_mps2 * E3
         if method.filtered:
             self.law = IntegralSlidingModeController(vehicle, gains, d_max_n)
@@ -164,8 +166,16 @@ class Controller:
                              f'thrust m g = {self.hover_n[2]:.3f} N (or be 0)')
         return limit
 
-    def force(self, v, v_bar, v_bar_dot) -> Force:
-        """Return the law's force for v and the command (v_bar, v_bar_dot), bounded, guarded."""
+    def force(self, v, v_bar, v_bar_dot, command_age_s=0.0) -> Force:
+        """
+        Return the law's force for v and the command (v_bar, v_bar_dot), bounded, guarded.
+
+        A command ``command_age_s`` old is first brought to now along the filter (8)
+        (:func:`~avo_ismc.core.dynamics.command_after`), for ismc: the vehicle then tracks
+        the command of now, not a late one. The baseline's command has no dynamics.
+        """
+        if command_age_s > 0.0 and self.method.filtered:
+            v_bar, v_bar_dot = command_after(v_bar, v_bar_dot, self.delta_s, command_age_s)
         return self._bounded(self.law.force(v, v_bar, v_bar_dot))
 
     def hover(self) -> Force:

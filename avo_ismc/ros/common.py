@@ -8,20 +8,51 @@ and is what :func:`run_node` spins.
 """
 
 from collections import Counter
+import gc
 import math
+import os
 import sys
 import time
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.task import Future
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from avo_ismc.ros import interface
 from avo_ismc.ros.parameters import ConfigError, ParameterSet
 from avo_ismc.ros.validation import Rejected, StampOrder
 
-__all__ = ['AvoNode', 'ConfigError', 'InputGuard', 'qos_profile', 'run_node']
+__all__ = ['AvoNode', 'ConfigError', 'InputGuard', 'make_executor', 'qos_profile', 'run_node',
+           'spin_for']
+
+EXECUTORS = ('events', 'single')
+
+
+def make_executor(context=None):
+    """
+    Return the executor the nodes and the recorder spin in.
+
+    rclpy's ``EventsExecutor`` by default: it dispatches a message for about a tenth of the CPU
+    of the ``SingleThreadedExecutor`` (``benchmarks/lockstep.py`` measures both). It is
+    experimental in rclpy 7.1.6, and its ``spin()`` and ``spin_once()`` without a timeout
+    never dispatch anything here (they busy-loop at 100 % CPU and ignore SIGINT), so it is only
+    ever spun with a finite timeout (:func:`spin_for`). ``AVO_ISMC_EXECUTOR=single`` selects
+    the ``SingleThreadedExecutor`` instead.
+    """
+    kind = os.environ.get('AVO_ISMC_EXECUTOR', 'events')
+    if kind not in EXECUTORS:
+        raise ValueError(f'AVO_ISMC_EXECUTOR must be one of {EXECUTORS}, got {kind!r}')
+    if kind == 'single':
+        return SingleThreadedExecutor(context=context)
+    from rclpy.experimental import EventsExecutor
+    return EventsExecutor(context=context)
+
+
+def spin_for(executor, seconds):
+    """Run ready callbacks for ``seconds`` (never without a timeout: see make_executor)."""
+    executor.spin_until_future_complete(Future(), timeout_sec=seconds)
 
 
 def qos_profile(role) -> QoSProfile:
@@ -162,13 +193,18 @@ class AvoNode(Node):
         return self.create_publisher(message_class(spec.type_name), spec.name,
                                      qos_profile(spec.qos))
 
-    def subscribe(self, key, check, handler, stream=None, **kwargs):
-        """Subscribe to topic ``key`` through the input guard (see :meth:`InputGuard.callback`)."""
+    def subscribe(self, key, check, handler, stream=None, raw=True):
+        """
+        Subscribe to topic ``key`` through the input guard (see :meth:`InputGuard.callback`).
+
+        With ``raw`` (the default) the check gets the message's CDR bytes, which
+        :mod:`avo_ismc.ros.validation` reads far faster than rclpy deserialises them.
+        """
         spec = interface.topic(key)
         return self.create_subscription(
             message_class(spec.type_name), spec.name,
             self.guard.callback(spec.name, check, handler, stream), qos_profile(spec.qos),
-            **kwargs)
+            raw=raw)
 
     def shutdown_summary(self):
         """Log the rejections at shutdown (on stderr once the context is gone)."""
@@ -185,18 +221,38 @@ def run_node(factory, args=None):
     The node spins in an executor of its own, which is shut down before the context.
 
     An invalid parameter ends the process at once with exit code 2 and a one-line message.
+    With ``AVO_ISMC_PROFILE=<directory>`` in the environment the node runs under cProfile and
+    writes ``<directory>/<node>.prof`` when it stops.
     """
+    profile_dir = os.environ.get('AVO_ISMC_PROFILE')
+    if profile_dir:
+        import cProfile
+        profiler = cProfile.Profile()
+        try:
+            return profiler.runcall(_run_node, factory, args)
+        finally:
+            os.makedirs(profile_dir, exist_ok=True)
+            profiler.dump_stats(os.path.join(profile_dir, f'{factory.NODE_NAME}.prof'))
+    return _run_node(factory, args)
+
+
+def _run_node(factory, args):
     rclpy.init(args=args)
     # an executor of our own, shut down below: a global one created after an early Ctrl-C
     # would be collected at exit, after the context, and could crash there
-    executor = SingleThreadedExecutor()
+    executor = make_executor()
     node = None
     code = 0
     try:
         node = factory()
         node.parameter_set.reject_unknown()
         executor.add_node(node)
-        executor.spin()
+        # what start-up created lives as long as the node: keep it out of the collector's
+        # walks, so that a collection pauses a realtime node for less
+        gc.collect()
+        gc.freeze()
+        while rclpy.ok():
+            spin_for(executor, 1.0)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ConfigError as exc:

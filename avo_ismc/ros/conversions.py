@@ -4,6 +4,10 @@ numpy -> message mapping for the nodes, and integer nanoseconds -> stamp.
 The other direction, message -> numpy, goes through the checks of
 :mod:`avo_ismc.ros.validation`, which return the arrays of a message or reject it.
 
+Each per-step message has two builders: a message object (``odometry``), and its CDR bytes
+(``odometry_cdr``, :mod:`avo_ismc.ros.cdr`), which the nodes publish: the bytes cost a tenth
+of the object to build and none to serialise. Both carry the same fields.
+
 The vehicle model is translational (3-DOF), so ``base_link`` keeps the identity orientation:
 its axes are the ``world`` axes, and the Odometry twist (which ROS defines in the child frame)
 is the world-frame velocity. Every float that goes into a message passes through ``float()``.
@@ -15,8 +19,11 @@ from geometry_msgs.msg import AccelStamped, Transform, Twist, TwistStamped, Vect
 from nav_msgs.msg import Odometry
 import numpy as np
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import MultiDOFJointState
+from sensor_msgs.msg import MultiDOFJointState, PointCloud2, PointField
 from visualization_msgs.msg import Marker, MarkerArray
+
+from avo_ismc.ros import cdr
+from avo_ismc.ros import obstacle_cloud as cloud_layout
 
 WORLD_FRAME = 'world'
 BODY_FRAME = 'base_link'
@@ -49,6 +56,31 @@ def odometry(t_ns, r, v, frame_id=WORLD_FRAME, child_frame_id=BODY_FRAME) -> Odo
     return msg
 
 
+def odometry_cdr(t_ns, r, v, frame_id=WORLD_FRAME, child_frame_id=BODY_FRAME) -> bytes:
+    """:func:`odometry` as CDR bytes."""
+    return cdr.write_odometry(t_ns, frame_id, child_frame_id, r, v)
+
+
+def twist_stamped_cdr(t_ns, v, frame_id=WORLD_FRAME) -> bytes:
+    """:func:`twist_stamped` as CDR bytes."""
+    return cdr.write_vector_pair(t_ns, frame_id, v)
+
+
+def accel_stamped_cdr(t_ns, a, frame_id=WORLD_FRAME) -> bytes:
+    """:func:`accel_stamped` as CDR bytes."""
+    return cdr.write_vector_pair(t_ns, frame_id, a)
+
+
+def wrench_stamped_cdr(t_ns, force, frame_id=WORLD_FRAME) -> bytes:
+    """:func:`wrench_stamped` as CDR bytes."""
+    return cdr.write_vector_pair(t_ns, frame_id, force)
+
+
+def clock_cdr(t_ns) -> bytes:
+    """:func:`clock` as CDR bytes."""
+    return cdr.write_clock(t_ns)
+
+
 def obstacle_states(t_ns, ids, positions, velocities,
                     frame_id=WORLD_FRAME) -> MultiDOFJointState:
     """
@@ -70,6 +102,57 @@ def obstacle_states(t_ns, ids, positions, velocities,
         transforms.append(tf)
         twists.append(tw)
     msg.transforms, msg.twist = transforms, twists
+    return msg
+
+
+_CLOUD_FIELDS = [PointField(name=name, offset=offset, datatype=datatype, count=1)
+                 for name, offset, datatype in cloud_layout.LAYOUT]
+
+
+def obstacle_cloud(t_ns, ids, positions, velocities, radii,
+                   frame_id=WORLD_FRAME) -> PointCloud2:
+    """
+    Build the obstacles of one update as sensor_msgs/PointCloud2 (:mod:`.obstacle_cloud`).
+
+    One point per obstacle: x y z vx vy vz radius (float64) and id (uint32). Packed with
+    numpy, whatever the number of obstacles.
+    """
+    data = cloud_layout.pack(ids, positions, velocities, radii)
+    return _cloud_message(t_ns, data, frame_id)
+
+
+def obstacle_cloud_cdr(t_ns, ids, positions, velocities, radii, frame_id=WORLD_FRAME) -> bytes:
+    """:func:`obstacle_cloud` as CDR bytes."""
+    return cdr.write_point_cloud(t_ns, frame_id, cloud_layout.LAYOUT, cloud_layout.POINT_STEP,
+                                 cloud_layout.pack(ids, positions, velocities, radii))
+
+
+def _cloud_message(t_ns, data, frame_id):
+    msg = _stamped(PointCloud2(), t_ns, frame_id)
+    msg.height, msg.width = 1, len(data) // cloud_layout.POINT_STEP
+    msg.fields = _CLOUD_FIELDS
+    msg.is_bigendian = False
+    msg.point_step = cloud_layout.POINT_STEP
+    msg.row_step = len(data)
+    msg.data = data
+    msg.is_dense = True
+    return msg
+
+
+def obstacle_names(t_ns, names) -> DiagnosticArray:
+    """
+    Build the latched map from a cloud's obstacle ids to their names (DiagnosticArray).
+
+    One status ``avo_ismc/obstacles`` whose values map ``str(id)`` to the name; id i is the
+    i-th of ``names``.
+    """
+    msg = DiagnosticArray()
+    msg.header.stamp = ns_to_stamp(t_ns)
+    msg.header.frame_id = WORLD_FRAME
+    st = DiagnosticStatus(name='avo_ismc/obstacles', hardware_id='obstacle_publisher',
+                          level=DiagnosticStatus.OK, message=f'{len(names)} obstacles')
+    st.values = [KeyValue(key=str(i), value=str(name)) for i, name in enumerate(names)]
+    msg.status = [st]
     return msg
 
 
@@ -134,61 +217,87 @@ def delete_all_marker(t_ns, ns='obstacles', frame_id=WORLD_FRAME) -> Marker:
     return m
 
 
-def decision_status(t_ns, admissible, predicted_clearance_m, n_candidates, n_obstacles, method,
-                    v_max_mps, vehicle_radius_m, extra=None, message=None) -> DiagnosticArray:
-    """
-    Build the guidance's per-decision status as diagnostic_msgs/DiagnosticArray.
+OK, WARN = 0, 1     # diagnostic_msgs/DiagnosticStatus levels
 
-    One DiagnosticStatus named ``avo_ismc/guidance``: level OK with message "admissible", or
-    WARN with "empty admissible set" when the least-penetration fallback was used (or with
-    ``message``, as for a safe stop). Its values carry what an analysis of the bag needs besides
-    the topics: ``admissible``, ``predicted_clearance_m``, ``n_candidates``, ``n_obstacles``,
-    ``method``, ``v_max_mps`` and ``vehicle_radius_m``, then the items of ``extra``.
-    """
+
+def _status_array(t_ns, status) -> DiagnosticArray:
+    level, name, message, hardware_id, values = status
     msg = DiagnosticArray()
     msg.header.stamp = ns_to_stamp(t_ns)
     msg.header.frame_id = WORLD_FRAME
-    st = DiagnosticStatus(name='avo_ismc/guidance', hardware_id='guidance')
-    st.level = DiagnosticStatus.OK if admissible else DiagnosticStatus.WARN
-    st.message = message or ('admissible' if admissible else 'empty admissible set')
+    msg.status = [DiagnosticStatus(level=bytes([level]), name=name, message=message,
+                                   hardware_id=hardware_id,
+                                   values=[KeyValue(key=k, value=v) for k, v in values])]
+    return msg
+
+
+def _status_array_cdr(t_ns, status) -> bytes:
+    return cdr.write_diagnostic_array(t_ns, WORLD_FRAME, [status])
+
+
+def _decision_status(admissible, predicted_clearance_m, n_candidates, n_obstacles, method,
+                     v_max_mps, vehicle_radius_m, extra=None, message=None):
     values = dict(admissible=str(bool(admissible)).lower(),
                   predicted_clearance_m=repr(float(predicted_clearance_m)),
                   n_candidates=str(int(n_candidates)), n_obstacles=str(int(n_obstacles)),
                   method=str(method), v_max_mps=repr(float(v_max_mps)),
                   vehicle_radius_m=repr(float(vehicle_radius_m)))
     values.update({str(k): str(v) for k, v in (extra or {}).items()})
-    st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
-    msg.status = [st]
-    return msg
+    return (OK if admissible else WARN, 'avo_ismc/guidance',
+            message or ('admissible' if admissible else 'empty admissible set'), 'guidance',
+            list(values.items()))
 
 
-def controller_status(t_ns, saturated, saturation_count, rejected, command_stale,
-                      odom_stale=False) -> DiagnosticArray:
+def decision_status(t_ns, *args, **kwargs) -> DiagnosticArray:
     """
-    Build the controller's per-wrench status (DiagnosticArray, status ``avo_ismc/controller``).
+    Build the guidance's per-decision status as diagnostic_msgs/DiagnosticArray.
 
-    Level WARN with the reason when the force was saturated or a command or the odometry was
-    stale; values ``saturated``, ``saturation_count``, ``rejected_messages``,
-    ``command_stale``, ``odom_stale``.
+    Arguments: ``admissible, predicted_clearance_m, n_candidates, n_obstacles, method,
+    v_max_mps, vehicle_radius_m, extra=None, message=None``. One DiagnosticStatus named
+    ``avo_ismc/guidance``: level OK with message "admissible", or WARN with "empty admissible
+    set" when the least-penetration fallback was used (or with ``message``, as for a safe stop).
+    Its values: ``admissible``, ``predicted_clearance_m``, ``n_candidates``, ``n_obstacles``,
+    ``method``, ``v_max_mps`` and ``vehicle_radius_m``, then the items of ``extra``.
     """
-    msg = DiagnosticArray()
-    msg.header.stamp = ns_to_stamp(t_ns)
-    msg.header.frame_id = WORLD_FRAME
-    st = DiagnosticStatus(name='avo_ismc/controller', hardware_id='velocity_controller')
+    return _status_array(t_ns, _decision_status(*args, **kwargs))
+
+
+def decision_status_cdr(t_ns, *args, **kwargs) -> bytes:
+    """:func:`decision_status` as CDR bytes."""
+    return _status_array_cdr(t_ns, _decision_status(*args, **kwargs))
+
+
+def _controller_status(saturated, saturation_count, rejected, command_stale, odom_stale=False,
+                       extra=None):
     reasons = [text for flag, text in ((saturated, 'force saturated'),
                                        (command_stale, 'stale command: holding position'),
                                        (odom_stale, 'stale odometry: hover thrust'))
                if flag]
-    st.level = DiagnosticStatus.WARN if reasons else DiagnosticStatus.OK
-    st.message = '; '.join(reasons) or 'ok'
     values = dict(saturated=str(bool(saturated)).lower(),
                   saturation_count=str(int(saturation_count)),
                   rejected_messages=str(int(rejected)),
                   command_stale=str(bool(command_stale)).lower(),
                   odom_stale=str(bool(odom_stale)).lower())
-    st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
-    msg.status = [st]
-    return msg
+    values.update({str(k): str(v) for k, v in (extra or {}).items()})
+    return (WARN if reasons else OK, 'avo_ismc/controller', '; '.join(reasons) or 'ok',
+            'velocity_controller', list(values.items()))
+
+
+def controller_status(t_ns, *args, **kwargs) -> DiagnosticArray:
+    """
+    Build the controller's per-wrench status (DiagnosticArray, status ``avo_ismc/controller``).
+
+    Arguments: ``saturated, saturation_count, rejected, command_stale, odom_stale=False,
+    extra=None``. Level WARN with the reason when the force was saturated or a command or the
+    odometry was stale; values ``saturated``, ``saturation_count``, ``rejected_messages``,
+    ``command_stale``, ``odom_stale``, then the items of ``extra``.
+    """
+    return _status_array(t_ns, _controller_status(*args, **kwargs))
+
+
+def controller_status_cdr(t_ns, *args, **kwargs) -> bytes:
+    """:func:`controller_status` as CDR bytes."""
+    return _status_array_cdr(t_ns, _controller_status(*args, **kwargs))
 
 
 def plant_status(t_ns, finished, message, step) -> DiagnosticArray:
@@ -198,16 +307,9 @@ def plant_status(t_ns, finished, message, step) -> DiagnosticArray:
     Stamped with the state it refers to: level OK and ``finished`` false while it steps; once
     the run is complete, ``finished`` true with the reason as message and the final ``step``.
     """
-    msg = DiagnosticArray()
-    msg.header.stamp = ns_to_stamp(t_ns)
-    msg.header.frame_id = WORLD_FRAME
-    st = DiagnosticStatus(name='avo_ismc/plant', hardware_id='plant_simulator')
-    st.level = DiagnosticStatus.OK
-    st.message = message
-    st.values = [KeyValue(key='finished', value=str(bool(finished)).lower()),
-                 KeyValue(key='step', value=str(int(step)))]
-    msg.status = [st]
-    return msg
+    return _status_array(t_ns, (OK, 'avo_ismc/plant', message, 'plant_simulator',
+                                [('finished', str(bool(finished)).lower()),
+                                 ('step', str(int(step)))]))
 
 
 def _arrow(t_ns, ns, ident, start, vector, rgba, frame_id=WORLD_FRAME) -> Marker:

@@ -1,12 +1,14 @@
 """
 ``guidance_node``: 3-D AVO guidance (12) and the velocity reference filter (8).
 
-Subscribes to ``odom`` (the vehicle), ``obstacles/markers`` (the obstacles' radii, by id) and the
-obstacle states: ``obstacles/states`` (sensor_msgs/MultiDOFJointState, all obstacles in one
-message) with ``obstacle_input: states`` (default), or ``obstacles/odom`` (one nav_msgs/Odometry
-per obstacle, ``child_frame_id`` = its id, as a tracker may publish them) with
-``obstacle_input: odometry``. Publishes, stamped with the time of the state they were computed
-from:
+Subscribes to ``odom`` (the vehicle) and to the obstacles: ``obstacles/cloud``
+(sensor_msgs/PointCloud2, one point per obstacle with its velocity and radius,
+:mod:`avo_ismc.ros.obstacle_cloud`) with ``obstacle_input: cloud`` (default); for trackers that
+publish those, ``obstacles/states`` (sensor_msgs/MultiDOFJointState, all obstacles in one
+message) with ``obstacle_input: states``, or ``obstacles/odom`` (one nav_msgs/Odometry per
+obstacle, ``child_frame_id`` = its id) with ``obstacle_input: odometry``; these two take the
+radii from ``obstacles/markers``, by id. Publishes, stamped with the time of the state they were
+computed from:
 
 * ``cmd_vel`` (TwistStamped): the command vbar. With ``method: avo`` (the baseline, no filter)
   it is vcheck itself;
@@ -19,11 +21,16 @@ from:
 
 **lockstep**: one decision per stamp, once the vehicle's ``odom`` of that stamp and the
 obstacles of that stamp have arrived (:mod:`avo_ismc.ros.obstacle_input`). The filter then
-advances by ``dt_s``. **realtime**: a timer at ``rate_hz`` decides from the newest data and
-advances the filter by the measured time since the last decision. When the newest odometry or
-obstacle state is older than ``input_timeout_s`` by its stamp (or before the first markers), it
-commands a **safe stop** instead: vcheck = 0, so vbar goes to zero through the filter, and
-``guidance/status`` says ``safe stop: stale ...``.
+advances by ``dt_s``. **realtime**: a decision on every ``odom`` (and, when none comes for 1.5
+periods of ``rate_hz``, on a timer), from the newest data, stamped with the time it is made and
+applies from; the filter advances by the measured time since the last decision. The inputs are
+first brought to that time: each obstacle at constant velocity from its own stamp, the
+vehicle's position with its velocity from the odometry's stamp (see the README for the error
+that remains). When the newest odometry or obstacle state is older than ``input_timeout_s`` by
+its stamp (or before the first markers), it commands a **safe stop** instead: vcheck = 0, so
+vbar goes to zero through the filter, and ``guidance/status`` says ``safe stop: stale ...``.
+The status carries the inputs' ages, the latency (odometry stamp to publication) and the missed
+periods (:mod:`avo_ismc.ros.deadlines`).
 
 Every input is checked (:mod:`avo_ismc.ros.validation`); a rejected message is counted and
 warned about and changes nothing. The first odometry initialises the filter, vbar(0) = v(0)
@@ -38,12 +45,17 @@ from avo_ismc.core.method import get_method
 from avo_ismc.core.timebase import due, dt_to_ns, ns_to_s
 from avo_ismc.ros import conversions, interface
 from avo_ismc.ros.common import AvoNode, ConfigError, run_node
+from avo_ismc.ros.deadlines import DeadlineMonitor
 from avo_ismc.ros.node_config import GUIDANCE
-from avo_ismc.ros.obstacle_input import ObstacleAssembler, ObstacleSet
+from avo_ismc.ros.obstacle_input import CloudInput, ObstacleAssembler, ObstacleSet
 from avo_ismc.ros.stamp_join import LockstepInputs, RealtimeInputs
-from avo_ismc.ros.validation import check_obstacle_markers, check_obstacle_states, check_odometry
+from avo_ismc.ros.validation import (check_obstacle_cloud, check_obstacle_markers,
+                                     check_obstacle_states, check_odometry)
 
 OUTPUTS = ('cmd_vel', 'cmd_accel', 'target_vel', 'guidance_status', 'vehicle_markers')
+#: the topic of each obstacle input
+INPUT_TOPICS = {'cloud': 'obstacle_cloud', 'states': 'obstacle_states',
+                'odometry': 'obstacle_odom'}
 
 
 class GuidanceNode(AvoNode):
@@ -64,40 +76,51 @@ class GuidanceNode(AvoNode):
             self.commander = self.method.commander(values['guidance'], self.radius)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
-        self.obstacles = ObstacleAssembler(per_obstacle=node.obstacle_input == 'odometry')
+        self.obstacle_input = node.obstacle_input
+        self.obstacles = (CloudInput() if node.obstacle_input == 'cloud' else
+                          ObstacleAssembler(per_obstacle=node.obstacle_input == 'odometry'))
         self.decisions = 0
         self.safe_stops = 0             # realtime decisions replaced by a safe stop
         self._stale = ()                # the inputs that were stale at the last realtime tick
         self._last_tick_ns = None
         self._markers_ns = None         # stamp of the last vehicle/markers
         self.pubs = {key: self.publisher(key) for key in OUTPUTS}
+        self.deadlines = None
         if self.mode == 'lockstep':
             self.inputs = LockstepInputs(('odom', 'obstacles'), self._on_step)
             self._obstacle_sets = self._join_obstacles
+            on_odom = lambda t_ns, r, v, _child: self.inputs.put('odom', t_ns, (r, v))  # noqa
         else:
             self.inputs = RealtimeInputs(('odom',))
             self._obstacle_sets = _newest_taken_by_the_timer
-            self._timer = self.create_timer(1.0 / node.rate_hz, self._tick)
-        self.subscribe('odom', check_odometry,
-                       lambda t_ns, r, v, _child: self.inputs.put('odom', t_ns, (r, v)))
+            self.deadlines = DeadlineMonitor(1.0 / node.rate_hz)
+            on_odom = self._on_odom_realtime
+            self._timer = self.create_timer(1.0 / node.rate_hz, self._watchdog)
+        self.subscribe('odom', check_odometry, on_odom)
         max_obstacles = lambda: self.values['node'].max_obstacles      # noqa: E731
-        if node.obstacle_input == 'states':
-            self.subscribe('obstacle_states',
+        if node.obstacle_input == 'cloud':
+            self.subscribe(INPUT_TOPICS['cloud'],
+                           lambda m: check_obstacle_cloud(m, max_obstacles()), self._on_cloud)
+        elif node.obstacle_input == 'states':
+            self.subscribe(INPUT_TOPICS['states'],
                            lambda m: check_obstacle_states(m, max_obstacles()),
-                           self._on_states)
+                           self._on_states, raw=False)
         else:
-            self.subscribe('obstacle_odom', check_odometry, self._on_obstacle_odometry,
-                           stream=lambda values: values[3])
-        self.subscribe('obstacle_markers', lambda m: check_obstacle_markers(m, max_obstacles()),
-                       self._on_markers)
+            self.subscribe(INPUT_TOPICS['odometry'], check_odometry,
+                           self._on_obstacle_odometry, stream=lambda values: values[3])
+        if node.obstacle_input != 'cloud':
+            self.subscribe('obstacle_markers',
+                           lambda m: check_obstacle_markers(m, max_obstacles()),
+                           self._on_markers, raw=False)
         self.parameter_set.on_update(self._apply_updates)
         self.get_logger().info(f'{self.mode} guidance for {self.method.name}, minimizer '
                                f'{self.commander.params.minimizer}, tau '
                                f'{self.commander.params.tau_s} s')
 
     def diagnostic_values(self):
-        """Report the safe stops, besides the rejections."""
-        return {'safe_stops': self.safe_stops}
+        """Report the safe stops and the deadlines (realtime), besides the rejections."""
+        return {'safe_stops': self.safe_stops, **(self.deadlines.values() if self.deadlines
+                                                  else {})}
 
     def _apply_updates(self, values, changed):
         """Take validated parameter updates into use (guidance parameters as one set)."""
@@ -107,6 +130,9 @@ class GuidanceNode(AvoNode):
             self.target = np.array(values['task'].target_position_m, dtype=float)
 
     # ------------------------------------------------------------------ inputs
+    def _on_cloud(self, t_ns, ids, position, velocity, radius):
+        self._obstacle_sets(self.obstacles.on_cloud(t_ns, ids, position, velocity, radius))
+
     def _on_states(self, t_ns, ids, position, velocity):
         self._obstacle_sets(self.obstacles.on_states(t_ns, ids, position, velocity))
 
@@ -123,8 +149,7 @@ class GuidanceNode(AvoNode):
     @property
     def obstacles_topic(self):
         """The topic that carries the obstacle states."""
-        return interface.topic('obstacle_odom' if self.obstacles.per_obstacle
-                               else 'obstacle_states').name
+        return interface.topic(INPUT_TOPICS[self.obstacle_input]).name
 
     def _join_obstacles(self, sets):
         for s in sets:
@@ -136,6 +161,17 @@ class GuidanceNode(AvoNode):
         r, v = values['odom']
         self.obstacles.discard_through(t_ns)
         self._decide(t_ns, r, v, values['obstacles'], self.dt)
+
+    def _on_odom_realtime(self, t_ns, r, v, _child):
+        self.inputs.put('odom', t_ns, (r, v))
+        self._tick()
+
+    def _watchdog(self):
+        """Realtime: decide (a safe stop, if it comes to that) when no odometry comes."""
+        now_ns = self.get_clock().now().nanoseconds
+        if self.deadlines.last_ns is None or (now_ns - self.deadlines.last_ns
+                                              > 1.5 * self.deadlines.period_ns):
+            self._tick()
 
     def _tick(self):
         """Realtime: decide from the newest inputs, or stop safely if they are stale."""
@@ -162,11 +198,16 @@ class GuidanceNode(AvoNode):
         dt = self.dt if self._last_tick_ns is None else (now_ns - self._last_tick_ns) * 1e-9
         self._last_tick_ns = now_ns
         r, v = odom.value
-        self._decide(now_ns, r, v, snapshot or ObstacleSet.empty(now_ns),
-                     max(0.0, dt) if math.isfinite(dt) else 0.0, stale)
+        obstacles = snapshot or ObstacleSet.empty(now_ns)
+        ages = {'odom_age_ms': f'{(now_ns - odom.t_ns) * 1e-6:.3f}',
+                'obstacles_age_ms': f'{1e3 * obstacles.age_s(now_ns):.3f}'}
+        # the state and the obstacles at the time the command applies: now
+        r = r + v * ((now_ns - odom.t_ns) * 1e-9)
+        self._decide(now_ns, r, v, obstacles.at(now_ns),
+                     max(0.0, dt) if math.isfinite(dt) else 0.0, stale, ages, odom.t_ns)
 
     # ------------------------------------------------------------------ the decision
-    def _decide(self, t_ns, r, v, obstacles, dt, stale=()):
+    def _decide(self, t_ns, r, v, obstacles, dt, stale=(), realtime=None, odom_ns=None):
         """Decide (or, with ``stale`` inputs, stop safely), advance the filter, publish."""
         if stale:
             cmd = self.commander.safe_stop(v, dt)
@@ -182,17 +223,20 @@ class GuidanceNode(AvoNode):
                 f'no admissible velocity at t = {ns_to_s(t_ns):.2f} s; least-penetration '
                 f'fallback (predicted clearance {dec.predicted_clearance_m:.4f} m)',
                 throttle_duration_sec=1.0)
-        self.pubs['cmd_vel'].publish(conversions.twist_stamped(t_ns, cmd.v_bar))
-        self.pubs['cmd_accel'].publish(conversions.accel_stamped(t_ns, cmd.v_bar_dot))
-        self.pubs['target_vel'].publish(conversions.twist_stamped(t_ns, cmd.v_check))
-        extra = {'rejected_messages': self.guard.total, 'stale_inputs': ','.join(stale)}
+        self.pubs['cmd_vel'].publish(conversions.twist_stamped_cdr(t_ns, cmd.v_bar))
+        self.pubs['cmd_accel'].publish(conversions.accel_stamped_cdr(t_ns, cmd.v_bar_dot))
+        self.pubs['target_vel'].publish(conversions.twist_stamped_cdr(t_ns, cmd.v_check))
+        if self.deadlines is not None:
+            self.deadlines.output(self.get_clock().now().nanoseconds, odom_ns, not stale)
+        extra = {'rejected_messages': self.guard.total, 'stale_inputs': ','.join(stale),
+                 **(realtime or {}), **(self.deadlines.values() if self.deadlines else {})}
         v_max = self.commander.params.v_max_mps
         if dec is None:
-            status = conversions.decision_status(
+            status = conversions.decision_status_cdr(
                 t_ns, False, math.nan, 0, len(obstacles.radius), self.method.name, v_max,
                 self.radius, extra=extra, message='safe stop: stale ' + ', '.join(stale))
         else:
-            status = conversions.decision_status(
+            status = conversions.decision_status_cdr(
                 t_ns, dec.admissible, dec.predicted_clearance_m, dec.n_candidates,
                 dec.n_obstacles, self.method.name, v_max, self.radius, extra=extra)
         self.pubs['guidance_status'].publish(status)

@@ -18,8 +18,8 @@ obstacle; ``event``: now and then (a latched state); ``steady``: on a steady-clo
 **QoS roles** (:data:`QOS_ROLES`), all reliable:
 
 * ``state``: what a consumer needs the latest of and, in lockstep, every sample of (odometry,
-  obstacles, ``/clock``): keep-last ``STREAM_DEPTH``, transient-local, so a subscriber that
-  matches late still gets the samples it missed;
+  the obstacle cloud and states, ``/clock``): keep-last ``STREAM_DEPTH``, transient-local, so a
+  subscriber that matches late still gets the samples it missed;
 * ``command``: cmd_vel, cmd_accel, wrench: the same history, so a lockstep controller that
   matches late still gets step 0. Whether a command is fresh is judged from its stamp against
   the node's clock, never from when it arrived, so a command replayed to a restarted node is
@@ -28,8 +28,8 @@ obstacle; ``event``: now and then (a latched state); ``steady``: on a steady-clo
   ``STREAM_DEPTH``, volatile;
 * ``burst``: one message per obstacle (``obstacles/odom``): keep-last ``BURST_DEPTH``, volatile;
 * ``visual``: MarkerArrays: keep-last 10, volatile;
-* ``scene``: what describes the run and changes rarely (the plant's status): keep-last 1,
-  transient-local (latched);
+* ``scene``: what describes the run and changes rarely (the plant's status, the obstacles'
+  names): keep-last 1, transient-local (latched);
 * ``diagnostics``: ``/diagnostics``, keep-last 10, volatile.
 
 A subscriber with the default QoS (``ros2 topic echo``: reliable, volatile, depth 10) is
@@ -94,12 +94,16 @@ class Topic:
 
 TOPICS = (
     Topic('odom', 'odom', 'nav_msgs/msg/Odometry', PLANT, (GUIDANCE, CONTROLLER), 'state'),
-    Topic('obstacle_states', 'obstacles/states', 'sensor_msgs/msg/MultiDOFJointState', OBSTACLES,
+    Topic('obstacle_cloud', 'obstacles/cloud', 'sensor_msgs/msg/PointCloud2', OBSTACLES,
           (GUIDANCE,), 'state'),
+    Topic('obstacle_names', 'obstacles/names', 'diagnostic_msgs/msg/DiagnosticArray', OBSTACLES,
+          (), 'scene', rate='event'),
+    Topic('obstacle_states', 'obstacles/states', 'sensor_msgs/msg/MultiDOFJointState', OBSTACLES,
+          (), 'state', rate='periodic', period_param='states_period_s'),
     Topic('obstacle_odom', 'obstacles/odom', 'nav_msgs/msg/Odometry', OBSTACLES, (), 'burst',
           rate='per_obstacle', period_param='odometry_period_s'),
     Topic('obstacle_markers', 'obstacles/markers', 'visualization_msgs/msg/MarkerArray',
-          OBSTACLES, (GUIDANCE,), 'visual', rate='periodic', period_param='markers_period_s',
+          OBSTACLES, (), 'visual', rate='periodic', period_param='markers_period_s',
           stamp='first_marker'),
     Topic('cmd_vel', 'cmd_vel', 'geometry_msgs/msg/TwistStamped', GUIDANCE, (CONTROLLER,),
           'command'),

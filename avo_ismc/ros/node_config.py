@@ -22,7 +22,7 @@ from avo_ismc.core.params import (ControllerParams, DisturbanceParams, GuidanceP
 from avo_ismc.ros.validation import DEFAULT_MAX_OBSTACLES
 
 MODES = ('lockstep', 'realtime')
-OBSTACLE_INPUTS = ('states', 'odometry')
+OBSTACLE_INPUTS = ('cloud', 'states', 'odometry')
 
 PLANT = 'plant_simulator'
 OBSTACLES = 'obstacle_publisher'
@@ -51,7 +51,8 @@ class PlantNodeConfig:
     """What the plant simulator needs besides the model and the task."""
 
     mode: str = _mode()
-    autostart: bool = parameter(True, 'lockstep: start step 0 once odom and wrench are matched')
+    autostart: bool = parameter(True, 'lockstep: start step 0 once odom and wrench are matched; '
+                                'realtime: start at once (false: both on the ~/start service)')
     recorder_window_steps: int = parameter(
         0, 'lockstep: wait for the recorder to be within this many steps (0: do not wait)',
         low=0, high=100_000, read_only=True)
@@ -70,10 +71,21 @@ class ObstacleNodeConfig:
     scenario_file: str = parameter('', 'scenario YAML with the obstacles ("": the installed '
                                    "paper scenario)", read_only=True)
     rate_hz: float = _rate('update')
-    markers_period_s: float = parameter(0.1, 'publish obstacles/markers once per period, by '
+    markers_period_s: float = parameter(1.0, 'publish obstacles/markers once per period, by '
                                         'stamp (0: never)', unit='s', low=0.0, high=1e6)
-    odometry_period_s: float = parameter(0.1, 'publish obstacles/odom once per period, by stamp '
+    odometry_period_s: float = parameter(1.0, 'publish obstacles/odom once per period, by stamp '
                                          '(0: never)', unit='s', low=0.0, high=1e6)
+    states_period_s: float = parameter(0.0, 'publish obstacles/states once per period, by stamp '
+                                       '(0: never; at most the update period: every update)',
+                                       unit='s', low=0.0, high=1e6)
+    start_with_plant: bool = parameter(False, 'realtime: scenario time 0 is the start that the '
+                                       "plant announces on plant/status (until then the "
+                                       'obstacles hold their initial state); false: the first '
+                                       'update', read_only=True)
+    lookahead_steps: int = parameter(0, 'lockstep: also publish the next steps (dt_s apart) '
+                                     'ahead of /clock; the obstacles do not depend on the '
+                                     'vehicle, so the guidance then has them before the odometry',
+                                     low=0, high=100, read_only=True)
 
     def __post_init__(self):
         validate_fields(self, OBSTACLES)
@@ -87,9 +99,10 @@ class GuidanceNodeConfig:
     method: str = parameter('ismc', 'ismc (filter, for the sliding mode controller) or avo '
                             '(baseline)', choices=METHOD_NAMES, read_only=True)
     obstacle_input: str = parameter(
-        'states', 'states: obstacles/states (one message per update); odometry: obstacles/odom '
-        '(one per obstacle)', choices=OBSTACLE_INPUTS, read_only=True)
-    markers_period_s: float = parameter(0.1, 'publish vehicle/markers once per period, by stamp '
+        'cloud', 'cloud: obstacles/cloud (PointCloud2, radii included); states: '
+        'obstacles/states; odometry: obstacles/odom (one per obstacle); the last two take the '
+        'radii from obstacles/markers', choices=OBSTACLE_INPUTS, read_only=True)
+    markers_period_s: float = parameter(1.0, 'publish vehicle/markers once per period, by stamp '
                                         '(0: never)', unit='s', low=0.0, high=1e6)
     input_timeout_s: float = parameter(0.5, 'realtime: odom or obstacle data older than this '
                                        'commands a safe stop', unit='s', low=1e-3, high=1e3)
@@ -150,7 +163,8 @@ SCHEMAS = {
     PLANT: (Group('node', PlantNodeConfig), _VEHICLE_MODEL, Group('simulation', SimulationParams),
             Group('disturbance', DisturbanceParams, prefix='disturbance_'),
             Group('task', TaskParams, read_only=True)),
-    OBSTACLES: (Group('node', ObstacleNodeConfig),),
+    OBSTACLES: (Group('node', ObstacleNodeConfig),
+                Group('simulation', SimulationParams, only=('dt_s',))),
     GUIDANCE: (Group('node', GuidanceNodeConfig),
                Group('vehicle', VehicleParams, prefix='vehicle_', only=('radius_m',)),
                Group('task', TaskParams, only=('target_position_m',)),

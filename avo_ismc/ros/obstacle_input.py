@@ -1,13 +1,15 @@
 r"""
 The guidance's obstacle input: complete obstacle sets, with radii, from whatever carries them.
 
-No rclpy. The states come as one message per update (``obstacles/states``) or as one Odometry
-per obstacle (``obstacles/odom``); the radii come with the obstacle markers, by id.
+No rclpy. The obstacles come as one PointCloud2 per update
+(``obstacles/cloud``, the default), which carries the radii, and is a complete set at once; or
+as one MultiDOFJointState per update (``obstacles/states``) or one Odometry per obstacle
+(``obstacles/odom``), whose radii come with the obstacle markers, by id.
 :class:`ObstacleAssembler` turns them into :class:`ObstacleSet`\\ s:
 
 * **by stamp** (lockstep): a set is complete when the whole-set message of its stamp has come
-  (``states``), or an Odometry of that stamp for every obstacle with a radius (``odometry``), and
-  every obstacle in it has a radius;
+  (``cloud``, ``states``), or an Odometry of that stamp for every obstacle with a radius
+  (``odometry``), and every obstacle in it has a radius;
 * **newest** (realtime, :meth:`ObstacleAssembler.snapshot`): the newest whole-set message, or
   the newest state of each obstacle, with each obstacle's own stamp.
 
@@ -16,7 +18,7 @@ markers have come; states that arrive before the first markers wait for them.
 """
 
 from dataclasses import dataclass
-from typing import Tuple
+from typing import Sequence
 
 import numpy as np
 
@@ -28,7 +30,7 @@ class ObstacleSet:
     """Obstacles at stamp ``t_ns``: ids, positions (M, 3), velocities (M, 3), radii (M,)."""
 
     t_ns: int
-    ids: Tuple[str, ...]
+    ids: Sequence
     position: np.ndarray
     velocity: np.ndarray
     radius: np.ndarray
@@ -39,6 +41,55 @@ class ObstacleSet:
         """Return a set with no obstacle."""
         z = np.zeros((0, 3))
         return ObstacleSet(t_ns, (), z, z, np.zeros(0), np.zeros(0, dtype=np.int64))
+
+    def at(self, t_ns):
+        """
+        Return the set moved to time ``t_ns`` at constant velocity, each from its own stamp.
+
+        What remains of the error, for an obstacle whose stamp is ``a`` seconds old, is
+        ``|dv| a`` if its velocity changed by dv within those ``a`` seconds (nothing otherwise).
+        """
+        age_s = (t_ns - self.stamps_ns) * 1e-9
+        return ObstacleSet(t_ns, self.ids, self.position + self.velocity * age_s[:, None],
+                           self.velocity, self.radius, np.full(len(self.ids), t_ns))
+
+    def age_s(self, t_ns):
+        """Seconds from the oldest obstacle's stamp to ``t_ns`` (0 without obstacles)."""
+        return float((t_ns - self.stamps_ns.min()) * 1e-9) if len(self.stamps_ns) else 0.0
+
+    @staticmethod
+    def of_cloud(t_ns, ids, position, velocity, radius):
+        """Return the whole set of one cloud: every obstacle has the cloud's stamp."""
+        return ObstacleSet(t_ns, ids, position, velocity, radius,
+                           np.full(len(ids), t_ns, dtype=np.int64))
+
+
+class CloudInput:
+    """
+    The ``obstacles/cloud`` input: each message is a complete set, radii included.
+
+    ``on_cloud`` returns it at once; :meth:`snapshot` is the newest by stamp.
+    """
+
+    per_obstacle = False
+    markers_seen = True         # the radii come with the points
+
+    def __init__(self):
+        self._newest = None
+
+    def on_cloud(self, t_ns, ids, position, velocity, radius):
+        """Take one cloud; return the completed set (a list of one)."""
+        s = ObstacleSet.of_cloud(t_ns, ids, position, velocity, radius)
+        if self._newest is None or t_ns >= self._newest.t_ns:
+            self._newest = s
+        return [s]
+
+    def discard_through(self, t_ns):
+        """Nothing waits: each cloud is complete."""
+
+    def snapshot(self):
+        """Return the newest cloud (None before any)."""
+        return self._newest
 
 
 class ObstacleAssembler:

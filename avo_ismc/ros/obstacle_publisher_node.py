@@ -4,32 +4,47 @@
 Loads the obstacles of ``scenario_file`` (default: the installed paper scenario) and publishes,
 for each update time t:
 
-* ``obstacles/states``: one sensor_msgs/MultiDOFJointState with every obstacle, in the
-  scenario's order: ``joint_names`` the ids, ``transforms[i].translation`` the positions and
-  ``twist[i].linear`` the (piecewise-constant) velocities. This is what the guidance uses; one
-  message per update, however many obstacles (an empty one when there are none);
+* ``obstacles/cloud``: one sensor_msgs/PointCloud2 with a point per obstacle, in the scenario's
+  order: position, (piecewise-constant) velocity, radius, and the obstacle's index as ``id``
+  (:mod:`avo_ismc.ros.obstacle_cloud`). This is what the guidance uses; one message per update,
+  packed with numpy, however many obstacles (an empty cloud when there are none);
+* ``obstacles/names`` (latched, once): the name of each id;
 * ``obstacles/markers``: a visualization_msgs/MarkerArray with a sphere per obstacle (``ns``
-  "obstacles", ``id`` = index, ``text`` = obstacle id, scale = its diameter), at the first update
-  and then once per ``markers_period_s`` of stamps. It carries the radii. A scenario without
-  obstacles gets a single DELETEALL marker;
-* ``obstacles/odom``: one nav_msgs/Odometry per obstacle (``child_frame_id`` = its id), once per
-  ``odometry_period_s`` of stamps (0: never), for tools that display or consume Odometry.
+  "obstacles", ``id`` = index, ``text`` = obstacle name, scale = its diameter), at the first
+  update and then once per ``markers_period_s`` of stamps (1 s). A scenario without obstacles
+  gets a single DELETEALL marker. It also gives the radii to a guidance that reads
+  ``obstacles/states`` or ``obstacles/odom``;
+* ``obstacles/odom``: one nav_msgs/Odometry per obstacle (``child_frame_id`` = its name), once
+  per ``odometry_period_s`` of stamps (1 s; 0: never), for tools that display or consume
+  Odometry;
+* ``obstacles/states``: one sensor_msgs/MultiDOFJointState with every obstacle (``joint_names``
+  the names), once per ``states_period_s`` (0, the default: never), for consumers of that type.
 
-Markers and odometry go out before the states of the same update. The decimation is by stamp
-(:func:`avo_ismc.core.timebase.due`), so the recorder knows which stamps carry them.
+Markers, odometry and states go out before the cloud of the same update. The decimation is by
+stamp (:func:`avo_ismc.core.timebase.due`), so the recorder knows which stamps carry them.
 
 A ``/clock`` that goes back in time is rejected, counted (``/diagnostics``) and warned about.
 
-**lockstep**: an update for every new time on ``/clock``. **realtime**: a timer at ``rate_hz``,
-stamped with the node's clock; the scenario's time 0 is the first update.
+**lockstep**: an update for every new time on ``/clock``; with ``lookahead_steps`` = L > 0 also
+for the next L steps (``dt_s`` apart), ahead of the clock: the obstacles do not depend on the
+vehicle, so the guidance has them by the time the plant's odometry comes, one message fewer on
+the critical path of a step (the orchestrator sets L = 1; a bag then ends with L clouds past the
+final state). **realtime**: a timer at ``rate_hz``, stamped with the node's clock; the
+scenario's time 0 is the first update, or with ``start_with_plant`` the start stamp of the
+plant's ``plant/status`` (the obstacles hold their initial state until then), so that the
+vehicle and the obstacles start together. The achieved rate and the missed periods go to
+``/diagnostics``.
 """
+
+import numpy as np
 
 from avo_ismc.core.scenario import load_scenario, ScenarioError
 from avo_ismc.core.timebase import due, dt_to_ns, ns_to_s
 from avo_ismc.ros import conversions
 from avo_ismc.ros.common import AvoNode, ConfigError, run_node
 from avo_ismc.ros.node_config import OBSTACLES
-from avo_ismc.ros.validation import check_clock
+from avo_ismc.ros.deadlines import DeadlineMonitor
+from avo_ismc.ros.validation import check_clock, check_plant_status
 from visualization_msgs.msg import MarkerArray
 
 
@@ -47,29 +62,49 @@ class ObstaclePublisherNode(AvoNode):
         except ScenarioError as exc:
             raise ConfigError(f"parameter 'scenario_file': {exc}") from None
         self.field = scenario.obstacle_field()
+        self.cloud_ids = np.arange(len(self.field), dtype=np.uint32)
+        self.dt_ns = dt_to_ns(self.values['simulation'].dt_s)
         self.last_t_ns = -1
-        self._sent_ns = {'markers': None, 'odometry': None}    # stamps of the last of each
+        self._sent_ns = {'markers': None, 'odometry': None, 'states': None}   # the last of each
         self._t0_ns = None      # realtime: scenario time 0 is the first update
+        self.cloud_pub = self.publisher('obstacle_cloud')
         self.states_pub = self.publisher('obstacle_states')
         self.odom_pub = self.publisher('obstacle_odom')
         self.marker_pub = self.publisher('obstacle_markers')
+        self.publisher('obstacle_names').publish(conversions.obstacle_names(0, self.field.ids))
+        self.deadlines = None
         if self.mode == 'lockstep':
             self.subscribe('clock', lambda m: (check_clock(m),), self._on_clock)
         else:
+            self.deadlines = DeadlineMonitor(1.0 / node.rate_hz)
+            if node.start_with_plant:
+                self.subscribe('plant_status', check_plant_status, self._on_plant_status,
+                               raw=False)
             self._timer = self.create_timer(1.0 / node.rate_hz, self._tick)
         self.parameter_set.on_update()
         self.get_logger().info(f'{len(self.field)} obstacles from '
                                f'{node.scenario_file or "paper scenario"}, {self.mode}')
 
+    def diagnostic_values(self):
+        """Report the deadlines (realtime), besides the rejections."""
+        return self.deadlines.values() if self.deadlines else {}
+
+    def _on_plant_status(self, t_ns, running, _finished):
+        if running and self._t0_ns is None:
+            self._t0_ns = t_ns
+
     def _on_clock(self, t_ns):
-        if t_ns > self.last_t_ns:
-            self.publish_at(t_ns)
+        for k in range(self.values['node'].lookahead_steps + 1):
+            stamp = t_ns + k * self.dt_ns
+            if stamp > self.last_t_ns:
+                self.publish_at(stamp)
 
     def _tick(self):
         now_ns = self.get_clock().now().nanoseconds
-        if self._t0_ns is None:
+        if self._t0_ns is None and not self.values['node'].start_with_plant:
             self._t0_ns = now_ns
-        self.publish_at(now_ns, scenario_t_ns=now_ns - self._t0_ns)
+        self.publish_at(now_ns, scenario_t_ns=0 if self._t0_ns is None else now_ns - self._t0_ns)
+        self.deadlines.output(now_ns)
 
     def _due(self, stream, t_ns, period_s):
         if due(t_ns, self._sent_ns[stream], dt_to_ns(period_s)):
@@ -89,9 +124,12 @@ class ObstaclePublisherNode(AvoNode):
                 for i, ident in enumerate(ids)] or [conversions.delete_all_marker(t_ns)]))
         if self._due('odometry', t_ns, node.odometry_period_s):
             for i, ident in enumerate(ids):
-                self.odom_pub.publish(conversions.odometry(t_ns, pos[i], vel[i],
-                                                           child_frame_id=ident))
-        self.states_pub.publish(conversions.obstacle_states(t_ns, ids, pos, vel))
+                self.odom_pub.publish(conversions.odometry_cdr(t_ns, pos[i], vel[i],
+                                                               child_frame_id=ident))
+        if self._due('states', t_ns, node.states_period_s):
+            self.states_pub.publish(conversions.obstacle_states(t_ns, ids, pos, vel))
+        self.cloud_pub.publish(conversions.obstacle_cloud_cdr(t_ns, self.cloud_ids, pos, vel,
+                                                              self.field.radius))
 
 
 def main(args=None):

@@ -18,9 +18,14 @@ the last step the recorder has completely written) has reached step k - L. The r
 never lags by more than L steps, so no publisher's history can overflow before it is recorded.
 
 **realtime**: a timer at 1/dt_s on the node's clock steps the plant with the newest wrench; a
-wrench older than ``command_timeout_s`` by its stamp is dropped and the plant gets zero force.
-Until the first wrench arrives the plant holds its initial state (and publishes it). Reaching
-the target is announced on ``plant/status``; the plant goes on stepping.
+wrench older than ``command_timeout_s`` by its stamp is dropped and the plant gets zero force
+(the period counts as missed). With ``autostart`` (the default) the run starts at once: the
+plant publishes its initial state, and holds it until the first wrench arrives. Without it, the
+plant publishes nothing until its ``~/start`` service is called (the orchestrator does so once
+every node is matched). The start is announced on ``plant/status`` (``running``, stamped with
+the start: the run's time 0, which the obstacle publisher can follow), and so is reaching the
+target; the plant goes on stepping. The missed periods and the achieved rate go to
+``/diagnostics``.
 
 Inputs are checked (:mod:`avo_ismc.ros.validation`): a ``wrench`` with a NaN or Inf, a force above
 1e6 N or a stamp older than the last one is rejected, counted and warned about, and never reaches
@@ -37,8 +42,12 @@ from avo_ismc.core.timebase import dt_to_ns, ns_to_s, step_stamp
 from avo_ismc.ros import conversions
 from avo_ismc.ros.common import AvoNode, ConfigError, run_node
 from avo_ismc.ros.node_config import PLANT
+from avo_ismc.ros.deadlines import DeadlineMonitor
 from avo_ismc.ros.stamp_join import RealtimeInputs
 from avo_ismc.ros.validation import check_clock, check_wrench_stamped
+
+
+MAX_CATCH_UP_STEPS = 100           # realtime: at most 1 s of integration in one tick
 
 
 class PlantSimulatorNode(AvoNode):
@@ -77,14 +86,15 @@ class PlantSimulatorNode(AvoNode):
         self.status_pub = self.publisher('plant_status')
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._start_timer = None
-        self._t0_ns = None              # realtime: d(t) counts from the first step
+        self._t0_ns = None              # realtime: the start; d(t) counts from it
+        self.deadlines = None
         if self.mode == 'lockstep':
             on_wrench = self._step_lockstep
             self._start_timer = self.create_timer(0.05, self._maybe_autostart, clock=steady)
         else:
             self.inputs = RealtimeInputs(('wrench',))
             on_wrench = lambda t_ns, force: self.inputs.put('wrench', t_ns, force)  # noqa: E731
-            self.started = True
+            self.deadlines = DeadlineMonitor(self.dt)
             self._timer = self.create_timer(self.dt, self._step_realtime)
         self.wrench_sub = self.subscribe('wrench', check_wrench_stamped, on_wrench)
         self.start_srv = self.create_service(Trigger, '~/start', self._on_start)
@@ -93,6 +103,10 @@ class PlantSimulatorNode(AvoNode):
         self.parameter_set.on_update()
         self.get_logger().info(f'{self.mode} plant, dt {self.dt} s, mass {self.vehicle.mass_kg} '
                                f'kg, disturbance {self.disturbance.params.kind}')
+
+    def diagnostic_values(self):
+        """Report the deadlines (realtime), besides the rejections."""
+        return self.deadlines.values() if self.deadlines else {}
 
     def _reached(self):
         return bool(np.linalg.norm(self.state.r - self.target) <= self.tolerance)
@@ -108,21 +122,24 @@ class PlantSimulatorNode(AvoNode):
             self._begin()
 
     def _on_start(self, request, response):
-        if self.mode != 'lockstep':
-            response.success, response.message = False, 'start is for lockstep mode'
-        elif self.started:
+        if self.started:
             response.success, response.message = False, 'already started'
         else:
             self._begin()
-            response.success, response.message = True, 'step 0 published'
+            response.success, response.message = True, (
+                'step 0 published' if self.mode == 'lockstep' else 'running')
         return response
 
     def _begin(self):
         self.started = True
         if self._start_timer is not None:
             self._start_timer.cancel()
-        self._status(0, False, 'running')
-        self._publish_state()
+        if self.mode == 'lockstep':
+            self._status(0, False, 'running')
+            self._publish_state()
+        else:
+            self._t0_ns = self.get_clock().now().nanoseconds
+            self._status(self._t0_ns, False, 'running')
 
     def _on_progress(self, t_ns):
         self.recorded_ns = max(self.recorded_ns, t_ns)
@@ -135,8 +152,8 @@ class PlantSimulatorNode(AvoNode):
             self.pending = True     # published by _on_progress when the recorder catches up
             return
         self.pending = False
-        self.clock_pub.publish(conversions.clock(t_ns))
-        self.odom_pub.publish(conversions.odometry(t_ns, self.state.r, self.state.v))
+        self.clock_pub.publish(conversions.clock_cdr(t_ns))
+        self.odom_pub.publish(conversions.odometry_cdr(t_ns, self.state.r, self.state.v))
         if self.done:
             reason = 'target reached' if self._reached() else 'time limit'
             self._status(t_ns, True, f'finished: {reason}')
@@ -148,35 +165,52 @@ class PlantSimulatorNode(AvoNode):
             return      # not the wrench of the current step (stale or early)
         d = self.disturbance(ns_to_s(t_ns))
         self.state = plant_step(self.state, force, d, self.dt, self.vehicle)
-        self.dist_pub.publish(conversions.wrench_stamped(t_ns, d))
         self.k += 1
         self.done = self._reached() or self.k >= self.n_max
-        self._publish_state()
+        self._publish_state()       # first: the next step waits for it
+        self.dist_pub.publish(conversions.wrench_stamped_cdr(t_ns, d))
 
     # ------------------------------------------------------------------ realtime
     def _step_realtime(self):
+        """
+        Realtime: integrate up to the clock, and publish the state.
+
+        A late timer does not slow the plant down: it integrates every step of ``dt_s`` up to
+        now (with the newest wrench), so the vehicle's time keeps to the clock, as the
+        obstacles' does; the state is stamped with its own time, ``t0 + k dt``.
+        """
+        if not self.started:
+            if not self.values['node'].autostart:
+                return          # nothing before ~/start
+            self._begin()
         now_ns = self.get_clock().now().nanoseconds
+        due = min((now_ns - self._t0_ns) // self.dt_ns - self.k, MAX_CATCH_UP_STEPS)
+        if due < 1:
+            return              # early: the step of this period is done
         if 'wrench' not in self.inputs.latest:
             # hold the initial state until a controller is there, rather than free-fall
-            self.odom_pub.publish(conversions.odometry(now_ns, self.state.r, self.state.v))
+            self.k += due
+            self.odom_pub.publish(conversions.odometry_cdr(
+                self._t0_ns + self.k * self.dt_ns, self.state.r, self.state.v))
             return
         force = np.zeros(3)
-        if self.inputs.age_s('wrench', now_ns) <= self.values['node'].command_timeout_s:
+        fresh = self.inputs.age_s('wrench', now_ns) <= self.values['node'].command_timeout_s
+        if fresh:
             force = self.inputs.value('wrench')
         else:
             self.get_logger().warning('wrench: stale, applying zero force',
                                       throttle_duration_sec=1.0)
-        if self._t0_ns is None:
-            self._t0_ns = now_ns
-            self._status(now_ns, False, 'running')
-        d = self.disturbance(ns_to_s(now_ns - self._t0_ns))
-        self.state = plant_step(self.state, force, d, self.dt, self.vehicle)
-        self.k += 1
-        self.dist_pub.publish(conversions.wrench_stamped(now_ns, d))
-        self.odom_pub.publish(conversions.odometry(now_ns, self.state.r, self.state.v))
+        for _ in range(due):
+            d = self.disturbance(ns_to_s(self.k * self.dt_ns))
+            self.state = plant_step(self.state, force, d, self.dt, self.vehicle)
+            self.k += 1
+        t_ns = self._t0_ns + self.k * self.dt_ns
+        self.odom_pub.publish(conversions.odometry_cdr(t_ns, self.state.r, self.state.v))
+        self.dist_pub.publish(conversions.wrench_stamped_cdr(t_ns - self.dt_ns, d))
+        self.deadlines.output(now_ns, self.inputs.latest['wrench'].t_ns, fresh)
         if not self.done and self._reached():
             self.done = True
-            self._status(now_ns, True, 'finished: target reached')
+            self._status(t_ns, True, 'finished: target reached')
 
 
 def main(args=None):

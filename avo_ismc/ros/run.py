@@ -30,12 +30,13 @@ from avo_ismc.core.method import get_method
 from avo_ismc.core.metrics import format_summary, RunSummary, summarize_series
 from avo_ismc.core.scenario import save_scenario, scenario_to_dict
 from avo_ismc.recording import BagWriter, RUN_METADATA
-from avo_ismc.ros import interface
+from avo_ismc.ros import interface, report
+from avo_ismc.ros.common import make_executor, spin_for
 from avo_ismc.ros.node_config import NODES
 from avo_ismc.ros.recorder import Recorder, StepProgress
 from avo_ismc.ros.run_config import node_parameters, params_file, run_directory, RunConfig
-from avo_ismc.ros.supervisor import (acquire_domain_id, check_children, Child, Interrupts,
-                                     RunError, stop_children)
+from avo_ismc.ros.supervisor import (acquire_domain_id, check_children, Child, cpu_seconds,
+                                     Interrupts, RunError, stop_children)
 
 NODE_MODULES = {interface.PLANT: 'avo_ismc.ros.plant_simulator_node',
                 interface.OBSTACLES: 'avo_ismc.ros.obstacle_publisher_node',
@@ -56,6 +57,7 @@ class RunOutcome:
     bag_dir: Optional[str]
     failure: Optional[str]
     summary: Optional[RunSummary]
+    cpu_s: Optional[dict] = None        # CPU seconds of each process while the run stepped
 
 
 def run_metadata(config: RunConfig, parameters) -> dict:
@@ -75,6 +77,7 @@ class Run:
         self.config, self.interrupts, self.out, self.err = config, interrupts, out, err
         self.children = []
         self.wall_started = self.wall_ended = time.monotonic()
+        self.cpu_s = None
 
     def _print(self, text, err=False):
         print(text, file=self.err if err else self.out, flush=True)
@@ -109,16 +112,20 @@ class Run:
             return RunOutcome(130, bag_dir, failure, None)
         if self.interrupts.stop and failure is None:
             failure = 'interrupted'
-        summary = self._summary(bag_dir)
+        summary, rec = self._summary(bag_dir)
         if summary is not None:
             self._print(format_summary(summary, get_method(config.method).label))
+            self._print(report.cpu_line(self.cpu_s, config.realtime, summary.steps,
+                                        self.wall_ended - self.wall_started))
+            for line in report.deadline_lines(rec.deadlines):
+                self._print(line)
         counts = writer.counts()
         self._print(f'recorded {writer.message_count} messages: '
                     + ', '.join(f'{k} {v}' for k, v in counts.items()))
         if failure:
             self._print(f'run failed: {failure}', err=True)
         self._print(f'bag: {bag_dir}')
-        return RunOutcome(1 if failure else 0, bag_dir, failure, summary)
+        return RunOutcome(1 if failure else 0, bag_dir, failure, summary, self.cpu_s)
 
     def _record(self, writer, bag_dir, parameters, params_path, domain_id):
         import rclpy
@@ -156,15 +163,14 @@ class Run:
             if self.interrupts.stop:
                 return False
             check_children(self.children)
-            executor.spin_once(timeout_sec=SPIN_S)
+            spin_for(executor, SPIN_S)
             if time.monotonic() > deadline:
                 raise RunError(f'{what() if callable(what) else what} within {timeout_s:.0f} s')
         return True
 
     def _loop(self, recorder):
-        from rclpy.executors import SingleThreadedExecutor
         from std_srvs.srv import Trigger
-        executor = SingleThreadedExecutor()
+        executor = make_executor()
         executor.add_node(recorder.node)
         missing = ['(not checked yet)']
 
@@ -175,22 +181,36 @@ class Run:
         if not self._spin_until(executor, matched, MATCH_TIMEOUT_S,
                                 lambda: 'endpoints not matched: ' + ', '.join(missing)):
             return 'interrupted before the start'
-        if not self.config.realtime:
-            client = recorder.start_client
-            if not self._spin_until(executor, client.service_is_ready, MATCH_TIMEOUT_S,
-                                    'plant start service not available'):
-                return 'interrupted before the start'
-            future = client.call_async(Trigger.Request())
-            if not self._spin_until(executor, future.done, MATCH_TIMEOUT_S,
-                                    'no answer of the plant start service'):
-                return 'interrupted before the start'
-            if not future.result().success:
-                raise RunError(f'plant refused to start: {future.result().message}')
+        # both modes start on the plant's ~/start once everything is matched
+        client = recorder.start_client
+        if not self._spin_until(executor, client.service_is_ready, MATCH_TIMEOUT_S,
+                                'plant start service not available'):
+            return 'interrupted before the start'
+        future = client.call_async(Trigger.Request())
+        if not self._spin_until(executor, future.done, MATCH_TIMEOUT_S,
+                                'no answer of the plant start service'):
+            return 'interrupted before the start'
+        if not future.result().success:
+            raise RunError(f'plant refused to start: {future.result().message}')
         self.wall_started = started = time.monotonic()
         recorder.last_message_s = started
+        before = self._cpu()
+        try:
+            return self._step(executor, recorder, started)
+        finally:
+            after = self._cpu()
+            self.cpu_s = {name: after[name] - before[name] for name in before}
+
+    def _cpu(self):
+        """CPU seconds so far of each child and of the orchestrator (the recorder)."""
+        out = {c.name: c.cpu_seconds() for c in self.children}
+        out['recorder'] = cpu_seconds()
+        return out
+
+    def _step(self, executor, recorder, started):
         done_at = None
         while True:
-            executor.spin_once(timeout_sec=SPIN_S)
+            spin_for(executor, SPIN_S)
             if self.interrupts.stop:
                 return None
             check_children(self.children)
@@ -213,9 +233,9 @@ class Run:
             rec = read_run(bag_dir)
         except Exception as exc:       # an unreadable bag is itself the failure to report
             self._print(f'could not read back the bag: {exc}', err=True)
-            return None
+            return None, None
         if len(rec.t) == 0:
-            return None
+            return None, rec
         sc = self.config.scenario
         return summarize_series(
             method=self.config.method, t=rec.t, r=rec.r, v=rec.v, v_bar=rec.v_bar,
@@ -223,7 +243,7 @@ class Run:
             obstacle_ids=rec.obstacle_ids, vehicle_radius_m=sc.params.vehicle.radius_m,
             v_max_mps=sc.params.guidance.v_max_mps, target=sc.target_position_m,
             tolerance_m=sc.params.simulation.target_tolerance_m, admissible=rec.admissible,
-            wall_time_s=self.wall_ended - self.wall_started)
+            wall_time_s=self.wall_ended - self.wall_started), rec
 
 
 def run(config: RunConfig, interrupts: Interrupts = None, out=sys.stdout,

@@ -21,7 +21,6 @@ from avo_ismc.ros.node_config import (CONTROLLER, ControllerNodeConfig, GUIDANCE
                                       PlantNodeConfig, ros_parameters)
 
 RECORDER_WINDOW_STEPS = 5         # the plant never runs further ahead of the recorder
-DECIMATION_PERIOD_S = 0.1         # markers and per-obstacle odometry: every 10th step
 
 
 @dataclass(frozen=True)
@@ -68,11 +67,11 @@ def node_parameters(config: RunConfig, scenario_path: str, autostart=False):
             mode=mode, autostart=autostart,
             recorder_window_steps=0 if config.realtime or autostart else RECORDER_WINDOW_STEPS),
             vehicle=p.vehicle, simulation=simulation, disturbance=p.disturbance, task=task),
-        OBSTACLES: dict(node=ObstacleNodeConfig(
-            mode=mode, scenario_file=scenario_path, markers_period_s=DECIMATION_PERIOD_S,
-            odometry_period_s=DECIMATION_PERIOD_S)),
-        GUIDANCE: dict(node=GuidanceNodeConfig(mode=mode, method=config.method,
-                                               markers_period_s=DECIMATION_PERIOD_S),
+        OBSTACLES: dict(node=ObstacleNodeConfig(mode=mode, scenario_file=scenario_path,
+                                                lookahead_steps=0 if autostart else 1,
+                                                start_with_plant=not autostart),
+                        simulation=simulation),
+        GUIDANCE: dict(node=GuidanceNodeConfig(mode=mode, method=config.method),
                        vehicle=p.vehicle, task=task, simulation=simulation,
                        guidance=p.guidance),
         CONTROLLER: dict(node=ControllerNodeConfig(

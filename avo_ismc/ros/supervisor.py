@@ -103,6 +103,20 @@ class Interrupts:
         return self.count >= 2
 
 
+_CLOCK_TICK_S = 1.0 / os.sysconf('SC_CLK_TCK')
+
+
+def cpu_seconds(pid='self'):
+    """User + system CPU time of a process so far [s] (from /proc/<pid>/stat), or NaN."""
+    try:
+        with open(f'/proc/{pid}/stat', 'rb') as f:
+            fields = f.read().rsplit(b')', 1)[1].split()
+    except OSError:
+        return float('nan')
+    # after the command name: state(0) ... utime(11) stime(12)
+    return (int(fields[11]) + int(fields[12])) * _CLOCK_TICK_S
+
+
 def _die_with_parent():
     libc = ctypes.CDLL(None, use_errno=True)
     libc.prctl(1, signal.SIGKILL)     # PR_SET_PDEATHSIG
@@ -122,6 +136,10 @@ class Child:
     def alive(self):
         """Whether the process still runs."""
         return self.proc.poll() is None
+
+    def cpu_seconds(self):
+        """CPU time the process has used so far [s] (NaN once it is gone)."""
+        return cpu_seconds(self.proc.pid)
 
     def signal(self, sig):
         """Send ``sig`` if the process still runs."""

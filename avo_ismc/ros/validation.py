@@ -11,8 +11,14 @@ Each ``check_*`` function takes a message and returns the arrays the node needs,
 * an obstacle radius that is not a finite number > 0, a MarkerArray with no marker or more than
   ``max_obstacles``, obstacle states with mismatched arrays, repeated ids or more than
   ``max_obstacles`` entries;
+* an obstacle cloud whose fields are missing or of the wrong type, whose ``point_step``,
+  ``row_step`` or data length do not match, or whose ids repeat or are negative;
 * a stamp older than the last accepted one on the same stream (:class:`StampOrder`);
 * an obstacle id that no marker has given a radius (checked by the guidance).
+
+The checks of the per-step messages take either a message object or its CDR bytes (what a
+``raw=True`` subscription delivers; read with :mod:`avo_ismc.ros.cdr`), and check both the same
+way. Bytes that are not a message of the type are rejected as malformed.
 
 The module has no rclpy import; the nodes count the rejections and warn (``common.InputGuard``).
 """
@@ -20,6 +26,8 @@ The module has no rclpy import; the nodes count the rejections and warn (``commo
 import math
 
 import numpy as np
+
+from avo_ismc.ros import cdr, obstacle_cloud
 
 POSITION_LIMIT_M = 1e6
 VELOCITY_LIMIT_MPS = 1e3
@@ -62,34 +70,64 @@ def _xyz(v):
 
 
 def _stamp(field, stamp):
-    sec, nanosec = int(stamp.sec), int(stamp.nanosec)
+    return _time(field, int(stamp.sec), int(stamp.nanosec))
+
+
+def _time(field, sec, nanosec):
     if sec < 0 or not 0 <= nanosec < 1_000_000_000:
         raise Rejected('malformed', field, f'invalid time (sec {sec}, nanosec {nanosec})')
     return sec * 1_000_000_000 + nanosec
 
 
+def _raw(msg):
+    return isinstance(msg, (bytes, bytearray, memoryview))
+
+
+def _read(reader, data):
+    try:
+        return reader(data)
+    except cdr.CdrError as exc:
+        raise Rejected('malformed', 'cdr', str(exc)) from None
+
+
+#: the doubles of an Odometry (:func:`avo_ismc.ros.cdr.read_odometry`), by field
+_ODOMETRY = (('pose.pose.position', 0, 3), ('pose.pose.orientation', 3, 7),
+             ('twist.twist.linear', 43, 46), ('twist.twist.angular', 46, 49),
+             ('pose.covariance', 7, 43), ('twist.covariance', 49, 85))
+
+
 def check_odometry(msg):
     """Return ``(t_ns, r, v, child_frame_id)`` of a nav_msgs/Odometry, or raise Rejected."""
-    t_ns = _stamp('header.stamp', msg.header.stamp)
-    pose, twist = msg.pose.pose, msg.twist.twist
-    r = _finite('pose.pose.position', _xyz(pose.position))
-    q = pose.orientation
-    _finite('pose.pose.orientation', (q.x, q.y, q.z, q.w))
-    v = _finite('twist.twist.linear', _xyz(twist.linear))
-    _finite('twist.twist.angular', _xyz(twist.angular))
-    _finite('pose.covariance', msg.pose.covariance)
-    _finite('twist.covariance', msg.twist.covariance)
+    if _raw(msg):
+        sec, nanosec, _frame, child, values = _read(cdr.read_odometry, msg)
+        t_ns = _time('header.stamp', sec, nanosec)
+    else:
+        t_ns = _stamp('header.stamp', msg.header.stamp)
+        pose, twist, child = msg.pose.pose, msg.twist.twist, msg.child_frame_id
+        q = pose.orientation
+        values = np.concatenate([_xyz(pose.position), (q.x, q.y, q.z, q.w),
+                                 msg.pose.covariance, _xyz(twist.linear), _xyz(twist.angular),
+                                 msg.twist.covariance])
+    if not np.all(np.isfinite(values)):
+        for field, lo, hi in _ODOMETRY:
+            _finite(field, values[lo:hi])
+    r, v = values[0:3], values[43:46]
     _bounded('pose.pose.position', r, POSITION_LIMIT_M, 'm')
     _bounded('twist.twist.linear', v, VELOCITY_LIMIT_MPS, 'm/s')
-    return t_ns, r, v, msg.child_frame_id
+    return t_ns, r, v, child
 
 
 def _vector_pair(msg, body, main, other, limit, unit):
     """Check the stamp and both vectors of ``msg.<body>``; return (t_ns, the main vector)."""
-    t_ns = _stamp('header.stamp', msg.header.stamp)
-    part = getattr(msg, body)
-    vec = _finite(f'{body}.{main}', _xyz(getattr(part, main)))
-    _finite(f'{body}.{other}', _xyz(getattr(part, other)))
+    if _raw(msg):
+        sec, nanosec, _frame, values = _read(cdr.read_vector_pair, msg)
+        t_ns = _time('header.stamp', sec, nanosec)
+    else:
+        t_ns = _stamp('header.stamp', msg.header.stamp)
+        part = getattr(msg, body)
+        values = np.array(_xyz(getattr(part, main)) + _xyz(getattr(part, other)), dtype=float)
+    vec = _finite(f'{body}.{main}', values[:3])
+    _finite(f'{body}.{other}', values[3:])
     return t_ns, _bounded(f'{body}.{main}', vec, limit, unit)
 
 
@@ -110,7 +148,19 @@ def check_wrench_stamped(msg):
 
 def check_clock(msg):
     """Return the time of a rosgraph_msgs/Clock in ns."""
+    if _raw(msg):
+        return _time('clock', *_read(cdr.read_clock, msg))
     return _stamp('clock', msg.clock)
+
+
+def check_plant_status(msg):
+    """Return ``(t_ns, running, finished)`` of the plant's ``plant/status``."""
+    t_ns = _stamp('header.stamp', msg.header.stamp)
+    if not msg.status:
+        raise Rejected('empty', 'status', 'no status')
+    values = {kv.key: kv.value for kv in msg.status[0].values}
+    finished = values.get('finished') == 'true'
+    return t_ns, msg.status[0].message == 'running' or finished, finished
 
 
 def check_obstacle_states(msg, max_obstacles=DEFAULT_MAX_OBSTACLES):
@@ -138,6 +188,49 @@ def check_obstacle_states(msg, max_obstacles=DEFAULT_MAX_OBSTACLES):
     _bounded_rows('transforms', 'translation', pos, POSITION_LIMIT_M, 'm')
     _bounded_rows('twist', 'linear', vel, VELOCITY_LIMIT_MPS, 'm/s')
     return t_ns, list(msg.joint_names), pos, vel
+
+
+def check_obstacle_cloud(msg, max_obstacles=DEFAULT_MAX_OBSTACLES):
+    """
+    Return ``(t_ns, ids, positions, velocities, radii)`` of an ``obstacles/cloud`` PointCloud2.
+
+    Every check is an operation on whole arrays; the first offending point is named.
+    """
+    if _raw(msg):
+        (sec, nanosec, _frame, height, width, fields, bigendian, point_step, row_step, data,
+         _dense) = _read(cdr.read_point_cloud, msg)
+        t_ns = _time('header.stamp', sec, nanosec)
+    else:
+        t_ns = _stamp('header.stamp', msg.header.stamp)
+        height, width, bigendian = int(msg.height), int(msg.width), bool(msg.is_bigendian)
+        fields = [(f.name, f.offset, f.datatype, f.count) for f in msg.fields]
+        point_step, row_step, data = int(msg.point_step), int(msg.row_step), msg.data
+    n = height * width
+    if n > max_obstacles:
+        raise Rejected('oversized', 'width', f'{n} obstacles, more than max_obstacles '
+                       f'({max_obstacles})')
+    try:
+        ids, pos, vel, radius = obstacle_cloud.unpack(fields, height, width, point_step,
+                                                      row_step, data, bigendian)
+    except obstacle_cloud.LayoutError as exc:
+        raise Rejected('malformed', exc.field, exc.reason) from None
+    for name, values in (('x y z', pos), ('vx vy vz', vel)):
+        bad = ~np.all(np.isfinite(values), axis=1)
+        if bad.any():
+            raise Rejected('non-finite', f'data[{int(np.argmax(bad))}].{name}',
+                           'not finite (NaN or Inf)')
+    bad = ~(np.isfinite(radius) & (radius > 0))
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise Rejected('bad radius', f'data[{i}].radius',
+                       f'radius {radius[i]:g} m is not a finite number > 0')
+    _bounded_rows('data', 'x y z', pos, POSITION_LIMIT_M, 'm')
+    _bounded_rows('data', 'vx vy vz', vel, VELOCITY_LIMIT_MPS, 'm/s')
+    if len(ids) and ids.min() < 0:
+        raise Rejected('malformed', f'data[{int(np.argmin(ids))}].id', 'negative obstacle id')
+    if len(np.unique(ids)) != len(ids):
+        raise Rejected('malformed', 'data[].id', 'repeated obstacle id')
+    return t_ns, ids, pos, vel, radius
 
 
 def _bounded_rows(array, member, rows, limit, unit):

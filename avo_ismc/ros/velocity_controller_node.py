@@ -8,10 +8,15 @@ delta``, with vcheck from ``cmd_vel``. ``v`` comes from ``odom``. The torque is 
 are those of :mod:`avo_ismc.core.method`.
 
 **lockstep**: one force per stamp, once ``odom``, ``cmd_vel`` and ``cmd_accel`` of that stamp
-have arrived; the wrench carries the same stamp. **realtime**: a timer at ``rate_hz`` uses the
-newest messages. A command older than ``command_timeout_s`` by its stamp is replaced by a
-zero-velocity command (hold position: the law brakes the vehicle to rest); odometry older than
-that leaves no feedback, and the controller commands the hover thrust ``m g e3`` alone.
+have arrived; the wrench carries the same stamp. **realtime**: a force on every ``odom``, with
+the newest command, stamped with the time it is computed (and on a timer at ``rate_hz`` when no
+odometry comes for 1.5 periods). The command is first brought to now along the filter (8): with
+``cmd_accel`` the controller knows how vbar evolves, so a command that arrived a few
+milliseconds late is tracked as it is now. A command older than ``command_timeout_s`` by its
+stamp is replaced by a zero-velocity command (hold position: the law brakes the vehicle to rest);
+odometry older than that leaves no feedback, and the controller commands the hover thrust
+``m g e3`` alone. Either counts as a missed period; the status carries the latency (odometry
+stamp to publication) and the missed periods (:mod:`avo_ismc.ros.deadlines`).
 
 **Saturation** (optional): ``force_limit_n`` = per-axis bounds on |u_i| (0 on an axis: no bound;
 the z bound must exceed m g). A clipped force is flagged on ``controller/status`` and counted.
@@ -28,6 +33,7 @@ from avo_ismc.core.method import get_method
 from avo_ismc.core.params import VehicleParams
 from avo_ismc.ros import conversions
 from avo_ismc.ros.common import AvoNode, ConfigError, run_node
+from avo_ismc.ros.deadlines import DeadlineMonitor
 from avo_ismc.ros.node_config import CONTROLLER
 from avo_ismc.ros.stamp_join import LockstepInputs, RealtimeInputs
 from avo_ismc.ros.validation import check_accel_stamped, check_odometry, check_twist_stamped
@@ -58,13 +64,16 @@ class VelocityControllerNode(AvoNode):
         self.saturations = 0
         self.wrench_pub = self.publisher('wrench')
         self.status_pub = self.publisher('controller_status')
+        self.deadlines = None
         if self.mode == 'lockstep':
             self.inputs = LockstepInputs(STREAMS, self._on_step)
+            on_odom = lambda t_ns, _r, v, _child: self.inputs.put('odom', t_ns, v)  # noqa: E731
         else:
             self.inputs = RealtimeInputs(STREAMS)
-            self._timer = self.create_timer(1.0 / node.rate_hz, self._tick)
-        self.subscribe('odom', check_odometry,
-                       lambda t_ns, _r, v, _child: self.inputs.put('odom', t_ns, v))
+            self.deadlines = DeadlineMonitor(1.0 / node.rate_hz)
+            on_odom = self._on_odom_realtime
+            self._timer = self.create_timer(1.0 / node.rate_hz, self._watchdog)
+        self.subscribe('odom', check_odometry, on_odom)
         self.subscribe('cmd_vel', check_twist_stamped,
                        lambda t_ns, v: self.inputs.put('cmd_vel', t_ns, v))
         self.subscribe('cmd_accel', check_accel_stamped,
@@ -73,28 +82,45 @@ class VelocityControllerNode(AvoNode):
         self.get_logger().info(f'{self.mode} {self.method.name} controller')
 
     def diagnostic_values(self):
-        """Report the saturations, besides the rejections."""
-        return {'saturations': self.saturations}
+        """Report the saturations and the deadlines (realtime), besides the rejections."""
+        return {'saturations': self.saturations, **(self.deadlines.values() if self.deadlines
+                                                    else {})}
 
     def _apply_updates(self, values, changed):
         if 'force_limit_n' in changed:
             self.controller.force_limit_n = self.controller.check_limit(
                 values['node'].force_limit_n)
 
-    def _publish(self, t_ns, force, command_stale=False, odom_stale=False):
+    def _publish(self, t_ns, force, command_stale=False, odom_stale=False, odom_ns=None):
         """Publish the (bounded, finite) force, then the status of the same stamp."""
         self.saturations += force.saturated
         if not force.finite:
             self.get_logger().error('non-finite force computed; publishing the hover thrust')
-        self.wrench_pub.publish(conversions.wrench_stamped(t_ns, force.u))
-        self.status_pub.publish(conversions.controller_status(
+        self.wrench_pub.publish(conversions.wrench_stamped_cdr(t_ns, force.u))
+        extra = None
+        if self.deadlines is not None:
+            self.deadlines.output(self.get_clock().now().nanoseconds, odom_ns,
+                                  not (command_stale or odom_stale))
+            extra = self.deadlines.values()
+        self.status_pub.publish(conversions.controller_status_cdr(
             t_ns, force.saturated, self.saturations, self.guard.total, command_stale,
-            odom_stale))
+            odom_stale, extra))
 
     def _on_step(self, t_ns, values):
         """Lockstep: the odometry and the command of one stamp."""
         self._publish(t_ns, self.controller.force(values['odom'], values['cmd_vel'],
                                                   values['cmd_accel']))
+
+    def _on_odom_realtime(self, t_ns, _r, v, _child):
+        self.inputs.put('odom', t_ns, v)
+        self._tick()
+
+    def _watchdog(self):
+        """Realtime: act (the hover thrust, if it comes to that) when no odometry comes."""
+        now_ns = self.get_clock().now().nanoseconds
+        if self.deadlines.last_ns is None or (now_ns - self.deadlines.last_ns
+                                              > 1.5 * self.deadlines.period_ns):
+            self._tick()
 
     def _tick(self):
         """Realtime: the newest odometry and command, judged fresh or stale by their stamps."""
@@ -105,19 +131,21 @@ class VelocityControllerNode(AvoNode):
         command_stale = self.inputs.age_s('cmd_vel', now_ns) > timeout
         odom_stale = self.inputs.age_s('odom', now_ns) > timeout
         if command_stale:
-            cmd, accel = np.zeros(3), np.zeros(3)
+            cmd, accel, command_age_s = np.zeros(3), np.zeros(3), 0.0
             self.get_logger().warning('no fresh cmd_vel: holding position (zero velocity)',
                                       throttle_duration_sec=1.0)
         else:
             cmd = self.inputs.value('cmd_vel')
             accel = self.inputs.value('cmd_accel', np.zeros(3))
+            command_age_s = self.inputs.age_s('cmd_vel', now_ns)
         if odom_stale:
             self.get_logger().warning('no fresh odom: hover thrust only',
                                       throttle_duration_sec=1.0)
             force = self.controller.hover()
         else:
-            force = self.controller.force(self.inputs.value('odom'), cmd, accel)
-        self._publish(now_ns, force, command_stale, odom_stale)
+            force = self.controller.force(self.inputs.value('odom'), cmd, accel, command_age_s)
+        self._publish(now_ns, force, command_stale, odom_stale,
+                      self.inputs.latest['odom'].t_ns)
 
 
 def main(args=None):

@@ -1,0 +1,114 @@
+"""
+The obstacles as one sensor_msgs/PointCloud2: the point layout, packing and unpacking. No rclpy.
+
+One point per obstacle, in frame ``world``, one message per update (``obstacles/cloud``):
+
+========  ========  ======  =================================================
+field     type      offset  meaning
+========  ========  ======  =================================================
+x y z     float64   0 8 16  position [m]
+vx vy vz  float64   24..40  velocity [m/s]
+radius    float64   48      radius [m], what the guidance uses for rho_B
+id        uint32    56      the obstacle's id, the same from update to update
+========  ========  ======  =================================================
+
+``point_step`` is 60 bytes, little-endian, ``height`` 1, ``is_dense`` true. The latched
+``obstacles/names`` maps each id to the obstacle's name. Packing and unpacking are numpy
+operations on the whole array: their cost in Python does not grow with the obstacle count.
+
+:func:`unpack` reads any layout that carries these eight fields, so a tracker may publish them
+in another order, with other fields beside them, in float32, or with a signed or narrower
+integer id.
+"""
+
+import numpy as np
+
+# sensor_msgs/PointField datatypes
+INT8, UINT8, INT16, UINT16, INT32, UINT32, FLOAT32, FLOAT64 = range(1, 9)
+_NUMPY = {INT8: 'i1', UINT8: 'u1', INT16: 'i2', UINT16: 'u2', INT32: 'i4', UINT32: 'u4',
+          FLOAT32: 'f4', FLOAT64: 'f8'}
+FLOAT_FIELDS = ('x', 'y', 'z', 'vx', 'vy', 'vz', 'radius')
+ID_FIELD = 'id'
+#: (name, offset, datatype) of the layout that avo_ismc publishes
+LAYOUT = tuple((name, 8 * i, FLOAT64) for i, name in enumerate(FLOAT_FIELDS)) + (
+    (ID_FIELD, 56, UINT32),)
+POINT_STEP = 60
+DTYPE = np.dtype({'names': [n for n, _, _ in LAYOUT],
+                  'formats': ['<' + _NUMPY[d] for _, _, d in LAYOUT],
+                  'offsets': [o for _, o, _ in LAYOUT], 'itemsize': POINT_STEP})
+
+
+class LayoutError(ValueError):
+    """A cloud whose fields, sizes or data do not describe obstacles; names the field."""
+
+    def __init__(self, field, reason):
+        super().__init__(f'{field}: {reason}')
+        self.field, self.reason = field, reason
+
+
+def pack(ids, position, velocity, radius) -> bytes:
+    """Return the ``data`` of a cloud of N obstacles (ids (N,), (N, 3), (N, 3), (N,))."""
+    position = np.asarray(position, dtype=float).reshape(-1, 3)
+    points = np.empty(len(position), DTYPE)
+    points['x'], points['y'], points['z'] = position.T
+    vel = np.asarray(velocity, dtype=float).reshape(-1, 3)
+    points['vx'], points['vy'], points['vz'] = vel.T
+    points['radius'] = radius
+    points['id'] = ids
+    return points.tobytes()
+
+
+def dtype_of(fields, point_step, bigendian=False):
+    """
+    Return the numpy dtype of a cloud's points from its ``(name, offset, datatype, count)``.
+
+    Raises :class:`LayoutError` when a field is missing, repeated, of an unsupported type or
+    count, or does not fit in ``point_step``.
+    """
+    order = '>' if bigendian else '<'
+    by_name = {}
+    for name, offset, datatype, count in fields:
+        if name in by_name:
+            raise LayoutError('fields', f'field {name!r} appears twice')
+        by_name[name] = (offset, datatype, count)
+    names, formats, offsets = [], [], []
+    for name in FLOAT_FIELDS + (ID_FIELD,):
+        if name not in by_name:
+            raise LayoutError('fields', f'no field {name!r} (needs x y z vx vy vz radius id)')
+        offset, datatype, count = by_name[name]
+        allowed = (FLOAT32, FLOAT64) if name != ID_FIELD else (UINT8, UINT16, UINT32, INT8,
+                                                               INT16, INT32)
+        if datatype not in allowed or count != 1:
+            raise LayoutError(f'fields[{name}]', f'datatype {datatype} count {count}: needs '
+                              f'{"a float32 or float64" if name != ID_FIELD else "an integer"}'
+                              ' with count 1')
+        size = np.dtype(_NUMPY[datatype]).itemsize
+        if offset < 0 or offset + size > point_step:
+            raise LayoutError(f'fields[{name}]', f'offset {offset} + {size} bytes does not fit '
+                              f'in point_step {point_step}')
+        names.append(name)
+        formats.append(order + _NUMPY[datatype])
+        offsets.append(offset)
+    return np.dtype({'names': names, 'formats': formats, 'offsets': offsets,
+                     'itemsize': point_step})
+
+
+def unpack(fields, height, width, point_step, row_step, data, bigendian=False):
+    """
+    Return ``(ids (N,) int64, position (N, 3), velocity (N, 3), radius (N,))`` of a cloud.
+
+    Raises :class:`LayoutError` when the sizes do not match the data.
+    """
+    if point_step <= 0:
+        raise LayoutError('point_step', f'point_step {point_step} must be > 0')
+    if row_step != width * point_step:
+        raise LayoutError('row_step', f'row_step {row_step} != width {width} x point_step '
+                          f'{point_step}')
+    if len(data) != height * row_step:
+        raise LayoutError('data', f'{len(data)} bytes, but height {height} x row_step '
+                          f'{row_step} = {height * row_step}')
+    points = np.frombuffer(data, dtype=dtype_of(fields, point_step, bigendian))
+    position = np.stack([points['x'], points['y'], points['z']], axis=1).astype(float)
+    velocity = np.stack([points['vx'], points['vy'], points['vz']], axis=1).astype(float)
+    return (points['id'].astype(np.int64), position, velocity,
+            points['radius'].astype(float))

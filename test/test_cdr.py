@@ -1,0 +1,131 @@
+"""
+Layer 1: the hand-written CDR against rclpy's own serialisation.
+
+Fast DDS leaves its padding bytes uninitialised, so a message written here is compared with
+rclpy's by length and by what rclpy reads back from it, not byte for byte.
+"""
+
+import math
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import AccelStamped, TwistStamped, WrenchStamped
+from nav_msgs.msg import Odometry
+import numpy as np
+import pytest
+from rclpy.serialization import deserialize_message, serialize_message
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import PointCloud2, PointField
+
+from avo_ismc.ros import cdr, obstacle_cloud
+
+T = 1_797_000_123_456_789_012 // 1000          # a stamp with both sec and nanosec
+FRAMES = ('world', 'map', '', 'a_frame_of_odd_length')
+
+
+def _same(data, msg):
+    """Our bytes are a message of msg's type, of the same length, that rclpy reads as msg."""
+    theirs = bytes(serialize_message(msg))
+    assert len(data) == len(theirs)
+    assert deserialize_message(data, type(msg)) == msg
+
+
+@pytest.mark.parametrize('frame', FRAMES)
+def test_odometry_writer_is_what_rclpy_serialises(frame):
+    msg = Odometry()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(T, 1_000_000_000)
+    msg.header.frame_id, msg.child_frame_id = frame, frame + '_child'
+    msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z = 1.5, -2, 3e5
+    msg.pose.pose.orientation.w = 1.0
+    msg.twist.twist.linear.x, msg.twist.twist.linear.y = 0.25, -1e-9
+    data = cdr.write_odometry(T, frame, frame + '_child', (1.5, -2, 3e5), (0.25, -1e-9, 0))
+    _same(data, msg)
+
+
+@pytest.mark.parametrize('cls, first, second', [
+    (TwistStamped, 'linear', 'angular'), (AccelStamped, 'linear', 'angular'),
+    (WrenchStamped, 'force', 'torque')])
+@pytest.mark.parametrize('frame', FRAMES)
+def test_vector_pair_writers_are_what_rclpy_serialises(cls, first, second, frame):
+    msg = cls()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(T, 1_000_000_000)
+    msg.header.frame_id = frame
+    part = getattr(msg, {TwistStamped: 'twist', AccelStamped: 'accel',
+                         WrenchStamped: 'wrench'}[cls])
+    getattr(part, first).x, getattr(part, first).z = 1.25, -3.5
+    getattr(part, second).y = 7.0
+    data = cdr.write_vector_pair(T, frame, (1.25, 0, -3.5), (0, 7.0, 0))
+    _same(data, msg)
+
+
+def test_clock_writer_is_what_rclpy_serialises():
+    msg = Clock()
+    msg.clock.sec, msg.clock.nanosec = divmod(T, 1_000_000_000)
+    _same(cdr.write_clock(T), msg)
+
+
+@pytest.mark.parametrize('n', [0, 1, 45])
+def test_point_cloud_writer_is_what_rclpy_serialises(n):
+    rng = np.random.default_rng(n)
+    data = obstacle_cloud.pack(np.arange(n), rng.normal(size=(n, 3)), rng.normal(size=(n, 3)),
+                               np.full(n, 0.5))
+    msg = PointCloud2(height=1, width=n, is_bigendian=False,
+                      point_step=obstacle_cloud.POINT_STEP, row_step=len(data), is_dense=True)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(T, 1_000_000_000)
+    msg.header.frame_id = 'world'
+    msg.fields = [PointField(name=a, offset=b, datatype=c, count=1)
+                  for a, b, c in obstacle_cloud.LAYOUT]
+    msg.data = data
+    out = cdr.write_point_cloud(T, 'world', obstacle_cloud.LAYOUT, obstacle_cloud.POINT_STEP,
+                                data)
+    _same(out, msg)
+
+
+def test_diagnostic_array_writer_is_what_rclpy_serialises():
+    statuses = [(1, 'avo_ismc/guidance', 'empty admissible set', 'guidance',
+                 [('admissible', 'false'), ('predicted_clearance_m', repr(-0.0123)), ('', '')]),
+                (0, 'second', '', '', [])]
+    msg = DiagnosticArray()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(T, 1_000_000_000)
+    msg.header.frame_id = 'world'
+    msg.status = [DiagnosticStatus(level=bytes([lv]), name=n, message=m, hardware_id=h,
+                                   values=[KeyValue(key=k, value=v) for k, v in kv])
+                  for lv, n, m, h, kv in statuses]
+    _same(cdr.write_diagnostic_array(T, 'world', statuses), msg)
+
+
+@pytest.mark.parametrize('frame', FRAMES)
+def test_readers_read_what_rclpy_serialises(frame):
+    odom = Odometry()
+    odom.header.stamp.sec, odom.header.stamp.nanosec = 12, 345
+    odom.header.frame_id, odom.child_frame_id = frame, 'obs_07'
+    odom.pose.pose.position.y = -4.0
+    odom.pose.covariance[35] = 9.0
+    odom.twist.twist.angular.z = 0.5
+    odom.twist.covariance[0] = 2.0
+    sec, nanosec, got_frame, child, values = cdr.read_odometry(serialize_message(odom))
+    assert (sec, nanosec, got_frame, child) == (12, 345, frame, 'obs_07')
+    assert values[1] == -4.0 and values[6] == 1.0         # orientation w defaults to 1
+    assert values[7 + 35] == 9.0 and values[43 + 5] == 0.5 and values[49] == 2.0
+    tw = TwistStamped()
+    tw.header.frame_id = frame
+    tw.twist.angular.x = math.pi
+    assert cdr.read_vector_pair(serialize_message(tw))[3][3] == math.pi
+    cloud = cdr.write_point_cloud(5, frame, obstacle_cloud.LAYOUT, obstacle_cloud.POINT_STEP,
+                                  obstacle_cloud.pack([3], [[1, 2, 3]], [[4, 5, 6]], [0.7]))
+    back = deserialize_message(cloud, PointCloud2)        # rclpy reads ours ...
+    assert back.width == 1 and back.header.frame_id == frame
+    fields = cdr.read_point_cloud(serialize_message(back))  # ... and we read rclpy's
+    assert fields[3:5] == (1, 1) and fields[5][6] == ('radius', 48, 8, 1)
+    ids, pos, vel, radius = obstacle_cloud.unpack(fields[5], 1, 1, fields[7], fields[8],
+                                                  fields[9], fields[6])
+    assert ids.tolist() == [3] and pos.tolist() == [[1, 2, 3]] and radius.tolist() == [0.7]
+
+
+def test_truncated_or_foreign_bytes_are_refused():
+    data = cdr.write_odometry(T, 'world', 'base_link', (0, 0, 0), (0, 0, 0))
+    with pytest.raises(cdr.CdrError, match='do not fit'):
+        cdr.read_odometry(data[:200])
+    with pytest.raises(cdr.CdrError, match='XCDR1'):
+        cdr.read_odometry(b'\x00\x07' + data[2:])
+    with pytest.raises(cdr.CdrError):
+        cdr.read_clock(data[:6])
