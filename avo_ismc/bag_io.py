@@ -231,7 +231,10 @@ def _cloud_rows(t_ns, clouds, names, ids):
     Rows (K+1, M, 3) from {stamp: (cloud ids, positions, velocities)}, in the order of ``ids``.
 
     A cloud id is matched to a name through ``obstacles/names`` (without it, id i is the i-th
-    obstacle); ids of no known obstacle are left out. Sample and hold, as :func:`_rows`.
+    obstacle); ids of no known obstacle are left out. Each row takes the latest cloud stamped at
+    or before its time and moves its obstacles on at their velocity to that time: in realtime
+    the clouds and the odometry are not stamped together, and an obstacle at 1 m/s moves 10 mm
+    in one period (in lockstep the stamps are the same and nothing moves).
     """
     column = {name: j for j, name in enumerate(ids)}
     id_max = max([max((int(c[0].max()) for c in clouds.values() if len(c[0])), default=-1)]
@@ -252,7 +255,10 @@ def _cloud_rows(t_ns, clouds, names, ids):
     idx = np.searchsorted(stamps, t_ns, side='right') - 1
     pos = np.full((len(t_ns), len(ids), 3), np.nan)
     vel = np.full_like(pos, np.nan)
-    pos[idx >= 0], vel[idx >= 0] = table_pos[idx[idx >= 0]], table_vel[idx[idx >= 0]]
+    have = idx >= 0
+    ahead_s = ((t_ns[have] - stamps[idx[have]]) * 1e-9)[:, None, None]
+    vel[have] = table_vel[idx[have]]
+    pos[have] = table_pos[idx[have]] + np.where(ahead_s > 0, vel[have] * ahead_s, 0.0)
     return pos, vel
 
 

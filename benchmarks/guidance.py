@@ -17,6 +17,8 @@ Usage (from the repository, in the workspace environment)::
    Sub-optimality is ``|vcheck - v^p| - |vcheck* - v^p|`` (negative when the brute force did
    worse). A pick is unsafe when it lies inside the exact AVO, with the time of closest
    approach refined by a bounded scalar search around the grid minimum.
+   At the 200- and 1,000-obstacle states, every admissible pick is checked against the exact
+   AVO of all the obstacles, none pruned: pruning drops nothing that matters.
 3. **Memory.** Peak of numpy's allocations (tracemalloc) during one 1,000-obstacle decision.
 4. **End to end.** The lockstep DDS run of the default scenario (the orchestrator), its
    real-time factor, and its per-step wall time over a bare two-process rclpy ping-pong round
@@ -29,7 +31,6 @@ one JSON object of the figures.
 import argparse
 import dataclasses
 import json
-import math
 import os
 import sys
 import time
@@ -41,8 +42,8 @@ REPO = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
 sys.path.insert(0, REPO)
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from avo_ismc.core.dynamics import filtered_position, gamma  # noqa: E402
-from avo_ismc.core.guidance import AvoGuidance, preferred_velocity, uniform_ball  # noqa: E402
+from avo_ismc.core.exact_avo import ExactAvo, reference_optimum  # noqa: E402
+from avo_ismc.core.guidance import AvoGuidance, preferred_velocity  # noqa: E402
 from avo_ismc.core.scenario import generate_scenario, load_scenario  # noqa: E402
 from avo_ismc.core.simulation import ClosedLoop  # noqa: E402
 
@@ -96,7 +97,7 @@ def collect_states(scenario, n_states, t_final_s, t_first_s=0.0):
 
 def decide(guidance, st):
     """One decision at ``st``, warm-started from the run's previous decision."""
-    guidance._previous = st.previous
+    guidance.warm_start(st.previous)
     return guidance.decide(st.r, st.v_ref0, st.target, st.obs_pos, st.obs_vel, st.obs_radius)
 
 
@@ -111,123 +112,14 @@ def time_decisions(guidance, states, repeats):
     return np.array(times)
 
 
-# ----------------------------------------------------------------------- brute-force reference
-
-class ExactAvo:
-    """
-    The exact AVO of one state on a fine time grid (no chords, no inflation).
-
-    Between grid times (1 ms, then 2 ms) the sampled minimum of ``|p(s)|`` exceeds the true
-    one by at most ``(spacing / 2)^2 / 2 (|p''| + |p'|^2 / |p|)``, under ``GRID_ERROR_M`` here;
-    the brute force accepts a velocity only with a sampled clearance above that.
-    """
-
-    GRID_ERROR_M = 1e-5
-
-    def __init__(self, st, params, vehicle_radius_m):
-        self.p = params
-        self.s = np.concatenate([np.arange(0.0, 2.0, 1e-3),
-                                 np.arange(2.0, params.tau_s, 2e-3), [params.tau_s]])[1:]
-        self.g = gamma(self.s, params.delta_s)
-        self.h = self.s + self.g
-        self.r_ab = st.r[None] - st.obs_pos
-        self.v_b = st.obs_vel
-        self.v_ref0 = st.v_ref0
-        self.rho = vehicle_radius_m + st.obs_radius + params.safety_margin_m
-        # a(s) per obstacle: p(s) = a(s) + h(s) v, (M, S, 3)
-        self.a = (self.r_ab[:, None, :] - self.s[None, :, None] * self.v_b[:, None, :]
-                  - self.g[None, :, None] * self.v_ref0[None, None, :])
-
-    def clearance(self, cands, centre, radius):
-        """Min over obstacles and the grid of |p(s)| - rho for candidates in B(centre, r)."""
-        cands = np.atleast_2d(cands)
-        out = np.full(len(cands), np.inf)
-        # only times where some candidate of the ball can be within rho: |p(s; c)| - h r < rho
-        pc = self.a + self.h[None, :, None] * centre[None, None, :]
-        reach = np.linalg.norm(pc, axis=2) - self.h[None] * radius < self.rho[:, None]
-        vv = np.einsum('nk,nk->n', cands, cands)
-        for m in np.flatnonzero(reach.any(axis=1)):
-            idx = np.flatnonzero(reach[m])
-            a, h = self.a[m, idx], self.h[idx]
-            for lo in range(0, len(idx), 400):
-                sl = slice(lo, lo + 400)
-                d2 = (np.einsum('sk,sk->s', a[sl], a[sl])[:, None]
-                      + 2.0 * h[sl, None] * (a[sl] @ cands.T) + (h[sl] ** 2)[:, None] * vv)
-                out = np.minimum(out, np.sqrt(np.maximum(d2.min(axis=0), 0.0))
-                                 - self.rho[m])
-        return out
-
-    def precise_clearance(self, v):
-        """Min of |p(s)| - rho for one velocity, each obstacle's minimum refined in time."""
-        p_all = self.a + self.h[None, :, None] * v[None, None, :]
-        dist = np.linalg.norm(p_all, axis=2)
-        best = np.inf
-        for m in range(len(self.rho)):
-            k = int(np.argmin(dist[m]))
-            lo = self.s[k - 1] if k > 0 else 0.0
-            hi = self.s[min(k + 1, len(self.s) - 1)]
-
-            def f(s, m=m):
-                # eq. (9) relative to obstacle m
-                rel = filtered_position([s], self.r_ab[m], v, self.v_ref0, self.p.delta_s)[0]
-                return float(np.linalg.norm(rel - s * self.v_b[m]))
-            best = min(best, min(golden_minimum(f, lo, hi), float(dist[m, k])) - self.rho[m])
-        return best
-
-
-def golden_minimum(f, lo, hi, tol=1e-9):
-    """Minimum of ``f`` on [lo, hi] by golden-section search (f unimodal there)."""
-    ratio = (math.sqrt(5.0) - 1.0) / 2.0
-    a, b = lo, hi
-    c, d = b - ratio * (b - a), a + ratio * (b - a)
-    fc, fd = f(c), f(d)
-    while b - a > tol:
-        if fc < fd:
-            b, d, fd = d, c, fc
-            c = b - ratio * (b - a)
-            fc = f(c)
-        else:
-            a, c, fc = c, d, fd
-            d = a + ratio * (b - a)
-            fd = f(d)
-    return min(fc, fd, f(lo), f(hi))
-
-
-def reference_optimum(exact, v_pref, v_max, rng, n_global, n_local, rounds):
-    """Brute-force (12) over the exact AVO; returns the best admissible velocity or None."""
-    cands = np.concatenate([v_pref[None], uniform_ball(rng, n_global, v_max)])
-    ok = exact.clearance(cands, np.zeros(3), v_max) >= exact.GRID_ERROR_M
-    if not ok.any():
-        return None
-    cost = np.linalg.norm(cands - v_pref, axis=1)
-    order = np.argsort(np.where(ok, cost, np.inf))
-    seeds = [cands[i] for i in order[:4] if ok[i]]
-    best, best_cost = seeds[0], float(cost[order[0]])
-    if best_cost == 0.0:
-        return best
-    for seed in seeds:
-        centre, radius = seed, 0.25 * v_max
-        for _ in range(rounds):
-            local = uniform_ball(rng, n_local, radius, centre)
-            local = local[(np.linalg.norm(local, axis=1) <= v_max)
-                          & (np.linalg.norm(local - v_pref, axis=1) < best_cost)]
-            if len(local):
-                good = exact.clearance(local, centre, radius) >= exact.GRID_ERROR_M
-                if good.any():
-                    c = np.where(good, np.linalg.norm(local - v_pref, axis=1), np.inf)
-                    i = int(np.argmin(c))
-                    best, best_cost, centre = local[i], float(c[i]), local[i]
-            radius *= 0.6
-    return best
-
-
 def accuracy(guidance, states, rng, n_global, n_local, rounds):
     """Sub-optimality [m/s] per state with an admissible optimum, and the unsafe pick count."""
     p = guidance.params
     gaps, unsafe, fallbacks, missed = [], 0, 0, 0
     for st in states:
         dec = decide(guidance, st)
-        exact = ExactAvo(st, p, guidance.vehicle_radius_m)
+        exact = ExactAvo(st.r, st.v_ref0, st.obs_pos, st.obs_vel, st.obs_radius, p,
+                         guidance.vehicle_radius_m)
         v_pref = preferred_velocity(st.r, st.target, p.v_max_mps, p.slowdown_radius_m)
         ref = reference_optimum(exact, v_pref, p.v_max_mps, rng, n_global, n_local, rounds)
         if not dec.admissible:
@@ -240,6 +132,21 @@ def accuracy(guidance, states, rng, n_global, n_local, rounds):
         if ref is not None:
             gaps.append(np.linalg.norm(dec.v_check - v_pref) - np.linalg.norm(ref - v_pref))
     return np.array(gaps), unsafe, fallbacks, missed
+
+
+def unsafe_picks(guidance, states):
+    """Admissible decisions inside the exact AVO of every (unpruned) obstacle, or beyond V."""
+    p = guidance.params
+    unsafe = 0
+    for st in states:
+        dec = decide(guidance, st)
+        if not dec.admissible:
+            continue
+        exact = ExactAvo(st.r, st.v_ref0, st.obs_pos, st.obs_vel, st.obs_radius, p,
+                         guidance.vehicle_radius_m)
+        unsafe += bool(exact.precise_clearance(dec.v_check) < 0.0
+                       or np.linalg.norm(dec.v_check) > p.v_max_mps * (1.0 + 1e-12))
+    return unsafe
 
 
 def peak_memory_mib(guidance, st):
@@ -325,6 +232,15 @@ def main(argv=None):
         float(np.median(hard)) if len(hard) else 0.0, 6)
     figures['unsafe_picks'] = int(unsafe)
     figures['fallbacks_missed'] = int(missed)
+
+    for n in (200, 1000):
+        # pruning is exact: no pick among many obstacles is inside the exact AVO of all of them
+        states, guidance = states_by_n[n]
+        start = time.perf_counter()
+        bad = unsafe_picks(guidance, states)
+        figures[f'unsafe_picks_{n}'] = bad
+        print(f'{n} obstacles: {bad} unsafe picks at {len(states)} states, against the exact AVO '
+              f'of every obstacle ({time.perf_counter() - start:.1f} s)', flush=True)
 
     states, guidance = states_by_n[1000]
     figures['peak_mib_1000'] = round(max(peak_memory_mib(guidance, st) for st in states), 3)

@@ -34,6 +34,7 @@ def pong():
     """Echo every ``ping`` on ``pong`` until interrupted (raw, in the nodes' executor)."""
     import rclpy
     from geometry_msgs.msg import TwistStamped
+    from rclpy.executors import ExternalShutdownException
     from avo_ismc.ros.common import make_executor, qos_profile, spin_for
     rclpy.init()
     node = rclpy.create_node('pong')
@@ -45,7 +46,7 @@ def pong():
     try:
         while rclpy.ok():
             spin_for(executor, 1.0)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         executor.shutdown(timeout_sec=0)

@@ -40,6 +40,7 @@ obstacle_publisher:
     rate_hz: 100.0
     markers_period_s: 1.0
     odometry_period_s: 1.0
+    odometry_max_rate_hz: 100.0
     states_period_s: 0.0
     start_with_plant: false
     lookahead_steps: 0

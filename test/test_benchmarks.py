@@ -5,12 +5,15 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 KEYS = ('decision_ms_median_45', 'decision_ms_p99_45', 'decision_ms_median_200',
         'decision_ms_median_1000', 'suboptimality_median_mps', 'suboptimality_max_mps',
         'unsafe_picks', 'peak_mib_1000', 'rtf_lockstep', 'step_over_pingpong')
 
 
+@pytest.mark.slow
 def test_guidance_benchmark_quick_run():
     proc = subprocess.run([sys.executable, os.path.join(REPO, 'benchmarks', 'guidance.py'),
                            '--quick'], cwd=REPO, capture_output=True, text=True, timeout=900)
@@ -18,6 +21,7 @@ def test_guidance_benchmark_quick_run():
     figures = json.loads(proc.stdout.strip().splitlines()[-1])
     assert set(KEYS) <= set(figures)
     assert figures['unsafe_picks'] == 0
+    assert figures['unsafe_picks_200'] == 0 and figures['unsafe_picks_1000'] == 0
     assert figures['fallbacks_missed'] == 0
     for key in KEYS:
         assert figures[key] is not None and figures[key] == figures[key], key   # not NaN
@@ -29,6 +33,7 @@ REALTIME_KEYS = ('decision_hz_45', 'miss_pct_45', 'latency_ms_p99_45', 'collisio
                  'step_over_pingpong_45', 'cpu_per_step_ms_45', 'cpu_per_step_ms_1000')
 
 
+@pytest.mark.slow
 def test_realtime_benchmark_quick_run():
     """It runs, reports every figure, and nothing collided in lockstep (no timing asserted)."""
     proc = subprocess.run([sys.executable, os.path.join(REPO, 'benchmarks', 'realtime.py'),

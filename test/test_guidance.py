@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from avo_ismc.core.exact_avo import ExactAvo, reference_optimum
 from avo_ismc.core.guidance import (_nearest_outside_two_halfspaces, AvoGuidance, ConeSet,
                                     ConservativeAvoTest, preferred_velocity, uniform_ball)
 from avo_ismc.core.params import GuidanceParams
@@ -51,6 +52,7 @@ def test_inflation_bound_is_the_documented_figure():
     assert test.breaks[0] == 0.0 and test.breaks[-1] == pytest.approx(2.0)
 
 
+@pytest.mark.slow
 def test_grazing_between_time_samples_is_not_missed():
     """A fast pass whose closest approach falls between chord breakpoints is still caught."""
     test = ConservativeAvoTest(DELTA, TAU)
@@ -174,6 +176,7 @@ def _scene(rng, n_obs):
     return r, v_ref0, target, obs_pos, obs_vel, np.full(n_obs, 0.5)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('minimizer', ['uniform', 'refined'])
 def test_chosen_velocity_is_admissible_by_rollout_and_within_speed_bound(minimizer):
     rng = np.random.default_rng(7)
@@ -195,25 +198,44 @@ def test_chosen_velocity_is_admissible_by_rollout_and_within_speed_bound(minimiz
     assert admissible >= 20
 
 
-def test_refined_minimizer_is_closer_to_the_optimum_than_uniform_samples():
-    """Both against a dense brute-force optimum of (12) over the same conservative set."""
-    rng = np.random.default_rng(11)
-    dense = uniform_ball(np.random.default_rng(0), 200_000, 1.5)
-    gaps = {'uniform': [], 'refined': []}
-    for _ in range(8):
-        r, v_ref0, target, obs_pos, obs_vel, radius = _scene(rng, 10)
-        ref = AvoGuidance(GuidanceParams(tau_s=TAU), 0.5)
-        ok = ~ref.inside_avo(dense, r, v_ref0, obs_pos, obs_vel, radius)
+def _blocked_scenes(rng, n):
+    """Scenes where v^p itself is inside the AVO, so that the minimiser has work to do."""
+    scenes = []
+    while len(scenes) < n:
+        scene = _scene(rng, 10)
+        r, v_ref0, target, obs_pos, obs_vel, radius = scene
         v_pref = preferred_velocity(r, target, 1.5, 2.0)
-        if not ok.any():
-            continue
-        best = np.linalg.norm(dense[ok] - v_pref, axis=1).min()
+        probe = AvoGuidance(GuidanceParams(tau_s=TAU), 0.5)
+        if probe.inside_avo(v_pref[None], r, v_ref0, obs_pos, obs_vel, radius)[0]:
+            scenes.append(scene)
+    return scenes
+
+
+def test_refined_minimizer_is_near_the_exact_optimum_and_closer_than_uniform_samples():
+    """
+    Both against the optimum of (12) over the *exact* AVO, where v^p is blocked.
+
+    The reference (:func:`avo_ismc.core.exact_avo.reference_optimum`) ends its search in balls
+    of 0.3 mm/s: more than ten times finer than the 0.01 m/s asserted. The conservative test's
+    inflation is part of what is measured, as in the benchmark.
+    """
+    rng = np.random.default_rng(11)
+    gaps = {'uniform': [], 'refined': []}
+    for r, v_ref0, target, obs_pos, obs_vel, radius in _blocked_scenes(rng, 8):
+        params = GuidanceParams(tau_s=TAU)
+        exact = ExactAvo(r, v_ref0, obs_pos, obs_vel, radius, params, 0.5)
+        v_pref = preferred_velocity(r, target, 1.5, 2.0)
+        ref = reference_optimum(exact, v_pref, 1.5, np.random.default_rng(0), 2000, 200, 12)
+        assert ref is not None                       # these scenes have an admissible set
+        best = np.linalg.norm(ref - v_pref)
+        assert best > 0.0                            # and v^p is not in it
         for name in gaps:
             guide = AvoGuidance(GuidanceParams(tau_s=TAU, minimizer=name), 0.5)
             dec = guide.decide(r, v_ref0, target, obs_pos, obs_vel, radius)
+            assert dec.admissible
+            assert exact.precise_clearance(dec.v_check) >= 0.0      # and it is safe
             gaps[name].append(np.linalg.norm(dec.v_check - v_pref) - best)
-    assert len(gaps['refined']) >= 6
-    assert np.median(gaps['refined']) < 0.02
+    assert np.median(gaps['refined']) < 0.01
     assert np.median(gaps['refined']) < np.median(gaps['uniform'])
 
 

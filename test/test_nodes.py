@@ -7,6 +7,7 @@ and mcap + mcap_ros2).
 """
 
 import os
+import pathlib
 import subprocess
 import sys
 import time
@@ -18,6 +19,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from avo_ismc.bag_io import read_run
+from avo_ismc.core.timebase import due_phased_in_lockstep
 from avo_ismc.ros import obstacle_cloud
 from avo_ismc.ros.run_config import write_default_params
 from avo_ismc.core.scenario import load_scenario
@@ -73,7 +75,7 @@ def test_bag_holds_every_message_exactly_once(lockstep_run):
     stamps = {t: [] for t in TOPICS}
     obstacle_ids = {}
     finished, names = [], {}
-    with AnyReader([__import__('pathlib').Path(bag)], default_typestore=typestore) as reader:
+    with AnyReader([pathlib.Path(bag)], default_typestore=typestore) as reader:
         assert {c.topic for c in reader.connections} == set(TOPICS)
         for conn, log_time, raw in reader.messages():
             msg = reader.deserialize(raw, conn.msgtype)
@@ -124,12 +126,24 @@ def test_bag_holds_every_message_exactly_once(lockstep_run):
                   '/controller/status'):
         # every step has its message; the final state has one as well (no step follows it)
         assert sorted(stamps[topic]) == state_ns, topic
-    assert sorted(obstacle_ids) == per_second
+    # each obstacle's odometry once per second, obstacle i of m shifted by i/m s: no burst
+    # after the first update, which has them all
+    names = [o.id for o in ref.scenario.obstacles]
+    spread = {t: sorted(np.array(names)[due_phased_in_lockstep(t, 10_000_000, 10**9, m)])
+              for t in cloud_ns}
+    assert {t: sorted(v) for t, v in obstacle_ids.items()} == {
+        t: v for t, v in spread.items() if v}
+    assert len(obstacle_ids[0]) == m
+    assert max(len(v) for t, v in obstacle_ids.items() if t > 0) <= 1
     # the plant's status: running from step 0, finished at the final state
     assert sorted(stamps['/plant/status']) == [0, state_ns[-1]]
     assert finished == [('false', 'running'), ('true', 'finished: target reached')]
-    assert all(sorted(ids) == sorted(set(ids)) and len(ids) == m
-               for ids in obstacle_ids.values())
+    per_obstacle = {}
+    for t, ids in obstacle_ids.items():
+        for ident in ids:
+            per_obstacle.setdefault(ident, []).append(t)
+    assert sorted(per_obstacle) == sorted(names)
+    assert all(np.all(np.diff(v[1:]) == 10**9) for v in per_obstacle.values())
 
 
 def test_bag_schemas_and_encodings(lockstep_run):

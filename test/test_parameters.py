@@ -149,18 +149,30 @@ def test_expected_messages_per_stamp_follow_the_rates_of_the_table():
                'obstacle_states': 0.0}
     step_topics = [t for t in interface.recorded_topics() if t.rate == 'step']
     n = len(step_topics)
+    # at step 0 everything, each obstacle's odometry included
     assert interface.expected_messages(0, 0.01, periods, 45) == n + 1 + 1 + 45
-    assert interface.expected_messages(10_000_000, 0.01, periods, 45) == n
-    assert interface.expected_messages(50_000_000, 0.01, periods, 45) == n + 1
-    assert interface.expected_messages(100_000_000, 0.01, periods, 45) == n + 1 + 1 + 45
+    # then obstacle i's odometry at i P / 45 past each multiple of P = 0.1 s: 4 or 5 a step,
+    # every obstacle once a period; the markers every 0.1 and 0.05 s
+    odometry = []
+    for k in range(1, 21):
+        t = k * 10_000_000
+        markers = (t % 100_000_000 == 0) + (t % 50_000_000 == 0)
+        odometry.append(interface.expected_messages(t, 0.01, periods, 45) - n - markers)
+        due = [i for i in range(45) if (t - 100_000_000 * i // 45) % 100_000_000 < 10_000_000]
+        assert odometry[-1] == len(due), t
+    assert sum(odometry[:10]) == sum(odometry[10:]) == 45
+    assert set(odometry) == {4, 5}
     # the final state has everything but the disturbance
-    assert interface.expected_messages(20_000_000, 0.01, periods, 45, final=True) == n - 1
-    assert interface.topic_periods({
-        'obstacle_publisher': {'odometry_period_s': 1.0, 'markers_period_s': 0.5,
-                               'states_period_s': 0.0},
-        'guidance': {'markers_period_s': 0.2}}) == {
+    assert interface.expected_messages(20_000_000, 0.01, periods, 45, final=True) == (
+        n - 1 + odometry[1])
+    nodes = {'obstacle_publisher': {'odometry_period_s': 1.0, 'markers_period_s': 0.5,
+                                    'states_period_s': 0.0, 'odometry_max_rate_hz': 100.0},
+             'guidance': {'markers_period_s': 0.2}}
+    assert interface.topic_periods(nodes, 45) == {
         'obstacle_states': 0.0, 'obstacle_odom': 1.0, 'obstacle_markers': 0.5,
         'vehicle_markers': 0.2}
+    # 1,000 obstacles at no more than 100 odometry messages a second: each one every 10 s
+    assert interface.topic_periods(nodes, 1000)['obstacle_odom'] == pytest.approx(10.0)
 
 
 def test_recorded_topic_names_map_to_the_table_with_or_without_a_namespace():

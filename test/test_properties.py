@@ -99,3 +99,56 @@ def test_filter_and_baseline_law_are_finite(v, v_check, delta):
         assert np.all(np.isfinite(v_bar)) and np.all(np.isfinite(v_bar_dot))
     u = ProportionalController(VehicleParams(), delta).force(v, v_check)
     assert np.all(np.isfinite(u))
+
+
+@st.composite
+def scenes_around_the_prune_radius(draw):
+    """Obstacles from well inside to a little beyond the distance where they are pruned."""
+    v_ref0 = draw(vec) * 1.5 / math.sqrt(3)
+    n = draw(st.integers(2, 8))
+    direction = np.array([draw(vec) + 1e-3 for _ in range(n)]).reshape(-1, 3)
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    speed = np.array([draw(st.floats(0.0, 1.0)) for _ in range(n)])
+    heading = np.array([draw(st.sampled_from([1.0, -1.0])) for _ in range(n)])
+    vel = -direction * (speed * heading)[:, None]        # towards the vehicle, or away
+    # the prune radius: (2 v_max + |v_B| + |vbar0|) tau + rho_AB, before the inflation
+    prune_radius = (2 * 1.5 + speed + np.linalg.norm(v_ref0)) * TAU + 1.0
+    fraction = np.array([draw(st.floats(0.3, 1.1)) for _ in range(n)])
+    return v_ref0, direction * (prune_radius * fraction)[:, None], vel
+
+
+def _reach(r_ab, v_b, v_ref0, delta):
+    """
+    Exactly, the least distance any |v| <= v_max brings each obstacle within tau, on a grid.
+
+    At time s, p(s) = a(s) + h(s) v with h = s + gamma(s) >= 0, and the least |p(s)| over the
+    ball is max(0, |a(s)| - h(s) v_max).
+    """
+    g = delta * (np.exp(-GRID / delta) - 1.0)
+    a = (r_ab[:, None, :] - GRID[None, :, None] * v_b[:, None, :]
+         - g[None, :, None] * v_ref0[None, None, :])
+    return np.maximum(np.linalg.norm(a, axis=2) - (GRID + g)[None] * 1.5, 0.0).min(axis=1)
+
+
+@SETTINGS
+@given(scenes_around_the_prune_radius())
+def test_pruning_drops_only_obstacles_that_no_velocity_can_reach(scene):
+    """
+    Pruning is exact: no dropped obstacle comes within rho_AB for any |v| <= v_max in tau.
+
+    Checked in closed form on the fine grid of eq. (9) (an independent computation), with
+    obstacles on both sides of the prune radius. An admissible decision clears every obstacle,
+    the dropped ones included.
+    """
+    v_ref0, pos, vel = scene
+    params = GuidanceParams(tau_s=TAU, seed=1)
+    guide = AvoGuidance(params, 0.5)
+    rho = np.full(len(pos), 1.0)
+    keep = guide.avo_test.prune(-pos, vel, v_ref0, rho, 1.5)
+    dropped = np.setdiff1d(np.arange(len(pos)), keep)
+    reach = _reach(-pos, vel, v_ref0, params.delta_s)
+    assert np.all(reach[dropped] >= rho[dropped] - GRID_TOL_M), (reach[dropped], dropped)
+    dec = guide.decide(np.zeros(3), v_ref0, pos[0] * 2.0, pos, vel, np.full(len(pos), 0.5))
+    if dec.admissible:
+        assert _exact_clearance(dec.v_check, np.zeros(3), v_ref0, pos, vel,
+                                np.full(len(pos), 0.5), 0.5, params.delta_s) >= -GRID_TOL_M

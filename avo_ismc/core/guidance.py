@@ -485,6 +485,10 @@ class AvoGuidance:
         out._previous = self._previous
         return out
 
+    def warm_start(self, v_check):
+        """Set the decision the next one starts from (None: none), as after a decision."""
+        self._previous = None if v_check is None else np.asarray(v_check, dtype=float)
+
     def _relative(self, r, obs_pos, obs_vel, obs_radius):
         obs_pos = np.asarray(obs_pos, dtype=float).reshape(-1, 3)
         r_ab = np.asarray(r, dtype=float)[None, :] - obs_pos

@@ -55,6 +55,20 @@ def get_method(name: str) -> Method:
     return METHODS[name]
 
 
+def latency_margin_m(v_max_mps, delta_s, latency_s):
+    """
+    Return the margin on rho_AB that a command delay of ``latency_s`` calls for [m].
+
+    A decision made at t0 reaches the vehicle ``L`` later; until then the controller follows
+    the previous command (brought forward along the filter). The new decision changes the
+    command's derivative by at most ``2 v_max / delta``, so the vehicle's path departs from the
+    one the decision predicted by at most ``1/2 (2 v_max / delta) L^2 = v_max L^2 / delta``
+    before the next decision plans again from the measured state: 6.75 mm at L = 30 ms with
+    the paper's numbers. Lockstep has no delay (L = 0).
+    """
+    return float(v_max_mps * latency_s * latency_s / delta_s)
+
+
 @dataclass(frozen=True)
 class Command:
     """

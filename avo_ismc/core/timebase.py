@@ -9,7 +9,12 @@ counter: a message of period P is due at stamp t when no message of that stream 
 when t falls in a later period than the previous one (``t // P > previous // P``). The
 publishers and the recorder evaluate the same function, so the recorder knows which stamps carry
 such a message without being told.
+
+Many streams of one period (one Odometry per obstacle) are spread over it rather than sent in
+one burst: stream i of n is shifted by ``i P / n`` (:func:`due_phased`).
 """
+
+import numpy as np
 
 
 def dt_to_ns(dt_s: float) -> int:
@@ -39,6 +44,26 @@ def due(t_ns: int, previous_ns, period_ns: int) -> bool:
     return previous_ns is None or t_ns // period_ns > previous_ns // period_ns
 
 
+def due_phased(t_ns: int, previous_ns, period_ns: int, n: int) -> np.ndarray:
+    """
+    Which of ``n`` streams of period ``period_ns``, stream i shifted by ``i P / n``, are due.
+
+    Returns a boolean array (n,). At the first update (``previous_ns`` None) every stream is
+    due, so that a consumer of every stream at every update has them from the start.
+    """
+    if period_ns <= 0 or n <= 0:
+        return np.zeros(max(n, 0), dtype=bool)
+    if previous_ns is None:
+        return np.ones(n, dtype=bool)
+    phase = (np.arange(n, dtype=np.int64) * period_ns) // n
+    return (t_ns - phase) // period_ns > (previous_ns - phase) // period_ns
+
+
 def due_in_lockstep(t_ns: int, dt_ns: int, period_ns: int) -> bool:
     """:func:`due` for a stream updated at every step ``0, dt, 2 dt, ...`` of a lockstep run."""
     return due(t_ns, None if t_ns < dt_ns else t_ns - dt_ns, period_ns)
+
+
+def due_phased_in_lockstep(t_ns: int, dt_ns: int, period_ns: int, n: int) -> np.ndarray:
+    """:func:`due_phased` for streams updated at every step of a lockstep run."""
+    return due_phased(t_ns, None if t_ns < dt_ns else t_ns - dt_ns, period_ns, n)

@@ -29,19 +29,23 @@ vehicle's position with its velocity from the odometry's stamp (see the README f
 that remains). When the newest odometry or obstacle state is older than ``input_timeout_s`` by
 its stamp (or before the first markers), it commands a **safe stop** instead: vcheck = 0, so
 vbar goes to zero through the filter, and ``guidance/status`` says ``safe stop: stale ...``.
-The status carries the inputs' ages, the latency (odometry stamp to publication) and the missed
-periods (:mod:`avo_ismc.ros.deadlines`).
+Its command reaches the vehicle late, by about its own latency and one period of the
+controller: the obstacles' radii are inflated by the margin that delay calls for
+(:func:`avo_ismc.core.method.latency_margin_m`, from the p99 latency of the recent decisions).
+The status carries the inputs' ages, the margin, the latency (odometry stamp to publication)
+and the missed periods (:mod:`avo_ismc.ros.deadlines`).
 
 Every input is checked (:mod:`avo_ismc.ros.validation`); a rejected message is counted and
 warned about and changes nothing. The first odometry initialises the filter, vbar(0) = v(0)
 (Assumption 2).
 """
 
+import dataclasses
 import math
 
 import numpy as np
 
-from avo_ismc.core.method import get_method
+from avo_ismc.core.method import get_method, latency_margin_m
 from avo_ismc.core.timebase import due, dt_to_ns, ns_to_s
 from avo_ismc.ros import conversions, interface
 from avo_ismc.ros.common import AvoNode, ConfigError, run_node
@@ -203,8 +207,20 @@ class GuidanceNode(AvoNode):
                 'obstacles_age_ms': f'{1e3 * obstacles.age_s(now_ns):.3f}'}
         # the state and the obstacles at the time the command applies: now
         r = r + v * ((now_ns - odom.t_ns) * 1e-9)
-        self._decide(now_ns, r, v, obstacles.at(now_ns),
-                     max(0.0, dt) if math.isfinite(dt) else 0.0, stale, ages, odom.t_ns)
+        obstacles = obstacles.at(now_ns)
+        margin = self._latency_margin(timeout)
+        ages['latency_margin_mm'] = f'{1e3 * margin:.3f}'
+        obstacles = dataclasses.replace(obstacles, radius=obstacles.radius + margin)
+        self._decide(now_ns, r, v, obstacles, max(0.0, dt) if math.isfinite(dt) else 0.0,
+                     stale, ages, odom.t_ns)
+
+    def _latency_margin(self, timeout):
+        """Return the margin for the command delay: this node's p99 latency and one period."""
+        period = self.deadlines.period_ns * 1e-9
+        p99 = self.deadlines.latency_s(99.0)
+        delay = min(timeout, (p99 if math.isfinite(p99) else period) + period)
+        p = self.commander.params
+        return latency_margin_m(p.v_max_mps, p.delta_s, delay)
 
     # ------------------------------------------------------------------ the decision
     def _decide(self, t_ns, r, v, obstacles, dt, stale=(), realtime=None, odom_ns=None):

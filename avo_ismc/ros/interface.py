@@ -41,8 +41,9 @@ lockstep.
 from dataclasses import dataclass
 from typing import Tuple
 
-from avo_ismc.core.timebase import due_in_lockstep, dt_to_ns
-from avo_ismc.ros.node_config import CONTROLLER, GUIDANCE, NODES, OBSTACLES, PLANT, RECORDER
+from avo_ismc.core.timebase import due_in_lockstep, due_phased_in_lockstep, dt_to_ns
+from avo_ismc.ros.node_config import (CONTROLLER, GUIDANCE, NODES, OBSTACLES,
+                                      per_obstacle_period_s, PLANT, RECORDER)
 
 __all__ = ['CONTROLLER', 'GUIDANCE', 'NODES', 'OBSTACLES', 'PLANT', 'RECORDER', 'Topic',
            'TOPICS', 'topic', 'expected_messages', 'QOS_ROLES']
@@ -141,15 +142,23 @@ def recorded_topics(realtime=False):
     return [t for t in TOPICS if t.recorded and not (realtime and t.lockstep_only)]
 
 
-def topic_periods(node_parameters):
+def topic_periods(node_parameters, n_obstacles=0):
     """
     Return ``{topic key: period [s]}`` of the periodic topics.
 
     ``node_parameters`` maps a node name to its ``{parameter: value}``; the period of a topic
-    is its publisher's ``period_param``.
+    is its publisher's ``period_param`` (for one message per obstacle, at least
+    ``n / odometry_max_rate_hz``: :func:`~avo_ismc.ros.node_config.per_obstacle_period_s`).
     """
-    return {t.key: float(node_parameters[t.publisher][t.period_param]) for t in TOPICS
-            if t.period_param}
+    out = {}
+    for t in TOPICS:
+        if t.period_param:
+            values = node_parameters[t.publisher]
+            out[t.key] = float(values[t.period_param])
+            if t.rate == 'per_obstacle':
+                out[t.key] = per_obstacle_period_s(out[t.key], values['odometry_max_rate_hz'],
+                                                   n_obstacles)
+    return out
 
 
 def expected_messages(t_ns, dt_s, periods_s, n_obstacles, final=False):
@@ -164,7 +173,9 @@ def expected_messages(t_ns, dt_s, periods_s, n_obstacles, final=False):
     for t in recorded_topics():
         if t.rate == 'step':
             count += 0 if final and not t.final else 1
-        elif t.rate in ('periodic', 'per_obstacle'):
-            if due_in_lockstep(t_ns, dt_ns, dt_to_ns(periods_s[t.key])):
-                count += n_obstacles if t.rate == 'per_obstacle' else 1
+        elif t.rate == 'periodic':
+            count += bool(due_in_lockstep(t_ns, dt_ns, dt_to_ns(periods_s[t.key])))
+        elif t.rate == 'per_obstacle':
+            count += int(due_phased_in_lockstep(t_ns, dt_ns, dt_to_ns(periods_s[t.key]),
+                                                n_obstacles).sum())
     return count

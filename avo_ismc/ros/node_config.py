@@ -73,8 +73,12 @@ class ObstacleNodeConfig:
     rate_hz: float = _rate('update')
     markers_period_s: float = parameter(1.0, 'publish obstacles/markers once per period, by '
                                         'stamp (0: never)', unit='s', low=0.0, high=1e6)
-    odometry_period_s: float = parameter(1.0, 'publish obstacles/odom once per period, by stamp '
-                                         '(0: never)', unit='s', low=0.0, high=1e6)
+    odometry_period_s: float = parameter(1.0, "publish each obstacle's obstacles/odom once per "
+                                         'period, by stamp, spread over it (0: never)',
+                                         unit='s', low=0.0, high=1e6)
+    odometry_max_rate_hz: float = parameter(100.0, 'obstacles/odom messages per second in all, '
+                                            'at most: with many obstacles the period grows',
+                                            unit='Hz', low=1.0, high=1e6)
     states_period_s: float = parameter(0.0, 'publish obstacles/states once per period, by stamp '
                                        '(0: never; at most the update period: every update)',
                                        unit='s', low=0.0, high=1e6)
@@ -174,6 +178,13 @@ SCHEMAS = {
                  Group('controller', ControllerParams),
                  Group('guidance', GuidanceParams, only=('delta_s',))),
 }
+
+
+def per_obstacle_period_s(period_s, max_rate_hz, n_obstacles):
+    """Return each obstacle's Odometry period: the larger of period_s and n / max rate."""
+    if period_s <= 0:
+        return 0.0
+    return max(period_s, n_obstacles / max_rate_hz)
 
 
 def ros_value(value):

@@ -16,7 +16,9 @@ for each update time t:
   ``obstacles/states`` or ``obstacles/odom``;
 * ``obstacles/odom``: one nav_msgs/Odometry per obstacle (``child_frame_id`` = its name), once
   per ``odometry_period_s`` of stamps (1 s; 0: never), for tools that display or consume
-  Odometry;
+  Odometry. They are spread over the period (obstacle i of n at ``i P / n``), never sent in one
+  burst, and at most ``odometry_max_rate_hz`` (100) go out per second in all: at 1,000
+  obstacles each one's period is 10 s;
 * ``obstacles/states``: one sensor_msgs/MultiDOFJointState with every obstacle (``joint_names``
   the names), once per ``states_period_s`` (0, the default: never), for consumers of that type.
 
@@ -39,10 +41,10 @@ vehicle and the obstacles start together. The achieved rate and the missed perio
 import numpy as np
 
 from avo_ismc.core.scenario import load_scenario, ScenarioError
-from avo_ismc.core.timebase import due, dt_to_ns, ns_to_s
+from avo_ismc.core.timebase import due, due_phased, dt_to_ns, ns_to_s
 from avo_ismc.ros import conversions
 from avo_ismc.ros.common import AvoNode, ConfigError, run_node
-from avo_ismc.ros.node_config import OBSTACLES
+from avo_ismc.ros.node_config import OBSTACLES, per_obstacle_period_s
 from avo_ismc.ros.deadlines import DeadlineMonitor
 from avo_ismc.ros.validation import check_clock, check_plant_status
 from visualization_msgs.msg import MarkerArray
@@ -67,6 +69,7 @@ class ObstaclePublisherNode(AvoNode):
         self.last_t_ns = -1
         self._sent_ns = {'markers': None, 'odometry': None, 'states': None}   # the last of each
         self._t0_ns = None      # realtime: scenario time 0 is the first update
+        self._marker_array = None
         self.cloud_pub = self.publisher('obstacle_cloud')
         self.states_pub = self.publisher('obstacle_states')
         self.odom_pub = self.publisher('obstacle_odom')
@@ -112,6 +115,21 @@ class ObstaclePublisherNode(AvoNode):
             return True
         return False
 
+    def _markers(self, t_ns, positions):
+        """Return the MarkerArray at ``t_ns``: built once, then only stamped and moved."""
+        if self._marker_array is None:
+            self._marker_array = MarkerArray(markers=[
+                conversions.sphere_marker(t_ns, ident, i, positions[i], self.field.radius[i])
+                for i, ident in enumerate(self.field.ids)]
+                or [conversions.delete_all_marker(t_ns)])
+        stamp = conversions.ns_to_stamp(t_ns)
+        for marker, (x, y, z) in zip(self._marker_array.markers, positions.tolist()):
+            marker.header.stamp = stamp
+            marker.pose.position.x, marker.pose.position.y, marker.pose.position.z = x, y, z
+        if not len(positions):
+            self._marker_array.markers[0].header.stamp = stamp
+        return self._marker_array
+
     def publish_at(self, t_ns, scenario_t_ns=None):
         """Publish the obstacles at ``t_ns`` (scenario time, if other): see the docstring."""
         self.last_t_ns = t_ns
@@ -119,13 +137,14 @@ class ObstaclePublisherNode(AvoNode):
         pos, vel = self.field.state(ns_to_s(t_ns if scenario_t_ns is None else scenario_t_ns))
         ids = self.field.ids
         if self._due('markers', t_ns, node.markers_period_s):
-            self.marker_pub.publish(MarkerArray(markers=[
-                conversions.sphere_marker(t_ns, ident, i, pos[i], self.field.radius[i])
-                for i, ident in enumerate(ids)] or [conversions.delete_all_marker(t_ns)]))
-        if self._due('odometry', t_ns, node.odometry_period_s):
-            for i, ident in enumerate(ids):
-                self.odom_pub.publish(conversions.odometry_cdr(t_ns, pos[i], vel[i],
-                                                               child_frame_id=ident))
+            self.marker_pub.publish(self._markers(t_ns, pos))
+        period = per_obstacle_period_s(node.odometry_period_s, node.odometry_max_rate_hz,
+                                       len(ids))
+        due = due_phased(t_ns, self._sent_ns['odometry'], dt_to_ns(period), len(ids))
+        self._sent_ns['odometry'] = t_ns
+        for i in np.flatnonzero(due):       # a few per update: spread over the period
+            self.odom_pub.publish(conversions.odometry_cdr(t_ns, pos[i], vel[i],
+                                                           child_frame_id=ids[i]))
         if self._due('states', t_ns, node.states_period_s):
             self.states_pub.publish(conversions.obstacle_states(t_ns, ids, pos, vel))
         self.cloud_pub.publish(conversions.obstacle_cloud_cdr(t_ns, self.cloud_ids, pos, vel,

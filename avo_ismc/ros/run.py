@@ -132,7 +132,8 @@ class Run:
         from rclpy.signals import SignalHandlerOptions
         sim = self.config.scenario.params.simulation
         progress = None if self.config.realtime else StepProgress(
-            sim.dt_s, interface.topic_periods(parameters), len(self.config.scenario.obstacles))
+            sim.dt_s, interface.topic_periods(parameters, len(self.config.scenario.obstacles)),
+            len(self.config.scenario.obstacles))
         rclpy.init(domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
         recorder = None
         try:
