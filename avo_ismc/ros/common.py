@@ -259,12 +259,14 @@ def _run_node(factory, args):
         print(f'{factory.NODE_NAME}: invalid configuration: {exc}', file=sys.stderr, flush=True)
         code = 2
     finally:
-        if node is not None:
-            node.shutdown_summary()
-            node.destroy_node()
+        # the executor goes first: the events executor holds callbacks on the node's
+        # subscriptions, which DDS may still call while the node is destroyed
         try:
             executor.shutdown(timeout_sec=0)
         except Exception:       # the context may already be gone
             pass
+        if node is not None:
+            node.shutdown_summary()
+            node.destroy_node()
         rclpy.try_shutdown()
     return code

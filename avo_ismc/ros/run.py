@@ -36,7 +36,7 @@ from avo_ismc.ros.node_config import NODES
 from avo_ismc.ros.recorder import Recorder, StepProgress
 from avo_ismc.ros.run_config import node_parameters, params_file, run_directory, RunConfig
 from avo_ismc.ros.supervisor import (acquire_domain_id, check_children, Child, cpu_seconds,
-                                     Interrupts, RunError, stop_children)
+                                     Interrupts, RunError, stop_children, STOP_TIMEOUTS_S)
 
 NODE_MODULES = {interface.PLANT: 'avo_ismc.ros.plant_simulator_node',
                 interface.OBSTACLES: 'avo_ismc.ros.obstacle_publisher_node',
@@ -135,16 +135,26 @@ class Run:
             sim.dt_s, interface.topic_periods(parameters, len(self.config.scenario.obstacles)),
             len(self.config.scenario.obstacles))
         rclpy.init(domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
-        recorder = None
+        recorder = executor = None
         try:
             recorder = Recorder(writer, self.config.realtime, progress)
+            executor = make_executor()
+            executor.add_node(recorder.node)
             self._start_children(bag_dir, params_path)
-            return self._loop(recorder)
+            return self._loop(executor, recorder)
         except RunError as exc:
             return str(exc)
         finally:
             self.wall_ended = time.monotonic()
+            if self.interrupts.stop and not self.interrupts.kill:
+                self._print(f'interrupted: stopping the nodes (SIGINT, SIGTERM after '
+                            f'{STOP_TIMEOUTS_S[0]:.0f} s); a second Ctrl-C kills them at once',
+                            err=True)
             stop_children(self.children, interrupts=self.interrupts)
+            # the executor goes before the node it spins: the events executor holds callbacks
+            # on the node's subscriptions, which DDS may still call as the peers go away
+            if executor is not None:
+                executor.shutdown(timeout_sec=0)
             if recorder is not None:
                 recorder.destroy()
             rclpy.try_shutdown()
@@ -169,10 +179,8 @@ class Run:
                 raise RunError(f'{what() if callable(what) else what} within {timeout_s:.0f} s')
         return True
 
-    def _loop(self, recorder):
+    def _loop(self, executor, recorder):
         from std_srvs.srv import Trigger
-        executor = make_executor()
-        executor.add_node(recorder.node)
         missing = ['(not checked yet)']
 
         def matched():

@@ -87,8 +87,13 @@ def node_parameters(config: RunConfig, scenario_path: str, autostart=False):
 
 
 def params_file(parameters):
-    """Return the ``--params-file`` content of :func:`node_parameters`."""
-    return {name: {'ros__parameters': values} for name, values in parameters.items()}
+    """
+    Return the ``--params-file`` content of :func:`node_parameters`.
+
+    Keyed ``/**/<node>``: the values apply to the node in any namespace (a plain ``<node>`` key
+    matches only the root namespace, and a node under ``__ns:=/uav1`` would run on defaults).
+    """
+    return {f'/**/{name}': {'ros__parameters': values} for name, values in parameters.items()}
 
 
 def write_default_params(path):
