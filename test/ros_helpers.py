@@ -1,8 +1,10 @@
 """Helpers of the multi-process ROS tests: isolated domains and steady-clock deadlines."""
 
 import os
+import queue
 import subprocess
 import sys
+import threading
 import time
 
 from avo_ismc.ros.supervisor import acquire_domain_id
@@ -73,6 +75,56 @@ class Deadline:
         return time.monotonic() >= self.end
 
 
+class LineReader:
+    """
+    Read a pipe line by line in a thread, so that a test can wait for a line with a deadline.
+
+    ``readline()`` on a pipe blocks for as long as the child stays silent; this never does.
+    """
+
+    def __init__(self, stream):
+        self.lines = []
+        self._queue = queue.Queue()
+        self._thread = threading.Thread(target=self._read, args=(stream,), daemon=True)
+        self._thread.start()
+
+    def _read(self, stream):
+        for line in iter(stream.readline, ''):
+            self._queue.put(line)
+        self._queue.put(None)
+
+    def wait_for(self, needle, timeout_s):
+        """Return the first line containing ``needle``; AssertionError after ``timeout_s``."""
+        deadline = Deadline(timeout_s)
+        for line in self.lines:
+            if needle in line:
+                return line
+        while not deadline.passed():
+            try:
+                line = self._queue.get(timeout=deadline.left())
+            except queue.Empty:
+                break
+            if line is None:
+                break
+            self.lines.append(line)
+            if needle in line:
+                return line
+        raise AssertionError(f'no line with {needle!r} within {timeout_s:.0f} s; got:\n'
+                             + ''.join(self.lines))
+
+    def text(self, timeout_s=30.0):
+        """Everything, once the stream has closed (the child exited)."""
+        self._thread.join(timeout_s)
+        while True:
+            try:
+                line = self._queue.get_nowait()
+            except queue.Empty:
+                break
+            if line is not None:
+                self.lines.append(line)
+        return ''.join(self.lines)
+
+
 def start_orchestrator(out_dir, *args):
     """Start an orchestrated ``ismc`` run writing under ``out_dir`` (stdout/stderr piped)."""
     return subprocess.Popen([sys.executable, '-m', 'avo_ismc.ros.orchestrator', '--method',
@@ -123,3 +175,70 @@ def config_errors(module, *ros_args):
         domain.release()
     errors = [line for line in proc.stderr.splitlines() if 'invalid configuration' in line]
     return proc.returncode, errors, proc.stderr
+
+
+class Observer:
+    """
+    An rclpy node of the test's own, on an isolated domain: publishes and listens, and waits.
+
+    Every message it takes is kept as ``(time.monotonic(), message)`` per topic, so a test can
+    line it up with what it did and when. :meth:`wait_for` spins until a condition holds, and
+    fails with a message saying what it waited for once the deadline passes.
+    """
+
+    def __init__(self, domain, name='observer', events=False):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain.domain_id)
+        self.node = Node(name, context=self.context)
+        if events:                  # the nodes' executor: a tenth of the CPU per message
+            from avo_ismc.ros.common import make_executor
+            self.executor = make_executor(context=self.context)
+        else:
+            self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.log = {}
+        self._timers = []
+
+    def listen(self, topic, cls, qos):
+        """Keep every message of ``topic``."""
+        self.log.setdefault(topic, [])
+        self.node.create_subscription(cls, topic, lambda m, t=topic: self.log[t].append(
+            (time.monotonic(), m)), qos)
+
+    def every(self, period_s, callback):
+        """Call ``callback()`` every ``period_s`` while spinning; return the timer."""
+        timer = self.node.create_timer(period_s, callback)
+        self._timers.append(timer)
+        return timer
+
+    def now_ns(self):
+        """Return the node's clock (system time) in ns, for stamps."""
+        return self.node.get_clock().now().nanoseconds
+
+    def spin(self, seconds):
+        """Spin for ``seconds`` (taking every message as it comes)."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=min(0.005, max(0.0, end - time.monotonic())))
+
+    def wait_for(self, condition, timeout_s, what):
+        """Spin until ``condition()``; AssertionError naming ``what`` after ``timeout_s``."""
+        end = time.monotonic() + timeout_s
+        while not condition():
+            if time.monotonic() > end:
+                raise AssertionError(f'waited {timeout_s:.0f} s for {what}')
+            self.executor.spin_once(timeout_sec=0.005)
+
+    def since(self, topic, t0):
+        """Messages of ``topic`` taken at or after monotonic time ``t0``."""
+        return [m for t, m in self.log.get(topic, []) if t >= t0]
+
+    def close(self):
+        """Destroy the node and shut the context down."""
+        import rclpy
+        self.executor.shutdown(timeout_sec=0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)

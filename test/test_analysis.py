@@ -104,6 +104,38 @@ def test_figures_have_the_papers_panels(synthetic, tmp_path):
     assert len(fig.axes) == 2 and (tmp_path / 'cmp.png').stat().st_size > 10_000
 
 
+def _line(ax, label):
+    """(x, y) of the line of ``ax`` with ``label``."""
+    line = next(ln for ln in ax.get_lines() if ln.get_label() == label)
+    return np.asarray(line.get_xdata()), np.asarray(line.get_ydata())
+
+
+def test_the_plotted_data_is_the_flight_of_the_bag(synthetic, tmp_path):
+    """The panels' lines against the synthetic flight's known answers (write_synthetic_bag)."""
+    series = analysis.series_of_recording(read_run(synthetic['ismc']))
+    fig = analysis.method_figure(series, str(tmp_path / 'ismc.png'))
+    k = np.arange(201)
+    t = k * 0.01
+    speed = np.where((k >= 50) & (k < 100), 1.6, 1.0)
+    # (a) the velocity components and the command vbar = v - (0.01, 0, 0), per step
+    x, y = _line(fig.axes[0], '$v_x$')
+    np.testing.assert_allclose(x, t, atol=1e-12)
+    np.testing.assert_allclose(y, speed, atol=1e-12)
+    x, y = _line(fig.axes[0], r'$\bar v_x$')
+    np.testing.assert_allclose(y, speed[:len(y)] - 0.01, atol=1e-12)
+    # (b) |s| = 0.01 throughout; (c) u = (0, 0, 9.81)
+    _, y = _line(fig.axes[1], r'$\|s\|$')
+    np.testing.assert_allclose(y, 0.01, atol=1e-12)
+    _, y = _line(fig.axes[2], '$u_z$')
+    np.testing.assert_allclose(y, 9.81, atol=1e-12)
+    # (d) the speed; (e) the distance to obs_a, sqrt((x - 1)^2 + 0.81), under rho_AB = 1
+    _, y = _line(fig.axes[3], r'$\|v\|$')
+    np.testing.assert_allclose(y, speed, atol=1e-12)
+    x, y = fig.axes[4].get_lines()[0].get_data()
+    np.testing.assert_allclose(y, np.sqrt((0.01 * k - 1.0) ** 2 + 0.81), atol=1e-12)
+    assert fig.axes[4].get_lines()[1].get_ydata()[0] == pytest.approx(1.0)      # rho_AB
+
+
 def test_analyze_command_writes_metrics_figures_and_comparison(synthetic, tmp_path):
     proc = subprocess.run([sys.executable, '-m', 'avo_ismc.cli.analyze', synthetic['ismc'],
                            synthetic['avo'], '--out', str(tmp_path)], env=repo_env(),

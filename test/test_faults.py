@@ -6,6 +6,7 @@ discovery) against steady-clock deadlines.
 """
 
 import json
+import math
 import os
 import pathlib
 import signal
@@ -18,8 +19,10 @@ import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import get_typestore, Stores
 
-from ros_helpers import (config_errors, Deadline, IsolatedDomain, node_pids, REPO, repo_env,
-                         start_node, start_orchestrator, stop, wait_until_recording)
+from avo_ismc.ros.supervisor import STOP_TIMEOUTS_S
+from ros_helpers import (config_errors, Deadline, IsolatedDomain, LineReader, node_pids, Observer,
+                         REPO, repo_env, start_node, start_orchestrator, stop,
+                         wait_until_recording)
 
 NODE_PARAMS = os.path.join(REPO, 'config', 'node_params.yaml')
 STEP_NS = 10_000_000
@@ -56,6 +59,7 @@ def _vec(v):
     return np.array([v.x, v.y, v.z])
 
 
+@pytest.mark.slow
 def test_bad_messages_on_every_input_are_rejected_counted_and_the_run_goes_on(tmp_path):
     """Faults from a separate process, into every input topic of the four running nodes."""
     orch = start_orchestrator(tmp_path)
@@ -107,6 +111,15 @@ def test_bad_messages_on_every_input_are_rejected_counted_and_the_run_goes_on(tm
         if topic != 'recorder/progress':        # not a recorded topic
             extra = [t for t, _ in msgs['/' + topic] if t % STEP_NS != 0]
             assert len(extra) == n, topic
+    # and a rejected message changed nothing: the run is the reference run, to 1e-9 m
+    from avo_ismc.bag_io import read_run
+    from avo_ismc.core.scenario import load_scenario
+    from avo_ismc.core.simulation import run_reference
+    rec = read_run(bag)
+    steps_only = rec.t_ns % STEP_NS == 0                    # not the injected odometry
+    ref = run_reference(load_scenario(), 'ismc')
+    assert rec.r[steps_only].shape == ref.r.shape
+    assert np.max(np.abs(rec.r[steps_only] - ref.r)) <= 1e-9
     # the nodes never published a non-finite value
     for topic, field in (('/cmd_vel', 'twist'), ('/cmd_accel', 'accel'), ('/wrench', 'wrench')):
         for t, m in msgs[topic]:
@@ -114,6 +127,63 @@ def test_bad_messages_on_every_input_are_rejected_counted_and_the_run_goes_on(tm
                 part = getattr(m, field)
                 vec = _vec(part.force if field == 'wrench' else part.linear)
                 assert np.all(np.isfinite(vec)), (topic, t)
+
+
+def test_diagnostics_carry_the_rejection_counts(tmp_path):
+    """
+    The four nodes, idle (the plant not started); every fault that does not depend on an
+    accepted stamp, into each input: each node's /diagnostics status gives its counts exactly.
+    """
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from fault_injector import faults, QOS, TOPICS
+    domain = IsolatedDomain()
+    names = ('plant_simulator', 'obstacle_publisher', 'guidance', 'velocity_controller')
+    logs = {n: open(tmp_path / f'{n}.log', 'wb') for n in names}
+    procs, obs = [], Observer(domain)
+    try:
+        latest = {}
+
+        def on_diagnostics(msg):
+            for status in msg.status:
+                latest[status.name] = status
+        obs.node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 100)
+        plant = ('-p', 'autostart:=false', '-p', 'recorder_window_steps:=20')
+        procs = [start_node(f'avo_ismc.ros.{n}_node', domain, '--params-file', NODE_PARAMS,
+                            *(plant if n == 'plant_simulator' else ()), log=logs[n])
+                 for n in names]
+        pubs = {t: obs.node.create_publisher(cls, t, QOS) for t, (cls, _) in TOPICS.items()}
+        obs.wait_for(lambda: all(pubs[t].get_subscription_count() >= len(RECEIVERS[t])
+                                 for t in TOPICS), 60, 'every node to subscribe')
+        obs.wait_for(lambda: all(latest.get(f'/{n}') is not None
+                                 and latest[f'/{n}'].level == DiagnosticStatus.OK for n in names),
+                     30, 'a first status of every node, nothing rejected')
+        sent = {}
+        for topic, kind, msg in faults(0):
+            if kind != 'out of order':              # needs an accepted stamp before it
+                pubs[topic].publish(msg)
+                sent[(topic, kind)] = sent.get((topic, kind), 0) + 1
+        expected = {n: {f'rejected {t} {k}': str(c) for (t, k), c in sent.items()
+                        if n in RECEIVERS[t]} for n in names}
+
+        def counts(n):
+            status = latest.get(f'/{n}')
+            values = {kv.key: kv.value for kv in status.values} if status else {}
+            return {k: v for k, v in values.items() if k.startswith('rejected ')}
+        obs.wait_for(lambda: all(counts(n) == expected[n] for n in names), 30,
+                     f'the counts {expected} on /diagnostics')
+        for n in names:
+            status = latest[f'/{n}']
+            total = sum(int(c) for c in expected[n].values())
+            assert total > 0 and status.level == DiagnosticStatus.WARN, n
+            assert status.message == f'{total} input messages rejected'
+            assert {kv.key: kv.value for kv in status.values}['rejected_total'] == str(total)
+    finally:
+        codes = [stop(p) for p in procs]
+        obs.close()
+        for f in logs.values():
+            f.close()
+        domain.release()
+    assert codes == [0, 0, 0, 0]
 
 
 def _realtime_nodes(domain, logs, *extra_guidance):
@@ -130,59 +200,86 @@ def _realtime_nodes(domain, logs, *extra_guidance):
     }
 
 
+def _speed(v):
+    return math.sqrt(v.x * v.x + v.y * v.y + v.z * v.z)
+
+
 def test_stale_obstacles_stop_the_guidance_and_a_dead_guidance_makes_the_controller_hold(
         tmp_path):
-    """Realtime nodes; the obstacle publisher, then the guidance, stopped in mid-run."""
+    """
+    Realtime nodes; the obstacle publisher, then the guidance, stopped in mid-run.
+
+    Every step waits for what it needs to see, each with a deadline, and the moments that
+    split the run are taken once a node has exited.
+    """
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import TwistStamped
+    from nav_msgs.msg import Odometry
+    from avo_ismc.ros.common import qos_profile
     domain = IsolatedDomain()
     names = ('plant', 'obstacles', 'guidance', 'controller')
     logs = {n: open(tmp_path / f'{n}.log', 'wb') for n in names}
     procs = {}
+    obs = Observer(domain)
     try:
+        obs.listen('odom', Odometry, qos_profile('state'))
+        obs.listen('cmd_vel', TwistStamped, qos_profile('command'))
+        obs.listen('guidance/status', DiagnosticArray, qos_profile('status'))
+        obs.listen('controller/status', DiagnosticArray, qos_profile('status'))
         procs = _realtime_nodes(domain, logs)
-        watch_out = open(tmp_path / 'watch.jsonl', 'w')      # a file: a pipe would fill up
-        watch = subprocess.Popen([sys.executable, os.path.join(REPO, 'test', 'topic_watch.py'),
-                                  '40'], env=domain.env(), stdout=watch_out, text=True)
-        deadline = Deadline(60)
-        time.sleep(8.0)                              # flying towards the target
-        t_obstacles = time.monotonic()
+        # flying towards the target, on fresh inputs (the observer takes each topic in its
+        # own order, so both are waited for, not read off at one moment)
+
+        def fresh_and_flying():
+            recent = [_status_values(m) for m in obs.since('guidance/status', 0)][-20:]
+            return (len(recent) == 20
+                    and all(v['stale_inputs'] == '' and int(v['n_obstacles']) > 0
+                            for v in recent)
+                    and any(_speed(m.twist.twist.linear) > 0.3 for m in obs.since('odom', 0)))
+        obs.wait_for(fresh_and_flying, 60, 'the vehicle to fly on fresh inputs')
         assert stop(procs['obstacles']) == 0
-        time.sleep(6.0)
-        t_guidance = time.monotonic()
+        t_obstacles = time.monotonic()              # the publisher is gone
+        obs.wait_for(lambda: any('obstacles' in _status_values(m)['stale_inputs']
+                                 for m in obs.since('guidance/status', t_obstacles)), 10,
+                     'a safe stop on stale obstacles')
+        t_safe = next(t for t, m in obs.log['guidance/status'] if t >= t_obstacles
+                      and 'obstacles' in _status_values(m)['stale_inputs'])
+        # vbar goes to zero through the filter (delta = 0.2 s)
+        obs.wait_for(lambda: any(_speed(m.twist.linear) < 0.02
+                                 for m in obs.since('cmd_vel', t_safe)), 10,
+                     'the command to fall to zero')
+        obs.spin(0.5)
+        stopping = [(_status_values(m), m.status[0].message)
+                    for m in obs.since('guidance/status', t_safe)]
+        assert all(text.startswith('safe stop: stale') and 'obstacles' in v['stale_inputs']
+                   for v, text in stopping)
         assert stop(procs['guidance']) == 0
-        time.sleep(10.0)
-        t_end = time.monotonic()
-        watch.send_signal(signal.SIGINT)
-        watch.wait(timeout=deadline.left())
-        watch_out.close()
-        lines = (tmp_path / 'watch.jsonl').read_text()
+        t_guidance = time.monotonic()
+        # the controller holds position with a zero velocity command: the vehicle comes to rest
+        obs.wait_for(lambda: any(_status_values(m)['command_stale'] == 'true'
+                                 for m in obs.since('controller/status', t_guidance)), 10,
+                     'the controller to see the command go stale')
+        t_hold = next(t for t, m in obs.log['controller/status'] if t >= t_guidance
+                      and _status_values(m)['command_stale'] == 'true')
+        obs.wait_for(lambda: any(_speed(m.twist.twist.linear) < 0.05
+                                 for m in obs.since('odom', t_hold)), 20,
+                     'the vehicle to come to rest')
+        t_rest = next(t for t, m in obs.log['odom']
+                      if t >= t_hold and _speed(m.twist.twist.linear) < 0.05)
+        obs.spin(1.0)
+        rest = [_speed(m.twist.twist.linear) for m in obs.since('odom', t_rest)]
+        assert np.median(rest) < 0.05                  # and it stays at rest
+        held = [_status_values(m) for m in obs.since('controller/status', t_hold)]
+        assert held and all(v['command_stale'] == 'true' for v in held)
         alive = {n: p.poll() is None for n, p in procs.items()}
     finally:
         for p in procs.values():
             stop(p)
         for f in logs.values():
             f.close()
+        obs.close()
         domain.release()
     assert alive['plant'] and alive['controller']
-    events = [json.loads(line) for line in lines.splitlines() if line.startswith('{')]
-
-    def during(topic, start, end):
-        return [e for e in events if e['topic'] == topic and start <= e['t'] <= end]
-
-    # before: guidance decisions, a moving vehicle
-    before = during('guidance/status', t_obstacles - 3.0, t_obstacles)
-    assert before and all(e['values']['stale_inputs'] == '' for e in before)
-    assert max(e['speed'] for e in during('odom', t_obstacles - 3.0, t_obstacles)) > 0.3
-    # obstacles stale: within the timeout (0.5 s) and a few ticks, a safe stop is published
-    stale = during('guidance/status', t_obstacles + 1.0, t_guidance)
-    assert stale and all(e['message'].startswith('safe stop: stale') and
-                         'obstacles' in e['values']['stale_inputs'] for e in stale)
-    # and vbar goes to zero through the filter (delta = 0.2 s)
-    late_cmd = during('cmd_vel', t_obstacles + 3.0, t_guidance)
-    assert late_cmd and max(e['speed'] for e in late_cmd) < 0.02
-    # guidance dead: the controller holds position with a zero velocity command
-    held = during('controller/status', t_guidance + 1.0, t_end)
-    assert held and all(e['values']['command_stale'] == 'true' for e in held)
-    assert max(e['speed'] for e in during('odom', t_end - 3.0, t_end)) < 0.1
     guidance_log = (tmp_path / 'guidance.log').read_text()
     assert 'safe stop: no fresh obstacles' in guidance_log
 
@@ -277,28 +374,40 @@ def _contiguous_odom(bag):
 
 def test_sigterm_stops_cleanly_with_a_readable_bag(tmp_path):
     proc = start_orchestrator(tmp_path)
+    err = LineReader(proc.stderr)
     deadline = Deadline(120)
     wait_until_recording(tmp_path, proc, deadline, min_bytes=300_000)
     proc.send_signal(signal.SIGTERM)
     start = time.monotonic()
-    out, err = proc.communicate(timeout=30)
-    assert time.monotonic() - start < 5.0
-    assert proc.returncode == 1 and 'interrupted' in err
+    err.wait_for('interrupted: stopping the nodes', 30)
+    out = proc.stdout.read()
+    assert proc.wait(timeout=30) == 1, err.text()
+    # the nodes stopped within their SIGINT grace period, then the bag was read back
+    assert time.monotonic() - start < STOP_TIMEOUTS_S[0] + 3.0
+    assert 'run failed: interrupted' in err.text()
     assert _contiguous_odom(out.strip().splitlines()[-1][len('bag: '):]) > 10
     assert not node_pids(tmp_path)
 
 
 def test_second_ctrl_c_kills_at_once(tmp_path):
+    """
+    A node that cannot stop (SIGSTOPped) would hold the orderly stop for the SIGINT and SIGTERM
+    grace periods; a second Ctrl-C kills it at once and leaves a recoverable bag.
+    """
     proc = start_orchestrator(tmp_path)
+    err = LineReader(proc.stderr)
     deadline = Deadline(120)
     bag = wait_until_recording(tmp_path, proc, deadline, min_bytes=300_000)
+    stuck = node_pids(tmp_path)['guidance_node']
+    os.kill(stuck, signal.SIGSTOP)          # SIGINT and SIGTERM stay pending; SIGKILL does not
     proc.send_signal(signal.SIGINT)
-    time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
+    err.wait_for('interrupted: stopping the nodes', 30)
     start = time.monotonic()
-    proc.communicate(timeout=30)
-    assert time.monotonic() - start < 1.0
-    assert proc.returncode == 130
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=30) == 130, err.text()
+    # an orderly stop could not have ended before the grace periods ran out
+    assert time.monotonic() - start < sum(STOP_TIMEOUTS_S) / 2
+    assert 'run failed: killed by a second signal' in err.text()
     end = Deadline(10)
     while node_pids(tmp_path) and not end.passed():
         time.sleep(0.1)
@@ -333,6 +442,7 @@ def test_a_killed_child_ends_the_run_naming_it_with_every_message_up_to_the_fail
     assert not node_pids(tmp_path)
 
 
+@pytest.mark.slow
 def test_guidance_takes_per_obstacle_odometry_in_lockstep(tmp_path):
     """``obstacle_input: odometry``: one Odometry per obstacle and step, as a tracker sends."""
     domain = IsolatedDomain()
@@ -442,4 +552,162 @@ def test_a_replayed_old_command_is_stale_by_its_stamp(tmp_path):
         executor.shutdown(timeout_sec=0)
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
+        domain.release()
+
+
+def _status_values(msg):
+    return {kv.key: kv.value for kv in msg.status[0].values}
+
+
+def _realtime_node(module, domain, tmp_path, *params):
+    name = module.rsplit('.', 1)[-1]
+    return start_node(module, domain, '-p', 'mode:=realtime', '-p', 'use_sim_time:=false',
+                      *params, log=open(tmp_path / f'{name}.log', 'wb'))
+
+
+def test_realtime_guidance_stops_safely_when_odometry_goes_stale(tmp_path):
+    """Obstacles stay fresh, odometry stops: a safe stop naming odom, the command to zero."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import TwistStamped
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import PointCloud2
+    from avo_ismc.ros import conversions
+    from avo_ismc.ros.common import qos_profile
+    domain = IsolatedDomain()
+    obs = Observer(domain)
+    node = None
+    try:
+        odom = obs.node.create_publisher(Odometry, 'odom', qos_profile('state'))
+        cloud = obs.node.create_publisher(PointCloud2, 'obstacles/cloud', qos_profile('state'))
+        obs.listen('guidance/status', DiagnosticArray, qos_profile('status'))
+        obs.listen('cmd_vel', TwistStamped, qos_profile('command'))
+        feed = {'odom': True}
+
+        def publish():
+            now = obs.now_ns()
+            cloud.publish(conversions.obstacle_cloud(now, [0], [[50.0, 50.0, 50.0]],
+                                                     [[0.0, 0.0, 0.0]], [0.5]))
+            if feed['odom']:
+                odom.publish(conversions.odometry(now, (0, 0, 5), (1.0, 0, 0)))
+        obs.every(0.02, publish)
+        node = _realtime_node('avo_ismc.ros.guidance_node', domain, tmp_path)
+
+        def statuses():
+            return [_status_values(m) | {'message': m.status[0].message}
+                    for m in obs.since('guidance/status', 0)]
+        obs.wait_for(lambda: sum(s['stale_inputs'] == '' for s in statuses()) >= 20, 60,
+                     '20 decisions on fresh inputs')
+        feed['odom'] = False
+        stopped = time.monotonic()
+        # input_timeout_s 0.5 s: then every decision is a safe stop that names the odometry
+        obs.wait_for(lambda: any('odom' in s['stale_inputs'] for s in
+                                 (_status_values(m) for m in obs.since('guidance/status',
+                                                                       stopped))),
+                     10, 'a safe stop on stale odometry')
+        first = next(t for t, m in obs.log['guidance/status']
+                     if t >= stopped and 'odom' in _status_values(m)['stale_inputs'])
+        obs.wait_for(lambda: any(abs(m.twist.linear.x) < 0.02
+                                 for m in obs.since('cmd_vel', first + 1.0)),
+                     10, 'the command to fall to zero through the filter')
+        later = [(_status_values(m), m.status[0].message)
+                 for m in obs.since('guidance/status', first)]
+        assert later and all('odom' in v['stale_inputs'] and text.startswith('safe stop')
+                             for v, text in later)
+        assert node.poll() is None
+    finally:
+        if node is not None:
+            stop(node)
+        obs.close()
+        domain.release()
+
+
+def test_realtime_controller_gives_the_hover_thrust_when_odometry_goes_stale(tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import AccelStamped, TwistStamped, WrenchStamped
+    from nav_msgs.msg import Odometry
+    from avo_ismc.ros import conversions
+    from avo_ismc.ros.common import qos_profile
+    domain = IsolatedDomain()
+    obs = Observer(domain)
+    node = None
+    try:
+        odom = obs.node.create_publisher(Odometry, 'odom', qos_profile('state'))
+        cmd_vel = obs.node.create_publisher(TwistStamped, 'cmd_vel', qos_profile('command'))
+        cmd_accel = obs.node.create_publisher(AccelStamped, 'cmd_accel', qos_profile('command'))
+        obs.listen('wrench', WrenchStamped, qos_profile('command'))
+        obs.listen('controller/status', DiagnosticArray, qos_profile('status'))
+        feed = {'odom': True}
+
+        def publish():
+            now = obs.now_ns()
+            cmd_vel.publish(conversions.twist_stamped(now, (0.5, 0, 0)))
+            cmd_accel.publish(conversions.accel_stamped(now, (0, 0, 0)))
+            if feed['odom']:
+                odom.publish(conversions.odometry(now, (0, 0, 5), (0, 0, 0)))
+        obs.every(0.02, publish)
+        node = _realtime_node('avo_ismc.ros.velocity_controller_node', domain, tmp_path)
+        obs.wait_for(lambda: sum(_status_values(m)['odom_stale'] == 'false'
+                                 for m in obs.since('controller/status', 0)) >= 20, 60,
+                     '20 forces on fresh odometry')
+        fresh = [m.wrench.force.x for _, m in obs.log['wrench'][-5:]]
+        assert fresh and all(x == pytest.approx(1.0) for x in fresh)   # -K sign(v - vbar)
+        feed['odom'] = False
+        stopped = time.monotonic()
+        obs.wait_for(lambda: any(_status_values(m)['odom_stale'] == 'true'
+                                 for m in obs.since('controller/status', stopped)), 10,
+                     'a force on stale odometry')
+        first = next(t for t, m in obs.log['controller/status']
+                     if t >= stopped and _status_values(m)['odom_stale'] == 'true')
+        obs.spin(0.5)
+        hover = [m.wrench.force for m in obs.since('wrench', first)]
+        assert len(hover) >= 5
+        assert all((f.x, f.y, f.z) == (0.0, 0.0, pytest.approx(9.81)) for f in hover)
+        assert node.poll() is None
+    finally:
+        if node is not None:
+            stop(node)
+        obs.close()
+        domain.release()
+
+
+def test_realtime_plant_applies_zero_force_when_the_wrench_goes_stale(tmp_path):
+    """With the hover thrust the vehicle holds; once the wrench is stale it falls at g."""
+    from geometry_msgs.msg import WrenchStamped
+    from nav_msgs.msg import Odometry
+    from avo_ismc.ros import conversions
+    from avo_ismc.ros.common import qos_profile
+    domain = IsolatedDomain()
+    obs = Observer(domain)
+    node = None
+    try:
+        wrench = obs.node.create_publisher(WrenchStamped, 'wrench', qos_profile('command'))
+        obs.listen('odom', Odometry, qos_profile('state'))
+        feed = {'wrench': True}
+
+        def publish():
+            if feed['wrench']:
+                wrench.publish(conversions.wrench_stamped(obs.now_ns(), (0.0, 0.0, 9.81)))
+        obs.every(0.02, publish)
+        node = _realtime_node('avo_ismc.ros.plant_simulator_node', domain, tmp_path, '-p',
+                              'disturbance_kind:=none')
+        obs.wait_for(lambda: len(obs.since('odom', 0)) >= 100, 60, '1 s of odometry')
+        held = [m.twist.twist.linear.z for m in obs.since('odom', 0)[-20:]]
+        assert max(abs(vz) for vz in held) < 1e-9              # the hover thrust holds it
+        feed['wrench'] = False
+        stopped = time.monotonic()
+        obs.wait_for(lambda: len(obs.since('odom', stopped)) >= 60, 10, 'odometry after it')
+        after = [m for m in obs.since('odom', stopped)]
+        # command_timeout_s 0.1 s, then gravity alone: vz falls by g per second of stamps
+        t = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in after])
+        vz = np.array([m.twist.twist.linear.z for m in after])
+        falling = vz < -1e-9
+        assert falling.any(), 'the plant kept the stale wrench'
+        k = np.flatnonzero(falling)
+        slope = np.polyfit(t[k], vz[k], 1)[0]
+        assert slope == pytest.approx(-9.81, rel=0.02)
+        assert node.poll() is None
+    finally:
+        if node is not None:
+            stop(node)
+        obs.close()
         domain.release()

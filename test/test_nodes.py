@@ -24,8 +24,8 @@ from avo_ismc.ros import obstacle_cloud
 from avo_ismc.ros.run_config import write_default_params
 from avo_ismc.core.scenario import load_scenario
 from avo_ismc.core.simulation import run_reference
-from ros_helpers import (config_errors, Deadline, IsolatedDomain, node_pids, REPO, repo_env,
-                         start_node, start_orchestrator, stop, wait_until_recording)
+from ros_helpers import (config_errors, Deadline, IsolatedDomain, node_pids, Observer, REPO,
+                         repo_env, start_node, start_orchestrator, stop, wait_until_recording)
 
 NODE_PARAMS = os.path.join(REPO, 'config', 'node_params.yaml')
 TOPICS = ['/odom', '/obstacles/cloud', '/obstacles/names', '/obstacles/states', '/obstacles/odom',
@@ -54,6 +54,7 @@ def lockstep_run(request, tmp_path_factory):
     return method, bag, proc.stdout, ref
 
 
+@pytest.mark.slow
 def test_lockstep_run_over_dds_reproduces_the_reference_loop(lockstep_run):
     method, bag, stdout, ref = lockstep_run
     rec = read_run(bag)
@@ -68,6 +69,7 @@ def test_lockstep_run_over_dds_reproduces_the_reference_loop(lockstep_run):
     assert 'reached target        : yes' in stdout
 
 
+@pytest.mark.slow
 def test_bag_holds_every_message_exactly_once(lockstep_run):
     method, bag, _, ref = lockstep_run
     k, m = ref.steps, len(ref.obstacle_radius)
@@ -146,6 +148,7 @@ def test_bag_holds_every_message_exactly_once(lockstep_run):
     assert all(np.all(np.diff(v[1:]) == 10**9) for v in per_obstacle.values())
 
 
+@pytest.mark.slow
 def test_bag_schemas_and_encodings(lockstep_run):
     _, bag, _, _ = lockstep_run
     files = [f for f in os.listdir(bag) if f.endswith('.mcap')]
@@ -159,6 +162,50 @@ def test_bag_schemas_and_encodings(lockstep_run):
     for dep in ('MSG: std_msgs/Header', 'MSG: builtin_interfaces/Time',
                 'MSG: geometry_msgs/PoseWithCovariance', 'MSG: geometry_msgs/Quaternion'):
         assert dep in text
+
+
+def _vector(msg):
+    """The numbers a message of the bag is about, whichever reader decoded it."""
+    if hasattr(msg, 'clock'):
+        return [msg.clock.sec, msg.clock.nanosec]
+    if hasattr(msg, 'markers'):
+        return [len(msg.markers)] + [mk.pose.position.x for mk in msg.markers]
+    if hasattr(msg, 'data'):                                     # PointCloud2
+        return list(bytes(msg.data))
+    if hasattr(msg, 'status'):
+        return [(kv.key, kv.value) for st in msg.status for kv in st.values]
+    if hasattr(msg, 'name'):                                     # MultiDOFJointState
+        return list(msg.name)
+    stamp = [msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id]
+    if hasattr(msg, 'pose'):                                     # Odometry
+        p, v = msg.pose.pose.position, msg.twist.twist.linear
+        return stamp + [msg.child_frame_id, p.x, p.y, p.z, v.x, v.y, v.z]
+    part = getattr(msg, 'twist', None) or getattr(msg, 'accel', None) or msg.wrench
+    vec = part.force if hasattr(part, 'force') else part.linear
+    return stamp + [vec.x, vec.y, vec.z]
+
+
+@pytest.mark.slow
+def test_mcap_ros2_reads_the_same_bag_as_rosbags(lockstep_run):
+    """The second reader of the README: mcap + mcap_ros2, message by message against rosbags."""
+    from mcap_ros2.decoder import DecoderFactory
+    _, bag, _, _ = lockstep_run
+    mcap_file = next(os.path.join(bag, f) for f in os.listdir(bag) if f.endswith('.mcap'))
+    by_mcap = {}
+    with open(mcap_file, 'rb') as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, channel, message, msg in reader.iter_decoded_messages(log_time_order=True):
+            by_mcap.setdefault(channel.topic, []).append((message.log_time, _vector(msg)))
+    by_rosbags = {}
+    with AnyReader([pathlib.Path(bag)],
+                   default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        for conn, log_time, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            by_rosbags.setdefault(conn.topic, []).append((log_time, _vector(msg)))
+    assert set(by_mcap) == set(by_rosbags) and len(by_mcap) >= 10
+    for topic in by_rosbags:
+        # the same messages in the same order (ties of log time in file order)
+        assert by_mcap[topic] == by_rosbags[topic], topic
 
 
 def test_nodes_run_on_their_own_beside_other_ros_tools(tmp_path):
@@ -200,6 +247,92 @@ def test_nodes_run_on_their_own_beside_other_ros_tools(tmp_path):
             f.close()
         domain.release()
     # a clean Ctrl-C of every node
+    assert codes == [0, 0, 0, 0], [open(tmp_path / f'{n}.log').read() for n in logs]
+
+
+@pytest.mark.slow
+def test_a_namespace_moves_every_topic_and_the_lockstep_run_is_the_same(tmp_path):
+    """
+    The four nodes under ``__ns:=/uav1`` with the installed parameters file: every topic and
+    service moves into /uav1 except /clock and /diagnostics, and the run is the reference run.
+    The test paces the plant as the recorder does (``recorder/progress``), so it loses nothing.
+    """
+    from nav_msgs.msg import Odometry
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rosgraph_msgs.msg import Clock
+    from std_srvs.srv import Trigger
+    from avo_ismc.ros import interface
+    from avo_ismc.ros.common import qos_profile
+    domain = IsolatedDomain()
+    names = ('plant_simulator', 'obstacle_publisher', 'guidance', 'velocity_controller')
+    logs = {n: open(tmp_path / f'{n}.log', 'wb') for n in names}
+    ns = ('-r', '__ns:=/uav1', '--params-file', NODE_PARAMS)
+    procs, obs = [], Observer(domain, events=True)
+    try:
+        progress = obs.node.create_publisher(Clock, '/uav1/recorder/progress',
+                                             qos_profile('command'))
+
+        def on_odom(msg):
+            obs.log['/uav1/odom'].append((time.monotonic(), msg))
+            progress.publish(Clock(clock=msg.header.stamp))      # "recorded up to here"
+        obs.log['/uav1/odom'] = []
+        obs.node.create_subscription(Odometry, '/uav1/odom', on_odom, qos_profile('state'))
+        obs.listen('/uav1/plant/status', DiagnosticArray, qos_profile('scene'))
+        procs = [start_node(f'avo_ismc.ros.{n}_node', domain, *ns, *extra, log=logs[n])
+                 for n, extra in zip(names, (('-p', 'autostart:=false', '-p',
+                                              'recorder_window_steps:=20'), (), (), ()))]
+        # every topic of the table (obstacles/states is off by default) under /uav1, except the
+        # two that are global by design
+        root = {'/clock', '/diagnostics'}
+        expected = {t.name if t.name in root else '/uav1/' + t.name.lstrip('/')
+                    for t in interface.TOPICS if t.key != 'obstacle_states'}
+
+        def graph():
+            return {name for name, _ in obs.node.get_topic_names_and_types()}
+        obs.wait_for(lambda: expected <= graph(), 60, f'the topics {sorted(expected)}')
+        obs.wait_for(lambda: {(n, '/uav1') for n in names}
+                     <= set(obs.node.get_node_names_and_namespaces()), 30,
+                     f'the nodes {names} in /uav1')
+        nodes = set(obs.node.get_node_names_and_namespaces())
+        # nothing else outside /uav1 but what every ROS node has
+        outside = {n for n in graph() if not n.startswith('/uav1/')}
+        assert outside <= root | {'/parameter_events', '/rosout'}, outside
+        assert not [n for n, space in nodes if n in names and space != '/uav1']
+        # the parameters file applied in the namespace: use_sim_time is true there, false by
+        # default
+        from rcl_interfaces.srv import GetParameters
+        for n in names:
+            getter = obs.node.create_client(GetParameters, f'/uav1/{n}/get_parameters')
+            obs.wait_for(getter.service_is_ready, 30, f'/uav1/{n}/get_parameters')
+            answer = getter.call_async(GetParameters.Request(names=['use_sim_time']))
+            obs.wait_for(answer.done, 30, f'the parameters of {n}')
+            assert [v.bool_value for v in answer.result().values] == [True], n
+        client = obs.node.create_client(Trigger, '/uav1/plant_simulator/start')
+        obs.wait_for(client.service_is_ready, 30, 'the /uav1/plant_simulator/start service')
+        obs.wait_for(lambda: obs.node.count_subscribers('/uav1/recorder/progress') > 0
+                     and obs.node.count_publishers('/uav1/odom') > 0, 30, 'the plant')
+        future = client.call_async(Trigger.Request())
+        obs.wait_for(future.done, 30, 'the answer of the start service')
+        assert future.result().success, future.result().message
+
+        def finished():
+            return any(kv.key == 'finished' and kv.value == 'true'
+                       for _, m in obs.log['/uav1/plant/status'] for kv in m.status[0].values)
+        obs.wait_for(finished, 300, 'the plant to say the run is finished')
+        ref = run_reference(load_scenario(), 'ismc')
+        obs.wait_for(lambda: len(obs.log['/uav1/odom']) >= len(ref.t), 30, 'the final state')
+        odom = obs.log['/uav1/odom']
+        stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in odom]
+        assert stamps == [k * 10_000_000 for k in range(len(ref.t))]
+        r = np.array([[m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z]
+                      for _, m in odom])
+        assert np.max(np.abs(r - ref.r)) <= 1e-9
+    finally:
+        codes = [stop(p) for p in procs]
+        obs.close()
+        for f in logs.values():
+            f.close()
+        domain.release()
     assert codes == [0, 0, 0, 0], [open(tmp_path / f'{n}.log').read() for n in logs]
 
 
@@ -252,6 +385,7 @@ def test_orchestrator_reports_a_dead_node_and_keeps_the_bag(tmp_path):
     assert not node_pids(tmp_path), 'orphan node processes'
 
 
+@pytest.mark.slow
 def test_realtime_mode_runs_on_wall_clock_timers(tmp_path):
     proc = _orchestrate(tmp_path, '--method', 'ismc', '--realtime', '--time-limit', '4',
                         timeout=300)
@@ -312,8 +446,48 @@ def test_ctrl_c_stops_cleanly_with_a_readable_bag_and_no_orphans(tmp_path):
     assert not node_pids(tmp_path)
 
 
+def _messages_in_complete_chunks(mcap_file):
+    """
+    Count the messages in the chunks that lie whole in the file, by walking MCAP's records by
+    hand (opcode, length, content; chunks zstd-compressed): an oracle apart from the mcap
+    library that recover_messages reads with.
+    """
+    import struct
+
+    import zstandard
+    data = pathlib.Path(mcap_file).read_bytes()
+    assert data[:8] == b'\x89MCAP0\r\n'
+    pos, count, chunks = 8, 0, 0
+    while pos + 9 <= len(data):
+        opcode, length = data[pos], struct.unpack_from('<Q', data, pos + 1)[0]
+        start, end = pos + 9, pos + 9 + length
+        if end > len(data):
+            break                                   # the record the kill cut short
+        if opcode == 0x06:                          # Chunk
+            size = struct.unpack_from('<Q', data, start + 16)[0]
+            n = struct.unpack_from('<I', data, start + 28)[0]
+            compression = data[start + 32:start + 32 + n].decode()
+            body_len = struct.unpack_from('<Q', data, start + 32 + n)[0]
+            body = data[start + 40 + n:start + 40 + n + body_len]
+            assert compression == 'zstd'
+            records = zstandard.ZstdDecompressor().decompress(body, max_output_size=size)
+            inner = 0
+            while inner < len(records):
+                op, ln = records[inner], struct.unpack_from('<Q', records, inner + 1)[0]
+                count += op == 0x05                 # Message
+                inner += 9 + ln
+            chunks += 1
+        elif opcode == 0x05:
+            count += 1
+        pos = end
+    return count, chunks
+
+
 def test_sigkill_of_the_orchestrator_leaves_recoverable_messages(tmp_path):
-    """No metadata.yaml and no MCAP summary: recover_messages reads the complete chunks."""
+    """
+    No metadata.yaml and no MCAP summary: recover_messages returns every message of every
+    complete chunk, and each one decodes to what its schema says.
+    """
     from avo_ismc.recording import recover_messages
     proc = start_orchestrator(tmp_path)
     deadline = Deadline(120)
@@ -323,12 +497,29 @@ def test_sigkill_of_the_orchestrator_leaves_recoverable_messages(tmp_path):
     while node_pids(tmp_path) and not deadline.passed():   # they die with it
         time.sleep(0.1)
     assert not node_pids(tmp_path), 'orphan node processes'
+    assert not (bag / 'metadata.yaml').exists()
     mcap_file = next(f for f in bag.iterdir() if f.suffix == '.mcap')
     messages = list(recover_messages(str(mcap_file)))
+    expected, chunks = _messages_in_complete_chunks(mcap_file)
+    assert chunks >= 2 and len(messages) == expected
     odom = sorted(t for topic, _, t, _ in messages if topic == '/odom')
     assert len(odom) > 10
     assert odom == [i * 10_000_000 for i in range(len(odom))]    # contiguous from step 0
-    assert {schema for _, schema, _, _ in messages} >= {'nav_msgs/msg/Odometry'}
+    # every payload decodes with its own schema, and the stamps are the log times
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    decoded = {}
+    for topic, schema, t, data in messages:
+        msg = typestore.deserialize_cdr(data, schema)
+        decoded.setdefault(schema, 0)
+        decoded[schema] += 1
+        if schema == 'nav_msgs/msg/Odometry' and topic == '/odom':
+            assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == t
+            assert np.all(np.isfinite([msg.pose.pose.position.x, msg.twist.twist.linear.x]))
+        if schema == 'sensor_msgs/msg/PointCloud2':
+            points = np.frombuffer(msg.data, dtype=obstacle_cloud.DTYPE)
+            assert len(points) == msg.width == 45
+    assert {'nav_msgs/msg/Odometry', 'sensor_msgs/msg/PointCloud2',
+            'geometry_msgs/msg/WrenchStamped'} <= set(decoded)
 
 
 def test_two_runs_at_once_use_different_domains(tmp_path):

@@ -93,21 +93,21 @@ def test_ros2_run_lookup_finds_every_executable(colcon_install):
 
 def _node_starts_and_stops(path, env):
     """Run a node executable on an isolated domain until it logs, then Ctrl-C it."""
-    from ros_helpers import Deadline, IsolatedDomain
+    from ros_helpers import IsolatedDomain, LineReader
     domain = IsolatedDomain()
+    proc = None
     try:
         node_env = dict(env, ROS_DOMAIN_ID=str(domain.domain_id),
                         ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
         proc = subprocess.Popen([path], env=node_env, stdout=subprocess.PIPE,
                                 stderr=subprocess.STDOUT, text=True)
-        deadline = Deadline(60)
-        first = proc.stdout.readline()      # the node's start-up log line
-        assert '[INFO]' in first, first + proc.stdout.read() if proc.poll() is not None else first
-        assert not deadline.passed()
+        LineReader(proc.stdout).wait_for('[INFO]', 60)     # the node's start-up log line
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=30) == 0
-        proc.stdout.close()
     finally:
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
         domain.release()
 
 
