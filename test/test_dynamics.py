@@ -5,7 +5,7 @@ import pytest
 
 from avo_ismc.core.dynamics import (E3, Disturbance, IntegralSlidingModeController,
                                     PlantState, ProportionalController, VelocityFilter,
-                                    filtered_position, plant_step)
+                                    filtered_position, plant_step, steps_with_held_force)
 from avo_ismc.core.params import ControllerParams, DisturbanceParams, VehicleParams
 
 VEHICLE = VehicleParams()
@@ -18,6 +18,36 @@ def test_plant_euler_step_is_newton_second_law():
     np.testing.assert_allclose(nxt.r, state.r + 0.01 * state.v)
     np.testing.assert_allclose(nxt.v, state.v + 0.01 * (-9.81 * E3 + (u + d) / 2.0))
     assert nxt.t == pytest.approx(0.01)
+
+
+def test_a_held_force_is_judged_stale_at_each_steps_own_time():
+    """A late realtime tick integrates 30 steps at once: the 11 within 0.1 s of the stamp get it"""
+    dt, timeout = 0.01, 0.1
+    hover = VEHICLE.mass_kg * VEHICLE.gravity_mps2 * E3
+    steps = np.arange(30) * 10_000_000 / 1e9                # 0, 0.01, ..., 0.29 s
+    start = PlantState(0.0, np.array([0.0, 0.0, 5.0]), np.zeros(3))
+    none = Disturbance(DisturbanceParams(kind='none'))
+    state, fresh = steps_with_held_force(start, hover, 0.0, steps, timeout, none, dt, VEHICLE)
+    assert fresh.tolist() == [True] * 11 + [False] * 19     # a step at exactly 0.1 s still has it
+    # hover while fresh, then free fall: v_z = -g dt n_stale exactly (explicit Euler)
+    assert state.v[2] == pytest.approx(-VEHICLE.gravity_mps2 * dt * 19, abs=1e-12)
+    # all at once is the same as one step at a time, with a sinusoidal disturbance
+    sin = Disturbance(DisturbanceParams())
+    force = hover + np.array([0.3, -0.2, 0.1])
+    together, _ = steps_with_held_force(start, force, 0.05, steps, timeout, sin, dt, VEHICLE)
+    one_by_one = start
+    for t in steps:
+        one_by_one, _ = steps_with_held_force(one_by_one, force, 0.05, [t], timeout, sin, dt,
+                                              VEHICLE)
+    np.testing.assert_array_equal(together.r, one_by_one.r)
+    np.testing.assert_array_equal(together.v, one_by_one.v)
+    # a command that is fresh throughout is the plain Euler loop
+    plain = start
+    for t in steps:
+        plain = plant_step(plain, force, sin(t), dt, VEHICLE)
+    held, fresh = steps_with_held_force(start, force, 0.29, steps, timeout, sin, dt, VEHICLE)
+    assert fresh.all()
+    np.testing.assert_array_equal(held.v, plain.v)
 
 
 def test_disturbance_models():

@@ -53,6 +53,26 @@ def plant_step(state: PlantState, u: np.ndarray, d: np.ndarray, dt: float,
     return PlantState(t=state.t + dt, r=state.r + dt * state.v, v=state.v + dt * accel)
 
 
+def steps_with_held_force(state: PlantState, force: np.ndarray, force_stamp_s: float,
+                          step_s: np.ndarray, timeout_s: float, disturbance, dt: float,
+                          vehicle: VehicleParams):
+    """
+    Integrate consecutive steps that start at ``step_s`` under a held force, as an actuator does.
+
+    The force applies to each step that starts at most ``timeout_s`` after its stamp
+    ``force_stamp_s``, and zero force to the later ones (the reaction to a stale command): the
+    age is judged at each step's own time, so a catch-up over several steps at once gives the
+    same state as those steps taken one by one. ``disturbance(t)`` is d at the step's start.
+    Returns the new state and a boolean array: which steps had the force.
+    """
+    step_s = np.asarray(step_s, dtype=float)
+    fresh = step_s - float(force_stamp_s) <= timeout_s
+    zero = np.zeros(3)
+    for t, has_force in zip(step_s, fresh):
+        state = plant_step(state, force if has_force else zero, disturbance(t), dt, vehicle)
+    return state, fresh
+
+
 def filter_derivative(v_check: np.ndarray, v_bar: np.ndarray, delta_s: float) -> np.ndarray:
     """Eq. (8): the derivative of the velocity command, (vcheck - vbar) / delta."""
     return (np.asarray(v_check) - np.asarray(v_bar)) / delta_s

@@ -18,14 +18,14 @@ the last step the recorder has completely written) has reached step k - L. The r
 never lags by more than L steps, so no publisher's history can overflow before it is recorded.
 
 **realtime**: a timer at 1/dt_s on the node's clock steps the plant with the newest wrench; a
-wrench older than ``command_timeout_s`` by its stamp is dropped and the plant gets zero force
-(the period counts as missed). With ``autostart`` (the default) the run starts at once: the
-plant publishes its initial state, and holds it until the first wrench arrives. Without it, the
-plant publishes nothing until its ``~/start`` service is called (the orchestrator does so once
-every node is matched). The start is announced on ``plant/status`` (``running``, stamped with
-the start: the run's time 0, which the obstacle publisher can follow), and so is reaching the
-target; the plant goes on stepping. The missed periods and the achieved rate go to
-``/diagnostics``.
+wrench older than ``command_timeout_s`` by its stamp, at the time of the step it would apply to, is
+dropped and the plant gets zero force (the period counts as missed). With ``autostart`` (the
+default) the run starts at once: the plant publishes its initial state, and holds it until the
+first wrench arrives. Without it, the plant publishes nothing until its ``~/start`` service is
+called (the orchestrator does so once every node is matched). The start is announced on
+``plant/status`` (``running``, stamped with the start: the run's time 0, which the obstacle
+publisher can follow), and so is reaching the target; the plant goes on stepping. The missed
+periods and the achieved rate go to ``/diagnostics``.
 
 Inputs are checked (:mod:`avo_ismc.ros.validation`): a ``wrench`` with a NaN or Inf, a force above
 1e6 N or a stamp older than the last one is rejected, counted and warned about, and never reaches
@@ -36,7 +36,8 @@ import numpy as np
 from rclpy.clock import Clock, ClockType
 from std_srvs.srv import Trigger
 
-from avo_ismc.core.dynamics import Disturbance, PlantState, plant_step
+from avo_ismc.core.dynamics import (Disturbance, PlantState, plant_step,
+                                    steps_with_held_force)
 from avo_ismc.core.params import VehicleParams
 from avo_ismc.core.timebase import dt_to_ns, ns_to_s, step_stamp
 from avo_ismc.ros import conversions
@@ -193,21 +194,25 @@ class PlantSimulatorNode(AvoNode):
             self.odom_pub.publish(conversions.odometry_cdr(
                 self._t0_ns + self.k * self.dt_ns, self.state.r, self.state.v))
             return
-        force = np.zeros(3)
-        fresh = self.inputs.age_s('wrench', now_ns) <= self.values['node'].command_timeout_s
-        if fresh:
-            force = self.inputs.value('wrench')
-        else:
+        # the wrench's age is judged at each step's own time, not when the timer runs: when the
+        # whole machine stalls, a late timer applies the wrench to the steps its stamp still
+        # covers, and zero force only beyond command_timeout_s (judged at the time of the
+        # timer, a catch-up of 0.11 s gave 11 steps of free fall, 1 m/s)
+        wrench_ns = self.inputs.latest['wrench'].t_ns
+        # times of the run (from t0): the disturbance's time, and exact enough in float
+        step_s = (self.k + np.arange(due)) * self.dt_ns / 1e9
+        self.state, fresh = steps_with_held_force(
+            self.state, self.inputs.value('wrench'), ns_to_s(wrench_ns - self._t0_ns), step_s,
+            self.values['node'].command_timeout_s, self.disturbance, self.dt, self.vehicle)
+        if not fresh.all():
             self.get_logger().warning('wrench: stale, applying zero force',
                                       throttle_duration_sec=1.0)
-        for _ in range(due):
-            d = self.disturbance(ns_to_s(self.k * self.dt_ns))
-            self.state = plant_step(self.state, force, d, self.dt, self.vehicle)
-            self.k += 1
+        self.k += due
+        d = self.disturbance(ns_to_s((self.k - 1) * self.dt_ns))
         t_ns = self._t0_ns + self.k * self.dt_ns
         self.odom_pub.publish(conversions.odometry_cdr(t_ns, self.state.r, self.state.v))
         self.dist_pub.publish(conversions.wrench_stamped_cdr(t_ns - self.dt_ns, d))
-        self.deadlines.output(now_ns, self.inputs.latest['wrench'].t_ns, fresh)
+        self.deadlines.output(now_ns, wrench_ns, bool(fresh[-1]))
         if not self.done and self._reached():
             self.done = True
             self._status(t_ns, True, 'finished: target reached')
