@@ -108,13 +108,13 @@ def ping(round_trips):
 
 def orchestrated(method, time_limit):
     """Run the orchestrator; return (steps, stepping wall time [s])."""
-    out = tempfile.mkdtemp(prefix='avo_ismc_bench_')
-    cmd = [sys.executable, '-m', 'avo_ismc.ros.orchestrator', '--method', method,
-           '--output', out]
-    if time_limit:
-        cmd += ['--time-limit', str(time_limit)]
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([REPO, os.environ.get('PYTHONPATH', '')]))
-    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=3600)
+    with tempfile.TemporaryDirectory(prefix='avo_ismc_bench_') as out:
+        cmd = [sys.executable, '-m', 'avo_ismc.ros.orchestrator', '--method', method,
+               '--output', out]
+        if time_limit:
+            cmd += ['--time-limit', str(time_limit)]
+        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=3600)
     if proc.returncode != 0:
         raise SystemExit(proc.stdout + proc.stderr)
     steps = int(re.search(r'steps in collision\s*: \d+ of (\d+)', proc.stdout).group(1)) - 1

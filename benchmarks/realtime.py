@@ -71,7 +71,11 @@ def scene(n):
 
 def orchestrated(n, realtime, time_limit):
     """One orchestrated run; return its figures (see the module docstring)."""
-    out = tempfile.mkdtemp(prefix='avo_ismc_bench_')
+    with tempfile.TemporaryDirectory(prefix='avo_ismc_bench_') as out:
+        return _orchestrated(n, realtime, time_limit, out)
+
+
+def _orchestrated(n, realtime, time_limit, out):
     config = RunConfig(method='ismc', scenario=scene(n), scenario_source=f'{n} obstacles',
                        realtime=realtime, time_limit_s=time_limit, output_dir=out)
     text = io.StringIO()

@@ -6,8 +6,8 @@
     analyze BAG [BAG ...] [--out DIR] [--tolerance M]
     analyze --campaign N [--seed S] [--jobs J] [--dds] [--time-limit S] [--out DIR]
 
-With bags it reads only the bags (the topics, and the obstacle radii from
-``obstacles/markers``). For each bag it writes ``<out>/<bag name>/metrics.json`` and
+With bags it reads only the bags (the topics, and the run's ``avo_ismc.run`` metadata record
+for the target, v_max and the radii). For each bag it writes ``<out>/<bag name>/metrics.json`` and
 ``figure.png`` (the layout of the paper's Figure 3 for an ismc run, Figure 4 for a baseline run)
 and prints a table. Given one bag of each method it also writes ``comparison.md`` and
 ``comparison.png``.
