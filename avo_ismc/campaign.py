@@ -1,38 +1,56 @@
 """
-Monte Carlo campaign: N seeded scenarios, both methods, tabulated.
+Monte Carlo campaign: N seeded scenarios, both methods, tabulated, on a Dask cluster.
 
 Case ``seed``: the obstacles of ``generate_scenario(seed)`` and a disturbance phase drawn
 uniformly in [0, 2 pi) from ``numpy.random.default_rng([seed, 1])``; everything else is the
 paper's. Each case runs in process (the reference loop) by default, or through DDS with the
-orchestrator (``dds=True``). Cases run in parallel processes; the results depend on the seeds
-only, not on the order or the number of processes.
+orchestrator (``dds=True``).
+
+Every case is a task of a Dask cluster (``dask.distributed``): the one at ``scheduler``
+(``tcp://host:port``), or else a ``LocalCluster`` of ``jobs`` worker processes on this machine.
+A :class:`Case` carries everything it needs (the scenario itself, the method, the time limit),
+so a worker on another host needs only this package. A case that raises is run once more; if it
+fails again, or its workers keep dying, it is reported with its seed, its method and its error,
+never dropped. Results are gathered as they finish. They depend on the seeds only, not on the
+order, the number of workers or the hosts: what depends on the machine (wall times, host names)
+is under ``timing``.
 
 Per method the table gives: the collision rate (runs with any overlap), the speed-bound
 violation rate (runs whose max |v| exceeds v_max by more than the sliding band
 ``|dt (K 1 + d_max) / m|`` that the proposed method is allowed), and the strict rate (any
-excess), the minimum and mean over runs of the minimum clearance, the mean time to target, and
-the max |s|.
+excess), the reached rate, each with its 95 % Wilson interval, then the minimum and mean over
+runs of the minimum clearance, the mean time to target, and the max |s|.
 """
 
-from concurrent.futures import as_completed, ProcessPoolExecutor
+import contextlib
 import csv
 import dataclasses
+import logging
 import math
 import os
+import socket
 import subprocess
 import sys
+import tempfile
+import time
+from typing import Optional
+import uuid
 
 import numpy as np
 
 from avo_ismc.analysis import metrics_of_recording, metrics_of_reference
-from avo_ismc.core.scenario import generate_scenario, save_scenario
 from avo_ismc.core.method import METHOD_NAMES
+from avo_ismc.core.scenario import generate_scenario, save_scenario, Scenario
 from avo_ismc.core.simulation import run_reference
 
 CSV_FIELDS = ('seed', 'method', 'reached', 'time_to_target_s', 'min_clearance_m',
               'collision_steps', 'max_penetration_m', 'max_speed_mps', 'v_max_mps',
               'speed_tolerance_mps', 'time_above_v_max_s', 's_max_mps',
               'chattering_amplitude_mps', 'control_effort_ns', 'empty_set_decisions')
+#: a case that raises is run this many more times before it is reported as failed
+RETRIES = 1
+#: z of a two-sided 95 % interval
+Z95 = 1.959963984540054
 
 
 def campaign_scenario(seed):
@@ -49,93 +67,252 @@ def speed_tolerance(sc):
     return float(np.linalg.norm(sc.params.sliding_band_mps()))
 
 
-def run_case(job):
-    """Run one (seed, method) case; return its CSV row."""
-    seed, method, time_limit, dds_dir = job
-    sc = campaign_scenario(seed)
-    if dds_dir is None:
-        metrics = metrics_of_reference(run_reference(sc, method, t_final_s=time_limit))
+@dataclasses.dataclass(frozen=True)
+class Case:
+    """
+    One campaign case, with everything a worker on any host needs to run it.
+
+    ``bag_root``: where a ``dds`` case keeps its bag, a directory on the worker's host (None:
+    a temporary directory, removed once the metrics are read).
+    """
+
+    seed: int
+    method: str
+    scenario: Scenario
+    time_limit_s: Optional[float] = None
+    dds: bool = False
+    bag_root: Optional[str] = None
+
+
+def make_cases(n, first_seed=0, dds=False, time_limit=None, bag_root=None):
+    """Return the cases of seeds ``first_seed .. first_seed + n - 1``, both methods each."""
+    return [Case(seed, method, campaign_scenario(seed), time_limit, dds, bag_root)
+            for seed in range(first_seed, first_seed + n) for method in METHOD_NAMES]
+
+
+def _dds_metrics(case, root):
+    """Run ``case`` through the orchestrator with its bag under ``root``; return its metrics."""
+    from avo_ismc.bag_io import read_run
+    path = os.path.join(root, 'scenarios', f'seed_{case.seed}.yaml')
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    save_scenario(case.scenario, path)
+    # the orchestrator picks a domain that is free on this host (a lock file per domain)
+    cmd = [sys.executable, '-m', 'avo_ismc.ros.orchestrator', '--method', case.method,
+           '--scenario', path, '--output', os.path.join(root, 'bags')]
+    if case.time_limit_s:
+        cmd += ['--time-limit', str(case.time_limit_s)]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f'orchestrator exited {proc.returncode}:\n{proc.stderr[-2000:]}')
+    bag = proc.stdout.strip().splitlines()[-1][len('bag: '):]
+    return metrics_of_recording(read_run(bag), case.scenario.params.simulation.target_tolerance_m)
+
+
+def run_case(case):
+    """Run one case; return its row (the CSV fields, and ``timing``: wall time and host)."""
+    start = time.perf_counter()
+    if not case.dds:
+        metrics = metrics_of_reference(run_reference(case.scenario, case.method,
+                                                     t_final_s=case.time_limit_s))
+    elif case.bag_root is not None:
+        metrics = _dds_metrics(case, case.bag_root)
     else:
-        path = os.path.join(dds_dir, 'scenarios', f'seed_{seed}.yaml')
-        os.makedirs(os.path.dirname(path), exist_ok=True)
-        if not os.path.exists(path):
-            save_scenario(sc, path)
-        cmd = [sys.executable, '-m', 'avo_ismc.ros.orchestrator', '--method', method,
-               '--scenario', path, '--output', os.path.join(dds_dir, 'bags')]
-        if time_limit:
-            cmd += ['--time-limit', str(time_limit)]
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise RuntimeError(f'seed {seed} {method}: orchestrator failed:\n{proc.stderr}')
-        from avo_ismc.bag_io import read_run
-        bag = proc.stdout.strip().splitlines()[-1][len('bag: '):]
-        metrics = metrics_of_recording(read_run(bag), sc.params.simulation.target_tolerance_m)
+        with tempfile.TemporaryDirectory(prefix='avo_ismc_case_') as root:
+            metrics = _dds_metrics(case, root)
     row = {k: metrics[k] for k in CSV_FIELDS if k in metrics}
-    row.update(seed=seed, method=method, speed_tolerance_mps=speed_tolerance(sc))
+    row.update(seed=case.seed, method=case.method,
+               speed_tolerance_mps=speed_tolerance(case.scenario))
+    row['timing'] = {'wall_s': time.perf_counter() - start, 'host': socket.gethostname()}
     return row
 
 
-def _progress(done, total, stream):
+def _progress(done, total, stream, failed=0):
     width = 30
     filled = int(width * done / max(1, total))
-    stream.write(f'\r[{"#" * filled}{"." * (width - filled)}] {done}/{total} cases')
+    tail = f', {failed} failed' if failed else ''
+    stream.write(f'\r[{"#" * filled}{"." * (width - filled)}] {done}/{total} cases{tail}')
     if done == total:
         stream.write('\n')
     stream.flush()
 
 
-def run_campaign(n, first_seed=0, jobs=2, dds_dir=None, time_limit=None, progress=sys.stderr):
-    """Run ``n`` seeds x both methods; return the rows sorted by (seed, method)."""
-    cases = [(s, m, time_limit, dds_dir) for s in range(first_seed, first_seed + n)
-             for m in METHOD_NAMES]
-    rows = []
-    if progress:
-        _progress(0, len(cases), progress)
-    with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
-        for future in as_completed([pool.submit(run_case, case) for case in cases]):
-            rows.append(future.result())
+@dataclasses.dataclass
+class CampaignResult:
+    """The rows of the cases that ran (by seed, then method), the failed ones, and timing."""
+
+    rows: list
+    failures: list
+    timing: dict
+
+
+@contextlib.contextmanager
+def cluster_client(scheduler=None, jobs=2):
+    """
+    Yield a ``distributed.Client`` of the cluster at ``scheduler``, or of a new ``LocalCluster``.
+
+    The local cluster has ``jobs`` worker processes of one thread each (a case is one
+    process's work), no profiler, and quiet logs.
+    """
+    import dask
+    from distributed import Client, LocalCluster
+    if scheduler:
+        with Client(scheduler, timeout='30s') as client:
+            yield client
+        return
+    # the workers' statistical profiler samples every thread's stack every 10 ms: 10 % of a
+    # campaign's time here. The dashboard's HTTP server goes on a free port (':0'), beside any
+    # other cluster of this host.
+    with dask.config.set({'distributed.worker.profile.enabled': False}):
+        cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True,
+                               dashboard_address=':0', silence_logs=logging.ERROR)
+    with cluster, Client(cluster) as client:
+        yield client
+
+
+def run_campaign(n, first_seed=0, jobs=2, dds=False, bag_root=None, time_limit=None,
+                 scheduler=None, progress=sys.stderr):
+    """
+    Run ``n`` seeds x both methods on a Dask cluster; return a :class:`CampaignResult`.
+
+    ``scheduler``: the address of a running scheduler (``tcp://host:port``); without it a
+    ``LocalCluster`` of ``jobs`` processes (see :func:`run_cases`).
+    """
+    return run_cases(make_cases(n, first_seed, dds, time_limit, bag_root), jobs, scheduler,
+                     progress)
+
+
+def run_cases(cases, jobs=2, scheduler=None, progress=sys.stderr, task=None):
+    """
+    Run ``cases`` as tasks of a Dask cluster, gathering each result as it finishes.
+
+    ``task`` is the function a worker calls on each case (default :func:`run_case`); it must be
+    importable on the workers.
+
+    Each case is retried once when it raises (:data:`RETRIES`); the scheduler itself
+    reschedules the cases of a worker that dies, and fails them (``KilledWorker``) once they
+    have been on too many dying workers. A failed case is in ``failures`` with its seed, its
+    method and its error.
+    """
+    from distributed import as_completed
+    rows, failures = [], []
+    start = time.perf_counter()
+    tag = uuid.uuid4().hex[:8]
+    with cluster_client(scheduler, jobs) as client:
+        workers = len(client.scheduler_info(n_workers=-1)['workers'])
+        futures = {client.submit(task or run_case, case, retries=RETRIES, pure=False,
+                                 key=f'avo-ismc-{tag}-{i}-{case.seed}-{case.method}'): case
+                   for i, case in enumerate(cases)}
+        if progress:
+            _progress(0, len(cases), progress)
+        for future in as_completed(futures):
+            case = futures[future]
+            if future.status == 'finished':
+                rows.append(future.result())
+            else:
+                exc = future.exception()
+                failures.append({'seed': case.seed, 'method': case.method,
+                                 'error': f'{type(exc).__name__}: {exc}'.strip()})
+            future.release()
             if progress:
-                _progress(len(rows), len(cases), progress)
-    return sorted(rows, key=lambda r: (r['seed'], METHOD_NAMES.index(r['method'])))
+                _progress(len(rows) + len(failures), len(cases), progress, len(failures))
+    wall = time.perf_counter() - start
+    order = {m: i for i, m in enumerate(METHOD_NAMES)}
+
+    def by_case(r):
+        return (r['seed'], order.get(r['method'], len(order)), r['method'])
+    rows.sort(key=by_case)
+    failures.sort(key=by_case)
+    timing = {'wall_s': wall, 'cases_per_minute': 60.0 * len(rows) / wall if wall > 0 else None,
+              'workers': workers, 'scheduler': scheduler or f'LocalCluster({jobs})',
+              'hosts': sorted({r['timing']['host'] for r in rows})}
+    return CampaignResult(rows, failures, timing)
+
+
+def wilson_interval(k, n, z=Z95):
+    """Return the Wilson score interval of ``k`` successes in ``n`` trials (95 % by default)."""
+    if n <= 0:
+        return (math.nan, math.nan)
+    p = k / n
+    denominator = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denominator
+    half = z * math.sqrt(p * (1.0 - p) / n + z * z / (4.0 * n * n)) / denominator
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def _rate(flags):
+    """Return the rate, the count and the 95 % interval of a list of booleans."""
+    k, n = int(sum(flags)), len(flags)
+    return k / n, k, list(wilson_interval(k, n))
 
 
 def aggregate(rows):
-    """Per-method figures of a campaign."""
+    """Per-method figures of a campaign; each rate with its count and 95 % Wilson interval."""
     out = {}
     for method in METHOD_NAMES:
         rs = [r for r in rows if r['method'] == method]
         if not rs:
             continue
         reached = [r['time_to_target_s'] for r in rs if r['reached']]
-        out[method] = dict(
-            runs=len(rs),
-            collision_rate=sum(r['collision_steps'] > 0 for r in rs) / len(rs),
-            speed_violation_rate=sum(r['max_speed_mps'] > r['v_max_mps']
-                                     + r['speed_tolerance_mps'] for r in rs) / len(rs),
-            strict_speed_violation_rate=sum(r['max_speed_mps'] > r['v_max_mps']
-                                            for r in rs) / len(rs),
+        figures = {'runs': len(rs)}
+        for name, flags in (
+                ('collision', [r['collision_steps'] > 0 for r in rs]),
+                ('speed_violation', [r['max_speed_mps'] > r['v_max_mps']
+                                     + r['speed_tolerance_mps'] for r in rs]),
+                ('strict_speed_violation', [r['max_speed_mps'] > r['v_max_mps'] for r in rs]),
+                ('reached', [bool(r['reached']) for r in rs])):
+            rate, count, ci = _rate(flags)
+            figures.update({f'{name}_rate': rate, f'{name}_count': count,
+                            f'{name}_rate_ci95': ci})
+        figures.update(
             min_clearance_m=min(r['min_clearance_m'] for r in rs),
             mean_min_clearance_m=float(np.mean([r['min_clearance_m'] for r in rs])),
-            reached_rate=len(reached) / len(rs),
             mean_time_to_target_s=float(np.mean(reached)) if reached else math.nan,
             max_s_mps=max(r['s_max_mps'] for r in rs))
+        out[method] = figures
     return out
 
 
+def _with_ci(a, name):
+    lo, hi = a[f'{name}_rate_ci95']
+    return f'{a[f"{name}_rate"]:.0%} [{lo:.0%}, {hi:.0%}]'
+
+
 def markdown_table(agg):
-    """Format the campaign's Markdown table."""
-    lines = ['| method | runs | collision rate | speed-bound violation rate (beyond the '
-             'sliding band; any) | min clearance [mm] | mean min clearance [mm] | reached '
-             '| mean time to target [s] | max ‖s‖ [m/s] |',
+    """Format the campaign's Markdown table (rates with their 95 % Wilson intervals)."""
+    lines = ['| method | runs | collision rate [95 % CI] | speed-bound violation rate beyond '
+             'the sliding band [95 % CI]; any | min clearance [mm] | mean min clearance [mm] '
+             '| reached [95 % CI] | mean time to target [s] | max ‖s‖ [m/s] |',
              '|---|---|---|---|---|---|---|---|---|']
     for method, a in agg.items():
         lines.append(
-            f'| {method} | {a["runs"]} | {a["collision_rate"]:.0%} | '
-            f'{a["speed_violation_rate"]:.0%}; {a["strict_speed_violation_rate"]:.0%} | '
+            f'| {method} | {a["runs"]} | {_with_ci(a, "collision")} | '
+            f'{_with_ci(a, "speed_violation")}; {a["strict_speed_violation_rate"]:.0%} | '
             f'{a["min_clearance_m"] * 1e3:+.3f} | {a["mean_min_clearance_m"] * 1e3:+.3f} | '
-            f'{a["reached_rate"]:.0%} | {a["mean_time_to_target_s"]:.2f} | '
+            f'{_with_ci(a, "reached")} | {a["mean_time_to_target_s"]:.2f} | '
             f'{a["max_s_mps"]:.4f} |')
     return '\n'.join(lines)
+
+
+def campaign_record(result, first_seed, n, dds, time_limit):
+    """
+    Return ``campaign.json``: the settings, the figures, every case and every failure.
+
+    Everything that depends on the machine is under ``timing``, in the campaign and in each
+    case; the rest equals that of any other run of the same seeds.
+    """
+    return {'seeds': {'first': first_seed, 'count': n},
+            'mode': 'dds' if dds else 'in process', 'time_limit_s': time_limit,
+            'methods': aggregate(result.rows), 'cases': result.rows,
+            'failures': result.failures, 'timing': result.timing}
+
+
+def without_timing(record):
+    """Return ``record`` without its ``timing`` entries, at any depth: what must reproduce."""
+    if isinstance(record, dict):
+        return {k: without_timing(v) for k, v in record.items() if k != 'timing'}
+    if isinstance(record, list):
+        return [without_timing(v) for v in record]
+    return record
 
 
 def write_csv(rows, path):

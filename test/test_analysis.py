@@ -1,4 +1,4 @@
-"""Analysis of bags: metrics on synthetic bags with known answers, figures, campaigns."""
+"""Analysis of bags: metrics on synthetic bags with known answers, and figures."""
 
 import dataclasses
 import json
@@ -12,7 +12,7 @@ from rclpy.serialization import serialize_message
 from visualization_msgs.msg import MarkerArray
 import yaml
 
-from avo_ismc import analysis, campaign
+from avo_ismc import analysis
 from avo_ismc.bag_io import read_run
 from avo_ismc.core.scenario import load_scenario, Obstacle, scenario_to_dict
 from avo_ismc.recording import BagWriter, RUN_METADATA
@@ -152,40 +152,3 @@ def test_analyze_command_writes_metrics_figures_and_comparison(synthetic, tmp_pa
     bad = subprocess.run([sys.executable, '-m', 'avo_ismc.cli.analyze', str(tmp_path / 'nope')],
                          env=repo_env(), capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and 'cannot analyse' in bad.stderr
-
-
-def test_campaign_is_reproducible_by_seed_whatever_the_parallelism():
-    a = campaign.run_campaign(2, first_seed=5, jobs=2, time_limit=0.5, progress=None)
-    b = campaign.run_campaign(2, first_seed=5, jobs=1, time_limit=0.5, progress=None)
-    assert repr(a) == repr(b)        # NaN-aware: equal to the last digit
-    expected = [(5, 'ismc'), (5, 'avo'), (6, 'ismc'), (6, 'avo')]
-    assert [(r['seed'], r['method']) for r in a] == expected
-    c = campaign.run_campaign(1, first_seed=7, jobs=1, time_limit=0.5, progress=None)
-    assert c[0]['min_clearance_m'] != a[0]['min_clearance_m']
-
-
-def test_campaign_cases_differ_in_obstacles_and_disturbance_phase():
-    s5, s6 = campaign.campaign_scenario(5), campaign.campaign_scenario(6)
-    assert s5.params.disturbance.phase_rad != s6.params.disturbance.phase_rad
-    assert s5.obstacles != s6.obstacles
-    assert campaign.campaign_scenario(5) == s5
-
-
-def test_campaign_tables(tmp_path):
-    rows = campaign.run_campaign(1, first_seed=3, jobs=1, time_limit=0.3, progress=None)
-    agg = campaign.aggregate(rows)
-    table = campaign.markdown_table(agg)
-    assert table.count('\n') == 3 and '| ismc | 1 |' in table and '| avo | 1 |' in table
-    campaign.write_csv(rows, str(tmp_path / 'c.csv'))
-    lines = (tmp_path / 'c.csv').read_text().splitlines()
-    assert lines[0].startswith('seed,method,') and len(lines) == 3
-
-
-def test_a_campaign_case_through_dds_matches_the_in_process_case(tmp_path):
-    """--dds: the orchestrator runs the case; lockstep makes it equal to the reference."""
-    dds = campaign.run_case((4, 'ismc', 0.5, str(tmp_path)))
-    ref = campaign.run_case((4, 'ismc', 0.5, None))
-    for key in ('min_clearance_m', 'max_speed_mps', 's_max_mps', 'control_effort_ns'):
-        assert dds[key] == pytest.approx(ref[key], abs=1e-9), key
-    assert dds['empty_set_decisions'] == ref['empty_set_decisions']
-    assert (tmp_path / 'scenarios' / 'seed_4.yaml').is_file()

@@ -49,3 +49,16 @@ def test_realtime_benchmark_quick_run():
         assert set(cpu) == {'plant_simulator', 'obstacle_publisher', 'guidance',
                             'velocity_controller', 'recorder'} and min(cpu.values()) > 0
     assert figures['decision_hz_45'] > 0 and figures['step_over_pingpong_45'] > 0
+
+
+@pytest.mark.slow
+def test_campaign_benchmark_quick_run():
+    """It runs the three engines, reports every figure, and they agree (no timing asserted)."""
+    proc = subprocess.run([sys.executable, os.path.join(REPO, 'benchmarks', 'campaign.py'),
+                           '--quick'], cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    figures = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert figures['same_rows'] is True and figures['cases'] == 4
+    for key in ('cases_per_minute_1', 'cases_per_minute_2', 'cases_per_minute_pool_2',
+                'speedup_2_over_1', 'dask_over_pool_2', 'hours_1000_seeds_2_workers'):
+        assert figures[key] > 0, key

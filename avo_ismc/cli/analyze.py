@@ -4,7 +4,8 @@
 ::
 
     analyze BAG [BAG ...] [--out DIR] [--tolerance M]
-    analyze --campaign N [--seed S] [--jobs J] [--dds] [--time-limit S] [--out DIR]
+    analyze --campaign N [--seed S] [--jobs J | --scheduler tcp://HOST:PORT] [--dds]
+            [--time-limit S] [--out DIR]
 
 With bags it reads only the bags (the topics, and the run's ``avo_ismc.run`` metadata record
 for the target, v_max and the radii). For each bag it writes ``<out>/<bag name>/metrics.json`` and
@@ -13,11 +14,12 @@ and prints a table. Given one bag of each method it also writes ``comparison.md`
 ``comparison.png``.
 
 With ``--campaign N`` it runs seeds S..S+N-1 with both methods (in process; ``--dds`` runs each
-case through the orchestrator) and writes ``campaign.csv`` and ``campaign.md``.
+case through the orchestrator), each case a task of a Dask cluster: the one at ``--scheduler``,
+or a local one of ``--jobs`` worker processes. It writes ``campaign.csv``, ``campaign.md`` and
+``campaign.json``, and exits 1 if a case failed (after a retry), naming its seed and method.
 """
 
 import argparse
-import json
 import os
 import sys
 
@@ -35,7 +37,11 @@ def build_parser():
                    help='distance to the target that counts as reached [m] (default 0.1)')
     p.add_argument('--campaign', type=int, metavar='N', help='run N seeded cases per method')
     p.add_argument('--seed', type=int, default=0, metavar='S', help='first seed (default 0)')
-    p.add_argument('--jobs', type=int, default=2, metavar='J', help='parallel processes')
+    p.add_argument('--jobs', type=int, default=2, metavar='J',
+                   help='campaign: worker processes of the local Dask cluster (default 2)')
+    p.add_argument('--scheduler', metavar='ADDRESS',
+                   help='campaign: run the cases on the Dask cluster of this scheduler '
+                        '(tcp://HOST:PORT) instead of a local one')
     p.add_argument('--dds', action='store_true', help='campaign cases through the orchestrator')
     p.add_argument('--time-limit', type=float, metavar='S', help='campaign: simulated seconds')
     return p
@@ -73,20 +79,40 @@ def _analyse_bags(args):
 def _campaign(args):
     from avo_ismc import campaign
     os.makedirs(args.out, exist_ok=True)
-    dds_dir = os.path.abspath(os.path.join(args.out, 'dds')) if args.dds else None
-    rows = campaign.run_campaign(args.campaign, args.seed, args.jobs, dds_dir, args.time_limit)
-    campaign.write_csv(rows, os.path.join(args.out, 'campaign.csv'))
-    agg = campaign.aggregate(rows)
-    table = campaign.markdown_table(agg)
+    # a local cluster's workers share this filesystem: their --dds bags go under --out; a
+    # remote worker keeps none (each case's bag is in a temporary directory on its host)
+    bag_root = (os.path.abspath(os.path.join(args.out, 'dds'))
+                if args.dds and not args.scheduler else None)
+    try:
+        result = campaign.run_campaign(args.campaign, args.seed, args.jobs, args.dds, bag_root,
+                                       args.time_limit, args.scheduler)
+    except OSError as exc:          # no scheduler at that address
+        print(f'analyze: campaign: cannot reach the scheduler {args.scheduler}: {exc}',
+              file=sys.stderr)
+        return 2
+    campaign.write_csv(result.rows, os.path.join(args.out, 'campaign.csv'))
+    record = campaign.campaign_record(result, args.seed, args.campaign, args.dds,
+                                      args.time_limit)
+    table = campaign.markdown_table(record['methods'])
     command = ' '.join(['analyze'] + sys.argv[1:]) if sys.argv[0].endswith('analyze') else ''
+    failed = ''.join(f'- seed {f["seed"]} {f["method"]}: {f["error"]}\n'
+                     for f in result.failures)
     with open(os.path.join(args.out, 'campaign.md'), 'w', encoding='utf-8') as f:
         f.write(f'Seeds {args.seed}..{args.seed + args.campaign - 1}, '
                 f'{"DDS (orchestrator)" if args.dds else "in-process reference loop"}'
-                + (f'; `{command}`' if command else '') + '\n\n' + table + '\n')
-    with open(os.path.join(args.out, 'campaign.json'), 'w', encoding='utf-8') as f:
-        json.dump(agg, f, indent=2)
+                + (f'; `{command}`' if command else '') + '\n\n' + table + '\n'
+                + (f'\nFailed cases (not in the table):\n\n{failed}' if failed else ''))
+    analysis.write_json(record, os.path.join(args.out, 'campaign.json'))
     print(table)
-    print(f'campaign: {args.out}/campaign.csv, {args.out}/campaign.md')
+    timing = result.timing
+    print(f'campaign: {len(result.rows)} cases in {timing["wall_s"]:.1f} s '
+          f'({timing["cases_per_minute"] or 0:.1f} per minute) on {timing["workers"]} '
+          f'workers ({timing["scheduler"]}); {args.out}/campaign.csv, {args.out}/campaign.md, '
+          f'{args.out}/campaign.json')
+    if result.failures:
+        print(f'analyze: campaign: {len(result.failures)} cases failed:\n{failed}',
+              file=sys.stderr, end='')
+        return 1
     return 0
 
 
@@ -99,6 +125,9 @@ def main(argv=None):
             parser.error('give either bags or --campaign, not both')
         if args.campaign < 1 or args.jobs < 1 or args.seed < 0:
             parser.error('--campaign and --jobs must be >= 1, --seed >= 0')
+        if args.scheduler is not None and '://' not in args.scheduler:
+            parser.error(f'--scheduler must be an address like tcp://HOST:PORT, '
+                         f'got {args.scheduler!r}')
         if args.time_limit is not None and not args.time_limit > 0:
             parser.error('--time-limit must be > 0')
         return _campaign(args)
