@@ -28,6 +28,10 @@ def test_gaps_count_as_late_periods_and_stale_outputs_as_missed():
 def test_a_monitor_without_outputs_reports_nothing_yet():
     m = DeadlineMonitor(0.01)
     assert math.isnan(m.rate_hz()) and math.isnan(m.latency_s()) and m.miss_fraction() == 0.0
+    assert m.silent(0)                       # the watchdogs act until the first output
+    m.output(100 * MS)
+    assert not m.silent(115 * MS) and m.silent(116 * MS)      # 1.5 periods
+    assert not m.silent(125 * MS, periods=2.5) and m.silent(126 * MS, periods=2.5)
     with pytest.raises(ValueError):
         DeadlineMonitor(0.0)
 

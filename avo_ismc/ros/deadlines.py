@@ -53,6 +53,10 @@ class DeadlineMonitor:
             self._latency[self._n_latency % WINDOW] = (now_ns - input_stamp_ns) * 1e-9
             self._n_latency += 1
 
+    def silent(self, now_ns, periods=1.5):
+        """Whether no output came for more than ``periods`` periods (or none ever came)."""
+        return self.last_ns is None or now_ns - self.last_ns > periods * self.period_ns
+
     def rate_hz(self):
         """Return the outputs per second between the first and the last (NaN before two)."""
         if self.outputs < 2 or self.last_ns == self.first_ns:

@@ -117,9 +117,7 @@ class VelocityControllerNode(AvoNode):
 
     def _watchdog(self):
         """Realtime: act (the hover thrust, if it comes to that) when no odometry comes."""
-        now_ns = self.get_clock().now().nanoseconds
-        if self.deadlines.last_ns is None or (now_ns - self.deadlines.last_ns
-                                              > 1.5 * self.deadlines.period_ns):
+        if self.deadlines.silent(self.get_clock().now().nanoseconds):
             self._tick()
 
     def _tick(self):
