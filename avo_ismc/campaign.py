@@ -49,6 +49,11 @@ CSV_FIELDS = ('seed', 'method', 'reached', 'time_to_target_s', 'min_clearance_m'
               'chattering_amplitude_mps', 'control_effort_ns', 'empty_set_decisions')
 #: a case that raises is run this many more times before it is reported as failed
 RETRIES = 1
+#: the Dask settings of a local cluster's workers (see :func:`cluster_client`)
+QUIET_WORKERS = {'distributed.worker.profile.enabled': False,
+                 'distributed.admin.tick.interval': '1s',
+                 'distributed.admin.system-monitor.interval': '5s',
+                 'distributed.worker.memory.monitor-interval': '1s'}
 #: z of a two-sided 95 % interval
 Z95 = 1.959963984540054
 
@@ -151,7 +156,7 @@ def cluster_client(scheduler=None, jobs=2):
     Yield a ``distributed.Client`` of the cluster at ``scheduler``, or of a new ``LocalCluster``.
 
     The local cluster has ``jobs`` worker processes of one thread each (a case is one
-    process's work), no profiler, and quiet logs.
+    process's work), quiet workers (:data:`QUIET_WORKERS`) and quiet logs.
     """
     import dask
     from distributed import Client, LocalCluster
@@ -159,10 +164,13 @@ def cluster_client(scheduler=None, jobs=2):
         with Client(scheduler, timeout='30s') as client:
             yield client
         return
-    # the workers' statistical profiler samples every thread's stack every 10 ms: 10 % of a
-    # campaign's time here. The dashboard's HTTP server goes on a free port (':0'), beside any
-    # other cluster of this host.
-    with dask.config.set({'distributed.worker.profile.enabled': False}):
+    # A case is one long task in a worker thread; the worker's event loop wakes beside it to
+    # sample every thread's stack (every 10 ms), to check that the loop is not blocked (every
+    # 20 ms), and to watch the system and the memory, and each wake-up takes the GIL from the
+    # case. Without the profiler a campaign ran 10 % faster here; with the tick and the
+    # monitors slower as well, another 6-9 % (4 of 4 side-by-side runs). The dashboard's
+    # HTTP server goes on a free port, beside any other cluster of this host.
+    with dask.config.set(QUIET_WORKERS):
         cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True,
                                dashboard_address=':0', silence_logs=logging.ERROR)
     with cluster, Client(cluster) as client:
