@@ -146,14 +146,9 @@ def obstacle_names(t_ns, names) -> DiagnosticArray:
     One status ``avo_ismc/obstacles`` whose values map ``str(id)`` to the name; id i is the
     i-th of ``names``.
     """
-    msg = DiagnosticArray()
-    msg.header.stamp = ns_to_stamp(t_ns)
-    msg.header.frame_id = WORLD_FRAME
-    st = DiagnosticStatus(name='avo_ismc/obstacles', hardware_id='obstacle_publisher',
-                          level=DiagnosticStatus.OK, message=f'{len(names)} obstacles')
-    st.values = [KeyValue(key=str(i), value=str(name)) for i, name in enumerate(names)]
-    msg.status = [st]
-    return msg
+    return _status_array(t_ns, (OK, 'avo_ismc/obstacles', f'{len(names)} obstacles',
+                                'obstacle_publisher',
+                                [(str(i), str(name)) for i, name in enumerate(names)]))
 
 
 def _stamped(msg, t_ns, frame_id):
