@@ -1,4 +1,4 @@
-"""The guidance benchmark runs, and its quick run makes no unsafe pick (no timing asserted)."""
+"""The benchmarks run: each quick run reports its figures, and what must hold does (no timing)."""
 
 import json
 import os
@@ -13,12 +13,17 @@ KEYS = ('decision_ms_median_45', 'decision_ms_p99_45', 'decision_ms_median_200',
         'unsafe_picks', 'peak_mib_1000', 'rtf_lockstep', 'step_over_pingpong')
 
 
+def quick_run(script, timeout):
+    """Run ``benchmarks/<script> --quick``; return the JSON object of its last line."""
+    proc = subprocess.run([sys.executable, os.path.join(REPO, 'benchmarks', script), '--quick'],
+                          cwd=REPO, capture_output=True, text=True, timeout=timeout)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
 @pytest.mark.slow
 def test_guidance_benchmark_quick_run():
-    proc = subprocess.run([sys.executable, os.path.join(REPO, 'benchmarks', 'guidance.py'),
-                           '--quick'], cwd=REPO, capture_output=True, text=True, timeout=900)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    figures = json.loads(proc.stdout.strip().splitlines()[-1])
+    figures = quick_run('guidance.py', timeout=900)
     assert set(KEYS) <= set(figures)
     assert figures['unsafe_picks'] == 0
     assert figures['unsafe_picks_200'] == 0 and figures['unsafe_picks_1000'] == 0
@@ -36,10 +41,7 @@ REALTIME_KEYS = ('decision_hz_45', 'miss_pct_45', 'latency_ms_p99_45', 'collisio
 @pytest.mark.slow
 def test_realtime_benchmark_quick_run():
     """It runs, reports every figure, and nothing collided in lockstep (no timing asserted)."""
-    proc = subprocess.run([sys.executable, os.path.join(REPO, 'benchmarks', 'realtime.py'),
-                           '--quick'], cwd=REPO, capture_output=True, text=True, timeout=900)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    figures = json.loads(proc.stdout.strip().splitlines()[-1])
+    figures = quick_run('realtime.py', timeout=900)
     assert set(REALTIME_KEYS) <= set(figures)
     # lockstep is exact: the method's guarantee holds there whatever the machine's load
     assert figures['collision_steps_lockstep_45'] == 0
@@ -54,10 +56,7 @@ def test_realtime_benchmark_quick_run():
 @pytest.mark.slow
 def test_campaign_benchmark_quick_run():
     """It runs the three engines, reports every figure, and they agree (no timing asserted)."""
-    proc = subprocess.run([sys.executable, os.path.join(REPO, 'benchmarks', 'campaign.py'),
-                           '--quick'], cwd=REPO, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    figures = json.loads(proc.stdout.strip().splitlines()[-1])
+    figures = quick_run('campaign.py', timeout=600)
     assert figures['same_rows'] is True and figures['cases'] == 4
     for key in ('cases_per_minute_1', 'cases_per_minute_2', 'cases_per_minute_pool_2',
                 'speedup_2_over_1', 'dask_over_pool_2', 'hours_1000_seeds_2_workers'):
