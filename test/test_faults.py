@@ -688,16 +688,18 @@ def test_realtime_plant_applies_zero_force_when_the_wrench_goes_stale(tmp_path):
             if feed['wrench']:
                 wrench.publish(conversions.wrench_stamped(obs.now_ns(), (0.0, 0.0, 9.81)))
         obs.every(0.02, publish)
+        # a timeout well above this host's stalls (100-180 ms seen, CI failed once on a 60 ms
+        # fall at the default 0.1 s): the hold phase must not see a gap in its own feed
         node = _realtime_node('avo_ismc.ros.plant_simulator_node', domain, tmp_path, '-p',
-                              'disturbance_kind:=none')
+                              'disturbance_kind:=none', '-p', 'command_timeout_s:=0.5')
         obs.wait_for(lambda: len(obs.since('odom', 0)) >= 100, 60, '1 s of odometry')
         held = [m.twist.twist.linear.z for m in obs.since('odom', 0)[-20:]]
         assert max(abs(vz) for vz in held) < 1e-9              # the hover thrust holds it
         feed['wrench'] = False
         stopped = time.monotonic()
-        obs.wait_for(lambda: len(obs.since('odom', stopped)) >= 60, 10, 'odometry after it')
+        obs.wait_for(lambda: len(obs.since('odom', stopped)) >= 120, 10, 'odometry after it')
         after = [m for m in obs.since('odom', stopped)]
-        # command_timeout_s 0.1 s, then gravity alone: vz falls by g per second of stamps
+        # command_timeout_s 0.5 s, then gravity alone: vz falls by g per second of stamps
         t = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in after])
         vz = np.array([m.twist.twist.linear.z for m in after])
         falling = vz < -1e-9
