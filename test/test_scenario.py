@@ -140,3 +140,65 @@ def test_unreadable_and_invalid_yaml(tmp_path):
 def test_params_are_frozen(paper):
     with pytest.raises(dataclasses.FrozenInstanceError):
         paper.params.guidance.v_max_mps = 3.0
+
+
+def test_a_fleet_scenario_round_trips_and_the_single_vehicle_format_is_unchanged(tmp_path):
+    from avo_ismc.core.fleet_scenario import antipodal, crossing
+    for sc in (antipodal(4, with_obstacles=True), crossing(3, 2)):
+        path = tmp_path / f'{sc.name}.yaml'
+        save_scenario(sc, str(path))
+        raw = yaml.safe_load(path.read_text())
+        assert 'vehicles' in raw and 'start_position_m' not in raw
+        back = load_scenario(str(path))
+        assert back.vehicles == sc.vehicles and back.is_fleet
+        assert scenario_to_dict(back) == scenario_to_dict(sc)
+    single = generate_scenario(seed=2)
+    assert not single.is_fleet and 'vehicles' not in scenario_to_dict(single)
+    (only,) = single.fleet()
+    assert only.start_position_m == single.start_position_m
+
+
+def test_antipodal_places_the_anchors_sphere_and_keeps_obstacles_off_the_starts():
+    from avo_ismc.core.fleet_scenario import antipodal
+    sc = antipodal(8, radius_m=8.0, with_obstacles=True)
+    starts = np.array([v.start_position_m for v in sc.vehicles])
+    targets = np.array([v.target_position_m for v in sc.vehicles])
+    assert np.allclose(np.linalg.norm(starts - [0, 0, 5], axis=1), 8.0)
+    assert np.allclose(starts + targets, [0.0, 0.0, 10.0])
+    assert np.isclose(starts[0, 2], 5 + 8 * (1 - 1 / 8))          # z_0 = 1 - 2 (0.5) / n
+    p0 = np.array([o.position_m for o in sc.obstacles])
+    assert 0 < len(p0) <= 45
+    gap = np.linalg.norm(starts[:, None] - p0[None], axis=-1) - 1.0
+    assert gap.min() >= 0.5
+    assert sc.params.guidance.reciprocity == 0.5
+
+
+def _fleet_dict():
+    from avo_ismc.core.fleet_scenario import antipodal
+    return scenario_to_dict(antipodal(2))
+
+
+@pytest.mark.parametrize('mutate, message', [
+    (lambda d: d.update(start_position_m=[0, 0, 0]),
+     r'start_position_m: expected no top-level start or target in a file with vehicles'),
+    (lambda d: d.update(vehicles=[]), r'vehicles: expected a non-empty list'),
+    (lambda d: d['vehicles'][1].update(id='v00'), r'vehicles\[1\].id: expected a unique name'),
+    (lambda d: d['vehicles'][1].update(id='1st'), r'vehicles\[1\].id: expected a unique name'),
+    (lambda d: d['vehicles'][0].pop('radius_m'), r'vehicles\[0\].radius_m: expected a value'),
+    (lambda d: d['vehicles'][0].update(method='pid'), r"vehicles\[0\].method: expected one of"),
+    (lambda d: d['vehicles'][0].update(colour=1), r'vehicles\[0\].colour: expected one of'),
+    (lambda d: d['vehicles'][0].update(radius_m=0), r'vehicles\[0\].radius_m: expected a num'),
+    (lambda d: d['guidance'].update(reciprocity=0.0), r'guidance.reciprocity'),
+])
+def test_bad_fleet_files_name_the_vehicle_and_key(tmp_path, mutate, message):
+    data = _fleet_dict()
+    mutate(data)
+    with pytest.raises(ScenarioError, match=message):
+        load_scenario(_write(tmp_path, data))
+
+
+def test_the_single_vehicle_loop_refuses_a_fleet_scenario():
+    from avo_ismc.core.fleet_scenario import antipodal
+    from avo_ismc.core.simulation import run_reference
+    with pytest.raises(ValueError, match='multi-vehicle scenario .*run_fleet'):
+        run_reference(antipodal(2), 'ismc')

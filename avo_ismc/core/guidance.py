@@ -117,6 +117,11 @@ def preferred_velocity(r, target, v_max_mps, slowdown_radius_m):
     return e / dist * (v_max_mps * min(1.0, dist / slowdown_radius_m))
 
 
+def obs_radius_array(obs_radius):
+    """Obstacle radii as a flat float array."""
+    return np.asarray(obs_radius, dtype=float).reshape(-1)
+
+
 def uniform_ball(rng: np.random.Generator, n: int, radius: float, centre=None):
     """``n`` samples uniform in the 3-D ball of ``radius`` around ``centre`` (default 0)."""
     direction = rng.standard_normal((n, 3))
@@ -164,6 +169,7 @@ class _Segments:
     c: np.ndarray       # (P,) inflation per unit |v - vbar0| [s]
     t1: np.ndarray      # (P,) segment end times [s]
     rho: np.ndarray     # (P,) rho_AB + margin of the pair's obstacle [m]
+    obs: np.ndarray     # (P,) the obstacle of each row
 
 
 # Elements of one (candidates x cones) block of the v-space test.
@@ -268,6 +274,35 @@ class ConeSet:
         q = np.asarray(point, dtype=float) - self.c0
         lam = np.clip(np.einsum('pk,pk->p', q, self.axis), 0.0, self.length)
         return np.linalg.norm(q - lam[:, None] * self.axis, axis=1) - self.r0
+
+    def nearest(self, points, cone):
+        """
+        Nearest point of cone ``cone[k]`` to ``points[k]``, a point outside it, (K, 3).
+
+        In the plane through the axis: the lateral line between its tangent points, else the
+        cap whose side of the tangent line the point is on (exact for outside points).
+        """
+        points = np.asarray(points, dtype=float).reshape(-1, 3)
+        c0, c1, axis = self.c0[cone], self.c1[cone], self.axis[cone]
+        r0, r1 = self.r0[cone], self.r1[cone]
+        sin_phi, cos_phi, nested = self.sin_phi[cone], self.cos_phi[cone], self.nested[cone]
+        q = points - c0
+        y = np.einsum('pk,pk->p', q, axis)
+        radial = q - y[:, None] * axis
+        x = np.linalg.norm(radial, axis=1)
+        radial = radial / np.maximum(x, 1e-300)[:, None]
+        w = y * cos_phi - x * sin_phi
+        lateral = ~nested & (w >= 0.0) & (w <= self._lat_end[cone])
+        normal_lat = cos_phi[:, None] * radial + sin_phi[:, None] * axis
+        dist_lat = y * sin_phi + x * cos_phi - r0
+        foot_lat = points - dist_lat[:, None] * normal_lat
+        cap1 = ~nested & (w > self._lat_end[cone])
+        centre = np.where(cap1[:, None], c1, c0)
+        radius = np.where(cap1, r1, r0)
+        rel = points - centre
+        norm = np.maximum(np.linalg.norm(rel, axis=1), 1e-300)
+        foot_cap = centre + (radius / norm)[:, None] * rel
+        return np.where(lateral[:, None], foot_lat, foot_cap)
 
     def project(self, points, cone):
         """
@@ -375,17 +410,19 @@ class ConservativeAvoTest:
         Segments that no ``|v| <= v_max`` can bring within their threshold are dropped
         (``dist(0, [a_0, a_1]) - h_1 v_max >= thr``, as ``|a_lambda + h_lambda v| >=
         |a_lambda| - h_1 |v|``), so what is left are the segments that V can reach.
+        ``v_max`` is a number or one bound per obstacle (M,).
         """
         v_ref0 = np.asarray(v_ref0, dtype=float)
+        v_max = np.broadcast_to(np.asarray(v_max, dtype=float), (len(rho),))
         dv_max = v_max + float(np.linalg.norm(v_ref0))
         s_min = self.earliest_contact(r_ab, v_b, rho, v_max, dv_max)
         seg = self._segments(r_ab, v_b, v_ref0, rho, s_min, nearest_first=False)
-        thr = seg.rho + seg.c * dv_max
+        thr = seg.rho + seg.c * dv_max[seg.obs]
         d = seg.a1 - seg.a0
         lam = np.clip(-np.einsum('pk,pk->p', seg.a0, d)
                       / np.maximum(np.einsum('pk,pk->p', d, d), 1e-300), 0.0, 1.0)
         near = np.linalg.norm(seg.a0 + lam[:, None] * d, axis=1)
-        keep = near - seg.h1 * v_max < thr
+        keep = near - seg.h1 * v_max[seg.obs] < thr
         h0, h1, thr = seg.h0[keep], seg.h1[keep], thr[keep]
         if np.any(h0 < _H_MIN_S):
             # within micrometres of contact: every velocity counts as inside
@@ -405,7 +442,7 @@ class ConservativeAvoTest:
         t0, t1 = self._t0[seg], self._t1[seg]
         a0 = r - t0[:, None] * vb - self._g0[seg, None] * v_ref0
         a1 = r - t1[:, None] * vb - self._g1[seg, None] * v_ref0
-        return _Segments(a0, a1, self._h0[seg], self._h1[seg], self._c[seg], t1, rho[obs])
+        return _Segments(a0, a1, self._h0[seg], self._h1[seg], self._c[seg], t1, rho[obs], obs)
 
     def evaluate(self, candidates, r_ab, v_b, v_ref0, rho, need_clearance=False,
                  clearance_from_s=0.0):
@@ -505,20 +542,56 @@ class AvoGuidance:
         cones = self.avo_test.cones(r_ab, v_b, v_ref0, rho, max(bound, 1e-12))
         return cones.inside(candidates)
 
-    def decide(self, r, v_ref0, target, obs_pos, obs_vel, obs_radius) -> Decision:
+    def _peer_cones(self, r, v_ref0, peers):
+        """
+        Build the peers' part of the test: reciprocal half-spaces, or obstacles at 1.0.
+
+        Returns ``(cones or None, (r_ab, v_b, rho))``: the second the peers as obstacles at
+        their reference velocities, for the fallback's clearance (and the test at 1.0).
+        A pair's rho adds both vehicles' margins (:mod:`avo_ismc.core.reciprocal`).
+        """
+        from .reciprocal import pair_constraints
+        p = self.params
+        r_ab, v_b, _ = self._relative(r, peers.position, peers.reference_velocity,
+                                      peers.radius)
+        rho = self.vehicle_radius_m + peers.radius + 2.0 * p.safety_margin_m
+        if p.reciprocity >= 1.0:
+            return None, (r_ab, v_b, rho)
+        bound = (2.0 * p.v_max_mps
+                 + (float(np.linalg.norm(v_ref0)) + np.linalg.norm(v_b, axis=1)))
+        cones = pair_constraints(self.avo_test, r_ab, v_ref0 - v_b, rho, bound, v_ref0,
+                                 p.reciprocity, p.v_max_mps)
+        return cones, (r_ab, v_b, rho)
+
+    def decide(self, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers=None) -> Decision:
         """
         Select vcheck by (12).
 
         ``r``: position; ``v_ref0``: filter state vbar(t0), or v for the baseline; ``target``;
-        obstacles: positions (M, 3), velocities (M, 3), radii (M,).
+        obstacles: positions (M, 3), velocities (M, 3), radii (M,); ``peers``: other vehicles
+        that run this guidance (:class:`~avo_ismc.core.reciprocal.Peers`), or None.
         """
         p = self.params
         v_ref0 = np.asarray(v_ref0, dtype=float)
         v_pref = preferred_velocity(r, target, p.v_max_mps, p.slowdown_radius_m)
         r_ab, v_b, rho = self._relative(r, obs_pos, obs_vel, obs_radius)
+        peer_cones = None
+        if peers is not None and len(peers):
+            peer_cones, (pr, pv, prho) = self._peer_cones(r, v_ref0, peers)
+            r_ab, v_b, rho = (np.concatenate([r_ab, pr]), np.concatenate([v_b, pv]),
+                              np.concatenate([rho, prho]))
         keep = self.avo_test.prune(r_ab, v_b, v_ref0, rho, p.v_max_mps)
         r_ab, v_b, rho = r_ab[keep], v_b[keep], rho[keep]
-        cones = self.avo_test.cones(r_ab, v_b, v_ref0, rho, p.v_max_mps)
+        if peer_cones is None:
+            cones = self.avo_test.cones(r_ab, v_b, v_ref0, rho, p.v_max_mps)
+        else:
+            # the reciprocal half-spaces replace the peers' obstacle hulls; the fallback's
+            # clearance below still counts the peers as moving obstacles
+            from .reciprocal import concatenate_cones
+            obstacle = keep[keep < len(obs_radius_array(obs_radius))]
+            cones = concatenate_cones([
+                self.avo_test.cones(r_ab[:len(obstacle)], v_b[:len(obstacle)], v_ref0,
+                                    rho[:len(obstacle)], p.v_max_mps), peer_cones])
         if p.minimizer == 'uniform':
             cands = np.concatenate([v_pref[None], uniform_ball(self.rng, p.n_samples,
                                                                p.v_max_mps)])

@@ -116,12 +116,16 @@ class Commander:
         """vbar(t0) for ismc, the measured v(t0) for the baseline: where the AVO starts from."""
         return self.filter.v_bar if self.method.filtered else np.asarray(v, dtype=float)
 
-    def command(self, r, v, target, obs_pos, obs_vel, obs_radius, dt) -> Command:
-        """Decide (12) from the state (r, v) and the obstacles, then advance the filter by dt."""
+    def command(self, r, v, target, obs_pos, obs_vel, obs_radius, dt, peers=None) -> Command:
+        """
+        Decide (12) from the state (r, v), the obstacles and the peer vehicles, if any.
+
+        Then advance the filter by dt. ``peers``: :class:`~avo_ismc.core.reciprocal.Peers`.
+        """
         if self.filter is None:
             self.start(v)
         dec = self.avo.decide(r, self.reference_velocity(v), target, obs_pos, obs_vel,
-                              obs_radius)
+                              obs_radius, peers)
         return self._send(dec.v_check, dt, dec)
 
     def safe_stop(self, v, dt) -> Command:

@@ -210,6 +210,10 @@ class GuidanceParams:
     safety_margin_m: added to rho_AB in the AVO test (0 reproduces the paper).
     chord_step_s: first chord length of the conservative AVO test; it sets the inflation bound.
     seed: seed of the sampler's ``numpy.random.Generator``.
+    reciprocity: the share of the avoidance of a peer vehicle that this vehicle takes (0.5,
+        as in reciprocal velocity obstacles, gives the pairwise guarantee when the peer takes
+        the other half); 1.0 treats peers as moving obstacles. See
+        :mod:`avo_ismc.core.reciprocal`. Obstacles are never reciprocal.
 
     """
 
@@ -228,6 +232,9 @@ class GuidanceParams:
     chord_step_s: float = parameter(0.02, 'chord length of the AVO test', unit='s',
                                     positive=True, high=1e3)
     seed: int = parameter(0, 'seed of the sampler', low=0, high=2 ** 62)
+    reciprocity: float = parameter(0.5, 'share of the avoidance of a peer vehicle taken by '
+                                   'this one; 1.0: peers are moving obstacles', positive=True,
+                                   high=1.0)
 
     def __post_init__(self):
         validate_fields(self, 'guidance')

@@ -34,11 +34,13 @@ integral, evaluated by :class:`ObstacleField` for many obstacles at once.
 from dataclasses import asdict, dataclass, field, fields, replace
 import math
 import os
-from typing import List, Tuple
+import re
+from typing import List, Optional, Tuple
 
 import numpy as np
 import yaml
 
+from .method import METHOD_NAMES
 from .params import (ControllerParams, DisturbanceParams, GuidanceParams, MethodParams,
                      SimulationParams, TaskParams, VehicleParams)
 
@@ -72,8 +74,35 @@ class Obstacle:
 
 
 @dataclass(frozen=True)
+class VehicleSpec:
+    """
+    One vehicle of a multi-vehicle scenario: its task, its size and (optionally) its method.
+
+    ``id`` names its namespace (``/<id>/odom`` ...): letters, digits and ``_``, not starting
+    with a digit. ``method`` None takes the run's method.
+    """
+
+    id: str
+    start_position_m: Tuple[float, float, float]
+    start_velocity_mps: Tuple[float, float, float]
+    target_position_m: Tuple[float, float, float]
+    radius_m: float
+    method: Optional[str] = None
+
+
+#: The id of the vehicle of a single-vehicle scenario, where one is needed.
+SINGLE_VEHICLE_ID = 'vehicle'
+
+
+@dataclass(frozen=True)
 class Scenario:
-    """A complete, reproducible run description: constants, task and obstacles."""
+    """
+    A complete, reproducible run description: constants, task(s) and obstacles.
+
+    A single-vehicle scenario has ``vehicles == ()`` and its task in the start/target fields.
+    A multi-vehicle one lists its vehicles; its start/target fields are then those of the
+    first vehicle, and the single-vehicle loop refuses it (see :meth:`fleet`).
+    """
 
     name: str
     params: MethodParams
@@ -82,6 +111,19 @@ class Scenario:
     target_position_m: Tuple[float, float, float]
     obstacles: Tuple[Obstacle, ...]
     generator: dict = field(default_factory=dict)
+    vehicles: Tuple[VehicleSpec, ...] = ()
+
+    @property
+    def is_fleet(self) -> bool:
+        """Whether the scenario lists its vehicles (a multi-vehicle scenario)."""
+        return bool(self.vehicles)
+
+    def fleet(self) -> Tuple[VehicleSpec, ...]:
+        """Every vehicle: the listed ones, or the single vehicle as ``SINGLE_VEHICLE_ID``."""
+        if self.vehicles:
+            return self.vehicles
+        return (VehicleSpec(SINGLE_VEHICLE_ID, self.start_position_m, self.start_velocity_mps,
+                            self.target_position_m, self.params.vehicle.radius_m),)
 
     def obstacle_field(self) -> 'ObstacleField':
         """Return the obstacles as a vectorised :class:`ObstacleField`."""
@@ -216,9 +258,50 @@ def generate_scenario(seed: int = DEFAULT_SEED, n_obstacles: int = 45, n_static:
 _SECTIONS = (('vehicle', VehicleParams), ('disturbance', DisturbanceParams),
              ('controller', ControllerParams), ('guidance', GuidanceParams),
              ('simulation', SimulationParams))
-_TOP_KEYS = {'format_version', 'name', 'generator', 'start_position_m', 'start_velocity_mps',
-             'target_position_m', 'obstacles'} | {s for s, _ in _SECTIONS}
+_TASK_KEYS = {'start_position_m', 'start_velocity_mps', 'target_position_m'}
+_TOP_KEYS = ({'format_version', 'name', 'generator', 'obstacles', 'vehicles'} | _TASK_KEYS
+             | {s for s, _ in _SECTIONS})
 _REQUIRED_TOP = {'format_version', 'start_position_m', 'target_position_m', 'obstacles'}
+_REQUIRED_FLEET_TOP = {'format_version', 'obstacles', 'vehicles'}
+_VEHICLE_KEYS = ('id', 'start_position_m', 'start_velocity_mps', 'target_position_m',
+                 'radius_m', 'method')
+_VEHICLE_REQUIRED = ('id', 'start_position_m', 'target_position_m', 'radius_m')
+_VEHICLE_ID = re.compile(r'[A-Za-z_][A-Za-z0-9_]*')
+
+
+def _vehicles_from(source, raw_vehicles):
+    if not isinstance(raw_vehicles, list) or not raw_vehicles:
+        raise _err(source, 'vehicles', 'a non-empty list')
+    out, seen = [], set()
+    for i, raw in enumerate(raw_vehicles):
+        where = f'vehicles[{i}]'
+        if not isinstance(raw, dict):
+            raise _err(source, where, 'a mapping')
+        extra = sorted(set(raw) - set(_VEHICLE_KEYS))
+        if extra:
+            raise _err(source, f'{where}.{extra[0]}',
+                       f'one of {", ".join(_VEHICLE_KEYS)} (unknown key)')
+        for key in _VEHICLE_REQUIRED:
+            if key not in raw:
+                raise _err(source, f'{where}.{key}', 'a value (missing key)')
+        vid = raw['id']
+        if not isinstance(vid, str) or not _VEHICLE_ID.fullmatch(vid) or vid in seen:
+            raise _err(source, f'{where}.id', 'a unique name of letters, digits and _ that '
+                       'does not start with a digit (it becomes a ROS namespace)', vid)
+        seen.add(vid)
+        radius = _number(source, f'{where}.radius_m', raw['radius_m'])
+        if radius <= 0:
+            raise _err(source, f'{where}.radius_m', 'a number > 0', radius)
+        method = raw.get('method')
+        if method is not None and method not in METHOD_NAMES:
+            raise _err(source, f'{where}.method', f'one of {METHOD_NAMES}', method)
+        out.append(VehicleSpec(
+            vid, _vec(source, f'{where}.start_position_m', raw['start_position_m']),
+            _vec(source, f'{where}.start_velocity_mps',
+                 raw.get('start_velocity_mps', [0.0, 0.0, 0.0])),
+            _vec(source, f'{where}.target_position_m', raw['target_position_m']),
+            radius, method))
+    return tuple(out)
 
 
 def _listify(value):
@@ -234,9 +317,14 @@ def scenario_to_dict(scenario: Scenario) -> dict:
     for section, _cls in _SECTIONS:
         values = asdict(getattr(scenario.params, section))
         out[section] = {k: _listify(v) for k, v in values.items()}
-    out['start_position_m'] = list(scenario.start_position_m)
-    out['start_velocity_mps'] = list(scenario.start_velocity_mps)
-    out['target_position_m'] = list(scenario.target_position_m)
+    if scenario.vehicles:
+        out['vehicles'] = [
+            {k: _listify(v) for k, v in asdict(spec).items() if v is not None}
+            for spec in scenario.vehicles]
+    else:
+        out['start_position_m'] = list(scenario.start_position_m)
+        out['start_velocity_mps'] = list(scenario.start_velocity_mps)
+        out['target_position_m'] = list(scenario.target_position_m)
     out['obstacles'] = [
         {'id': o.id, 'radius_m': o.radius_m, 'position_m': list(o.position_m),
          'velocity_schedule': [{'t_s': t, 'velocity_mps': list(v)}
@@ -286,7 +374,13 @@ def scenario_from_dict(data: dict, source: str = '<dict>') -> Scenario:
     unknown = sorted(set(data) - _TOP_KEYS)
     if unknown:
         raise _err(source, unknown[0], f'one of {sorted(_TOP_KEYS)} (unknown key)')
-    missing = sorted(_REQUIRED_TOP - set(data))
+    fleet = 'vehicles' in data
+    if fleet:
+        both = sorted(_TASK_KEYS & set(data))
+        if both:
+            raise _err(source, both[0], 'no top-level start or target in a file with '
+                       'vehicles (each vehicle has its own)')
+    missing = sorted((_REQUIRED_FLEET_TOP if fleet else _REQUIRED_TOP) - set(data))
     if missing:
         raise _err(source, missing[0], 'a value (missing key)')
     if data['format_version'] != FORMAT_VERSION:
@@ -331,7 +425,15 @@ def scenario_from_dict(data: dict, source: str = '<dict>') -> Scenario:
     generator = data.get('generator') or {}
     if not isinstance(generator, dict):
         raise _err(source, 'generator', 'a mapping')
-    return Scenario(name=str(data.get('name', os.path.basename(source))), params=params,
+    name = str(data.get('name', os.path.basename(source)))
+    if fleet:
+        vehicles = _vehicles_from(source, data['vehicles'])
+        first = vehicles[0]
+        return Scenario(name=name, params=params, start_position_m=first.start_position_m,
+                        start_velocity_mps=first.start_velocity_mps,
+                        target_position_m=first.target_position_m, obstacles=tuple(obstacles),
+                        generator=generator, vehicles=vehicles)
+    return Scenario(name=name, params=params,
                     start_position_m=_vec(source, 'start_position_m', data['start_position_m']),
                     start_velocity_mps=_vec(source, 'start_velocity_mps',
                                             data.get('start_velocity_mps', [0.0, 0.0, 0.0])),

@@ -73,6 +73,10 @@ class ClosedLoop:
     """The components of one method, wired as in Figure 1, stepped one dt at a time."""
 
     def __init__(self, scenario: Scenario, method: str):
+        if scenario.is_fleet:
+            raise ValueError(f'{scenario.name}: a multi-vehicle scenario '
+                             f'({len(scenario.vehicles)} vehicles): run it with '
+                             'avo_ismc.core.fleet.run_fleet')
         p = scenario.params
         self.scenario, self.method = scenario, get_method(method)
         self.dt_ns = dt_to_ns(p.simulation.dt_s)

@@ -1,0 +1,135 @@
+"""The reciprocal AVO: mirrored hulls, the pairwise guarantee against exact rollouts, symmetry."""
+
+import numpy as np
+import pytest
+
+from avo_ismc.core.dynamics import gamma
+from avo_ismc.core.fleet import run_fleet
+from avo_ismc.core.fleet_metrics import metrics_of
+from avo_ismc.core.fleet_scenario import antipodal, crossing, fleet_params
+from avo_ismc.core.guidance import ConservativeAvoTest, uniform_ball
+from avo_ismc.core.params import GuidanceParams
+from avo_ismc.core.reciprocal import pair_constraints, predicted_reference, relative_hulls
+from avo_ismc.core.scenario import Scenario, VehicleSpec
+
+G = GuidanceParams()
+RHO = 1.0 + 2 * 1e-3
+TEST = ConservativeAvoTest(G.delta_s, G.tau_s, G.chord_step_s)
+# exact rollouts of the filter model: dense near s = 0, where the curve bends
+S = np.unique(np.concatenate([np.linspace(0.0, 2.0, 20001), np.linspace(2.0, G.tau_s, 13001)]))
+GAIN = S + gamma(S, G.delta_s)
+
+
+def _min_distance(r_ab, u, dw):
+    """min over s of |p(s)|, p(s) = r_AB + s u + (s + gamma(s)) dw (exact filter model)."""
+    p = r_ab[None] + S[:, None] * u[None] + GAIN[:, None] * dw[None]
+    return float(np.linalg.norm(p, axis=1).min())
+
+
+def _constraints(r_ab, vbar_a, vbar_b, alpha):
+    bound = 2 * G.v_max_mps + (np.linalg.norm(vbar_a) + np.linalg.norm(vbar_b))
+    return pair_constraints(TEST, r_ab[None], (vbar_a - vbar_b)[None], np.array([RHO]),
+                            np.array([bound]), vbar_a, alpha, G.v_max_mps)
+
+
+def _pick(rng, excluded, n=400):
+    cands = uniform_ball(rng, n, G.v_max_mps)
+    ok = ~excluded.inside(cands)
+    return cands[np.flatnonzero(ok)[0]] if ok.any() else None
+
+
+def _random_pair(rng):
+    direction = rng.standard_normal(3)
+    direction /= np.linalg.norm(direction)
+    r_ab = direction * (RHO + rng.uniform(0.05, 8.0))
+    # reference velocities that close in on each other more often than not
+    vbar_a = uniform_ball(rng, 1, G.v_max_mps)[0] - 0.6 * direction
+    vbar_b = uniform_ball(rng, 1, G.v_max_mps)[0] + 0.6 * direction
+    scale = lambda v: v * min(1.0, G.v_max_mps / max(np.linalg.norm(v), 1e-12))  # noqa: E731
+    return r_ab, scale(vbar_a), scale(vbar_b)
+
+
+def _trials(alpha_a, alpha_b, n_trials, seed):
+    """Both vehicles pick commands admissible for their own constraints; return min |p| - rho."""
+    rng = np.random.default_rng(seed)
+    gaps = []
+    while len(gaps) < n_trials:
+        r_ab, vbar_a, vbar_b = _random_pair(rng)
+        a = _constraints(r_ab, vbar_a, vbar_b, alpha_a)
+        b = _constraints(-r_ab, vbar_b, vbar_a, alpha_b)
+        if a.contains_all or b.contains_all:
+            continue
+        v_a, v_b = _pick(rng, a), _pick(rng, b)
+        if v_a is None or v_b is None:
+            continue
+        dw = (v_a - vbar_a) - (v_b - vbar_b)
+        gaps.append(_min_distance(r_ab, vbar_a - vbar_b, dw) - RHO)
+    return np.array(gaps)
+
+
+def test_the_two_vehicles_hulls_mirror_each_other_exactly():
+    rng = np.random.default_rng(3)
+    r_ab = rng.uniform(-4, 4, (6, 3))
+    u = rng.uniform(-2, 2, (6, 3))
+    bound = rng.uniform(3, 6, 6)
+    rho = np.full(6, RHO)
+    a = relative_hulls(TEST, r_ab, u, rho, bound)
+    b = relative_hulls(TEST, -r_ab, -u, rho, bound)
+    assert len(a) == len(b) > 0
+    assert np.array_equal(a.c0, -b.c0) and np.array_equal(a.c1, -b.c1)
+    assert np.array_equal(a.r0, b.r0) and np.array_equal(a.r1, b.r1)
+
+
+def test_reciprocal_halves_keep_every_pair_apart_under_exact_tracking():
+    """The guarantee: shares summing to 1, each command admissible -> no contact within tau."""
+    gaps = _trials(0.5, 0.5, 150, seed=11)
+    assert len(gaps) == 150
+    assert gaps.min() >= -1e-9, gaps.min()
+    uneven = _trials(0.3, 0.7, 60, seed=12)
+    assert uneven.min() >= -1e-9, uneven.min()
+
+
+def test_shares_that_do_not_sum_to_one_lose_the_guarantee():
+    """The same rollouts find contacts when both take the whole share: the check can fail."""
+    gaps = _trials(1.0, 1.0, 150, seed=11)
+    assert (gaps < -1e-3).any()
+
+
+def test_predicted_reference_is_the_filter_advance():
+    from avo_ismc.core.dynamics import VelocityFilter
+    f = VelocityFilter(0.2, np.array([0.3, -0.1, 0.2]))
+    v_bar, v_bar_dot = f.output(np.array([1.0, 0.5, -0.7]))
+    f.advance(0.01)
+    assert np.array_equal(predicted_reference(v_bar, v_bar_dot, 0.01), f.v_bar)
+
+
+def _head_on(reciprocity):
+    params = fleet_params(reciprocity)
+    vehicles = (VehicleSpec('a', (-6.0, 0.0, 5.0), (0.0, 0.0, 0.0), (6.0, 0.0, 5.0), 0.5),
+                VehicleSpec('b', (6.0, 0.0, 5.0), (0.0, 0.0, 0.0), (-6.0, 0.0, 5.0), 0.5))
+    return Scenario('head-on', params, vehicles[0].start_position_m, (0.0, 0.0, 0.0),
+                    vehicles[0].target_position_m, (), {}, vehicles)
+
+
+@pytest.mark.parametrize('reciprocity', [0.5, 1.0])
+def test_an_exact_head_on_does_not_deadlock_and_stays_symmetric(reciprocity):
+    res = run_fleet(_head_on(reciprocity), 'ismc', t_final_s=30.0)
+    m = metrics_of(res)
+    assert res.reached and m['pair_contact_steps'] == 0
+    assert m['time_all_arrived_s'] < 1.25 * 12.0 / G.v_max_mps + 2.0
+    # the tie-break is mirrored: where they meet, each has sidestepped to its own side
+    meet = int(np.argmin(np.abs(res.r[:, 0, 0] - res.r[:, 1, 0])))
+    side_a, side_b = res.r[meet, 0, 1:] - [0.0, 5.0], res.r[meet, 1, 1:] - [0.0, 5.0]
+    assert side_a @ side_b < 0.0
+    assert np.linalg.norm(side_a - side_b) >= 1.0
+    again = run_fleet(_head_on(reciprocity), 'ismc', t_final_s=30.0)
+    assert np.array_equal(res.r, again.r)
+
+
+def test_antipodal_four_and_a_crossing_arrive_without_contact():
+    for scenario in (antipodal(4), crossing(2, 2)):
+        m = metrics_of(run_fleet(scenario, 'ismc', t_final_s=40.0))
+        assert m['reached'] and not m['late'], scenario.name
+        assert m['pair_contact_steps'] == 0 and m['min_pair_clearance_m'] > 0.0
+        band = np.linalg.norm(scenario.params.sliding_band_mps())
+        assert m['max_speed_mps'] <= G.v_max_mps + band
