@@ -266,7 +266,7 @@ _REQUIRED_FLEET_TOP = {'format_version', 'obstacles', 'vehicles'}
 _VEHICLE_KEYS = ('id', 'start_position_m', 'start_velocity_mps', 'target_position_m',
                  'radius_m', 'method')
 _VEHICLE_REQUIRED = ('id', 'start_position_m', 'target_position_m', 'radius_m')
-_VEHICLE_ID = re.compile(r'[A-Za-z_][A-Za-z0-9_]*')
+VEHICLE_ID_PATTERN = re.compile(r'[A-Za-z_][A-Za-z0-9_]*')
 
 
 def _vehicles_from(source, raw_vehicles):
@@ -285,7 +285,7 @@ def _vehicles_from(source, raw_vehicles):
             if key not in raw:
                 raise _err(source, f'{where}.{key}', 'a value (missing key)')
         vid = raw['id']
-        if not isinstance(vid, str) or not _VEHICLE_ID.fullmatch(vid) or vid in seen:
+        if not isinstance(vid, str) or not VEHICLE_ID_PATTERN.fullmatch(vid) or vid in seen:
             raise _err(source, f'{where}.id', 'a unique name of letters, digits and _ that '
                        'does not start with a digit (it becomes a ROS namespace)', vid)
         seen.add(vid)

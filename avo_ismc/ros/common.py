@@ -193,18 +193,19 @@ class AvoNode(Node):
         return self.create_publisher(message_class(spec.type_name), spec.name,
                                      qos_profile(spec.qos))
 
-    def subscribe(self, key, check, handler, stream=None, raw=True):
+    def subscribe(self, key, check, handler, stream=None, raw=True, vehicle=None):
         """
         Subscribe to topic ``key`` through the input guard (see :meth:`InputGuard.callback`).
 
         With ``raw`` (the default) the check gets the message's CDR bytes, which
         :mod:`avo_ismc.ros.validation` reads far faster than rclpy deserialises them.
+        ``vehicle``: that vehicle's topic, ``/<vehicle>/<name>``, instead of this node's own.
         """
         spec = interface.topic(key)
+        name = spec.name if vehicle is None else interface.vehicle_topic_name(key, vehicle)
         return self.create_subscription(
-            message_class(spec.type_name), spec.name,
-            self.guard.callback(spec.name, check, handler, stream), qos_profile(spec.qos),
-            raw=raw)
+            message_class(spec.type_name), name,
+            self.guard.callback(name, check, handler, stream), qos_profile(spec.qos), raw=raw)
 
     def shutdown_summary(self):
         """Log the rejections at shutdown (on stderr once the context is gone)."""
@@ -237,16 +238,30 @@ def run_node(factory, args=None):
 
 
 def _run_node(factory, args):
+    return run_nodes([factory], args)
+
+
+def run_nodes(factories, args=None, namespace=None, name='nodes'):
+    """
+    Run several nodes in one process and one executor, as ROS 2 composition does.
+
+    Each stays a node of its own in the graph (``namespace`` for all of them, if given); the
+    process ends, as :func:`run_node`'s, on Ctrl-C, on shutdown or on an invalid parameter.
+    """
     rclpy.init(args=args)
     # an executor of our own, shut down below: a global one created after an early Ctrl-C
     # would be collected at exit, after the context, and could crash there
     executor = make_executor()
-    node = None
+    nodes = []
     code = 0
+    factory = None
+    kwargs = {} if namespace is None else {'namespace': namespace}
     try:
-        node = factory()
-        node.parameter_set.reject_unknown()
-        executor.add_node(node)
+        for factory in factories:
+            node = factory(**kwargs)
+            nodes.append(node)
+            node.parameter_set.reject_unknown()
+            executor.add_node(node)
         # what start-up created lives as long as the node: keep it out of the collector's
         # walks, so that a collection pauses a realtime node for less
         gc.collect()
@@ -256,7 +271,8 @@ def _run_node(factory, args):
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ConfigError as exc:
-        print(f'{factory.NODE_NAME}: invalid configuration: {exc}', file=sys.stderr, flush=True)
+        where = factory.NODE_NAME if factory is not None else name
+        print(f'{where}: invalid configuration: {exc}', file=sys.stderr, flush=True)
         code = 2
     finally:
         # the executor goes first: the events executor holds callbacks on the node's
@@ -265,7 +281,7 @@ def _run_node(factory, args):
             executor.shutdown(timeout_sec=0)
         except Exception:       # the context may already be gone
             pass
-        if node is not None:
+        for node in nodes:
             node.shutdown_summary()
             node.destroy_node()
         rclpy.try_shutdown()

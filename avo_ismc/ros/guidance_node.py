@@ -35,6 +35,14 @@ controller: the obstacles' radii are inflated by the margin that delay calls for
 The status carries the inputs' ages, the margin, the latency (odometry stamp to publication)
 and the missed periods (:mod:`avo_ismc.ros.deadlines`).
 
+**Peers** (lockstep, ``fleet_file``): the other vehicles of that scenario's ``vehicles`` are
+this one's peers (:mod:`avo_ismc.core.reciprocal`). The decision of step k also waits for each
+peer's ``/<id>/odom`` of t_k and, for a peer that runs the filter (``ismc``), its
+``/<id>/cmd_vel`` and ``/<id>/cmd_accel`` of t_(k-1): the peer's filter state at t_k is then
+``vbar + dt dvbar`` (:func:`~avo_ismc.core.reciprocal.predicted_reference`), exactly what its own
+filter holds (at step 0, its velocity). A baseline peer's reference is its measured velocity. A
+peer without a ``method`` in the file runs this node's method.
+
 Every input is checked (:mod:`avo_ismc.ros.validation`); a rejected message is counted and
 warned about and changes nothing. The first odometry initialises the filter, vbar(0) = v(0)
 (Assumption 2).
@@ -52,6 +60,7 @@ from avo_ismc.ros.common import AvoNode, ConfigError, run_node
 from avo_ismc.ros.deadlines import DeadlineMonitor
 from avo_ismc.ros.node_config import GUIDANCE
 from avo_ismc.ros.obstacle_input import CloudInput, ObstacleAssembler, ObstacleSet
+from avo_ismc.ros.peer_input import PeerInputs
 from avo_ismc.ros.stamp_join import LockstepInputs, RealtimeInputs
 from avo_ismc.ros.validation import (check_obstacle_cloud, check_obstacle_markers,
                                      check_obstacle_states, check_odometry)
@@ -90,8 +99,11 @@ class GuidanceNode(AvoNode):
         self._markers_ns = None         # stamp of the last vehicle/markers
         self.pubs = {key: self.publisher(key) for key in OUTPUTS}
         self.deadlines = None
+        self.peers = self._load_peers(node)
         if self.mode == 'lockstep':
-            self.inputs = LockstepInputs(('odom', 'obstacles'), self._on_step)
+            self.inputs = LockstepInputs(('odom', 'obstacles') + self.peers.streams,
+                                         self._on_step)
+            self.peers.subscribe(self, self.inputs, dt_to_ns(values['simulation'].dt_s))
             self._obstacle_sets = self._join_obstacles
             on_odom = lambda t_ns, r, v, _child: self.inputs.put('odom', t_ns, (r, v))  # noqa
         else:
@@ -120,6 +132,18 @@ class GuidanceNode(AvoNode):
         self.get_logger().info(f'{self.mode} guidance for {self.method.name}, minimizer '
                                f'{self.commander.params.minimizer}, tau '
                                f'{self.commander.params.tau_s} s')
+
+    def _load_peers(self, node):
+        """The peers of ``fleet_file`` (:class:`~avo_ismc.ros.peer_input.PeerInputs`)."""
+        if not node.fleet_file:
+            return PeerInputs.none()
+        if self.mode != 'lockstep':
+            raise ConfigError('fleet_file: peers are supported in lockstep only')
+        me = node.vehicle_id or self.get_namespace().rstrip('/').rsplit('/', 1)[-1]
+        try:
+            return PeerInputs.from_file(node.fleet_file, me, self.method.name)
+        except ValueError as exc:
+            raise ConfigError(f'fleet_file: {exc}') from None
 
     def diagnostic_values(self):
         """Report the safe stops and the deadlines (realtime), besides the rejections."""
@@ -164,7 +188,8 @@ class GuidanceNode(AvoNode):
         """Lockstep: the odometry and the obstacles of one stamp."""
         r, v = values['odom']
         self.obstacles.discard_through(t_ns)
-        self._decide(t_ns, r, v, values['obstacles'], self.dt)
+        self._decide(t_ns, r, v, values['obstacles'], self.dt,
+                     peers=self.peers.at_step(values, self.dt))
 
     def _on_odom_realtime(self, t_ns, r, v, _child):
         self.inputs.put('odom', t_ns, (r, v))
@@ -221,13 +246,14 @@ class GuidanceNode(AvoNode):
         return latency_margin_m(p.v_max_mps, p.delta_s, delay)
 
     # ------------------------------------------------------------------ the decision
-    def _decide(self, t_ns, r, v, obstacles, dt, stale=(), realtime=None, odom_ns=None):
+    def _decide(self, t_ns, r, v, obstacles, dt, stale=(), realtime=None, odom_ns=None,
+                peers=None):
         """Decide (or, with ``stale`` inputs, stop safely), advance the filter, publish."""
         if stale:
             cmd = self.commander.safe_stop(v, dt)
         else:
             cmd = self.commander.command(r, v, self.target, obstacles.position,
-                                         obstacles.velocity, obstacles.radius, dt)
+                                         obstacles.velocity, obstacles.radius, dt, peers)
         if not cmd.finite:
             self.get_logger().error(f'non-finite command at t = {ns_to_s(t_ns):.2f} s; '
                                     'commanding zero velocity')

@@ -43,7 +43,8 @@ from typing import Tuple
 
 from avo_ismc.core.timebase import due_in_lockstep, due_phased_in_lockstep, dt_to_ns
 from avo_ismc.ros.node_config import (CONTROLLER, GUIDANCE, NODES, OBSTACLES,
-                                      per_obstacle_period_s, PLANT, RECORDER)
+                                      per_obstacle_period_s, PLANT, RECORDER, STEPPER,
+                                      VEHICLE_NODES)
 
 __all__ = ['CONTROLLER', 'GUIDANCE', 'NODES', 'OBSTACLES', 'PLANT', 'RECORDER', 'Topic',
            'TOPICS', 'topic', 'expected_messages', 'QOS_ROLES']
@@ -137,6 +138,14 @@ def topic(key) -> Topic:
     return _BY_KEY[key]
 
 
+def vehicle_topic_name(key, vehicle_id) -> str:
+    """Return the full name of vehicle ``vehicle_id``'s topic ``key``: ``/<id>/<name>``."""
+    name = topic(key).name
+    if name.startswith('/'):
+        raise ValueError(f'{name} is shared by every vehicle, not under /{vehicle_id}')
+    return f'/{vehicle_id}/{name}'
+
+
 def recorded_topics(realtime=False):
     """Return the topics the recorder records (``/clock`` only in lockstep)."""
     return [t for t in TOPICS if t.recorded and not (realtime and t.lockstep_only)]
@@ -175,6 +184,101 @@ def expected_messages(t_ns, dt_s, periods_s, n_obstacles, final=False):
             count += 0 if final and not t.final else 1
         elif t.rate == 'periodic':
             count += bool(due_in_lockstep(t_ns, dt_ns, dt_to_ns(periods_s[t.key])))
+        elif t.rate == 'per_obstacle':
+            count += int(due_phased_in_lockstep(t_ns, dt_ns, dt_to_ns(periods_s[t.key]),
+                                                n_obstacles).sum())
+    return count
+
+
+# ----------------------------------------------------------------------------- the graph
+
+#: The nodes of the graph as (namespace, name); the root namespace is '/'.
+ROOT = '/'
+
+
+@dataclass(frozen=True)
+class Edge:
+    """One topic in a run's graph: its full name, its row, its publisher and subscribers."""
+
+    full_name: str
+    topic: Topic
+    publisher: Tuple[str, str]
+    subscribers: Tuple[Tuple[str, str], ...]
+    per_vehicle: bool = False
+
+
+def is_vehicle_topic(t: Topic) -> bool:
+    """Whether each vehicle of a fleet has its own ``t`` (in its namespace)."""
+    return t.publisher in VEHICLE_NODES and not t.name.startswith('/')
+
+
+def single_graph(realtime=False):
+    """The graph of a single-vehicle run: every topic of the table in the root namespace."""
+    out = []
+    for t in TOPICS:
+        if t.publisher not in NODES or (realtime and t.lockstep_only):
+            continue
+        full = t.name if t.name.startswith('/') else ROOT + t.name
+        out.append(Edge(full, t, (ROOT, t.publisher),
+                        tuple((ROOT, s) for s in t.subscribers if s in NODES)))
+    return out
+
+
+def fleet_graph(vehicles):
+    """
+    The graph of a lockstep run of several vehicles ``vehicles`` ((id, filtered) pairs).
+
+    Each vehicle's topics are under ``/<id>``, with its own nodes as in a single run, and the
+    peers' guidance as subscribers of its odom (and, if it filters, its commands); the
+    lockstep stepper publishes ``/clock`` (to the obstacle publisher and every plant) and the
+    run's ``/plant/status``, and subscribes to every odom.
+    """
+    ids = [vid for vid, _ in vehicles]
+    filtered = dict(vehicles)
+    out = []
+    for t in TOPICS:
+        if t.publisher not in NODES:
+            continue
+        if is_vehicle_topic(t):
+            for vid in ids:
+                ns = ROOT + vid
+                subs = [(ns, s) for s in t.subscribers if s in NODES]
+                if t.key == 'odom':
+                    subs += [(ROOT + o, GUIDANCE) for o in ids if o != vid]
+                    subs.append((ROOT, STEPPER))
+                elif t.key in ('cmd_vel', 'cmd_accel') and filtered[vid]:
+                    subs += [(ROOT + o, GUIDANCE) for o in ids if o != vid]
+                out.append(Edge(vehicle_topic_name(t.key, vid), t, (ns, t.publisher),
+                                tuple(subs), per_vehicle=True))
+        elif t.key == 'clock':
+            out.append(Edge(t.name, t, (ROOT, STEPPER),
+                            ((ROOT, OBSTACLES),) + tuple((ROOT + v, PLANT) for v in ids)))
+        else:
+            subs = tuple((ROOT + v, s) for v in ids for s in t.subscribers if s in NODES)
+            out.append(Edge(ROOT + t.name, t, (ROOT, t.publisher), subs))
+    status = topic('plant_status')
+    out.append(Edge(ROOT + status.name, status, (ROOT, STEPPER), ()))
+    return out
+
+
+def fleet_expected_messages(t_ns, dt_s, periods_s, n_obstacles, n_vehicles, final=False):
+    """
+    Return how many recorded messages carry stamp ``t_ns`` in a lockstep fleet run.
+
+    As :func:`expected_messages` with each vehicle's topics counted once per vehicle; the
+    final state has only the vehicles' odometry (the stepper sends no ``/clock`` for it, so
+    nothing is decided or stepped from it).
+    """
+    if final:
+        return n_vehicles
+    dt_ns = dt_to_ns(dt_s)
+    count = 0
+    for t in recorded_topics():
+        times = n_vehicles if is_vehicle_topic(t) else 1
+        if t.rate == 'step':
+            count += times
+        elif t.rate == 'periodic':
+            count += times * bool(due_in_lockstep(t_ns, dt_ns, dt_to_ns(periods_s[t.key])))
         elif t.rate == 'per_obstacle':
             count += int(due_phased_in_lockstep(t_ns, dt_ns, dt_to_ns(periods_s[t.key]),
                                                 n_obstacles).sum())

@@ -29,7 +29,12 @@ OBSTACLES = 'obstacle_publisher'
 GUIDANCE = 'guidance'
 CONTROLLER = 'velocity_controller'
 RECORDER = 'avo_ismc_recorder'
+STEPPER = 'lockstep_stepper'
 NODES = (PLANT, OBSTACLES, GUIDANCE, CONTROLLER)
+#: the nodes of each vehicle of a fleet, in its namespace /<id>
+VEHICLE_NODES = (PLANT, GUIDANCE, CONTROLLER)
+#: the nodes that serve every vehicle of a fleet, in the root namespace
+FLEET_NODES = (OBSTACLES, STEPPER)
 
 #: parameters of earlier versions, with what replaced them (named in the unknown-key error)
 RENAMED = {'law': "'method' (ismc or avo)",
@@ -58,6 +63,10 @@ class PlantNodeConfig:
         low=0, high=100_000, read_only=True)
     command_timeout_s: float = parameter(0.1, 'realtime: a wrench older than this is dropped',
                                          unit='s', low=0.0, high=1e3)
+    fleet_member: bool = parameter(False, 'lockstep: one plant of several vehicles; the lockstep '
+                                   'stepper owns /clock, the recorder window and the end of the '
+                                   'run, and this plant takes step k only once /clock has reached '
+                                   't_k', read_only=True)
 
     def __post_init__(self):
         validate_fields(self, PLANT)
@@ -113,9 +122,30 @@ class GuidanceNodeConfig:
     max_obstacles: int = parameter(DEFAULT_MAX_OBSTACLES, 'reject obstacle messages with more '
                                    'obstacles', low=1, high=10_000_000)
     rate_hz: float = _rate('decision')
+    fleet_file: str = parameter('', 'lockstep: a scenario YAML with vehicles; the others of its '
+                                'vehicles are this one\'s peers, taken from /<id>/odom and '
+                                '/<id>/cmd_vel, /<id>/cmd_accel ("": no peers)', read_only=True)
+    vehicle_id: str = parameter('', "this vehicle's id in fleet_file (\"\": the last part of "
+                                "the node's namespace)", read_only=True)
 
     def __post_init__(self):
         validate_fields(self, GUIDANCE)
+
+
+@dataclass(frozen=True)
+class StepperNodeConfig:
+    """The lockstep stepper of several vehicles: its fleet, its start, the recorder window."""
+
+    scenario_file: str = parameter('', 'scenario YAML with the vehicles to hold in step',
+                                   read_only=True)
+    autostart: bool = parameter(True, 'start step 0 once every vehicle\'s odom 0 is in and '
+                                '/clock has a subscriber (false: on the ~/start service)')
+    recorder_window_steps: int = parameter(
+        0, 'wait for the recorder to be within this many steps (0: do not wait)',
+        low=0, high=100_000, read_only=True)
+
+    def __post_init__(self):
+        validate_fields(self, STEPPER)
 
 
 @dataclass(frozen=True)
@@ -174,6 +204,8 @@ SCHEMAS = {
                Group('task', TaskParams, only=('target_position_m',)),
                Group('simulation', SimulationParams, only=('dt_s',)),
                Group('guidance', GuidanceParams)),
+    STEPPER: (Group('node', StepperNodeConfig),
+              Group('simulation', SimulationParams)),
     CONTROLLER: (Group('node', ControllerNodeConfig), _VEHICLE_MODEL,
                  Group('controller', ControllerParams),
                  Group('guidance', GuidanceParams, only=('delta_s',))),

@@ -5,6 +5,10 @@
 
     orchestrator --method {ismc,avo} [--scenario FILE] [--seed N] [--output DIR]
                  [--time-limit S] [--realtime] [--domain-id N] [--force-limit FX FY FZ]
+                 [--processes {node,vehicle}]
+
+A scenario with ``vehicles`` runs every vehicle's nodes in its namespace, in lockstep
+(:mod:`avo_ismc.ros.fleet_run`).
 
 A thin command over :func:`avo_ismc.ros.run.run`, which documents what a run does. The last line
 printed is ``bag: <bag directory>``. The exit code is 0 for a complete run, 1 if a node died or
@@ -19,7 +23,7 @@ import sys
 
 from avo_ismc.core.method import METHOD_NAMES
 from avo_ismc.core.scenario import load_scenario, ScenarioError
-from avo_ismc.ros.run_config import RunConfig, write_default_params
+from avo_ismc.ros.run_config import PROCESS_LAYOUTS, RunConfig, write_default_params
 from avo_ismc.ros.supervisor import DOMAIN_RANGE, RunError
 
 
@@ -41,6 +45,9 @@ def build_parser():
     p.add_argument('--domain-id', type=int, metavar='N', help='ROS_DOMAIN_ID to use')
     p.add_argument('--force-limit', type=float, nargs=3, metavar=('FX', 'FY', 'FZ'),
                    help="the controller's per-axis actuator bound [N] (0: none on that axis)")
+    p.add_argument('--processes', choices=PROCESS_LAYOUTS, default='node',
+                   help='with several vehicles: node (default), every node its own process; '
+                   "vehicle, each vehicle's three nodes in one process and executor")
     return p
 
 
@@ -67,7 +74,8 @@ def config_from_args(args) -> RunConfig:
                      scenario_source=args.scenario or 'paper scenario', realtime=args.realtime,
                      time_limit_s=args.time_limit,
                      force_limit_n=tuple(args.force_limit) if args.force_limit else None,
-                     domain_id=args.domain_id, output_dir=args.output)
+                     domain_id=args.domain_id, output_dir=args.output,
+                     processes=args.processes)
 
 
 def main(argv=None):

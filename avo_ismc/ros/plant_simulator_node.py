@@ -27,6 +27,12 @@ called (the orchestrator does so once every node is matched). The start is annou
 publisher can follow), and so is reaching the target; the plant goes on stepping. The missed
 periods and the achieved rate go to ``/diagnostics``.
 
+**fleet_member** (lockstep, one plant of several vehicles): the lockstep stepper
+(:mod:`avo_ismc.ros.lockstep_stepper_node`) publishes ``/clock`` once every vehicle's ``odom`` of
+a step is in, and decides the end of the run; this plant publishes no ``/clock``, does not stop
+at its own target (it goes on holding it while the others fly), and takes step k only once
+``/clock`` has reached t_k, so no plant steps past the run's final state.
+
 Inputs are checked (:mod:`avo_ismc.ros.validation`): a ``wrench`` with a NaN or Inf, a force above
 1e6 N or a stamp older than the last one is rejected, counted and warned about, and never reaches
 the plant; the counts go to ``/diagnostics``.
@@ -83,7 +89,8 @@ class PlantSimulatorNode(AvoNode):
 
         self.odom_pub = self.publisher('odom')
         self.dist_pub = self.publisher('disturbance')
-        self.clock_pub = self.publisher('clock')
+        self.fleet_member = node.fleet_member and self.mode == 'lockstep'
+        self.clock_pub = None if self.fleet_member else self.publisher('clock')
         self.status_pub = self.publisher('plant_status')
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._start_timer = None
@@ -97,6 +104,10 @@ class PlantSimulatorNode(AvoNode):
             on_wrench = lambda t_ns, force: self.inputs.put('wrench', t_ns, force)  # noqa: E731
             self.deadlines = DeadlineMonitor(self.dt)
             self._timer = self.create_timer(self.dt, self._step_realtime)
+        self.clock_ns = -1              # fleet member: the newest /clock, the steps allowed
+        self.held = None                # fleet member: a wrench that came before its /clock
+        if self.fleet_member:
+            self.subscribe('clock', lambda m: (check_clock(m),), self._on_clock)
         self.wrench_sub = self.subscribe('wrench', check_wrench_stamped, on_wrench)
         self.start_srv = self.create_service(Trigger, '~/start', self._on_start)
         if self.window:
@@ -111,6 +122,16 @@ class PlantSimulatorNode(AvoNode):
 
     def _reached(self):
         return bool(np.linalg.norm(self.state.r - self.target) <= self.tolerance)
+
+    def _finished(self):
+        """Whether the run ends at this state (a fleet member: only at t_final_s)."""
+        return self.k >= self.n_max or (not self.fleet_member and self._reached())
+
+    def _on_clock(self, t_ns):
+        self.clock_ns = max(self.clock_ns, t_ns)
+        if self.held is not None and self.held[0] <= self.clock_ns:
+            held, self.held = self.held, None
+            self._step_lockstep(*held)
 
     def _status(self, t_ns, finished, message):
         self.status_pub.publish(conversions.plant_status(t_ns, finished, message, self.k))
@@ -153,7 +174,8 @@ class PlantSimulatorNode(AvoNode):
             self.pending = True     # published by _on_progress when the recorder catches up
             return
         self.pending = False
-        self.clock_pub.publish(conversions.clock_cdr(t_ns))
+        if not self.fleet_member:
+            self.clock_pub.publish(conversions.clock_cdr(t_ns))
         self.odom_pub.publish(conversions.odometry_cdr(t_ns, self.state.r, self.state.v))
         if self.done:
             reason = 'target reached' if self._reached() else 'time limit'
@@ -164,10 +186,13 @@ class PlantSimulatorNode(AvoNode):
     def _step_lockstep(self, t_ns, force):
         if not self.started or self.done or t_ns != step_stamp(self.k, self.dt_ns):
             return      # not the wrench of the current step (stale or early)
+        if self.fleet_member and t_ns > self.clock_ns:
+            self.held = (t_ns, force)       # taken when /clock reaches t_ns
+            return
         d = self.disturbance(ns_to_s(t_ns))
         self.state = plant_step(self.state, force, d, self.dt, self.vehicle)
         self.k += 1
-        self.done = self._reached() or self.k >= self.n_max
+        self.done = self._finished()
         self._publish_state()       # first: the next step waits for it
         self.dist_pub.publish(conversions.wrench_stamped_cdr(t_ns, d))
 

@@ -16,16 +16,24 @@ import time
 
 from avo_ismc.core.timebase import dt_to_ns
 from avo_ismc.ros import interface
-from avo_ismc.ros.node_config import NODES, RECORDER
+from avo_ismc.ros.node_config import RECORDER
 
 COUNTED_RATES = ('step', 'periodic', 'per_obstacle')
+#: the run's status: the plant's in a single run, the lockstep stepper's in a fleet
+RUN_STATUS = '/' + interface.topic('plant_status').name
 
 
 class StepProgress:
-    """The newest lockstep step up to which every step is completely recorded."""
+    """
+    The newest lockstep step up to which every step is completely recorded.
 
-    def __init__(self, dt_s, periods_s, n_obstacles):
+    ``n_vehicles`` None: a single-vehicle run; a number: a fleet run of that many vehicles
+    (:func:`~avo_ismc.ros.interface.fleet_expected_messages`).
+    """
+
+    def __init__(self, dt_s, periods_s, n_obstacles, n_vehicles=None):
         self.dt_s, self.periods_s, self.n_obstacles = dt_s, periods_s, n_obstacles
+        self.n_vehicles = n_vehicles
         self.dt_ns = dt_to_ns(dt_s)
         self.progress_ns = -self.dt_ns
         self.final_ns = None
@@ -33,6 +41,9 @@ class StepProgress:
 
     def expected(self, t_ns, final=False):
         """Messages that carry stamp ``t_ns`` (the final state has no disturbance)."""
+        if self.n_vehicles is not None:
+            return interface.fleet_expected_messages(t_ns, self.dt_s, self.periods_s,
+                                                     self.n_obstacles, self.n_vehicles, final)
         return interface.expected_messages(t_ns, self.dt_s, self.periods_s, self.n_obstacles,
                                            final)
 
@@ -88,10 +99,14 @@ class Recorder:
     """
     The recorder node over a :class:`~avo_ismc.recording.BagWriter` (see the module docstring).
 
-    ``progress`` is a :class:`StepProgress` in lockstep, None in realtime.
+    ``progress`` is a :class:`StepProgress` in lockstep, None in realtime. ``graph`` is the
+    run's graph (:func:`~avo_ismc.ros.interface.single_graph` by default, or
+    :func:`~avo_ismc.ros.interface.fleet_graph`); ``starter`` the node whose ``~/start``
+    begins the run, and which waits on ``recorder/progress``.
     """
 
-    def __init__(self, writer, realtime, progress=None):
+    def __init__(self, writer, realtime, progress=None, graph=None,
+                 starter=(interface.ROOT, interface.PLANT)):
         from rclpy.node import Node
         from rclpy.serialization import deserialize_message
         from std_srvs.srv import Trigger
@@ -103,12 +118,16 @@ class Recorder:
         self.first_odom_ns = None
         self.last_stamp_ns = None
         self.last_message_s = time.monotonic()
+        self.graph = interface.single_graph(realtime) if graph is None else graph
+        self.starter = starter
         self.subscriptions = {}
-        for topic in interface.recorded_topics(realtime):
-            full = self.node.resolve_topic_name(topic.name)
+        for edge in self.graph:
+            topic, full = edge.topic, edge.full_name
+            if not topic.recorded or (realtime and topic.lockstep_only):
+                continue
             writer.add_topic(full, topic.type_name, qos_yaml(topic.qos))
-            self.subscriptions[topic.key] = self.node.create_subscription(
-                message_class(topic.type_name), topic.name,
+            self.subscriptions[full] = self.node.create_subscription(
+                message_class(topic.type_name), full,
                 lambda data, full=full, topic=topic: self._record(full, topic, data),
                 qos_profile(topic.qos), raw=True)
         status_type = message_class(interface.topic('plant_status').type_name)
@@ -118,7 +137,9 @@ class Recorder:
         self.progress_pub = (None if realtime else self.node.create_publisher(
             message_class(progress_topic.type_name), progress_topic.name,
             qos_profile(progress_topic.qos)))
-        self.start_client = self.node.create_client(Trigger, f'/{interface.PLANT}/start')
+        namespace, name = starter
+        self.start_client = self.node.create_client(Trigger,
+                                                    f'{namespace.rstrip("/")}/{name}/start')
 
     def _record(self, full, topic, data):
         t_ns = stamp_from_cdr(data, topic.stamp)
@@ -130,7 +151,7 @@ class Recorder:
             self.last_stamp_ns = t_ns
             if self.first_odom_ns is None:
                 self.first_odom_ns = t_ns
-        elif topic.key == 'plant_status':
+        elif full == RUN_STATUS:        # a fleet's vehicles have their own, not the run's
             self._on_plant_status(t_ns, self._status(data))
         if self.progress is not None and topic.rate in COUNTED_RATES:
             advanced = self.progress.record(t_ns)
@@ -151,26 +172,30 @@ class Recorder:
         return self.progress is None or self.progress.complete()
 
     def missing_endpoints(self):
-        """Every publisher/subscriber pair of the interface not yet in the graph."""
+        """Every publisher/subscriber pair of the run's graph not yet matched."""
         node, missing = self.node, []
-        for topic in interface.TOPICS:
-            if topic.publisher not in NODES or (self.realtime and topic.lockstep_only):
-                continue
-            full = node.resolve_topic_name(topic.name)
-            pubs = {i.node_name for i in node.get_publishers_info_by_topic(full)}
-            subs = {i.node_name for i in node.get_subscriptions_info_by_topic(full)}
-            if topic.publisher not in pubs:
-                missing.append(f'{topic.publisher} -> {full}')
-            missing += [f'{full} -> {s}' for s in topic.subscribers
-                        if s in NODES and s not in subs]
-            sub = self.subscriptions.get(topic.key)
+
+        def nodes(infos):
+            return {(i.node_namespace or interface.ROOT, i.node_name) for i in infos}
+
+        def label(who):
+            return f'{who[0].rstrip("/")}/{who[1]}'
+
+        for edge in self.graph:
+            full = edge.full_name
+            pubs = nodes(node.get_publishers_info_by_topic(full))
+            subs = nodes(node.get_subscriptions_info_by_topic(full))
+            if edge.publisher not in pubs:
+                missing.append(f'{label(edge.publisher)} -> {full}')
+            missing += [f'{full} -> {label(s)}' for s in edge.subscribers if s not in subs]
+            sub = self.subscriptions.get(full)
             if sub is not None and sub.get_publisher_count() < 1:
                 missing.append(f'{full} -> recorder')
         if not self.realtime:
             progress = interface.topic('recorder_progress')
             full = node.resolve_topic_name(progress.name)
-            subs = {i.node_name for i in node.get_subscriptions_info_by_topic(full)}
-            missing += [f'{full} -> {s}' for s in progress.subscribers if s not in subs]
+            if self.starter not in nodes(node.get_subscriptions_info_by_topic(full)):
+                missing.append(f'{full} -> {label(self.starter)}')
         return missing
 
     def seconds_since_message(self):

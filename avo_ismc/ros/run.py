@@ -94,12 +94,12 @@ class Run:
             scenario_copy = os.path.join(bag_dir, 'scenario.yaml')
             save_scenario(config.scenario, scenario_copy,
                           note=f'copy of {config.scenario_source}')
-            parameters = node_parameters(config, scenario_copy)
+            parameters = self._parameters(scenario_copy)
             params_path = os.path.join(bag_dir, 'run_params.yaml')
             with open(params_path, 'w', encoding='utf-8') as f:
-                yaml.safe_dump(params_file(parameters), f, sort_keys=False)
+                yaml.safe_dump(self._params_file(parameters), f, sort_keys=False)
             writer.add_metadata(RUN_METADATA, run_metadata(config, parameters))
-            self._print(f'run: {get_method(config.method).label}, '
+            self._print(f'run: {get_method(config.method).label}, {self._what()}, '
                         f'{len(config.scenario.obstacles)} obstacles, {config.mode}, '
                         f'ROS_DOMAIN_ID={domain_id}')
             failure = self._record(writer, bag_dir, parameters, params_path, domain_id)
@@ -112,13 +112,7 @@ class Run:
             return RunOutcome(130, bag_dir, failure, None)
         if self.interrupts.stop and failure is None:
             failure = 'interrupted'
-        summary, rec = self._summary(bag_dir)
-        if summary is not None:
-            self._print(format_summary(summary, get_method(config.method).label))
-            self._print(report.cpu_line(self.cpu_s, config.realtime, summary.steps,
-                                        self.wall_ended - self.wall_started))
-            for line in report.deadline_lines(rec.deadlines):
-                self._print(line)
+        summary = self._report(bag_dir)
         counts = writer.counts()
         self._print(f'recorded {writer.message_count} messages: '
                     + ', '.join(f'{k} {v}' for k, v in counts.items()))
@@ -127,17 +121,50 @@ class Run:
         self._print(f'bag: {bag_dir}')
         return RunOutcome(1 if failure else 0, bag_dir, failure, summary, self.cpu_s)
 
-    def _record(self, writer, bag_dir, parameters, params_path, domain_id):
-        import rclpy
-        from rclpy.signals import SignalHandlerOptions
+    # ------------------------------------------------------------------ what FleetRun changes
+    def _what(self):
+        """The vehicles, for the first line."""
+        return 'one vehicle'
+
+    def _parameters(self, scenario_copy):
+        """Every node's parameters, ``{node: {parameter: value}}``."""
+        return node_parameters(self.config, scenario_copy)
+
+    def _params_file(self, parameters):
+        return params_file(parameters)
+
+    def _recorder(self, writer, parameters):
         sim = self.config.scenario.params.simulation
         progress = None if self.config.realtime else StepProgress(
             sim.dt_s, interface.topic_periods(parameters, len(self.config.scenario.obstacles)),
             len(self.config.scenario.obstacles))
+        return Recorder(writer, self.config.realtime, progress)
+
+    def _commands(self, params_path):
+        """``{child name: command}`` of the processes to start."""
+        return {name: [sys.executable, '-m', NODE_MODULES[name], '--ros-args',
+                       '--params-file', params_path] for name in NODES}
+
+    def _report(self, bag_dir):
+        """Print the summary read back from the bag; return it (None if unreadable)."""
+        config = self.config
+        summary, rec = self._summary(bag_dir)
+        if summary is not None:
+            self._print(format_summary(summary, get_method(config.method).label))
+            self._print(report.cpu_line(self.cpu_s, config.realtime, summary.steps,
+                                        self.wall_ended - self.wall_started))
+            for line in report.deadline_lines(rec.deadlines):
+                self._print(line)
+        return summary
+
+    # ------------------------------------------------------------------ the run
+    def _record(self, writer, bag_dir, parameters, params_path, domain_id):
+        import rclpy
+        from rclpy.signals import SignalHandlerOptions
         rclpy.init(domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
         recorder = executor = None
         try:
-            recorder = Recorder(writer, self.config.realtime, progress)
+            recorder = self._recorder(writer, parameters)
             executor = make_executor()
             executor.add_node(recorder.node)
             self._start_children(bag_dir, params_path)
@@ -163,10 +190,9 @@ class Run:
         log_dir = os.path.join(bag_dir, 'logs')
         os.makedirs(log_dir, exist_ok=True)
         env = dict(os.environ)
-        for name in NODES:
-            cmd = [sys.executable, '-m', NODE_MODULES[name], '--ros-args', '--params-file',
-                   params_path]
-            self.children.append(Child(name, cmd, env, os.path.join(log_dir, f'{name}.log')))
+        for name, cmd in self._commands(params_path).items():
+            log = os.path.join(log_dir, name.strip('/').replace('/', '.') + '.log')
+            self.children.append(Child(name, cmd, env, log))
 
     def _spin_until(self, executor, ready, timeout_s, what):
         deadline = time.monotonic() + timeout_s
@@ -192,15 +218,16 @@ class Run:
             return 'interrupted before the start'
         # both modes start on the plant's ~/start once everything is matched
         client = recorder.start_client
+        starter = recorder.starter[1]
         if not self._spin_until(executor, client.service_is_ready, MATCH_TIMEOUT_S,
-                                'plant start service not available'):
+                                f'{starter} start service not available'):
             return 'interrupted before the start'
         future = client.call_async(Trigger.Request())
         if not self._spin_until(executor, future.done, MATCH_TIMEOUT_S,
-                                'no answer of the plant start service'):
+                                f'no answer of the {starter} start service'):
             return 'interrupted before the start'
         if not future.result().success:
-            raise RunError(f'plant refused to start: {future.result().message}')
+            raise RunError(f'{starter} refused to start: {future.result().message}')
         self.wall_started = started = time.monotonic()
         recorder.last_message_s = started
         before = self._cpu()
@@ -264,7 +291,11 @@ def run(config: RunConfig, interrupts: Interrupts = None, out=sys.stdout,
     taken over for the duration of the run (which must then be in the main thread).
     """
     interrupts = interrupts or Interrupts().install()
+    if config.scenario.is_fleet:
+        from avo_ismc.ros.fleet_run import FleetRun as kind
+    else:
+        kind = Run
     try:
-        return Run(config, interrupts, out, err).execute()
+        return kind(config, interrupts, out, err).execute()
     finally:
         interrupts.release()

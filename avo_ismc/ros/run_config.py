@@ -15,12 +15,16 @@ from typing import Optional, Tuple
 import yaml
 
 from avo_ismc.core.method import get_method
+from avo_ismc.core.params import TaskParams
 from avo_ismc.core.scenario import Scenario
 from avo_ismc.ros.node_config import (CONTROLLER, ControllerNodeConfig, GUIDANCE,
                                       GuidanceNodeConfig, OBSTACLES, ObstacleNodeConfig, PLANT,
-                                      PlantNodeConfig, ros_parameters)
+                                      PlantNodeConfig, ros_parameters, STEPPER,
+                                      StepperNodeConfig)
 
 RECORDER_WINDOW_STEPS = 5         # the plant never runs further ahead of the recorder
+#: how the nodes of a run of several vehicles are laid out in processes
+PROCESS_LAYOUTS = ('node', 'vehicle')
 
 
 @dataclass(frozen=True)
@@ -35,9 +39,19 @@ class RunConfig:
     force_limit_n: Optional[Tuple[float, float, float]] = None
     domain_id: Optional[int] = None
     output_dir: str = 'runs'
+    processes: str = 'node'
 
     def __post_init__(self):
         get_method(self.method)         # raises ValueError naming the choices
+        if self.processes not in PROCESS_LAYOUTS:
+            raise ValueError(f'processes must be one of {PROCESS_LAYOUTS}, got '
+                             f'{self.processes!r}')
+        if self.scenario.is_fleet and self.realtime:
+            raise ValueError('a scenario with several vehicles runs in lockstep only '
+                             '(no --realtime)')
+        if self.processes == 'vehicle' and not self.scenario.is_fleet:
+            raise ValueError("processes 'vehicle' needs a scenario with vehicles: a single "
+                             'vehicle runs its nodes in processes of their own')
 
     @property
     def mode(self) -> str:
@@ -84,6 +98,56 @@ def node_parameters(config: RunConfig, scenario_path: str, autostart=False):
     for name, groups in values.items():
         out[name] = dict(use_sim_time=not config.realtime, **ros_parameters(name, groups))
     return out
+
+
+def fleet_node_parameters(config: RunConfig, scenario_path: str):
+    """
+    Return ``{full node name: {parameter: value}}`` of a lockstep run of several vehicles.
+
+    Each vehicle's plant, guidance and controller under ``/<id>`` with its own task, radius
+    and method; the plants are fleet members and start by themselves; the guidance takes its
+    peers from the scenario copy. The obstacle publisher and the lockstep stepper sit in the
+    root namespace; the stepper starts on ``~/start`` and keeps within the recorder's window.
+    """
+    sc = config.scenario
+    p = sc.params
+    simulation = replace(p.simulation, t_final_s=config.time_limit)
+    out = {}
+    for spec in sc.fleet():
+        method = spec.method or config.method
+        vehicle = replace(p.vehicle, radius_m=spec.radius_m)
+        task = TaskParams(spec.start_position_m, spec.start_velocity_mps,
+                          spec.target_position_m)
+        groups = {
+            PLANT: dict(node=PlantNodeConfig(mode='lockstep', fleet_member=True),
+                        vehicle=vehicle, simulation=simulation, disturbance=p.disturbance,
+                        task=task),
+            GUIDANCE: dict(node=GuidanceNodeConfig(mode='lockstep', method=method,
+                                                   fleet_file=scenario_path,
+                                                   vehicle_id=spec.id),
+                           vehicle=vehicle, task=task, simulation=simulation,
+                           guidance=p.guidance),
+            CONTROLLER: dict(node=ControllerNodeConfig(
+                mode='lockstep', method=method,
+                d_max_n=tuple(float(x) for x in p.disturbance.d_max_n),
+                force_limit_n=config.force_limit_n or (0.0, 0.0, 0.0)),
+                vehicle=vehicle, controller=p.controller, guidance=p.guidance),
+        }
+        for name, values in groups.items():
+            out[f'/{spec.id}/{name}'] = dict(use_sim_time=True, **ros_parameters(name, values))
+    out[f'/{OBSTACLES}'] = dict(use_sim_time=True, **ros_parameters(OBSTACLES, dict(
+        node=ObstacleNodeConfig(mode='lockstep', scenario_file=scenario_path),
+        simulation=simulation)))
+    out[f'/{STEPPER}'] = dict(use_sim_time=True, **ros_parameters(STEPPER, dict(
+        node=StepperNodeConfig(scenario_file=scenario_path, autostart=False,
+                               recorder_window_steps=RECORDER_WINDOW_STEPS),
+        simulation=simulation)))
+    return out
+
+
+def fleet_params_file(parameters):
+    """Return the ``--params-file`` content of :func:`fleet_node_parameters` (full names)."""
+    return {name: {'ros__parameters': values} for name, values in parameters.items()}
 
 
 def params_file(parameters):
