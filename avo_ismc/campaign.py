@@ -15,6 +15,11 @@ never dropped. Results are gathered as they finish. They depend on the seeds onl
 order, the number of workers or the hosts: what depends on the machine (wall times, host names)
 is under ``timing``.
 
+With ``vehicles`` (``analyze --campaign N --vehicles V``) each case is a swap of V vehicles
+among that seed's obstacles (:func:`fleet_campaign_scenario`); a collision is then any contact,
+between vehicles or with an obstacle, and reached means that every vehicle arrived
+(:func:`avo_ismc.fleet_analysis.campaign_row`).
+
 Per method the table gives: the collision rate (runs with any overlap), the speed-bound
 violation rate (runs whose max |v| exceeds v_max by more than the sliding band
 ``|dt (K 1 + d_max) / m|`` that the proposed method is allowed), and the strict rate (any
@@ -46,7 +51,8 @@ from avo_ismc.core.simulation import run_reference
 CSV_FIELDS = ('seed', 'method', 'reached', 'time_to_target_s', 'min_clearance_m',
               'collision_steps', 'max_penetration_m', 'max_speed_mps', 'v_max_mps',
               'speed_tolerance_mps', 'time_above_v_max_s', 's_max_mps',
-              'chattering_amplitude_mps', 'control_effort_ns', 'empty_set_decisions')
+              'chattering_amplitude_mps', 'control_effort_ns', 'empty_set_decisions',
+              'vehicles', 'min_pair_clearance_m', 'min_obstacle_clearance_m', 'late')
 #: a case that raises is run this many more times before it is reported as failed
 RETRIES = 1
 #: the Dask settings of a local cluster's workers (see :func:`cluster_client`)
@@ -65,6 +71,44 @@ def campaign_scenario(seed):
     dist = dataclasses.replace(sc.params.disturbance, phase_rad=phase)
     return dataclasses.replace(sc, params=dataclasses.replace(sc.params, disturbance=dist),
                                name=f'campaign-seed-{seed}')
+
+
+def fleet_campaign_scenario(seed, n_vehicles):
+    """
+    Return the fleet case ``seed``: the antipodal swap of ``n_vehicles``, among obstacles.
+
+    The sphere (radius 8 m around the middle of the paper's corridor) is turned by a uniformly
+    random rotation drawn from ``default_rng([seed, 2])``; the obstacles are those of
+    ``generate_scenario(seed)`` placed as :func:`~avo_ismc.core.fleet_scenario.antipodal` places
+    them, and the disturbance phase is that of :func:`campaign_scenario`.
+    """
+    from avo_ismc.core.fleet_scenario import (antipodal, PAPER_CORRIDOR_MIDDLE,
+                                              paper_obstacles_among)
+    centre = np.asarray(PAPER_CORRIDOR_MIDDLE)
+    w, x, y, z = _unit(np.random.default_rng([seed, 2]).standard_normal(4))
+    rotation = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                         [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+    def turn(p):
+        return tuple(float(c) for c in centre + rotation @ (np.asarray(p) - centre))
+    base = antipodal(n_vehicles, 8.0, centre)
+    vehicles = tuple(dataclasses.replace(v, start_position_m=turn(v.start_position_m),
+                                         target_position_m=turn(v.target_position_m))
+                     for v in base.vehicles)
+    phase = float(np.random.default_rng([seed, 1]).uniform(0.0, 2.0 * math.pi))
+    dist = dataclasses.replace(base.params.disturbance, phase_rad=phase)
+    return dataclasses.replace(
+        base, params=dataclasses.replace(base.params, disturbance=dist), vehicles=vehicles,
+        obstacles=paper_obstacles_among(vehicles, centre, base.params, seed),
+        start_position_m=vehicles[0].start_position_m,
+        target_position_m=vehicles[0].target_position_m,
+        generator=dict(base.generator, obstacle_seed=int(seed), rotation_seed=[int(seed), 2]),
+        name=f'campaign-{n_vehicles}-vehicles-seed-{seed}')
+
+
+def _unit(q):
+    return q / np.linalg.norm(q)
 
 
 def speed_tolerance(sc):
@@ -89,9 +133,16 @@ class Case:
     bag_root: Optional[str] = None
 
 
-def make_cases(n, first_seed=0, dds=False, time_limit=None, bag_root=None):
-    """Return the cases of seeds ``first_seed .. first_seed + n - 1``, both methods each."""
-    return [Case(seed, method, campaign_scenario(seed), time_limit, dds, bag_root)
+def make_cases(n, first_seed=0, dds=False, time_limit=None, bag_root=None, vehicles=None):
+    """
+    Return the cases of seeds ``first_seed .. first_seed + n - 1``, both methods each.
+
+    ``vehicles``: the fleet cases of that many vehicles (:func:`fleet_campaign_scenario`).
+    """
+    def scenario(seed):
+        return campaign_scenario(seed) if not vehicles else fleet_campaign_scenario(seed,
+                                                                                    vehicles)
+    return [Case(seed, method, scenario(seed), time_limit, dds, bag_root)
             for seed in range(first_seed, first_seed + n) for method in METHOD_NAMES]
 
 
@@ -110,13 +161,22 @@ def _dds_metrics(case, root):
     if proc.returncode != 0:
         raise RuntimeError(f'orchestrator exited {proc.returncode}:\n{proc.stderr[-2000:]}')
     bag = proc.stdout.strip().splitlines()[-1][len('bag: '):]
+    if case.scenario.is_fleet:
+        from avo_ismc.fleet_analysis import campaign_row, fleet_metrics_of
+        from avo_ismc.fleet_bag import read_fleet_run
+        return campaign_row(fleet_metrics_of(read_fleet_run(bag)))
     return metrics_of_recording(read_run(bag), case.scenario.params.simulation.target_tolerance_m)
 
 
 def run_case(case):
     """Run one case; return its row (the CSV fields, and ``timing``: wall time and host)."""
     start = time.perf_counter()
-    if not case.dds:
+    if not case.dds and case.scenario.is_fleet:
+        from avo_ismc.core.fleet import run_fleet
+        from avo_ismc.fleet_analysis import campaign_row, fleet_metrics_of
+        metrics = campaign_row(fleet_metrics_of(run_fleet(case.scenario, case.method,
+                                                          t_final_s=case.time_limit_s)))
+    elif not case.dds:
         metrics = metrics_of_reference(run_reference(case.scenario, case.method,
                                                      t_final_s=case.time_limit_s))
     elif case.bag_root is not None:
@@ -178,15 +238,15 @@ def cluster_client(scheduler=None, jobs=2):
 
 
 def run_campaign(n, first_seed=0, jobs=2, dds=False, bag_root=None, time_limit=None,
-                 scheduler=None, progress=sys.stderr):
+                 scheduler=None, progress=sys.stderr, vehicles=None):
     """
     Run ``n`` seeds x both methods on a Dask cluster; return a :class:`CampaignResult`.
 
     ``scheduler``: the address of a running scheduler (``tcp://host:port``); without it a
-    ``LocalCluster`` of ``jobs`` processes (see :func:`run_cases`).
+    ``LocalCluster`` of ``jobs`` processes (see :func:`run_cases`). ``vehicles``: fleet cases.
     """
-    return run_cases(make_cases(n, first_seed, dds, time_limit, bag_root), jobs, scheduler,
-                     progress)
+    return run_cases(make_cases(n, first_seed, dds, time_limit, bag_root, vehicles), jobs,
+                     scheduler, progress)
 
 
 def run_cases(cases, jobs=2, scheduler=None, progress=sys.stderr, task=None):
@@ -308,7 +368,8 @@ def campaign_record(result, first_seed, n, dds, time_limit):
     Everything that depends on the machine is under ``timing``, in the campaign and in each
     case; the rest equals that of any other run of the same seeds.
     """
-    return {'seeds': {'first': first_seed, 'count': n},
+    vehicles = sorted({r.get('vehicles') for r in result.rows if r.get('vehicles')})
+    return {'seeds': {'first': first_seed, 'count': n}, 'vehicles': vehicles or None,
             'mode': 'dds' if dds else 'in process', 'time_limit_s': time_limit,
             'methods': aggregate(result.rows), 'cases': result.rows,
             'failures': result.failures, 'timing': result.timing}

@@ -5,7 +5,10 @@
 
     analyze BAG [BAG ...] [--out DIR] [--tolerance M]
     analyze --campaign N [--seed S] [--jobs J | --scheduler tcp://HOST:PORT] [--dds]
-            [--time-limit S] [--out DIR]
+            [--time-limit S] [--vehicles V] [--out DIR]
+
+A bag of several vehicles gets per-vehicle metrics, the pairwise minimum clearance and a 3-D
+figure of the trajectories with a top view (:mod:`avo_ismc.fleet_analysis`).
 
 With bags it reads only the bags (the topics, and the run's ``avo_ismc.run`` metadata record
 for the target, v_max and the radii). For each bag it writes ``<out>/<bag name>/metrics.json`` and
@@ -15,7 +18,8 @@ and prints a table. Given one bag of each method it also writes ``comparison.md`
 
 With ``--campaign N`` it runs seeds S..S+N-1 with both methods (in process; ``--dds`` runs each
 case through the orchestrator), each case a task of a Dask cluster: the one at ``--scheduler``,
-or a local one of ``--jobs`` worker processes. It writes ``campaign.csv``, ``campaign.md`` and
+or a local one of ``--jobs`` worker processes; with ``--vehicles V`` each case is a swap of V
+vehicles among that seed's obstacles. It writes ``campaign.csv``, ``campaign.md`` and
 ``campaign.json``, and exits 1 if a case failed (after a retry), naming its seed and method.
 """
 
@@ -44,7 +48,29 @@ def build_parser():
                         '(tcp://HOST:PORT) instead of a local one')
     p.add_argument('--dds', action='store_true', help='campaign cases through the orchestrator')
     p.add_argument('--time-limit', type=float, metavar='S', help='campaign: simulated seconds')
+    p.add_argument('--vehicles', type=int, metavar='V',
+                   help='campaign: each case a swap of V vehicles among its obstacles')
     return p
+
+
+def _is_fleet_bag(bag):
+    import yaml
+    from avo_ismc.bag_io import read_run_metadata
+    scenario = yaml.safe_load(read_run_metadata(bag).get('scenario', '')) or {}
+    return isinstance(scenario, dict) and 'vehicles' in scenario
+
+
+def _analyse_fleet_bag(bag, out):
+    from avo_ismc import fleet_analysis
+    from avo_ismc.fleet_bag import read_fleet_run
+    from avo_ismc.ros.fleet_run import format_fleet_summary
+    rec = read_fleet_run(bag)
+    metrics = fleet_analysis.fleet_metrics_of(rec)
+    os.makedirs(out, exist_ok=True)
+    analysis.write_json(metrics, os.path.join(out, 'metrics.json'))
+    fleet_analysis.fleet_figure(rec, os.path.join(out, 'figure.png'), metrics)
+    print(f'{bag}: {out}/metrics.json, {out}/figure.png')
+    print(format_fleet_summary(metrics, rec.run.get('method', '')))
 
 
 def _analyse_bags(args):
@@ -53,6 +79,9 @@ def _analyse_bags(args):
     for bag in args.bags:
         name = os.path.basename(os.path.normpath(bag))
         try:
+            if _is_fleet_bag(bag):
+                _analyse_fleet_bag(bag, os.path.join(args.out, name))
+                continue
             rec = read_run(bag)
             metrics = analysis.metrics_of_recording(rec, args.tolerance)
         except (OSError, ValueError, KeyError) as exc:
@@ -66,6 +95,8 @@ def _analyse_bags(args):
         columns.append((f'{metrics["method"]} ({name})', metrics))
         series.setdefault(metrics['method'], s)
         print(f'{bag}: {out}/metrics.json, {out}/figure.png')
+    if not columns:
+        return 0
     print(analysis.format_table(columns))
     methods = [m['method'] for _, m in columns]
     if len(columns) == 2 and sorted(methods) == ['avo', 'ismc']:
@@ -85,7 +116,8 @@ def _campaign(args):
                 if args.dds and not args.scheduler else None)
     try:
         result = campaign.run_campaign(args.campaign, args.seed, args.jobs, args.dds, bag_root,
-                                       args.time_limit, args.scheduler)
+                                       args.time_limit, args.scheduler,
+                                       vehicles=args.vehicles)
     except OSError as exc:          # no scheduler at that address
         print(f'analyze: campaign: cannot reach the scheduler {args.scheduler}: {exc}',
               file=sys.stderr)
@@ -130,6 +162,8 @@ def main(argv=None):
                          f'got {args.scheduler!r}')
         if args.time_limit is not None and not args.time_limit > 0:
             parser.error('--time-limit must be > 0')
+        if args.vehicles is not None and args.vehicles < 2:
+            parser.error('--vehicles must be >= 2')
         return _campaign(args)
     if not args.bags:
         parser.error('give at least one bag directory, or --campaign N')

@@ -54,7 +54,8 @@ def _vehicles(starts, targets, radius_m, prefix='v'):
                  for i, (s, t) in enumerate(zip(starts, targets)))
 
 
-def _paper_obstacles(vehicles, centre, params, obstacle_seed):
+def paper_obstacles_among(vehicles, centre, params, obstacle_seed):
+    """Return the paper's obstacles of ``obstacle_seed`` around ``centre``, off the vehicles."""
     base = generate_scenario(seed=obstacle_seed, params=params)
     shift = np.asarray(centre, dtype=float) - np.asarray(PAPER_CORRIDOR_MIDDLE)
     starts = np.array([v.start_position_m for v in vehicles])
@@ -76,7 +77,7 @@ def _paper_obstacles(vehicles, centre, params, obstacle_seed):
 def _scenario(name, vehicles, params, generator, centre, with_obstacles, obstacle_seed):
     obstacles = ()
     if with_obstacles:
-        obstacles = _paper_obstacles(vehicles, centre, params, obstacle_seed)
+        obstacles = paper_obstacles_among(vehicles, centre, params, obstacle_seed)
         generator = dict(generator, obstacle_seed=int(obstacle_seed))
     first = vehicles[0]
     return Scenario(name=name, params=params, start_position_m=first.start_position_m,

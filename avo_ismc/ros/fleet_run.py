@@ -97,7 +97,7 @@ class FleetRun(Run):
 
 
 def format_fleet_summary(m, label=''):
-    """The lines ``orchestrator`` and ``simulate`` print for a run of several vehicles."""
+    """Return the lines ``orchestrator`` and ``analyze`` print for several vehicles."""
     lines = [f'{label}: {m["vehicles"]} vehicles' if label else f'{m["vehicles"]} vehicles']
     arrived = m['time_all_arrived_s']
     lines.append('  all arrived: ' + (f'{arrived:.2f} s' if math.isfinite(arrived) else 'no')
@@ -116,7 +116,7 @@ def format_fleet_summary(m, label=''):
 
 
 def summary_json(m):
-    """The metrics as one JSON line (NaN and inf as null)."""
+    """Return the metrics as one JSON line (NaN and inf as null)."""
     def clean(x):
         if isinstance(x, float) and not math.isfinite(x):
             return None

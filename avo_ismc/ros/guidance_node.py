@@ -134,7 +134,7 @@ class GuidanceNode(AvoNode):
                                f'{self.commander.params.tau_s} s')
 
     def _load_peers(self, node):
-        """The peers of ``fleet_file`` (:class:`~avo_ismc.ros.peer_input.PeerInputs`)."""
+        """Read the peers of ``fleet_file`` (:class:`~avo_ismc.ros.peer_input.PeerInputs`)."""
         if not node.fleet_file:
             return PeerInputs.none()
         if self.mode != 'lockstep':

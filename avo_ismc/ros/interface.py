@@ -213,7 +213,7 @@ def is_vehicle_topic(t: Topic) -> bool:
 
 
 def single_graph(realtime=False):
-    """The graph of a single-vehicle run: every topic of the table in the root namespace."""
+    """Return the graph of a single-vehicle run: every topic of the table at the root."""
     out = []
     for t in TOPICS:
         if t.publisher not in NODES or (realtime and t.lockstep_only):
@@ -226,7 +226,7 @@ def single_graph(realtime=False):
 
 def fleet_graph(vehicles):
     """
-    The graph of a lockstep run of several vehicles ``vehicles`` ((id, filtered) pairs).
+    Return the graph of a lockstep run of the ``vehicles`` ((id, filtered) pairs).
 
     Each vehicle's topics are under ``/<id>``, with its own nodes as in a single run, and the
     peers' guidance as subscribers of its odom (and, if it filters, its commands); the

@@ -36,7 +36,7 @@ class PeerInputs:
 
     @classmethod
     def from_file(cls, path, vehicle_id, default_method) -> 'PeerInputs':
-        """The vehicles of scenario ``path`` other than ``vehicle_id`` (which must be one)."""
+        """Read the vehicles of scenario ``path`` but ``vehicle_id`` (which must be one)."""
         fleet = load_scenario(path).fleet()
         ids = [v.id for v in fleet]
         if vehicle_id not in ids:
@@ -81,7 +81,7 @@ class PeerInputs:
         inputs.put(f'odom:{vid}', t_ns, (r, v))
 
     def at_step(self, values, dt) -> Peers:
-        """The :class:`~avo_ismc.core.reciprocal.Peers` of one joined step (None: no peers)."""
+        """Return the :class:`~avo_ismc.core.reciprocal.Peers` of a joined step (None: none)."""
         if not self.ids:
             return None
         position = np.empty((len(self), 3))

@@ -123,7 +123,7 @@ class Run:
 
     # ------------------------------------------------------------------ what FleetRun changes
     def _what(self):
-        """The vehicles, for the first line."""
+        """Name the vehicles, for the first line."""
         return 'one vehicle'
 
     def _parameters(self, scenario_copy):

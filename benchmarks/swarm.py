@@ -1,0 +1,175 @@
+"""
+Several vehicles: the antipodal swap against the RVO2-3D anchor, in process and over DDS.
+
+Usage (from the repository, in the workspace environment)::
+
+    bash scripts/env.sh python benchmarks/swarm.py [--quick] [--skip-dds] [--sizes 2 4 8 16 32]
+
+Cases (the proposed method, ``ismc``; sphere of radius 8 m around (0, 0, 5) m, the anchor's):
+
+* the swap of n = 2, 4, 8, 16, 32 in process, reciprocity 0.5;
+* reciprocity 1.0 (peers as moving obstacles) for n = 4 and 16;
+* among the paper's 45 obstacles (seed 2023, moved to the sphere's centre) for n = 4, 16, 32;
+* n = 4 over DDS in lockstep, in both process layouts (``--processes node`` and ``vehicle``),
+  each compared with the in-process run: the largest position difference over the run.
+
+For each case: the time until all arrive and its ratio to the RVO2-3D figure of
+``../shared/anchors`` (kinematic ORCA, no dynamics; swap cases without obstacles), the minimum
+pairwise and obstacle clearances, max |v| and the bound v_max plus the sliding band, the steps
+in contact, the vehicles late by 3x their straight-line time, the median over vehicles of
+each one's median decision time (and the largest), and the wall time.
+
+``--quick``: n = 2 and 4 in process only (what the test suite runs; it asserts no contact and
+no timing). The last line is one JSON object: ``cases`` (name -> figures) and ``targets``
+(each target of the issue: met or not).
+"""
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'))
+
+from avo_ismc.core.fleet import run_fleet  # noqa: E402
+from avo_ismc.core.fleet_scenario import antipodal  # noqa: E402
+from avo_ismc.core.scenario import save_scenario  # noqa: E402
+from avo_ismc.fleet_analysis import fleet_metrics_of  # noqa: E402
+
+#: RVO2-3D time until all arrive [s], measured here (../shared/anchors/README.md)
+ANCHOR_S = {2: 13.44, 4: 20.96, 8: 22.35, 16: 23.80, 32: 30.46}
+TIME_RATIO_TARGET = 1.25
+DECISION_TARGET_MS = 1.5
+
+
+def figures(metrics, scenario, wall_s, n):
+    """Return the reported figures of one case."""
+    per = metrics['per_vehicle'].values()
+    decisions = [row['median_decision_ms'] for row in per if 'median_decision_ms' in row]
+    band = float(np.linalg.norm(scenario.params.sliding_band_mps()))
+    out = dict(vehicles=n, obstacles=len(scenario.obstacles),
+               reciprocity=scenario.params.guidance.reciprocity,
+               time_all_arrived_s=metrics['time_all_arrived_s'],
+               min_pair_clearance_mm=1e3 * metrics['min_pair_clearance_m'],
+               min_obstacle_clearance_mm=1e3 * metrics['min_obstacle_clearance_m'],
+               max_speed_mps=metrics['max_speed_mps'],
+               speed_bound_mps=scenario.params.guidance.v_max_mps + band,
+               contact_steps=metrics['pair_contact_steps'] + metrics['obstacle_contact_steps'],
+               late=metrics['late'],
+               median_decision_ms=float(np.median(decisions)) if decisions else None,
+               max_vehicle_median_decision_ms=max(decisions) if decisions else None,
+               empty_set_decisions=metrics['empty_set_decisions'], wall_s=wall_s)
+    if not scenario.obstacles and n in ANCHOR_S:
+        out['anchor_s'] = ANCHOR_S[n]
+        out['time_over_anchor'] = out['time_all_arrived_s'] / ANCHOR_S[n]
+    return out
+
+
+def in_process(n, reciprocity=0.5, with_obstacles=False):
+    """Run one swap in process; return (figures, result)."""
+    scenario = antipodal(n, reciprocity=reciprocity, with_obstacles=with_obstacles)
+    start = time.perf_counter()
+    result = run_fleet(scenario, 'ismc')
+    wall = time.perf_counter() - start
+    return figures(fleet_metrics_of(result), scenario, wall, n), result
+
+
+def over_dds(n, processes, reference, root):
+    """Run the swap of ``n`` through the orchestrator; compare with ``reference``."""
+    from avo_ismc.fleet_bag import read_fleet_run
+    scenario = antipodal(n)
+    path = os.path.join(root, f'antipodal_{n}.yaml')
+    save_scenario(scenario, path)
+    start = time.perf_counter()
+    proc = subprocess.run([sys.executable, '-m', 'avo_ismc.ros.orchestrator', '--method', 'ismc',
+                           '--scenario', path, '--output', os.path.join(root, 'bags'),
+                           '--processes', processes], capture_output=True, text=True)
+    wall = time.perf_counter() - start
+    if proc.returncode != 0:
+        raise RuntimeError(f'orchestrator exited {proc.returncode}:\n{proc.stderr[-2000:]}')
+    lines = proc.stdout.strip().splitlines()
+    rec = read_fleet_run(lines[-1][len('bag: '):])
+    out = figures(fleet_metrics_of(rec), scenario, wall, n)
+    same = rec.r.shape == reference.r.shape
+    out['max_position_difference_m'] = (float(np.abs(rec.r - reference.r).max()) if same
+                                        else None)
+    out['rows'] = [len(rec.t), len(reference.t)]
+    speed = [line for line in lines if line.startswith('speed:')]
+    out['speed_line'] = speed[0] if speed else ''
+    out['real_time_factor'] = (len(rec.t) - 1) * scenario.params.simulation.dt_s / wall
+    return out
+
+
+def finite(x):
+    """``x`` with non-finite floats as None (JSON has no inf)."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: finite(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [finite(v) for v in x]
+    return x
+
+
+def targets(cases):
+    """Each target of the issue, over the cases run: met (True/False)."""
+    rows = list(cases.values())
+    out = dict(
+        zero_contact=all(c['contact_steps'] == 0 for c in rows),
+        all_arrive=all(not c['late'] and math.isfinite(c['time_all_arrived_s'] or math.nan)
+                       for c in rows),
+        speed_within_band=all(c['max_speed_mps'] <= c['speed_bound_mps'] for c in rows),
+        time_within_1_25_of_anchor=all(c['time_over_anchor'] <= TIME_RATIO_TARGET
+                                       for c in rows if 'time_over_anchor' in c))
+    big = cases.get('antipodal_32_obstacles')
+    if big is not None:
+        out['decision_median_ms_31_peers_45_obstacles'] = big['median_decision_ms']
+        out['decision_within_1_5_ms'] = big['max_vehicle_median_decision_ms'] <= \
+            DECISION_TARGET_MS
+    dds = [c for name, c in cases.items() if name.startswith('dds_')]
+    if dds:
+        out['dds_equals_in_process_1e_9'] = all(
+            c['max_position_difference_m'] is not None and c['max_position_difference_m'] <= 1e-9
+            for c in dds)
+    return out
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    parser.add_argument('--quick', action='store_true', help='n = 2 and 4 in process only')
+    parser.add_argument('--skip-dds', action='store_true', help='no DDS cases')
+    parser.add_argument('--sizes', type=int, nargs='+', default=[2, 4, 8, 16, 32])
+    args = parser.parse_args()
+    sizes = [2, 4] if args.quick else args.sizes
+    cases, results = {}, {}
+    for n in sizes:
+        cases[f'antipodal_{n}'], results[n] = in_process(n)
+        print(f'antipodal {n}: {json.dumps(finite(cases[f"antipodal_{n}"]))}', flush=True)
+    if not args.quick:
+        for n in (4, 16):
+            if n in sizes:
+                cases[f'antipodal_{n}_reciprocity_1'], _ = in_process(n, reciprocity=1.0)
+                print(f'reciprocity 1.0, {n}: {json.dumps(cases[f"antipodal_{n}_reciprocity_1"])}',
+                      flush=True)
+        for n in (4, 16, 32):
+            if n in sizes:
+                cases[f'antipodal_{n}_obstacles'], _ = in_process(n, with_obstacles=True)
+                print(f'obstacles, {n}: {json.dumps(cases[f"antipodal_{n}_obstacles"])}',
+                      flush=True)
+        if not args.skip_dds and 4 in results:
+            with tempfile.TemporaryDirectory(prefix='avo_ismc_swarm_') as root:
+                for processes in ('node', 'vehicle'):
+                    name = f'dds_antipodal_4_{processes}'
+                    cases[name] = over_dds(4, processes, results[4], root)
+                    print(f'DDS, {processes} processes: {json.dumps(cases[name])}', flush=True)
+    print(json.dumps(finite({'cases': cases, 'targets': targets(cases)})))
+
+
+if __name__ == '__main__':
+    main()
