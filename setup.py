@@ -29,6 +29,8 @@ setup(
             'velocity_controller_node = avo_ismc.ros.velocity_controller_node:main',
             'plant_simulator_node = avo_ismc.ros.plant_simulator_node:main',
             'obstacle_publisher_node = avo_ismc.ros.obstacle_publisher_node:main',
+            'lockstep_stepper = avo_ismc.ros.lockstep_stepper_node:main',
+            'vehicle_process = avo_ismc.ros.vehicle_process:main',
             'orchestrator = avo_ismc.ros.orchestrator:main',
             'analyze = avo_ismc.cli.analyze:main',
         ],

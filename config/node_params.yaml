@@ -8,6 +8,7 @@
     autostart: true
     recorder_window_steps: 0
     command_timeout_s: 0.1
+    fleet_member: false
     mass_kg: 1.0
     gravity_mps2: 9.81
     dt_s: 0.01
@@ -55,6 +56,8 @@
     input_timeout_s: 0.5
     max_obstacles: 10000
     rate_hz: 100.0
+    fleet_file: ''
+    vehicle_id: ''
     vehicle_radius_m: 0.5
     target_position_m:
     - 22.0
@@ -72,6 +75,7 @@
     safety_margin_m: 0.0010271281292110203
     chord_step_s: 0.02
     seed: 0
+    reciprocity: 0.5
 /**/velocity_controller:
   ros__parameters:
     use_sim_time: true

@@ -15,7 +15,7 @@ controller:
   k_gain_n: [1.0, 1.0, 1.0]
 guidance: {v_max_mps: 1.5, delta_s: 0.2, tau_s: 15.0, minimizer: refined, n_samples: 600, refine_rounds: 2,
   refine_samples: 32, slowdown_radius_m: 2.0, safety_margin_m: 0.0010271281292110203, chord_step_s: 0.02,
-  seed: 0}
+  seed: 0, reciprocity: 0.5}
 simulation: {dt_s: 0.01, t_final_s: 60.0, target_tolerance_m: 0.1}
 start_position_m: [0.0, 0.0, 5.0]
 start_velocity_mps: [0.0, 0.0, 0.0]

@@ -61,3 +61,16 @@ def test_campaign_benchmark_quick_run():
     for key in ('cases_per_minute_1', 'cases_per_minute_2', 'cases_per_minute_pool_2',
                 'speedup_2_over_1', 'dask_over_pool_2', 'hours_1000_seeds_2_workers'):
         assert figures[key] > 0, key
+
+
+@pytest.mark.slow
+def test_swarm_benchmark_quick_run():
+    """The swaps of 2 and 4 vehicles: every figure, no contact, all arrive (no timing)."""
+    figures = quick_run('swarm.py', timeout=600)
+    assert set(figures['cases']) == {'antipodal_2', 'antipodal_4'}
+    for name, case in figures['cases'].items():
+        assert case['contact_steps'] == 0 and case['late'] == [], name
+        assert case['min_pair_clearance_mm'] > 0.0, name
+        assert case['max_speed_mps'] <= case['speed_bound_mps'], name
+        assert case['median_decision_ms'] > 0 and case['time_over_anchor'] > 0, name
+    assert figures['targets']['zero_contact'] and figures['targets']['all_arrive']

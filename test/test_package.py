@@ -13,7 +13,10 @@ import pytest
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # Every executable `ros2 run avo_ismc <name>` must find.
 EXECUTABLES = ['simulate', 'guidance_node', 'velocity_controller_node',
-               'plant_simulator_node', 'obstacle_publisher_node', 'orchestrator', 'analyze']
+               'plant_simulator_node', 'obstacle_publisher_node', 'lockstep_stepper',
+               'vehicle_process', 'orchestrator', 'analyze']
+# the arguments an executable needs to start (vehicle_process: the vehicle's id)
+START_ARGS = {'vehicle_process': ['v00']}
 CLI_EXECUTABLES = {'simulate', 'orchestrator', 'analyze'}
 ROS_DEPENDENCIES = {'rclpy', 'nav_msgs', 'geometry_msgs', 'rosgraph_msgs', 'visualization_msgs',
                     'python3-numpy'}
@@ -99,7 +102,8 @@ def _node_starts_and_stops(path, env):
     try:
         node_env = dict(env, ROS_DOMAIN_ID=str(domain.domain_id),
                         ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
-        proc = subprocess.Popen([path], env=node_env, stdout=subprocess.PIPE,
+        proc = subprocess.Popen([path] + START_ARGS.get(os.path.basename(path), []),
+                                env=node_env, stdout=subprocess.PIPE,
                                 stderr=subprocess.STDOUT, text=True)
         LineReader(proc.stdout).wait_for('[INFO]', 60)     # the node's start-up log line
         proc.send_signal(signal.SIGINT)

@@ -1,0 +1,144 @@
+"""
+Several vehicles over DDS: namespaced nodes in lockstep, both process layouts, one bag.
+
+Each lockstep run of the antipodal swap of 4 is read back with rosbags (an independent reader)
+and compared with the in-process fleet loop, and its bag is checked message by message.
+"""
+
+import os
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+
+from avo_ismc.core.fleet import run_fleet
+from avo_ismc.core.fleet_scenario import antipodal
+from avo_ismc.core.scenario import save_scenario
+from avo_ismc.fleet_bag import read_fleet_run
+from ros_helpers import config_errors, repo_env
+
+N = 4
+LIMIT_S = 5.0       # the swap takes 13.8 s: this cuts it at 500 steps, before anyone arrives
+
+
+def _orchestrate(out, *args, timeout=900):
+    return subprocess.run([sys.executable, '-m', 'avo_ismc.ros.orchestrator',
+                           '--output', str(out), *args], env=repo_env(),
+                          capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope='module')
+def reference():
+    return run_fleet(antipodal(N), 'ismc', t_final_s=LIMIT_S)
+
+
+@pytest.fixture(scope='module', params=['node', 'vehicle'])
+def fleet_run(request, tmp_path_factory):
+    out = tmp_path_factory.mktemp(f'fleet_{request.param}')
+    path = out / 'antipodal_4.yaml'
+    save_scenario(antipodal(N), str(path))
+    proc = _orchestrate(out, '--method', 'ismc', '--scenario', str(path), '--time-limit',
+                        str(LIMIT_S), '--processes', request.param)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    bag = proc.stdout.strip().splitlines()[-1][len('bag: '):]
+    return request.param, bag, proc.stdout
+
+
+def _read_with_rosbags(bag):
+    """Every message of the bag as {topic: [(stamp ns, decoded)]}, by rosbags."""
+    out = {}
+    with AnyReader([pathlib.Path(bag)],
+                   default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        for conn, _t, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == '/clock':
+                stamp = msg.clock
+            elif hasattr(msg, 'header'):
+                stamp = msg.header.stamp
+            else:               # a MarkerArray: its first marker's
+                stamp = msg.markers[0].header.stamp
+            out.setdefault(conn.topic, []).append((stamp.sec * 10**9 + stamp.nanosec, msg))
+    return out
+
+
+@pytest.mark.slow
+def test_a_fleet_over_dds_equals_the_in_process_loop(fleet_run, reference):
+    layout, bag, stdout = fleet_run
+    assert f'4 vehicles ({layout} processes)' in stdout
+    by_topic = _read_with_rosbags(bag)
+    k = reference.u.shape[0]
+    assert k == int(round(LIMIT_S / 0.01))
+    for i, vid in enumerate(reference.ids):
+        odom = sorted(by_topic[f'/{vid}/odom'], key=lambda x: x[0])
+        r = np.array([[m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z]
+                      for _, m in odom])
+        assert r.shape == reference.r[:, i].shape
+        assert np.abs(r - reference.r[:, i]).max() <= 1e-9
+        target = sorted(by_topic[f'/{vid}/target_vel'], key=lambda x: x[0])
+        v_check = np.array([[m.twist.linear.x, m.twist.linear.y, m.twist.linear.z]
+                            for _, m in target])
+        assert np.abs(v_check - reference.v_check[:, i]).max() <= 1e-9
+        wrench = sorted(by_topic[f'/{vid}/wrench'], key=lambda x: x[0])
+        u = np.array([[m.wrench.force.x, m.wrench.force.y, m.wrench.force.z]
+                      for _, m in wrench])
+        assert np.abs(u - reference.u[:, i]).max() <= 1e-9
+    # the package's own reader gives the same
+    rec = read_fleet_run(bag)
+    assert rec.ids == reference.ids and np.abs(rec.r - reference.r).max() <= 1e-9
+
+
+@pytest.mark.slow
+def test_one_bag_holds_every_vehicles_topics_once_per_step(fleet_run, reference):
+    layout, bag, _ = fleet_run
+    by_topic = _read_with_rosbags(bag)
+    k = reference.u.shape[0]
+    steps = np.arange(k) * 10_000_000
+    for vid in reference.ids:
+        assert [t for t, _ in by_topic[f'/{vid}/odom']] == list(np.arange(k + 1) * 10_000_000)
+        for name in ('cmd_vel', 'cmd_accel', 'target_vel', 'guidance/status', 'wrench',
+                     'controller/status', 'disturbance'):
+            stamps = sorted(t for t, _ in by_topic[f'/{vid}/{name}'])
+            assert stamps == list(steps), (vid, name)
+        # a fleet member reports its own start and its time limit (not its target: the run's
+        # end is the stepper's)
+        assert [(t, m.status[0].message) for t, m in by_topic[f'/{vid}/plant/status']] == [
+            (0, 'running'), (k * 10_000_000, 'finished: time limit')]
+    # one /clock and one obstacle cloud per step, for every vehicle: no /clock for the
+    # final state, so nothing is stepped past it
+    assert sorted(t for t, _ in by_topic['/clock']) == list(steps)
+    assert sorted(t for t, _ in by_topic['/obstacles/cloud']) == list(steps)
+    status = by_topic['/plant/status']
+    finished = [m for _, m in status if {kv.key: kv.value for kv in m.status[0].values}
+                .get('finished') == 'true']
+    assert len(finished) == 1 and 'time limit' in finished[0].status[0].message
+    logs = sorted(os.listdir(os.path.join(bag, 'logs')))
+    if layout == 'vehicle':       # one process per vehicle, and the two shared nodes
+        assert logs == sorted([f'{v}.log' for v in reference.ids]
+                              + ['lockstep_stepper.log', 'obstacle_publisher.log'])
+    else:
+        assert len(logs) == 3 * N + 2
+
+
+def test_a_fleet_scenario_refuses_realtime_and_a_single_one_the_vehicle_layout(tmp_path):
+    path = tmp_path / 'antipodal_2.yaml'
+    save_scenario(antipodal(2), str(path))
+    proc = _orchestrate(tmp_path, '--method', 'ismc', '--scenario', str(path), '--realtime')
+    assert proc.returncode == 2 and 'lockstep only' in proc.stderr
+    proc = _orchestrate(tmp_path, '--method', 'ismc', '--processes', 'vehicle')
+    assert proc.returncode == 2 and 'needs a scenario with vehicles' in proc.stderr
+
+
+def test_a_guidance_given_a_fleet_checks_it(tmp_path):
+    path = tmp_path / 'antipodal_2.yaml'
+    save_scenario(antipodal(2), str(path))
+    code, errors, stderr = config_errors('avo_ismc.ros.guidance_node', '-p',
+                                         f'fleet_file:={path}', '-p', 'vehicle_id:=v07')
+    assert code == 2 and len(errors) == 1 and "no vehicle 'v07'" in errors[0], stderr
+    code, errors, stderr = config_errors('avo_ismc.ros.guidance_node', '-p',
+                                         f'fleet_file:={path}', '-p', 'vehicle_id:=v00', '-p',
+                                         'mode:=realtime')
+    assert code == 2 and 'lockstep only' in errors[0], stderr
