@@ -89,7 +89,10 @@ candidate with the **largest predicted minimum clearance** from ``delta`` to ``t
 penetration: min over obstacles and segments of ``distance - inflation - rho_AB``; ties broken by
 closeness to v^p), and :class:`Decision` reports ``admissible=False`` with that clearance. Before
 ``delta`` the filter has not yet moved the vehicle much whatever vcheck is, so that part would
-only tie the candidates. The decision never raises.
+only tie the candidates. The decision never raises. With peer vehicles
+(:mod:`avo_ismc.core.reciprocal`) the obstacles come first: if some tested candidate is
+outside every obstacle's AVO, the fallback is the one of those with the least penetration of
+the peers (as moving obstacles), since the peers give way and the obstacles do not.
 
 Preferred velocity: ``v^p = v_max * min(1, d / slowdown_radius) * (target - r) / d`` with d the
 distance to the target: full speed towards the target, then a linear ramp to zero inside
@@ -588,10 +591,10 @@ class AvoGuidance:
             # the reciprocal half-spaces replace the peers' obstacle hulls; the fallback's
             # clearance below still counts the peers as moving obstacles
             from .reciprocal import concatenate_cones
-            obstacle = keep[keep < len(obs_radius_array(obs_radius))]
-            cones = concatenate_cones([
-                self.avo_test.cones(r_ab[:len(obstacle)], v_b[:len(obstacle)], v_ref0,
-                                    rho[:len(obstacle)], p.v_max_mps), peer_cones])
+            n_obstacles = int(np.count_nonzero(keep < len(obs_radius_array(obs_radius))))
+            obstacle_cones = self.avo_test.cones(r_ab[:n_obstacles], v_b[:n_obstacles], v_ref0,
+                                                 rho[:n_obstacles], p.v_max_mps)
+            cones = concatenate_cones([obstacle_cones, peer_cones])
         if p.minimizer == 'uniform':
             cands = np.concatenate([v_pref[None], uniform_ball(self.rng, p.n_samples,
                                                                p.v_max_mps)])
@@ -605,8 +608,16 @@ class AvoGuidance:
         n_tested = sum(len(c) for c in tested)
         if best is None:
             cands = np.concatenate(tested)
-            _, clearance = self.avo_test.evaluate(cands, r_ab, v_b, v_ref0, rho,
-                                                  need_clearance=True,
+            rows = slice(None)
+            if peer_cones is not None:
+                # obstacles do not give way and peers do: keep out of every obstacle's AVO if
+                # a tested candidate can, and among those take the least penetration of the
+                # peers (as moving obstacles); only if none can, the least of everything
+                free = ~obstacle_cones.inside(cands)
+                if free.any():
+                    cands, rows = cands[free], slice(n_obstacles, None)
+            _, clearance = self.avo_test.evaluate(cands, r_ab[rows], v_b[rows], v_ref0,
+                                                  rho[rows], need_clearance=True,
                                                   clearance_from_s=min(p.delta_s, p.tau_s))
             cost = np.linalg.norm(cands - v_pref, axis=1)
             top = clearance.max()
