@@ -109,3 +109,22 @@ def fleet_figure(run, path, metrics=None):
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def format_fleet_summary(m, label=''):
+    """Return the lines ``orchestrator`` and ``analyze`` print for several vehicles."""
+    lines = [f'{label}: {m["vehicles"]} vehicles' if label else f'{m["vehicles"]} vehicles']
+    arrived = m['time_all_arrived_s']
+    lines.append('  all arrived: ' + (f'{arrived:.2f} s' if math.isfinite(arrived) else 'no')
+                 + (f'; late (> 3x straight line): {", ".join(m["late"])}' if m['late'] else ''))
+    pair = m['closest_pair']
+    lines.append(f'  min pairwise clearance: {1e3 * m["min_pair_clearance_m"]:.2f} mm'
+                 + (f' ({pair[0]}-{pair[1]} at {m["min_pair_clearance_t_s"]:.2f} s)'
+                    if pair else '') + f', steps in contact {m["pair_contact_steps"]}')
+    lines.append(f'  min obstacle clearance: {1e3 * m["min_obstacle_clearance_m"]:.2f} mm, '
+                 f'steps in contact {m["obstacle_contact_steps"]}')
+    lines.append(f'  max speed: {m["max_speed_mps"]:.4f} m/s (v_max {m["v_max_mps"]})')
+    for vid, row in m['per_vehicle'].items():
+        lines.append(f'  {vid}: arrived {row["arrival_s"]:.2f} s, path {row["path_length_m"]:.2f}'
+                     f' m, clearance to peers {1e3 * row["min_pair_clearance_m"]:.2f} mm')
+    return '\n'.join(lines)

@@ -63,14 +63,13 @@ def _is_fleet_bag(bag):
 def _analyse_fleet_bag(bag, out):
     from avo_ismc import fleet_analysis
     from avo_ismc.fleet_bag import read_fleet_run
-    from avo_ismc.ros.fleet_run import format_fleet_summary
     rec = read_fleet_run(bag)
     metrics = fleet_analysis.fleet_metrics_of(rec)
     os.makedirs(out, exist_ok=True)
     analysis.write_json(metrics, os.path.join(out, 'metrics.json'))
     fleet_analysis.fleet_figure(rec, os.path.join(out, 'figure.png'), metrics)
     print(f'{bag}: {out}/metrics.json, {out}/figure.png')
-    print(format_fleet_summary(metrics, rec.run.get('method', '')))
+    print(fleet_analysis.format_fleet_summary(metrics, rec.run.get('method', '')))
 
 
 def _analyse_bags(args):

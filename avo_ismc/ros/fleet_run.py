@@ -15,11 +15,10 @@ What changes from one vehicle:
   printed per vehicle, with the pairwise clearance.
 """
 
-import json
-import math
 import sys
 
 from avo_ismc.core.method import get_method
+from avo_ismc.fleet_analysis import format_fleet_summary
 from avo_ismc.ros import interface
 from avo_ismc.ros.node_config import OBSTACLES, STEPPER, VEHICLE_NODES
 from avo_ismc.ros.recorder import Recorder, StepProgress
@@ -94,35 +93,3 @@ class FleetRun(Run):
                     f'x real time); CPU per step {1e3 * sum(cpu.values()) / steps:.2f} ms in '
                     f'{len(cpu)} processes')
         return m
-
-
-def format_fleet_summary(m, label=''):
-    """Return the lines ``orchestrator`` and ``analyze`` print for several vehicles."""
-    lines = [f'{label}: {m["vehicles"]} vehicles' if label else f'{m["vehicles"]} vehicles']
-    arrived = m['time_all_arrived_s']
-    lines.append('  all arrived: ' + (f'{arrived:.2f} s' if math.isfinite(arrived) else 'no')
-                 + (f'; late (> 3x straight line): {", ".join(m["late"])}' if m['late'] else ''))
-    pair = m['closest_pair']
-    lines.append(f'  min pairwise clearance: {1e3 * m["min_pair_clearance_m"]:.2f} mm'
-                 + (f' ({pair[0]}-{pair[1]} at {m["min_pair_clearance_t_s"]:.2f} s)'
-                    if pair else '') + f', steps in contact {m["pair_contact_steps"]}')
-    lines.append(f'  min obstacle clearance: {1e3 * m["min_obstacle_clearance_m"]:.2f} mm, '
-                 f'steps in contact {m["obstacle_contact_steps"]}')
-    lines.append(f'  max speed: {m["max_speed_mps"]:.4f} m/s (v_max {m["v_max_mps"]})')
-    for vid, row in m['per_vehicle'].items():
-        lines.append(f'  {vid}: arrived {row["arrival_s"]:.2f} s, path {row["path_length_m"]:.2f}'
-                     f' m, clearance to peers {1e3 * row["min_pair_clearance_m"]:.2f} mm')
-    return '\n'.join(lines)
-
-
-def summary_json(m):
-    """Return the metrics as one JSON line (NaN and inf as null)."""
-    def clean(x):
-        if isinstance(x, float) and not math.isfinite(x):
-            return None
-        if isinstance(x, dict):
-            return {k: clean(v) for k, v in x.items()}
-        if isinstance(x, list):
-            return [clean(v) for v in x]
-        return x
-    return json.dumps(clean(m))
