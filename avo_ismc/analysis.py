@@ -37,18 +37,21 @@ def metrics_of_reference(result, tolerance_m=None):
                            result.admissible.astype(float))
 
 
+def json_ready(x):
+    """Return ``x`` with every non-finite float as None, at any depth (JSON has no NaN)."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: json_ready(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_ready(v) for v in x]
+    return x
+
+
 def write_json(metrics, path):
     """Write metrics as JSON (NaN as null)."""
-    def clean(x):
-        if isinstance(x, float) and not math.isfinite(x):
-            return None
-        if isinstance(x, dict):
-            return {k: clean(v) for k, v in x.items()}
-        if isinstance(x, list):
-            return [clean(v) for v in x]
-        return x
     with open(path, 'w', encoding='utf-8') as f:
-        json.dump(clean(metrics), f, indent=2)
+        json.dump(json_ready(metrics), f, indent=2)
 
 
 ROWS = [('time to target [s]', 'time_to_target_s', '{:.2f}'),

@@ -37,6 +37,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'))
 
+from avo_ismc.analysis import json_ready as finite  # noqa: E402
 from avo_ismc.core.fleet import run_fleet  # noqa: E402
 from avo_ismc.core.fleet_scenario import antipodal  # noqa: E402
 from avo_ismc.core.scenario import save_scenario  # noqa: E402
@@ -104,17 +105,6 @@ def over_dds(n, processes, reference, root):
     out['speed_line'] = speed[0] if speed else ''
     out['real_time_factor'] = (len(rec.t) - 1) * scenario.params.simulation.dt_s / wall
     return out
-
-
-def finite(x):
-    """``x`` with non-finite floats as None (JSON has no inf)."""
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: finite(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return [finite(v) for v in x]
-    return x
 
 
 def targets(cases):

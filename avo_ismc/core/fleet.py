@@ -27,6 +27,7 @@ from .dynamics import Disturbance, PlantState, plant_step
 from .method import get_method
 from .reciprocal import Peers
 from .scenario import Scenario, VehicleSpec
+from .simulation import step_until
 from .timebase import dt_to_ns, ns_to_s
 
 
@@ -140,24 +141,11 @@ def run_fleet(scenario: Scenario, method: str = 'ismc', t_final_s: float = None)
     """Run every vehicle of ``scenario`` in process (``method`` unless a vehicle names its own)."""
     loop = FleetLoop(scenario, method)
     sim = scenario.params.simulation
-    t_final = sim.t_final_s if t_final_s is None else t_final_s
-    n_max = int(round(t_final / loop.dt))
     keys = ('v_bar', 'v_bar_dot', 'v_check', 'u', 'admissible', 'decision_s', 'obs_pos')
-    rec = {key: [] for key in keys}
-    ts, rs, vs = [0.0], [loop.state.r], [loop.state.v]
-    reached = bool(loop.arrived().all())
-    start = time.perf_counter()
-    k = 0
-    while not reached and k < n_max:
-        out = loop.step(k)
-        for key in keys:
-            rec[key].append(out[key])
-        k += 1
-        ts.append(loop.state.t)
-        rs.append(loop.state.r)
-        vs.append(loop.state.v)
-        reached = bool(loop.arrived().all())
-    wall = time.perf_counter() - start
+    run = step_until(loop, keys, sim.t_final_s if t_final_s is None else t_final_s,
+                     lambda: loop.arrived().all())
+    rec, ts, rs, vs, reached, wall = (run.records, run.t, run.r, run.v, run.reached,
+                                      run.wall_time_s)
     final_pos, _ = loop.obstacles.state(loop.state.t)
     n, m = len(loop), len(loop.obstacles)
 

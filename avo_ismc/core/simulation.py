@@ -107,18 +107,29 @@ class ClosedLoop:
                     admissible=cmd.decision.admissible)
 
 
-def run_reference(scenario: Scenario, method: str, t_final_s: float = None) -> RunResult:
-    """Run ``method`` ('ismc' or 'avo') on ``scenario`` in process and return its time series."""
-    loop = ClosedLoop(scenario, method)
-    sim = scenario.params.simulation
-    t_final = sim.t_final_s if t_final_s is None else t_final_s
-    n_max = int(round(t_final / loop.dt))
-    tol = sim.target_tolerance_m
-    keys = ('obs_pos', 'obs_vel', 'v_bar', 'v_bar_dot', 'v_check', 'v_pref', 'u', 'd',
-            'admissible')
+@dataclass
+class Stepped:
+    """What :func:`step_until` recorded: per-step ``records``, states ``t``, ``r``, ``v``."""
+
+    records: dict
+    t: list
+    r: list
+    v: list
+    reached: bool
+    wall_time_s: float
+
+
+def step_until(loop, keys, t_final_s, done) -> Stepped:
+    """
+    Step ``loop`` (a ``step(k)`` that returns a record, and a ``state``) from k = 0.
+
+    Until ``done()`` holds after a step (or before the first) or ``t_final_s`` is reached;
+    ``keys`` are the entries of each step's record to keep.
+    """
+    n_max = int(round(t_final_s / loop.dt))
     rec = {k: [] for k in keys}
     ts, rs, vs = [0.0], [loop.state.r], [loop.state.v]
-    reached = bool(np.linalg.norm(loop.state.r - loop.target) <= tol)
+    reached = bool(done())
     start = time.perf_counter()
     k = 0
     while not reached and k < n_max:
@@ -129,8 +140,21 @@ def run_reference(scenario: Scenario, method: str, t_final_s: float = None) -> R
         ts.append(loop.state.t)
         rs.append(loop.state.r)
         vs.append(loop.state.v)
-        reached = bool(np.linalg.norm(loop.state.r - loop.target) <= tol)
-    wall = time.perf_counter() - start
+        reached = bool(done())
+    return Stepped(rec, ts, rs, vs, reached, time.perf_counter() - start)
+
+
+def run_reference(scenario: Scenario, method: str, t_final_s: float = None) -> RunResult:
+    """Run ``method`` ('ismc' or 'avo') on ``scenario`` in process and return its time series."""
+    loop = ClosedLoop(scenario, method)
+    sim = scenario.params.simulation
+    tol = sim.target_tolerance_m
+    keys = ('obs_pos', 'obs_vel', 'v_bar', 'v_bar_dot', 'v_check', 'v_pref', 'u', 'd',
+            'admissible')
+    run = step_until(loop, keys, sim.t_final_s if t_final_s is None else t_final_s,
+                     lambda: np.linalg.norm(loop.state.r - loop.target) <= tol)
+    rec, ts, rs, vs, reached, wall = (run.records, run.t, run.r, run.v, run.reached,
+                                      run.wall_time_s)
     final_pos, final_vel = loop.obstacles.state(loop.state.t)
     m = len(loop.obstacles)
 
