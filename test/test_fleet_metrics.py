@@ -40,5 +40,11 @@ def test_a_vehicle_that_never_arrives_is_late_and_nan():
     r = np.zeros((len(t), 1, 3))
     m = fleet_metrics(['solo'], t, r, np.zeros_like(r), [0.5], [[30.0, 0.0, 0.0]], 0.1, 1.5,
                       np.zeros((len(t), 0, 3)), [])
-    assert m['late'] == ['solo'] and math.isnan(m['time_all_arrived_s']) and not m['reached']
+    assert m['late'] == [] and m['not_arrived'] == ['solo']       # 4 s < 3 x 30 / 1.5
+    assert math.isnan(m['time_all_arrived_s']) and not m['reached']
+    long = np.arange(0.0, 61.0, 1.0)
+    r = np.zeros((len(long), 1, 3))
+    m = fleet_metrics(['solo'], long, r, np.zeros_like(r), [0.5], [[30.0, 0.0, 0.0]], 0.1, 1.5,
+                      np.zeros((len(long), 0, 3)), [])
+    assert m['late'] == ['solo'] and m['duration_s'] == 60.0
     assert m['pair_contact_steps'] == 0 and m['min_pair_clearance_m'] == math.inf

@@ -142,3 +142,36 @@ def test_a_guidance_given_a_fleet_checks_it(tmp_path):
                                          f'fleet_file:={path}', '-p', 'vehicle_id:=v00', '-p',
                                          'mode:=realtime')
     assert code == 2 and 'lockstep only' in errors[0], stderr
+
+
+def _vehicle_process_pid(out_dir, vehicle_id):
+    for pid in filter(str.isdigit, os.listdir('/proc')):
+        try:
+            with open(f'/proc/{pid}/cmdline', 'rb') as f:
+                cmd = f.read().split(b'\0')
+        except OSError:
+            continue
+        if any(str(out_dir).encode() in part for part in cmd) and \
+                b'avo_ismc.ros.vehicle_process' in cmd and vehicle_id.encode() in cmd:
+            return int(pid)
+    return None
+
+
+@pytest.mark.slow
+def test_a_dead_vehicle_process_is_named_and_the_fleet_bag_stays_readable(tmp_path):
+    from ros_helpers import Deadline, start_orchestrator, wait_until_recording
+    path = tmp_path / 'antipodal_4.yaml'
+    save_scenario(antipodal(N), str(path))
+    runs = tmp_path / 'runs'
+    runs.mkdir()
+    proc = start_orchestrator(runs, '--scenario', str(path), '--processes', 'vehicle')
+    deadline = Deadline(120)
+    wait_until_recording(runs, proc, deadline)
+    pid = _vehicle_process_pid(runs, 'v01')
+    assert pid is not None, 'the run did not get under way'
+    os.kill(pid, 9)
+    out, err = proc.communicate(timeout=deadline.left() + 30)
+    assert proc.returncode == 1 and 'node /v01 died' in err, err
+    rec = read_fleet_run(out.strip().splitlines()[-1][len('bag: '):])
+    assert rec.ids == ['v00', 'v01', 'v02', 'v03'] and len(rec.t) > 10
+    assert _vehicle_process_pid(runs, 'v00') is None, 'orphan vehicle processes'

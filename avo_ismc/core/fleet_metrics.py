@@ -11,7 +11,8 @@ Metrics of a multi-vehicle run, from its time series (in process or read from a 
   ``obstacle_contact_steps``;
 * ``max_speed_mps`` over every vehicle and instant;
 * ``late``: the vehicles not within tolerance by 3x their straight-line time
-  ``|target - start| / v_max`` (each one's first arrival counts);
+  ``|target - start| / v_max`` (each one's first arrival counts; a run that ended sooner
+  says nothing of it), and ``not_arrived``: those never within it during the run;
 * ``per_vehicle``: each vehicle's arrival time, path length, max speed, min clearance to peers
   and to obstacles, and (if given) its median decision time.
 """
@@ -61,12 +62,17 @@ def fleet_metrics(ids, t, r, v, radius, target, tolerance_m, v_max_mps, obstacle
     time_all = float(t[np.argmax(all_in)]) if all_in.any() else math.nan
     arrival = first_arrival(t, r, target, tolerance_m)
     straight = np.linalg.norm(target - r[0], axis=1) / v_max_mps
+    # late: not there by 3x the straight-line time (known only if the run lasted that long)
+    t_end = float(t[-1]) if len(t) else 0.0
     late = [ids[i] for i in range(n)
-            if not (arrival[i] <= LATE_FACTOR * straight[i])]
+            if arrival[i] > LATE_FACTOR * straight[i]
+            or (np.isnan(arrival[i]) and t_end >= LATE_FACTOR * straight[i])]
+    not_arrived = [ids[i] for i in range(n) if np.isnan(arrival[i])]
     speed = np.linalg.norm(v, axis=-1)
     out = dict(vehicles=n, steps=int(len(t) - 1), reached=bool(all_in.any()),
                time_all_arrived_s=time_all, max_speed_mps=float(speed.max(initial=0.0)),
-               v_max_mps=float(v_max_mps), late=late)
+               v_max_mps=float(v_max_mps), late=late, not_arrived=not_arrived,
+               duration_s=t_end)
     per = {vid: dict(arrival_s=float(arrival[i]), straight_line_s=float(straight[i]),
                      path_length_m=float(np.linalg.norm(np.diff(r[:, i], axis=0),
                                                         axis=1).sum()),

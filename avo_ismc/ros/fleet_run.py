@@ -19,7 +19,7 @@ import sys
 
 from avo_ismc.core.method import get_method
 from avo_ismc.fleet_analysis import format_fleet_summary
-from avo_ismc.ros import interface
+from avo_ismc.ros import interface, report
 from avo_ismc.ros.node_config import OBSTACLES, STEPPER, VEHICLE_NODES
 from avo_ismc.ros.recorder import Recorder, StepProgress
 from avo_ismc.ros.run import NODE_MODULES, Run
@@ -92,4 +92,5 @@ class FleetRun(Run):
                     f'({m["steps"] * rec.scenario.params.simulation.dt_s / max(wall, 1e-9):.2f}'
                     f'x real time); CPU per step {1e3 * sum(cpu.values()) / steps:.2f} ms in '
                     f'{len(cpu)} processes')
+        self._print(report.cpu_line(cpu, False, steps, wall))
         return m
