@@ -25,9 +25,16 @@ obstacle; ``event``: now and then (a latched state); ``steady``: on a steady-clo
   the node's clock, never from when it arrived, so a command replayed to a restarted node is
   stale;
 * ``status``: per-decision records (target velocity, statuses, disturbance): keep-last
-  ``STREAM_DEPTH``, volatile;
-* ``burst``: one message per obstacle (``obstacles/odom``): keep-last ``BURST_DEPTH``, volatile;
-* ``visual``: MarkerArrays: keep-last 10, volatile;
+  ``STREAM_DEPTH``, transient-local;
+* ``burst``: one message per obstacle (``obstacles/odom``): keep-last ``BURST_DEPTH``,
+  transient-local;
+* ``visual``: MarkerArrays: keep-last 10, transient-local;
+
+Every topic the recorder counts is transient-local: discovery is matched from both sides
+separately, so a subscription may see its publisher before the publisher has matched it, and a
+volatile message published in that window would never reach it (a run of 8 vehicles in 27
+processes lost one ``disturbance`` of step 0 so, and its recorder could never complete step
+0). A transient-local publisher replays its history when the match completes.
 * ``scene``: what describes the run and changes rarely (the plant's status, the obstacles'
   names): keep-last 1, transient-local (latched);
 * ``diagnostics``: ``/diagnostics``, keep-last 10, volatile.
@@ -64,9 +71,9 @@ class QosRole:
 QOS_ROLES = {
     'state': QosRole(STREAM_DEPTH, True),
     'command': QosRole(STREAM_DEPTH, True),
-    'status': QosRole(STREAM_DEPTH, False),
-    'burst': QosRole(BURST_DEPTH, False),
-    'visual': QosRole(10, False),
+    'status': QosRole(STREAM_DEPTH, True),
+    'burst': QosRole(BURST_DEPTH, True),
+    'visual': QosRole(10, True),
     'scene': QosRole(1, True),
     'diagnostics': QosRole(10, False),
 }
