@@ -115,9 +115,9 @@ def format_fleet_summary(m, label=''):
     """Return the lines ``orchestrator`` and ``analyze`` print for several vehicles."""
     lines = [f'{label}: {m["vehicles"]} vehicles' if label else f'{m["vehicles"]} vehicles']
     arrived = m['time_all_arrived_s']
-    lines.append('  all arrived: ' + (f'{arrived:.2f} s' if math.isfinite(arrived) else
-                                       f'no (run of {m["duration_s"]:.2f} s; not arrived: '
-                                       f'{", ".join(m["not_arrived"])})')
+    when = (f'{arrived:.2f} s' if math.isfinite(arrived) else
+            f'no (run of {m["duration_s"]:.2f} s; not arrived: {", ".join(m["not_arrived"])})')
+    lines.append(f'  all arrived: {when}'
                  + (f'; late (> 3x straight line): {", ".join(m["late"])}' if m['late'] else ''))
     pair = m['closest_pair']
     lines.append(f'  min pairwise clearance: {1e3 * m["min_pair_clearance_m"]:.2f} mm'

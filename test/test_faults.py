@@ -248,11 +248,15 @@ def test_stale_obstacles_stop_the_guidance_and_a_dead_guidance_makes_the_control
         obs.wait_for(lambda: any(_speed(m.twist.linear) < 0.02
                                  for m in obs.since('cmd_vel', t_safe)), 10,
                      'the command to fall to zero')
-        obs.spin(0.5)
+        obs.spin(1.0)
+        # a cloud already on its way when the publisher stopped may still be fresh when it is
+        # taken (a loaded host delays it past the first safe stop), so the check starts one
+        # input timeout (0.5 s) after the first safe stop: from then on no cloud is fresh
         stopping = [(_status_values(m), m.status[0].message)
-                    for m in obs.since('guidance/status', t_safe)]
-        assert all(text.startswith('safe stop: stale') and 'obstacles' in v['stale_inputs']
-                   for v, text in stopping)
+                    for m in obs.since('guidance/status', t_safe + 0.5)]
+        assert stopping and all(text.startswith('safe stop: stale')
+                                and 'obstacles' in v['stale_inputs']
+                                for v, text in stopping), stopping[:5]
         assert stop(procs['guidance']) == 0
         t_guidance = time.monotonic()
         # the controller holds position with a zero velocity command: the vehicle comes to rest

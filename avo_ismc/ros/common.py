@@ -258,7 +258,12 @@ def run_nodes(factories, args=None, namespace=None, name='nodes'):
     kwargs = {} if namespace is None else {'namespace': namespace}
     try:
         for factory in factories:
-            node = factory(**kwargs)
+            try:
+                node = factory(**kwargs)
+            except Exception:
+                if not rclpy.ok():      # a Ctrl-C while the nodes were being created
+                    raise KeyboardInterrupt from None
+                raise
             nodes.append(node)
             node.parameter_set.reject_unknown()
             executor.add_node(node)
