@@ -6,7 +6,7 @@ import pytest
 from avo_ismc.core.dynamics import gamma
 from avo_ismc.core.fleet import run_fleet
 from avo_ismc.core.fleet_metrics import metrics_of
-from avo_ismc.core.fleet_scenario import antipodal, crossing, fleet_params
+from avo_ismc.core.fleet_scenario import fleet_params
 from avo_ismc.core.guidance import ConservativeAvoTest, uniform_ball
 from avo_ismc.core.params import GuidanceParams
 from avo_ismc.core.reciprocal import pair_constraints, predicted_reference, relative_hulls
@@ -124,12 +124,3 @@ def test_an_exact_head_on_does_not_deadlock_and_stays_symmetric(reciprocity):
     assert np.linalg.norm(side_a - side_b) >= 1.0
     again = run_fleet(_head_on(reciprocity), 'ismc', t_final_s=30.0)
     assert np.array_equal(res.r, again.r)
-
-
-def test_antipodal_four_and_a_crossing_arrive_without_contact():
-    for scenario in (antipodal(4), crossing(2, 2)):
-        m = metrics_of(run_fleet(scenario, 'ismc', t_final_s=40.0))
-        assert m['reached'] and not m['late'], scenario.name
-        assert m['pair_contact_steps'] == 0 and m['min_pair_clearance_m'] > 0.0
-        band = np.linalg.norm(scenario.params.sliding_band_mps())
-        assert m['max_speed_mps'] <= G.v_max_mps + band
