@@ -120,11 +120,6 @@ def preferred_velocity(r, target, v_max_mps, slowdown_radius_m):
     return e / dist * (v_max_mps * min(1.0, dist / slowdown_radius_m))
 
 
-def obs_radius_array(obs_radius):
-    """Obstacle radii as a flat float array."""
-    return np.asarray(obs_radius, dtype=float).reshape(-1)
-
-
 def uniform_ball(rng: np.random.Generator, n: int, radius: float, centre=None):
     """``n`` samples uniform in the 3-D ball of ``radius`` around ``centre`` (default 0)."""
     direction = rng.standard_normal((n, 3))
@@ -228,6 +223,22 @@ class ConeSet:
 
     def __len__(self):
         return len(self.r0)
+
+    @classmethod
+    def empty(cls, contains_all=False) -> 'ConeSet':
+        """No cones: nothing is inside, or (``contains_all``) every velocity is."""
+        none = np.zeros((0, 3))
+        return cls(none, np.zeros(0), none, np.zeros(0), contains_all=contains_all)
+
+    @classmethod
+    def concatenate(cls, sets) -> 'ConeSet':
+        """One set of the cones of several (containing every velocity if any of them does)."""
+        if any(s.contains_all for s in sets):
+            return cls.empty(contains_all=True)
+        if not sets:
+            return cls.empty()
+        return cls(np.concatenate([s.c0 for s in sets]), np.concatenate([s.r0 for s in sets]),
+                   np.concatenate([s.c1 for s in sets]), np.concatenate([s.r1 for s in sets]))
 
     def subset(self, keep):
         """Return the cones ``keep`` (an index or mask array)."""
@@ -429,8 +440,7 @@ class ConservativeAvoTest:
         h0, h1, thr = seg.h0[keep], seg.h1[keep], thr[keep]
         if np.any(h0 < _H_MIN_S):
             # within micrometres of contact: every velocity counts as inside
-            empty = np.zeros((0, 3))
-            return ConeSet(empty, np.zeros(0), empty, np.zeros(0), contains_all=True)
+            return ConeSet.empty(contains_all=True)
         return ConeSet(-seg.a0[keep] / h0[:, None], thr / h0, -seg.a1[keep] / h1[:, None],
                        thr / h1)
 
@@ -578,6 +588,7 @@ class AvoGuidance:
         v_ref0 = np.asarray(v_ref0, dtype=float)
         v_pref = preferred_velocity(r, target, p.v_max_mps, p.slowdown_radius_m)
         r_ab, v_b, rho = self._relative(r, obs_pos, obs_vel, obs_radius)
+        n_all_obstacles = len(rho)
         peer_cones = None
         if peers is not None and len(peers):
             peer_cones, (pr, pv, prho) = self._peer_cones(r, v_ref0, peers)
@@ -590,11 +601,10 @@ class AvoGuidance:
         else:
             # the reciprocal half-spaces replace the peers' obstacle hulls; the fallback's
             # clearance below still counts the peers as moving obstacles
-            from .reciprocal import concatenate_cones
-            n_obstacles = int(np.count_nonzero(keep < len(obs_radius_array(obs_radius))))
+            n_obstacles = int(np.count_nonzero(keep < n_all_obstacles))
             obstacle_cones = self.avo_test.cones(r_ab[:n_obstacles], v_b[:n_obstacles], v_ref0,
                                                  rho[:n_obstacles], p.v_max_mps)
-            cones = concatenate_cones([obstacle_cones, peer_cones])
+            cones = ConeSet.concatenate([obstacle_cones, peer_cones])
         if p.minimizer == 'uniform':
             cands = np.concatenate([v_pref[None], uniform_ball(self.rng, p.n_samples,
                                                                p.v_max_mps)])

@@ -185,16 +185,3 @@ def halfspace_balls(normal, point, reach):
     centre = point - radius_core * normal
     r = radius_core + eps
     return ConeSet(centre, r, centre.copy(), r.copy())
-
-
-def concatenate_cones(sets) -> ConeSet:
-    """One :class:`ConeSet` of the cones of several (contains_all if any set is)."""
-    sets = [s for s in sets if s is not None]
-    if any(s.contains_all for s in sets):
-        empty = np.zeros((0, 3))
-        return ConeSet(empty, np.zeros(0), empty, np.zeros(0), contains_all=True)
-    if not sets:
-        empty = np.zeros((0, 3))
-        return ConeSet(empty, np.zeros(0), empty, np.zeros(0))
-    return ConeSet(np.concatenate([s.c0 for s in sets]), np.concatenate([s.r0 for s in sets]),
-                   np.concatenate([s.c1 for s in sets]), np.concatenate([s.r1 for s in sets]))
