@@ -155,7 +155,12 @@ def vehicle_topic_name(key, vehicle_id) -> str:
 
 def recorded_topics(realtime=False):
     """Return the topics the recorder records (``/clock`` only in lockstep)."""
-    return [t for t in TOPICS if t.recorded and not (realtime and t.lockstep_only)]
+    return [t for t in TOPICS if is_recorded(t, realtime)]
+
+
+def is_recorded(t: Topic, realtime=False) -> bool:
+    """Whether the recorder records topic ``t`` (``/clock`` only in lockstep)."""
+    return t.recorded and not (realtime and t.lockstep_only)
 
 
 def topic_periods(node_parameters, n_obstacles=0):
@@ -177,20 +182,26 @@ def topic_periods(node_parameters, n_obstacles=0):
     return out
 
 
-def expected_messages(t_ns, dt_s, periods_s, n_obstacles, final=False):
+def expected_messages(t_ns, dt_s, periods_s, n_obstacles, final=False, n_vehicles=None):
     """
     Return how many recorded messages carry stamp ``t_ns`` in a lockstep run.
 
     ``periods_s`` is :func:`topic_periods` of the nodes' parameters; ``final`` is True for the
     final state, which gets no disturbance (no step follows it). Event topics are not counted.
+    ``n_vehicles``: a run of that many vehicles, whose own topics count once per vehicle;
+    its final state has only their odometry (the lockstep stepper sends no ``/clock`` for
+    it, so nothing is decided or stepped from it).
     """
+    if n_vehicles is not None and final:
+        return n_vehicles
     dt_ns = dt_to_ns(dt_s)
     count = 0
     for t in recorded_topics():
+        times = n_vehicles if n_vehicles is not None and is_vehicle_topic(t) else 1
         if t.rate == 'step':
-            count += 0 if final and not t.final else 1
+            count += 0 if final and not t.final else times
         elif t.rate == 'periodic':
-            count += bool(due_in_lockstep(t_ns, dt_ns, dt_to_ns(periods_s[t.key])))
+            count += times * bool(due_in_lockstep(t_ns, dt_ns, dt_to_ns(periods_s[t.key])))
         elif t.rate == 'per_obstacle':
             count += int(due_phased_in_lockstep(t_ns, dt_ns, dt_to_ns(periods_s[t.key]),
                                                 n_obstacles).sum())
@@ -266,27 +277,3 @@ def fleet_graph(vehicles):
     status = topic('plant_status')
     out.append(Edge(ROOT + status.name, status, (ROOT, STEPPER), ()))
     return out
-
-
-def fleet_expected_messages(t_ns, dt_s, periods_s, n_obstacles, n_vehicles, final=False):
-    """
-    Return how many recorded messages carry stamp ``t_ns`` in a lockstep fleet run.
-
-    As :func:`expected_messages` with each vehicle's topics counted once per vehicle; the
-    final state has only the vehicles' odometry (the stepper sends no ``/clock`` for it, so
-    nothing is decided or stepped from it).
-    """
-    if final:
-        return n_vehicles
-    dt_ns = dt_to_ns(dt_s)
-    count = 0
-    for t in recorded_topics():
-        times = n_vehicles if is_vehicle_topic(t) else 1
-        if t.rate == 'step':
-            count += times
-        elif t.rate == 'periodic':
-            count += times * bool(due_in_lockstep(t_ns, dt_ns, dt_to_ns(periods_s[t.key])))
-        elif t.rate == 'per_obstacle':
-            count += int(due_phased_in_lockstep(t_ns, dt_ns, dt_to_ns(periods_s[t.key]),
-                                                n_obstacles).sum())
-    return count

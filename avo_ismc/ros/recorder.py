@@ -28,7 +28,7 @@ class StepProgress:
     The newest lockstep step up to which every step is completely recorded.
 
     ``n_vehicles`` None: a single-vehicle run; a number: a fleet run of that many vehicles
-    (:func:`~avo_ismc.ros.interface.fleet_expected_messages`).
+    (:func:`~avo_ismc.ros.interface.expected_messages`).
     """
 
     def __init__(self, dt_s, periods_s, n_obstacles, n_vehicles=None):
@@ -41,11 +41,8 @@ class StepProgress:
 
     def expected(self, t_ns, final=False):
         """Messages that carry stamp ``t_ns`` (the final state has no disturbance)."""
-        if self.n_vehicles is not None:
-            return interface.fleet_expected_messages(t_ns, self.dt_s, self.periods_s,
-                                                     self.n_obstacles, self.n_vehicles, final)
         return interface.expected_messages(t_ns, self.dt_s, self.periods_s, self.n_obstacles,
-                                           final)
+                                           final, self.n_vehicles)
 
     def record(self, t_ns):
         """Count one recorded message of stamp ``t_ns``; return the new progress if it moved."""
@@ -123,7 +120,7 @@ class Recorder:
         self.subscriptions = {}
         for edge in self.graph:
             topic, full = edge.topic, edge.full_name
-            if not topic.recorded or (realtime and topic.lockstep_only):
+            if not interface.is_recorded(topic, realtime):
                 continue
             writer.add_topic(full, topic.type_name, qos_yaml(topic.qos))
             self.subscriptions[full] = self.node.create_subscription(
