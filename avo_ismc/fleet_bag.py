@@ -102,12 +102,3 @@ def read_fleet_run(bag_dir) -> RecordedFleet:
         radius=np.array([v.radius_m for v in fleet]),
         target=np.array([v.target_position_m for v in fleet], dtype=float),
         scenario=scenario, run=run, counts=counts, metadata=meta)
-
-
-def metrics_of_recording(rec: RecordedFleet):
-    """:func:`~avo_ismc.core.fleet_metrics.fleet_metrics` of a recorded fleet run."""
-    from avo_ismc.core.fleet_metrics import fleet_metrics
-    p = rec.scenario.params
-    return fleet_metrics(rec.ids, rec.t, rec.r, rec.v, rec.radius, rec.target,
-                         p.simulation.target_tolerance_m, p.guidance.v_max_mps,
-                         rec.obstacle_position, rec.obstacle_radius)

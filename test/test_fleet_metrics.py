@@ -22,6 +22,7 @@ def test_metrics_of_a_synthetic_two_vehicle_run_match_the_known_answers():
     assert m['time_all_arrived_s'] == 10.0 and m['reached']
     assert math.isclose(m['min_pair_clearance_m'], -0.1) and m['closest_pair'] == ['a', 'b']
     assert m['min_pair_clearance_t_s'] == 5.0
+    assert all(math.isclose(m['per_vehicle'][v]['min_pair_clearance_m'], -0.1) for v in 'ab')
     # |x| < 0.4359 overlaps (sqrt(1 - 0.81)): only x = 0, the instant t = 5
     assert m['pair_contact_steps'] == 1
     # a passes (2, 0, 0): 1 m from the obstacle's centre, clearance 1 - 0.7; b: |(2, .1)| - .7

@@ -5,12 +5,12 @@ import pytest
 
 from avo_ismc.core.dynamics import gamma
 from avo_ismc.core.fleet import run_fleet
-from avo_ismc.core.fleet_metrics import metrics_of
 from avo_ismc.core.fleet_scenario import fleet_params
 from avo_ismc.core.guidance import ConservativeAvoTest, uniform_ball
 from avo_ismc.core.params import GuidanceParams
 from avo_ismc.core.reciprocal import pair_constraints, predicted_reference, relative_hulls
 from avo_ismc.core.scenario import Scenario, VehicleSpec
+from avo_ismc.fleet_analysis import fleet_metrics_of
 
 G = GuidanceParams()
 RHO = 1.0 + 2 * 1e-3
@@ -114,7 +114,7 @@ def _head_on(reciprocity):
 @pytest.mark.parametrize('reciprocity', [0.5, 1.0])
 def test_an_exact_head_on_does_not_deadlock_and_stays_symmetric(reciprocity):
     res = run_fleet(_head_on(reciprocity), 'ismc', t_final_s=30.0)
-    m = metrics_of(res)
+    m = fleet_metrics_of(res)
     assert res.reached and m['pair_contact_steps'] == 0
     assert m['time_all_arrived_s'] < 1.25 * 12.0 / G.v_max_mps + 2.0
     # the tie-break is mirrored: where they meet, each has sidestepped to its own side

@@ -86,12 +86,11 @@ def fleet_metrics(ids, t, r, v, radius, target, tolerance_m, v_max_mps, obstacle
                    closest_pair=[ids[pairs[p, 0]], ids[pairs[p, 1]]],
                    min_pair_clearance_t_s=float(t[k]),
                    pair_contact_steps=int((gap < 0.0).any(axis=1).sum()))
-        per_pair = gap.min(axis=0)
-        for col, (a, b) in enumerate(pairs):
-            for who in (a, b):
-                entry = per[ids[who]]
-                entry['min_pair_clearance_m'] = min(entry['min_pair_clearance_m'],
-                                                    float(per_pair[col]))
+        per_pair, nearest = gap.min(axis=0), np.full(n, np.inf)
+        np.minimum.at(nearest, pairs[:, 0], per_pair)
+        np.minimum.at(nearest, pairs[:, 1], per_pair)
+        for i, vid in enumerate(ids):
+            per[vid]['min_pair_clearance_m'] = float(nearest[i])
     else:
         out.update(min_pair_clearance_m=math.inf, closest_pair=[], min_pair_clearance_t_s=0.0,
                    pair_contact_steps=0)
@@ -116,11 +115,3 @@ def fleet_metrics(ids, t, r, v, radius, target, tolerance_m, v_max_mps, obstacle
         out['median_decision_ms'] = float(np.median(med))
     out['per_vehicle'] = per
     return out
-
-
-def metrics_of(result):
-    """:func:`fleet_metrics` of a :class:`~avo_ismc.core.fleet.FleetResult`."""
-    p = result.scenario.params
-    return fleet_metrics(result.ids, result.t, result.r, result.v, result.radius, result.target,
-                         p.simulation.target_tolerance_m, p.guidance.v_max_mps,
-                         result.obstacle_position, result.obstacle_radius, result.decision_s)

@@ -18,7 +18,7 @@ What changes from one vehicle:
 import sys
 
 from avo_ismc.core.method import get_method
-from avo_ismc.fleet_analysis import format_fleet_summary
+from avo_ismc.fleet_analysis import fleet_metrics_of, format_fleet_summary
 from avo_ismc.ros import interface, report
 from avo_ismc.ros.node_config import OBSTACLES, STEPPER, VEHICLE_NODES
 from avo_ismc.ros.recorder import Recorder, StepProgress
@@ -75,7 +75,7 @@ class FleetRun(Run):
         return out
 
     def _report(self, bag_dir):
-        from avo_ismc.fleet_bag import metrics_of_recording, read_fleet_run
+        from avo_ismc.fleet_bag import read_fleet_run
         try:
             rec = read_fleet_run(bag_dir)
         except Exception as exc:        # an unreadable bag is itself the failure to report
@@ -83,7 +83,7 @@ class FleetRun(Run):
             return None
         if len(rec.t) == 0:
             return None
-        m = metrics_of_recording(rec)
+        m = fleet_metrics_of(rec)
         self._print(format_fleet_summary(m, get_method(self.config.method).label))
         cpu = self.cpu_s or {}
         steps = max(m['steps'], 1)
