@@ -75,9 +75,17 @@ def paper_obstacles_among(vehicles, centre, params, obstacle_seed):
     return tuple(kept)
 
 
-def _scenario(name, vehicles, params, generator, centre, with_obstacles, obstacle_seed):
+def _scenario(name, function, arguments, starts, targets, centre, vehicle_radius_m,
+              reciprocity, with_obstacles, obstacle_seed, params):
+    """Build a generator's scenario: its vehicles, constants, record and obstacles."""
+    vehicles = _vehicles(starts, targets, vehicle_radius_m)
+    params = fleet_params(reciprocity, params)
+    generator = dict(function=f'avo_ismc.core.fleet_scenario.{function}', **arguments,
+                     centre=[float(c) for c in centre], vehicle_radius_m=float(vehicle_radius_m),
+                     reciprocity=float(reciprocity))
     obstacles = ()
     if with_obstacles:
+        name += '-obstacles'
         obstacles = paper_obstacles_among(vehicles, centre, params, obstacle_seed)
         generator = dict(generator, obstacle_seed=int(obstacle_seed))
     first = vehicles[0]
@@ -95,15 +103,9 @@ def antipodal(n: int, radius_m: float = 8.0, centre=(0.0, 0.0, 5.0), vehicle_rad
         raise ValueError(f'antipodal: n must be >= 1, got {n}')
     centre = np.asarray(centre, dtype=float)
     starts = fibonacci_sphere(n, radius_m, centre)
-    targets = 2.0 * centre - starts
-    params = fleet_params(reciprocity, params)
-    generator = dict(function='avo_ismc.core.fleet_scenario.antipodal', n=int(n),
-                     radius_m=float(radius_m), centre=[float(c) for c in centre],
-                     vehicle_radius_m=float(vehicle_radius_m),
-                     reciprocity=float(reciprocity))
-    name = f'antipodal-{n}' + ('-obstacles' if with_obstacles else '')
-    return _scenario(name, _vehicles(starts, targets, vehicle_radius_m), params, generator,
-                     centre, with_obstacles, obstacle_seed)
+    return _scenario(f'antipodal-{n}', 'antipodal', dict(n=int(n), radius_m=float(radius_m)),
+                     starts, 2.0 * centre - starts, centre, vehicle_radius_m, reciprocity,
+                     with_obstacles, obstacle_seed, params)
 
 
 def crossing(n_per_flow: int = 4, flows: int = 2, length_m: float = 16.0,
@@ -131,15 +133,11 @@ def crossing(n_per_flow: int = 4, flows: int = 2, length_m: float = 16.0,
             offset = (i - (n_per_flow - 1) / 2.0) * spacing_m * across + lift
             starts.append(centre + offset - 0.5 * length_m * along)
             targets.append(centre + offset + 0.5 * length_m * along)
-    params = fleet_params(reciprocity, params)
-    generator = dict(function='avo_ismc.core.fleet_scenario.crossing',
-                     n_per_flow=int(n_per_flow), flows=int(flows), length_m=float(length_m),
-                     spacing_m=float(spacing_m), centre=[float(c) for c in centre],
-                     vehicle_radius_m=float(vehicle_radius_m),
-                     reciprocity=float(reciprocity))
-    name = f'crossing-{flows}x{n_per_flow}' + ('-obstacles' if with_obstacles else '')
-    return _scenario(name, _vehicles(starts, targets, vehicle_radius_m), params, generator,
-                     centre, with_obstacles, obstacle_seed)
+    arguments = dict(n_per_flow=int(n_per_flow), flows=int(flows), length_m=float(length_m),
+                     spacing_m=float(spacing_m))
+    return _scenario(f'crossing-{flows}x{n_per_flow}', 'crossing', arguments, starts, targets,
+                     centre, vehicle_radius_m, reciprocity, with_obstacles, obstacle_seed,
+                     params)
 
 
 def main(argv=None):
