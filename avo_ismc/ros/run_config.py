@@ -88,16 +88,24 @@ def node_parameters(config: RunConfig, scenario_path: str, autostart=False):
         GUIDANCE: dict(node=GuidanceNodeConfig(mode=mode, method=config.method),
                        vehicle=p.vehicle, task=task, simulation=simulation,
                        guidance=p.guidance),
-        CONTROLLER: dict(node=ControllerNodeConfig(
-            mode=mode, method=config.method,
-            d_max_n=tuple(float(x) for x in p.disturbance.d_max_n),
-            force_limit_n=config.force_limit_n or (0.0, 0.0, 0.0)),
-            vehicle=p.vehicle, controller=p.controller, guidance=p.guidance),
+        CONTROLLER: _controller_groups(config, config.method, p.vehicle),
     }
-    out = {}
-    for name, groups in values.items():
-        out[name] = dict(use_sim_time=not config.realtime, **ros_parameters(name, groups))
-    return out
+    return {name: _node_values(name, groups, not config.realtime)
+            for name, groups in values.items()}
+
+
+def _controller_groups(config: RunConfig, method, vehicle):
+    """Return the velocity controller's parameter groups for ``method`` and ``vehicle``."""
+    p = config.scenario.params
+    return dict(node=ControllerNodeConfig(
+        mode=config.mode, method=method, d_max_n=tuple(float(x) for x in p.disturbance.d_max_n),
+        force_limit_n=config.force_limit_n or (0.0, 0.0, 0.0)),
+        vehicle=vehicle, controller=p.controller, guidance=p.guidance)
+
+
+def _node_values(name, groups, use_sim_time):
+    """Return ``{parameter: value}`` of node ``name`` from its groups, and ``use_sim_time``."""
+    return dict(use_sim_time=use_sim_time, **ros_parameters(name, groups))
 
 
 def fleet_node_parameters(config: RunConfig, scenario_path: str):
@@ -127,21 +135,17 @@ def fleet_node_parameters(config: RunConfig, scenario_path: str):
                                                    vehicle_id=spec.id),
                            vehicle=vehicle, task=task, simulation=simulation,
                            guidance=p.guidance),
-            CONTROLLER: dict(node=ControllerNodeConfig(
-                mode='lockstep', method=method,
-                d_max_n=tuple(float(x) for x in p.disturbance.d_max_n),
-                force_limit_n=config.force_limit_n or (0.0, 0.0, 0.0)),
-                vehicle=vehicle, controller=p.controller, guidance=p.guidance),
+            CONTROLLER: _controller_groups(config, method, vehicle),
         }
         for name, values in groups.items():
-            out[f'/{spec.id}/{name}'] = dict(use_sim_time=True, **ros_parameters(name, values))
-    out[f'/{OBSTACLES}'] = dict(use_sim_time=True, **ros_parameters(OBSTACLES, dict(
+            out[f'/{spec.id}/{name}'] = _node_values(name, values, True)
+    out[f'/{OBSTACLES}'] = _node_values(OBSTACLES, dict(
         node=ObstacleNodeConfig(mode='lockstep', scenario_file=scenario_path),
-        simulation=simulation)))
-    out[f'/{STEPPER}'] = dict(use_sim_time=True, **ros_parameters(STEPPER, dict(
+        simulation=simulation), True)
+    out[f'/{STEPPER}'] = _node_values(STEPPER, dict(
         node=StepperNodeConfig(scenario_file=scenario_path, autostart=False,
                                recorder_window_steps=RECORDER_WINDOW_STEPS),
-        simulation=simulation)))
+        simulation=simulation), True)
     return out
 
 
