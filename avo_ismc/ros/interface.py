@@ -222,7 +222,6 @@ class Edge:
     topic: Topic
     publisher: Tuple[str, str]
     subscribers: Tuple[Tuple[str, str], ...]
-    per_vehicle: bool = False
 
 
 def is_vehicle_topic(t: Topic) -> bool:
@@ -267,7 +266,7 @@ def fleet_graph(vehicles):
                 elif t.key in ('cmd_vel', 'cmd_accel') and filtered[vid]:
                     subs += [(ROOT + o, GUIDANCE) for o in ids if o != vid]
                 out.append(Edge(vehicle_topic_name(t.key, vid), t, (ns, t.publisher),
-                                tuple(subs), per_vehicle=True))
+                                tuple(subs)))
         elif t.key == 'clock':
             out.append(Edge(t.name, t, (ROOT, STEPPER),
                             ((ROOT, OBSTACLES),) + tuple((ROOT + v, PLANT) for v in ids)))

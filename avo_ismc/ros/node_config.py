@@ -33,8 +33,6 @@ STEPPER = 'lockstep_stepper'
 NODES = (PLANT, OBSTACLES, GUIDANCE, CONTROLLER)
 #: the nodes of each vehicle of a fleet, in its namespace /<id>
 VEHICLE_NODES = (PLANT, GUIDANCE, CONTROLLER)
-#: the nodes that serve every vehicle of a fleet, in the root namespace
-FLEET_NODES = (OBSTACLES, STEPPER)
 
 #: parameters of earlier versions, with what replaced them (named in the unknown-key error)
 RENAMED = {'law': "'method' (ismc or avo)",
