@@ -262,14 +262,20 @@ def _cloud_rows(t_ns, clouds, names, ids):
     return pos, vel
 
 
-def read_run(bag_dir) -> RecordedRun:
-    """Load a run's bag into a :class:`RecordedRun`."""
+def read_run_scenario(bag_dir):
+    """Return ``(run metadata record, its scenario)`` of a bag; :class:`BagError` if unreadable."""
     run = read_run_metadata(bag_dir)
     try:
         scenario = scenario_from_dict(yaml.safe_load(run['scenario']), source=f'{bag_dir} '
                                       'run metadata')
     except (KeyError, yaml.YAMLError) as exc:
         raise BagError(f'{bag_dir}: the run metadata has no readable scenario: {exc}') from None
+    return run, scenario
+
+
+def read_run(bag_dir) -> RecordedRun:
+    """Load a run's bag into a :class:`RecordedRun`."""
+    run, scenario = read_run_scenario(bag_dir)
     series, counts, keys = _Series(), {}, {}
     for topic, _log_ns, msg in iter_messages(bag_dir):
         counts[topic] = counts.get(topic, 0) + 1

@@ -11,11 +11,10 @@ from dataclasses import dataclass
 from typing import List
 
 import numpy as np
-import yaml
 
 from avo_ismc.bag_io import (_cloud_rows, _named_rows, _rows, _Series, BagError, iter_messages,
-                             mcap_files, read_run_metadata, topic_keys)
-from avo_ismc.core.scenario import Scenario, scenario_from_dict
+                             mcap_files, read_run_scenario, topic_keys)
+from avo_ismc.core.scenario import Scenario
 
 
 @dataclass
@@ -51,12 +50,7 @@ class RecordedFleet:
 
 def read_fleet_run(bag_dir) -> RecordedFleet:
     """Load the bag of a run of several vehicles into a :class:`RecordedFleet`."""
-    run = read_run_metadata(bag_dir)
-    try:
-        scenario = scenario_from_dict(yaml.safe_load(run['scenario']),
-                                      source=f'{bag_dir} run metadata')
-    except (KeyError, yaml.YAMLError) as exc:
-        raise BagError(f'{bag_dir}: the run metadata has no readable scenario: {exc}') from None
+    run, scenario = read_run_scenario(bag_dir)
     if not scenario.is_fleet:
         raise BagError(f'{bag_dir}: a single-vehicle run; read it with avo_ismc.bag_io.read_run')
     fleet = scenario.fleet()

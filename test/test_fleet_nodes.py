@@ -175,3 +175,22 @@ def test_a_dead_vehicle_process_is_named_and_the_fleet_bag_stays_readable(tmp_pa
     rec = read_fleet_run(out.strip().splitlines()[-1][len('bag: '):])
     assert rec.ids == ['v00', 'v01', 'v02', 'v03'] and len(rec.t) > 10
     assert _vehicle_process_pid(runs, 'v00') is None, 'orphan vehicle processes'
+
+
+@pytest.mark.slow
+def test_analyze_gives_per_vehicle_metrics_and_a_3d_figure_of_a_fleet_bag(
+        fleet_run, reference, tmp_path):
+    import json
+    _, bag, _ = fleet_run
+    proc = subprocess.run([sys.executable, '-m', 'avo_ismc.cli.analyze', bag, '--out',
+                           str(tmp_path)], env=repo_env(), capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert '4 vehicles' in proc.stdout and 'min pairwise clearance' in proc.stdout
+    out = tmp_path / os.path.basename(bag)
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert sorted(metrics['per_vehicle']) == reference.ids
+    gap = np.linalg.norm(reference.r[:, 0] - reference.r[:, 1], axis=-1) - 1.0
+    assert metrics['per_vehicle']['v00']['min_pair_clearance_m'] <= gap.min() + 1e-9
+    assert metrics['pair_contact_steps'] == 0 and metrics['vehicles'] == N
+    assert (out / 'figure.png').stat().st_size > 10_000

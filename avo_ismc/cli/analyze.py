@@ -54,10 +54,8 @@ def build_parser():
 
 
 def _is_fleet_bag(bag):
-    import yaml
-    from avo_ismc.bag_io import read_run_metadata
-    scenario = yaml.safe_load(read_run_metadata(bag).get('scenario', '')) or {}
-    return isinstance(scenario, dict) and 'vehicles' in scenario
+    from avo_ismc.bag_io import read_run_scenario
+    return read_run_scenario(bag)[1].is_fleet
 
 
 def _analyse_fleet_bag(bag, out):
