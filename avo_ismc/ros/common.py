@@ -258,12 +258,7 @@ def run_nodes(factories, args=None, namespace=None, name='nodes'):
     kwargs = {} if namespace is None else {'namespace': namespace}
     try:
         for factory in factories:
-            try:
-                node = factory(**kwargs)
-            except Exception:
-                if not rclpy.ok():      # a Ctrl-C while the nodes were being created
-                    raise KeyboardInterrupt from None
-                raise
+            node = factory(**kwargs)
             nodes.append(node)
             node.parameter_set.reject_unknown()
             executor.add_node(node)
@@ -279,6 +274,11 @@ def run_nodes(factories, args=None, namespace=None, name='nodes'):
         where = factory.NODE_NAME if factory is not None else name
         print(f'{where}: invalid configuration: {exc}', file=sys.stderr, flush=True)
         code = 2
+    except Exception:
+        # a Ctrl-C shuts the context down at once, and whatever was using it then (a
+        # callback publishing, a node being created) fails with it: that is the clean end
+        if rclpy.ok():
+            raise
     finally:
         # the executor goes first: the events executor holds callbacks on the node's
         # subscriptions, which DDS may still call while the node is destroyed
