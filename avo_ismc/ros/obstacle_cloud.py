@@ -16,9 +16,13 @@ id        uint32    56      the obstacle's id, the same from update to update
 ``obstacles/names`` maps each id to the obstacle's name. Packing and unpacking are numpy
 operations on the whole array: their cost in Python does not grow with the obstacle count.
 
-:func:`unpack` reads any layout that carries these eight fields, so a tracker may publish them
-in another order, with other fields beside them, in float32, or with a signed or narrower
-integer id.
+:func:`unpack` reads the clouds of trackers too: any PointCloud2 with float32 or float64
+fields, in any order, with other fields or padding beside them, in either byte order:
+
+* ``x y z`` are required;
+* ``radius``, or else the caller's default radius (the guidance's ``default_obstacle_radius_m``);
+* ``vx vy vz``, all three or none: without them the obstacles are static;
+* ``id`` (any integer type), absent meaning the point's index.
 """
 
 import numpy as np
@@ -29,6 +33,9 @@ _NUMPY = {INT8: 'i1', UINT8: 'u1', INT16: 'i2', UINT16: 'u2', INT32: 'i4', UINT3
           FLOAT32: 'f4', FLOAT64: 'f8'}
 FLOAT_FIELDS = ('x', 'y', 'z', 'vx', 'vy', 'vz', 'radius')
 ID_FIELD = 'id'
+POSITION_FIELDS = ('x', 'y', 'z')
+VELOCITY_FIELDS = ('vx', 'vy', 'vz')
+_INTEGERS = (UINT8, UINT16, UINT32, INT8, INT16, INT32)
 #: (name, offset, datatype) of the layout that avo_ismc publishes
 LAYOUT = tuple((name, 8 * i, FLOAT64) for i, name in enumerate(FLOAT_FIELDS)) + (
     (ID_FIELD, 56, UINT32),)
@@ -62,8 +69,10 @@ def dtype_of(fields, point_step, bigendian=False):
     """
     Return the numpy dtype of a cloud's points from its ``(name, offset, datatype, count)``.
 
-    Raises :class:`LayoutError` when a field is missing, repeated, of an unsupported type or
-    count, or does not fit in ``point_step``.
+    Only the fields this module reads are in it (of ``x y z vx vy vz radius id``, those the
+    cloud has). Raises :class:`LayoutError` when ``x y z`` are missing, a velocity component
+    is missing beside the others, a field is repeated, of an unsupported type or count, or does
+    not fit in ``point_step``.
     """
     order = '>' if bigendian else '<'
     by_name = {}
@@ -71,13 +80,17 @@ def dtype_of(fields, point_step, bigendian=False):
         if name in by_name:
             raise LayoutError('fields', f'field {name!r} appears twice')
         by_name[name] = (offset, datatype, count)
+    for group, what in ((POSITION_FIELDS, 'required'), (VELOCITY_FIELDS, 'all three or none')):
+        have = [n for n in group if n in by_name]
+        if (what == 'required' or have) and len(have) != len(group):
+            missing = [n for n in group if n not in by_name]
+            raise LayoutError('fields', f'no field {missing[0]!r} ({" ".join(group)}: {what})')
     names, formats, offsets = [], [], []
     for name in FLOAT_FIELDS + (ID_FIELD,):
         if name not in by_name:
-            raise LayoutError('fields', f'no field {name!r} (needs x y z vx vy vz radius id)')
+            continue
         offset, datatype, count = by_name[name]
-        allowed = (FLOAT32, FLOAT64) if name != ID_FIELD else (UINT8, UINT16, UINT32, INT8,
-                                                               INT16, INT32)
+        allowed = (FLOAT32, FLOAT64) if name != ID_FIELD else _INTEGERS
         if datatype not in allowed or count != 1:
             raise LayoutError(f'fields[{name}]', f'datatype {datatype} count {count}: needs '
                               f'{"a float32 or float64" if name != ID_FIELD else "an integer"}'
@@ -93,12 +106,19 @@ def dtype_of(fields, point_step, bigendian=False):
                      'itemsize': point_step})
 
 
-def unpack(fields, height, width, point_step, row_step, data, bigendian=False):
+def unpack(fields, height, width, point_step, row_step, data, bigendian=False,
+           default_radius=None):
     """
     Return ``(ids (N,) int64, position (N, 3), velocity (N, 3), radius (N,))`` of a cloud.
 
-    Raises :class:`LayoutError` when the sizes do not match the data.
+    A cloud without ``radius`` takes ``default_radius`` (None: a LayoutError), one without
+    velocities is static, one without ``id`` is numbered by index. A cloud of no points and no
+    data has no obstacles, whatever its fields. Raises :class:`LayoutError`
+    when the sizes do not match the data.
     """
+    if height * width == 0 and not len(data):
+        # no obstacles: nothing to misread, whatever the fields say (an empty message is one)
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
     if point_step <= 0:
         raise LayoutError('point_step', f'point_step {point_step} must be > 0')
     if row_step != width * point_step:
@@ -107,8 +127,16 @@ def unpack(fields, height, width, point_step, row_step, data, bigendian=False):
     if len(data) != height * row_step:
         raise LayoutError('data', f'{len(data)} bytes, but height {height} x row_step '
                           f'{row_step} = {height * row_step}')
-    points = np.frombuffer(data, dtype=dtype_of(fields, point_step, bigendian))
-    position = np.stack([points['x'], points['y'], points['z']], axis=1).astype(float)
-    velocity = np.stack([points['vx'], points['vy'], points['vz']], axis=1).astype(float)
-    return (points['id'].astype(np.int64), position, velocity,
-            points['radius'].astype(float))
+    dtype = dtype_of(fields, point_step, bigendian)
+    if 'radius' not in dtype.names and default_radius is None:
+        raise LayoutError('fields', "no field 'radius', and no default radius "
+                          '(the parameter default_obstacle_radius_m)')
+    points = np.frombuffer(data, dtype=dtype)
+    n = len(points)
+    position = np.stack([points[c] for c in POSITION_FIELDS], axis=1).astype(float)
+    velocity = (np.stack([points[c] for c in VELOCITY_FIELDS], axis=1).astype(float)
+                if 'vx' in dtype.names else np.zeros((n, 3)))
+    radius = (points['radius'].astype(float) if 'radius' in dtype.names
+              else np.full(n, float(default_radius)))
+    ids = points[ID_FIELD].astype(np.int64) if ID_FIELD in dtype.names else np.arange(n)
+    return ids, position, velocity, radius

@@ -14,6 +14,11 @@ Each ``check_*`` function takes a message and returns the arrays the node needs,
 * an obstacle cloud whose fields are missing or of the wrong type, whose ``point_step``,
   ``row_step`` or data length do not match, or whose ids repeat or are negative;
 * a stamp older than the last accepted one on the same stream (:class:`StampOrder`);
+* a ``header.frame_id`` that is not the world frame, when the caller names one (``world``);
+  there is no tf2 here to transform it, so the message is refused rather than misread. An
+  empty obstacle cloud has nothing to transform, and is taken in any frame;
+* an Odometry whose orientation is not a unit quaternion (norm off 1 by more than
+  ``QUATERNION_TOLERANCE``): its twist could not be rotated into the world frame;
 * an obstacle id that no marker has given a radius (checked by the guidance).
 
 The checks of the per-step messages take either a message object or its CDR bytes (what a
@@ -34,6 +39,7 @@ VELOCITY_LIMIT_MPS = 1e3
 ACCEL_LIMIT_MPS2 = 1e4
 FORCE_LIMIT_N = 1e6
 DEFAULT_MAX_OBSTACLES = 10_000
+QUATERNION_TOLERANCE = 0.01
 _SPHERE, _ADD, _DELETEALL = 2, 0, 3        # visualization_msgs/Marker constants
 
 
@@ -42,7 +48,7 @@ class Rejected(ValueError):
     An input message that a node will not use: its fault ``kind``, ``field`` and ``reason``.
 
     The kinds, which the nodes count by: non-finite, absurd magnitude, bad radius, unknown id,
-    out of order, empty, oversized, malformed.
+    out of order, empty, oversized, malformed, wrong frame.
     """
 
     def __init__(self, kind, field, reason):
@@ -96,13 +102,35 @@ _ODOMETRY = (('pose.pose.position', 0, 3), ('pose.pose.orientation', 3, 7),
              ('pose.covariance', 7, 43), ('twist.covariance', 49, 85))
 
 
-def check_odometry(msg):
-    """Return ``(t_ns, r, v, child_frame_id)`` of a nav_msgs/Odometry, or raise Rejected."""
+def check_frame(frame_id, world):
+    """Raise Rejected unless ``frame_id`` is ``world`` (no check when ``world`` is None)."""
+    if world is not None and frame_id != world:
+        raise Rejected('wrong frame', 'header.frame_id',
+                       f'frame {frame_id!r} is not the world frame {world!r} (no tf2 lookup '
+                       'here: publish in the world frame, or set the parameter world_frame)')
+
+
+def rotate(q, v):
+    """Return ``v`` rotated by the unit quaternion ``q = (x, y, z, w)``: R(q) v."""
+    u, w = q[:3], q[3]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def check_odometry(msg, world=None):
+    """
+    Return ``(t_ns, r, v, child_frame_id)`` of a nav_msgs/Odometry, or raise Rejected.
+
+    ``r`` is the pose's position in ``header.frame_id``; ``v`` the linear twist, which
+    nav_msgs/Odometry gives in ``child_frame_id``, rotated into ``header.frame_id`` by the
+    pose's orientation. ``world``: the frame ``header.frame_id`` must be (None: any).
+    """
     if _raw(msg):
-        sec, nanosec, _frame, child, values = _read(cdr.read_odometry, msg)
+        sec, nanosec, frame, child, values = _read(cdr.read_odometry, msg)
         t_ns = _time('header.stamp', sec, nanosec)
     else:
         t_ns = _stamp('header.stamp', msg.header.stamp)
+        frame = msg.header.frame_id
         pose, twist, child = msg.pose.pose, msg.twist.twist, msg.child_frame_id
         q = pose.orientation
         values = np.concatenate([_xyz(pose.position), (q.x, q.y, q.z, q.w),
@@ -111,39 +139,60 @@ def check_odometry(msg):
     if not np.all(np.isfinite(values)):
         for field, lo, hi in _ODOMETRY:
             _finite(field, values[lo:hi])
-    r, v = values[0:3], values[43:46]
+    check_frame(frame, world)
+    r, q, v = values[0:3], values[3:7], values[43:46]
+    if q[0] or q[1] or q[2] or q[3] != 1.0:         # not the identity: rotate
+        norm = float(np.linalg.norm(q))
+        if abs(norm - 1.0) > QUATERNION_TOLERANCE:
+            raise Rejected('malformed', 'pose.pose.orientation',
+                           f'not a unit quaternion (norm {norm:.4g}): the twist, given in '
+                           'child_frame_id, cannot be rotated into the world frame')
+        v = rotate(q / norm, v)
     _bounded('pose.pose.position', r, POSITION_LIMIT_M, 'm')
     _bounded('twist.twist.linear', v, VELOCITY_LIMIT_MPS, 'm/s')
     return t_ns, r, v, child
 
 
-def _vector_pair(msg, body, main, other, limit, unit):
-    """Check the stamp and both vectors of ``msg.<body>``; return (t_ns, the main vector)."""
+def check_goal_pose(msg, world=None):
+    """Return ``(t_ns, position)`` of a geometry_msgs/PoseStamped goal in frame ``world``."""
+    t_ns = _stamp('header.stamp', msg.header.stamp)
+    pose = msg.pose
+    q = pose.orientation
+    _finite('pose.orientation', (q.x, q.y, q.z, q.w))
+    p = _finite('pose.position', _xyz(pose.position))
+    check_frame(msg.header.frame_id, world)
+    return t_ns, _bounded('pose.position', p, POSITION_LIMIT_M, 'm')
+
+
+def _vector_pair(msg, body, main, other, limit, unit, world):
+    """Check the stamp, frame and both vectors of ``msg.<body>``; return (t_ns, main vector)."""
     if _raw(msg):
-        sec, nanosec, _frame, values = _read(cdr.read_vector_pair, msg)
+        sec, nanosec, frame, values = _read(cdr.read_vector_pair, msg)
         t_ns = _time('header.stamp', sec, nanosec)
     else:
         t_ns = _stamp('header.stamp', msg.header.stamp)
+        frame = msg.header.frame_id
         part = getattr(msg, body)
         values = np.array(_xyz(getattr(part, main)) + _xyz(getattr(part, other)), dtype=float)
     vec = _finite(f'{body}.{main}', values[:3])
     _finite(f'{body}.{other}', values[3:])
+    check_frame(frame, world)
     return t_ns, _bounded(f'{body}.{main}', vec, limit, unit)
 
 
-def check_twist_stamped(msg):
-    """Return ``(t_ns, linear velocity)`` of a geometry_msgs/TwistStamped."""
-    return _vector_pair(msg, 'twist', 'linear', 'angular', VELOCITY_LIMIT_MPS, 'm/s')
+def check_twist_stamped(msg, world=None):
+    """Return ``(t_ns, linear velocity)`` of a geometry_msgs/TwistStamped in frame ``world``."""
+    return _vector_pair(msg, 'twist', 'linear', 'angular', VELOCITY_LIMIT_MPS, 'm/s', world)
 
 
-def check_accel_stamped(msg):
+def check_accel_stamped(msg, world=None):
     """Return ``(t_ns, linear acceleration)`` of a geometry_msgs/AccelStamped."""
-    return _vector_pair(msg, 'accel', 'linear', 'angular', ACCEL_LIMIT_MPS2, 'm/s^2')
+    return _vector_pair(msg, 'accel', 'linear', 'angular', ACCEL_LIMIT_MPS2, 'm/s^2', world)
 
 
-def check_wrench_stamped(msg):
-    """Return ``(t_ns, force)`` of a geometry_msgs/WrenchStamped."""
-    return _vector_pair(msg, 'wrench', 'force', 'torque', FORCE_LIMIT_N, 'N')
+def check_wrench_stamped(msg, world=None):
+    """Return ``(t_ns, force)`` of a geometry_msgs/WrenchStamped in frame ``world``."""
+    return _vector_pair(msg, 'wrench', 'force', 'torque', FORCE_LIMIT_N, 'N', world)
 
 
 def check_clock(msg):
@@ -163,10 +212,12 @@ def check_plant_status(msg):
     return t_ns, msg.status[0].message == 'running' or finished, finished
 
 
-def check_obstacle_states(msg, max_obstacles=DEFAULT_MAX_OBSTACLES):
+def check_obstacle_states(msg, max_obstacles=DEFAULT_MAX_OBSTACLES, world=None):
     """Return ``(t_ns, ids, positions, velocities)`` of a sensor_msgs/MultiDOFJointState."""
     t_ns = _stamp('header.stamp', msg.header.stamp)
     n = len(msg.joint_names)
+    if n:
+        check_frame(msg.header.frame_id, world)
     if n > max_obstacles:
         raise Rejected('oversized', 'joint_names',
                        f'{n} obstacles, more than max_obstacles ({max_obstacles})')
@@ -190,18 +241,23 @@ def check_obstacle_states(msg, max_obstacles=DEFAULT_MAX_OBSTACLES):
     return t_ns, list(msg.joint_names), pos, vel
 
 
-def check_obstacle_cloud(msg, max_obstacles=DEFAULT_MAX_OBSTACLES):
+def check_obstacle_cloud(msg, max_obstacles=DEFAULT_MAX_OBSTACLES, world=None,
+                         default_radius=None):
     """
     Return ``(t_ns, ids, positions, velocities, radii)`` of an ``obstacles/cloud`` PointCloud2.
 
-    Every check is an operation on whole arrays; the first offending point is named.
+    The layouts it reads are those of :func:`avo_ismc.ros.obstacle_cloud.unpack`;
+    ``default_radius`` is the radius of the points of a cloud without a ``radius`` field
+    (None: such a cloud is rejected). Every check is an operation on whole arrays; the first
+    offending point is named.
     """
     if _raw(msg):
-        (sec, nanosec, _frame, height, width, fields, bigendian, point_step, row_step, data,
+        (sec, nanosec, frame, height, width, fields, bigendian, point_step, row_step, data,
          _dense) = _read(cdr.read_point_cloud, msg)
         t_ns = _time('header.stamp', sec, nanosec)
     else:
         t_ns = _stamp('header.stamp', msg.header.stamp)
+        frame = msg.header.frame_id
         height, width, bigendian = int(msg.height), int(msg.width), bool(msg.is_bigendian)
         fields = [(f.name, f.offset, f.datatype, f.count) for f in msg.fields]
         point_step, row_step, data = int(msg.point_step), int(msg.row_step), msg.data
@@ -209,9 +265,11 @@ def check_obstacle_cloud(msg, max_obstacles=DEFAULT_MAX_OBSTACLES):
     if n > max_obstacles:
         raise Rejected('oversized', 'width', f'{n} obstacles, more than max_obstacles '
                        f'({max_obstacles})')
+    if n:
+        check_frame(frame, world)
     try:
         ids, pos, vel, radius = obstacle_cloud.unpack(fields, height, width, point_step,
-                                                      row_step, data, bigendian)
+                                                      row_step, data, bigendian, default_radius)
     except obstacle_cloud.LayoutError as exc:
         raise Rejected('malformed', exc.field, exc.reason) from None
     for name, values in (('x y z', pos), ('vx vy vz', vel)):
@@ -242,7 +300,7 @@ def _bounded_rows(array, member, rows, limit, unit):
                            f'magnitude {norms[i]:.3g} {unit} exceeds the limit {limit:.0e} {unit}')
 
 
-def check_obstacle_markers(msg, max_obstacles=DEFAULT_MAX_OBSTACLES):
+def check_obstacle_markers(msg, max_obstacles=DEFAULT_MAX_OBSTACLES, world=None):
     """
     Return ``(t_ns, {id: radius}, clear)`` of the obstacles' MarkerArray.
 
@@ -263,6 +321,8 @@ def check_obstacle_markers(msg, max_obstacles=DEFAULT_MAX_OBSTACLES):
             continue
         if m.action != _ADD or m.type != _SPHERE:
             continue
+        if world is not None and m.header.frame_id != world:
+            check_frame(m.header.frame_id, world)
         d = m.scale.x
         if not (math.isfinite(d) and d > 0):
             raise Rejected('bad radius', f'markers[{i}].scale.x',
