@@ -5,6 +5,8 @@
   ros__parameters:
     use_sim_time: true
     mode: lockstep
+    world_frame: world
+    base_frame: base_link
     autostart: true
     recorder_window_steps: 0
     command_timeout_s: 0.1
@@ -37,6 +39,7 @@
   ros__parameters:
     use_sim_time: true
     mode: lockstep
+    world_frame: world
     scenario_file: ''
     rate_hz: 100.0
     markers_period_s: 1.0
@@ -50,11 +53,13 @@
   ros__parameters:
     use_sim_time: true
     mode: lockstep
+    world_frame: world
     method: ismc
     obstacle_input: cloud
     markers_period_s: 1.0
     input_timeout_s: 0.5
     max_obstacles: 10000
+    default_obstacle_radius_m: 0.0
     rate_hz: 100.0
     fleet_file: ''
     vehicle_id: ''
@@ -64,6 +69,7 @@
     - 0.0
     - 5.0
     dt_s: 0.01
+    target_tolerance_m: 0.1
     v_max_mps: 1.5
     delta_s: 0.2
     tau_s: 15.0
@@ -80,6 +86,7 @@
   ros__parameters:
     use_sim_time: true
     mode: lockstep
+    world_frame: world
     method: ismc
     d_max_n:
     - 0.6

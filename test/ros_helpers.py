@@ -112,6 +112,17 @@ class LineReader:
         raise AssertionError(f'no line with {needle!r} within {timeout_s:.0f} s; got:\n'
                              + ''.join(self.lines))
 
+    def has(self, needle):
+        """Whether a line so far contains ``needle`` (never blocks: to poll while spinning)."""
+        while True:
+            try:
+                line = self._queue.get_nowait()
+            except queue.Empty:
+                break
+            if line is not None:
+                self.lines.append(line)
+        return any(needle in line for line in self.lines)
+
     def text(self, timeout_s=30.0):
         """Everything, once the stream has closed (the child exited)."""
         self._thread.join(timeout_s)

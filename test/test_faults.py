@@ -132,7 +132,8 @@ def test_bad_messages_on_every_input_are_rejected_counted_and_the_run_goes_on(tm
 def test_diagnostics_carry_the_rejection_counts(tmp_path):
     """
     The four nodes, idle (the plant not started); every fault that does not depend on an
-    accepted stamp, into each input: each node's /diagnostics status gives its counts exactly.
+    accepted stamp, into each input: each node's ``<node>: inputs`` status on /diagnostics
+    gives its counts exactly, is WARN for the period of the rejections, then OK again.
     """
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     from fault_injector import faults, QOS, TOPICS
@@ -141,11 +142,12 @@ def test_diagnostics_carry_the_rejection_counts(tmp_path):
     logs = {n: open(tmp_path / f'{n}.log', 'wb') for n in names}
     procs, obs = [], Observer(domain)
     try:
-        latest = {}
+        latest, history = {}, []
 
         def on_diagnostics(msg):
             for status in msg.status:
                 latest[status.name] = status
+                history.append(status)
         obs.node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 100)
         plant = ('-p', 'autostart:=false', '-p', 'recorder_window_steps:=20')
         procs = [start_node(f'avo_ismc.ros.{n}_node', domain, '--params-file', NODE_PARAMS,
@@ -154,9 +156,12 @@ def test_diagnostics_carry_the_rejection_counts(tmp_path):
         pubs = {t: obs.node.create_publisher(cls, t, QOS) for t, (cls, _) in TOPICS.items()}
         obs.wait_for(lambda: all(pubs[t].get_subscription_count() >= len(RECEIVERS[t])
                                  for t in TOPICS), 60, 'every node to subscribe')
-        obs.wait_for(lambda: all(latest.get(f'/{n}') is not None
-                                 and latest[f'/{n}'].level == DiagnosticStatus.OK for n in names),
+        inputs = {n: f'{n}: inputs' for n in names}
+        obs.wait_for(lambda: all(latest.get(inputs[n]) is not None
+                                 and latest[inputs[n]].level == DiagnosticStatus.OK
+                                 for n in names),
                      30, 'a first status of every node, nothing rejected')
+        assert all(latest[inputs[n]].hardware_id == '/' for n in names)
         sent = {}
         for topic, kind, msg in faults(0):
             if kind != 'out of order':              # needs an accepted stamp before it
@@ -165,18 +170,27 @@ def test_diagnostics_carry_the_rejection_counts(tmp_path):
         expected = {n: {f'rejected {t} {k}': str(c) for (t, k), c in sent.items()
                         if n in RECEIVERS[t]} for n in names}
 
-        def counts(n):
-            status = latest.get(f'/{n}')
+        def counts(status):
             values = {kv.key: kv.value for kv in status.values} if status else {}
-            return {k: v for k, v in values.items() if k.startswith('rejected ')}
-        obs.wait_for(lambda: all(counts(n) == expected[n] for n in names), 30,
-                     f'the counts {expected} on /diagnostics')
+            return {k: v for k, v in values.items() if k.startswith('rejected ')
+                    and not k.startswith('rejected_')}
+        obs.wait_for(lambda: all(counts(latest.get(inputs[n])) == expected[n] for n in names),
+                     30, f'the counts {expected} on /diagnostics')
         for n in names:
-            status = latest[f'/{n}']
             total = sum(int(c) for c in expected[n].values())
-            assert total > 0 and status.level == DiagnosticStatus.WARN, n
-            assert status.message == f'{total} input messages rejected'
-            assert {kv.key: kv.value for kv in status.values}['rejected_total'] == str(total)
+            assert total > 0
+            values = {kv.key: kv.value for kv in latest[inputs[n]].values}
+            assert values['rejected_total'] == str(total)
+            # the periods in which the rejections came were WARN, and named them
+            warned = [s for s in history if s.name == inputs[n]
+                      and s.level == DiagnosticStatus.WARN]
+            assert warned and all('input messages rejected' in s.message for s in warned), n
+            assert sum(int({kv.key: kv.value for kv in s.values}['rejected_last_period'])
+                       for s in warned) == total, n
+        # nothing new: the level comes from the last period, so it is OK again
+        obs.wait_for(lambda: all(latest[inputs[n]].level == DiagnosticStatus.OK
+                                 for n in names), 15, 'every inputs status back to OK')
+        assert all(counts(latest[inputs[n]]) == expected[n] for n in names)
     finally:
         codes = [stop(p) for p in procs]
         obs.close()

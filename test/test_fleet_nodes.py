@@ -20,6 +20,7 @@ from avo_ismc.core.fleet_scenario import antipodal
 from avo_ismc.core.scenario import save_scenario
 from avo_ismc.fleet_bag import read_fleet_run
 from ros_helpers import config_errors, repo_env
+import rosbag2_v9
 
 N = 4
 LIMIT_S = 5.0       # the swap takes 13.8 s: this cuts it at 500 steps, before anyone arrives
@@ -121,6 +122,10 @@ def test_one_bag_holds_every_vehicles_topics_once_per_step(fleet_run, reference)
                               + ['lockstep_stepper.log', 'obstacle_publisher.log'])
     else:
         assert len(logs) == 3 * N + 2
+    # as ros2 bag info opens it, every vehicle's goal_pose channel and /diagnostics in it
+    meta = rosbag2_v9.check_bag(bag)
+    assert {f'/{vid}/goal_pose' for vid in reference.ids} <= set(meta['topics'])
+    assert meta['topics']['/diagnostics']['message_count'] > 0
 
 
 def test_a_fleet_scenario_refuses_realtime_and_a_single_one_the_vehicle_layout(tmp_path):
@@ -136,7 +141,8 @@ def test_a_guidance_given_a_fleet_checks_it(tmp_path):
     path = tmp_path / 'antipodal_2.yaml'
     save_scenario(antipodal(2), str(path))
     code, errors, stderr = config_errors('avo_ismc.ros.guidance_node', '-p',
-                                         f'fleet_file:={path}', '-p', 'vehicle_id:=v07')
+                                         f'fleet_file:={path}', '-p', 'vehicle_id:=v07',
+                                         '-p', 'mode:=lockstep')
     assert code == 2 and len(errors) == 1 and "no vehicle 'v07'" in errors[0], stderr
     code, errors, stderr = config_errors('avo_ismc.ros.guidance_node', '-p',
                                          f'fleet_file:={path}', '-p', 'vehicle_id:=v00', '-p',

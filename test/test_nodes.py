@@ -15,6 +15,7 @@ import time
 from mcap.reader import make_reader
 import numpy as np
 import pytest
+import yaml
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
@@ -26,13 +27,15 @@ from avo_ismc.core.scenario import load_scenario
 from avo_ismc.core.simulation import run_reference
 from ros_helpers import (config_errors, Deadline, IsolatedDomain, node_pids, Observer, REPO,
                          repo_env, start_node, start_orchestrator, stop, wait_until_recording)
+import rosbag2_v9
 
 NODE_PARAMS = os.path.join(REPO, 'config', 'node_params.yaml')
 TOPICS = ['/odom', '/obstacles/cloud', '/obstacles/names', '/obstacles/states', '/obstacles/odom',
           '/obstacles/markers', '/cmd_vel',
           '/cmd_accel',
           '/target_vel', '/wrench', '/disturbance', '/clock', '/guidance/status',
-          '/vehicle/markers', '/controller/status', '/plant/status']
+          '/vehicle/markers', '/controller/status', '/plant/status', '/diagnostics',
+          '/goal_pose']
 
 
 def _orchestrate(tmp_path, *args, timeout=900):
@@ -162,6 +165,12 @@ def test_bag_schemas_and_encodings(lockstep_run):
     for dep in ('MSG: std_msgs/Header', 'MSG: builtin_interfaces/Time',
                 'MSG: geometry_msgs/PoseWithCovariance', 'MSG: geometry_msgs/Quaternion'):
         assert dep in text
+    # as ros2 bag info opens it: rosbag2's version-9 rules, and every message by two readers
+    meta = rosbag2_v9.check_bag(bag)
+    assert meta['topics']['/diagnostics']['message_count'] > 0          # recorded too
+    qos = meta['topics']['/odom']['offered_qos_profiles']
+    assert qos == [dict(qos[0], history='keep_last', reliability='reliable',
+                        durability='transient_local', liveliness='automatic')]
 
 
 def _vector(msg):
@@ -219,7 +228,8 @@ def test_nodes_run_on_their_own_beside_other_ros_tools(tmp_path):
         procs = [
             start_node('avo_ismc.ros.plant_simulator_node', domain, *params,
                        '-p', 't_final_s:=30.0', log=logs['plant']),
-            start_node('avo_ismc.ros.obstacle_publisher_node', domain, log=logs['obstacles']),
+            start_node('avo_ismc.ros.obstacle_publisher_node', domain, *params,
+                       log=logs['obstacles']),
             start_node('avo_ismc.ros.guidance_node', domain, *params, log=logs['guidance']),
             start_node('avo_ismc.ros.velocity_controller_node', domain, *params,
                        log=logs['controller']),
@@ -359,6 +369,31 @@ def test_orchestrator_rejects_bad_arguments(tmp_path):
     assert _orchestrate(tmp_path, '--method', 'pid').returncode == 2
     proc = _orchestrate(tmp_path, '--method', 'ismc', '--scenario', str(tmp_path / 'no.yaml'))
     assert proc.returncode == 2 and 'cannot read' in proc.stderr
+    proc = _orchestrate(tmp_path, '--method', 'ismc', '--domain-id', '102')
+    assert proc.returncode == 2 and '--domain-id must be in 0..101, got 102' in proc.stderr
+    proc = _orchestrate(tmp_path, '--method', 'ismc', '--discovery-range', 'world')
+    assert proc.returncode == 2 and "invalid choice: 'world'" in proc.stderr
+
+
+def test_orchestrator_takes_domain_0_and_the_subnet_range():
+    """Domain 0 (where every ROS tool is by default) and subnet discovery, to watch a run."""
+    from avo_ismc.ros.orchestrator import build_parser, config_from_args
+    config = config_from_args(build_parser().parse_args(
+        ['--method', 'ismc', '--domain-id', '0', '--discovery-range', 'subnet']))
+    assert config.domain_id == 0 and config.discovery_range == 'subnet'
+    assert config_from_args(build_parser().parse_args(
+        ['--method', 'avo'])).discovery_range == 'localhost'
+
+
+def test_a_domain_that_another_run_holds_is_refused():
+    from avo_ismc.ros.supervisor import acquire_domain_id, RunError
+    domain, lock = acquire_domain_id(0)
+    try:
+        assert domain == 0
+        with pytest.raises(RunError, match='ROS_DOMAIN_ID 0 is in use by another orchestrator'):
+            acquire_domain_id(0)
+    finally:
+        lock.close()
 
 
 def test_installed_node_params_file_is_the_paper_scenario(tmp_path):
@@ -411,6 +446,7 @@ def test_realtime_mode_runs_on_wall_clock_timers(tmp_path):
         assert 50 < rec.deadlines[node]['rate_hz'] < 110, (node, rec.deadlines[node])
     degraded = any(rec.deadlines[n]['miss_pct'] > 1.0 for n in rec.deadlines)
     assert ('DEGRADED' in proc.stdout) == degraded
+    rosbag2_v9.check_bag(bag)
 
 
 def test_scenario_without_obstacles_runs_over_dds(tmp_path):
@@ -427,6 +463,52 @@ def test_scenario_without_obstacles_runs_over_dds(tmp_path):
     ref = run_reference(empty, 'ismc', t_final_s=1.0)
     assert len(rec.t) == 101 and rec.obstacle_ids == []
     assert np.max(np.abs(rec.r - ref.r)) <= 1e-9
+
+
+def test_waypoints_are_flown_through_goal_pose_and_the_last_one_ends_the_run(tmp_path):
+    import dataclasses
+    from avo_ismc.core.scenario import save_scenario
+    empty = dataclasses.replace(load_scenario(), obstacles=(), name='empty')
+    path = tmp_path / 'empty.yaml'
+    save_scenario(empty, str(path))
+    waypoints = [[1.5, 0.0, 5.0], [1.5, 1.5, 5.0], [0.0, 1.5, 5.5]]
+    (tmp_path / 'bad.yaml').write_text('- [1, 2]\n')
+    bad = _orchestrate(tmp_path, '--method', 'ismc', '--waypoints', str(tmp_path / 'bad.yaml'))
+    assert bad.returncode == 2 and 'waypoint 0 is [1, 2], not [x, y, z]' in bad.stderr
+    (tmp_path / 'waypoints.yaml').write_text(yaml.safe_dump(waypoints))
+    proc = _orchestrate(tmp_path, '--method', 'ismc', '--scenario', str(path), '--waypoints',
+                        str(tmp_path / 'waypoints.yaml'), '--time-limit', '40', timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert 'reached target        : yes' in proc.stdout
+    # the second line is what another terminal needs to watch the run
+    watch = proc.stdout.splitlines()[1]
+    domain = proc.stdout.splitlines()[0].rsplit('ROS_DOMAIN_ID=', 1)[-1]
+    assert watch.startswith(f'watch it from another terminal: export ROS_DOMAIN_ID={domain} '
+                            'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST'), watch
+    bag = proc.stdout.strip().splitlines()[-1][len('bag: '):]
+    rec = read_run(bag)
+    # it passed each waypoint within the tolerance, in order, and stopped at the last one
+    passed = [int(np.argmax(np.linalg.norm(rec.r - w, axis=1) <= 0.1)) for w in waypoints]
+    assert all(np.linalg.norm(rec.r[k] - w) <= 0.1 for k, w in zip(passed, waypoints))
+    assert passed == sorted(passed) and passed[0] > 0
+    assert np.linalg.norm(rec.r[-1] - waypoints[-1]) <= 0.1
+    # the goals on the wire, as the guidance took them (recorded, in order)
+    by_topic = {}
+    with AnyReader([pathlib.Path(bag)],
+                   default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        for conn, t, raw in reader.messages():
+            if conn.topic in ('/goal_pose', '/guidance/status'):
+                by_topic.setdefault(conn.topic, []).append(reader.deserialize(raw, conn.msgtype))
+
+    def distinct(seq):
+        return [x for i, x in enumerate(seq) if i == 0 or x != seq[i - 1]]
+    goals = distinct([[g.pose.position.x, g.pose.position.y, g.pose.position.z]
+                      for g in by_topic['/goal_pose']])
+    assert goals == waypoints and all(g.header.frame_id == 'world' for g in by_topic['/goal_pose'])
+    targets = distinct([{kv.key: kv.value for kv in m.status[0].values}['target_position_m']
+                        for m in by_topic['/guidance/status']])
+    assert targets == ['1.5 0 5', '1.5 1.5 5', '0 1.5 5.5']
+    rosbag2_v9.check_bag(bag)
 
 
 def test_ctrl_c_stops_cleanly_with_a_readable_bag_and_no_orphans(tmp_path):
@@ -520,6 +602,11 @@ def test_sigkill_of_the_orchestrator_leaves_recoverable_messages(tmp_path):
             assert len(points) == msg.width == 45
     assert {'nav_msgs/msg/Odometry', 'sensor_msgs/msg/PointCloud2',
             'geometry_msgs/msg/WrenchStamped'} <= set(decoded)
+    # reindexed, as ros2 bag reindex would: a complete bag with every recovered message
+    from avo_ismc.recording import reindex
+    assert reindex(str(bag)) == len(messages)
+    meta = rosbag2_v9.check_bag(str(bag))
+    assert meta['topics']['/odom']['message_count'] == len(odom)
 
 
 def test_two_runs_at_once_use_different_domains(tmp_path):

@@ -1,27 +1,32 @@
 """
-What the four nodes share: QoS by role, the input guard, the node base class, main().
+What the four nodes share: the input guard, the node base class, main().
 
-The QoS of each topic comes from its role in the interface table (:mod:`avo_ismc.ros.interface`,
-which documents the roles). :class:`AvoNode` declares the node's parameters from its schema
-(:mod:`avo_ismc.ros.parameters`), creates its publishers and guarded subscriptions by topic key,
-and is what :func:`run_node` spins.
+The QoS of each topic comes from its role in the interface table and the node's mode
+(:mod:`avo_ismc.ros.qos`). :class:`AvoNode` declares the node's parameters from its schema
+(:mod:`avo_ismc.ros.parameters`), creates its publishers and guarded subscriptions by topic key
+(each with QoS overriding options and incompatible-QoS events), publishes its
+``diagnostic_updater``-style statuses (:mod:`avo_ismc.ros.diagnostics`), and is what
+:func:`run_node` spins.
 """
 
 from collections import Counter
 import gc
 import math
 import os
+import signal
 import sys
+import threading
 import time
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.task import Future
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from avo_ismc.ros import interface
-from avo_ismc.ros.parameters import ConfigError, ParameterSet
+from avo_ismc.ros import diagnostics, interface
+from avo_ismc.ros.parameters import ConfigError, ParameterSet, shared_keys
+from avo_ismc.ros.qos import (overriding_options, qos_profile, QosEvents,
+                              subscription_profile)
 from avo_ismc.ros.validation import Rejected, StampOrder
 
 __all__ = ['AvoNode', 'ConfigError', 'InputGuard', 'make_executor', 'qos_profile', 'run_node',
@@ -55,15 +60,6 @@ def spin_for(executor, seconds):
     executor.spin_until_future_complete(Future(), timeout_sec=seconds)
 
 
-def qos_profile(role) -> QoSProfile:
-    """Return the QoS profile of a role of the interface table."""
-    spec = interface.QOS_ROLES[role]
-    return QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
-                      depth=spec.depth,
-                      durability=(DurabilityPolicy.TRANSIENT_LOCAL if spec.transient_local
-                                  else DurabilityPolicy.VOLATILE))
-
-
 def message_class(type_name):
     """Return the Python class of a ``pkg/msg/Type`` interface."""
     import importlib
@@ -78,24 +74,29 @@ class InputGuard:
     :meth:`callback` wraps a subscription callback: the message goes through a ``check_*``
     function of :mod:`avo_ismc.ros.validation` and the stamp-order check, and reaches the
     handler only if both pass. A rejected message is counted per (topic, kind) and logged as a
-    warning that names the topic and the field, at most once per second per topic. The counts
-    are published once per second (steady clock) on ``/diagnostics`` as a DiagnosticArray with
-    one status named after the node, and logged when the node stops.
+    warning that names the topic and the field, at most once per second per topic. Once per
+    second (steady clock) the node's statuses go out on ``/diagnostics``
+    (:func:`avo_ismc.ros.diagnostics.statuses`): ``<node>: inputs`` with these counts and
+    the incompatible-QoS events, and the node's own tasks. The counts are logged when the node
+    stops.
     """
 
     WARN_PERIOD_S = 1.0
 
-    def __init__(self, node, extra=None):
+    def __init__(self, node, tasks=None):
         self.node = node
         self.counts = Counter()
         self.order = StampOrder()
+        self.qos_events = QosEvents(node.get_logger())
         self._last_warn = {}
-        self._extra = extra or (lambda: {})
+        self._tasks = tasks or (lambda: [])
+        self._window = diagnostics.Window()
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.clock import Clock, ClockType
         spec = interface.topic('diagnostics')
-        self._pub = node.create_publisher(DiagnosticArray, spec.name, qos_profile(spec.qos))
-        self._timer = node.create_timer(1.0, self.publish_diagnostics,
+        self._pub = node.create_publisher(DiagnosticArray, spec.name, qos_profile(spec.qos),
+                                          qos_overriding_options=overriding_options())
+        self._timer = node.create_timer(diagnostics.PERIOD_S, self.publish_diagnostics,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     @property
@@ -135,26 +136,18 @@ class InputGuard:
             self.order.accept(key, values[0])
         return on_message
 
-    def diagnostics(self):
-        """Return the status values: rejections per topic and kind, then the node's extras."""
-        values = {'rejected_total': str(self.total)}
-        for (topic, kind), n in sorted(self.counts.items()):
-            values[f'rejected {topic} {kind}'] = str(n)
-        values.update({k: str(v) for k, v in self._extra().items()})
-        return values
+    def inputs_task(self):
+        """Return the ``inputs`` task of the last period (:func:`diagnostics.inputs_task`)."""
+        stale_total, stale_what = self.node.stale_outputs()
+        return diagnostics.inputs_task(self.counts, self.qos_events, self._window, stale_total,
+                                       stale_what)
 
     def publish_diagnostics(self):
-        """Publish the counts on ``/diagnostics``."""
-        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-        msg = DiagnosticArray()
-        msg.header.stamp = self.node.get_clock().now().to_msg()
-        status = DiagnosticStatus(name=self.node.get_fully_qualified_name(),
-                                  hardware_id='avo_ismc')
-        status.level = DiagnosticStatus.WARN if self.total else DiagnosticStatus.OK
-        status.message = f'{self.total} input messages rejected'
-        status.values = [KeyValue(key=k, value=v) for k, v in self.diagnostics().items()]
-        msg.status = [status]
-        self._pub.publish(msg)
+        """Publish the node's statuses on ``/diagnostics``."""
+        node = self.node
+        tasks = [self.inputs_task()] + list(self._tasks(self._window))
+        self._pub.publish(diagnostics.status_array(
+            node.get_clock().now().nanoseconds, node.get_name(), node.get_namespace(), tasks))
 
     def summary(self):
         """Return a one-line account of the rejections, for the log at shutdown."""
@@ -168,7 +161,9 @@ class AvoNode(Node):
     """
     A node of the system: parameters from its schema, topics by key, every input guarded.
 
-    Subclasses set ``NODE_NAME`` and may override :meth:`diagnostic_values`.
+    Subclasses set ``NODE_NAME`` and may override :meth:`diagnostic_tasks`. ``mode`` is the
+    node's ``mode`` parameter (lockstep for a node without one); it selects the QoS of the
+    subscriptions (:func:`avo_ismc.ros.qos.subscription_profile`).
     """
 
     NODE_NAME = ''
@@ -176,36 +171,91 @@ class AvoNode(Node):
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
         self.parameter_set = ParameterSet(self, self.NODE_NAME)
-        self.guard = InputGuard(self, extra=self.diagnostic_values)
+        self.mode = getattr(self.values['node'], 'mode', 'lockstep')
+        self.guard = InputGuard(self, tasks=self.diagnostic_tasks)
 
     @property
     def values(self):
         """The node's parameter groups (see :class:`~avo_ismc.ros.parameters.ParameterSet`)."""
         return self.parameter_set.values
 
-    def diagnostic_values(self):
-        """Extra values of the node's ``/diagnostics`` status."""
-        return {}
+    def diagnostic_tasks(self, window):
+        """
+        Return the node's own tasks for ``/diagnostics`` besides ``inputs``.
+
+        Each is a :class:`~avo_ismc.ros.diagnostics.Task`; ``window`` gives the counts of the
+        last period (:class:`~avo_ismc.ros.diagnostics.Window`).
+        """
+        return []
+
+    #: steady seconds without a lockstep step after which a node says what it waits for
+    LOCKSTEP_WAIT_S = 5.0
+
+    def watch_lockstep(self, progress, waiting_for):
+        """
+        Say once, when no lockstep step came for :data:`LOCKSTEP_WAIT_S`, what is awaited.
+
+        ``progress()`` returns a count that grows with every step. A bare node started in
+        lockstep next to a live vehicle would otherwise publish nothing and give no reason.
+        """
+        from rclpy.clock import Clock, ClockType
+        state = {'count': progress(), 'since': time.monotonic(), 'said': False}
+
+        def check():
+            count = progress()
+            if count != state['count']:
+                if state['said']:
+                    self.get_logger().info('lockstep: stepping again')
+                state.update(count=count, since=time.monotonic(), said=False)
+            elif not state['said'] and time.monotonic() - state['since'] > self.LOCKSTEP_WAIT_S:
+                state['said'] = True
+                self.get_logger().warning(
+                    f'lockstep: no step for {self.LOCKSTEP_WAIT_S:g} s; waiting for '
+                    f'{waiting_for}. Next to a live vehicle, run with -p mode:=realtime')
+        self._lockstep_watch = self.create_timer(1.0, check,
+                                                 clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def stale_outputs(self):
+        """Return ``(outputs made from stale inputs so far, which inputs)``, for ``inputs``."""
+        deadlines = getattr(self, 'deadlines', None)
+        return (deadlines.stale, '') if deadlines is not None else (0, '')
+
+    def deadline_tasks(self, window):
+        """Return ``[deadlines task]`` of a realtime node (its ``deadlines`` monitor), or []."""
+        deadlines = getattr(self, 'deadlines', None)
+        return [diagnostics.deadlines_task(deadlines, window)] if deadlines is not None else []
 
     def publisher(self, key):
         """Create the publisher of topic ``key`` of the interface table."""
         spec = interface.topic(key)
-        return self.create_publisher(message_class(spec.type_name), spec.name,
-                                     qos_profile(spec.qos))
+        return self.create_publisher(
+            message_class(spec.type_name), spec.name, qos_profile(spec.qos),
+            event_callbacks=self.guard.qos_events.publisher(self.resolve_topic_name(spec.name)),
+            qos_overriding_options=overriding_options())
 
-    def subscribe(self, key, check, handler, stream=None, raw=True, vehicle=None):
+    def subscribe(self, key, check, handler, stream=None, raw=True, vehicle=None, qos=None,
+                  entity_id=None, gate=None):
         """
         Subscribe to topic ``key`` through the input guard (see :meth:`InputGuard.callback`).
 
         With ``raw`` (the default) the check gets the message's CDR bytes, which
         :mod:`avo_ismc.ros.validation` reads far faster than rclpy deserialises them.
         ``vehicle``: that vehicle's topic, ``/<vehicle>/<name>``, instead of this node's own.
+        ``qos``: another profile than the mode's; ``entity_id`` tells a second subscription
+        to the same topic apart in its ``qos_overrides`` parameters; ``gate()``, when given,
+        drops every message for which it is false before it is checked or counted.
         """
         spec = interface.topic(key)
         name = spec.name if vehicle is None else interface.vehicle_topic_name(key, vehicle)
+        callback = self.guard.callback(name, check, handler, stream)
+        if gate is not None:
+            guarded = callback
+            callback = lambda msg: guarded(msg) if gate() else None      # noqa: E731
         return self.create_subscription(
-            message_class(spec.type_name), name,
-            self.guard.callback(name, check, handler, stream), qos_profile(spec.qos), raw=raw)
+            message_class(spec.type_name), name, callback,
+            qos or subscription_profile(spec, self.mode), raw=raw,
+            event_callbacks=self.guard.qos_events.subscription(self.resolve_topic_name(name)),
+            qos_overriding_options=overriding_options(entity_id))
 
     def shutdown_summary(self):
         """Log the rejections at shutdown (on stderr once the context is gone)."""
@@ -256,11 +306,12 @@ def run_nodes(factories, args=None, namespace=None, name='nodes'):
     code = 0
     factory = None
     kwargs = {} if namespace is None else {'namespace': namespace}
+    shared = shared_keys(sys.argv if args is None else args)
     try:
         for factory in factories:
             node = factory(**kwargs)
             nodes.append(node)
-            node.parameter_set.reject_unknown()
+            node.parameter_set.reject_unknown(shared)
             executor.add_node(node)
         # what start-up created lives as long as the node: keep it out of the collector's
         # walks, so that a collection pauses a realtime node for less
@@ -280,6 +331,9 @@ def run_nodes(factories, args=None, namespace=None, name='nodes'):
         if rclpy.ok():
             raise
     finally:
+        # a Ctrl-C whose context shutdown made a call fail (caught above) may still raise its
+        # KeyboardInterrupt here, in the middle of the clean-up: ignore SIGINT until it is done
+        previous = _ignore_sigint()
         # the executor goes first: the events executor holds callbacks on the node's
         # subscriptions, which DDS may still call while the node is destroyed
         try:
@@ -290,4 +344,15 @@ def run_nodes(factories, args=None, namespace=None, name='nodes'):
             node.shutdown_summary()
             node.destroy_node()
         rclpy.try_shutdown()
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
     return code
+
+
+def _ignore_sigint():
+    """Ignore SIGINT (main thread only); return the handler it had, or None."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    previous = signal.getsignal(signal.SIGINT)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return previous

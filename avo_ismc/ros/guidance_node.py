@@ -43,6 +43,17 @@ peer's ``/<id>/odom`` of t_k and, for a peer that runs the filter (``ismc``), it
 filter holds (at step 0, its velocity). A baseline peer's reference is its measured velocity. A
 peer without a ``method`` in the file runs this node's method.
 
+**Goals**: a ``goal_pose`` (geometry_msgs/PoseStamped in ``world_frame``, as RViz's "2D Goal
+Pose", nav2 and mission scripts send it) replaces the target from the next decision on; only
+its position is used. ``guidance/status`` carries the target, the distance to it and whether it
+is reached (within ``target_tolerance_m``). The ``~/hold`` service (std_srvs/SetBool) holds the
+vehicle: while it is set, every decision is the method's safe stop (vcheck = 0, through the
+filter), until it is released.
+
+**Frames**: every input must be in ``world_frame`` (``header.frame_id``); the odometry's twist
+is rotated from its ``child_frame_id`` into it by the pose's orientation
+(:func:`avo_ismc.ros.validation.check_odometry`).
+
 Every input is checked (:mod:`avo_ismc.ros.validation`); a rejected message is counted and
 warned about and changes nothing. The first odometry initialises the filter, vbar(0) = v(0)
 (Assumption 2).
@@ -52,18 +63,20 @@ import dataclasses
 import math
 
 import numpy as np
+from std_srvs.srv import SetBool
 
 from avo_ismc.core.method import get_method, latency_margin_m
 from avo_ismc.core.timebase import due, dt_to_ns, ns_to_s
-from avo_ismc.ros import conversions, interface
+from avo_ismc.ros import conversions, diagnostics, interface
 from avo_ismc.ros.common import AvoNode, ConfigError, run_node
 from avo_ismc.ros.deadlines import DeadlineMonitor
 from avo_ismc.ros.node_config import GUIDANCE
 from avo_ismc.ros.obstacle_input import CloudInput, ObstacleAssembler, ObstacleSet
 from avo_ismc.ros.peer_input import PeerInputs
 from avo_ismc.ros.stamp_join import LockstepInputs, RealtimeInputs
-from avo_ismc.ros.validation import (check_obstacle_cloud, check_obstacle_markers,
-                                     check_obstacle_states, check_odometry)
+from avo_ismc.ros.validation import (check_goal_pose, check_obstacle_cloud,
+                                     check_obstacle_markers, check_obstacle_states,
+                                     check_odometry)
 
 OUTPUTS = ('cmd_vel', 'cmd_accel', 'target_vel', 'guidance_status', 'vehicle_markers')
 #: the topic of each obstacle input
@@ -92,8 +105,14 @@ class GuidanceNode(AvoNode):
         self.obstacle_input = node.obstacle_input
         self.obstacles = (CloudInput() if node.obstacle_input == 'cloud' else
                           ObstacleAssembler(per_obstacle=node.obstacle_input == 'odometry'))
+        self.world = node.world_frame
+        self.tolerance = values['simulation'].target_tolerance_m
         self.decisions = 0
         self.safe_stops = 0             # realtime decisions replaced by a safe stop
+        self.fallbacks = 0              # decisions without an admissible velocity
+        self.goals = 0                  # goal_pose messages taken
+        self.hold = False               # ~/hold: command the safe stop until released
+        self._distance = math.nan       # to the target, at the last decision
         self._stale = ()                # the inputs that were stale at the last realtime tick
         self._last_tick_ns = None
         self._markers_ns = None         # stamp of the last vehicle/markers
@@ -106,28 +125,36 @@ class GuidanceNode(AvoNode):
             self.peers.subscribe(self, self.inputs, dt_to_ns(values['simulation'].dt_s))
             self._obstacle_sets = self._join_obstacles
             on_odom = lambda t_ns, r, v, _child: self.inputs.put('odom', t_ns, (r, v))  # noqa
+            self.watch_lockstep(lambda: self.decisions,
+                                'odom and obstacles/cloud of the same stamp (a lockstep plant '
+                                'and obstacle publisher, in step with /clock)')
         else:
             self.inputs = RealtimeInputs(('odom',))
             self._obstacle_sets = _newest_taken_by_the_timer
             self.deadlines = DeadlineMonitor(1.0 / node.rate_hz)
             on_odom = self._on_odom_realtime
             self._timer = self.create_timer(1.0 / node.rate_hz, self._watchdog)
-        self.subscribe('odom', check_odometry, on_odom)
+        world = self.world
+        self.subscribe('odom', lambda m: check_odometry(m, world), on_odom)
         max_obstacles = lambda: self.values['node'].max_obstacles      # noqa: E731
         if node.obstacle_input == 'cloud':
-            self.subscribe(INPUT_TOPICS['cloud'],
-                           lambda m: check_obstacle_cloud(m, max_obstacles()), self._on_cloud)
+            self.subscribe(INPUT_TOPICS['cloud'], lambda m: check_obstacle_cloud(
+                m, max_obstacles(), world, self.values['node'].default_obstacle_radius_m or None),
+                self._on_cloud)
         elif node.obstacle_input == 'states':
             self.subscribe(INPUT_TOPICS['states'],
-                           lambda m: check_obstacle_states(m, max_obstacles()),
+                           lambda m: check_obstacle_states(m, max_obstacles(), world),
                            self._on_states, raw=False)
         else:
-            self.subscribe(INPUT_TOPICS['odometry'], check_odometry,
+            self.subscribe(INPUT_TOPICS['odometry'], lambda m: check_odometry(m, world),
                            self._on_obstacle_odometry, stream=lambda values: values[3])
         if node.obstacle_input != 'cloud':
             self.subscribe('obstacle_markers',
-                           lambda m: check_obstacle_markers(m, max_obstacles()),
+                           lambda m: check_obstacle_markers(m, max_obstacles(), world),
                            self._on_markers, raw=False)
+        self.subscribe('goal_pose', lambda m: check_goal_pose(m, world), self._on_goal,
+                       raw=False)
+        self.hold_srv = self.create_service(SetBool, '~/hold', self._on_hold)
         self.parameter_set.on_update(self._apply_updates)
         self.get_logger().info(f'{self.mode} guidance for {self.method.name}, minimizer '
                                f'{self.commander.params.minimizer}, tau '
@@ -145,10 +172,41 @@ class GuidanceNode(AvoNode):
         except ValueError as exc:
             raise ConfigError(f'fleet_file: {exc}') from None
 
-    def diagnostic_values(self):
-        """Report the safe stops and the deadlines (realtime), besides the rejections."""
-        return {'safe_stops': self.safe_stops, **(self.deadlines.values() if self.deadlines
-                                                  else {})}
+    def diagnostic_tasks(self, window):
+        """Report the decisions (safe stops, fallbacks, the target) and the deadlines."""
+        target = self._target_values()
+        return [diagnostics.decision_task(self.decisions, self.safe_stops, self.fallbacks,
+                                          window, {'hold': str(self.hold).lower(), **target})
+                ] + self.deadline_tasks(window)
+
+    def stale_outputs(self):
+        """Return the safe stops for stale inputs, and which inputs were stale last."""
+        return self.safe_stops, ', '.join(self._stale)
+
+    def _target_values(self):
+        reached = bool(self._distance <= self.tolerance)
+        return {'target_position_m': ' '.join(f'{x:.6g}' for x in self.target),
+                'target_distance_m': f'{self._distance:.4f}',
+                'reached': str(reached).lower()}
+
+    def _on_goal(self, t_ns, position):
+        """Take a new target, from the next decision on."""
+        self.goals += 1
+        if not np.array_equal(position, self.target):
+            self.target = np.array(position, dtype=float)
+            self.get_logger().info(f'goal_pose: new target {self.target.tolist()} (stamp '
+                                   f'{ns_to_s(t_ns):.3f} s)')
+
+    def _on_hold(self, request, response):
+        """``~/hold``: true holds the vehicle (the safe stop), false releases it."""
+        changed = self.hold != bool(request.data)
+        self.hold = bool(request.data)
+        response.success = True
+        response.message = (('holding: safe stop until released' if self.hold else 'released')
+                            + ('' if changed else ' (unchanged)'))
+        if changed:
+            self.get_logger().info(f'~/hold: {response.message}')
+        return response
 
     def _apply_updates(self, values, changed):
         """Take validated parameter updates into use (guidance parameters as one set)."""
@@ -249,7 +307,7 @@ class GuidanceNode(AvoNode):
     def _decide(self, t_ns, r, v, obstacles, dt, stale=(), realtime=None, odom_ns=None,
                 peers=None):
         """Decide (or, with ``stale`` inputs, stop safely), advance the filter, publish."""
-        if stale:
+        if stale or self.hold:
             cmd = self.commander.safe_stop(v, dt)
         else:
             cmd = self.commander.command(r, v, self.target, obstacles.position,
@@ -258,23 +316,28 @@ class GuidanceNode(AvoNode):
             self.get_logger().error(f'non-finite command at t = {ns_to_s(t_ns):.2f} s; '
                                     'commanding zero velocity')
         dec = cmd.decision
+        self._distance = float(np.linalg.norm(r - self.target))
         if dec is not None and not dec.admissible:
+            self.fallbacks += 1
             self.get_logger().warning(
                 f'no admissible velocity at t = {ns_to_s(t_ns):.2f} s; least-penetration '
                 f'fallback (predicted clearance {dec.predicted_clearance_m:.4f} m)',
                 throttle_duration_sec=1.0)
-        self.pubs['cmd_vel'].publish(conversions.twist_stamped_cdr(t_ns, cmd.v_bar))
-        self.pubs['cmd_accel'].publish(conversions.accel_stamped_cdr(t_ns, cmd.v_bar_dot))
-        self.pubs['target_vel'].publish(conversions.twist_stamped_cdr(t_ns, cmd.v_check))
+        world = self.world
+        self.pubs['cmd_vel'].publish(conversions.twist_stamped_cdr(t_ns, cmd.v_bar, world))
+        self.pubs['cmd_accel'].publish(conversions.accel_stamped_cdr(t_ns, cmd.v_bar_dot, world))
+        self.pubs['target_vel'].publish(conversions.twist_stamped_cdr(t_ns, cmd.v_check, world))
         if self.deadlines is not None:
             self.deadlines.output(self.get_clock().now().nanoseconds, odom_ns, not stale)
         extra = {'rejected_messages': self.guard.total, 'stale_inputs': ','.join(stale),
-                 **(realtime or {}), **(self.deadlines.values() if self.deadlines else {})}
+                 **(realtime or {}), **(self.deadlines.values() if self.deadlines else {}),
+                 **self._target_values(), 'hold': str(self.hold).lower()}
         v_max = self.commander.params.v_max_mps
         if dec is None:
+            why = 'stale ' + ', '.join(stale) if stale else 'hold (~/hold)'
             status = conversions.decision_status_cdr(
                 t_ns, False, math.nan, 0, len(obstacles.radius), self.method.name, v_max,
-                self.radius, extra=extra, message='safe stop: stale ' + ', '.join(stale))
+                self.radius, extra=extra, message='safe stop: ' + why)
         else:
             status = conversions.decision_status_cdr(
                 t_ns, dec.admissible, dec.predicted_clearance_m, dec.n_candidates,

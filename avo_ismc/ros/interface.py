@@ -15,7 +15,9 @@ the first update of each period (by stamp, :func:`avo_ismc.core.timebase.due`), 
 the publisher's parameter ``period_param``; ``per_obstacle``: like periodic, one message per
 obstacle; ``event``: now and then (a latched state); ``steady``: on a steady-clock timer.
 
-**QoS roles** (:data:`QOS_ROLES`), all reliable:
+**QoS roles** (:data:`QOS_ROLES`). This is what the publishers offer, all reliable; a subscription
+to an ``external`` input (one that may come from another program) is best effort and volatile in
+realtime, so that any publisher matches it (:mod:`avo_ismc.ros.qos` has the whole design):
 
 * ``state``: what a consumer needs the latest of and, in lockstep, every sample of (odometry,
   the obstacle cloud and states, ``/clock``): keep-last ``STREAM_DEPTH``, transient-local, so a
@@ -37,7 +39,11 @@ processes lost one ``disturbance`` of step 0 so, and its recorder could never co
 0). A transient-local publisher replays its history when the match completes.
 * ``scene``: what describes the run and changes rarely (the plant's status, the obstacles'
   names): keep-last 1, transient-local (latched);
-* ``diagnostics``: ``/diagnostics``, keep-last 10, volatile.
+* ``diagnostics``: ``/diagnostics``, keep-last 10, volatile;
+* ``goal``: ``goal_pose``, keep-last 10, volatile, as RViz's "2D Goal Pose" and nav2 publish it.
+
+Topics whose publisher is :data:`ANYONE` (``/diagnostics``, ``goal_pose``) are recorded but not
+part of a run's graph: the recorder does not wait for them.
 
 A subscriber with the default QoS (``ros2 topic echo``: reliable, volatile, depth 10) is
 compatible with every one of them. ``STREAM_DEPTH`` holds many steps beyond the recorder's
@@ -76,7 +82,10 @@ QOS_ROLES = {
     'visual': QosRole(10, True),
     'scene': QosRole(1, True),
     'diagnostics': QosRole(10, False),
+    'goal': QosRole(10, False),
 }
+#: the publisher of a topic that any node or program may publish (not a node of the graph)
+ANYONE = '*'
 
 
 @dataclass(frozen=True)
@@ -95,6 +104,7 @@ class Topic:
     lockstep_only: bool = False
     final: bool = True          # in lockstep, also sent for the final state (no step follows)
     stamp: str = 'header'       # where its stamp is: header, clock (a Clock), first_marker
+    external: bool = False      # an input that may come from another program (see QoS roles)
 
     def __post_init__(self):
         assert self.qos in QOS_ROLES, self.qos
@@ -102,40 +112,44 @@ class Topic:
 
 
 TOPICS = (
-    Topic('odom', 'odom', 'nav_msgs/msg/Odometry', PLANT, (GUIDANCE, CONTROLLER), 'state'),
+    Topic('odom', 'odom', 'nav_msgs/msg/Odometry', PLANT, (GUIDANCE, CONTROLLER), 'state',
+          external=True),
     Topic('obstacle_cloud', 'obstacles/cloud', 'sensor_msgs/msg/PointCloud2', OBSTACLES,
-          (GUIDANCE,), 'state'),
+          (GUIDANCE,), 'state', external=True),
     Topic('obstacle_names', 'obstacles/names', 'diagnostic_msgs/msg/DiagnosticArray', OBSTACLES,
           (), 'scene', rate='event'),
     Topic('obstacle_states', 'obstacles/states', 'sensor_msgs/msg/MultiDOFJointState', OBSTACLES,
-          (), 'state', rate='periodic', period_param='states_period_s'),
+          (), 'state', rate='periodic', period_param='states_period_s', external=True),
     Topic('obstacle_odom', 'obstacles/odom', 'nav_msgs/msg/Odometry', OBSTACLES, (), 'burst',
-          rate='per_obstacle', period_param='odometry_period_s'),
+          rate='per_obstacle', period_param='odometry_period_s', external=True),
     Topic('obstacle_markers', 'obstacles/markers', 'visualization_msgs/msg/MarkerArray',
           OBSTACLES, (), 'visual', rate='periodic', period_param='markers_period_s',
-          stamp='first_marker'),
+          stamp='first_marker', external=True),
+    Topic('goal_pose', 'goal_pose', 'geometry_msgs/msg/PoseStamped', ANYONE, (GUIDANCE,), 'goal',
+          rate='event', external=True),
     Topic('cmd_vel', 'cmd_vel', 'geometry_msgs/msg/TwistStamped', GUIDANCE, (CONTROLLER,),
-          'command'),
+          'command', external=True),
     Topic('cmd_accel', 'cmd_accel', 'geometry_msgs/msg/AccelStamped', GUIDANCE, (CONTROLLER,),
-          'command'),
+          'command', external=True),
     Topic('target_vel', 'target_vel', 'geometry_msgs/msg/TwistStamped', GUIDANCE, (), 'status'),
     Topic('guidance_status', 'guidance/status', 'diagnostic_msgs/msg/DiagnosticArray', GUIDANCE,
           (), 'status'),
     Topic('vehicle_markers', 'vehicle/markers', 'visualization_msgs/msg/MarkerArray', GUIDANCE,
           (), 'visual', rate='periodic', period_param='markers_period_s', stamp='first_marker'),
-    Topic('wrench', 'wrench', 'geometry_msgs/msg/WrenchStamped', CONTROLLER, (PLANT,), 'command'),
+    Topic('wrench', 'wrench', 'geometry_msgs/msg/WrenchStamped', CONTROLLER, (PLANT,), 'command',
+          external=True),
     Topic('controller_status', 'controller/status', 'diagnostic_msgs/msg/DiagnosticArray',
           CONTROLLER, (), 'status'),
     Topic('disturbance', 'disturbance', 'geometry_msgs/msg/WrenchStamped', PLANT, (), 'status',
           final=False),
     Topic('clock', '/clock', 'rosgraph_msgs/msg/Clock', PLANT, (OBSTACLES,), 'state',
-          lockstep_only=True, stamp='clock'),
+          lockstep_only=True, stamp='clock', external=True),
     Topic('plant_status', 'plant/status', 'diagnostic_msgs/msg/DiagnosticArray', PLANT,
           (RECORDER,), 'scene', rate='event'),
     Topic('recorder_progress', 'recorder/progress', 'rosgraph_msgs/msg/Clock', RECORDER, (PLANT,),
           'command', rate='event', recorded=False, lockstep_only=True, stamp='clock'),
-    Topic('diagnostics', '/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', '*', (),
-          'diagnostics', rate='steady', recorded=False),
+    Topic('diagnostics', '/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', ANYONE, (),
+          'diagnostics', rate='steady'),
 )
 _BY_KEY = {t.key: t for t in TOPICS}
 
@@ -151,6 +165,25 @@ def vehicle_topic_name(key, vehicle_id) -> str:
     if name.startswith('/'):
         raise ValueError(f'{name} is shared by every vehicle, not under /{vehicle_id}')
     return f'/{vehicle_id}/{name}'
+
+
+def open_topics(vehicle_ids=None):
+    """
+    Return ``[(full name, topic)]`` of the recorded topics that :data:`ANYONE` may publish.
+
+    ``vehicle_ids``: the vehicles of a fleet, each of which has its own relative ones.
+    """
+    out = []
+    for t in TOPICS:
+        if t.publisher != ANYONE or not t.recorded:
+            continue
+        if t.name.startswith('/'):
+            out.append((t.name, t))
+        elif vehicle_ids is None:
+            out.append((ROOT + t.name, t))
+        else:
+            out += [(vehicle_topic_name(t.key, v), t) for v in vehicle_ids]
+    return out
 
 
 def recorded_topics(realtime=False):

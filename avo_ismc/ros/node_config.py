@@ -41,7 +41,20 @@ RENAMED = {'law': "'method' (ismc or avo)",
 
 
 def _mode():
-    return parameter('lockstep', 'lockstep or realtime', choices=MODES, read_only=True)
+    return parameter('realtime', 'realtime (on its own clock, next to a live vehicle) or '
+                     'lockstep (one step per /clock stamp: what the orchestrator selects)',
+                     choices=MODES, read_only=True)
+
+
+def _world_frame():
+    return parameter('world', 'the fixed frame (z up, REP-103) of every position and velocity; '
+                     'an input stamped in another frame is rejected (no tf2 lookup)',
+                     read_only=True)
+
+
+def _base_frame():
+    return parameter('base_link', "the vehicle's body frame: the child_frame_id of its "
+                     'odometry, whose twist is given in it', read_only=True)
 
 
 def _rate(what):
@@ -54,6 +67,8 @@ class PlantNodeConfig:
     """What the plant simulator needs besides the model and the task."""
 
     mode: str = _mode()
+    world_frame: str = _world_frame()
+    base_frame: str = _base_frame()
     autostart: bool = parameter(True, 'lockstep: start step 0 once odom and wrench are matched; '
                                 'realtime: start at once (false: both on the ~/start service)')
     recorder_window_steps: int = parameter(
@@ -75,6 +90,7 @@ class ObstacleNodeConfig:
     """The obstacle publisher's source, rate and decimation."""
 
     mode: str = _mode()
+    world_frame: str = _world_frame()
     scenario_file: str = parameter('', 'scenario YAML with the obstacles ("": the installed '
                                    "paper scenario)", read_only=True)
     rate_hz: float = _rate('update')
@@ -107,6 +123,7 @@ class GuidanceNodeConfig:
     """The guidance node's method, inputs, rate and timeouts."""
 
     mode: str = _mode()
+    world_frame: str = _world_frame()
     method: str = parameter('ismc', 'ismc (filter, for the sliding mode controller) or avo '
                             '(baseline)', choices=METHOD_NAMES, read_only=True)
     obstacle_input: str = parameter(
@@ -119,6 +136,9 @@ class GuidanceNodeConfig:
                                        'commands a safe stop', unit='s', low=1e-3, high=1e3)
     max_obstacles: int = parameter(DEFAULT_MAX_OBSTACLES, 'reject obstacle messages with more '
                                    'obstacles', low=1, high=10_000_000)
+    default_obstacle_radius_m: float = parameter(
+        0.0, "obstacles/cloud: the radius of a cloud's points when it has no radius field (0: "
+        'such a cloud is rejected)', unit='m', low=0.0, high=1e6)
     rate_hz: float = _rate('decision')
     fleet_file: str = parameter('', 'lockstep: a scenario YAML with vehicles; the others of its '
                                 'vehicles are this one\'s peers, taken from /<id>/odom and '
@@ -151,6 +171,7 @@ class ControllerNodeConfig:
     """The controller node's method, the bound it assumes, its actuator limit and timeouts."""
 
     mode: str = _mode()
+    world_frame: str = _world_frame()
     method: str = parameter('ismc', 'ismc (integral sliding mode law) or avo (proportional '
                             'law)', choices=METHOD_NAMES, read_only=True)
     d_max_n: Vector3 = parameter((0.6, 0.6, 0.6), 'disturbance bound assumed by the law',
@@ -200,7 +221,7 @@ SCHEMAS = {
     GUIDANCE: (Group('node', GuidanceNodeConfig),
                Group('vehicle', VehicleParams, prefix='vehicle_', only=('radius_m',)),
                Group('task', TaskParams, only=('target_position_m',)),
-               Group('simulation', SimulationParams, only=('dt_s',)),
+               Group('simulation', SimulationParams, only=('dt_s', 'target_tolerance_m')),
                Group('guidance', GuidanceParams)),
     STEPPER: (Group('node', StepperNodeConfig),
               Group('simulation', SimulationParams)),

@@ -25,7 +25,8 @@ for each update time t:
 Markers, odometry and states go out before the cloud of the same update. The decimation is by
 stamp (:func:`avo_ismc.core.timebase.due`), so the recorder knows which stamps carry them.
 
-A ``/clock`` that goes back in time is rejected, counted (``/diagnostics``) and warned about.
+Everything is in ``world_frame``. A ``/clock`` that goes back in time is rejected, counted
+(``/diagnostics``) and warned about.
 
 **lockstep**: an update for every new time on ``/clock``; with ``lookahead_steps`` = L > 0 also
 for the next L steps (``dt_s`` apart), ahead of the clock: the obstacles do not depend on the
@@ -42,8 +43,9 @@ import numpy as np
 
 from avo_ismc.core.scenario import load_scenario, ScenarioError
 from avo_ismc.core.timebase import due, due_phased, dt_to_ns, ns_to_s
-from avo_ismc.ros import conversions
+from avo_ismc.ros import conversions, interface
 from avo_ismc.ros.common import AvoNode, ConfigError, run_node
+from avo_ismc.ros.qos import open_profile
 from avo_ismc.ros.node_config import OBSTACLES, per_obstacle_period_s
 from avo_ismc.ros.deadlines import DeadlineMonitor
 from avo_ismc.ros.validation import check_clock, check_plant_status
@@ -77,7 +79,14 @@ class ObstaclePublisherNode(AvoNode):
         self.publisher('obstacle_names').publish(conversions.obstacle_names(0, self.field.ids))
         self.deadlines = None
         if self.mode == 'lockstep':
-            self.subscribe('clock', lambda m: (check_clock(m),), self._on_clock)
+            # exact with the package's own /clock (reliable, transient-local); a second,
+            # best-effort subscription matches ros2 bag play --clock and simulators, and takes
+            # /clock only while no publisher matches the first (so nothing counts twice)
+            exact = self.subscribe('clock', lambda m: (check_clock(m),), self._on_clock)
+            self.subscribe('clock', lambda m: (check_clock(m),), self._on_clock,
+                           qos=open_profile(interface.topic('clock').qos), entity_id='external',
+                           gate=lambda: exact.get_publisher_count() == 0)
+            self.watch_lockstep(lambda: self.last_t_ns, '/clock')
         else:
             self.deadlines = DeadlineMonitor(1.0 / node.rate_hz)
             if node.start_with_plant:
@@ -88,9 +97,9 @@ class ObstaclePublisherNode(AvoNode):
         self.get_logger().info(f'{len(self.field)} obstacles from '
                                f'{node.scenario_file or "paper scenario"}, {self.mode}')
 
-    def diagnostic_values(self):
-        """Report the deadlines (realtime), besides the rejections."""
-        return self.deadlines.values() if self.deadlines else {}
+    def diagnostic_tasks(self, window):
+        """Report the deadlines (realtime), besides the inputs."""
+        return self.deadline_tasks(window)
 
     def _on_plant_status(self, t_ns, running, _finished):
         if running and self._t0_ns is None:
@@ -144,11 +153,12 @@ class ObstaclePublisherNode(AvoNode):
         self._sent_ns['odometry'] = t_ns
         for i in np.flatnonzero(due):       # a few per update: spread over the period
             self.odom_pub.publish(conversions.odometry_cdr(t_ns, pos[i], vel[i],
+                                                           frame_id=node.world_frame,
                                                            child_frame_id=ids[i]))
         if self._due('states', t_ns, node.states_period_s):
             self.states_pub.publish(conversions.obstacle_states(t_ns, ids, pos, vel))
-        self.cloud_pub.publish(conversions.obstacle_cloud_cdr(t_ns, self.cloud_ids, pos, vel,
-                                                              self.field.radius))
+        self.cloud_pub.publish(conversions.obstacle_cloud_cdr(
+            t_ns, self.cloud_ids, pos, vel, self.field.radius, frame_id=node.world_frame))
 
 
 def main(args=None):

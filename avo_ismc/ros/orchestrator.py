@@ -4,8 +4,9 @@
 ::
 
     orchestrator --method {ismc,avo} [--scenario FILE] [--seed N] [--output DIR]
-                 [--time-limit S] [--realtime] [--domain-id N] [--force-limit FX FY FZ]
-                 [--processes {node,vehicle}]
+                 [--time-limit S] [--realtime] [--domain-id N]
+                 [--discovery-range {localhost,subnet}] [--waypoints FILE]
+                 [--force-limit FX FY FZ] [--processes {node,vehicle}]
 
 A scenario with ``vehicles`` runs every vehicle's nodes in its namespace, in lockstep
 (:mod:`avo_ismc.ros.fleet_run`).
@@ -23,8 +24,9 @@ import sys
 
 from avo_ismc.core.method import METHOD_NAMES
 from avo_ismc.core.scenario import load_scenario, ScenarioError
-from avo_ismc.ros.run_config import PROCESS_LAYOUTS, RunConfig, write_default_params
-from avo_ismc.ros.supervisor import DOMAIN_RANGE, RunError
+from avo_ismc.ros.run_config import (DISCOVERY_RANGES, load_waypoints, PROCESS_LAYOUTS,
+                                     RunConfig, write_default_params)
+from avo_ismc.ros.supervisor import REQUESTABLE_DOMAINS, RunError
 
 
 def build_parser():
@@ -42,7 +44,15 @@ def build_parser():
                    help="simulated seconds (realtime: wall seconds); default: the scenario's")
     p.add_argument('--realtime', action='store_true',
                    help='wall-clock mode at 100 Hz instead of lockstep simulated time')
-    p.add_argument('--domain-id', type=int, metavar='N', help='ROS_DOMAIN_ID to use')
+    p.add_argument('--domain-id', type=int, metavar='N',
+                   help='ROS_DOMAIN_ID to use, 0..101 (default: a free one in 1..101; one that '
+                   'another run holds is refused)')
+    p.add_argument('--discovery-range', choices=DISCOVERY_RANGES, default='localhost',
+                   help='ROS_AUTOMATIC_DISCOVERY_RANGE of the run: localhost (default), or '
+                   'subnet to watch it from another machine')
+    p.add_argument('--waypoints', metavar='FILE',
+                   help='a YAML list of goals [x, y, z] flown one after another through '
+                   'goal_pose; the run ends at the last one')
     p.add_argument('--force-limit', type=float, nargs=3, metavar=('FX', 'FY', 'FZ'),
                    help="the controller's per-axis actuator bound [N] (0: none on that axis)")
     p.add_argument('--processes', choices=PROCESS_LAYOUTS, default='node',
@@ -58,14 +68,18 @@ def config_from_args(args) -> RunConfig:
         raise ValueError(f'--time-limit must be > 0, got {args.time_limit}')
     if args.force_limit and not all(math.isfinite(x) and x >= 0 for x in args.force_limit):
         raise ValueError(f'--force-limit values must be finite and >= 0, got {args.force_limit}')
-    if args.domain_id is not None and args.domain_id not in DOMAIN_RANGE:
-        raise ValueError(f'--domain-id must be in {DOMAIN_RANGE.start}..{DOMAIN_RANGE.stop - 1}')
+    if args.domain_id is not None and args.domain_id not in REQUESTABLE_DOMAINS:
+        raise ValueError(f'--domain-id must be in {REQUESTABLE_DOMAINS.start}..'
+                         f'{REQUESTABLE_DOMAINS.stop - 1}, got {args.domain_id}')
     if args.seed is not None and args.seed < 0:
         raise ValueError('--seed must be >= 0')
     try:
         scenario = load_scenario(args.scenario)
     except ScenarioError as exc:
         raise ValueError(str(exc)) from None
+    waypoints = load_waypoints(args.waypoints) if args.waypoints else ()
+    if waypoints:       # the run ends at the last one: that is the plant's target
+        scenario = dataclasses.replace(scenario, target_position_m=waypoints[-1])
     if args.seed is not None:
         guidance = dataclasses.replace(scenario.params.guidance, seed=args.seed)
         scenario = dataclasses.replace(
@@ -75,7 +89,8 @@ def config_from_args(args) -> RunConfig:
                      time_limit_s=args.time_limit,
                      force_limit_n=tuple(args.force_limit) if args.force_limit else None,
                      domain_id=args.domain_id, output_dir=args.output,
-                     processes=args.processes)
+                     processes=args.processes, discovery_range=args.discovery_range,
+                     waypoints=waypoints)
 
 
 def main(argv=None):

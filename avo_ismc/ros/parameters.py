@@ -111,17 +111,21 @@ class ParameterSet:
         """Return the names of every declared parameter."""
         return sorted(self.entries)
 
-    def reject_unknown(self):
+    def reject_unknown(self, shared=()):
         """
         Raise :class:`ConfigError` for a parameter given to the node that it does not declare.
 
         rclpy silently ignores such values, so a typo in a parameters file would go unnoticed.
         The values given (``--params-file``, ``-p``) are the node's parameter overrides; rclpy
         (Jazzy) offers no public accessor for them, so this reads ``_parameter_overrides``, and
-        checks nothing if that attribute is ever gone.
+        checks nothing if that attribute is ever gone. The ``qos_overrides.*`` parameters that
+        rclpy declares for each publisher and subscription count as declared. ``shared``: the
+        keys of the ``/**:`` sections of the parameters files (:func:`shared_keys`), which are
+        meant for every node of a system, so a node ignores those it does not declare.
         """
         overrides = getattr(self.node, '_parameter_overrides', None) or {}
-        unknown = sorted(k for k in overrides if not self.node.has_parameter(k))
+        unknown = sorted(k for k in overrides
+                         if not self.node.has_parameter(k) and k not in shared)
         if unknown:
             hints = [f'{k!r} is now {RENAMED[k]}' for k in unknown if k in RENAMED]
             raise ConfigError(
@@ -151,6 +155,50 @@ class ParameterSet:
             return SetParametersResult(successful=True)
 
         self.node.add_on_set_parameters_callback(on_set)
+
+
+def params_files(args):
+    """Return the ``--params-file`` paths of a command line's ``--ros-args`` sections."""
+    out, ros = [], False
+    args = list(args or [])
+    for i, arg in enumerate(args):
+        if arg == '--ros-args':
+            ros = True
+        elif arg == '--':
+            ros = False
+        elif ros and arg == '--params-file' and i + 1 < len(args):
+            out.append(args[i + 1])
+    return out
+
+
+def shared_keys(args):
+    """
+    Return the parameter names of the ``/**:`` sections of the command line's parameters files.
+
+    A file that cannot be read gives none here; rclpy reports it when the node starts.
+    """
+    import yaml
+    keys = set()
+    for path in params_files(args):
+        try:
+            with open(path, encoding='utf-8') as f:
+                content = yaml.safe_load(f) or {}
+        except (OSError, yaml.YAMLError):
+            continue
+        section = content.get('/**', {}) if isinstance(content, dict) else {}
+        values = section.get('ros__parameters', {}) if isinstance(section, dict) else {}
+        keys |= set(_flatten(values))
+    return keys
+
+
+def _flatten(values, prefix=''):
+    """Yield the dotted names of a nested ``ros__parameters`` mapping."""
+    for key, value in (values or {}).items():
+        name = f'{prefix}{key}'
+        if isinstance(value, dict):
+            yield from _flatten(value, name + '.')
+        else:
+            yield name
 
 
 def _to_ros_default(default):

@@ -33,6 +33,10 @@ a step is in, and decides the end of the run; this plant publishes no ``/clock``
 at its own target (it goes on holding it while the others fly), and takes step k only once
 ``/clock`` has reached t_k, so no plant steps past the run's final state.
 
+**Frames**: ``odom`` is in ``world_frame`` with ``child_frame_id`` = ``base_frame``; the model is
+translational, so the orientation is the identity and the twist, which nav_msgs/Odometry gives
+in the child frame, has the world frame's axes. The ``wrench`` must be in ``world_frame``.
+
 Inputs are checked (:mod:`avo_ismc.ros.validation`): a ``wrench`` with a NaN or Inf, a force above
 1e6 N or a stamp older than the last one is rejected, counted and warned about, and never reaches
 the plant; the counts go to ``/diagnostics``.
@@ -87,6 +91,7 @@ class PlantSimulatorNode(AvoNode):
         self.recorded_ns = -1
         self.pending = False
 
+        self.frames = dict(frame_id=node.world_frame, child_frame_id=node.base_frame)
         self.odom_pub = self.publisher('odom')
         self.dist_pub = self.publisher('disturbance')
         self.fleet_member = node.fleet_member and self.mode == 'lockstep'
@@ -99,6 +104,9 @@ class PlantSimulatorNode(AvoNode):
         if self.mode == 'lockstep':
             on_wrench = self._step_lockstep
             self._start_timer = self.create_timer(0.05, self._maybe_autostart, clock=steady)
+            self.watch_lockstep(lambda: (self.started, self.k),
+                                'the wrench of the current step (a lockstep controller), or the '
+                                '~/start service' + (', and /clock' if node.fleet_member else ''))
         else:
             self.inputs = RealtimeInputs(('wrench',))
             on_wrench = lambda t_ns, force: self.inputs.put('wrench', t_ns, force)  # noqa: E731
@@ -108,7 +116,8 @@ class PlantSimulatorNode(AvoNode):
         self.held = None                # fleet member: a wrench that came before its /clock
         if self.fleet_member:
             self.subscribe('clock', lambda m: (check_clock(m),), self._on_clock)
-        self.wrench_sub = self.subscribe('wrench', check_wrench_stamped, on_wrench)
+        self.wrench_sub = self.subscribe(
+            'wrench', lambda m: check_wrench_stamped(m, node.world_frame), on_wrench)
         self.start_srv = self.create_service(Trigger, '~/start', self._on_start)
         if self.window:
             self.subscribe('recorder_progress', lambda m: (check_clock(m),), self._on_progress)
@@ -116,9 +125,13 @@ class PlantSimulatorNode(AvoNode):
         self.get_logger().info(f'{self.mode} plant, dt {self.dt} s, mass {self.vehicle.mass_kg} '
                                f'kg, disturbance {self.disturbance.params.kind}')
 
-    def diagnostic_values(self):
-        """Report the deadlines (realtime), besides the rejections."""
-        return self.deadlines.values() if self.deadlines else {}
+    def diagnostic_tasks(self, window):
+        """Report the deadlines (realtime), besides the inputs."""
+        return self.deadline_tasks(window)
+
+    def _odometry(self, t_ns):
+        """Return the state as Odometry: identity orientation, so the twist has the world axes."""
+        return conversions.odometry_cdr(t_ns, self.state.r, self.state.v, **self.frames)
 
     def _reached(self):
         return bool(np.linalg.norm(self.state.r - self.target) <= self.tolerance)
@@ -176,7 +189,7 @@ class PlantSimulatorNode(AvoNode):
         self.pending = False
         if not self.fleet_member:
             self.clock_pub.publish(conversions.clock_cdr(t_ns))
-        self.odom_pub.publish(conversions.odometry_cdr(t_ns, self.state.r, self.state.v))
+        self.odom_pub.publish(self._odometry(t_ns))
         if self.done:
             reason = 'target reached' if self._reached() else 'time limit'
             self._status(t_ns, True, f'finished: {reason}')
@@ -216,8 +229,7 @@ class PlantSimulatorNode(AvoNode):
         if 'wrench' not in self.inputs.latest:
             # hold the initial state until a controller is there, rather than free-fall
             self.k += due
-            self.odom_pub.publish(conversions.odometry_cdr(
-                self._t0_ns + self.k * self.dt_ns, self.state.r, self.state.v))
+            self.odom_pub.publish(self._odometry(self._t0_ns + self.k * self.dt_ns))
             return
         # the wrench's age is judged at each step's own time, not when the timer runs: when the
         # whole machine stalls, a late timer applies the wrench to the steps its stamp still
@@ -235,7 +247,7 @@ class PlantSimulatorNode(AvoNode):
         self.k += due
         d = self.disturbance(ns_to_s((self.k - 1) * self.dt_ns))
         t_ns = self._t0_ns + self.k * self.dt_ns
-        self.odom_pub.publish(conversions.odometry_cdr(t_ns, self.state.r, self.state.v))
+        self.odom_pub.publish(self._odometry(t_ns))
         self.dist_pub.publish(conversions.wrench_stamped_cdr(t_ns - self.dt_ns, d))
         self.deadlines.output(now_ns, wrench_ns, bool(fresh[-1]))
         if not self.done and self._reached():

@@ -79,17 +79,11 @@ def stamp_from_cdr(data, where='header'):
     return sec * 1_000_000_000 + nsec
 
 
-def qos_yaml(role):
-    """Return the ``offered_qos_profiles`` text that rosbag2 stores for a QoS role."""
-    import yaml
-    from avo_ismc.ros.common import qos_profile
-    qos = qos_profile(role)
-    return yaml.safe_dump([{
-        'history': int(qos.history), 'depth': int(qos.depth),
-        'reliability': int(qos.reliability), 'durability': int(qos.durability),
-        'deadline': {'sec': 0, 'nsec': 0}, 'lifespan': {'sec': 0, 'nsec': 0},
-        'liveliness': 1, 'liveliness_lease_duration': {'sec': 0, 'nsec': 0},
-        'avoid_ros_namespace_conventions': False}])
+def offered_qos(role):
+    """Return the ``offered_qos_profiles`` (rosbag2 version 9) of a role's publishers."""
+    from avo_ismc.recording import qos_dict
+    spec = interface.QOS_ROLES[role]
+    return [qos_dict(True, spec.transient_local, spec.depth)]
 
 
 class Recorder:
@@ -107,26 +101,34 @@ class Recorder:
         from rclpy.node import Node
         from rclpy.serialization import deserialize_message
         from std_srvs.srv import Trigger
-        from avo_ismc.ros.common import message_class, qos_profile
+        from avo_ismc.ros.common import message_class
+        from avo_ismc.ros.qos import open_profile, qos_profile
         from avo_ismc.ros import conversions
         self.node = Node(RECORDER, parameter_overrides=[])
         self.writer, self.realtime, self.progress = writer, realtime, progress
         self.final_ns = None
         self.first_odom_ns = None
         self.last_stamp_ns = None
+        self.on_odom = None             # a hook on each recorded odometry: (t_ns, CDR bytes)
         self.last_message_s = time.monotonic()
         self.graph = interface.single_graph(realtime) if graph is None else graph
         self.starter = starter
         self.subscriptions = {}
-        for edge in self.graph:
-            topic, full = edge.topic, edge.full_name
-            if not interface.is_recorded(topic, realtime):
-                continue
-            writer.add_topic(full, topic.type_name, qos_yaml(topic.qos))
+        recorded = [(edge.full_name, edge.topic) for edge in self.graph
+                    if interface.is_recorded(edge.topic, realtime)]
+        # what anyone may publish (goals, diagnostics): recorded, but not waited for
+        vehicles = sorted({e.publisher[0].strip('/') for e in self.graph
+                           if e.publisher[0] != interface.ROOT}) or None
+        recorded += interface.open_topics(vehicles)
+        self._waited = {e.full_name for e in self.graph}
+        for full, topic in recorded:
+            writer.add_topic(full, topic.type_name, offered_qos(topic.qos))
+            # the run's own topics as their publishers offer them; the open ones from anyone
+            qos = qos_profile(topic.qos) if full in self._waited else open_profile(topic.qos)
             self.subscriptions[full] = self.node.create_subscription(
                 message_class(topic.type_name), full,
                 lambda data, full=full, topic=topic: self._record(full, topic, data),
-                qos_profile(topic.qos), raw=True)
+                qos, raw=True)
         status_type = message_class(interface.topic('plant_status').type_name)
         self._status = lambda data: deserialize_message(data, status_type)
         self._clock = conversions.clock
@@ -143,11 +145,15 @@ class Recorder:
         if t_ns is None:
             t_ns = self.last_stamp_ns or 0
         self.writer.write(full, data, t_ns)
+        if full not in self._waited:
+            return          # goals and diagnostics: not part of the run's progress
         self.last_message_s = time.monotonic()
         if topic.key == 'odom':
             self.last_stamp_ns = t_ns
             if self.first_odom_ns is None:
                 self.first_odom_ns = t_ns
+            if self.on_odom is not None:
+                self.on_odom(t_ns, data)
         elif full == RUN_STATUS:        # a fleet's vehicles have their own, not the run's
             self._on_plant_status(t_ns, self._status(data))
         if self.progress is not None and topic.rate in COUNTED_RATES:
@@ -185,7 +191,7 @@ class Recorder:
             if edge.publisher not in pubs:
                 missing.append(f'{label(edge.publisher)} -> {full}')
             missing += [f'{full} -> {label(s)}' for s in edge.subscribers if s not in subs]
-            sub = self.subscriptions.get(full)
+            sub = self.subscriptions.get(full) if full in self._waited else None
             if sub is not None and sub.get_publisher_count() < 1:
                 missing.append(f'{full} -> recorder')
         if not self.realtime:

@@ -87,7 +87,8 @@ class Run:
         config = self.config
         domain_id, _lock = acquire_domain_id(config.domain_id)
         os.environ['ROS_DOMAIN_ID'] = str(domain_id)
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        discovery = config.discovery_range.upper()
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery
         bag_dir = run_directory(config, domain_id)
         os.makedirs(config.output_dir, exist_ok=True)
         with BagWriter(bag_dir) as writer:
@@ -102,6 +103,9 @@ class Run:
             self._print(f'run: {get_method(config.method).label}, {self._what()}, '
                         f'{len(config.scenario.obstacles)} obstacles, {config.mode}, '
                         f'ROS_DOMAIN_ID={domain_id}')
+            self._print(f'watch it from another terminal: export ROS_DOMAIN_ID={domain_id} '
+                        f'ROS_AUTOMATIC_DISCOVERY_RANGE={discovery}'
+                        + ('' if config.realtime else '; its clock is /clock (use_sim_time)'))
             failure = self._record(writer, bag_dir, parameters, params_path, domain_id)
         self.interrupts.release()       # the bag is closed: Ctrl-C may interrupt from here on
         if self.interrupts.kill:
@@ -165,6 +169,11 @@ class Run:
         recorder = executor = None
         try:
             recorder = self._recorder(writer, parameters)
+            if self.config.waypoints:
+                from avo_ismc.ros.waypoints import WaypointFeeder
+                feeder = WaypointFeeder(recorder.node, self.config.waypoints,
+                                        self.config.scenario.params.simulation.target_tolerance_m)
+                recorder.on_odom = feeder.on_odom
             executor = make_executor()
             executor.add_node(recorder.node)
             self._start_children(bag_dir, params_path)

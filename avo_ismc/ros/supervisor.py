@@ -20,7 +20,9 @@ import subprocess
 import tempfile
 import time
 
-DOMAIN_RANGE = range(1, 102)      # the ids whose Fast DDS ports are valid on Linux
+DOMAIN_RANGE = range(1, 102)      # the ids a run picks by itself (0 is left to the user)
+#: the ids a user may ask for: every id whose Fast DDS ports are valid on Linux
+REQUESTABLE_DOMAINS = range(0, 102)
 STOP_TIMEOUTS_S = (5.0, 3.0)      # after SIGINT, after SIGTERM; then SIGKILL
 POLL_S = 0.02
 

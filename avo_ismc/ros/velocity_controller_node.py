@@ -5,7 +5,8 @@
 ``u = m (g e3 + dvbar/dt) - K sign(v - vbar)``, with vbar from ``cmd_vel`` and dvbar/dt from
 ``cmd_accel``. ``method: avo`` is the original AVO's law, ``u = m g e3 + m (vcheck - v) /
 delta``, with vcheck from ``cmd_vel``. ``v`` comes from ``odom``. The torque is zero. The laws
-are those of :mod:`avo_ismc.core.method`.
+are those of :mod:`avo_ismc.core.method`. Every vector is in ``world_frame``; the odometry's
+twist is rotated into it from ``child_frame_id`` (:func:`avo_ismc.ros.validation.check_odometry`).
 
 **lockstep**: one force per stamp, once ``odom``, ``cmd_vel`` and ``cmd_accel`` of that stamp
 have arrived; the wrench carries the same stamp. **realtime**: a force on every ``odom``, with
@@ -31,7 +32,7 @@ import numpy as np
 
 from avo_ismc.core.method import get_method
 from avo_ismc.core.params import VehicleParams
-from avo_ismc.ros import conversions
+from avo_ismc.ros import conversions, diagnostics
 from avo_ismc.ros.common import AvoNode, ConfigError, run_node
 from avo_ismc.ros.deadlines import DeadlineMonitor
 from avo_ismc.ros.node_config import CONTROLLER
@@ -62,29 +63,37 @@ class VelocityControllerNode(AvoNode):
             raise ConfigError(f'parameter {exc}' if str(exc).startswith('force_limit_n')
                               else str(exc)) from None
         self.saturations = 0
+        self.outputs = 0
+        self.world = world = node.world_frame
         self.wrench_pub = self.publisher('wrench')
         self.status_pub = self.publisher('controller_status')
         self.deadlines = None
         if self.mode == 'lockstep':
             self.inputs = LockstepInputs(STREAMS, self._on_step)
             on_odom = lambda t_ns, _r, v, _child: self.inputs.put('odom', t_ns, v)  # noqa: E731
+            self.watch_lockstep(lambda: self.outputs, 'odom, cmd_vel and cmd_accel of the same '
+                                'stamp (a lockstep plant and guidance)')
         else:
             self.inputs = RealtimeInputs(STREAMS)
             self.deadlines = DeadlineMonitor(1.0 / node.rate_hz)
             on_odom = self._on_odom_realtime
             self._timer = self.create_timer(1.0 / node.rate_hz, self._watchdog)
-        self.subscribe('odom', check_odometry, on_odom)
-        self.subscribe('cmd_vel', check_twist_stamped,
+        self.subscribe('odom', lambda m: check_odometry(m, world), on_odom)
+        self.subscribe('cmd_vel', lambda m: check_twist_stamped(m, world),
                        lambda t_ns, v: self.inputs.put('cmd_vel', t_ns, v))
-        self.subscribe('cmd_accel', check_accel_stamped,
+        self.subscribe('cmd_accel', lambda m: check_accel_stamped(m, world),
                        lambda t_ns, a: self.inputs.put('cmd_accel', t_ns, a))
         self.parameter_set.on_update(self._apply_updates)
         self.get_logger().info(f'{self.mode} {self.method.name} controller')
 
-    def diagnostic_values(self):
-        """Report the saturations and the deadlines (realtime), besides the rejections."""
-        return {'saturations': self.saturations, **(self.deadlines.values() if self.deadlines
-                                                    else {})}
+    def diagnostic_tasks(self, window):
+        """Report the saturations and the deadlines (realtime), besides the inputs."""
+        saturated = window.delta('saturations', self.saturations)
+        force = diagnostics.Task(
+            'force', diagnostics.WARN if saturated else diagnostics.OK,
+            f'saturated in {saturated} of the last period\'s outputs' if saturated else 'ok',
+            {'saturations': str(self.saturations)})
+        return [force] + self.deadline_tasks(window)
 
     def _apply_updates(self, values, changed):
         if 'force_limit_n' in changed:
@@ -96,7 +105,8 @@ class VelocityControllerNode(AvoNode):
         self.saturations += force.saturated
         if not force.finite:
             self.get_logger().error('non-finite force computed; publishing the hover thrust')
-        self.wrench_pub.publish(conversions.wrench_stamped_cdr(t_ns, force.u))
+        self.outputs += 1
+        self.wrench_pub.publish(conversions.wrench_stamped_cdr(t_ns, force.u, self.world))
         extra = None
         if self.deadlines is not None:
             self.deadlines.output(self.get_clock().now().nanoseconds, odom_ns,

@@ -1,0 +1,253 @@
+"""
+Every seam with the rest of ROS, against clients that are not the package's.
+
+The clients are rclpy publishers and subscriptions made here with ``QoSProfile`` defaults
+(reliable, volatile: ``ros2 topic pub``, most nodes) or ``qos_profile_sensor_data`` (best effort:
+drivers, PX4's bridge), never with the package's own QoS helpers. The nodes are started bare, as
+``ros2 run avo_ismc <node>`` starts them.
+"""
+
+import math
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
+from nav_msgs.msg import Odometry
+import pytest
+from rclpy.qos import (DurabilityPolicy, qos_profile_sensor_data, QoSProfile,
+                       ReliabilityPolicy)
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import PointCloud2
+from std_srvs.srv import SetBool
+
+DEFAULT = QoSProfile(depth=10)
+SENSOR = qos_profile_sensor_data
+PROFILES = {'default': DEFAULT, 'sensor_data': SENSOR}
+
+
+def _stamped(msg, obs, frame='world'):
+    msg.header.stamp = obs.node.get_clock().now().to_msg()
+    msg.header.frame_id = frame
+    return msg
+
+
+def _odometry(obs, yaw=0.0, v=(0.0, 0.0, 0.0), frame='world'):
+    msg = _stamped(Odometry(), obs, frame)
+    msg.child_frame_id = 'base_link'
+    msg.pose.pose.position.z = 5.0
+    msg.pose.pose.orientation.z = math.sin(yaw / 2)
+    msg.pose.pose.orientation.w = math.cos(yaw / 2)
+    msg.twist.twist.linear.x, msg.twist.twist.linear.y, msg.twist.twist.linear.z = v
+    return msg
+
+
+def _values(status):
+    return {kv.key: kv.value for kv in status.values}
+
+
+def _statuses(obs):
+    """{status name: newest DiagnosticStatus} of /diagnostics, as the observer takes them."""
+    latest = {}
+
+    def keep(msg):
+        for status in msg.status:
+            latest[status.name] = status
+    obs.node.create_subscription(DiagnosticArray, '/diagnostics', keep, DEFAULT)
+    return latest
+
+
+@pytest.mark.parametrize('odom_qos,cloud_qos', [('default', 'sensor_data'),
+                                                ('sensor_data', 'default')])
+def test_a_bare_guidance_is_fed_by_ordinary_publishers(nodes, observer, odom_qos, cloud_qos):
+    """``ros2 run avo_ismc guidance_node``, fed /odom and an empty /obstacles/cloud."""
+    log = nodes.start('guidance', 'guidance_node')
+    log.wait_for('realtime guidance', 60)
+    obs = observer
+    odom = obs.node.create_publisher(Odometry, '/odom', PROFILES[odom_qos])
+    cloud = obs.node.create_publisher(PointCloud2, '/obstacles/cloud', PROFILES[cloud_qos])
+    got = {'default': [], 'sensor_data': []}
+    for name, qos in PROFILES.items():
+        obs.node.create_subscription(TwistStamped, '/cmd_vel',
+                                     lambda m, n=name: got[n].append(m), qos)
+    statuses = _statuses(obs)
+    obs.every(0.02, lambda: odom.publish(_odometry(obs)))
+    obs.every(0.05, lambda: cloud.publish(_stamped(PointCloud2(), obs)))
+    obs.wait_for(lambda: len(got['default']) > 20 and len(got['sensor_data']) > 20, 60,
+                 'cmd_vel at both QoS')
+    msg = got['default'][-1]
+    assert msg.header.frame_id == 'world'
+    assert all(math.isfinite(x) for x in (msg.twist.linear.x, msg.twist.linear.y))
+    # it flies towards the default target (22, 0, 5) once the inputs are fresh
+    obs.wait_for(lambda: got['default'][-1].twist.linear.x > 0.1, 30, 'a command to the target')
+    obs.wait_for(lambda: 'guidance: inputs' in statuses, 10, 'the inputs status')
+    values = _values(statuses['guidance: inputs'])
+    assert values['incompatible_qos_total'] == '0' and values['rejected_total'] == '0'
+    assert statuses['guidance: inputs'].hardware_id == '/'
+
+
+def test_the_controller_reads_the_odometry_twist_in_the_child_frame(nodes, observer):
+    """
+    Yaw 90 degrees and twist.linear.x = 1 is the world velocity (0, 1, 0). With the command
+    vbar = (0.5, 0.5, 0) the sliding variable v - vbar is (-0.5, 0.5, 0), so the law
+    u = m g e3 - K sign(v - vbar) pushes +x and -y; read as a world velocity (1, 0, 0) it
+    would push -x and +y.
+    """
+    log = nodes.start('controller', 'velocity_controller_node')
+    log.wait_for('realtime ismc controller', 60)
+    obs = observer
+    odom = obs.node.create_publisher(Odometry, '/odom', SENSOR)
+    cmd = obs.node.create_publisher(TwistStamped, '/cmd_vel', DEFAULT)
+    accel = obs.node.create_publisher(AccelStamped, '/cmd_accel', DEFAULT)
+    forces = []
+    obs.node.create_subscription(WrenchStamped, '/wrench', forces.append, DEFAULT)
+
+    def feed():
+        command = _stamped(TwistStamped(), obs)
+        command.twist.linear.x = command.twist.linear.y = 0.5
+        cmd.publish(command)
+        accel.publish(_stamped(AccelStamped(), obs))
+        odom.publish(_odometry(obs, yaw=math.pi / 2, v=(1.0, 0.0, 0.0)))
+    obs.every(0.02, feed)
+    obs.wait_for(lambda: len(forces) > 30, 60, 'wrenches')
+    f = forces[-1].wrench.force
+    assert forces[-1].header.frame_id == 'world'
+    assert f.x > 0.1 and f.y < -0.1 and f.x == -f.y
+    assert f.z == pytest.approx(9.81)
+
+
+def test_odometry_in_another_frame_is_rejected_counted_and_named(nodes, observer):
+    log = nodes.start('guidance', 'guidance_node')
+    log.wait_for('realtime guidance', 60)
+    obs = observer
+    odom = obs.node.create_publisher(Odometry, '/odom', DEFAULT)
+    statuses = _statuses(obs)
+    obs.every(0.05, lambda: odom.publish(_odometry(obs, frame='odom')))
+    obs.wait_for(lambda: log.has("odom: rejected a message (wrong frame): header.frame_id: "
+                                 "frame 'odom' is not the world frame 'world'"), 30,
+                 'the warning naming the frame')
+
+    def counted():
+        status = statuses.get('guidance: inputs')
+        return status is not None and int(_values(status).get('rejected odom wrong frame', 0))
+    obs.wait_for(counted, 15, 'the wrong-frame count on /diagnostics')
+    assert statuses['guidance: inputs'].level == DiagnosticStatus.WARN
+
+
+def test_goal_pose_moves_the_target_and_hold_stops_until_released(nodes, observer):
+    log = nodes.start('guidance', 'guidance_node')
+    log.wait_for('realtime guidance', 60)
+    obs = observer
+    odom = obs.node.create_publisher(Odometry, '/odom', DEFAULT)
+    cloud = obs.node.create_publisher(PointCloud2, '/obstacles/cloud', DEFAULT)
+    goal = obs.node.create_publisher(PoseStamped, '/goal_pose', DEFAULT)   # as RViz sends it
+    status = []
+    obs.node.create_subscription(DiagnosticArray, '/guidance/status',
+                                 lambda m: status.append(m.status[0]), DEFAULT)
+    obs.every(0.02, lambda: odom.publish(_odometry(obs)))
+    obs.every(0.05, lambda: cloud.publish(_stamped(PointCloud2(), obs)))
+    obs.wait_for(lambda: status and _values(status[-1])['target_position_m'] == '22 0 5',
+                 60, 'the default target in the status')
+    pose = _stamped(PoseStamped(), obs)
+    pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = 0.0, 0.05, 5.0
+    obs.wait_for(lambda: goal.get_subscription_count() > 0, 30, 'the goal_pose subscription')
+    goal.publish(pose)
+    obs.wait_for(lambda: _values(status[-1])['target_position_m'] == '0 0.05 5', 15,
+                 'the new target')
+    values = _values(status[-1])
+    assert abs(float(values['target_distance_m']) - 0.05) < 1e-9
+    assert values['reached'] == 'true'          # within target_tolerance_m (0.1 m)
+    log.wait_for('goal_pose: new target [0.0, 0.05, 5.0]', 5)
+    client = obs.node.create_client(SetBool, '/guidance/hold')
+    obs.wait_for(client.service_is_ready, 30, 'the ~/hold service')
+    for hold, message in ((True, 'safe stop: hold (~/hold)'), (False, 'admissible')):
+        future = client.call_async(SetBool.Request(data=hold))
+        obs.wait_for(future.done, 15, f'the answer to hold {hold}')
+        assert future.result().success
+        obs.wait_for(lambda m=message: status[-1].message == m, 15, f'status {message!r}')
+        assert _values(status[-1])['hold'] == str(hold).lower()
+
+
+def test_a_remaining_mismatch_warns_once_naming_topic_and_policy(nodes, observer):
+    """A lockstep node keeps its reliable, transient-local inputs: a volatile one is refused."""
+    log = nodes.start('controller', 'velocity_controller_node', '-p', 'mode:=lockstep')
+    log.wait_for('lockstep ismc controller', 60)
+    obs = observer
+    statuses = _statuses(obs)
+    pub = obs.node.create_publisher(TwistStamped, '/cmd_vel', DEFAULT)
+    obs.wait_for(lambda: log.has('/cmd_vel: a publisher offers an incompatible QoS (policy '
+                                 'DURABILITY)'), 30, 'the warning')
+    obs.wait_for(lambda: 'velocity_controller: inputs' in statuses and _values(
+        statuses['velocity_controller: inputs'])['incompatible_qos_total'] != '0', 15,
+        'the incompatible-QoS count')
+    values = _values(statuses['velocity_controller: inputs'])
+    assert values['incompatible_qos /cmd_vel requested DURABILITY'] == '1'
+    # once per topic and policy: a second such publisher is counted, not warned about again
+    obs.node.create_publisher(TwistStamped, '/cmd_vel', DEFAULT)
+    obs.wait_for(lambda: int(_values(statuses['velocity_controller: inputs'])[
+        'incompatible_qos_total']) >= 2, 15, 'the second mismatch counted')
+    log.has('')
+    assert sum('incompatible QoS' in line for line in log.lines) == 1
+    obs.node.destroy_publisher(pub)
+    # the level comes from the last period: OK again once nothing new happens
+    obs.wait_for(lambda: statuses['velocity_controller: inputs'].level == DiagnosticStatus.OK,
+                 15, 'the inputs status back to OK')
+
+
+def test_qos_overrides_set_a_topics_policies(nodes, observer, tmp_path):
+    """qos_overrides in a shared parameters file (the /** section) and on the command line."""
+    params = tmp_path / 'params.yaml'
+    params.write_text(
+        '/**:\n  ros__parameters:\n    qos_overrides:\n'
+        '      /cmd_vel:\n        publisher:\n          reliability: best_effort\n'
+        '          depth: 3\n'
+        '      /wrench:\n        publisher:\n          reliability: best_effort\n')
+    log = nodes.start('guidance', 'guidance_node', '--params-file', str(params), '-p',
+                      'qos_overrides./odom.subscription.reliability:=reliable')
+    log.wait_for('realtime guidance', 60)
+    obs = observer
+    obs.wait_for(lambda: obs.node.get_publishers_info_by_topic('/cmd_vel'), 30,
+                 'the cmd_vel publisher')
+    (info,) = obs.node.get_publishers_info_by_topic('/cmd_vel')
+    assert info.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+    assert info.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL    # not overridden
+    (sub,) = obs.node.get_subscriptions_info_by_topic('/odom')
+    assert sub.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+    # /wrench is not the guidance's: the shared section's key is for another node
+
+
+def test_an_unknown_qos_override_in_a_nodes_own_section_is_refused():
+    from ros_helpers import config_errors
+    code, errors, _ = config_errors('avo_ismc.ros.guidance_node', '-p',
+                                    'qos_overrides./odmo.subscription.reliability:=reliable')
+    assert code == 2 and len(errors) == 1
+    assert "'qos_overrides./odmo.subscription.reliability'" in errors[0]
+
+
+def test_a_lockstep_node_without_clock_says_what_it_waits_for(nodes):
+    log = nodes.start('obstacles', 'obstacle_publisher_node', '-p', 'mode:=lockstep')
+    line = log.wait_for('lockstep: no step for 5 s; waiting for /clock', 30)
+    assert 'mode:=realtime' in line
+
+
+def test_a_lockstep_obstacle_publisher_steps_with_a_best_effort_clock(nodes, observer):
+    """As ``ros2 bag play --clock`` or a simulator publishes /clock: best effort, volatile."""
+    log = nodes.start('obstacles', 'obstacle_publisher_node', '-p', 'mode:=lockstep')
+    log.wait_for('45 obstacles', 60)
+    obs = observer
+    clock = obs.node.create_publisher(Clock, '/clock', QoSProfile(
+        depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))      # rclcpp::ClockQoS
+    clouds = []
+    obs.node.create_subscription(PointCloud2, '/obstacles/cloud', clouds.append, SENSOR)
+    # only the best-effort subscription matches this publisher (the other one is reliable)
+    obs.wait_for(lambda: clock.get_subscription_count() == 1, 30, 'the /clock subscription')
+    sent = [0]
+
+    def tick():
+        sent[0] += 1
+        msg = Clock()
+        msg.clock.nanosec = sent[0] * 10_000_000
+        clock.publish(msg)
+    obs.every(0.02, tick)
+    obs.wait_for(lambda: len(clouds) > 10, 30, 'clouds stepped by /clock')
+    stamps = [c.header.stamp.nanosec for c in clouds]
+    assert stamps == sorted(set(stamps)) and all(s % 10_000_000 == 0 for s in stamps)
+    assert clouds[-1].width == 45 and clouds[-1].header.frame_id == 'world'
