@@ -5,7 +5,8 @@ import pytest
 
 from avo_ismc.core.dynamics import (E3, Disturbance, IntegralSlidingModeController,
                                     PlantState, ProportionalController, VelocityFilter,
-                                    filtered_position, plant_step, steps_with_held_force)
+                                    filtered_position, plant_step, steps_with_forces,
+                                    steps_with_held_force)
 from avo_ismc.core.params import ControllerParams, DisturbanceParams, VehicleParams
 
 VEHICLE = VehicleParams()
@@ -150,3 +151,38 @@ def test_filter_starts_at_vehicle_velocity_and_stays_in_the_speed_ball():
         v_bar, _ = filt.output(np.array([1.5, 0.0, 0.0]))
         filt.advance(0.01)
         assert np.linalg.norm(v_bar) <= 1.5 + 1e-12
+
+
+def test_a_catch_up_gives_each_step_the_force_of_its_own_time():
+    """
+    After a stall, three wrenches queued at 0.0, 0.025 and 0.05 s; ten steps of 0.01 s at once.
+    Steps 0-2 take the first, 3-4 the second, 5-9 the third (a force applies from its stamp on,
+    the step at 0.05 s included): exactly the loop that takes each
+    wrench when its time comes, not the newest one for all. A force older than the timeout at a
+    step's start gives that step zero force.
+    """
+    dt, timeout = 0.01, 0.1
+    sin = Disturbance(DisturbanceParams())
+    hover = VEHICLE.mass_kg * VEHICLE.gravity_mps2 * E3
+    forces = [hover + [0.5, 0, 0], hover + [0, -0.4, 0], hover + [0.1, 0.2, -0.3]]
+    stamps = [0.0, 0.025, 0.05]
+    steps = np.arange(10) * 10_000_000 / 1e9
+    start = PlantState(0.0, np.array([0.0, 0.0, 5.0]), np.array([0.2, 0.0, 0.0]))
+    state, fresh, index = steps_with_forces(start, stamps, forces, steps, timeout, sin, dt,
+                                            VEHICLE)
+    assert index.tolist() == [0, 0, 0, 1, 1, 2, 2, 2, 2, 2] and fresh.all()
+    expected = start
+    for t, i in zip(steps, [0, 0, 0, 1, 1, 2, 2, 2, 2, 2]):
+        expected = plant_step(expected, np.asarray(forces[i]), sin(t), dt, VEHICLE)
+    np.testing.assert_array_equal(state.r, expected.r)
+    np.testing.assert_array_equal(state.v, expected.v)
+    newest_only, _ = steps_with_held_force(start, forces[-1], stamps[-1], steps, timeout, sin,
+                                           dt, VEHICLE)
+    assert not np.array_equal(newest_only.v, state.v)       # what the plant used to do
+    # the steps before every stamp take the first force; a stale one gives zero force
+    late = np.arange(10) * 0.03 - 0.02                       # -0.02 .. 0.25 s
+    _, fresh, index = steps_with_forces(start, stamps, forces, late, timeout, sin, dt, VEHICLE)
+    assert index.tolist() == [0, 0, 1, 2, 2, 2, 2, 2, 2, 2]
+    assert fresh.tolist() == [True] * 6 + [False] * 4      # 0.16 s is 0.11 s after 0.05 s
+    with pytest.raises(ValueError, match='increasing'):
+        steps_with_forces(start, [0.05, 0.0], forces[:2], steps, timeout, sin, dt, VEHICLE)

@@ -65,12 +65,35 @@ def steps_with_held_force(state: PlantState, force: np.ndarray, force_stamp_s: f
     same state as those steps taken one by one. ``disturbance(t)`` is d at the step's start.
     Returns the new state and a boolean array: which steps had the force.
     """
-    step_s = np.asarray(step_s, dtype=float)
-    fresh = step_s - float(force_stamp_s) <= timeout_s
-    zero = np.zeros(3)
-    for t, has_force in zip(step_s, fresh):
-        state = plant_step(state, force if has_force else zero, disturbance(t), dt, vehicle)
+    state, fresh, _ = steps_with_forces(state, [force_stamp_s], [force], step_s, timeout_s,
+                                        disturbance, dt, vehicle)
     return state, fresh
+
+
+def steps_with_forces(state: PlantState, stamps_s, forces, step_s, timeout_s: float,
+                      disturbance, dt: float, vehicle: VehicleParams):
+    """
+    Integrate consecutive steps under the forces that were commanded for them.
+
+    ``stamps_s`` (W,), increasing, and ``forces`` (W, 3) are the commands received, oldest
+    first: each applies from its stamp until the next one's, as an actuator that takes each
+    command in turn would apply it. Step j, starting at ``step_s[j]``, takes the newest force
+    stamped at or before it (the first one for a step before every stamp), or zero force when
+    that force is more than ``timeout_s`` old at the step's start. A catch-up after a stall
+    therefore gives every step the command of its own time, not the newest one for all.
+    Returns the new state, which steps had a fresh force, and the index of the force of each.
+    """
+    step_s = np.asarray(step_s, dtype=float)
+    stamps = np.asarray(stamps_s, dtype=float).reshape(-1)
+    forces = np.asarray(forces, dtype=float).reshape(-1, 3)
+    if len(stamps) == 0 or len(stamps) != len(forces) or np.any(np.diff(stamps) < 0):
+        raise ValueError('stamps_s must be increasing, one per force, and not empty')
+    index = np.maximum(np.searchsorted(stamps, step_s, side='right') - 1, 0)
+    fresh = step_s - stamps[index] <= timeout_s
+    zero = np.zeros(3)
+    for t, i, has_force in zip(step_s, index, fresh):
+        state = plant_step(state, forces[i] if has_force else zero, disturbance(t), dt, vehicle)
+    return state, fresh, index
 
 
 def filter_derivative(v_check: np.ndarray, v_bar: np.ndarray, delta_s: float) -> np.ndarray:

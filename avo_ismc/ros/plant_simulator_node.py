@@ -46,8 +46,7 @@ import numpy as np
 from rclpy.clock import Clock, ClockType
 from std_srvs.srv import Trigger
 
-from avo_ismc.core.dynamics import (Disturbance, PlantState, plant_step,
-                                    steps_with_held_force)
+from avo_ismc.core.dynamics import Disturbance, PlantState, plant_step, steps_with_forces
 from avo_ismc.core.params import VehicleParams
 from avo_ismc.core.timebase import dt_to_ns, ns_to_s, step_stamp
 from avo_ismc.ros import conversions
@@ -109,9 +108,10 @@ class PlantSimulatorNode(AvoNode):
                                 '~/start service' + (', and /clock' if node.fleet_member else ''))
         else:
             self.inputs = RealtimeInputs(('wrench',))
-            on_wrench = lambda t_ns, force: self.inputs.put('wrench', t_ns, force)  # noqa: E731
+            on_wrench = self._on_wrench_realtime
             self.deadlines = DeadlineMonitor(self.dt)
             self._timer = self.create_timer(self.dt, self._step_realtime)
+        self.wrenches = []              # realtime: the wrenches since the last step, oldest first
         self.clock_ns = -1              # fleet member: the newest /clock, the steps allowed
         self.held = None                # fleet member: a wrench that came before its /clock
         if self.fleet_member:
@@ -210,6 +210,11 @@ class PlantSimulatorNode(AvoNode):
         self.dist_pub.publish(conversions.wrench_stamped_cdr(t_ns, d))
 
     # ------------------------------------------------------------------ realtime
+    def _on_wrench_realtime(self, t_ns, force):
+        """Queue a wrench for the steps it covers (stamps never go back: the guard checks)."""
+        self.inputs.put('wrench', t_ns, force)
+        self.wrenches.append((t_ns, force))
+
     def _step_realtime(self):
         """
         Realtime: integrate up to the clock, and publish the state.
@@ -231,16 +236,21 @@ class PlantSimulatorNode(AvoNode):
             self.k += due
             self.odom_pub.publish(self._odometry(self._t0_ns + self.k * self.dt_ns))
             return
-        # the wrench's age is judged at each step's own time, not when the timer runs: when the
-        # whole machine stalls, a late timer applies the wrench to the steps its stamp still
-        # covers, and zero force only beyond command_timeout_s (judged at the time of the
-        # timer, a catch-up of 0.11 s gave 11 steps of free fall, 1 m/s)
+        # each step takes the wrench of its own time, judged stale at the step's own time, not
+        # when the timer runs: when the whole machine stalls, a late timer applies each queued
+        # wrench to the steps it covers, and zero force only beyond command_timeout_s (judged
+        # at the time of the timer, a catch-up of 0.11 s gave 11 steps of free fall, 1 m/s)
         wrench_ns = self.inputs.latest['wrench'].t_ns
+        queue = self.wrenches
         # times of the run (from t0): the disturbance's time, and exact enough in float
         step_s = (self.k + np.arange(due)) * self.dt_ns / 1e9
-        self.state, fresh = steps_with_held_force(
-            self.state, self.inputs.value('wrench'), ns_to_s(wrench_ns - self._t0_ns), step_s,
+        stamps_s = [ns_to_s(t - self._t0_ns) for t, _ in queue]
+        self.state, fresh, index = steps_with_forces(
+            self.state, stamps_s, [f for _, f in queue], step_s,
             self.values['node'].command_timeout_s, self.disturbance, self.dt, self.vehicle)
+        # what the steps to come may still need: the wrench of the last step taken, and the
+        # ones stamped after it
+        self.wrenches = queue[int(index[-1]):]
         if not fresh.all():
             self.get_logger().warning('wrench: stale, applying zero force',
                                       throttle_duration_sec=1.0)
