@@ -129,3 +129,33 @@ def test_truncated_or_foreign_bytes_are_refused():
         cdr.read_odometry(b'\x00\x07' + data[2:])
     with pytest.raises(cdr.CdrError):
         cdr.read_clock(data[:6])
+
+
+def test_a_marker_template_filled_in_is_what_rclpy_serialises():
+    """The obstacle publisher's MarkerArray: serialised once, then stamped and moved in place."""
+    from visualization_msgs.msg import MarkerArray
+    from avo_ismc.ros import conversions
+    from avo_ismc.ros.cdr_template import CdrTemplate, sentinel_position, sentinel_stamp
+    rng = np.random.default_rng(3)
+    names = [f'obs_{i:0{1 + i % 4}d}' for i in range(57)]        # names of several lengths
+    radii = rng.uniform(0.1, 2.0, len(names))
+
+    def markers(stamps, positions):
+        return MarkerArray(markers=[conversions.sphere_marker(t, n, i, p, r)
+                                    for i, (n, t, p, r) in enumerate(
+                                        zip(names, stamps, positions, radii))])
+    sentinels = markers([s * 10**9 + ns for s, ns in map(sentinel_stamp, range(len(names)))],
+                        [sentinel_position(i) for i in range(len(names))])
+    template = CdrTemplate(serialize_message(sentinels), len(names))
+    for t_ns in (0, 1_500_000_000, 12_345_678_901):
+        positions = rng.normal(0, 50, (len(names), 3))
+        filled = template.fill(t_ns, positions)
+        expected = markers([t_ns] * len(names), positions)
+        # rclpy leaves its alignment padding as it finds it: compare the messages (the
+        # expected one through rclpy too, for its float32 colours), and the sizes
+        reference = serialize_message(expected)
+        assert deserialize_message(filled, MarkerArray) == deserialize_message(
+            reference, MarkerArray)
+        assert len(filled) == len(reference)
+    with pytest.raises(ValueError, match='item 0'):
+        CdrTemplate(serialize_message(markers([0] * len(names), positions)), len(names))

@@ -44,6 +44,7 @@ import numpy as np
 from avo_ismc.core.scenario import load_scenario, ScenarioError
 from avo_ismc.core.timebase import due, due_phased, dt_to_ns, ns_to_s
 from avo_ismc.ros import conversions, interface
+from avo_ismc.ros.cdr_template import CdrTemplate, sentinel_position, sentinel_stamp
 from avo_ismc.ros.common import AvoNode, ConfigError, run_node
 from avo_ismc.ros.qos import open_profile
 from avo_ismc.ros.node_config import OBSTACLES, per_obstacle_period_s
@@ -125,19 +126,26 @@ class ObstaclePublisherNode(AvoNode):
         return False
 
     def _markers(self, t_ns, positions):
-        """Return the MarkerArray at ``t_ns``: built once, then only stamped and moved."""
-        if self._marker_array is None:
-            self._marker_array = MarkerArray(markers=[
-                conversions.sphere_marker(t_ns, ident, i, positions[i], self.field.radius[i])
-                for i, ident in enumerate(self.field.ids)]
-                or [conversions.delete_all_marker(t_ns)])
-        stamp = conversions.ns_to_stamp(t_ns)
-        for marker, (x, y, z) in zip(self._marker_array.markers, positions.tolist()):
-            marker.header.stamp = stamp
-            marker.pose.position.x, marker.pose.position.y, marker.pose.position.z = x, y, z
+        """
+        Return the MarkerArray at ``t_ns``, as CDR bytes when there are obstacles.
+
+        The bytes are serialised once, then only stamped and moved in place
+        (:mod:`avo_ismc.ros.cdr_template`): rclpy takes 100 ms to serialise 1,000 markers, ten
+        periods of this node.
+        """
         if not len(positions):
-            self._marker_array.markers[0].header.stamp = stamp
-        return self._marker_array
+            return MarkerArray(markers=[conversions.delete_all_marker(
+                t_ns, frame_id=self.values['node'].world_frame)])
+        if self._marker_array is None:
+            from rclpy.serialization import serialize_message
+            sentinels = MarkerArray(markers=[
+                conversions.sphere_marker(
+                    sec * 1_000_000_000 + nanosec, ident, i, sentinel_position(i),
+                    self.field.radius[i], frame_id=self.values['node'].world_frame)
+                for i, ident in enumerate(self.field.ids)
+                for sec, nanosec in (sentinel_stamp(i),)])
+            self._marker_array = CdrTemplate(serialize_message(sentinels), len(positions))
+        return self._marker_array.fill(t_ns, positions)
 
     def publish_at(self, t_ns, scenario_t_ns=None):
         """Publish the obstacles at ``t_ns`` (scenario time, if other): see the docstring."""
@@ -156,7 +164,8 @@ class ObstaclePublisherNode(AvoNode):
                                                            frame_id=node.world_frame,
                                                            child_frame_id=ids[i]))
         if self._due('states', t_ns, node.states_period_s):
-            self.states_pub.publish(conversions.obstacle_states(t_ns, ids, pos, vel))
+            self.states_pub.publish(conversions.obstacle_states(t_ns, ids, pos, vel,
+                                                                node.world_frame))
         self.cloud_pub.publish(conversions.obstacle_cloud_cdr(
             t_ns, self.cloud_ids, pos, vel, self.field.radius, frame_id=node.world_frame))
 
