@@ -3,7 +3,8 @@ Real time at scale: realtime runs at 45, 300 and 1,000 obstacles, and lockstep s
 
 Usage (from the repository, in the workspace environment)::
 
-    bash scripts/env.sh python benchmarks/realtime.py [--quick] [--time-limit S]
+    bash scripts/env.sh python benchmarks/realtime.py [--quick] [--time-limit S] [--repeats N]
+        [--scenes N [N ...]] [--no-lockstep]
 
 1. **A bare timer.** How late a plain 100 Hz loop (``time.sleep`` to absolute deadlines) wakes
    on this machine: idle, and beside each realtime run (a canary process), the floor of any
@@ -19,7 +20,10 @@ Usage (from the repository, in the workspace environment)::
    step of each process (from ``/proc/<pid>/stat``), and the 45-obstacle step time over a bare
    two-process rclpy ping-pong round trip measured in the same run (``benchmarks/lockstep.py``).
 
-``--quick`` makes every part short, to check that it works. The last line is one JSON object.
+``--repeats N`` runs each realtime scene N times (``--scenes`` picks them, ``--no-lockstep``
+skips part 3) and reports, per run and in total, the steps in collision, the minimum clearance
+and the obstacle publisher's late periods. ``--quick`` makes every part short, to check that it
+works. The last line is one JSON object.
 """
 
 import argparse
@@ -97,7 +101,10 @@ def _orchestrated(n, realtime, time_limit, out):
                    cpu={k: round(v, 3) for k, v in outcome.cpu_s.items()})
     if realtime:
         d = rec.deadlines
+        obstacles = d['obstacle_publisher']
         figures.update(canary=canary_figures, decision_hz=d['guidance']['rate_hz'],
+                       obstacles_late_pct=100.0 * obstacles['late'] / max(
+                           1, obstacles['outputs'] + obstacles['late']),
                        miss_pct=max(f['miss_pct'] for f in d.values()),
                        latency_ms_p99=d['velocity_controller']['latency_ms_p99'],
                        deadlines=d)
@@ -119,34 +126,63 @@ def main(argv=None):
     parser.add_argument('--quick', action='store_true', help='short runs, to check it works')
     parser.add_argument('--time-limit', type=float, default=60.0,
                         help='wall seconds of the 300- and 1,000-obstacle realtime runs')
+    parser.add_argument('--repeats', type=int, default=1, metavar='N',
+                        help='realtime runs of each scene (default 1)')
+    parser.add_argument('--scenes', type=int, nargs='+', default=[45, 300, 1000], metavar='N',
+                        help='the realtime scenes, by obstacle count (45: the paper\'s)')
+    parser.add_argument('--no-lockstep', action='store_true', help='skip the lockstep part')
     args = parser.parse_args(argv)
+    if args.repeats < 1:
+        parser.error('--repeats must be >= 1')
     quick = args.quick
     figures = {}
     p99, worst, late = bare_timer(2.0 if quick else 10.0)
     print(f'bare 100 Hz loop: lateness p99 {p99:.2f} ms, max {worst:.2f} ms, {late:.1f} % of '
           'the periods more than 5 ms late', flush=True)
     figures.update(bare_timer_p99_ms=round(p99, 3), bare_timer_late_pct=round(late, 2))
-    for n in (45, 300, 1000):
+    for n in args.scenes:
         limit = (3.0 if quick else None) if n == 45 else (3.0 if quick else args.time_limit)
         if quick and n == 1000:
             continue
-        f = orchestrated(n, True, limit)
-        print(f'realtime, {n} obstacles ({f["wall_s"]:.1f} s): {f["decision_hz"]:.1f} decisions '
-              f'per second, worst node missed {f["miss_pct"]:.2f} % of its periods, p99 '
-              f'latency odom -> wrench {f["latency_ms_p99"]:.2f} ms, {f["collision_steps"]} '
-              f'steps in collision (min clearance {f["min_clearance_mm"]:+.3f} mm), max |v| '
-              f'{f["max_speed_mps"]:.4f} m/s; cpu [s] {f["cpu"]}; a bare 100 Hz loop beside '
-              f'it: p99 lateness {f["canary"]["p99_ms"]:.2f} ms, {f["canary"]["late_pct"]:.1f} '
-              '% of its periods more than 5 ms late', flush=True)
-        for node, d in f['deadlines'].items():
-            print(f'    {node}: {d["rate_hz"]:.1f} Hz, {d["missed"]} missed ({d["late"]} late, '
-                  f'{d["stale"]} stale), p99 latency {d["latency_ms_p99"]:.2f} ms', flush=True)
+        runs = []
+        for rep in range(args.repeats):
+            f = orchestrated(n, True, limit)
+            runs.append(f)
+            print(f'realtime, {n} obstacles, run {rep + 1} of {args.repeats} ({f["wall_s"]:.1f} '
+                  f's): {f["decision_hz"]:.1f} decisions per second, worst node missed '
+                  f'{f["miss_pct"]:.2f} % of its periods, the obstacle publisher was late in '
+                  f'{f["obstacles_late_pct"]:.2f} %, p99 latency odom -> wrench '
+                  f'{f["latency_ms_p99"]:.2f} ms, {f["collision_steps"]} steps in collision '
+                  f'(min clearance {f["min_clearance_mm"]:+.3f} mm), max |v| '
+                  f'{f["max_speed_mps"]:.4f} m/s; cpu [s] {f["cpu"]}; a bare 100 Hz loop beside '
+                  f'it: p99 lateness {f["canary"]["p99_ms"]:.2f} ms, '
+                  f'{f["canary"]["late_pct"]:.1f} % of its periods more than 5 ms late',
+                  flush=True)
+            for node, d in f['deadlines'].items():
+                print(f'    {node}: {d["rate_hz"]:.1f} Hz, {d["missed"]} missed ({d["late"]} '
+                      f'late, {d["stale"]} stale), p99 latency {d["latency_ms_p99"]:.2f} ms',
+                      flush=True)
+        f = runs[-1]
+        contact = [r for r in runs if r['collision_steps']]
+        print(f'realtime, {n} obstacles, {len(runs)} runs: {len(runs) - len(contact)} without '
+              f'contact, {sum(r["collision_steps"] for r in runs)} steps in collision in all, '
+              f'min clearance {min(r["min_clearance_mm"] for r in runs):+.3f} mm, obstacle '
+              f'publisher late {max(r["obstacles_late_pct"] for r in runs):.2f} % at most',
+              flush=True)
         figures.update({f'decision_hz_{n}': round(f['decision_hz'], 2),
                         f'miss_pct_{n}': round(f['miss_pct'], 3),
                         f'latency_ms_p99_{n}': round(f['latency_ms_p99'], 3),
-                        f'collision_steps_{n}': f['collision_steps'],
-                        f'canary_late_pct_{n}': round(f['canary']['late_pct'], 2),
-                        f'max_speed_mps_{n}': round(f['max_speed_mps'], 4)})
+                        f'collision_steps_{n}': [r['collision_steps'] for r in runs],
+                        f'min_clearance_mm_{n}': [round(r['min_clearance_mm'], 3)
+                                                  for r in runs],
+                        f'obstacles_late_pct_{n}': [round(r['obstacles_late_pct'], 3)
+                                                    for r in runs],
+                        f'canary_late_pct_{n}': [round(r['canary']['late_pct'], 2)
+                                                 for r in runs],
+                        f'max_speed_mps_{n}': round(max(r['max_speed_mps'] for r in runs), 4)})
+    if args.no_lockstep:
+        print(json.dumps(figures))
+        return figures
     import lockstep
     rtt, _ = lockstep.ping(100 if quick else 1000)
     for n in (45, 1000):

@@ -35,7 +35,8 @@ def test_guidance_benchmark_quick_run():
 
 REALTIME_KEYS = ('decision_hz_45', 'miss_pct_45', 'latency_ms_p99_45', 'collision_steps_45',
                  'max_speed_mps_45', 'decision_hz_300', 'rtf_lockstep_45', 'rtf_lockstep_1000',
-                 'step_over_pingpong_45', 'cpu_per_step_ms_45', 'cpu_per_step_ms_1000')
+                 'step_over_pingpong_45', 'cpu_per_step_ms_45', 'cpu_per_step_ms_1000',
+                 'obstacles_late_pct_45', 'min_clearance_mm_45')
 
 
 @pytest.mark.slow
@@ -51,6 +52,10 @@ def test_realtime_benchmark_quick_run():
         assert set(cpu) == {'plant_simulator', 'obstacle_publisher', 'guidance',
                             'velocity_controller', 'recorder'} and min(cpu.values()) > 0
     assert figures['decision_hz_45'] > 0 and figures['step_over_pingpong_45'] > 0
+    # one realtime run per scene by default, each reported
+    for key in ('collision_steps_45', 'min_clearance_mm_45', 'obstacles_late_pct_45'):
+        assert len(figures[key]) == 1, key
+    assert 0.0 <= figures['obstacles_late_pct_45'][0] <= 100.0
 
 
 @pytest.mark.slow

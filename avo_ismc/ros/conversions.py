@@ -321,17 +321,19 @@ def _arrow(t_ns, ns, ident, start, vector, rgba, frame_id=WORLD_FRAME) -> Marker
     return m
 
 
-def vehicle_markers(t_ns, r, v, v_check, target, radius) -> MarkerArray:
+def vehicle_markers(t_ns, r, v, v_check, target, radius, frame_id=WORLD_FRAME) -> MarkerArray:
     """
-    Build the vehicle's visualisation markers.
+    Build the vehicle's visualisation markers, in ``frame_id``.
 
     A sphere of radius rho_A at r (ns ``vehicle``), arrows for v (``velocity``) and vcheck
     (``target_velocity``), 1 m per m/s from r, and the target as a small sphere (``target``).
     """
-    body = sphere_marker(t_ns, 'vehicle', 0, r, radius, ns='vehicle', rgba=(0.2, 0.5, 0.9, 0.8))
-    goal = sphere_marker(t_ns, 'target', 0, target, 0.15, ns='target', rgba=(0.1, 0.8, 0.2, 0.9))
+    body = sphere_marker(t_ns, 'vehicle', 0, r, radius, ns='vehicle', rgba=(0.2, 0.5, 0.9, 0.8),
+                         frame_id=frame_id)
+    goal = sphere_marker(t_ns, 'target', 0, target, 0.15, ns='target', rgba=(0.1, 0.8, 0.2, 0.9),
+                         frame_id=frame_id)
     return MarkerArray(markers=[
         body,
-        _arrow(t_ns, 'velocity', 0, r, v, (0.1, 0.1, 0.9, 1.0)),
-        _arrow(t_ns, 'target_velocity', 0, r, v_check, (0.9, 0.6, 0.0, 1.0)),
+        _arrow(t_ns, 'velocity', 0, r, v, (0.1, 0.1, 0.9, 1.0), frame_id),
+        _arrow(t_ns, 'target_velocity', 0, r, v_check, (0.9, 0.6, 0.0, 1.0), frame_id),
         goal])

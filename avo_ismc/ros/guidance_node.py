@@ -346,7 +346,7 @@ class GuidanceNode(AvoNode):
         if due(t_ns, self._markers_ns, dt_to_ns(self.values['node'].markers_period_s)):
             self._markers_ns = t_ns
             self.pubs['vehicle_markers'].publish(conversions.vehicle_markers(
-                t_ns, r, v, cmd.v_check, self.target, self.radius))
+                t_ns, r, v, cmd.v_check, self.target, self.radius, world))
         self.decisions += 1
 
 
