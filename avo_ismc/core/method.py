@@ -69,6 +69,25 @@ def latency_margin_m(v_max_mps, delta_s, latency_s):
     return float(v_max_mps * latency_s * latency_s / delta_s)
 
 
+def obstacle_change_margin_m(velocity_change_mps, age_s, delay_s, period_s):
+    """
+    Return the margin on each obstacle's radius that its input's age calls for [m].
+
+    The guidance brings an obstacle to the decision time at constant velocity from its stamp,
+    ``age_s`` earlier. If its velocity changed by at most ``velocity_change_mps`` (the obstacle
+    model's bound) after that stamp, its true position departs from the one predicted by at most
+    ``dv (age + s)`` at a time ``s`` after the decision. The decision governs the vehicle until
+    the next one, made ``period_s`` later, reaches it ``delay_s`` after that (the command delay
+    of :func:`latency_margin_m`); the next one plans again from newer obstacle states. Over that
+    window the error stays below ``dv (age + period + delay)``, which is the margin: 46 mm at
+    ``dv`` = 2 m/s and 8 + 10 + 5 ms. ``age_s`` may be an array (one age per obstacle).
+    Lockstep has no age and no delay, and its decision of step k is replaced at step k + 1 by
+    one from the exact states: no margin there.
+    """
+    age = np.maximum(np.asarray(age_s, dtype=float), 0.0)
+    return float(velocity_change_mps) * (age + float(period_s) + float(delay_s))
+
+
 @dataclass(frozen=True)
 class Command:
     """

@@ -31,7 +31,10 @@ its stamp (or before the first markers), it commands a **safe stop** instead: vc
 vbar goes to zero through the filter, and ``guidance/status`` says ``safe stop: stale ...``.
 Its command reaches the vehicle late, by about its own latency and one period of the
 controller: the obstacles' radii are inflated by the margin that delay calls for
-(:func:`avo_ismc.core.method.latency_margin_m`, from the p99 latency of the recent decisions).
+(:func:`avo_ismc.core.method.latency_margin_m`, from the p99 latency of the recent decisions),
+and each obstacle's by the margin that its own age calls for, under the obstacle model's bound
+``obstacle_velocity_change_mps`` on a change of its velocity since its stamp
+(:func:`avo_ismc.core.method.obstacle_change_margin_m`).
 The status carries the inputs' ages, the margin, the latency (odometry stamp to publication)
 and the missed periods (:mod:`avo_ismc.ros.deadlines`).
 
@@ -65,7 +68,7 @@ import math
 import numpy as np
 from std_srvs.srv import SetBool
 
-from avo_ismc.core.method import get_method, latency_margin_m
+from avo_ismc.core.method import get_method, latency_margin_m, obstacle_change_margin_m
 from avo_ismc.core.timebase import due, dt_to_ns, ns_to_s
 from avo_ismc.ros import conversions, diagnostics, interface
 from avo_ismc.ros.common import AvoNode, ConfigError, run_node
@@ -288,20 +291,25 @@ class GuidanceNode(AvoNode):
                 'obstacles_age_ms': f'{1e3 * obstacles.age_s(now_ns):.3f}'}
         # the state and the obstacles at the time the command applies: now
         r = r + v * ((now_ns - odom.t_ns) * 1e-9)
+        obstacle_ages_s = (now_ns - obstacles.stamps_ns) * 1e-9
         obstacles = obstacles.at(now_ns)
-        margin = self._latency_margin(timeout)
+        delay = self._command_delay_s(timeout)
+        p = self.commander.params
+        margin = latency_margin_m(p.v_max_mps, p.delta_s, delay)
+        # each obstacle may have changed velocity since its stamp (the obstacle model's bound)
+        change = obstacle_change_margin_m(self.values['node'].obstacle_velocity_change_mps,
+                                          obstacle_ages_s, delay, self.deadlines.period_ns * 1e-9)
         ages['latency_margin_mm'] = f'{1e3 * margin:.3f}'
-        obstacles = dataclasses.replace(obstacles, radius=obstacles.radius + margin)
+        ages['obstacle_change_margin_mm'] = f'{1e3 * (change.max() if len(change) else 0.0):.3f}'
+        obstacles = dataclasses.replace(obstacles, radius=obstacles.radius + margin + change)
         self._decide(now_ns, r, v, obstacles, max(0.0, dt) if math.isfinite(dt) else 0.0,
                      stale, ages, odom.t_ns)
 
-    def _latency_margin(self, timeout):
-        """Return the margin for the command delay: this node's p99 latency and one period."""
+    def _command_delay_s(self, timeout):
+        """Return the command delay the margins cover: this node's p99 latency and one period."""
         period = self.deadlines.period_ns * 1e-9
         p99 = self.deadlines.latency_s(99.0)
-        delay = min(timeout, (p99 if math.isfinite(p99) else period) + period)
-        p = self.commander.params
-        return latency_margin_m(p.v_max_mps, p.delta_s, delay)
+        return min(timeout, (p99 if math.isfinite(p99) else period) + period)
 
     # ------------------------------------------------------------------ the decision
     def _decide(self, t_ns, r, v, obstacles, dt, stale=(), realtime=None, odom_ns=None,

@@ -134,6 +134,11 @@ class GuidanceNodeConfig:
                                         '(0: never)', unit='s', low=0.0, high=1e6)
     input_timeout_s: float = parameter(0.5, 'realtime: odom or obstacle data older than this '
                                        'commands a safe stop', unit='s', low=1e-3, high=1e3)
+    obstacle_velocity_change_mps: float = parameter(
+        2.0, "realtime: the obstacle model's bound on how much an obstacle's velocity may change "
+        "after its latest stamp (2: a reversal at the scenarios' 1 m/s); with each obstacle's "
+        'age and the command delay it inflates the radii (0: no such margin)', unit='m/s',
+        low=0.0, high=1e3)
     max_obstacles: int = parameter(DEFAULT_MAX_OBSTACLES, 'reject obstacle messages with more '
                                    'obstacles', low=1, high=10_000_000)
     default_obstacle_radius_m: float = parameter(
