@@ -20,8 +20,10 @@ Usage (from the repository, in the workspace environment)::
    step of each process (from ``/proc/<pid>/stat``), and the 45-obstacle step time over a bare
    two-process rclpy ping-pong round trip measured in the same run (``benchmarks/lockstep.py``).
 
-``--repeats N`` runs each realtime scene N times (``--scenes`` picks them, ``--no-lockstep``
-skips part 3) and reports, per run and in total, the steps in collision, the minimum clearance
+A run that touched an obstacle is explained from its bag (:mod:`avo_ismc.contacts`: the ages of
+the inputs before it, the obstacle's velocity switches, the wrench gaps, the predicted
+clearance). ``--repeats N`` runs each realtime scene N times (``--scenes`` picks them,
+``--no-lockstep`` skips part 3) and reports, per run and in total, the steps in collision, the minimum clearance
 and the obstacle publisher's late periods. ``--quick`` makes every part short, to check that it
 works. The last line is one JSON object.
 """
@@ -96,6 +98,10 @@ def _orchestrated(n, realtime, time_limit, out):
                         info['v_max_mps'], info['target_position_m'])
     steps = max(len(rec.t) - 1, 1)
     wall = outcome.summary.wall_time_s
+    if m['collision_steps']:        # say why, from the bag, before it is gone
+        from avo_ismc.contacts import describe, explain_contacts
+        for contact in explain_contacts(outcome.bag_dir):
+            print(f'    contact: {describe(contact)}', flush=True)
     figures = dict(collision_steps=m['collision_steps'], max_speed_mps=m['max_speed_mps'],
                    min_clearance_mm=1e3 * m['min_clearance_m'], wall_s=wall,
                    cpu={k: round(v, 3) for k, v in outcome.cpu_s.items()})

@@ -152,3 +152,21 @@ def test_analyze_command_writes_metrics_figures_and_comparison(synthetic, tmp_pa
     bad = subprocess.run([sys.executable, '-m', 'avo_ismc.cli.analyze', str(tmp_path / 'nope')],
                          env=repo_env(), capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and 'cannot analyse' in bad.stderr
+
+
+def test_each_contact_of_a_bag_is_explained(synthetic, capsys):
+    """The synthetic run's one contact: obs_a (static), steps 57..143, 100 mm deep."""
+    from avo_ismc.contacts import explain_contacts, main
+    (contact,) = explain_contacts(synthetic['ismc'], window_s=0.5)
+    assert contact['obstacle'] == 'obs_a' and contact['steps'] == 87
+    assert contact['first_s'] == pytest.approx(0.57) and contact['last_s'] == pytest.approx(1.43)
+    assert contact['depth_mm'] == pytest.approx(100.0, abs=1e-9)
+    assert contact['switches'] == [] and not contact['switched_within_age']     # static
+    assert contact['decisions_before'] == 51                      # 0.07 .. 0.57 s
+    assert contact['largest_wrench_gap_s'] == pytest.approx(0.01)
+    assert not contact['stall_beyond_timeout']
+    assert contact['not_admissible_before'] == sum(7 <= k <= 57 for k in EMPTY_AT)
+    assert main([synthetic['ismc']]) == 0
+    out = capsys.readouterr().out
+    assert 'obs_a: 87 steps in contact from 0.57 s, 100.00 mm deep' in out
+    assert 'did not switch velocity' in out
