@@ -23,9 +23,9 @@ Usage (from the repository, in the workspace environment)::
 A run that touched an obstacle is explained from its bag (:mod:`avo_ismc.contacts`: the ages of
 the inputs before it, the obstacle's velocity switches, the wrench gaps, the predicted
 clearance). ``--repeats N`` runs each realtime scene N times (``--scenes`` picks them,
-``--no-lockstep`` skips part 3) and reports, per run and in total, the steps in collision, the minimum clearance
-and the obstacle publisher's late periods. ``--quick`` makes every part short, to check that it
-works. The last line is one JSON object.
+``--no-lockstep`` skips part 3) and reports, per run and in total, the steps in collision, the
+minimum clearance and the obstacle publisher's late periods. ``--quick`` makes every part short,
+to check that it works. The last line is one JSON object.
 """
 
 import argparse
