@@ -71,10 +71,20 @@ class DeadlineMonitor:
         """Missed periods over all periods so far (0 before any)."""
         return self.missed / self.periods() if self.periods() else 0.0
 
-    def latency_s(self, q=99.0):
-        """Return the q-th percentile of the last outputs' latencies [s] (NaN without one)."""
+    def latency_s(self, q=99.0, recent=None):
+        """
+        Return the q-th percentile of the last outputs' latencies [s] (NaN without one).
+
+        ``recent``: of the last ``recent`` outputs only (default: the whole window).
+        """
         n = min(self._n_latency, WINDOW)
-        return float(np.percentile(self._latency[:n], q)) if n else float('nan')
+        if not n:
+            return float('nan')
+        if recent is not None and recent < n:
+            end = self._n_latency % WINDOW
+            idx = (end - 1 - np.arange(recent)) % WINDOW
+            return float(np.percentile(self._latency[idx], q))
+        return float(np.percentile(self._latency[:n], q))
 
     def last_latency_s(self):
         """Return the latency of the last output [s] (NaN without one)."""

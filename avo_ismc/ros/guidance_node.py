@@ -305,10 +305,14 @@ class GuidanceNode(AvoNode):
         self._decide(now_ns, r, v, obstacles, max(0.0, dt) if math.isfinite(dt) else 0.0,
                      stale, ages, odom.t_ns)
 
+    #: the decisions whose latency the margins' delay is the p99 of (5 s at 100 Hz): recent
+    #: enough that a stall long past (a start-up) does not inflate every obstacle for good
+    MARGIN_WINDOW = 500
+
     def _command_delay_s(self, timeout):
-        """Return the command delay the margins cover: this node's p99 latency and one period."""
+        """Return the command delay the margins cover: the recent p99 latency and one period."""
         period = self.deadlines.period_ns * 1e-9
-        p99 = self.deadlines.latency_s(99.0)
+        p99 = self.deadlines.latency_s(99.0, recent=self.MARGIN_WINDOW)
         return min(timeout, (p99 if math.isfinite(p99) else period) + period)
 
     # ------------------------------------------------------------------ the decision

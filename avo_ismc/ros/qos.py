@@ -11,10 +11,11 @@ design, whose table ``docs/interface.md`` gives:
 * **Subscriptions to inputs that may come from outside** (``Topic.external``: odometry,
   obstacles, goals, commands, wrenches, ``/clock``):
 
-  - **realtime**: best effort, volatile. They match a default-QoS publisher (reliable,
-    volatile: ``ros2 topic pub``, most nodes) and a sensor-data one (best effort: drivers,
-    PX4's uXRCE-DDS bridge) alike. Realtime acts on the newest sample, so a lost one costs one
-    sample's age, which the guidance measures and reports;
+  - **realtime**: best effort, volatile, keep-last 1 for states and commands. They match a
+    default-QoS publisher (reliable, volatile: ``ros2 topic pub``, most nodes) and a
+    sensor-data one (best effort: drivers, PX4's uXRCE-DDS bridge) alike. Realtime acts on the
+    newest sample, so a lost one costs one sample's age, which the guidance measures and
+    reports, and a node that falls behind takes the newest state, not a backlog of old ones;
   - **lockstep**: the role's own profile, reliable and transient-local. Lockstep exists among
     the package's own nodes, whose publishers offer exactly that: no step is ever lost, and a
     subscriber that matches late still gets the samples it missed. The obstacle publisher's
@@ -53,11 +54,20 @@ def qos_profile(role) -> QoSProfile:
                                   else DurabilityPolicy.VOLATILE))
 
 
+#: realtime keeps only the newest sample of these roles: a node that falls behind acts on the
+#: newest state, never on a backlog of old ones (which would add their age to its latency)
+NEWEST_ONLY = ('state', 'command')
+
+
 def open_profile(role) -> QoSProfile:
-    """Return the subscription profile that matches any publisher: best effort, volatile."""
+    """
+    Return the subscription profile that matches any publisher: best effort, volatile.
+
+    Keep-last 1 for states and commands (:data:`NEWEST_ONLY`), the role's depth for the rest.
+    """
+    depth = 1 if role in NEWEST_ONLY else interface.QOS_ROLES[role].depth
     return QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST,
-                      depth=interface.QOS_ROLES[role].depth,
-                      durability=DurabilityPolicy.VOLATILE)
+                      depth=depth, durability=DurabilityPolicy.VOLATILE)
 
 
 def subscription_profile(topic, mode) -> QoSProfile:
