@@ -112,27 +112,25 @@ class LineReader:
         raise AssertionError(f'no line with {needle!r} within {timeout_s:.0f} s; got:\n'
                              + ''.join(self.lines))
 
-    def has(self, needle):
-        """Whether a line so far contains ``needle`` (never blocks: to poll while spinning)."""
+    def _drain(self):
+        """Take every line read so far, without waiting."""
         while True:
             try:
                 line = self._queue.get_nowait()
             except queue.Empty:
-                break
+                return
             if line is not None:
                 self.lines.append(line)
+
+    def has(self, needle):
+        """Whether a line so far contains ``needle`` (never blocks: to poll while spinning)."""
+        self._drain()
         return any(needle in line for line in self.lines)
 
     def text(self, timeout_s=30.0):
         """Everything, once the stream has closed (the child exited)."""
         self._thread.join(timeout_s)
-        while True:
-            try:
-                line = self._queue.get_nowait()
-            except queue.Empty:
-                break
-            if line is not None:
-                self.lines.append(line)
+        self._drain()
         return ''.join(self.lines)
 
 
