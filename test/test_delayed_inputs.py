@@ -3,7 +3,7 @@ Realtime with late obstacle clouds: a relay holds ``obstacles/cloud`` back, the 
 
 The four nodes run in realtime in processes of their own; the obstacle publisher's cloud goes to
 ``obstacles/cloud_live``, and the test's relay (a foreign rclpy node) republishes each cloud on
-``obstacles/cloud`` a chosen age later, or in bursts. The one obstacle starts across the
+``obstacles/cloud`` a chosen age later (100 ms), or in bursts. The one obstacle starts across the
 vehicle's path inside the delay window (``test_delay_margin``'s scene). Within the documented
 bound (a change of at most ``obstacle_velocity_change_mps``, inputs younger than
 ``input_timeout_s``) the vehicle passes without contact; beyond it (a delay over the timeout) the
@@ -89,8 +89,9 @@ def _fly(nodes, observer, tmp_path, hold, release_every_s=0.0, seconds=14.0):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize('hold,burst', [(0.02, 0.0), (0.1, 0.0), (0.05, 0.1)],
-                         ids=['20ms', '100ms', 'bursts of 100ms'])
+# 20 ms: test_delay_margin's rollouts (in process); here the longest delay, and bursts
+@pytest.mark.parametrize('hold,burst', [(0.1, 0.0), (0.05, 0.1)],
+                         ids=['100ms', 'bursts of 100ms'])
 def test_late_clouds_within_the_bound_give_no_contact(nodes, observer, tmp_path, hold, burst):
     clearance, odom, status, _ = _fly(nodes, observer, tmp_path, hold, burst)
     assert odom[-1].pose.pose.position.x > 9.0, 'the vehicle did not get past the obstacle'
