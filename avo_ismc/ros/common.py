@@ -76,7 +76,7 @@ class InputGuard:
     handler only if both pass. A rejected message is counted per (topic, kind) and logged as a
     warning that names the topic and the field, at most once per second per topic. Once per
     second (steady clock) the node's statuses go out on ``/diagnostics``
-    (:func:`avo_ismc.ros.diagnostics.statuses`): ``<node>: inputs`` with these counts and
+    (:func:`avo_ismc.ros.diagnostics.status_array`): ``<node>: inputs`` with these counts and
     the incompatible-QoS events, and the node's own tasks. The counts are logged when the node
     stops.
     """
