@@ -113,7 +113,6 @@ class GuidanceNode(AvoNode):
         self.decisions = 0
         self.safe_stops = 0             # realtime decisions replaced by a safe stop
         self.fallbacks = 0              # decisions without an admissible velocity
-        self.goals = 0                  # goal_pose messages taken
         self.hold = False               # ~/hold: command the safe stop until released
         self._distance = math.nan       # to the target, at the last decision
         self._stale = ()                # the inputs that were stale at the last realtime tick
@@ -194,7 +193,6 @@ class GuidanceNode(AvoNode):
 
     def _on_goal(self, t_ns, position):
         """Take a new target, from the next decision on."""
-        self.goals += 1
         if not np.array_equal(position, self.target):
             self.target = np.array(position, dtype=float)
             self.get_logger().info(f'goal_pose: new target {self.target.tolist()} (stamp '

@@ -321,8 +321,7 @@ def check_obstacle_markers(msg, max_obstacles=DEFAULT_MAX_OBSTACLES, world=None)
             continue
         if m.action != _ADD or m.type != _SPHERE:
             continue
-        if world is not None and m.header.frame_id != world:
-            check_frame(m.header.frame_id, world)
+        check_frame(m.header.frame_id, world)
         d = m.scale.x
         if not (math.isfinite(d) and d > 0):
             raise Rejected('bad radius', f'markers[{i}].scale.x',
