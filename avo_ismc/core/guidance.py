@@ -524,6 +524,9 @@ class AvoGuidance:
         self.avo_test = ConservativeAvoTest(params.delta_s, params.tau_s, params.chord_step_s)
         self.rng = np.random.default_rng(params.seed)
         self._previous = None
+        #: the kernel that decides, 'compiled' or 'numpy', and why it is not the one asked for
+        self.kernel, self.kernel_note = _choose_kernel(params.kernel)
+        self._table = None
 
     def with_params(self, params: GuidanceParams) -> 'AvoGuidance':
         """
@@ -586,6 +589,11 @@ class AvoGuidance:
         """
         p = self.params
         v_ref0 = np.asarray(v_ref0, dtype=float)
+        if self.kernel == 'compiled':
+            decision = self._decide_compiled(r, v_ref0, target, obs_pos, obs_vel, obs_radius,
+                                             peers)
+            if decision is not None:
+                return decision
         v_pref = preferred_velocity(r, target, p.v_max_mps, p.slowdown_radius_m)
         r_ab, v_b, rho = self._relative(r, obs_pos, obs_vel, obs_radius)
         n_all_obstacles = len(rho)
@@ -617,27 +625,130 @@ class AvoGuidance:
             best, tested = self._refined(cones, v_pref)
         n_tested = sum(len(c) for c in tested)
         if best is None:
-            cands = np.concatenate(tested)
-            rows = slice(None)
-            if peer_cones is not None:
-                # obstacles do not give way and peers do: keep out of every obstacle's AVO if
-                # a tested candidate can, and among those take the least penetration of the
-                # peers (as moving obstacles); only if none can, the least of everything
-                free = ~obstacle_cones.inside(cands)
-                if free.any():
-                    cands, rows = cands[free], slice(n_obstacles, None)
-            _, clearance = self.avo_test.evaluate(cands, r_ab[rows], v_b[rows], v_ref0,
-                                                  rho[rows], need_clearance=True,
-                                                  clearance_from_s=min(p.delta_s, p.tau_s))
-            cost = np.linalg.norm(cands - v_pref, axis=1)
-            top = clearance.max()
-            near_top = np.flatnonzero(clearance >= top - 1e-12)
-            v_check = clip_to_ball(cands[near_top[np.argmin(cost[near_top])]], p.v_max_mps)[0]
-            self._previous = v_check
-            return Decision(v_check, v_pref, False, float(top), n_tested, len(keep))
-        v_check = clip_to_ball(best, p.v_max_mps)[0]
+            split = None if peer_cones is None else (n_obstacles, obstacle_cones.inside)
+            return self._fallback(np.concatenate(tested), v_pref, v_ref0, (r_ab, v_b, rho),
+                                  split, n_tested, len(keep))
+        return self._admissible(best, v_pref, n_tested, len(keep))
+
+    def _admissible(self, best, v_pref, n_tested, n_kept) -> Decision:
+        v_check = clip_to_ball(best, self.params.v_max_mps)[0]
         self._previous = v_check
-        return Decision(v_check, v_pref, True, math.inf, n_tested, len(keep))
+        return Decision(v_check, v_pref, True, math.inf, n_tested, n_kept)
+
+    def _fallback(self, cands, v_pref, v_ref0, relative, split, n_tested, n_kept) -> Decision:
+        """
+        Decide for the least penetration among the tested candidates ``cands``.
+
+        ``relative``: ``(r_ab, v_b, rho)`` of the obstacles (then the peers) left by pruning;
+        ``split``: None, or with peers ``(n_obstacles, inside)``, the obstacles' rows and the
+        membership test of their hulls alone.
+        """
+        p = self.params
+        r_ab, v_b, rho = relative
+        rows = slice(None)
+        if split is not None:
+            # obstacles do not give way and peers do: keep out of every obstacle's AVO if
+            # a tested candidate can, and among those take the least penetration of the
+            # peers (as moving obstacles); only if none can, the least of everything
+            n_obstacles, inside_obstacles = split
+            free = ~inside_obstacles(cands)
+            if free.any():
+                cands, rows = cands[free], slice(n_obstacles, None)
+        _, clearance = self.avo_test.evaluate(cands, r_ab[rows], v_b[rows], v_ref0,
+                                              rho[rows], need_clearance=True,
+                                              clearance_from_s=min(p.delta_s, p.tau_s))
+        cost = np.linalg.norm(cands - v_pref, axis=1)
+        top = clearance.max()
+        near_top = np.flatnonzero(clearance >= top - 1e-12)
+        v_check = clip_to_ball(cands[near_top[np.argmin(cost[near_top])]], p.v_max_mps)[0]
+        self._previous = v_check
+        return Decision(v_check, v_pref, False, float(top), n_tested, n_kept)
+
+    def _decide_compiled(self, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers):
+        """
+        :meth:`decide` through :mod:`avo_ismc.core.kernel`, or None to leave it to numpy.
+
+        None comes before any random draw, so the numpy path that follows consumes the
+        sampler's stream as it would have alone: where every velocity is inside (a segment
+        within ``_H_MIN_S`` of contact, for obstacles or peers).
+        """
+        p, t = self.params, self.avo_test
+        if self._table is None:
+            self._table = _kernel.segment_table(t)
+        r = np.asarray(r, dtype=float)
+        obs_pos = np.ascontiguousarray(obs_pos, dtype=float).reshape(-1, 3)
+        obs_vel = np.ascontiguousarray(obs_vel, dtype=float).reshape(-1, 3)
+        rho = (self.vehicle_radius_m + np.asarray(obs_radius, dtype=float).reshape(-1)
+               + p.safety_margin_m)
+        extra, peer_rows = _kernel.NO_ROWS, None
+        if peers is not None and len(peers):
+            peer_cones, (pr, pv, prho) = self._peer_cones(r, v_ref0, peers)
+            if peer_cones is None:
+                # reciprocity 1: the peers are moving obstacles, pruned and built with them
+                obs_pos = np.concatenate([obs_pos, np.reshape(peers.position, (-1, 3))])
+                obs_vel = np.concatenate([obs_vel, pv])
+                rho = np.concatenate([rho, prho])
+            elif peer_cones.contains_all:
+                return None
+            else:
+                extra = _kernel.pack(peer_cones.c0, peer_cones.r0, peer_cones.c1,
+                                     peer_cones.r1)
+                keep = t.prune(pr, pv, v_ref0, prho, p.v_max_mps)
+                peer_rows = (pr[keep], pv[keep], prho[keep])
+        previous = self._previous
+        status, v_pref, best, cost, near, n_tested, tested, kept, cones = _kernel.start(
+            r, np.asarray(target, dtype=float), v_ref0, obs_pos, obs_vel, rho,
+            _ZERO3 if previous is None else previous, previous is not None, p.v_max_mps,
+            p.slowdown_radius_m, t.tau_s, t.c_max, self._table, extra,
+            p.minimizer == 'refined')
+        if status < 0:
+            return None
+        n_kept = len(kept) + (0 if peer_rows is None else len(peer_rows[0]))
+        if status == 0:
+            self._previous = best
+            return Decision(best, v_pref, True, math.inf, n_tested, n_kept)
+
+        def fallback(cands, n_tested):
+            relative = (r - obs_pos[kept], obs_vel[kept], rho[kept])
+            split = None
+            if peer_rows is not None:
+                relative = tuple(np.concatenate([a, b]) for a, b in zip(relative, peer_rows))
+                obstacles = cones[:len(cones) - len(extra)]
+                every = np.arange(len(obstacles))
+                split = (len(kept), lambda v: _kernel.inside_any(obstacles, every, v))
+            return self._fallback(cands, v_pref, v_ref0, relative, split, n_tested, n_kept)
+
+        if status == 3:
+            # the uniform minimiser
+            cands = np.concatenate([v_pref[None], uniform_ball(self.rng, p.n_samples,
+                                                               p.v_max_mps)])
+            i = _kernel.nearest_admissible(cones, cands, v_pref)
+            if i < 0:
+                return fallback(cands, len(cands))
+            return self._admissible(cands[i], v_pref, len(cands), n_kept)
+        if status == 2:
+            samples = uniform_ball(self.rng, p.n_samples, p.v_max_mps)
+            cost, near, n = _kernel.search_samples(cones, samples, v_pref, best, cost, near)
+            n_tested += n
+            if cost == math.inf:
+                ordered = samples[np.argsort(np.linalg.norm(samples - v_pref, axis=1))]
+                return fallback(np.concatenate([tested, ordered]), n_tested)
+        rounds, size = p.refine_rounds, p.refine_samples
+        normals, uniforms = np.empty((rounds, size, 3)), np.empty((rounds, size))
+        state = self.rng.bit_generator.state if rounds else None
+        for k in range(rounds):
+            self.rng.standard_normal(out=normals[k])
+            self.rng.random(out=uniforms[k])
+        v_check, done, n = _kernel.search_refine(cones, normals, uniforms, v_pref, best, cost,
+                                                 near, p.v_max_mps)
+        if done < rounds:
+            # the search reached v^p: the numpy path draws no more rounds either
+            self.rng.bit_generator.state = state
+            for k in range(done):
+                self.rng.standard_normal((size, 3))
+                self.rng.random(size)
+        self._previous = v_check
+        return Decision(v_check, v_pref, True, math.inf, n_tested + n, n_kept)
 
     def _refined(self, cones: ConeSet, v_pref):
         """
@@ -778,3 +889,21 @@ def _nearest_outside_two_halfspaces(o, n1, b1, n2, b2):
     line = o + alpha[:, None] * n1 + beta[:, None] * n2
     x = np.where(ok1[:, None], x1, np.where(ok2[:, None], x2, line))
     return x, ok1 | ok2 | (det > 1e-9)
+
+
+_kernel = None
+_ZERO3 = np.zeros(3)
+
+
+def _choose_kernel(asked):
+    """Return ``(kernel, note)``: the compiled kernel if asked and it loads, else numpy."""
+    global _kernel
+    if asked != 'compiled':
+        return 'numpy', None
+    if _kernel is None:
+        from . import kernel
+        if not kernel.AVAILABLE:
+            return 'numpy', f'the compiled kernel is not available, numpy decides: ' \
+                            f'{kernel.UNAVAILABLE_REASON}'
+        _kernel = kernel
+    return 'compiled', None

@@ -23,6 +23,7 @@ Vector3 = Tuple[float, float, float]
 
 DISTURBANCE_KINDS = ('sinusoid', 'constant', 'none')
 MINIMIZERS = ('uniform', 'refined')
+KERNELS = ('compiled', 'numpy')
 SPEC = 'avo_ismc.spec'
 
 
@@ -214,6 +215,9 @@ class GuidanceParams:
         as in reciprocal velocity obstacles, gives the pairwise guarantee when the peer takes
         the other half); 1.0 treats peers as moving obstacles. See
         :mod:`avo_ismc.core.reciprocal`. Obstacles are never reciprocal.
+    kernel: ``'compiled'`` (:mod:`avo_ismc.core.kernel`, numba) or ``'numpy'`` (the readable
+        reference in :mod:`avo_ismc.core.guidance`). Both give the same decisions to rounding;
+        ``'compiled'`` falls back to numpy, and says why, where numba cannot load.
 
     """
 
@@ -235,6 +239,8 @@ class GuidanceParams:
     reciprocity: float = parameter(0.5, 'share of the avoidance of a peer vehicle taken by '
                                    'this one; 1.0: peers are moving obstacles', positive=True,
                                    high=1.0)
+    kernel: str = parameter('compiled', 'decision kernel: compiled (numba; numpy if it cannot '
+                            'load) or numpy (the reference)', choices=KERNELS)
 
     def __post_init__(self):
         validate_fields(self, 'guidance')
