@@ -83,6 +83,7 @@
     chord_step_s: 0.02
     seed: 0
     reciprocity: 0.5
+    kernel: compiled
 /**/velocity_controller:
   ros__parameters:
     use_sim_time: true

@@ -31,4 +31,12 @@ echo "[setup] colcon build"
 source "$venv/bin/activate"
 colcon --log-base log build --base-paths "$repo" --build-base build --install-base install \
   --event-handlers console_direct- >/dev/null
+# Compile the decision kernel once for the source tree and once for the install tree (numba
+# caches it next to each copy), so that no node compiles it at start-up.
+echo "[setup] compiling the decision kernel"
+for tree in "$repo" "$repo"/install/avo_ismc/lib/python3*/site-packages; do
+  (cd "$tree" && PYTHONPATH="$tree" "$venv/bin/python" -c \
+    'import sys; from avo_ismc.core import kernel; sys.exit(kernel.UNAVAILABLE_REASON)') \
+    || echo "[setup] warning: numpy will decide (the compiled kernel is unavailable)" >&2
+done
 echo "[setup] done: installed into $repo/install"

@@ -158,9 +158,19 @@ class GuidanceNode(AvoNode):
                        raw=False)
         self.hold_srv = self.create_service(SetBool, '~/hold', self._on_hold)
         self.parameter_set.on_update(self._apply_updates)
+        self._kernel_noted = False
+        self._note_kernel()
         self.get_logger().info(f'{self.mode} guidance for {self.method.name}, minimizer '
                                f'{self.commander.params.minimizer}, tau '
-                               f'{self.commander.params.tau_s} s')
+                               f'{self.commander.params.tau_s} s, kernel '
+                               f'{self.commander.avo.kernel}')
+
+    def _note_kernel(self):
+        """Warn once when the compiled kernel was asked for and numpy decides instead."""
+        note = self.commander.avo.kernel_note
+        if note and not self._kernel_noted:
+            self._kernel_noted = True
+            self.get_logger().warning(note)
 
     def _load_peers(self, node):
         """Read the peers of ``fleet_file`` (:class:`~avo_ismc.ros.peer_input.PeerInputs`)."""
@@ -213,6 +223,7 @@ class GuidanceNode(AvoNode):
         """Take validated parameter updates into use (guidance parameters as one set)."""
         if values['guidance'] is not self.values['guidance']:
             self.commander.with_params(values['guidance'])
+            self._note_kernel()
         if 'target_position_m' in changed:
             self.target = np.array(values['task'].target_position_m, dtype=float)
 
