@@ -3,20 +3,22 @@ Layer 1: property tests of the core with hypothesis (derandomised, so every run 
 
 Random states, obstacles and disturbances never give a NaN command; the chosen vcheck always
 satisfies |vcheck| <= v_max; when the decision is admissible, vcheck is outside every AVO, by an
-independent check on a fine time grid of eq. (9).
+independent check on a fine time grid of eq. (9). The guidance properties hold for both
+decision kernels (numpy and compiled).
 """
 
 import math
 
 from hypothesis import given, HealthCheck, settings, strategies as st
 import numpy as np
+import pytest
 
 from avo_ismc.core.dynamics import (Disturbance, filtered_position,
                                     IntegralSlidingModeController, PlantState, plant_step,
                                     ProportionalController, VelocityFilter)
 from avo_ismc.core.guidance import AvoGuidance
 from avo_ismc.core.params import (ControllerParams, DisturbanceParams, GuidanceParams,
-                                  VehicleParams)
+                                  KERNELS, VehicleParams)
 
 SETTINGS = settings(max_examples=80, deadline=None, derandomize=True, database=None,
                     suppress_health_check=[HealthCheck.too_slow])
@@ -51,12 +53,14 @@ def _exact_clearance(v, r, v_ref0, pos, vel, radius, rho_a, delta):
             - (radius + rho_a)).min(initial=np.inf)
 
 
+@pytest.mark.parametrize('kernel', KERNELS)
 @SETTINGS
-@given(scenes())
-def test_decisions_are_finite_bounded_and_outside_every_avo(scene):
+@given(scene=scenes())
+def test_decisions_are_finite_bounded_and_outside_every_avo(kernel, scene):
     r, v_ref0, target, pos, vel, radius, minimizer = scene
-    params = GuidanceParams(tau_s=TAU, minimizer=minimizer, n_samples=200)
+    params = GuidanceParams(tau_s=TAU, minimizer=minimizer, n_samples=200, kernel=kernel)
     guide = AvoGuidance(params, 0.5)
+    assert guide.kernel == kernel
     dec = guide.decide(r, v_ref0, target, pos, vel, radius)
     assert np.all(np.isfinite(dec.v_check)) and np.all(np.isfinite(dec.v_pref))
     assert np.linalg.norm(dec.v_check) <= params.v_max_mps * (1 + 1e-12)
@@ -130,9 +134,10 @@ def _reach(r_ab, v_b, v_ref0, delta):
     return np.maximum(np.linalg.norm(a, axis=2) - (GRID + g)[None] * 1.5, 0.0).min(axis=1)
 
 
+@pytest.mark.parametrize('kernel', KERNELS)
 @SETTINGS
-@given(scenes_around_the_prune_radius())
-def test_pruning_drops_only_obstacles_that_no_velocity_can_reach(scene):
+@given(scene=scenes_around_the_prune_radius())
+def test_pruning_drops_only_obstacles_that_no_velocity_can_reach(kernel, scene):
     """
     Pruning is exact: no dropped obstacle comes within rho_AB for any |v| <= v_max in tau.
 
@@ -141,8 +146,9 @@ def test_pruning_drops_only_obstacles_that_no_velocity_can_reach(scene):
     the dropped ones included.
     """
     v_ref0, pos, vel = scene
-    params = GuidanceParams(tau_s=TAU, seed=1)
+    params = GuidanceParams(tau_s=TAU, seed=1, kernel=kernel)
     guide = AvoGuidance(params, 0.5)
+    assert guide.kernel == kernel
     rho = np.full(len(pos), 1.0)
     keep = guide.avo_test.prune(-pos, vel, v_ref0, rho, 1.5)
     dropped = np.setdiff1d(np.arange(len(pos)), keep)

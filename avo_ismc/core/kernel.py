@@ -80,11 +80,12 @@ def _clip_row(v, radius, out):
 
 
 @_jit
-def build_cones(r, obs_pos, obs_vel, rho, v_ref0, v_max, tau, c_max, table):
+def build_cones(r, obs_pos, obs_vel, rho, v_ref0, speed_ref, v_max, tau, c_max, table):
     """
     Prune the obstacles and build their hulls: ``AvoGuidance.decide``'s prune, then ``cones``.
 
-    ``rho`` (M,) is rho_AB + margin per obstacle; ``table`` (7, S) the segment table of
+    ``rho`` (M,) is rho_AB + margin per obstacle, ``speed_ref`` is ``|v_ref0|``; ``table``
+    (7, S) the segment table of
     :class:`~avo_ismc.core.guidance.ConservativeAvoTest` (:func:`segment_table`). Returns
     ``(kept, contains_all, cones)``: the obstacles that survive pruning, whether a reachable
     segment starts before _H_MIN_S, and the hulls in the numpy order (obstacle-major, then
@@ -93,8 +94,7 @@ def build_cones(r, obs_pos, obs_vel, rho, v_ref0, v_max, tau, c_max, table):
     t0, t1, g0, g1, cc, h0, h1 = table
     m = obs_pos.shape[0]
     ns = t0.shape[0]
-    vr = _norm3(v_ref0[0], v_ref0[1], v_ref0[2])
-    dv_max = v_max + vr
+    dv_max = v_max + speed_ref
     infl = c_max * dv_max
     kept = np.empty(m, np.int64)
     smin = np.empty(m)
@@ -359,36 +359,32 @@ def _two_halfspaces(o, n1, b1, n2, b2, out):
 
 
 @_jit
-def start(r, target, v_ref0, obs_pos, obs_vel, rho, previous, has_previous, v_max, slowdown,
+def start(r, v_pref, v_ref0, speed_ref, obs_pos, obs_vel, rho, previous, has_previous, v_max,
           tau, c_max, table, extra, geometric):
     """
     ``AvoGuidance.decide`` up to its random draws, in one call.
 
-    v^p (``preferred_velocity``), the hulls of the obstacles left by pruning
-    (:func:`build_cones`) followed by the rows ``extra`` (the peers' half-spaces, or none),
-    then, if ``geometric`` (the refined minimiser), :func:`search_geometric`. Returns
-    ``(status, v_pref, best, cost, near, n_tested, tested, kept, cones)``: status -1 when
-    every velocity is inside (nothing searched, for the numpy path), 3 when not searched,
-    else that of :func:`search_geometric`; for status 0 ``best`` is already clipped to V.
+    The hulls of the obstacles left by pruning (:func:`build_cones`) followed by the rows
+    ``extra`` (the peers' half-spaces, or none), then, if ``geometric`` (the refined
+    minimiser), :func:`search_geometric`. ``v_pref`` and ``speed_ref`` (``|v_ref0|``) come
+    from numpy, whose norm of one vector (a BLAS dot product) can differ from a sum of squares
+    in the last bit, which the sliding mode's sign() would turn into a different run. Returns
+    ``(status, best, cost, near, n_tested, tested, kept, cones)``: status -1 when every
+    velocity is inside (nothing searched, for the numpy path), 3 when not searched, else that
+    of :func:`search_geometric`; for status 0 ``best`` is already clipped to V.
     """
-    ex, ey, ez = target[0] - r[0], target[1] - r[1], target[2] - r[2]
-    dist = _norm3(ex, ey, ez)
-    v_pref = np.zeros(3)
-    if not dist < 1e-12:
-        scale = v_max * min(1.0, dist / slowdown)
-        v_pref[0], v_pref[1], v_pref[2] = ex / dist * scale, ey / dist * scale, ez / dist * scale
-    kept, contains_all, cones = build_cones(r, obs_pos, obs_vel, rho, v_ref0, v_max, tau,
-                                            c_max, table)
+    kept, contains_all, cones = build_cones(r, obs_pos, obs_vel, rho, v_ref0, speed_ref,
+                                            v_max, tau, c_max, table)
     if extra.shape[0]:
         cones = np.concatenate((cones, extra))
     none = np.zeros((0, 3))
     if contains_all or not geometric:
-        return -1 if contains_all else 3, v_pref, v_pref, math.inf, kept, 0, none, kept, cones
+        return -1 if contains_all else 3, v_pref, math.inf, kept, 0, none, kept, cones
     status, best, cost, near, n_tested, tested = search_geometric(cones, v_pref, previous,
                                                                   has_previous, v_max)
     if status == 0:
         _clip_row(v_pref, v_max, best)
-    return status, v_pref, best, cost, near, n_tested, tested, kept, cones
+    return status, best, cost, near, n_tested, tested, kept, cones
 
 
 @_jit
@@ -591,13 +587,11 @@ def _probe():
         g = gamma(breaks, 0.2)
         t0, t1 = breaks[:-1], breaks[1:]
         table = np.stack([t0, t1, g[:-1], g[1:], np.full(2, 1e-4), t0 + g[:-1], t1 + g[1:]])
-        kept, contains_all, cones = build_cones(
-            np.zeros(3), np.array([[2.0, 0.0, 0.0]]), np.zeros((1, 3)), np.array([0.5]),
-            np.zeros(3), 1.5, 15.0, 1e-4, table)
-        status, v_pref, best, cost, near, _, _, _, cones = start(
-            np.zeros(3), np.array([9.0, 0.0, 0.0]), np.zeros(3), np.array([[2.0, 0.0, 0.0]]),
-            np.zeros((1, 3)), np.array([0.5]), np.zeros(3), True, 1.5, 2.0, 15.0, 1e-4, table,
-            np.zeros((0, N_COLUMNS)), True)
+        v_pref = np.array([1.5, 0.0, 0.0])
+        status, best, cost, near, _, _, _, cones = start(
+            np.zeros(3), v_pref, np.zeros(3), 0.0, np.array([[2.0, 0.0, 0.0]]),
+            np.zeros((1, 3)), np.array([0.5]), np.zeros(3), True, 1.5, 15.0, 1e-4, table,
+            NO_ROWS, True)
         cost, near, _ = search_samples(cones, np.zeros((2, 3)), v_pref, best, cost, near)
         search_refine(cones, np.zeros((1, 2, 3)), np.full((1, 2), 0.5), v_pref, best,
                       cost, near, 1.5)
