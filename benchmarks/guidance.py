@@ -10,7 +10,13 @@ Usage (from the repository, in the workspace environment)::
    of 200 and 1,000 obstacles from the same generator in a corridor whose length grows with the
    obstacle count (22 m x N / 45: the same density). Each decision gets the previous decision
    of the run as its warm start, as it would in operation. Median and p99 over states and
-   repeats.
+   repeats, for both kernels side by side (``guidance.kernel``: the numpy reference and the
+   compiled one, :mod:`avo_ismc.core.kernel`, timed in alternation), their ratio, and the
+   stages of one decision in each: preferred velocity, relative states, pruning, segments and
+   hulls, the minimiser's membership tests, projections and sampling, and the fallback (numpy,
+   by cProfile's own time of the functions of each stage; compiled, by timing the kernel's
+   entry points). Then how often the kernels agree to 1e-9 m/s, open loop, with guidances
+   seeded alike at every state.
 2. **Accuracy.** At a subset of the 45-obstacle states, a brute-force optimum of (12) over the
    *exact* AVO (no chords, no inflation): eq. (9) on a fine time grid (1 ms on [0, 2 s],
    2 ms after), uniform samples of V, then shrinking-ball searches around the best few.
@@ -112,6 +118,102 @@ def time_decisions(guidance, states, repeats):
     return np.array(times)
 
 
+def agreement(params, states):
+    """States at which the two kernels, seeded alike, decide the same to 1e-9 m/s: (n, of)."""
+    same = 0
+    for i, st in enumerate(states):
+        out = []
+        for name in ('numpy', 'compiled'):
+            g = AvoGuidance(dataclasses.replace(params.guidance, kernel=name, seed=i),
+                            params.vehicle.radius_m)
+            out.append(decide(g, st))
+        same += bool(np.abs(out[0].v_check - out[1].v_check).max() <= 1e-9
+                     and out[0].admissible == out[1].admissible)
+    return same, len(states)
+
+
+# The functions of each stage of a numpy decision (cProfile's own time is summed per stage).
+STAGES = {
+    'preferred velocity': ('preferred_velocity',),
+    'relative states': ('_relative',),
+    'pruning': ('prune', 'earliest_contact'),
+    'segments and hulls': ('cones', '_segments', '__init__', 'concatenate', 'subset'),
+    'membership tests': ('inside', 'inside_matrix', '_inside_block', 'distance_lower_bound',
+                         'consider', 'test'),
+    'projection': ('project', 'project_out', '_nearest_outside_two_halfspaces', '_dot3'),
+    'sampling': ('uniform_ball', 'sample', 'refine', 'clip_to_ball'),
+    'fallback': ('evaluate', '_fallback'),
+}
+
+
+def numpy_stages(guidance, states):
+    """Microseconds per decision in each stage of the numpy path (cProfile, own time)."""
+    import cProfile
+    import pstats
+    profile = cProfile.Profile()
+    profile.enable()
+    for st in states:
+        decide(guidance, st)
+    profile.disable()
+    stats = pstats.Stats(profile).stats
+    total = sum(v[2] for v in stats.values())
+    out = {name: 0.0 for name in STAGES}
+    for (filename, _, function), value in stats.items():
+        if 'avo_ismc' not in filename:
+            continue
+        for name, functions in STAGES.items():
+            if function in functions:
+                out[name] += value[2]
+                break
+    out['numpy calls and the rest'] = total - sum(out.values())
+    return {k: v / len(states) * 1e6 for k, v in out.items()}
+
+
+def compiled_stages(guidance, states, repeats=3):
+    """Microseconds per decision in each entry point of the compiled kernel, and the rest."""
+    from avo_ismc.core import kernel
+    p, t = guidance.params, guidance.avo_test
+    table = kernel.segment_table(t)
+    out = {'pruning, segments and hulls': 0.0, 'v^p, warm start and projections': 0.0,
+           'refinement rounds': 0.0, 'numpy draws and the rest': 0.0}
+    for st in states:
+        v_pref = preferred_velocity(st.r, st.target, p.v_max_mps, p.slowdown_radius_m)
+        rho = guidance.vehicle_radius_m + st.obs_radius + p.safety_margin_m
+        prev = np.zeros(3) if st.previous is None else st.previous
+        args = (st.r, v_pref, st.v_ref0, float(np.linalg.norm(st.v_ref0)), st.obs_pos,
+                st.obs_vel, rho, prev, st.previous is not None, p.v_max_mps, t.tau_s, t.c_max,
+                table, kernel.NO_ROWS)
+        draws = (np.zeros((p.refine_rounds, p.refine_samples, 3)),
+                 np.full((p.refine_rounds, p.refine_samples), 0.5))
+        timed = {}
+        for _ in range(repeats):
+            start = time.perf_counter()
+            kernel.start(*args, False)
+            build = time.perf_counter()
+            status, best, cost, near, *_, cones = kernel.start(*args, True)
+            geometric = time.perf_counter()
+            if status == 1:
+                kernel.search_refine(cones, *draws, v_pref, best, cost, near, p.v_max_mps)
+            refine = time.perf_counter()
+            decide(guidance, st)
+            whole = time.perf_counter()
+            for key, value in (('build', build - start), ('geometric', geometric - build),
+                               ('refine', refine - geometric), ('whole', whole - refine)):
+                timed[key] = min(timed.get(key, np.inf), value)
+        out['pruning, segments and hulls'] += timed['build']
+        out['v^p, warm start and projections'] += max(timed['geometric'] - timed['build'], 0.0)
+        out['refinement rounds'] += timed['refine']
+        out['numpy draws and the rest'] += max(
+            timed['whole'] - timed['geometric'] - timed['refine'], 0.0)
+    return {k: v / len(states) * 1e6 for k, v in out.items()}
+
+
+def stage_text(stages):
+    """One line of stages in microseconds, largest first."""
+    return ', '.join(f'{name} {us:.1f}' for name, us in
+                     sorted(stages.items(), key=lambda kv: -kv[1])) + ' us per decision'
+
+
 def accuracy(guidance, states, rng, n_global, n_local, rounds):
     """Sub-optimality [m/s] per state with an admissible optimum, and the unsafe pick count."""
     p = guidance.params
@@ -198,14 +300,33 @@ def main(argv=None):
         start = time.perf_counter()
         states = collect_states(scenario, n_states, t_final, t_first)
         guidance = AvoGuidance(p.guidance, p.vehicle.radius_m)
-        times = time_decisions(guidance, states, 1 if quick else args.repeats)
+        reference = AvoGuidance(dataclasses.replace(p.guidance, kernel='numpy'),
+                                p.vehicle.radius_m)
+        collect_s = time.perf_counter() - start
+        times, numpy_times = [], []
+        for _ in range(1 if quick else args.repeats):
+            # in alternation, so that both see the same load
+            numpy_times.append(time_decisions(reference, states, 1))
+            times.append(time_decisions(guidance, states, 1))
+        times, numpy_times = np.concatenate(times), np.concatenate(numpy_times)
         states_by_n[n] = (states, guidance)
         speed[n] = times
         kept = np.mean([decide(guidance, st).n_obstacles for st in states])
-        print(f'{n:5d} obstacles: {len(states)} states ({time.perf_counter() - start:.1f} s to '
-              f'collect), decision median {np.median(times):.3f} ms, p99 '
-              f'{np.percentile(times, 99):.3f} ms, max {times.max():.3f} ms; '
-              f'{kept:.1f} obstacles left after pruning on average', flush=True)
+        same, total = agreement(p, states)
+        print(f'{n:5d} obstacles: {len(states)} states ({collect_s:.1f} s to collect), '
+              f'{kept:.1f} obstacles left after pruning on average; decision ({guidance.kernel}) '
+              f'median {np.median(times):.3f} ms, p99 {np.percentile(times, 99):.3f} ms, max '
+              f'{times.max():.3f} ms; numpy median {np.median(numpy_times):.3f} ms, p99 '
+              f'{np.percentile(numpy_times, 99):.3f} ms: '
+              f'{np.median(numpy_times) / np.median(times):.1f}x; '
+              f'the kernels agree at {same} of {total} states', flush=True)
+        print('    stages, numpy:    ' + stage_text(numpy_stages(reference, states)))
+        if guidance.kernel == 'compiled':
+            print('    stages, compiled: ' + stage_text(compiled_stages(guidance, states)))
+        figures[f'numpy_decision_ms_median_{n}'] = round(float(np.median(numpy_times)), 4)
+        figures[f'speedup_{n}'] = round(float(np.median(numpy_times) / np.median(times)), 2)
+        figures[f'kernels_agree_{n}'] = round(same / total, 4)
+    figures['kernel'] = guidance.kernel
     figures['decision_ms_median_45'] = round(float(np.median(speed[45])), 4)
     figures['decision_ms_p99_45'] = round(float(np.percentile(speed[45], 99)), 4)
     figures['decision_ms_median_200'] = round(float(np.median(speed[200])), 4)

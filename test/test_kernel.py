@@ -172,6 +172,25 @@ def test_same_decisions_on_random_scenes_with_peers_and_trapped_vehicles(scene):
     assert a.rng.random() == b.rng.random()
 
 
+def test_read_only_and_strided_inputs_compile_nothing_new():
+    # a message's buffer is read-only, a column is strided: numba would compile anew for them
+    # (seconds, mid-run); the guidance hands the kernel plain arrays instead
+    guide = AvoGuidance(GuidanceParams(), 0.5)
+    guide.decide(np.zeros(3), np.zeros(3), [20.0, 0, 0], [[2.0, 0, 0]], [[0, 0, 0]], [0.5])
+    before = {name: len(getattr(kernel, name).signatures)
+              for name in ('start', 'search_samples', 'search_refine')}
+    buffer = np.frombuffer(np.array([[2.0, 0.3, 0.0, 9.0], [4.0, -0.5, 0.2, 9.0]]).tobytes())
+    pos = buffer.reshape(2, 4)[:, :3]
+    assert not pos.flags.writeable and not pos.flags.c_contiguous
+    r = np.frombuffer(np.zeros(3).tobytes())
+    v_ref0 = np.array([[0.1, 0.0, 0.0, 7.0]])[0, :3]
+    guide.warm_start(np.frombuffer(np.array([1.0, 0.5, 0.0]).tobytes()))
+    for velocity in (np.zeros((2, 3)), pos[::-1]):
+        guide.decide(r, v_ref0, [20.0, 0, 0], pos, velocity, np.frombuffer(b'\0' * 16))
+    after = {name: len(getattr(kernel, name).signatures) for name in before}
+    assert after == before
+
+
 def test_a_trapped_vehicle_gets_the_same_fallback_from_both_kernels():
     # a shell of obstacles closing in: no admissible velocity, the least-penetration fallback
     directions = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1],

@@ -686,9 +686,8 @@ class AvoGuidance:
         p, t = self.params, self.avo_test
         if self._table is None:
             self._table = _kernel.segment_table(t)
-        r = np.asarray(r, dtype=float)
-        obs_pos = np.ascontiguousarray(obs_pos, dtype=float).reshape(-1, 3)
-        obs_vel = np.ascontiguousarray(obs_vel, dtype=float).reshape(-1, 3)
+        r, v_ref0 = _plain(r), _plain(v_ref0)
+        obs_pos, obs_vel = _plain(obs_pos).reshape(-1, 3), _plain(obs_vel).reshape(-1, 3)
         rho = (self.vehicle_radius_m + np.asarray(obs_radius, dtype=float).reshape(-1)
                + p.safety_margin_m)
         extra, peer_rows = _kernel.NO_ROWS, None
@@ -710,7 +709,7 @@ class AvoGuidance:
         v_pref = preferred_velocity(r, target, p.v_max_mps, p.slowdown_radius_m)
         status, best, cost, near, n_tested, tested, kept, cones = _kernel.start(
             r, v_pref, v_ref0, float(np.linalg.norm(v_ref0)), obs_pos, obs_vel, rho,
-            _ZERO3 if previous is None else previous, previous is not None, p.v_max_mps,
+            _ZERO3 if previous is None else _plain(previous), previous is not None, p.v_max_mps,
             t.tau_s, t.c_max, self._table, extra, p.minimizer == 'refined')
         if status < 0:
             return None
@@ -904,6 +903,18 @@ def _nearest_outside_two_halfspaces(o, n1, b1, n2, b2):
 
 _kernel = None
 _ZERO3 = np.zeros(3)
+
+
+def _plain(x):
+    """
+    Return ``x`` as a C-contiguous, writable float array, copied only if it is not one.
+
+    numba compiles a kernel once per argument type, and read-only or strided arrays (a
+    message's buffer, a column) are other types: they would compile anew, for seconds, in the
+    middle of a run.
+    """
+    x = np.ascontiguousarray(x, dtype=float)
+    return x if x.flags.writeable else x.copy()
 
 
 def _choose_kernel(asked):
