@@ -11,16 +11,20 @@ Usage (from the repository, in the workspace environment)::
 2. The same cases on a ``concurrent.futures`` process pool of 2, the engine campaigns used
    before Dask, to show what Dask costs locally.
 3. That the three gave the same rows (``timing`` aside).
+4. The same cases on the process pool of 2 with each decision kernel (``guidance.kernel``:
+   numpy, the reference, and compiled, the default), and whether their rows are the same.
 
-The three are run ``--repeats`` times, interleaved, and the medians are reported.
+Each part is run ``--repeats`` times, interleaved, and the medians are reported.
 
 The last line is a JSON object: ``cases_per_minute_1``, ``cases_per_minute_2``,
-``speedup_2_over_1``, ``cases_per_minute_pool_2``, ``dask_over_pool_2``, and the projected
-hours of a 1,000-seed campaign (2,000 cases) on 2 workers here.
+``speedup_2_over_1``, ``cases_per_minute_pool_2``, ``dask_over_pool_2``, the projected
+hours of a 1,000-seed campaign (2,000 cases) on 2 workers here, and ``cases_per_minute_numpy``,
+``compiled_over_numpy`` and ``kernels_same_rows``.
 """
 
 import argparse
 from concurrent.futures import ProcessPoolExecutor
+import dataclasses
 import json
 import os
 import statistics
@@ -38,6 +42,17 @@ def pool_run(cases, jobs):
     with ProcessPoolExecutor(max_workers=jobs) as pool:
         rows = list(pool.map(campaign.run_case, cases))
     return rows, time.perf_counter() - start
+
+
+def with_kernel(cases, kernel):
+    """The cases with ``guidance.kernel`` set to ``kernel``."""
+    def change(case):
+        params = case.scenario.params
+        guidance = dataclasses.replace(params.guidance, kernel=kernel)
+        scenario = dataclasses.replace(case.scenario,
+                                       params=dataclasses.replace(params, guidance=guidance))
+        return dataclasses.replace(case, scenario=scenario)
+    return [change(case) for case in cases]
 
 
 def main():
@@ -69,8 +84,22 @@ def main():
         rows['pool_2'] = campaign.without_timing(pool_rows)
         print(f'process pool (2): {len(pool_rows)} cases in {wall:.1f} s, '
               f'{per_minute["pool_2"][-1]:.1f} cases per minute', flush=True)
+        for kernel in ('numpy', 'compiled'):
+            kernel_rows, wall = pool_run(with_kernel(campaign.make_cases(
+                seeds, 100, time_limit=limit), kernel), 2)
+            per_minute.setdefault(kernel, []).append(60.0 * len(kernel_rows) / wall)
+            rows[kernel] = campaign.without_timing(kernel_rows)
+            print(f'process pool (2), {kernel} kernel: {len(kernel_rows)} cases in {wall:.1f} s, '
+                  f'{per_minute[kernel][-1]:.1f} cases per minute', flush=True)
+    kernels_same = repr(rows['numpy']) == repr(rows['compiled'])
+    ratio = statistics.median(per_minute['compiled']) / statistics.median(per_minute['numpy'])
+    print(f'the same rows with both kernels: {kernels_same}; compiled over numpy {ratio:.2f}x',
+          flush=True)
     figures = {f'cases_per_minute_{k}': round(statistics.median(v), 2)
                for k, v in per_minute.items()}
+    figures['compiled_over_numpy'] = round(figures['cases_per_minute_compiled']
+                                           / figures['cases_per_minute_numpy'], 2)
+    figures['kernels_same_rows'] = kernels_same
     same = repr(rows['1']) == repr(rows['2']) == repr(rows['pool_2'])
     print(f'the same rows on all three: {same}; medians of {repeats} runs each: {figures}',
           flush=True)

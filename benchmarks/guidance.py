@@ -140,7 +140,7 @@ STAGES = {
     'segments and hulls': ('cones', '_segments', '__init__', 'concatenate', 'subset'),
     'membership tests': ('inside', 'inside_matrix', '_inside_block', 'distance_lower_bound',
                          'consider', 'test'),
-    'projection': ('project', 'project_out', '_nearest_outside_two_halfspaces', '_dot3'),
+    'projection': ('project', 'project_out', '_nearest_outside_two_halfspaces', 'dot3'),
     'sampling': ('uniform_ball', 'sample', 'refine', 'clip_to_ball'),
     'fallback': ('evaluate', '_fallback'),
 }

@@ -4,6 +4,7 @@ Several vehicles: the antipodal swap against the RVO2-3D anchor, in process and 
 Usage (from the repository, in the workspace environment)::
 
     bash scripts/env.sh python benchmarks/swarm.py [--quick] [--skip-dds] [--sizes 2 4 8 16 32]
+        [--kernel-sizes 8 32]
 
 Cases (the proposed method, ``ismc``; sphere of radius 8 m around (0, 0, 5) m, the anchor's):
 
@@ -11,7 +12,11 @@ Cases (the proposed method, ``ismc``; sphere of radius 8 m around (0, 0, 5) m, t
 * reciprocity 1.0 (peers as moving obstacles) for n = 4 and 16;
 * among the paper's 45 obstacles (seed 2023, moved to the sphere's centre) for n = 4, 16, 32;
 * n = 4 over DDS in lockstep, in both process layouts (``--processes node`` and ``vehicle``),
-  each compared with the in-process run: the largest position difference over the run.
+  each compared with the in-process run: the largest position difference over the run;
+* the swaps of ``--kernel-sizes`` (8 and 32; 4 with ``--quick``) in process with each decision
+  kernel (``guidance.kernel``: numpy, then compiled, side by side): the wall times, their ratio
+  and the largest position difference between the two runs (cases ``kernels_<n>``). The peers'
+  half-spaces go through the same kernel as the obstacles' hulls.
 
 For each case: the time until all arrive and its ratio to the RVO2-3D figure of
 ``../shared/anchors`` (kinematic ORCA, no dynamics; swap cases without obstacles), the minimum
@@ -25,6 +30,7 @@ no timing). The last line is one JSON object: ``cases`` (name -> figures) and ``
 """
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -81,6 +87,25 @@ def in_process(n, reciprocity=0.5, with_obstacles=False):
     return figures(fleet_metrics_of(result), scenario, wall, n), result
 
 
+def kernels(n):
+    """The swap of ``n`` in process with each kernel: wall times, ratio, position difference."""
+    out, runs = dict(vehicles=n), {}
+    for kernel in ('numpy', 'compiled'):
+        scenario = antipodal(n)
+        guidance = dataclasses.replace(scenario.params.guidance, kernel=kernel)
+        scenario = dataclasses.replace(scenario, params=dataclasses.replace(
+            scenario.params, guidance=guidance))
+        start = time.perf_counter()
+        runs[kernel] = run_fleet(scenario, 'ismc')
+        out[f'wall_s_{kernel}'] = time.perf_counter() - start
+    out['compiled_over_numpy'] = out['wall_s_numpy'] / out['wall_s_compiled']
+    a, b = runs['numpy'].r, runs['compiled'].r
+    out['same_steps'] = a.shape == b.shape
+    out['max_position_difference_m'] = (float(np.abs(a - b).max()) if a.shape == b.shape
+                                        else math.inf)
+    return out
+
+
 def over_dds(n, processes, reference, root):
     """Run the swap of ``n`` through the orchestrator; compare with ``reference``."""
     from avo_ismc.fleet_bag import read_fleet_run
@@ -109,7 +134,7 @@ def over_dds(n, processes, reference, root):
 
 def targets(cases):
     """Each target of the issue, over the cases run: met (True/False)."""
-    rows = list(cases.values())
+    rows = [c for name, c in cases.items() if not name.startswith('kernels_')]
     out = dict(
         zero_contact=all(c['contact_steps'] == 0 for c in rows),
         all_arrive=all(not c['late'] and math.isfinite(c['time_all_arrived_s'] or math.nan)
@@ -122,6 +147,10 @@ def targets(cases):
         out['decision_median_ms_31_peers_45_obstacles'] = big['median_decision_ms']
         out['decision_within_1_5_ms'] = big['max_vehicle_median_decision_ms'] <= \
             DECISION_TARGET_MS
+    for name, c in cases.items():
+        if name.startswith('kernels_'):
+            out[f'{name}_compiled_5x_faster'] = c['compiled_over_numpy'] >= 5.0
+            out[f'{name}_same_run_1e_9'] = c['max_position_difference_m'] <= 1e-9
     dds = [c for name, c in cases.items() if name.startswith('dds_')]
     if dds:
         out['dds_equals_in_process_1e_9'] = all(
@@ -135,9 +164,14 @@ def main():
     parser.add_argument('--quick', action='store_true', help='n = 2 and 4 in process only')
     parser.add_argument('--skip-dds', action='store_true', help='no DDS cases')
     parser.add_argument('--sizes', type=int, nargs='+', default=[2, 4, 8, 16, 32])
+    parser.add_argument('--kernel-sizes', type=int, nargs='*', default=[8, 32],
+                        help='swaps run with both decision kernels, side by side')
     args = parser.parse_args()
     sizes = [2, 4] if args.quick else args.sizes
     cases, results = {}, {}
+    for n in [4] if args.quick else args.kernel_sizes:
+        cases[f'kernels_{n}'] = kernels(n)
+        print(f'kernels, {n}: {json.dumps(finite(cases[f"kernels_{n}"]))}', flush=True)
     for n in sizes:
         cases[f'antipodal_{n}'], results[n] = in_process(n)
         print(f'antipodal {n}: {json.dumps(finite(cases[f"antipodal_{n}"]))}', flush=True)

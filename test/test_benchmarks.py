@@ -25,6 +25,10 @@ def quick_run(script, timeout):
 def test_guidance_benchmark_quick_run():
     figures = quick_run('guidance.py', timeout=900)
     assert set(KEYS) <= set(figures)
+    assert figures['kernel'] == 'compiled'
+    for n in (45, 200, 1000):
+        assert 0.0 <= figures[f'kernels_agree_{n}'] <= 1.0
+        assert figures[f'numpy_decision_ms_median_{n}'] > 0 and figures[f'speedup_{n}'] > 0
     assert figures['unsafe_picks'] == 0
     assert figures['unsafe_picks_200'] == 0 and figures['unsafe_picks_1000'] == 0
     assert figures['fallbacks_missed'] == 0
@@ -63,8 +67,10 @@ def test_campaign_benchmark_quick_run():
     """It runs the three engines, reports every figure, and they agree (no timing asserted)."""
     figures = quick_run('campaign.py', timeout=600)
     assert figures['same_rows'] is True and figures['cases'] == 4
+    assert figures['kernels_same_rows'] is True
     for key in ('cases_per_minute_1', 'cases_per_minute_2', 'cases_per_minute_pool_2',
-                'speedup_2_over_1', 'dask_over_pool_2', 'hours_1000_seeds_2_workers'):
+                'speedup_2_over_1', 'dask_over_pool_2', 'hours_1000_seeds_2_workers',
+                'cases_per_minute_numpy', 'cases_per_minute_compiled', 'compiled_over_numpy'):
         assert figures[key] > 0, key
 
 
@@ -72,7 +78,11 @@ def test_campaign_benchmark_quick_run():
 def test_swarm_benchmark_quick_run():
     """The swaps of 2 and 4 vehicles: every figure, no contact, all arrive (no timing)."""
     figures = quick_run('swarm.py', timeout=600)
-    assert set(figures['cases']) == {'antipodal_2', 'antipodal_4'}
+    assert set(figures['cases']) == {'antipodal_2', 'antipodal_4', 'kernels_4'}
+    kernels = figures['cases'].pop('kernels_4')
+    # the same swap with both decision kernels
+    assert kernels['same_steps'] and kernels['max_position_difference_m'] <= 1e-9
+    assert kernels['wall_s_numpy'] > 0 and kernels['wall_s_compiled'] > 0
     for name, case in figures['cases'].items():
         assert case['contact_steps'] == 0 and case['late'] == [], name
         assert case['min_pair_clearance_mm'] > 0.0, name

@@ -111,7 +111,7 @@ from .params import GuidanceParams
 _BLOCK_ELEMENTS = 250_000
 
 
-def _dot3(a, b):
+def dot3(a, b):
     """
     Row-wise dot products of (..., 3) arrays, summed in order: ``a0 b0 + a1 b1 + a2 b2``.
 
@@ -219,7 +219,7 @@ class ConeSet:
         #: a segment that starts at s < _H_MIN_S is within reach: every velocity is inside
         self.contains_all = bool(contains_all)
         ba = c1 - c0
-        length = np.sqrt(_dot3(ba, ba))
+        length = np.sqrt(dot3(ba, ba))
         self.length = length
         self.axis = ba / np.maximum(length, 1e-300)[:, None]
         self.nested = length <= r0 - r1
@@ -227,8 +227,8 @@ class ConeSet:
         self.cos_phi = np.sqrt(np.maximum(1.0 - self.sin_phi ** 2, 0.0))
         # v @ _lin gives (v.axis, v.c0) for every cone at once
         self._lin = np.concatenate([self.axis, c0]).T
-        self._y_off = _dot3(c0, self.axis)
-        self._c0_sq = _dot3(c0, c0)
+        self._y_off = dot3(c0, self.axis)
+        self._c0_sq = dot3(c0, c0)
         self._r0_sq, self._r1_sq, self._l_sq = r0 * r0, r1 * r1, length * length
         self._lat_end = np.where(self.nested, -1.0, length * self.cos_phi)
 
@@ -265,7 +265,7 @@ class ConeSet:
         n = len(self)
         lin = v @ self._lin
         y = lin[:, :n] - self._y_off
-        q2 = _dot3(v, v)[:, None] - 2.0 * lin[:, n:] + self._c0_sq
+        q2 = dot3(v, v)[:, None] - 2.0 * lin[:, n:] + self._c0_sq
         x = np.sqrt(np.maximum(q2 - y * y, 0.0))
         w = y * self.cos_phi - x * self.sin_phi
         inside = q2 < self._r0_sq
@@ -297,7 +297,7 @@ class ConeSet:
     def distance_lower_bound(self, point):
         """(P,) a lower bound on the distance from ``point`` (3,) to each cone, <= 0 inside."""
         q = np.asarray(point, dtype=float) - self.c0
-        lam = np.clip(_dot3(q, self.axis), 0.0, self.length)
+        lam = np.clip(dot3(q, self.axis), 0.0, self.length)
         return np.linalg.norm(q - lam[:, None] * self.axis, axis=1) - self.r0
 
     def nearest(self, points, cone):
@@ -312,7 +312,7 @@ class ConeSet:
         r0, r1 = self.r0[cone], self.r1[cone]
         sin_phi, cos_phi, nested = self.sin_phi[cone], self.cos_phi[cone], self.nested[cone]
         q = points - c0
-        y = _dot3(q, axis)
+        y = dot3(q, axis)
         radial = q - y[:, None] * axis
         x = np.linalg.norm(radial, axis=1)
         radial = radial / np.maximum(x, 1e-300)[:, None]
@@ -342,7 +342,7 @@ class ConeSet:
         r0, r1, length = self.r0[cone], self.r1[cone], self.length[cone]
         sin_phi, cos_phi, nested = self.sin_phi[cone], self.cos_phi[cone], self.nested[cone]
         q = points - c0
-        y = _dot3(q, axis)
+        y = dot3(q, axis)
         radial = q - y[:, None] * axis
         x = np.linalg.norm(radial, axis=1)
         on_axis = x <= 1e-12
@@ -444,8 +444,8 @@ class ConservativeAvoTest:
         seg = self._segments(r_ab, v_b, v_ref0, rho, s_min, nearest_first=False)
         thr = seg.rho + seg.c * dv_max[seg.obs]
         d = seg.a1 - seg.a0
-        lam = np.clip(-_dot3(seg.a0, d)
-                      / np.maximum(_dot3(d, d), 1e-300), 0.0, 1.0)
+        lam = np.clip(-dot3(seg.a0, d)
+                      / np.maximum(dot3(d, d), 1e-300), 0.0, 1.0)
         near = np.linalg.norm(seg.a0 + lam[:, None] * d, axis=1)
         keep = near - seg.h1 * v_max[seg.obs] < thr
         h0, h1, thr = seg.h0[keep], seg.h1[keep], thr[keep]
@@ -485,14 +485,14 @@ class ConservativeAvoTest:
         clearance = np.full(n, np.inf)
         if len(r_ab) == 0 or n == 0:
             return (inside, clearance) if need_clearance else inside
-        vv_all = _dot3(v_all, v_all)
+        vv_all = dot3(v_all, v_all)
         dv_all = np.linalg.norm(v_all - v_ref0, axis=1)
         s_min = self.earliest_contact(r_ab, v_b, rho, float(np.sqrt(vv_all.max())),
                                       float(dv_all.max()))
         seg = self._segments(r_ab, v_b, v_ref0, rho, s_min)
-        aa0 = _dot3(seg.a0, seg.a0)
-        aa1 = _dot3(seg.a1, seg.a1)
-        a01 = _dot3(seg.a0, seg.a1)
+        aa0 = dot3(seg.a0, seg.a0)
+        aa1 = dot3(seg.a1, seg.a1)
+        a01 = dot3(seg.a0, seg.a1)
         live = np.arange(n)
         lo = 0
         while lo < len(seg.h0) and len(live):
@@ -579,16 +579,24 @@ class AvoGuidance:
         """
         from .reciprocal import pair_constraints
         p = self.params
+        r_ab, v_b, rho, bound = self._peer_states(r, v_ref0, peers)
+        if bound is None:
+            return None, (r_ab, v_b, rho)
+        cones = pair_constraints(self.avo_test, r_ab, v_ref0 - v_b, rho, bound, v_ref0,
+                                 p.reciprocity, p.v_max_mps)
+        return cones, (r_ab, v_b, rho)
+
+    def _peer_states(self, r, v_ref0, peers):
+        """The peers relative to this vehicle: ``(r_ab, v_b, rho, bound on |dw| or None)``."""
+        p = self.params
         r_ab, v_b, _ = self._relative(r, peers.position, peers.reference_velocity,
                                       peers.radius)
         rho = self.vehicle_radius_m + peers.radius + 2.0 * p.safety_margin_m
         if p.reciprocity >= 1.0:
-            return None, (r_ab, v_b, rho)
+            return r_ab, v_b, rho, None
         bound = (2.0 * p.v_max_mps
                  + (float(np.linalg.norm(v_ref0)) + np.linalg.norm(v_b, axis=1)))
-        cones = pair_constraints(self.avo_test, r_ab, v_ref0 - v_b, rho, bound, v_ref0,
-                                 p.reciprocity, p.v_max_mps)
-        return cones, (r_ab, v_b, rho)
+        return r_ab, v_b, rho, bound
 
     def decide(self, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers=None) -> Decision:
         """
@@ -692,19 +700,19 @@ class AvoGuidance:
                + p.safety_margin_m)
         extra, peer_rows = _kernel.NO_ROWS, None
         if peers is not None and len(peers):
-            peer_cones, (pr, pv, prho) = self._peer_cones(r, v_ref0, peers)
-            if peer_cones is None:
+            pr, pv, prho, bound = self._peer_states(r, v_ref0, peers)
+            if bound is None:
                 # reciprocity 1: the peers are moving obstacles, pruned and built with them
                 obs_pos = np.concatenate([obs_pos, np.reshape(peers.position, (-1, 3))])
                 obs_vel = np.concatenate([obs_vel, pv])
                 rho = np.concatenate([rho, prho])
-            elif peer_cones.contains_all:
-                return None
             else:
-                extra = _kernel.pack(peer_cones.c0, peer_cones.r0, peer_cones.c1,
-                                     peer_cones.r1)
-                keep = t.prune(pr, pv, v_ref0, prho, p.v_max_mps)
-                peer_rows = (pr[keep], pv[keep], prho[keep])
+                everything, extra = _kernel.peer_rows(pr, v_ref0 - pv, prho, bound, v_ref0,
+                                                      p.reciprocity, p.v_max_mps, t.tau_s,
+                                                      t.c_max, self._table)
+                if everything:
+                    return None
+                peer_rows = (pr, pv, prho)
         previous = self._previous
         v_pref = preferred_velocity(r, target, p.v_max_mps, p.slowdown_radius_m)
         status, best, cost, near, n_tested, tested, kept, cones = _kernel.start(
@@ -713,7 +721,11 @@ class AvoGuidance:
             t.tau_s, t.c_max, self._table, extra, p.minimizer == 'refined')
         if status < 0:
             return None
-        n_kept = len(kept) + (0 if peer_rows is None else len(peer_rows[0]))
+        peer_kept = None
+        if peer_rows is not None:
+            # the peers left by pruning: counted in n_obstacles, and the fallback's rows
+            peer_kept = t.prune(peer_rows[0], peer_rows[1], v_ref0, peer_rows[2], p.v_max_mps)
+        n_kept = len(kept) + (0 if peer_kept is None else len(peer_kept))
         if status == 0:
             self._previous = best
             return Decision(best, v_pref, True, math.inf, n_tested, n_kept)
@@ -722,7 +734,8 @@ class AvoGuidance:
             relative = (r - obs_pos[kept], obs_vel[kept], rho[kept])
             split = None
             if peer_rows is not None:
-                relative = tuple(np.concatenate([a, b]) for a, b in zip(relative, peer_rows))
+                relative = tuple(np.concatenate([a, b[peer_kept]])
+                                 for a, b in zip(relative, peer_rows))
                 obstacles = cones[:len(cones) - len(extra)]
                 every = np.arange(len(obstacles))
                 split = (len(kept), lambda v: _kernel.inside_any(obstacles, every, v))
@@ -849,8 +862,8 @@ class _RefinedSearch:
             feet2, normals2 = near.project(first[i], j)
             n1, n2 = normals[i], normals2
             x, valid = _nearest_outside_two_halfspaces(
-                v_pref, n1, _dot3(n1, feet[i]),
-                n2, _dot3(n2, feet2))
+                v_pref, n1, dot3(n1, feet[i]),
+                n2, dot3(n2, feet2))
             self.test(clip_to_ball(x[valid] + _PUSH_MPS * (n1[valid] + n2[valid]),
                                    self.v_max))
 
@@ -885,13 +898,13 @@ def _nearest_outside_two_halfspaces(o, n1, b1, n2, b2):
     Returns ``(points (K, 3), valid (K,))``; invalid where the planes are parallel and both
     constraints bind.
     """
-    g1 = b1 - _dot3(n1, o)
-    g2 = b2 - _dot3(n2, o)
+    g1 = b1 - dot3(n1, o)
+    g2 = b2 - dot3(n2, o)
     x1 = o + np.maximum(g1, 0.0)[:, None] * n1
     x2 = o + np.maximum(g2, 0.0)[:, None] * n2
-    ok1 = _dot3(n2, x1) >= b2
-    ok2 = _dot3(n1, x2) >= b1
-    c = _dot3(n1, n2)
+    ok1 = dot3(n2, x1) >= b2
+    ok2 = dot3(n1, x2) >= b1
+    c = dot3(n1, n2)
     det = 1.0 - c * c
     safe = np.maximum(det, 1e-12)
     alpha = (g1 - c * g2) / safe

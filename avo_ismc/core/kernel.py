@@ -49,6 +49,7 @@ _PUSH_MPS = 1e-9
 _SAMPLE_CHUNK = 100
 _MAX_PAIRS = 128
 _H_MIN_S = 1e-6
+HALFSPACE_BALL_MPS = 1e6                # avo_ismc.core.reciprocal's
 
 # Columns of a hull row: the two balls, then what ConeSet derives from them (``y_off``,
 # ``c0_sq``, ``r0_sq``, ``r1_sq`` and ``l_sq`` as ConeSet's, and the square of the radius of a
@@ -84,8 +85,10 @@ def build_cones(r, obs_pos, obs_vel, rho, v_ref0, speed_ref, v_max, tau, c_max, 
     """
     Prune the obstacles and build their hulls: ``AvoGuidance.decide``'s prune, then ``cones``.
 
-    ``rho`` (M,) is rho_AB + margin per obstacle, ``speed_ref`` is ``|v_ref0|``; ``table``
-    (7, S) the segment table of
+    ``rho`` (M,) is rho_AB + margin per obstacle, ``speed_ref`` is ``|v_ref0|``, ``v_max`` the
+    speed bound, one for all (1,) or one per obstacle (M,) as ``ConservativeAvoTest.cones``
+    takes it (pruning by ``tau`` drops exactly the obstacles whose segments ``cones`` would
+    skip); ``table`` (7, S) the segment table of
     :class:`~avo_ismc.core.guidance.ConservativeAvoTest` (:func:`segment_table`). Returns
     ``(kept, contains_all, cones)``: the obstacles that survive pruning, whether a reachable
     segment starts before _H_MIN_S, and the hulls in the numpy order (obstacle-major, then
@@ -94,15 +97,16 @@ def build_cones(r, obs_pos, obs_vel, rho, v_ref0, speed_ref, v_max, tau, c_max, 
     t0, t1, g0, g1, cc, h0, h1 = table
     m = obs_pos.shape[0]
     ns = t0.shape[0]
-    dv_max = v_max + speed_ref
-    infl = c_max * dv_max
+    per_row = v_max.shape[0] > 1
     kept = np.empty(m, np.int64)
     smin = np.empty(m)
     n_kept = 0
     for i in range(m):
+        vm = v_max[i if per_row else 0]
+        dv_max = vm + speed_ref
         rx, ry, rz = r[0] - obs_pos[i, 0], r[1] - obs_pos[i, 1], r[2] - obs_pos[i, 2]
-        gap = _norm3(rx, ry, rz) - rho[i] - infl
-        rate = v_max + _norm3(obs_vel[i, 0], obs_vel[i, 1], obs_vel[i, 2]) + dv_max
+        gap = _norm3(rx, ry, rz) - rho[i] - c_max * dv_max
+        rate = vm + _norm3(obs_vel[i, 0], obs_vel[i, 1], obs_vel[i, 2]) + dv_max
         s = max(gap, 0.0) / max(rate, 1e-12)
         if s <= tau:
             kept[n_kept] = i
@@ -112,6 +116,8 @@ def build_cones(r, obs_pos, obs_vel, rho, v_ref0, speed_ref, v_max, tau, c_max, 
     p = 0
     for q in range(n_kept):
         i = kept[q]
+        vm = v_max[i if per_row else 0]
+        dv_max = vm + speed_ref
         rx, ry, rz = r[0] - obs_pos[i, 0], r[1] - obs_pos[i, 1], r[2] - obs_pos[i, 2]
         vbx, vby, vbz = obs_vel[i, 0], obs_vel[i, 1], obs_vel[i, 2]
         for j in range(ns):
@@ -128,7 +134,7 @@ def build_cones(r, obs_pos, obs_vel, rho, v_ref0, speed_ref, v_max, tau, c_max, 
             lam = -(a0x * dx + a0y * dy + a0z * dz) / max(dx * dx + dy * dy + dz * dz, 1e-300)
             lam = min(max(lam, 0.0), 1.0)
             near = _norm3(a0x + lam * dx, a0y + lam * dy, a0z + lam * dz)
-            if not near - h1[j] * v_max < thr:
+            if not near - h1[j] * vm < thr:
                 continue
             if h0[j] < _H_MIN_S:
                 # within micrometres of contact: every velocity counts as inside
@@ -359,6 +365,78 @@ def _two_halfspaces(o, n1, b1, n2, b2, out):
 
 
 @_jit
+def _nearest(cones, k, px, py, pz, out):
+    """Nearest point of hull k to a point outside it: ``ConeSet.nearest``, one row."""
+    ax, ay, az = cones[k, AX], cones[k, AX + 1], cones[k, AX + 2]
+    qx, qy, qz = px - cones[k, 0], py - cones[k, 1], pz - cones[k, 2]
+    y = qx * ax + qy * ay + qz * az
+    rx, ry, rz = qx - y * ax, qy - y * ay, qz - y * az
+    x = _norm3(rx, ry, rz)
+    d = max(x, 1e-300)
+    rx, ry, rz = rx / d, ry / d, rz / d
+    sp, cp, nested = cones[k, SIN], cones[k, COS], cones[k, NEST] != 0.0
+    w = y * cp - x * sp
+    if (not nested) and w >= 0.0 and w <= cones[k, LAT]:
+        dist = y * sp + x * cp - cones[k, R0]
+        out[0] = px - dist * (cp * rx + sp * ax)
+        out[1] = py - dist * (cp * ry + sp * ay)
+        out[2] = pz - dist * (cp * rz + sp * az)
+        return
+    base, radius = (4, cones[k, R1]) if ((not nested) and w > cones[k, LAT]) else \
+        (0, cones[k, R0])
+    ex, ey, ez = px - cones[k, base], py - cones[k, base + 1], pz - cones[k, base + 2]
+    s = radius / max(_norm3(ex, ey, ez), 1e-300)
+    out[0] = cones[k, base] + s * ex
+    out[1] = cones[k, base + 1] + s * ey
+    out[2] = cones[k, base + 2] + s * ez
+
+
+@_jit
+def peer_rows(r_ab, u, rho, bound, v_ref0, alpha, v_max, tau, c_max, table):
+    """
+    A vehicle's half-spaces from its peers: ``reciprocal.pair_constraints``, as hull rows.
+
+    ``r_ab`` (P, 3), ``u = vbar_A - vbar_B`` (P, 3), ``rho`` (P,), ``bound`` (P,) the bound on
+    |dw| (:func:`avo_ismc.core.reciprocal.relative_hulls`), ``alpha`` the reciprocity.
+    Returns ``(contains_all, rows)``: a pair within micrometres of contact excludes every
+    velocity (nothing is built then).
+    """
+    zero = np.zeros(3)
+    _, contains_all, hulls = build_cones(zero, -r_ab, -u, rho, zero, 0.0, bound, tau, c_max,
+                                         table)
+    n = hulls.shape[0]
+    if contains_all:
+        return True, hulls[:0]
+    rows = np.empty((n, N_COLUMNS))
+    q = np.empty(3)
+    normal = np.empty(3)
+    kept = 0
+    for k in range(n):
+        if _inside(hulls, k, 0.0, 0.0, 0.0):
+            _project(hulls, k, 0.0, 0.0, 0.0, q, normal)
+        else:
+            _nearest(hulls, k, 0.0, 0.0, 0.0, q)
+            d = max(_norm3(q[0], q[1], q[2]), 1e-300)
+            normal[0], normal[1], normal[2] = -q[0] / d, -q[1] / d, -q[2] / d
+        px = v_ref0[0] + alpha * q[0]
+        py = v_ref0[1] + alpha * q[1]
+        pz = v_ref0[2] + alpha * q[2]
+        if not normal[0] * px + normal[1] * py + normal[2] * pz > -v_max:
+            continue                      # the plane does not cut the speed ball
+        # halfspace_balls: a ball of radius R + eps centred R behind the plane
+        reach = v_max + _norm3(px, py, pz)
+        eps = 1.21 * (reach * reach) / (2.0 * HALFSPACE_BALL_MPS) + 1e-12
+        row = rows[kept]
+        row[0] = row[4] = px - HALFSPACE_BALL_MPS * normal[0]
+        row[1] = row[5] = py - HALFSPACE_BALL_MPS * normal[1]
+        row[2] = row[6] = pz - HALFSPACE_BALL_MPS * normal[2]
+        row[R0] = row[R1] = HALFSPACE_BALL_MPS + eps
+        _derive_row(row)
+        kept += 1
+    return False, rows[:kept]
+
+
+@_jit
 def start(r, v_pref, v_ref0, speed_ref, obs_pos, obs_vel, rho, previous, has_previous, v_max,
           tau, c_max, table, extra, geometric):
     """
@@ -374,7 +452,7 @@ def start(r, v_pref, v_ref0, speed_ref, obs_pos, obs_vel, rho, previous, has_pre
     of :func:`search_geometric`; for status 0 ``best`` is already clipped to V.
     """
     kept, contains_all, cones = build_cones(r, obs_pos, obs_vel, rho, v_ref0, speed_ref,
-                                            v_max, tau, c_max, table)
+                                            np.full(1, v_max), tau, c_max, table)
     if extra.shape[0]:
         cones = np.concatenate((cones, extra))
     none = np.zeros((0, 3))
@@ -598,6 +676,8 @@ def _probe():
         nearest_admissible(cones, np.zeros((2, 3)), v_pref)
         inside_any(cones, near, np.zeros((1, 3)))
         pack(np.zeros((1, 3)), np.ones(1), np.ones((1, 3)), np.ones(1))
+        peer_rows(np.array([[3.0, 0.0, 0.0]]), np.array([[-1.0, 0.0, 0.0]]), np.ones(1),
+                  np.full(1, 4.0), np.zeros(3), 0.5, 1.5, 15.0, 1e-4, table)
     except Exception as error:  # compiling failed: say why, the numpy path stays
         return f'numba could not compile the kernel ({type(error).__name__}: {error})'
     return None

@@ -75,7 +75,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .guidance import ConeSet
+from .guidance import ConeSet, dot3
 
 #: Radius of the ball that stands for one excluded half-space [m/s].
 HALFSPACE_BALL_MPS = 1e6
@@ -165,7 +165,7 @@ def pair_constraints(avo_test, r_ab, u, rho, bound_mps, v_ref0, alpha, v_max):
         dist = np.linalg.norm(q[out], axis=1)
         normal[out] = -q[out] / np.maximum(dist, 1e-300)[:, None]
     point = v_ref0 + alpha * q                      # on the plane
-    b = np.einsum('pk,pk->p', normal, point)
+    b = dot3(normal, point)
     keep = b > -v_max                               # the plane cuts the speed ball
     return halfspace_balls(normal[keep], point[keep], v_max + np.linalg.norm(point[keep],
                                                                              axis=1))
