@@ -61,18 +61,24 @@ N_COLUMNS = 22
 NO_ROWS = np.zeros((0, N_COLUMNS))
 
 
-def _jit(function):
+def _jit(function=None, inline=False):
+    # error_model='numpy': a division by zero gives inf or nan, as in numpy, not an exception;
+    # inline: the small helpers are inlined into their callers (numba calls them as separate
+    # functions otherwise, which made the membership loop 5x slower than the same C++)
+    if function is None:
+        return lambda f: _jit(f, inline)
     if numba is None:
         return function
-    return numba.njit(cache=True, nogil=True, error_model='numpy')(function)
+    return numba.njit(cache=True, nogil=True, error_model='numpy',
+                      inline='always' if inline else 'never')(function)
 
 
-@_jit
+@_jit(inline=True)
 def _norm3(x, y, z):
     return math.sqrt(x * x + y * y + z * z)
 
 
-@_jit
+@_jit(inline=True)
 def _clip_row(v, radius, out):
     """clip_to_ball for one row, into ``out`` (3,)."""
     n = _norm3(v[0], v[1], v[2])
@@ -149,7 +155,7 @@ def build_cones(r, obs_pos, obs_vel, rho, v_ref0, speed_ref, v_max, tau, c_max, 
     return kept[:n_kept], False, cones[:p]
 
 
-@_jit
+@_jit(inline=True)
 def _derive_row(row):
     """Fill in the fields that ``ConeSet.__init__`` derives from the two end balls."""
     bx, by, bz = row[4] - row[0], row[5] - row[1], row[6] - row[2]
@@ -188,7 +194,7 @@ def segment_table(avo_test):
     return np.ascontiguousarray(np.stack([t._t0, t._t1, t._g0, t._g1, t._c, t._h0, t._h1]))
 
 
-@_jit
+@_jit(inline=True)
 def _inside(cones, k, vx, vy, vz):
     """Whether (vx, vy, vz) lies in hull k: ``ConeSet._inside_block`` for one pair."""
     cx, cy, cz = cones[k, 0], cones[k, 1], cones[k, 2]
@@ -206,7 +212,7 @@ def _inside(cones, k, vx, vy, vz):
             and y * cones[k, SIN] + x * cones[k, COS] < cones[k, R0])
 
 
-@_jit
+@_jit(inline=True)
 def _inside_any(cones, near, vx, vy, vz):
     for k in near:
         if _inside(cones, k, vx, vy, vz):
@@ -223,7 +229,7 @@ def inside_any(cones, near, v):
     return out
 
 
-@_jit
+@_jit(inline=True)
 def _project(cones, k, px, py, pz, foot, normal):
     """Nearest boundary point of hull k to a point inside it: ``ConeSet.project``, one row."""
     ax, ay, az = cones[k, AX], cones[k, AX + 1], cones[k, AX + 2]
@@ -276,7 +282,7 @@ def _project(cones, k, px, py, pz, foot, normal):
     foot[0], foot[1], foot[2] = px + step * nx, py + step * ny, pz + step * nz
 
 
-@_jit
+@_jit(inline=True)
 def _lower_bound(cones, k, px, py, pz):
     """``ConeSet.distance_lower_bound`` for hull k."""
     qx, qy, qz = px - cones[k, 0], py - cones[k, 1], pz - cones[k, 2]
@@ -339,7 +345,7 @@ def _test(cones, cands, v_pref, best, cost, near):
     return cost, near, n
 
 
-@_jit
+@_jit(inline=True)
 def _two_halfspaces(o, n1, b1, n2, b2, out):
     """``_nearest_outside_two_halfspaces`` for one pair; returns valid."""
     g1 = b1 - (n1[0] * o[0] + n1[1] * o[1] + n1[2] * o[2])
@@ -364,7 +370,7 @@ def _two_halfspaces(o, n1, b1, n2, b2, out):
     return ok1 or ok2 or det > 1e-9
 
 
-@_jit
+@_jit(inline=True)
 def _nearest(cones, k, px, py, pz, out):
     """Nearest point of hull k to a point outside it: ``ConeSet.nearest``, one row."""
     ax, ay, az = cones[k, AX], cones[k, AX + 1], cones[k, AX + 2]
