@@ -38,12 +38,12 @@ class IsolatedDomain:
         self._lock.close()
 
 
-def start_node(module, domain, *ros_args, log=None):
-    """Start ``python -m <module> --ros-args ...`` in its own process."""
+def start_node(module, domain, *ros_args, log=None, env=None):
+    """Start ``python -m <module> --ros-args ...`` in its own process (``env``: extra vars)."""
     cmd = [sys.executable, '-m', module]
     if ros_args:
         cmd += ['--ros-args', *ros_args]
-    return subprocess.Popen(cmd, env=domain.env(), stdout=log or subprocess.PIPE,
+    return subprocess.Popen(cmd, env=domain.env(**(env or {})), stdout=log or subprocess.PIPE,
                             stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                             start_new_session=True)
 

@@ -8,6 +8,7 @@ drivers, PX4's bridge), never with the package's own QoS helpers. The nodes are 
 """
 
 import math
+import os
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
@@ -17,6 +18,7 @@ from rclpy.qos import (DurabilityPolicy, qos_profile_sensor_data, QoSProfile,
                        ReliabilityPolicy)
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import PointCloud2
+from ros_helpers import REPO
 from std_srvs.srv import SetBool
 
 DEFAULT = QoSProfile(depth=10)
@@ -82,6 +84,30 @@ def test_a_bare_guidance_is_fed_by_ordinary_publishers(nodes, observer, odom_qos
     values = _values(statuses['guidance: inputs'])
     assert values['incompatible_qos_total'] == '0' and values['rejected_total'] == '0'
     assert statuses['guidance: inputs'].hardware_id == '/'
+
+
+def test_without_numba_the_guidance_says_so_once_and_numpy_flies(nodes, observer, tmp_path):
+    """A machine where numba cannot load: one warning, the reason, and the same service."""
+    shadow = tmp_path / 'shadow'
+    shadow.mkdir()
+    (shadow / 'numba.py').write_text('raise ImportError("numba is switched off by the test")\n')
+    path = os.pathsep.join([str(shadow), REPO, os.environ.get('PYTHONPATH', '')])
+    log = nodes.start('guidance', 'guidance_node', '-p', 'target_position_m:=[3.0, 0.0, 5.0]',
+                      env={'PYTHONPATH': path})
+    log.wait_for('realtime guidance', 60)
+    obs = observer
+    odom = obs.node.create_publisher(Odometry, '/odom', DEFAULT)
+    cloud = obs.node.create_publisher(PointCloud2, '/obstacles/cloud', DEFAULT)
+    got = []
+    obs.node.create_subscription(TwistStamped, '/cmd_vel', got.append, DEFAULT)
+    obs.every(0.02, lambda: odom.publish(_odometry(obs)))
+    obs.every(0.05, lambda: cloud.publish(_stamped(PointCloud2(), obs)))
+    obs.wait_for(lambda: got and got[-1].twist.linear.x > 0.1, 60, 'a command to the target')
+    text = log.text(1.0)
+    assert 'kernel numpy' in text
+    warning = ('the compiled kernel is not available, numpy decides: numba could not be '
+               'imported (ImportError: numba is switched off by the test)')
+    assert text.count(warning) == 1, text
 
 
 def test_the_controller_reads_the_odometry_twist_in_the_child_frame(nodes, observer):
