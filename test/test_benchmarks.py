@@ -81,7 +81,7 @@ def test_swarm_benchmark_quick_run():
     assert set(figures['cases']) == {'antipodal_2', 'antipodal_4', 'kernels_4'}
     kernels = figures['cases'].pop('kernels_4')
     # the same swap with both decision kernels
-    assert kernels['same_steps'] and kernels['max_position_difference_m'] <= 1e-6
+    assert kernels['same_steps'] and kernels['max_position_difference_m'] <= 1e-9
     assert kernels['wall_s_numpy'] > 0 and kernels['wall_s_compiled'] > 0
     for name, case in figures['cases'].items():
         assert case['contact_steps'] == 0 and case['late'] == [], name

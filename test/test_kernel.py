@@ -216,9 +216,9 @@ def test_the_paper_run_is_the_same_closed_loop_with_both_kernels():
                 method)
         a, b = runs['numpy'], runs['compiled']
         assert len(a.t) == len(b.t) > 1000
-        for field in ('r', 'v', 'u', 'v_check'):
-            np.testing.assert_allclose(getattr(b, field), getattr(a, field), rtol=0,
-                                       atol=1e-9, err_msg=f'{method}: {field}')
+        # bit for bit: the sliding mode's sign() would turn any last bit into another run
+        for field in ('r', 'v', 'u', 'v_bar', 'v_check'):
+            assert np.array_equal(getattr(b, field), getattr(a, field)), f'{method}: {field}'
 
 
 def test_without_numba_the_compiled_kernel_falls_back_to_numpy_and_says_why():

@@ -757,12 +757,13 @@ class AvoGuidance:
                 ordered = samples[np.argsort(np.linalg.norm(samples - v_pref, axis=1))]
                 return fallback(np.concatenate([tested, ordered]), n_tested)
         rounds, size = p.refine_rounds, p.refine_samples
-        normals, uniforms = np.empty((rounds, size, 3)), np.empty((rounds, size))
+        normals, roots = np.empty((rounds, size, 3)), np.empty((rounds, size))
         state = self.rng.bit_generator.state if rounds else None
         for k in range(rounds):
+            # as uniform_ball draws them, and the same expression for the radii's cube roots
             self.rng.standard_normal(out=normals[k])
-            self.rng.random(out=uniforms[k])
-        v_check, done, n = _kernel.search_refine(cones, normals, uniforms, v_pref, best, cost,
+            roots[k] = self.rng.random(size) ** (1.0 / 3.0)
+        v_check, done, n = _kernel.search_refine(cones, normals, roots, v_pref, best, cost,
                                                  near, p.v_max_mps)
         if done < rounds:
             # the search reached v^p: the numpy path draws no more rounds either

@@ -592,30 +592,35 @@ def search_samples(cones, samples, v_pref, best, cost, near):
 
 
 @_jit
-def ball_points(normals, uniforms, radius, centre):
-    """``uniform_ball`` from its raw draws: ``standard_normal((n, 3))`` and ``random(n)``."""
-    n = uniforms.shape[0]
+def ball_points(normals, roots, radius, centre):
+    """
+    ``uniform_ball`` from its draws: ``standard_normal((n, 3))`` and ``random(n) ** (1 / 3)``.
+
+    The cube roots come from numpy: its SIMD power differs from the C library's (which numba
+    calls) in the last bit of about 6 % of the values.
+    """
+    n = roots.shape[0]
     out = np.empty((n, 3))
     for i in range(n):
         d = max(_norm3(normals[i, 0], normals[i, 1], normals[i, 2]), 1e-300)
-        s = radius * uniforms[i] ** (1.0 / 3.0)
+        s = radius * roots[i]
         for k in range(3):
             out[i, k] = normals[i, k] / d * s + centre[k]
     return out
 
 
 @_jit
-def search_refine(cones, normals, uniforms, v_pref, best, cost, near, v_max):
+def search_refine(cones, normals, roots, v_pref, best, cost, near, v_max):
     """
-    ``_RefinedSearch.refine`` (step 4) from the raw draws of every round (R, S, 3), (R, S).
+    ``_RefinedSearch.refine`` (step 4) from the draws of every round (R, S, 3), (R, S).
 
     Returns ``(v_check, rounds_done, n_tested)``: the incumbent clipped to V (as
     ``AvoGuidance.decide`` clips it); a round is skipped, and its draws unused, once the
     incumbent is v^p itself.
     """
     radius = min(cost, 0.25 * v_max)
-    rounds = uniforms.shape[0]
-    n_local = uniforms.shape[1]
+    rounds = roots.shape[0]
+    n_local = roots.shape[1]
     n_tested = 0
     cands = np.empty((n_local + 6, 3))
     done = 0
@@ -623,7 +628,7 @@ def search_refine(cones, normals, uniforms, v_pref, best, cost, near, v_max):
         if cost == 0.0:
             break
         done += 1
-        local = ball_points(normals[rnd], uniforms[rnd], radius, best)
+        local = ball_points(normals[rnd], roots[rnd], radius, best)
         for i in range(n_local):
             _clip_row(local[i], v_max, cands[i])
         f = 1.0
