@@ -45,7 +45,7 @@ def pool_run(cases, jobs):
 
 
 def with_kernel(cases, kernel):
-    """The cases with ``guidance.kernel`` set to ``kernel``."""
+    """Return the cases with ``guidance.kernel`` set to ``kernel``."""
     def change(case):
         params = case.scenario.params
         guidance = dataclasses.replace(params.guidance, kernel=kernel)

@@ -112,7 +112,7 @@ def numba_warm_up():
 
 
 def hull_sets(n_states):
-    """The hull rows at states of the paper's run, and the refinement candidates there."""
+    """Return the hull rows at states of the paper's run, and candidates there."""
     import guidance as bench
     from avo_ismc.core.guidance import AvoGuidance, preferred_velocity, uniform_ball
     scenario = bench.scaled_scenario(45)

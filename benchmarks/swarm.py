@@ -88,7 +88,7 @@ def in_process(n, reciprocity=0.5, with_obstacles=False):
 
 
 def kernels(n):
-    """The swap of ``n`` in process with each kernel: wall times, ratio, position difference."""
+    """Run the swap of ``n`` with each kernel: wall times, ratio, position difference."""
     out, runs = dict(vehicles=n), {}
     for kernel in ('numpy', 'compiled'):
         scenario = antipodal(n)

@@ -587,7 +587,7 @@ class AvoGuidance:
         return cones, (r_ab, v_b, rho)
 
     def _peer_states(self, r, v_ref0, peers):
-        """The peers relative to this vehicle: ``(r_ab, v_b, rho, bound on |dw| or None)``."""
+        """Return the peers relative to this vehicle: ``(r_ab, v_b, rho, bound or None)``."""
         p = self.params
         r_ab, v_b, _ = self._relative(r, peers.position, peers.reference_velocity,
                                       peers.radius)

@@ -3,34 +3,35 @@ The decision of :mod:`avo_ismc.core.guidance` in compiled code (numba), stage fo
 
 The numpy classes of :mod:`avo_ismc.core.guidance` are the readable reference: this module
 computes the same things in the same order, one candidate and one hull at a time, so that the
-loops can stop at the first hull that contains a candidate. Each function names the numpy code
-it mirrors. The results agree with the numpy path to rounding (a different order of the
-floating-point sums inside three-element dot products); a candidate that rounding moves across a
-hull's boundary can change a decision, which is why the tests compare the two kernels on the
-states of closed-loop runs, and check the rare differing decisions against the exact AVO.
+loops can stop at the first hull that contains a candidate, and at the first admissible one of
+a batch sorted by distance. Each function names the numpy code it mirrors. The arithmetic is
+the reference's, operation for operation: the numpy side sums its three-element dot products in
+order (:func:`~avo_ismc.core.guidance.dot3`) and hands over v^p, |vbar0| and the cube roots
+of the sampling radii, where numpy and the C library round differently. The decisions then
+agree bit for bit, but for a candidate within rounding of a hull's boundary (numpy's membership
+test goes through a matrix product); the tests compare the kernels open loop and closed loop.
 
 What stays in Python (:class:`avo_ismc.core.guidance.AvoGuidance`):
 
-* the random draws: the kernels take the raw draws of ``numpy.random.Generator``
-  (``standard_normal`` and ``random``, in the order :func:`~avo_ismc.core.guidance.uniform_ball`
-  makes them), so that both kernels consume one seeded stream identically (passing the
-  Generator itself into numba costs about 17 microseconds a call);
+* the random draws: the kernels take the draws of ``numpy.random.Generator``
+  (``standard_normal``, and ``random`` to the power 1/3, in the order
+  :func:`~avo_ismc.core.guidance.uniform_ball` makes them), so that both kernels consume one
+  seeded stream identically (passing the Generator itself into numba costs about 17
+  microseconds a call);
 * a segment within reach of ``s < _H_MIN_S`` (every velocity inside) and the least-penetration
-  fallback, both rare, through the numpy code;
-* the peers' reciprocal half-spaces (:mod:`avo_ismc.core.reciprocal`), appended to the hull
-  arrays before the search.
+  fallback, both rare, through the numpy code.
 
-The hulls travel as one (P, 16) array, a row per hull with the fields of
+The hulls travel as one (P, N_COLUMNS) array, a row per hull with the fields of
 :class:`~avo_ismc.core.guidance.ConeSet`: ``c0`` (3), ``r0``, ``c1`` (3), ``r1``, ``axis`` (3),
 ``length``, ``sin_phi``, ``cos_phi``, ``nested`` (0 or 1), the end of the lateral part, and the
 products that the membership test takes from ConeSet (one array crosses into numba in well
-under a microsecond; a tuple of ten costs about ten).
+under a microsecond; a tuple of ten costs about ten). The peers' reciprocal half-spaces
+(:func:`peer_rows`) are rows of the same array.
 
 ``AVAILABLE`` is False when numba cannot be imported or compiled here; ``UNAVAILABLE_REASON``
-then says why. Compiled functions are cached on disk (numba's ``cache=True``, in
-``NUMBA_CACHE_DIR`` or next to this file, or numba's user cache when that is read-only): the
-first decision in a fresh environment compiles for a few seconds, later processes load the
-cache in well under a second.
+then says why. Compiled functions are cached on disk (numba's ``cache=True``: next to this
+file, or in numba's user cache, or ``NUMBA_CACHE_DIR``): compiling them all takes about 35 s
+(``scripts/setup.sh`` does it), loading them about a second.
 """
 
 import math
@@ -400,7 +401,7 @@ def _nearest(cones, k, px, py, pz, out):
 @_jit
 def peer_rows(r_ab, u, rho, bound, v_ref0, alpha, v_max, tau, c_max, table):
     """
-    A vehicle's half-spaces from its peers: ``reciprocal.pair_constraints``, as hull rows.
+    Build a vehicle's half-spaces from its peers: ``reciprocal.pair_constraints``, as rows.
 
     ``r_ab`` (P, 3), ``u = vbar_A - vbar_B`` (P, 3), ``rho`` (P,), ``bound`` (P,) the bound on
     |dw| (:func:`avo_ismc.core.reciprocal.relative_hulls`), ``alpha`` the reciprocity.
