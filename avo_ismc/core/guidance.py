@@ -105,21 +105,12 @@ import math
 import numpy as np
 
 from .dynamics import gamma
+from .hulls import ConeSet, dot3
 from .params import GuidanceParams
+from .reciprocal import pair_constraints
 
 # Elements of one (obstacles x segments x candidates) block; caps peak memory near 20 MiB.
 _BLOCK_ELEMENTS = 250_000
-
-
-def dot3(a, b):
-    """
-    Row-wise dot products of (..., 3) arrays, summed in order: ``a0 b0 + a1 b1 + a2 b2``.
-
-    Elementwise operations round the same on every machine and in the compiled kernel, which
-    sums the same way; ``einsum`` and BLAS may use fused multiply-adds, whose last bit differs,
-    and the sliding mode's sign() turns a last bit into a different closed-loop run.
-    """
-    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
 
 
 def preferred_velocity(r, target, v_max_mps, slowdown_radius_m):
@@ -181,8 +172,6 @@ class _Segments:
     obs: np.ndarray     # (P,) the obstacle of each row
 
 
-# Elements of one (candidates x cones) block of the v-space test.
-_CONE_BLOCK = 200_000
 # Candidates on a cone's boundary are moved this far outwards [m/s].
 _PUSH_MPS = 1e-9
 # Uniform samples are tested in chunks of this many, nearest to v^p first.
@@ -192,191 +181,6 @@ _MAX_PAIRS = 128
 # Segments that start this close to s = 0 would map to balls of radius > rho / _H_MIN_S in
 # velocity space; the test treats them as containing every velocity (see ConeSet).
 _H_MIN_S = 1e-6
-
-
-class ConeSet:
-    r"""
-    The conservative test in velocity space: each segment excludes a convex "round cone".
-
-    For a segment with ends ``a_k + h_k v`` (k = 0, 1; ``h_1 > h_0 > 0``) and threshold
-    ``thr``, ``min_lambda |a_lambda + h_lambda v| < thr`` holds exactly when ``v`` lies in a
-    ball ``B(-a_lambda / h_lambda, thr / h_lambda)``. Centre and radius are both affine in
-    ``1 / h_lambda``, so the union of these balls is the convex hull of the two end balls
-    ``B(c_k, R_k)``, ``c_k = -a_k / h_k``, ``R_k = thr / h_k`` (``R_0 > R_1``). Membership of
-    this hull and the nearest point of its boundary have closed forms, in the plane through
-    the axis: ``y`` the axial and ``x`` the radial coordinate from ``c_0``, ``l = |c_1 - c_0|``
-    and ``sin(phi) = (R_0 - R_1) / l``. The lateral surface is the line
-    ``y sin(phi) + x cos(phi) = R_0`` between its tangent points; a point belongs to the
-    lateral part when ``0 <= y cos(phi) - x sin(phi) <= l cos(phi)``, otherwise to a cap.
-    When one ball contains the other (``l <= R_0 - R_1``) the hull is ``B(c_0, R_0)``.
-
-    The threshold is ``rho + c_j (v_max + |vbar0|)``, the largest inflation over V, so this
-    set contains the p-space test's set of :meth:`ConservativeAvoTest.evaluate`.
-    """
-
-    def __init__(self, c0, r0, c1, r1, contains_all=False):
-        self.c0, self.r0, self.c1, self.r1 = c0, r0, c1, r1
-        #: a segment that starts at s < _H_MIN_S is within reach: every velocity is inside
-        self.contains_all = bool(contains_all)
-        ba = c1 - c0
-        length = np.sqrt(dot3(ba, ba))
-        self.length = length
-        self.axis = ba / np.maximum(length, 1e-300)[:, None]
-        self.nested = length <= r0 - r1
-        self.sin_phi = np.where(self.nested, 0.0, (r0 - r1) / np.maximum(length, 1e-300))
-        self.cos_phi = np.sqrt(np.maximum(1.0 - self.sin_phi ** 2, 0.0))
-        # v @ _lin gives (v.axis, v.c0) for every cone at once
-        self._lin = np.concatenate([self.axis, c0]).T
-        self._y_off = dot3(c0, self.axis)
-        self._c0_sq = dot3(c0, c0)
-        self._r0_sq, self._r1_sq, self._l_sq = r0 * r0, r1 * r1, length * length
-        self._lat_end = np.where(self.nested, -1.0, length * self.cos_phi)
-
-    def __len__(self):
-        return len(self.r0)
-
-    @classmethod
-    def empty(cls, contains_all=False) -> 'ConeSet':
-        """No cones: nothing is inside, or (``contains_all``) every velocity is."""
-        none = np.zeros((0, 3))
-        return cls(none, np.zeros(0), none, np.zeros(0), contains_all=contains_all)
-
-    @classmethod
-    def concatenate(cls, sets) -> 'ConeSet':
-        """One set of the cones of several (containing every velocity if any of them does)."""
-        if any(s.contains_all for s in sets):
-            return cls.empty(contains_all=True)
-        if not sets:
-            return cls.empty()
-        return cls(np.concatenate([s.c0 for s in sets]), np.concatenate([s.r0 for s in sets]),
-                   np.concatenate([s.c1 for s in sets]), np.concatenate([s.r1 for s in sets]))
-
-    def subset(self, keep):
-        """Return the cones ``keep`` (an index or mask array)."""
-        out = ConeSet.__new__(ConeSet)
-        for name, value in vars(self).items():
-            if name == '_lin':
-                continue
-            out.__dict__[name] = value[keep] if isinstance(value, np.ndarray) else value
-        out._lin = np.concatenate([out.axis, out.c0]).T
-        return out
-
-    def _inside_block(self, v):
-        n = len(self)
-        lin = v @ self._lin
-        y = lin[:, :n] - self._y_off
-        q2 = dot3(v, v)[:, None] - 2.0 * lin[:, n:] + self._c0_sq
-        x = np.sqrt(np.maximum(q2 - y * y, 0.0))
-        w = y * self.cos_phi - x * self.sin_phi
-        inside = q2 < self._r0_sq
-        inside |= q2 - 2.0 * self.length * y + self._l_sq < self._r1_sq
-        inside |= ((w >= 0.0) & (w <= self._lat_end)
-                   & (y * self.sin_phi + x * self.cos_phi < self.r0))
-        return inside
-
-    def inside_matrix(self, v):
-        """(N, P) membership of candidates v (N, 3) in each cone (the open hulls)."""
-        v = np.asarray(v, dtype=float).reshape(-1, 3)
-        if self.contains_all:
-            return np.ones((len(v), max(len(self), 1)), dtype=bool)
-        return self._inside_block(v)
-
-    def inside(self, v):
-        """(N,) whether each candidate lies in the union of the cones."""
-        v = np.asarray(v, dtype=float).reshape(-1, 3)
-        if self.contains_all:
-            return np.ones(len(v), dtype=bool)
-        if len(self) == 0:
-            return np.zeros(len(v), dtype=bool)
-        step = max(1, _CONE_BLOCK // len(self))
-        if len(v) <= step:
-            return self._inside_block(v).any(axis=1)
-        return np.concatenate([self._inside_block(v[lo:lo + step]).any(axis=1)
-                               for lo in range(0, len(v), step)])
-
-    def distance_lower_bound(self, point):
-        """(P,) a lower bound on the distance from ``point`` (3,) to each cone, <= 0 inside."""
-        q = np.asarray(point, dtype=float) - self.c0
-        lam = np.clip(dot3(q, self.axis), 0.0, self.length)
-        return np.linalg.norm(q - lam[:, None] * self.axis, axis=1) - self.r0
-
-    def nearest(self, points, cone):
-        """
-        Nearest point of cone ``cone[k]`` to ``points[k]``, a point outside it, (K, 3).
-
-        In the plane through the axis: the lateral line between its tangent points, else the
-        cap whose side of the tangent line the point is on (exact for outside points).
-        """
-        points = np.asarray(points, dtype=float).reshape(-1, 3)
-        c0, c1, axis = self.c0[cone], self.c1[cone], self.axis[cone]
-        r0, r1 = self.r0[cone], self.r1[cone]
-        sin_phi, cos_phi, nested = self.sin_phi[cone], self.cos_phi[cone], self.nested[cone]
-        q = points - c0
-        y = dot3(q, axis)
-        radial = q - y[:, None] * axis
-        x = np.linalg.norm(radial, axis=1)
-        radial = radial / np.maximum(x, 1e-300)[:, None]
-        w = y * cos_phi - x * sin_phi
-        lateral = ~nested & (w >= 0.0) & (w <= self._lat_end[cone])
-        normal_lat = cos_phi[:, None] * radial + sin_phi[:, None] * axis
-        dist_lat = y * sin_phi + x * cos_phi - r0
-        foot_lat = points - dist_lat[:, None] * normal_lat
-        cap1 = ~nested & (w > self._lat_end[cone])
-        centre = np.where(cap1[:, None], c1, c0)
-        radius = np.where(cap1, r1, r0)
-        rel = points - centre
-        norm = np.maximum(np.linalg.norm(rel, axis=1), 1e-300)
-        foot_cap = centre + (radius / norm)[:, None] * rel
-        return np.where(lateral[:, None], foot_lat, foot_cap)
-
-    def project(self, points, cone):
-        """
-        Nearest boundary point of cone ``cone[k]`` to ``points[k]``, a point inside it.
-
-        ``points`` (K, 3), ``cone`` (K,) indices. Returns ``(feet (K, 3), normals (K, 3))``,
-        the foot and the outward unit normal there. Of the three pieces of the boundary
-        (cap 0, lateral surface, cap 1), the nearest foot that lies on its own piece is taken.
-        """
-        points = np.asarray(points, dtype=float).reshape(-1, 3)
-        c0, c1, axis = self.c0[cone], self.c1[cone], self.axis[cone]
-        r0, r1, length = self.r0[cone], self.r1[cone], self.length[cone]
-        sin_phi, cos_phi, nested = self.sin_phi[cone], self.cos_phi[cone], self.nested[cone]
-        q = points - c0
-        y = dot3(q, axis)
-        radial = q - y[:, None] * axis
-        x = np.linalg.norm(radial, axis=1)
-        on_axis = x <= 1e-12
-        radial = radial / np.maximum(x, 1e-300)[:, None]
-        if on_axis.any():
-            # on the axis any unit vector normal to it will do
-            ortho = np.cross(axis, np.array([1.0, 0.0, 0.0]))
-            alt = np.cross(axis, np.array([0.0, 1.0, 0.0]))
-            ortho = np.where((np.linalg.norm(ortho, axis=1) > 0.5)[:, None], ortho, alt)
-            ortho /= np.linalg.norm(ortho, axis=1, keepdims=True)
-            radial[on_axis] = ortho[on_axis]
-        # lateral foot, valid between the two tangent circles
-        w = y * cos_phi - x * sin_phi
-        ok_lat = (w >= 0.0) & (w <= self._lat_end[cone])
-        depth_lat = np.where(ok_lat, r0 - (y * sin_phi + x * cos_phi), np.inf)
-        normal_lat = cos_phi[:, None] * radial + sin_phi[:, None] * axis
-        # cap feet, radially from either centre; a direction d is on cap 0 when
-        # d_axial cos(phi) - d_radial sin(phi) <= 0 and on cap 1 when >= 0
-        qn = np.linalg.norm(q, axis=1)
-        dir0 = np.where((qn > 1e-12)[:, None], q / np.maximum(qn, 1e-300)[:, None], -axis)
-        depth0 = np.where(nested | (w <= 0.0), r0 - qn, np.inf)
-        qb = points - c1
-        qbn = np.linalg.norm(qb, axis=1)
-        dir1 = np.where((qbn > 1e-12)[:, None], qb / np.maximum(qbn, 1e-300)[:, None], axis)
-        depth1 = np.where(~nested & ((y - length) * cos_phi - x * sin_phi >= 0.0),
-                          r1 - qbn, np.inf)
-        depth = np.stack([depth_lat, depth0, depth1])
-        depth = np.where(depth < 0.0, np.inf, depth)
-        which = np.argmin(depth, axis=0)
-        rows = np.arange(len(which))
-        normals = np.stack([normal_lat, dir0, dir1])[which, rows]
-        best = depth[which, rows]
-        feet = points + np.where(np.isfinite(best), best, 0.0)[:, None] * normals
-        return feet, normals
 
 
 class ConservativeAvoTest:
@@ -577,7 +381,6 @@ class AvoGuidance:
         their reference velocities, for the fallback's clearance (and the test at 1.0).
         A pair's rho adds both vehicles' margins (:mod:`avo_ismc.core.reciprocal`).
         """
-        from .reciprocal import pair_constraints
         p = self.params
         r_ab, v_b, rho, bound = self._peer_states(r, v_ref0, peers)
         if bound is None:
