@@ -6,7 +6,7 @@ computes the same things in the same order, one candidate and one hull at a time
 loops can stop at the first hull that contains a candidate, and at the first admissible one of
 a batch sorted by distance. Each function names the numpy code it mirrors. The arithmetic is
 the reference's, operation for operation: the numpy side sums its three-element dot products in
-order (:func:`~avo_ismc.core.guidance.dot3`) and hands over v^p, |vbar0| and the cube roots
+order (:func:`~avo_ismc.core.hulls.dot3`) and hands over v^p, |vbar0| and the cube roots
 of the sampling radii, where numpy and the C library round differently. The decisions then
 agree bit for bit, but for a candidate within rounding of a hull's boundary (numpy's membership
 test goes through a matrix product); the tests compare the kernels open loop and closed loop.
@@ -22,7 +22,7 @@ What stays in Python (:class:`avo_ismc.core.guidance.AvoGuidance`):
   fallback, both rare, through the numpy code.
 
 The hulls travel as one (P, N_COLUMNS) array, a row per hull with the fields of
-:class:`~avo_ismc.core.guidance.ConeSet`: ``c0`` (3), ``r0``, ``c1`` (3), ``r1``, ``axis`` (3),
+:class:`~avo_ismc.core.hulls.ConeSet`: ``c0`` (3), ``r0``, ``c1`` (3), ``r1``, ``axis`` (3),
 ``length``, ``sin_phi``, ``cos_phi``, ``nested`` (0 or 1), the end of the lateral part, and the
 products that the membership test takes from ConeSet (one array crosses into numba in well
 under a microsecond; a tuple of ten costs about ten). The peers' reciprocal half-spaces
@@ -177,18 +177,6 @@ def _derive_row(row):
     row[OUT_SQ] = out * out * (1.0 + 1e-9)
 
 
-@_jit
-def pack(c0, r0, c1, r1):
-    """Hull rows from the end balls (a ConeSet's ``c0, r0, c1, r1``), e.g. the peers'."""
-    cones = np.empty((r0.shape[0], N_COLUMNS))
-    for k in range(r0.shape[0]):
-        row = cones[k]
-        row[0], row[1], row[2], row[R0] = c0[k, 0], c0[k, 1], c0[k, 2], r0[k]
-        row[4], row[5], row[6], row[R1] = c1[k, 0], c1[k, 1], c1[k, 2], r1[k]
-        _derive_row(row)
-    return cones
-
-
 def segment_table(avo_test):
     """Return the (7, S) segment table of a ConservativeAvoTest: t0, t1, g0, g1, c, h0, h1."""
     t = avo_test
@@ -231,15 +219,26 @@ def inside_any(cones, near, v):
 
 
 @_jit(inline=True)
-def _project(cones, k, px, py, pz, foot, normal):
-    """Nearest boundary point of hull k to a point inside it: ``ConeSet.project``, one row."""
+def _axial(cones, k, px, py, pz):
+    """
+    Coordinates of a point in the plane through hull k's axis, as ConeSet's methods take them.
+
+    Returns the axis, ``q = p - c0``, the axial coordinate ``y``, the radial distance ``x``
+    and the unit radial direction (``radial / max(x, 1e-300)``).
+    """
     ax, ay, az = cones[k, AX], cones[k, AX + 1], cones[k, AX + 2]
     qx, qy, qz = px - cones[k, 0], py - cones[k, 1], pz - cones[k, 2]
     y = qx * ax + qy * ay + qz * az
     rx, ry, rz = qx - y * ax, qy - y * ay, qz - y * az
     x = _norm3(rx, ry, rz)
     d = max(x, 1e-300)
-    rx, ry, rz = rx / d, ry / d, rz / d
+    return ax, ay, az, qx, qy, qz, y, x, rx / d, ry / d, rz / d
+
+
+@_jit(inline=True)
+def _project(cones, k, px, py, pz, foot, normal):
+    """Nearest boundary point of hull k to a point inside it: ``ConeSet.project``, one row."""
+    ax, ay, az, qx, qy, qz, y, x, rx, ry, rz = _axial(cones, k, px, py, pz)
     if x <= 1e-12:
         # on the axis: any unit vector normal to it (ConeSet.project's choice)
         ox, oy, oz = 0.0, az, -ay                     # axis x (1, 0, 0)
@@ -374,13 +373,7 @@ def _two_halfspaces(o, n1, b1, n2, b2, out):
 @_jit(inline=True)
 def _nearest(cones, k, px, py, pz, out):
     """Nearest point of hull k to a point outside it: ``ConeSet.nearest``, one row."""
-    ax, ay, az = cones[k, AX], cones[k, AX + 1], cones[k, AX + 2]
-    qx, qy, qz = px - cones[k, 0], py - cones[k, 1], pz - cones[k, 2]
-    y = qx * ax + qy * ay + qz * az
-    rx, ry, rz = qx - y * ax, qy - y * ay, qz - y * az
-    x = _norm3(rx, ry, rz)
-    d = max(x, 1e-300)
-    rx, ry, rz = rx / d, ry / d, rz / d
+    ax, ay, az, qx, qy, qz, y, x, rx, ry, rz = _axial(cones, k, px, py, pz)
     sp, cp, nested = cones[k, SIN], cones[k, COS], cones[k, NEST] != 0.0
     w = y * cp - x * sp
     if (not nested) and w >= 0.0 and w <= cones[k, LAT]:
@@ -687,7 +680,6 @@ def _probe():
                       cost, near, 1.5)
         nearest_admissible(cones, np.zeros((2, 3)), v_pref)
         inside_any(cones, near, np.zeros((1, 3)))
-        pack(np.zeros((1, 3)), np.ones(1), np.ones((1, 3)), np.ones(1))
         peer_rows(np.array([[3.0, 0.0, 0.0]]), np.array([[-1.0, 0.0, 0.0]]), np.ones(1),
                   np.full(1, 4.0), np.zeros(3), 0.5, 1.5, 15.0, 1e-4, table)
     except Exception as error:  # compiling failed: say why, the numpy path stays
