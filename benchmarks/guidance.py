@@ -141,7 +141,8 @@ STAGES = {
     'membership tests': ('inside', 'inside_matrix', '_inside_block', 'distance_lower_bound',
                          'consider', 'test'),
     'projection': ('project', 'project_out', '_nearest_outside_two_halfspaces', 'dot3'),
-    'sampling': ('uniform_ball', 'sample', 'refine', 'clip_to_ball'),
+    'sampling': ('uniform_ball', 'ball_points', '_refinement_draws', 'sample', 'refine',
+                 'clip_to_ball'),
     'fallback': ('evaluate', '_fallback'),
 }
 
@@ -170,41 +171,37 @@ def numpy_stages(guidance, states):
 
 
 def compiled_stages(guidance, states, repeats=3):
-    """Microseconds per decision in each entry point of the compiled kernel, and the rest."""
+    """Microseconds per decision in the compiled kernel's call (built, searched) and around it."""
     from avo_ismc.core import kernel
     p, t = guidance.params, guidance.avo_test
     table = kernel.segment_table(t)
-    out = {'pruning, segments and hulls': 0.0, 'v^p, warm start and projections': 0.0,
-           'refinement rounds': 0.0, 'numpy draws and the rest': 0.0}
+    out = {'pruning, segments and hulls': 0.0, 'the search (v^p, projections, rounds)': 0.0,
+           'Python around the call, and the draws': 0.0}
+    rng = np.random.default_rng(0)
+    draws = (rng.standard_normal((p.refine_rounds, p.refine_samples, 3)),
+             rng.random((p.refine_rounds, p.refine_samples)) ** (1.0 / 3.0))
     for st in states:
-        v_pref = preferred_velocity(st.r, st.target, p.v_max_mps, p.slowdown_radius_m)
-        rho = guidance.vehicle_radius_m + st.obs_radius + p.safety_margin_m
         prev = np.zeros(3) if st.previous is None else st.previous
-        args = (st.r, v_pref, st.v_ref0, float(np.linalg.norm(st.v_ref0)), st.obs_pos,
-                st.obs_vel, rho, prev, st.previous is not None, p.v_max_mps, t.tau_s, t.c_max,
-                table, kernel.NO_ROWS)
-        draws = (np.zeros((p.refine_rounds, p.refine_samples, 3)),
-                 np.full((p.refine_rounds, p.refine_samples), 0.5))
+        args = (st.r, st.target, p.v_max_mps, p.slowdown_radius_m, st.v_ref0, st.obs_pos,
+                st.obs_vel, st.obs_radius, guidance.vehicle_radius_m, p.safety_margin_m, prev,
+                st.previous is not None, t.tau_s, t.c_max, table, kernel.NO_ROWS)
         timed = {}
         for _ in range(repeats):
             start = time.perf_counter()
-            kernel.start(*args, False)
+            kernel.start(*args, False, *draws)
             build = time.perf_counter()
-            status, best, cost, near, *_, cones = kernel.start(*args, True)
-            geometric = time.perf_counter()
-            if status == 1:
-                kernel.search_refine(cones, *draws, v_pref, best, cost, near, p.v_max_mps)
-            refine = time.perf_counter()
+            kernel.start(*args, True, *draws)
+            search = time.perf_counter()
             decide(guidance, st)
             whole = time.perf_counter()
-            for key, value in (('build', build - start), ('geometric', geometric - build),
-                               ('refine', refine - geometric), ('whole', whole - refine)):
+            for key, value in (('build', build - start), ('search', search - build),
+                               ('whole', whole - search)):
                 timed[key] = min(timed.get(key, np.inf), value)
         out['pruning, segments and hulls'] += timed['build']
-        out['v^p, warm start and projections'] += max(timed['geometric'] - timed['build'], 0.0)
-        out['refinement rounds'] += timed['refine']
-        out['numpy draws and the rest'] += max(
-            timed['whole'] - timed['geometric'] - timed['refine'], 0.0)
+        searched = max(timed['search'] - timed['build'], 0.0)
+        out['the search (v^p, projections, rounds)'] += searched
+        out['Python around the call, and the draws'] += max(timed['whole'] - timed['search'],
+                                                            0.0)
     return {k: v / len(states) * 1e6 for k, v in out.items()}
 
 

@@ -124,11 +124,11 @@ def hull_sets(n_states):
     out = []
     for st in states:
         v_pref = preferred_velocity(st.r, st.target, 1.5, p.guidance.slowdown_radius_m)
-        rho = p.vehicle.radius_m + st.obs_radius + p.guidance.safety_margin_m
-        cones = kernel.start(st.r, v_pref, st.v_ref0, float(np.linalg.norm(st.v_ref0)),
-                             st.obs_pos, st.obs_vel, rho, np.zeros(3), False, 1.5,
+        cones = kernel.start(st.r, st.target, 1.5, p.guidance.slowdown_radius_m, st.v_ref0,
+                             st.obs_pos, st.obs_vel, st.obs_radius, p.vehicle.radius_m,
+                             p.guidance.safety_margin_m, np.zeros(3), False,
                              g.avo_test.tau_s, g.avo_test.c_max, table, kernel.NO_ROWS,
-                             False)[-1]
+                             False, np.zeros((0, 1, 3)), np.zeros((0, 1)))[-1]
         if len(cones):
             out.append((cones, uniform_ball(rng, 600, 1.5), uniform_ball(rng, 38, 0.3, v_pref)))
     return out

@@ -82,7 +82,11 @@ The minimiser (12)
   points of the segment from the incumbent to v^p. See :class:`_RefinedSearch`.
 
 Both draw from one seeded ``numpy.random.Generator``: a guidance object gives the same decisions
-for the same seed and the same sequence of inputs.
+for the same seed and the same sequence of inputs. ``refined`` draws the samples of all its
+rounds at the start of each decision (``standard_normal((rounds, samples, 3))``, then
+``random((rounds, samples))``), whether or not a round uses them, then the uniform samples of V
+only where it needs them: so the stream does not depend on how the search goes, and the
+compiled kernel takes the draws and runs the whole search in one call.
 
 When no candidate is admissible (V_AV empty, or too thin for the samples), the decision is the
 candidate with the **largest predicted minimum clearance** from ``delta`` to ``tau`` (the least
@@ -113,21 +117,42 @@ from .reciprocal import pair_constraints
 _BLOCK_ELEMENTS = 250_000
 
 
+def norm3(v) -> float:
+    """
+    Return the length of one 3-vector, its squares summed in order (as :func:`dot3`).
+
+    ``np.linalg.norm`` of one vector is a BLAS dot product, which may use fused multiply-adds:
+    its last bit can differ from the compiled kernel's, and the sliding mode's sign() turns a
+    last bit into a different closed-loop run.
+    """
+    return math.sqrt(float(dot3(v, v)))
+
+
 def preferred_velocity(r, target, v_max_mps, slowdown_radius_m):
     """v^p: v_max towards the target, ramped down linearly inside ``slowdown_radius_m``."""
     e = np.asarray(target, dtype=float) - np.asarray(r, dtype=float)
-    dist = float(np.linalg.norm(e))
+    dist = norm3(e)
     if dist < 1e-12:
         return np.zeros(3)
     return e / dist * (v_max_mps * min(1.0, dist / slowdown_radius_m))
 
 
+def ball_points(normals, roots, radius: float, centre=None):
+    """
+    Map draws to points of the 3-D ball of ``radius`` around ``centre`` (default 0).
+
+    ``normals``: (n, 3) standard normal draws (the directions); ``roots``: (n,) cube roots of
+    uniform draws on [0, 1) (the radii, in units of ``radius``).
+    """
+    direction = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+    points = direction * (radius * roots)[:, None]
+    return points if centre is None else points + np.asarray(centre, dtype=float)
+
+
 def uniform_ball(rng: np.random.Generator, n: int, radius: float, centre=None):
     """``n`` samples uniform in the 3-D ball of ``radius`` around ``centre`` (default 0)."""
-    direction = rng.standard_normal((n, 3))
-    direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-300)
-    points = direction * (radius * rng.random(n) ** (1.0 / 3.0))[:, None]
-    return points if centre is None else points + np.asarray(centre, dtype=float)
+    normals = rng.standard_normal((n, 3))
+    return ball_points(normals, rng.random(n) ** (1.0 / 3.0), radius, centre)
 
 
 def clip_to_ball(v, radius):
@@ -228,7 +253,7 @@ class ConservativeAvoTest:
 
     def prune(self, r_ab, v_b, v_ref0, rho, v_max):
         """Return the indices of obstacles that may be reached within tau by any |v| <= v_max."""
-        dv_max = v_max + float(np.linalg.norm(v_ref0))
+        dv_max = v_max + norm3(v_ref0)
         return np.flatnonzero(self.earliest_contact(r_ab, v_b, rho, v_max, dv_max)
                               <= self.tau_s)
 
@@ -243,7 +268,7 @@ class ConservativeAvoTest:
         """
         v_ref0 = np.asarray(v_ref0, dtype=float)
         v_max = np.broadcast_to(np.asarray(v_max, dtype=float), (len(rho),))
-        dv_max = v_max + float(np.linalg.norm(v_ref0))
+        dv_max = v_max + norm3(v_ref0)
         s_min = self.earliest_contact(r_ab, v_b, rho, v_max, dv_max)
         seg = self._segments(r_ab, v_b, v_ref0, rho, s_min, nearest_first=False)
         thr = seg.rho + seg.c * dv_max[seg.obs]
@@ -398,7 +423,7 @@ class AvoGuidance:
         if p.reciprocity >= 1.0:
             return r_ab, v_b, rho, None
         bound = (2.0 * p.v_max_mps
-                 + (float(np.linalg.norm(v_ref0)) + np.linalg.norm(v_b, axis=1)))
+                 + (norm3(v_ref0) + np.linalg.norm(v_b, axis=1)))
         return r_ab, v_b, rho, bound
 
     def decide(self, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers=None) -> Decision:
@@ -411,9 +436,10 @@ class AvoGuidance:
         """
         p = self.params
         v_ref0 = np.asarray(v_ref0, dtype=float)
+        draws = self._refinement_draws()
         if self.kernel == 'compiled':
             decision = self._decide_compiled(r, v_ref0, target, obs_pos, obs_vel, obs_radius,
-                                             peers)
+                                             peers, draws)
             if decision is not None:
                 return decision
         v_pref = preferred_velocity(r, target, p.v_max_mps, p.slowdown_radius_m)
@@ -444,13 +470,27 @@ class AvoGuidance:
                 cost = np.where(ok, np.linalg.norm(cands - v_pref, axis=1), np.inf)
                 best = cands[np.argmin(cost)]
         else:
-            best, tested = self._refined(cones, v_pref)
+            best, tested = self._refined(cones, v_pref, draws)
         n_tested = sum(len(c) for c in tested)
         if best is None:
             split = None if peer_cones is None else (n_obstacles, obstacle_cones.inside)
             return self._fallback(np.concatenate(tested), v_pref, v_ref0, (r_ab, v_b, rho),
                                   split, n_tested, len(keep))
         return self._admissible(best, v_pref, n_tested, len(keep))
+
+    def _refinement_draws(self):
+        """
+        Draw the samples of every refinement round: ``(normals (R, S, 3), roots (R, S))``.
+
+        ``ball_points(normals[k], roots[k], ...)`` are round k's samples; None for the
+        ``uniform`` minimiser, which has no rounds.
+        """
+        p = self.params
+        if p.minimizer != 'refined':
+            return None
+        shape = (p.refine_rounds, p.refine_samples)
+        normals = self.rng.standard_normal(shape + (3,))
+        return normals, self.rng.random(shape) ** (1.0 / 3.0)
 
     def _admissible(self, best, v_pref, n_tested, n_kept) -> Decision:
         v_check = clip_to_ball(best, self.params.v_max_mps)[0]
@@ -486,29 +526,34 @@ class AvoGuidance:
         self._previous = v_check
         return Decision(v_check, v_pref, False, float(top), n_tested, n_kept)
 
-    def _decide_compiled(self, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers):
+    def _decide_compiled(self, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers, draws):
         """
         :meth:`decide` through :mod:`avo_ismc.core.kernel`, or None to leave it to numpy.
 
-        None comes before any random draw, so the numpy path that follows consumes the
-        sampler's stream as it would have alone: where every velocity is inside (a segment
-        within ``_H_MIN_S`` of contact, for obstacles or peers).
+        ``draws``: the rounds' samples, drawn already (:meth:`_refinement_draws`). None comes
+        before any other draw, so the numpy path that follows consumes the sampler's stream as
+        it would have alone: where every velocity is inside (a segment within ``_H_MIN_S`` of
+        contact, for obstacles or peers).
         """
         p, t = self.params, self.avo_test
         if self._table is None:
             self._table = _kernel.segment_table(t)
-        r, v_ref0 = _plain(r), _plain(v_ref0)
+        r, v_ref0, target = _plain(r), _plain(v_ref0), _plain(target)
         obs_pos, obs_vel = _plain(obs_pos).reshape(-1, 3), _plain(obs_vel).reshape(-1, 3)
-        rho = (self.vehicle_radius_m + np.asarray(obs_radius, dtype=float).reshape(-1)
-               + p.safety_margin_m)
+        obs_radius = _plain(obs_radius).reshape(-1)
+        if len(obs_radius) not in (1, len(obs_pos)):
+            raise ValueError(f'{len(obs_radius)} obstacle radii for {len(obs_pos)} obstacles')
+        radius, margin = self.vehicle_radius_m, p.safety_margin_m
         extra, peer_rows = _kernel.NO_ROWS, None
         if peers is not None and len(peers):
             pr, pv, prho, bound = self._peer_states(r, v_ref0, peers)
             if bound is None:
                 # reciprocity 1: the peers are moving obstacles, pruned and built with them
+                rho = radius + np.broadcast_to(obs_radius, (len(obs_pos),)) + margin
                 obs_pos = np.concatenate([obs_pos, np.reshape(peers.position, (-1, 3))])
                 obs_vel = np.concatenate([obs_vel, pv])
-                rho = np.concatenate([rho, prho])
+                obs_radius = np.concatenate([rho, prho])
+                radius, margin = 0.0, 0.0      # rho is complete: 0 + rho + 0 is rho
             else:
                 everything, extra = _kernel.peer_rows(pr, v_ref0 - pv, prho, bound, v_ref0,
                                                       p.reciprocity, p.v_max_mps, t.tau_s,
@@ -517,11 +562,12 @@ class AvoGuidance:
                     return None
                 peer_rows = (pr, pv, prho)
         previous = self._previous
-        v_pref = preferred_velocity(r, target, p.v_max_mps, p.slowdown_radius_m)
-        status, best, cost, near, n_tested, tested, kept, cones = _kernel.start(
-            r, v_pref, v_ref0, float(np.linalg.norm(v_ref0)), obs_pos, obs_vel, rho,
-            _ZERO3 if previous is None else _plain(previous), previous is not None, p.v_max_mps,
-            t.tau_s, t.c_max, self._table, extra, p.minimizer == 'refined')
+        normals, roots = _NO_DRAWS if draws is None else draws
+        status, best, v_pref, cost, near, n_tested, tested, kept, cones = _kernel.start(
+            r, target, p.v_max_mps, p.slowdown_radius_m, v_ref0, obs_pos, obs_vel, obs_radius,
+            radius, margin, _ZERO3 if previous is None else _plain(previous),
+            previous is not None, t.tau_s, t.c_max, self._table, extra, draws is not None,
+            normals, roots)
         if status < 0:
             return None
         peer_kept = None
@@ -534,6 +580,7 @@ class AvoGuidance:
             return Decision(best, v_pref, True, math.inf, n_tested, n_kept)
 
         def fallback(cands, n_tested):
+            rho = radius + np.broadcast_to(obs_radius, (len(obs_pos),)) + margin
             relative = (r - obs_pos[kept], obs_vel[kept], rho[kept])
             split = None
             if peer_rows is not None:
@@ -552,34 +599,23 @@ class AvoGuidance:
             if i < 0:
                 return fallback(cands, len(cands))
             return self._admissible(cands[i], v_pref, len(cands), n_kept)
-        if status == 2:
-            samples = uniform_ball(self.rng, p.n_samples, p.v_max_mps)
-            cost, near, n = _kernel.search_samples(cones, samples, v_pref, best, cost, near)
-            n_tested += n
-            if cost == math.inf:
-                ordered = samples[np.argsort(np.linalg.norm(samples - v_pref, axis=1))]
-                return fallback(np.concatenate([tested, ordered]), n_tested)
-        rounds, size = p.refine_rounds, p.refine_samples
-        normals, roots = np.empty((rounds, size, 3)), np.empty((rounds, size))
-        state = self.rng.bit_generator.state if rounds else None
-        for k in range(rounds):
-            # as uniform_ball draws them, and the same expression for the radii's cube roots
-            self.rng.standard_normal(out=normals[k])
-            roots[k] = self.rng.random(size) ** (1.0 / 3.0)
-        v_check, done, n = _kernel.search_refine(cones, normals, roots, v_pref, best, cost,
-                                                 near, p.v_max_mps)
-        if done < rounds:
-            # the search reached v^p: the numpy path draws no more rounds either
-            self.rng.bit_generator.state = state
-            for k in range(done):
-                self.rng.standard_normal((size, 3))
-                self.rng.random(size)
+        # status 2: no incumbent yet; uniform samples of V, then the rounds
+        samples = uniform_ball(self.rng, p.n_samples, p.v_max_mps)
+        cost, near, n = _kernel.search_samples(cones, samples, v_pref, best, cost, near)
+        n_tested += n
+        if cost == math.inf:
+            ordered = samples[np.argsort(np.linalg.norm(samples - v_pref, axis=1))]
+            return fallback(np.concatenate([tested, ordered]), n_tested)
+        v_check, _, n = _kernel.search_refine(cones, normals, roots, v_pref, best, cost, near,
+                                              p.v_max_mps)
         self._previous = v_check
         return Decision(v_check, v_pref, True, math.inf, n_tested + n, n_kept)
 
-    def _refined(self, cones: ConeSet, v_pref):
+    def _refined(self, cones: ConeSet, v_pref, draws):
         """
         Run the ``refined`` minimiser; return ``(best or None, [candidate arrays tested])``.
+
+        ``draws``: the samples of the refinement rounds (:meth:`_refinement_draws`).
 
         1. v^p and the previous decision (warm start).
         2. The foot of v^p on the boundary of every cone that contains it, and the points
@@ -605,7 +641,7 @@ class AvoGuidance:
             search.sample(uniform_ball(self.rng, p.n_samples, p.v_max_mps))
         if search.best is None:
             return None, search.tested
-        search.refine(self.rng, p.refine_rounds, p.refine_samples)
+        search.refine(*draws)
         return search.best, search.tested
 
 
@@ -677,19 +713,21 @@ class _RefinedSearch:
         for lo in range(0, len(cands), _SAMPLE_CHUNK):
             self.test(cands[lo:lo + _SAMPLE_CHUNK])
 
-    def refine(self, rng, rounds, samples):
+    def refine(self, normals, roots):
         """
         Local rounds around the incumbent, in a ball whose radius halves each round.
 
-        Each round also tests points of the segment from the incumbent to v^p.
+        Round k's samples are ``ball_points(normals[k], roots[k])`` (draws of
+        :meth:`AvoGuidance._refinement_draws`). Each round also tests points of the segment
+        from the incumbent to v^p.
         """
         radius = min(self.cost, 0.25 * self.v_max)
         fractions = 0.5 ** np.arange(1, 7)
-        for _ in range(rounds):
+        for k in range(len(roots)):
             best = self.best
             if self.cost == 0.0:
                 break
-            local = uniform_ball(rng, samples, radius, best)
+            local = ball_points(normals[k], roots[k], radius, best)
             toward = best + fractions[:, None] * (self.v_pref - best)
             self.test(clip_to_ball(np.concatenate([local, toward]), self.v_max))
             radius *= 0.5
@@ -720,6 +758,7 @@ def _nearest_outside_two_halfspaces(o, n1, b1, n2, b2):
 
 _kernel = None
 _ZERO3 = np.zeros(3)
+_NO_DRAWS = (np.zeros((0, 1, 3)), np.zeros((0, 1)))
 
 
 def _plain(x):

@@ -436,33 +436,59 @@ def peer_rows(r_ab, u, rho, bound, v_ref0, alpha, v_max, tau, c_max, table):
     return False, rows[:kept]
 
 
-@_jit
-def start(r, v_pref, v_ref0, speed_ref, obs_pos, obs_vel, rho, previous, has_previous, v_max,
-          tau, c_max, table, extra, geometric):
-    """
-    ``AvoGuidance.decide`` up to its random draws, in one call.
+@_jit(inline=True)
+def _preferred(r, target, v_max, slowdown):
+    """``guidance.preferred_velocity``."""
+    ex, ey, ez = target[0] - r[0], target[1] - r[1], target[2] - r[2]
+    dist = _norm3(ex, ey, ez)
+    out = np.zeros(3)
+    if dist < 1e-12:
+        return out
+    scale = v_max * min(1.0, dist / slowdown)
+    out[0], out[1], out[2] = ex / dist * scale, ey / dist * scale, ez / dist * scale
+    return out
 
-    The hulls of the obstacles left by pruning (:func:`build_cones`) followed by the rows
-    ``extra`` (the peers' half-spaces, or none), then, if ``geometric`` (the refined
-    minimiser), :func:`search_geometric`. ``v_pref`` and ``speed_ref`` (``|v_ref0|``) come
-    from numpy, whose norm of one vector (a BLAS dot product) can differ from a sum of squares
-    in the last bit, which the sliding mode's sign() would turn into a different run. Returns
-    ``(status, best, cost, near, n_tested, tested, kept, cones)``: status -1 when every
-    velocity is inside (nothing searched, for the numpy path), 3 when not searched, else that
-    of :func:`search_geometric`; for status 0 ``best`` is already clipped to V.
+
+@_jit
+def start(r, target, v_max, slowdown, v_ref0, obs_pos, obs_vel, obs_radius, radius, margin,
+          previous, has_previous, tau, c_max, table, extra, geometric, normals, roots):
     """
+    Run ``AvoGuidance.decide`` after its first draws, in one call, as far as it goes.
+
+    v^p (:func:`_preferred`), rho = ``radius + obs_radius + margin`` (``obs_radius`` (M,) or
+    (1,)), the hulls of the obstacles left by pruning (:func:`build_cones`) followed by the
+    rows ``extra`` (the peers' half-spaces, or none), then, if ``geometric`` (the refined
+    minimiser), :func:`search_geometric` and, with an incumbent, :func:`search_refine` on the
+    rounds' draws ``normals`` (R, S, 3) and ``roots`` (R, S).
+
+    Returns ``(status, best, v_pref, cost, near, n_tested, tested, kept, cones)``: status 0
+    with the decision ``best`` (clipped to V), -1 when every velocity is inside (nothing
+    searched, for the numpy path), 2 without an incumbent after the geometric candidates
+    (uniform samples next; ``tested`` holds every candidate tested), 3 when not searched.
+    """
+    v_pref = _preferred(r, target, v_max, slowdown)
+    speed_ref = _norm3(v_ref0[0], v_ref0[1], v_ref0[2])
+    n = obs_pos.shape[0]
+    rho = np.empty(n)
+    one = obs_radius.shape[0] == 1
+    for i in range(n):
+        rho[i] = radius + obs_radius[0 if one else i] + margin
     kept, contains_all, cones = build_cones(r, obs_pos, obs_vel, rho, v_ref0, speed_ref,
                                             np.full(1, v_max), tau, c_max, table)
     if extra.shape[0]:
         cones = np.concatenate((cones, extra))
     none = np.zeros((0, 3))
     if contains_all or not geometric:
-        return -1 if contains_all else 3, v_pref, math.inf, kept, 0, none, kept, cones
+        return -1 if contains_all else 3, v_pref, v_pref, math.inf, kept, 0, none, kept, cones
     status, best, cost, near, n_tested, tested = search_geometric(cones, v_pref, previous,
                                                                   has_previous, v_max)
     if status == 0:
         _clip_row(v_pref, v_max, best)
-    return status, best, cost, near, n_tested, tested, kept, cones
+    elif status == 1:
+        best, done, n = search_refine(cones, normals, roots, v_pref, best, cost, near, v_max)
+        n_tested += n
+        status = 0
+    return status, best, v_pref, cost, near, n_tested, tested, kept, cones
 
 
 @_jit
@@ -670,14 +696,13 @@ def _probe():
         g = gamma(breaks, 0.2)
         t0, t1 = breaks[:-1], breaks[1:]
         table = np.stack([t0, t1, g[:-1], g[1:], np.full(2, 1e-4), t0 + g[:-1], t1 + g[1:]])
-        v_pref = np.array([1.5, 0.0, 0.0])
-        status, best, cost, near, _, _, _, cones = start(
-            np.zeros(3), v_pref, np.zeros(3), 0.0, np.array([[2.0, 0.0, 0.0]]),
-            np.zeros((1, 3)), np.array([0.5]), np.zeros(3), True, 1.5, 15.0, 1e-4, table,
-            NO_ROWS, True)
+        draws = (np.zeros((1, 2, 3)), np.full((1, 2), 0.5))
+        status, best, v_pref, cost, near, _, _, _, cones = start(
+            np.zeros(3), np.array([9.0, 0.0, 0.0]), 1.5, 2.0, np.zeros(3),
+            np.array([[2.0, 0.0, 0.0]]), np.zeros((1, 3)), np.array([0.2]), 0.3, 0.0,
+            np.zeros(3), True, 15.0, 1e-4, table, NO_ROWS, True, *draws)
         cost, near, _ = search_samples(cones, np.zeros((2, 3)), v_pref, best, cost, near)
-        search_refine(cones, np.zeros((1, 2, 3)), np.full((1, 2), 0.5), v_pref, best,
-                      cost, near, 1.5)
+        search_refine(cones, *draws, v_pref, best, cost, near, 1.5)
         nearest_admissible(cones, np.zeros((2, 3)), v_pref)
         inside_any(cones, near, np.zeros((1, 3)))
         peer_rows(np.array([[3.0, 0.0, 0.0]]), np.array([[-1.0, 0.0, 0.0]]), np.ones(1),
