@@ -6,18 +6,19 @@ computes the same things in the same order, one candidate and one hull at a time
 loops can stop at the first hull that contains a candidate, and at the first admissible one of
 a batch sorted by distance. Each function names the numpy code it mirrors. The arithmetic is
 the reference's, operation for operation: the numpy side sums its three-element dot products in
-order (:func:`~avo_ismc.core.hulls.dot3`) and hands over v^p, |vbar0| and the cube roots
-of the sampling radii, where numpy and the C library round differently. The decisions then
-agree bit for bit, but for a candidate within rounding of a hull's boundary (numpy's membership
-test goes through a matrix product); the tests compare the kernels open loop and closed loop.
+order (:func:`~avo_ismc.core.hulls.dot3`, :func:`~avo_ismc.core.guidance.norm3`) and hands
+over the cube roots of the sampling radii, where numpy and the C library round differently.
+The decisions then agree bit for bit, but for a candidate within rounding of a hull's boundary
+(numpy's membership test goes through a matrix product); the tests compare the kernels open
+loop and closed loop.
 
 What stays in Python (:class:`avo_ismc.core.guidance.AvoGuidance`):
 
 * the random draws: the kernels take the draws of ``numpy.random.Generator``
-  (``standard_normal``, and ``random`` to the power 1/3, in the order
-  :func:`~avo_ismc.core.guidance.uniform_ball` makes them), so that both kernels consume one
-  seeded stream identically (passing the Generator itself into numba costs about 17
-  microseconds a call);
+  (``standard_normal``, and ``random`` to the power 1/3: every refinement round's at the start
+  of a decision, ``AvoGuidance._refinement_draws``, and the uniform samples of V only when
+  the geometric candidates find nothing), so that both kernels consume one seeded stream
+  identically (passing the Generator itself into numba costs 17-29 microseconds a call);
 * a segment within reach of ``s < _H_MIN_S`` (every velocity inside) and the least-penetration
   fallback, both rare, through the numpy code.
 
