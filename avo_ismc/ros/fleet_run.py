@@ -22,8 +22,8 @@ from avo_ismc.fleet_analysis import fleet_metrics_of, format_fleet_summary
 from avo_ismc.ros import interface, report
 from avo_ismc.ros.node_config import OBSTACLES, STEPPER, VEHICLE_NODES
 from avo_ismc.ros.recorder import Recorder, StepProgress
-from avo_ismc.ros.run import NODE_MODULES, Run
 from avo_ismc.ros.run_config import fleet_node_parameters, fleet_params_file
+from avo_ismc.ros.single_run import NODE_MODULES, Run
 
 STEPPER_MODULE = 'avo_ismc.ros.lockstep_stepper_node'
 VEHICLE_MODULE = 'avo_ismc.ros.vehicle_process'
