@@ -140,10 +140,11 @@ STAGES = {
     'segments and hulls': ('cones', '_segments', '__init__', 'concatenate', 'subset'),
     'membership tests': ('inside', 'inside_matrix', '_inside_block', 'distance_lower_bound',
                          'consider', 'test'),
-    'projection': ('project', 'project_out', '_nearest_outside_two_halfspaces', 'dot3'),
+    'projection': ('project', 'project_out', 'nearest_outside_two_halfspaces', 'refined_minimum',
+                   'dot3'),
     'sampling': ('uniform_ball', 'ball_points', '_refinement_draws', 'sample', 'refine',
                  'clip_to_ball'),
-    'fallback': ('evaluate', '_fallback'),
+    'fallback': ('evaluate', 'least_penetration'),
 }
 
 

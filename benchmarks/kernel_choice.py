@@ -98,7 +98,7 @@ def build_cpp(directory):
 
 def numba_warm_up():
     """Seconds for a fresh process to import the kernel (cache) and to compile it (none)."""
-    code = 'import avo_ismc.core.kernel as k; assert k.AVAILABLE'
+    code = 'import avo_ismc.core.kernel as k; assert k.load() is None'
     env = dict(os.environ, PYTHONPATH=os.path.join(HERE, '..'))
     start = time.perf_counter()
     subprocess.run([sys.executable, '-c', code], check=True, env=env)
@@ -114,7 +114,8 @@ def numba_warm_up():
 def hull_sets(n_states):
     """Return the hull rows at states of the paper's run, and candidates there."""
     import guidance as bench
-    from avo_ismc.core.guidance import AvoGuidance, preferred_velocity, uniform_ball
+    from avo_ismc.core.avo.search import uniform_ball
+    from avo_ismc.core.guidance import AvoGuidance, preferred_velocity
     scenario = bench.scaled_scenario(45)
     p = scenario.params
     states = bench.collect_states(scenario, n_states, 18.0)

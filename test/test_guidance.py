@@ -3,9 +3,11 @@
 import numpy as np
 import pytest
 
+from avo_ismc.core.avo.conservative import ConservativeAvoTest
+from avo_ismc.core.avo.hulls import ConeSet
+from avo_ismc.core.avo.search import nearest_outside_two_halfspaces, uniform_ball
 from avo_ismc.core.exact_avo import ExactAvo, reference_optimum
-from avo_ismc.core.guidance import (_nearest_outside_two_halfspaces, AvoGuidance, ConeSet,
-                                    ConservativeAvoTest, preferred_velocity, uniform_ball)
+from avo_ismc.core.guidance import AvoGuidance, preferred_velocity
 from avo_ismc.core.params import GuidanceParams
 from rollout import rollout_min_distance
 
@@ -154,7 +156,7 @@ def test_nearest_point_outside_two_halfspaces_matches_brute_force():
     n2 /= np.linalg.norm(n2, axis=1, keepdims=True)
     b1, b2 = rng.uniform(-0.5, 1.0, 200), rng.uniform(-0.5, 1.0, 200)
     o = np.zeros(3)
-    x, valid = _nearest_outside_two_halfspaces(o, n1, b1, n2, b2)
+    x, valid = nearest_outside_two_halfspaces(o, n1, b1, n2, b2)
     assert valid.all()
     tol = 1e-9
     assert np.all(np.einsum('pk,pk->p', n1, x) >= b1 - tol)

@@ -97,7 +97,7 @@ def check_differences(scenario, states, differ, decisions):
 def test_the_compiled_kernel_loads_here_and_is_the_default():
     # requirements.txt pins numba: here the compiled kernel must load, or this suite would
     # compare numpy with itself
-    assert kernel.AVAILABLE, kernel.UNAVAILABLE_REASON
+    assert kernel.load() is None, kernel.load()
     guide = AvoGuidance(GuidanceParams(), 0.5)
     assert (guide.kernel, guide.kernel_note) == ('compiled', None)
     assert AvoGuidance(GuidanceParams(kernel='numpy'), 0.5).kernel == 'numpy'
@@ -235,3 +235,13 @@ def test_without_numba_the_compiled_kernel_falls_back_to_numpy_and_says_why():
     first, note = proc.stdout.splitlines()
     assert first == 'numpy True True'
     assert 'numba could not be imported' in note and 'numpy decides' in note
+
+
+def test_the_kernels_constants_are_the_references():
+    # literals in the kernel (numba's cache is keyed by its own file): they must not drift
+    from avo_ismc.core import reciprocal
+    from avo_ismc.core.avo import conservative, search
+    assert (kernel._PUSH_MPS, kernel._SAMPLE_CHUNK, kernel._MAX_PAIRS) == (
+        search.PUSH_MPS, search.SAMPLE_CHUNK, search.MAX_PAIRS)
+    assert kernel._H_MIN_S == conservative.H_MIN_S
+    assert kernel.HALFSPACE_BALL_MPS == reciprocal.HALFSPACE_BALL_MPS

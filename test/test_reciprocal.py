@@ -3,10 +3,11 @@
 import numpy as np
 import pytest
 
+from avo_ismc.core.avo.conservative import ConservativeAvoTest
+from avo_ismc.core.avo.search import uniform_ball
 from avo_ismc.core.dynamics import gamma
 from avo_ismc.core.fleet import run_fleet
 from avo_ismc.core.fleet_scenario import fleet_params
-from avo_ismc.core.guidance import ConservativeAvoTest, uniform_ball
 from avo_ismc.core.params import GuidanceParams
 from avo_ismc.core.reciprocal import pair_constraints, predicted_reference, relative_hulls
 from avo_ismc.core.scenario import Scenario, VehicleSpec

@@ -16,8 +16,8 @@ import math
 
 import numpy as np
 
+from .avo.search import uniform_ball
 from .dynamics import filtered_position, gamma
-from .guidance import uniform_ball
 
 
 #: only obstacles whose sampled clearance is below this get their minimum refined in time

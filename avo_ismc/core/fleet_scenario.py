@@ -19,7 +19,7 @@ import sys
 import numpy as np
 
 from .params import MethodParams
-from .scenario import generate_scenario, Scenario, VehicleSpec
+from .scenario import generate_scenario, save_scenario, Scenario, VehicleSpec
 
 #: The middle of the paper's corridor, from (0, 0, 5) to (22, 0, 5) [m].
 PAPER_CORRIDOR_MIDDLE = (11.0, 0.0, 5.0)
@@ -143,7 +143,6 @@ def crossing(n_per_flow: int = 4, flows: int = 2, length_m: float = 16.0,
 def main(argv=None):
     """Write a multi-vehicle scenario to a YAML file."""
     import argparse
-    from .scenario import save_scenario
     parser = argparse.ArgumentParser(description=main.__doc__)
     parser.add_argument('kind', choices=('antipodal', 'crossing'))
     parser.add_argument('n', type=int, help='vehicles (antipodal) or vehicles per flow')

@@ -6,13 +6,13 @@ computes the same things in the same order, one candidate and one hull at a time
 loops can stop at the first hull that contains a candidate, and at the first admissible one of
 a batch sorted by distance. Each function names the numpy code it mirrors. The arithmetic is
 the reference's, operation for operation: the numpy side sums its three-element dot products in
-order (:func:`~avo_ismc.core.hulls.dot3`, :func:`~avo_ismc.core.guidance.norm3`) and hands
+order (:func:`~avo_ismc.core.avo.hulls.dot3`, :func:`~avo_ismc.core.avo.hulls.norm3`) and hands
 over the cube roots of the sampling radii, where numpy and the C library round differently.
 The decisions then agree bit for bit, but for a candidate within rounding of a hull's boundary
 (numpy's membership test goes through a matrix product); the tests compare the kernels open
 loop and closed loop.
 
-What stays in Python (:class:`avo_ismc.core.guidance.AvoGuidance`):
+What stays in Python (:mod:`avo_ismc.core.avo.compiled`):
 
 * the random draws: the kernels take the draws of ``numpy.random.Generator``
   (``standard_normal``, and ``random`` to the power 1/3: every refinement round's at the start
@@ -23,30 +23,29 @@ What stays in Python (:class:`avo_ismc.core.guidance.AvoGuidance`):
   fallback, both rare, through the numpy code.
 
 The hulls travel as one (P, N_COLUMNS) array, a row per hull with the fields of
-:class:`~avo_ismc.core.hulls.ConeSet`: ``c0`` (3), ``r0``, ``c1`` (3), ``r1``, ``axis`` (3),
+:class:`~avo_ismc.core.avo.hulls.ConeSet`: ``c0`` (3), ``r0``, ``c1`` (3), ``r1``, ``axis`` (3),
 ``length``, ``sin_phi``, ``cos_phi``, ``nested`` (0 or 1), the end of the lateral part, and the
 products that the membership test takes from ConeSet (one array crosses into numba in well
 under a microsecond; a tuple of ten costs about ten). The peers' reciprocal half-spaces
 (:func:`peer_rows`) are rows of the same array.
 
-``AVAILABLE`` is False when numba cannot be imported or compiled here; ``UNAVAILABLE_REASON``
-then says why. Compiled functions are cached on disk (numba's ``cache=True``: next to this
-file, or in numba's user cache, or ``NUMBA_CACHE_DIR``): compiling them all takes about 35 s
-(``scripts/setup.sh`` does it), loading them about a second.
+Importing this module imports neither numba nor anything compiled: :func:`load` does, once per
+process, and returns None when the kernel is ready, else why not (numba cannot be imported or
+cannot compile here). Compiled functions are cached on disk (numba's ``cache=True``: next to
+this file, or in numba's user cache, or ``NUMBA_CACHE_DIR``): compiling them all takes about
+35 s (``scripts/setup.sh`` does it), loading them about a second.
 """
 
 import math
 
 import numpy as np
 
-try:
-    import numba
-    _IMPORT_ERROR = None
-except Exception as error:  # pragma: no cover - exercised where numba is missing
-    numba = None
-    _IMPORT_ERROR = f'numba could not be imported ({type(error).__name__}: {error})'
+from .dynamics import gamma
 
-# The constants of avo_ismc.core.guidance, repeated so that this module has no import of it.
+# The constants of avo_ismc.core.avo.search, .conservative and avo_ismc.core.reciprocal, here
+# as literals: numba freezes a global into the compiled code, and its cache is keyed by this
+# file alone, so a constant imported from another file could change under a stale cache
+# (test_kernel checks that they equal the reference's).
 _PUSH_MPS = 1e-9
 _SAMPLE_CHUNK = 100
 _MAX_PAIRS = 128
@@ -63,16 +62,46 @@ N_COLUMNS = 22
 NO_ROWS = np.zeros((0, N_COLUMNS))
 
 
+#: (name, inline) of every function that load() compiles, in the order of definition
+_COMPILED = []
+_LOADED = {}
+
+
 def _jit(function=None, inline=False):
-    # error_model='numpy': a division by zero gives inf or nan, as in numpy, not an exception;
-    # inline: the small helpers are inlined into their callers (numba calls them as separate
-    # functions otherwise, which made the membership loop 5x slower than the same C++)
+    """Mark ``function`` for :func:`load` to compile (``inline``: into its callers)."""
     if function is None:
         return lambda f: _jit(f, inline)
-    if numba is None:
-        return function
-    return numba.njit(cache=True, nogil=True, error_model='numpy',
-                      inline='always' if inline else 'never')(function)
+    _COMPILED.append((function.__name__, inline))
+    return function
+
+
+def load():
+    """
+    Compile every kernel, or load it from numba's cache, once per process; return why not.
+
+    None when the kernel is ready; else a sentence saying why it is not (numba missing, or
+    failing to compile), and the functions of this module stay plain Python. Importing this
+    module does neither: numba is imported here, at the first decision that asks for it.
+    """
+    if 'reason' not in _LOADED:
+        _LOADED['reason'] = _load()
+    return _LOADED['reason']
+
+
+def _load():
+    try:
+        import numba
+    except Exception as error:  # exercised with numba switched off (test_kernel)
+        return f'numba could not be imported ({type(error).__name__}: {error})'
+    names = globals()
+    for name, inline in _COMPILED:
+        # error_model='numpy': a division by zero gives inf or nan, as in numpy, not an
+        # exception; inline: the small helpers are inlined into their callers (numba calls
+        # them as separate functions otherwise, which made the membership loop 5x slower
+        # than the same C++)
+        names[name] = numba.njit(cache=True, nogil=True, error_model='numpy',
+                                 inline='always' if inline else 'never')(names[name])
+    return _probe()
 
 
 @_jit(inline=True)
@@ -97,7 +126,7 @@ def build_cones(r, obs_pos, obs_vel, rho, v_ref0, speed_ref, v_max, tau, c_max, 
     speed bound, one for all (1,) or one per obstacle (M,) as ``ConservativeAvoTest.cones``
     takes it (pruning by ``tau`` drops exactly the obstacles whose segments ``cones`` would
     skip); ``table`` (7, S) the segment table of
-    :class:`~avo_ismc.core.guidance.ConservativeAvoTest` (:func:`segment_table`). Returns
+    :class:`~avo_ismc.core.avo.conservative.ConservativeAvoTest` (:func:`segment_table`). Returns
     ``(kept, contains_all, cones)``: the obstacles that survive pruning, whether a reachable
     segment starts before _H_MIN_S, and the hulls in the numpy order (obstacle-major, then
     segment).
@@ -306,7 +335,7 @@ def _shrink(cones, near, v_pref, cost):
 
 @_jit
 def _consider(cones, cands, admissible, v_pref, best, cost, near):
-    """``_RefinedSearch.consider``: returns (cost, near); ``best`` (3,) is updated in place."""
+    """``RefinedSearch.consider``: returns (cost, near); ``best`` (3,) is updated in place."""
     i_best = -1
     c_best = math.inf
     for i in range(cands.shape[0]):
@@ -323,7 +352,7 @@ def _consider(cones, cands, admissible, v_pref, best, cost, near):
 @_jit
 def _test(cones, cands, v_pref, best, cost, near):
     """
-    ``_RefinedSearch.test``: returns ``(cost, near, candidates tested)``.
+    ``RefinedSearch.test``: returns ``(cost, near, candidates tested)``.
 
     The candidates closer than the incumbent are tested nearest first (a stable sort, so that
     equal distances keep their order, as ``np.argmin`` does), up to the first admissible one:
@@ -348,7 +377,7 @@ def _test(cones, cands, v_pref, best, cost, near):
 
 @_jit(inline=True)
 def _two_halfspaces(o, n1, b1, n2, b2, out):
-    """``_nearest_outside_two_halfspaces`` for one pair; returns valid."""
+    """``search.nearest_outside_two_halfspaces`` for one pair; returns valid."""
     g1 = b1 - (n1[0] * o[0] + n1[1] * o[1] + n1[2] * o[2])
     g2 = b2 - (n2[0] * o[0] + n2[1] * o[1] + n2[2] * o[2])
     m1, m2 = max(g1, 0.0), max(g2, 0.0)
@@ -599,7 +628,7 @@ def search_geometric(cones, v_pref, previous, has_previous, v_max):
 
 @_jit
 def search_samples(cones, samples, v_pref, best, cost, near):
-    """``_RefinedSearch.sample`` (step 3): returns ``(cost, near, n_tested)``."""
+    """``RefinedSearch.sample`` (step 3): returns ``(cost, near, n_tested)``."""
     dist = np.empty(samples.shape[0])
     for i in range(samples.shape[0]):
         dist[i] = _norm3(samples[i, 0] - v_pref[0], samples[i, 1] - v_pref[1],
@@ -633,7 +662,7 @@ def ball_points(normals, roots, radius, centre):
 @_jit
 def search_refine(cones, normals, roots, v_pref, best, cost, near, v_max):
     """
-    ``_RefinedSearch.refine`` (step 4) from the draws of every round (R, S, 3), (R, S).
+    ``RefinedSearch.refine`` (step 4) from the draws of every round (R, S, 3), (R, S).
 
     Returns ``(v_check, rounds_done, n_tested)``: the incumbent clipped to V (as
     ``AvoGuidance.decide`` clips it); a round is skipped, and its draws unused, once the
@@ -689,10 +718,7 @@ def nearest_admissible(cones, cands, v_pref):
 
 def _probe():
     """Compile (or load from the cache) every kernel on a small problem; return why not."""
-    if numba is None:
-        return _IMPORT_ERROR
     try:
-        from .dynamics import gamma
         breaks = np.array([0.0, 0.1, 0.5])
         g = gamma(breaks, 0.2)
         t0, t1 = breaks[:-1], breaks[1:]
@@ -711,7 +737,3 @@ def _probe():
     except Exception as error:  # compiling failed: say why, the numpy path stays
         return f'numba could not compile the kernel ({type(error).__name__}: {error})'
     return None
-
-
-UNAVAILABLE_REASON = _probe()
-AVAILABLE = UNAVAILABLE_REASON is None

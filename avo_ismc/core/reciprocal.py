@@ -61,7 +61,7 @@ manoeuvres too). Obstacles are never reciprocal.
 Symmetric encounters and the tie-break
 --------------------------------------
 In an exact head-on (or a sphere swap) 0 lies on the axis of every hull, and the nearest
-boundary point is not unique. :meth:`~avo_ismc.core.hulls.ConeSet.project` then takes the
+boundary point is not unique. :meth:`~avo_ismc.core.avo.hulls.ConeSet.project` then takes the
 radial direction ``axis x e_x`` (``axis x e_y`` when the axis is along e_x). The peer's axis
 is the negated one, so it takes the negated direction: the two vehicles sidestep to opposite
 sides, deterministically, and do not deadlock.
@@ -75,7 +75,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .hulls import ConeSet, dot3
+from .avo.hulls import ConeSet, dot3
 
 #: Radius of the ball that stands for one excluded half-space [m/s].
 HALFSPACE_BALL_MPS = 1e6

@@ -1,11 +1,13 @@
 """
-Velocity-space hulls of the conservative AVO test: :class:`ConeSet`, and :func:`dot3`.
+Velocity-space hulls of the conservative AVO test: :class:`ConeSet`, :func:`dot3`, :func:`norm3`.
 
-Each segment of :class:`avo_ismc.core.guidance.ConservativeAvoTest` excludes a convex "round
-cone", the hull of two balls; the peers' reciprocal half-spaces
-(:mod:`avo_ismc.core.reciprocal`) are balls of the same set. Both the guidance and the
-reciprocal form build on this module, which imports neither.
+Each segment of :class:`~avo_ismc.core.avo.conservative.ConservativeAvoTest` excludes a convex
+"round cone", the hull of two balls; the peers' reciprocal half-spaces
+(:mod:`avo_ismc.core.reciprocal`) are balls of the same set. The test, the search and the
+reciprocal form build on this module, which imports none of them.
 """
+
+import math
 
 import numpy as np
 
@@ -22,6 +24,17 @@ def dot3(a, b):
     and the sliding mode's sign() turns a last bit into a different closed-loop run.
     """
     return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
+def norm3(v) -> float:
+    """
+    Return the length of one 3-vector, its squares summed in order (as :func:`dot3`).
+
+    ``np.linalg.norm`` of one vector is a BLAS dot product, which may use fused multiply-adds:
+    its last bit can differ from the compiled kernel's, and the sliding mode's sign() turns a
+    last bit into a different closed-loop run.
+    """
+    return math.sqrt(float(dot3(v, v)))
 
 
 class ConeSet:
@@ -42,12 +55,12 @@ class ConeSet:
 
     The threshold is ``rho + c_j (v_max + |vbar0|)``, the largest inflation over V, so this
     set contains the p-space test's set
-    (:meth:`avo_ismc.core.guidance.ConservativeAvoTest.evaluate`).
+    (:meth:`avo_ismc.core.avo.conservative.ConservativeAvoTest.evaluate`).
     """
 
     def __init__(self, c0, r0, c1, r1, contains_all=False):
         self.c0, self.r0, self.c1, self.r1 = c0, r0, c1, r1
-        #: a segment within reach starts at s < guidance._H_MIN_S: every velocity is inside
+        #: a segment within reach starts at s < conservative.H_MIN_S: every velocity is inside
         self.contains_all = bool(contains_all)
         ba = c1 - c0
         length = np.sqrt(dot3(ba, ba))

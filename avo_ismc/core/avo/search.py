@@ -1,0 +1,248 @@
+r"""
+The minimisers of (12): samplers, the refined search, the least-penetration fallback.
+
+The minimiser (12)
+------------------
+``vcheck = argmin_{v in V_AV} |v^p - v|`` over V_AV = V \\ AVO_hat, V = {|v| <= v_max}.
+
+* ``uniform`` (the paper): ``n_samples`` uniform samples of the ball V, plus v^p itself; the
+  admissible sample closest to v^p wins.
+* ``refined`` (default): v^p, then the previous decision (warm start), then geometric candidates
+  built from the structure of the AVO: the foot of v^p on the boundary of each hull that contains
+  it (the optimum when one hull is active) and, for each foot blocked by another hull, the nearest
+  point to v^p outside both tangent half-spaces (the optimum when two hulls are active, to first
+  order; a tangent half-space lies outside its convex hull). If none of these is admissible,
+  ``n_samples`` uniform samples of V, nearest to v^p first. Then ``refine_rounds`` rounds of
+  ``refine_samples`` samples in a ball around the incumbent whose radius halves each round, and
+  points of the segment from the incumbent to v^p. See :class:`RefinedSearch`.
+
+Both draw from one seeded ``numpy.random.Generator``: a guidance object gives the same decisions
+for the same seed and the same sequence of inputs. ``refined`` draws the samples of all its
+rounds at the start of each decision (``standard_normal((rounds, samples, 3))``, then
+``random((rounds, samples))``), whether or not a round uses them, then the uniform samples of V
+only where it needs them: so the stream does not depend on how the search goes, and the
+compiled kernel takes the draws and runs the whole search in one call.
+
+When no candidate is admissible (V_AV empty, or too thin for the samples), the decision is the
+candidate with the **largest predicted minimum clearance** from ``delta`` to ``tau`` (the least
+penetration: min over obstacles and segments of ``distance - inflation - rho_AB``; ties broken by
+closeness to v^p), and :class:`Decision` reports ``admissible=False`` with that clearance. Before
+``delta`` the filter has not yet moved the vehicle much whatever vcheck is, so that part would
+only tie the candidates. The decision never raises. With peer vehicles
+(:mod:`avo_ismc.core.reciprocal`) the obstacles come first: if some tested candidate is
+outside every obstacle's AVO, the fallback is the one of those with the least penetration of
+the peers (as moving obstacles), since the peers give way and the obstacles do not.
+"""
+
+import math
+
+import numpy as np
+
+from .hulls import ConeSet, dot3
+
+# Candidates on a cone's boundary are moved this far outwards [m/s].
+PUSH_MPS = 1e-9
+# Uniform samples are tested in chunks of this many, nearest to v^p first.
+SAMPLE_CHUNK = 100
+# At most this many (foot, blocking cone) pairs per decision.
+MAX_PAIRS = 128
+
+
+def ball_points(normals, roots, radius: float, centre=None):
+    """
+    Map draws to points of the 3-D ball of ``radius`` around ``centre`` (default 0).
+
+    ``normals``: (n, 3) standard normal draws (the directions); ``roots``: (n,) cube roots of
+    uniform draws on [0, 1) (the radii, in units of ``radius``).
+    """
+    direction = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+    points = direction * (radius * roots)[:, None]
+    return points if centre is None else points + np.asarray(centre, dtype=float)
+
+
+def uniform_ball(rng: np.random.Generator, n: int, radius: float, centre=None):
+    """``n`` samples uniform in the 3-D ball of ``radius`` around ``centre`` (default 0)."""
+    normals = rng.standard_normal((n, 3))
+    return ball_points(normals, rng.random(n) ** (1.0 / 3.0), radius, centre)
+
+
+def clip_to_ball(v, radius):
+    """Scale rows of ``v`` whose norm exceeds ``radius`` back onto the sphere."""
+    v = np.atleast_2d(np.asarray(v, dtype=float))
+    norm = np.linalg.norm(v, axis=1, keepdims=True)
+    scale = np.where(norm > radius, radius / np.maximum(norm, 1e-300), 1.0)
+    return v * scale
+
+
+class RefinedSearch:
+    """
+    One ``refined`` search of (12): the incumbent, its cost, and the hulls that still matter.
+
+    Once there is an incumbent at distance D from v^p, only candidates closer than D are
+    tested, and only against the cones that come closer than D to v^p (``near``).
+    """
+
+    def __init__(self, cones: ConeSet, v_pref, v_max):
+        self.v_pref, self.v_max = v_pref, v_max
+        self.best, self.cost, self.near = None, math.inf, cones
+        self.tested = []
+
+    def consider(self, cands, admissible):
+        """Take the admissible candidate nearest to v^p as incumbent if it beats the current."""
+        if admissible.any():
+            cost = np.where(admissible, np.linalg.norm(cands - self.v_pref, axis=1), np.inf)
+            i = int(np.argmin(cost))
+            if cost[i] < self.cost:
+                self.best, self.cost = cands[i], float(cost[i])
+                self.near = self.near.subset(self.near.distance_lower_bound(self.v_pref)
+                                             < cost[i])
+
+    def test(self, cands):
+        """Test the candidates closer than the incumbent against the hulls near v^p."""
+        cands = cands[np.linalg.norm(cands - self.v_pref, axis=1) < self.cost]
+        if len(cands):
+            self.tested.append(cands)
+            self.consider(cands, ~self.near.inside(cands))
+
+    def project_out(self, cones: ConeSet, containing):
+        """
+        Test the foot of v^p on each cone that contains it, then the two-cone points.
+
+        A foot is the optimum when one cone is active. For each foot blocked by another cone,
+        the nearest point to v^p outside both tangent half-spaces is the optimum when two
+        cones are active, to first order (a tangent half-space lies outside its convex cone).
+        """
+        v_pref = self.v_pref
+        feet, normals = cones.project(np.repeat(v_pref[None], len(containing), 0), containing)
+        first = clip_to_ball(feet + PUSH_MPS * normals, self.v_max)
+        cost = np.linalg.norm(first - v_pref, axis=1)
+        order = np.argsort(cost)[:np.count_nonzero(cost < self.cost)]
+        first, feet, normals = first[order], feet[order], normals[order]
+        if not len(first):
+            return
+        near = self.near
+        inside = near.inside_matrix(first)
+        self.tested.append(first)
+        self.consider(first, ~inside.any(axis=1))
+        # pairs of the nearest feet first (np.nonzero is row-major)
+        i, j = np.nonzero(inside)
+        i, j = i[:MAX_PAIRS], j[:MAX_PAIRS]
+        if len(i):
+            feet2, normals2 = near.project(first[i], j)
+            n1, n2 = normals[i], normals2
+            x, valid = nearest_outside_two_halfspaces(
+                v_pref, n1, dot3(n1, feet[i]),
+                n2, dot3(n2, feet2))
+            self.test(clip_to_ball(x[valid] + PUSH_MPS * (n1[valid] + n2[valid]),
+                                   self.v_max))
+
+    def sample(self, cands):
+        """Test uniform samples, nearest to v^p first (an admissible chunk bounds the rest)."""
+        cands = cands[np.argsort(np.linalg.norm(cands - self.v_pref, axis=1))]
+        for lo in range(0, len(cands), SAMPLE_CHUNK):
+            self.test(cands[lo:lo + SAMPLE_CHUNK])
+
+    def refine(self, normals, roots):
+        """
+        Local rounds around the incumbent, in a ball whose radius halves each round.
+
+        Round k's samples are ``ball_points(normals[k], roots[k])`` (the draws that
+        ``AvoGuidance._refinement_draws`` makes). Each round also tests points of the segment
+        from the incumbent to v^p.
+        """
+        radius = min(self.cost, 0.25 * self.v_max)
+        fractions = 0.5 ** np.arange(1, 7)
+        for k in range(len(roots)):
+            best = self.best
+            if self.cost == 0.0:
+                break
+            local = ball_points(normals[k], roots[k], radius, best)
+            toward = best + fractions[:, None] * (self.v_pref - best)
+            self.test(clip_to_ball(np.concatenate([local, toward]), self.v_max))
+            radius *= 0.5
+
+
+def nearest_outside_two_halfspaces(o, n1, b1, n2, b2):
+    """
+    Nearest point to ``o`` of ``{v : n1.v >= b1, n2.v >= b2}`` for rows of unit normals.
+
+    Returns ``(points (K, 3), valid (K,))``; invalid where the planes are parallel and both
+    constraints bind.
+    """
+    g1 = b1 - dot3(n1, o)
+    g2 = b2 - dot3(n2, o)
+    x1 = o + np.maximum(g1, 0.0)[:, None] * n1
+    x2 = o + np.maximum(g2, 0.0)[:, None] * n2
+    ok1 = dot3(n2, x1) >= b2
+    ok2 = dot3(n1, x2) >= b1
+    c = dot3(n1, n2)
+    det = 1.0 - c * c
+    safe = np.maximum(det, 1e-12)
+    alpha = (g1 - c * g2) / safe
+    beta = (g2 - c * g1) / safe
+    line = o + alpha[:, None] * n1 + beta[:, None] * n2
+    x = np.where(ok1[:, None], x1, np.where(ok2[:, None], x2, line))
+    return x, ok1 | ok2 | (det > 1e-9)
+
+
+def refined_minimum(cones: ConeSet, v_pref, previous, v_max, draws, rng, n_samples):
+    """
+    Run the ``refined`` minimiser; return ``(best or None, [candidate arrays tested])``.
+
+    ``previous``: the last decision (the warm start) or None; ``draws``: the samples of the
+    refinement rounds, ``(normals (R, S, 3), roots (R, S))``; ``rng``: the generator of the
+    ``n_samples`` uniform samples of V, drawn only if step 2 finds nothing.
+
+    1. v^p and the previous decision (warm start).
+    2. The foot of v^p on the boundary of every cone that contains it, and the points
+       outside two tangent half-spaces (:meth:`RefinedSearch.project_out`).
+    3. If none of these is admissible, ``n_samples`` uniform samples of V.
+    4. The rounds of local samples (:meth:`RefinedSearch.refine`).
+    """
+    seeds = [v_pref]
+    if previous is not None:
+        seeds.append(clip_to_ball(previous, v_max)[0])
+    seeds = np.array(seeds)
+    search = RefinedSearch(cones, v_pref, v_max)
+    search.tested.append(seeds)
+    blocking = cones.inside_matrix(seeds)
+    ok = ~blocking.any(axis=1)
+    if ok[0]:
+        return v_pref, search.tested
+    search.consider(seeds, ok)
+    if not cones.contains_all:
+        search.project_out(cones, np.flatnonzero(blocking[0]))
+    if search.best is None:
+        search.sample(uniform_ball(rng, n_samples, v_max))
+    if search.best is None:
+        return None, search.tested
+    search.refine(*draws)
+    return search.best, search.tested
+
+
+def least_penetration(avo_test, cands, v_pref, v_ref0, relative, split, clearance_from_s):
+    """
+    Return the tested candidate of least penetration and its clearance: ``(v, clearance_m)``.
+
+    ``avo_test``: the :class:`~avo_ismc.core.avo.conservative.ConservativeAvoTest`;
+    ``cands`` (N, 3): the candidates tested; ``relative``: ``(r_ab, v_b, rho)`` of the
+    obstacles (then the peers) left by pruning; ``split``: None, or with peers
+    ``(n_obstacles, inside)``, the obstacles' rows and the membership test of their hulls
+    alone. Obstacles do not give way and peers do: if a candidate keeps out of every
+    obstacle's AVO, the least penetration of the peers (as moving obstacles) among those wins;
+    only if none can, the least of everything. Ties go to the candidate nearest v^p. The
+    clearance is the predicted minimum of distance - rho from ``clearance_from_s`` to tau.
+    """
+    r_ab, v_b, rho = relative
+    rows = slice(None)
+    if split is not None:
+        n_obstacles, inside_obstacles = split
+        free = ~inside_obstacles(cands)
+        if free.any():
+            cands, rows = cands[free], slice(n_obstacles, None)
+    _, clearance = avo_test.evaluate(cands, r_ab[rows], v_b[rows], v_ref0, rho[rows],
+                                     need_clearance=True, clearance_from_s=clearance_from_s)
+    cost = np.linalg.norm(cands - v_pref, axis=1)
+    top = clearance.max()
+    near_top = np.flatnonzero(clearance >= top - 1e-12)
+    return cands[near_top[np.argmin(cost[near_top])]], float(top)
