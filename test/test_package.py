@@ -144,3 +144,74 @@ def test_ros2_run_script_of_the_readme():
     bad = subprocess.run(['bash', os.path.join(REPO, 'scripts', 'ros2_run.sh'), 'avo_ismc',
                           'no_such_exe'], capture_output=True, text=True, timeout=60)
     assert bad.returncode != 0 and 'no executable no_such_exe' in bad.stderr
+
+
+def _project_imports(path, package):
+    """Yield ``(module, at_top)`` for every import of ``avo_ismc`` in a source file."""
+    import ast
+    with open(path, encoding='utf-8') as f:
+        tree = ast.parse(f.read())
+    parents = {child: node for node in ast.walk(tree) for child in ast.iter_child_nodes(node)}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split('.')[:len(package.split('.')) - node.level + 1]
+                name = '.'.join(base + ([node.module] if node.module else []))
+                names = [name] + [f'{name}.{alias.name}' for alias in node.names]
+            else:
+                names = [node.module] + [f'{node.module}.{alias.name}' for alias in node.names]
+        elif isinstance(node, ast.Import):
+            names = [alias.name for alias in node.names]
+        else:
+            continue
+        scope = parents.get(node)
+        while scope is not None and not isinstance(
+                scope, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Module)):
+            scope = parents.get(scope)
+        for name in names:
+            if name and name.split('.')[0] == 'avo_ismc':
+                yield name, isinstance(scope, ast.Module)
+
+
+def _modules():
+    """Return ``{module name: file}`` of every module of the package."""
+    out = {}
+    for folder, _, files in os.walk(os.path.join(REPO, 'avo_ismc')):
+        for name in files:
+            if name.endswith('.py'):
+                rel = os.path.relpath(os.path.join(folder, name), REPO)[:-3].split(os.sep)
+                if rel[-1] == '__init__':
+                    rel = rel[:-1]
+                out['.'.join(rel)] = os.path.join(folder, name)
+    return out
+
+
+def test_the_import_graph_has_no_cycle_and_the_core_imports_at_the_top():
+    modules = _modules()
+    graph, inside = {}, []
+    for name, path in modules.items():
+        package = name if path.endswith('__init__.py') else name.rpartition('.')[0]
+        edges = set()
+        for target, at_top in _project_imports(path, package):
+            if target in modules and target != name:
+                edges.add(target)
+                if not at_top and name.startswith('avo_ismc.core'):
+                    inside.append(f'{name} imports {target} inside a function')
+        graph[name] = edges
+    assert not inside, '\n'.join(inside)
+    state, cycles = {}, []
+
+    def visit(node, stack):
+        state[node] = 'open'
+        for nxt in sorted(graph[node]):
+            if state.get(nxt) == 'open':
+                cycles.append(' -> '.join(stack[stack.index(nxt):] + [nxt]))
+            elif nxt not in state:
+                visit(nxt, stack + [nxt])
+        state[node] = 'done'
+
+    for node in sorted(graph):
+        if node not in state:
+            visit(node, [node])
+    assert len(graph) > 40
+    assert not cycles, '\n'.join(cycles)
