@@ -186,6 +186,26 @@ def build_cones(r, obs_pos, obs_vel, rho, v_ref0, speed_ref, v_max, tau, c_max, 
     return kept[:n_kept], False, cones[:p]
 
 
+@_jit
+def prune(r_ab, v_b, rho, speed_ref, v_max, tau, c_max):
+    """
+    Return the rows that some ``|v| <= v_max`` may reach within tau: ``ConservativeAvoTest.prune``.
+
+    ``r_ab`` (P, 3) and ``v_b`` (P, 3) relative states, ``rho`` (P,), ``speed_ref`` |vbar0|;
+    the rule of :func:`build_cones`, for rows that are not obstacles (the peers).
+    """
+    dv_max = v_max + speed_ref
+    kept = np.empty(r_ab.shape[0], np.int64)
+    n = 0
+    for i in range(r_ab.shape[0]):
+        gap = _norm3(r_ab[i, 0], r_ab[i, 1], r_ab[i, 2]) - rho[i] - c_max * dv_max
+        rate = v_max + _norm3(v_b[i, 0], v_b[i, 1], v_b[i, 2]) + dv_max
+        if max(gap, 0.0) / max(rate, 1e-12) <= tau:
+            kept[n] = i
+            n += 1
+    return kept[:n]
+
+
 @_jit(inline=True)
 def _derive_row(row):
     """Fill in the fields that ``ConeSet.__init__`` derives from the two end balls."""
@@ -734,6 +754,7 @@ def _probe():
         inside_any(cones, near, np.zeros((1, 3)))
         peer_rows(np.array([[3.0, 0.0, 0.0]]), np.array([[-1.0, 0.0, 0.0]]), np.ones(1),
                   np.full(1, 4.0), np.zeros(3), 0.5, 1.5, 15.0, 1e-4, table)
+        prune(np.array([[3.0, 0.0, 0.0]]), np.zeros((1, 3)), np.ones(1), 0.0, 1.5, 15.0, 1e-4)
     except Exception as error:  # compiling failed: say why, the numpy path stays
         return f'numba could not compile the kernel ({type(error).__name__}: {error})'
     return None

@@ -159,8 +159,8 @@ class Commander:
             self.filter.advance(dt)
         else:
             v_bar, v_bar_dot = np.array(v_check, dtype=float), np.zeros(3)
-        if not (np.all(np.isfinite(v_bar)) and np.all(np.isfinite(v_bar_dot))
-                and np.all(np.isfinite(v_check))):
+        if not (np.isfinite(v_bar).all() and np.isfinite(v_bar_dot).all()
+                and np.isfinite(v_check).all()):
             # never send a non-finite command: stop, and restart the filter from rest
             self.start(np.zeros(3))
             return Command(np.zeros(3), np.zeros(3), np.zeros(3), dec, finite=False)

@@ -11,6 +11,7 @@ import math
 import numpy as np
 
 from .. import kernel
+from .hulls import norm3
 from .search import clip_to_ball, least_penetration, uniform_ball
 
 _ZERO3 = np.zeros(3)
@@ -87,7 +88,8 @@ def decide(guidance, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers, dra
     peer_kept = None
     if peer_rows is not None:
         # the peers left by pruning: counted in n_obstacles, and the fallback's rows
-        peer_kept = t.prune(peer_rows[0], peer_rows[1], v_ref0, peer_rows[2], p.v_max_mps)
+        peer_kept = kernel.prune(plain(peer_rows[0]), plain(peer_rows[1]), plain(peer_rows[2]),
+                                 norm3(v_ref0), p.v_max_mps, t.tau_s, t.c_max)
     n_kept = len(kept) + (0 if peer_kept is None else len(peer_kept))
     if status == 0:
         return best, v_pref, True, math.inf, n_tested, n_kept
