@@ -2,6 +2,7 @@
 
 import configparser
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -215,3 +216,41 @@ def test_the_import_graph_has_no_cycle_and_the_core_imports_at_the_top():
             visit(node, [node])
     assert len(graph) > 40
     assert not cycles, '\n'.join(cycles)
+
+
+def _anchor(heading):
+    """GitHub's anchor of a Markdown heading: lower case, punctuation dropped, spaces to '-'."""
+    text = re.sub(r'[^\w\- ]', '', heading.strip().lower())
+    return text.replace(' ', '-')
+
+
+def test_every_link_of_the_readme_and_docs_resolves():
+    """Relative links point at files of the repository, and their #anchors at headings."""
+    pages = [os.path.join(REPO, 'README.md')] + sorted(
+        os.path.join(REPO, 'docs', name) for name in os.listdir(os.path.join(REPO, 'docs'))
+        if name.endswith('.md'))
+    broken = []
+    for page in pages:
+        with open(page, encoding='utf-8') as f:
+            text = f.read()
+        for target in re.findall(r'\]\(([^)\s]+)\)', text):
+            if re.match(r'[a-z]+://', target):
+                continue
+            path, _, anchor = target.partition('#')
+            file = os.path.normpath(os.path.join(os.path.dirname(page), path)) if path else page
+            if not os.path.exists(file):
+                broken.append(f'{os.path.relpath(page, REPO)}: {target} (no such file)')
+                continue
+            if anchor and file.endswith('.md'):
+                with open(file, encoding='utf-8') as f:
+                    headings = {_anchor(h) for h in re.findall(r'^#+ (.+)$', f.read(), re.M)}
+                if anchor not in headings:
+                    broken.append(f'{os.path.relpath(page, REPO)}: {target} (no such heading)')
+    assert pages[1:], 'docs/ has no pages'
+    assert not broken, '\n'.join(broken)
+
+
+def test_the_readme_stays_a_users_page():
+    with open(os.path.join(REPO, 'README.md'), encoding='utf-8') as f:
+        lines = f.read().splitlines()
+    assert len(lines) <= 250, f'README.md has {len(lines)} lines: move reference to docs/'

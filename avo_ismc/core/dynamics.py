@@ -4,7 +4,7 @@ Plant, disturbance, velocity reference filter and the two velocity controllers.
 All vectors are numpy arrays of shape (3,), world frame, z up, SI units.
 
 * Plant, eqs. (1)-(2): ``r' = v``, ``v' = -g e3 + (u + d) / m``, explicit Euler at ``dt``.
-* Filter, eq. (8) as corrected in NOTES.md: ``dvbar/dt = (vcheck - vbar) / delta``,
+* Filter, eq. (8) as corrected in docs/method.md: ``dvbar/dt = (vcheck - vbar) / delta``,
   ``vbar(0) = v(0)``.
 * Integral sliding mode law, eq. (6) as corrected: ``u = m (g e3 + dvbar/dt) - K sign(s)``,
   ``s = v - vbar``.

@@ -1,8 +1,7 @@
 """
 Frozen parameter sets of the method, with SI units in every name, and their schema.
 
-Defaults are the numbers of Section 4 of Ricardo Jr and Santos (see the table in
-``shared/paper/NOTES.md``).
+Defaults are the numbers of Section 4 of Ricardo Jr and Santos (listed in ``docs/method.md``).
 
 **The schema lives in the fields.** Every field is declared with :func:`parameter`, which puts
 its description, unit, allowed range, choices and whether it may change at run time into the
