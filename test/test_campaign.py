@@ -229,7 +229,7 @@ def test_a_cluster_of_separate_processes_gives_the_local_results(tmp_path, clust
     assert cluster_record['timing']['workers'] == 1
     assert campaign.without_timing(cluster_record) == campaign.without_timing(local_record)
     assert cluster_csv == local_csv
-    assert cluster_record['timing'] != local_record['timing']
+    assert local_record['timing']['workers'] == 2
 
 
 @pytest.mark.slow

@@ -254,3 +254,13 @@ def test_the_readme_stays_a_users_page():
     with open(os.path.join(REPO, 'README.md'), encoding='utf-8') as f:
         lines = f.read().splitlines()
     assert len(lines) <= 250, f'README.md has {len(lines)} lines: move reference to docs/'
+
+
+def test_ci_runs_exactly_the_readme_test_command():
+    with open(os.path.join(REPO, 'README.md'), encoding='utf-8') as f:
+        readme = f.read()
+    block = re.search(r'Run the tests:\s*```bash\n(.+?)\n```', readme, re.S)
+    assert block, 'the README has no "Run the tests:" command'
+    with open(os.path.join(REPO, '.ci', 'run'), encoding='utf-8') as f:
+        lines = [line for line in f.read().splitlines() if line and not line.startswith('#')]
+    assert lines[-1] == block.group(1).strip()

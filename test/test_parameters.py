@@ -56,7 +56,12 @@ def test_every_parameter_is_declared_from_its_spec(context, name):
                 value = node.get_parameter(ros_name).value
                 assert (list(value) if kind == 'vector3' else value) == (
                     list(default) if kind == 'vector3' else default), ros_name
-        assert declared.names() == sorted(declared.entries)
+        # what the node declares is exactly the schema's names, besides rclpy's own
+        schema = {ros_name for group in SCHEMAS[name] for ros_name, *_ in group.entries()}
+        on_node = set(node.get_parameters_by_prefix('')) - {'use_sim_time',
+                                                            'start_type_description_service'}
+        assert set(declared.names()) == schema
+        assert {n for n in on_node if not n.startswith('qos_overrides.')} == schema
     finally:
         node.destroy_node()
 
