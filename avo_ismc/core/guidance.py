@@ -31,7 +31,24 @@ from .reciprocal import pair_constraints
 
 
 def preferred_velocity(r, target, v_max_mps, slowdown_radius_m):
-    """v^p: v_max towards the target, ramped down linearly inside ``slowdown_radius_m``."""
+    """
+    Return v^p: v_max towards the target, ramped down linearly inside ``slowdown_radius_m``.
+
+    Parameters
+    ----------
+    r, target : array_like, (3,)
+        The vehicle's position and its target [m].
+    v_max_mps : float
+        The speed bound [m/s].
+    slowdown_radius_m : float
+        The distance within which the speed ramps down to zero [m].
+
+    Returns
+    -------
+    numpy.ndarray, (3,)
+        v^p [m/s]; zero at the target.
+
+    """
     e = np.asarray(target, dtype=float) - np.asarray(r, dtype=float)
     dist = norm3(e)
     if dist < 1e-12:
@@ -80,7 +97,15 @@ class AvoGuidance:
         return self._previous
 
     def segment_table(self):
-        """Return the conservative test's segment table for the kernel, built once."""
+        """
+        Return the conservative test's segment table, as the kernel takes it (built once).
+
+        Returns
+        -------
+        numpy.ndarray, (7, S)
+            ``kernel.segment_table`` of :attr:`avo_test`.
+
+        """
         if self._table is None:
             self._table = compiled.kernel.segment_table(self.avo_test)
         return self._table
@@ -89,14 +114,31 @@ class AvoGuidance:
         """
         Return a guidance with new parameters that keeps this one's warm start.
 
-        Its sampler starts again from ``params.seed``.
+        Parameters
+        ----------
+        params : GuidanceParams
+            The new parameters; the sampler starts again from ``params.seed``.
+
+        Returns
+        -------
+        AvoGuidance
+            The new guidance, for the same vehicle radius.
+
         """
         out = AvoGuidance(params, self.vehicle_radius_m)
         out._previous = self._previous
         return out
 
     def warm_start(self, v_check):
-        """Set the decision the next one starts from (None: none), as after a decision."""
+        """
+        Set the decision the next one starts from, as after a decision.
+
+        Parameters
+        ----------
+        v_check : array_like, (3,) or None
+            The decision to start from [m/s]; None for none.
+
+        """
         self._previous = None if v_check is None else np.asarray(v_check, dtype=float)
 
     def _relative(self, r, obs_pos, obs_vel, obs_radius):
@@ -108,7 +150,28 @@ class AvoGuidance:
         return r_ab, v_b, rho
 
     def inside_avo(self, candidates, r, v_ref0, obs_pos, obs_vel, obs_radius):
-        """Whether each candidate (N, 3) lies in the (conservative) union of AVOs."""
+        """
+        Return whether each candidate lies in the conservative union of the obstacles' AVOs.
+
+        Parameters
+        ----------
+        candidates : array_like, (N, 3)
+            Candidate velocities [m/s].
+        r : array_like, (3,)
+            The vehicle's position [m].
+        v_ref0 : array_like, (3,)
+            The filter state vbar(t0) (the measured velocity for the baseline).
+        obs_pos, obs_vel : array_like, (M, 3)
+            The obstacles' positions [m] and velocities [m/s].
+        obs_radius : array_like, (M,)
+            Their radii [m].
+
+        Returns
+        -------
+        numpy.ndarray of bool, (N,)
+            True where a candidate is inside (the test is built for the candidates' largest speed).
+
+        """
         r_ab, v_b, rho = self._relative(r, obs_pos, obs_vel, obs_radius)
         candidates = np.asarray(candidates, dtype=float).reshape(-1, 3)
         bound = float(np.linalg.norm(candidates, axis=1).max(initial=0.0)) * (1.0 + 1e-12)
@@ -131,9 +194,26 @@ class AvoGuidance:
         """
         Select vcheck by (12).
 
-        ``r``: position; ``v_ref0``: filter state vbar(t0), or v for the baseline; ``target``;
-        obstacles: positions (M, 3), velocities (M, 3), radii (M,); ``peers``: other vehicles
-        that run this guidance (:class:`~avo_ismc.core.reciprocal.Peers`), or None.
+        Parameters
+        ----------
+        r : array_like, (3,)
+            The vehicle's position [m].
+        v_ref0 : array_like, (3,)
+            The filter state vbar(t0), or the measured velocity for the baseline [m/s].
+        target : array_like, (3,)
+            The target position [m].
+        obs_pos, obs_vel : array_like, (M, 3)
+            The obstacles' positions [m] and velocities [m/s], at the decision time.
+        obs_radius : array_like, (M,) or (1,)
+            Their radii [m] (one for all when of length 1).
+        peers : Peers, optional
+            The other vehicles that run this guidance (:class:`~avo_ismc.core.reciprocal.Peers`).
+
+        Returns
+        -------
+        Decision
+            The target velocity and how it was found; never raises for an empty admissible set.
+
         """
         v_ref0 = np.asarray(v_ref0, dtype=float)
         draws = self._refinement_draws()

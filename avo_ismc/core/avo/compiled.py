@@ -19,7 +19,23 @@ _NO_DRAWS = (np.zeros((0, 1, 3)), np.zeros((0, 1)))
 
 
 def choose(asked):
-    """Return ``(kernel, note)``: ``'compiled'`` if asked and it loads here, else ``'numpy'``."""
+    """
+    Return the kernel that decides, and why it is not the one asked for.
+
+    Parameters
+    ----------
+    asked : str
+        ``'compiled'`` or ``'numpy'`` (``guidance.kernel``).
+
+    Returns
+    -------
+    kernel : str
+        ``'compiled'`` if asked and it loads here (:func:`avo_ismc.core.kernel.load`), else
+        ``'numpy'``.
+    note : str or None
+        Why numpy decides when the compiled kernel was asked for; None otherwise.
+
+    """
     if asked != 'compiled':
         return 'numpy', None
     reason = kernel.load()
@@ -32,9 +48,20 @@ def plain(x):
     """
     Return ``x`` as a C-contiguous, writable float array, copied only if it is not one.
 
-    numba compiles a kernel once per argument type, and read-only or strided arrays (a
-    message's buffer, a column) are other types: they would compile anew, for seconds, in the
-    middle of a run.
+    numba compiles a kernel once per argument type, and read-only or strided arrays (a message's
+    buffer, a column) are other types: they would compile anew, for seconds, in the middle of a
+    run.
+
+    Parameters
+    ----------
+    x : array_like
+        Any array or sequence of numbers.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``x`` as float64, C-contiguous and writable.
+
     """
     x = np.ascontiguousarray(x, dtype=float)
     return x if x.flags.writeable else x.copy()
@@ -42,15 +69,31 @@ def plain(x):
 
 def decide(guidance, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers, draws):
     """
-    Decide as ``guidance`` (an :class:`~avo_ismc.core.guidance.AvoGuidance`) would, or None.
+    Decide as ``guidance`` would, through the compiled kernel, or return None to leave it to numpy.
 
-    ``peers``: None, or ``(position, (r_ab, v_b, rho, bound or None))``, the peers' positions
-    and their states relative to the vehicle (``AvoGuidance._peer_states``); ``draws``: the
-    rounds' samples, drawn already (``AvoGuidance.refinement_draws``), or None for the
-    ``uniform`` minimiser. Returns ``(v_check, v_pref, admissible, clearance_m, n_tested,
-    n_kept)``, or None to leave the decision to numpy: where every velocity is inside (a
-    segment within ``H_MIN_S`` of contact, for obstacles or peers), before any other draw, so
-    that the numpy path consumes the sampler's stream as it would have alone.
+    None comes where every velocity is inside (a segment within ``H_MIN_S`` of contact, for
+    obstacles or peers), before any other draw, so that the numpy path consumes the sampler's
+    stream as it would have alone.
+
+    Parameters
+    ----------
+    guidance : AvoGuidance
+        The guidance whose parameters, test, sampler and warm start the decision uses.
+    r, v_ref0, target, obs_pos, obs_vel, obs_radius
+        As :meth:`avo_ismc.core.guidance.AvoGuidance.decide` takes them.
+    peers : tuple or None
+        ``(position, (r_ab, v_b, rho, bound or None))``: the peers' positions and their states
+        relative to the vehicle (``AvoGuidance._peer_states``).
+    draws : tuple of numpy.ndarray or None
+        The rounds' samples (``AvoGuidance._refinement_draws``); None for the ``uniform``
+        minimiser.
+
+    Returns
+    -------
+    tuple or None
+        ``(v_check, v_pref, admissible, clearance_m, n_tested, n_kept)``, the fields of a
+        :class:`~avo_ismc.core.guidance.Decision`; or None.
+
     """
     p, t = guidance.params, guidance.avo_test
     table = guidance.segment_table()

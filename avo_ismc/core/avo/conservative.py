@@ -129,18 +129,54 @@ class ConservativeAvoTest:
 
     def earliest_contact(self, r_ab, v_b, rho, speed_max, dv_max):
         """
-        Bound from below the time of any contact with each obstacle (M,) [s].
+        Bound from below the time of any contact with each obstacle.
 
-        ``|p(s) - r_AB| <= s |v - v_B| + |gamma(s)| |v - vbar0| <= s (speed_max + |v_B| +
-        dv_max)`` since ``|gamma(s)| <= s``; the test's inflation adds at most
-        ``c_max dv_max``. Contact needs ``|p(s)| < rho`` plus that inflation.
+        ``|p(s) - r_AB| <= s |v - v_B| + |gamma(s)| |v - vbar0|``, which is at most
+        ``s (speed_max + |v_B| + dv_max)`` since ``|gamma(s)| <= s``; the test's inflation adds
+        at most ``c_max dv_max``. Contact needs ``|p(s)| < rho`` plus that inflation.
+
+        Parameters
+        ----------
+        r_ab, v_b : numpy.ndarray, (M, 3)
+            The obstacles' positions relative to the vehicle (r_A - r_B) [m], and their velocities.
+        rho : numpy.ndarray, (M,)
+            rho_AB plus the margin [m].
+        speed_max : float or numpy.ndarray, (M,)
+            The bound on |v| [m/s].
+        dv_max : float or numpy.ndarray, (M,)
+            The bound on |v - vbar0| [m/s].
+
+        Returns
+        -------
+        numpy.ndarray, (M,)
+            A time [s] before which no contact with each obstacle is possible.
+
         """
         gap = np.linalg.norm(r_ab, axis=1) - rho - self.c_max * dv_max
         rate = speed_max + np.linalg.norm(v_b, axis=1) + dv_max
         return np.maximum(gap, 0.0) / np.maximum(rate, 1e-12)
 
     def prune(self, r_ab, v_b, v_ref0, rho, v_max):
-        """Return the indices of obstacles that may be reached within tau by any |v| <= v_max."""
+        """
+        Return the obstacles that some ``|v| <= v_max`` may reach within tau.
+
+        Parameters
+        ----------
+        r_ab, v_b : numpy.ndarray, (M, 3)
+            Relative positions [m] and the obstacles' velocities [m/s].
+        v_ref0 : numpy.ndarray, (3,)
+            The filter state vbar(t0) (the measured velocity for the baseline).
+        rho : numpy.ndarray, (M,)
+            rho_AB plus the margin [m].
+        v_max : float
+            The speed bound [m/s].
+
+        Returns
+        -------
+        numpy.ndarray of int
+            The indices of the obstacles kept, in order.
+
+        """
         dv_max = v_max + norm3(v_ref0)
         return np.flatnonzero(self.earliest_contact(r_ab, v_b, rho, v_max, dv_max)
                               <= self.tau_s)
@@ -150,9 +186,26 @@ class ConservativeAvoTest:
         Build the velocity-space form of the test for candidates with ``|v| <= v_max``.
 
         Segments that no ``|v| <= v_max`` can bring within their threshold are dropped
-        (``dist(0, [a_0, a_1]) - h_1 v_max >= thr``, as ``|a_lambda + h_lambda v| >=
-        |a_lambda| - h_1 |v|``), so what is left are the segments that V can reach.
-        ``v_max`` is a number or one bound per obstacle (M,).
+        (``dist(0, [a_0, a_1]) - h_1 v_max >= thr``, as ``|a_lambda + h_lambda v| >= |a_lambda| -
+        h_1 |v|``), so what is left are the segments that V can reach.
+
+        Parameters
+        ----------
+        r_ab, v_b : numpy.ndarray, (M, 3)
+            Relative positions [m] and the obstacles' velocities [m/s].
+        v_ref0 : array_like, (3,)
+            The filter state vbar(t0) (the measured velocity for the baseline).
+        rho : numpy.ndarray, (M,)
+            rho_AB plus the margin [m].
+        v_max : float or numpy.ndarray, (M,)
+            The speed bound, one for all or one per obstacle [m/s].
+
+        Returns
+        -------
+        ConeSet
+            One hull per reachable segment, obstacle by obstacle; the set of everything when a
+            reachable segment starts within ``H_MIN_S`` of the decision.
+
         """
         v_ref0 = np.asarray(v_ref0, dtype=float)
         v_max = np.broadcast_to(np.asarray(v_max, dtype=float), (len(rho),))
@@ -188,12 +241,31 @@ class ConservativeAvoTest:
     def evaluate(self, candidates, r_ab, v_b, v_ref0, rho, need_clearance=False,
                  clearance_from_s=0.0):
         """
-        Test candidates against every obstacle.
+        Test candidates against every obstacle in position space.
 
-        ``candidates`` (N, 3); ``r_ab`` = r_A - r_B (M, 3); ``v_b`` (M, 3); ``v_ref0`` (3,);
-        ``rho`` (M,) = rho_AB + margin. Returns ``inside`` (N,) bool, and with
-        ``need_clearance`` also a lower bound on the predicted minimum of distance - rho (N,)
-        over ``[clearance_from_s, tau]``, exact to the inflation where negative.
+        Parameters
+        ----------
+        candidates : array_like, (N, 3)
+            Candidate velocities [m/s].
+        r_ab, v_b : numpy.ndarray, (M, 3)
+            Relative positions (r_A - r_B) [m] and the obstacles' velocities [m/s].
+        v_ref0 : array_like, (3,)
+            The filter state vbar(t0).
+        rho : numpy.ndarray, (M,)
+            rho_AB plus the margin [m].
+        need_clearance : bool
+            Also return each candidate's clearance.
+        clearance_from_s : float
+            The clearance counts from this time on [s].
+
+        Returns
+        -------
+        inside : numpy.ndarray of bool, (N,)
+            Whether each candidate is in the conservative AVO of some obstacle.
+        clearance : numpy.ndarray, (N,)
+            With ``need_clearance``: a lower bound on the predicted minimum of distance - rho over
+            ``[clearance_from_s, tau]`` [m], exact to the inflation where negative.
+
         """
         v_all = np.asarray(candidates, dtype=float).reshape(-1, 3)
         v_ref0 = np.asarray(v_ref0, dtype=float)

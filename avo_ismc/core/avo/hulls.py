@@ -17,11 +17,23 @@ _CONE_BLOCK = 200_000
 
 def dot3(a, b):
     """
-    Row-wise dot products of (..., 3) arrays, summed in order: ``a0 b0 + a1 b1 + a2 b2``.
+    Return the row-wise dot products of two (..., 3) arrays, summed in order.
 
-    Elementwise operations round the same on every machine and in the compiled kernel, which
-    sums the same way; ``einsum`` and BLAS may use fused multiply-adds, whose last bit differs,
-    and the sliding mode's sign() turns a last bit into a different closed-loop run.
+    ``a0 b0 + a1 b1 + a2 b2``: elementwise operations round the same on every machine and in the
+    compiled kernel, which sums the same way; ``einsum`` and BLAS may use fused multiply-adds,
+    whose last bit differs, and the sliding mode's sign() turns a last bit into a different
+    closed-loop run.
+
+    Parameters
+    ----------
+    a, b : array_like, (..., 3)
+        The vectors, broadcast against each other.
+
+    Returns
+    -------
+    numpy.ndarray, (...)
+        The dot product of each pair of rows.
+
     """
     return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
 
@@ -31,8 +43,18 @@ def norm3(v) -> float:
     Return the length of one 3-vector, its squares summed in order (as :func:`dot3`).
 
     ``np.linalg.norm`` of one vector is a BLAS dot product, which may use fused multiply-adds:
-    its last bit can differ from the compiled kernel's, and the sliding mode's sign() turns a
-    last bit into a different closed-loop run.
+    its last bit can differ from the compiled kernel's.
+
+    Parameters
+    ----------
+    v : array_like, (3,)
+        The vector.
+
+    Returns
+    -------
+    float
+        ``sqrt(v0 v0 + v1 v1 + v2 v2)``.
+
     """
     return math.sqrt(float(dot3(v, v)))
 
@@ -81,13 +103,39 @@ class ConeSet:
 
     @classmethod
     def empty(cls, contains_all=False) -> 'ConeSet':
-        """No cones: nothing is inside, or (``contains_all``) every velocity is."""
+        """
+        Return a set of no cones.
+
+        Parameters
+        ----------
+        contains_all : bool
+            True for the set that contains every velocity (a segment within reach of contact).
+
+        Returns
+        -------
+        ConeSet
+            The empty set, or the set of everything.
+
+        """
         none = np.zeros((0, 3))
         return cls(none, np.zeros(0), none, np.zeros(0), contains_all=contains_all)
 
     @classmethod
     def concatenate(cls, sets) -> 'ConeSet':
-        """One set of the cones of several (containing every velocity if any of them does)."""
+        """
+        Return one set of the cones of several.
+
+        Parameters
+        ----------
+        sets : sequence of ConeSet
+            The sets, in order.
+
+        Returns
+        -------
+        ConeSet
+            Their cones in that order; the set of everything if any of them contains everything.
+
+        """
         if any(s.contains_all for s in sets):
             return cls.empty(contains_all=True)
         if not sets:
@@ -96,7 +144,20 @@ class ConeSet:
                    np.concatenate([s.c1 for s in sets]), np.concatenate([s.r1 for s in sets]))
 
     def subset(self, keep):
-        """Return the cones ``keep`` (an index or mask array)."""
+        """
+        Return some of the cones.
+
+        Parameters
+        ----------
+        keep : numpy.ndarray
+            An index or boolean mask array over the cones.
+
+        Returns
+        -------
+        ConeSet
+            The cones ``keep``, with their derived fields.
+
+        """
         out = ConeSet.__new__(ConeSet)
         for name, value in vars(self).items():
             if name == '_lin':
@@ -119,14 +180,40 @@ class ConeSet:
         return inside
 
     def inside_matrix(self, v):
-        """(N, P) membership of candidates v (N, 3) in each cone (the open hulls)."""
+        """
+        Return the membership of each candidate in each cone (the open hulls).
+
+        Parameters
+        ----------
+        v : array_like, (N, 3)
+            Candidate velocities [m/s].
+
+        Returns
+        -------
+        numpy.ndarray of bool, (N, P)
+            Whether candidate i lies in cone j; (N, 1) of True for the set of everything.
+
+        """
         v = np.asarray(v, dtype=float).reshape(-1, 3)
         if self.contains_all:
             return np.ones((len(v), max(len(self), 1)), dtype=bool)
         return self._inside_block(v)
 
     def inside(self, v):
-        """(N,) whether each candidate lies in the union of the cones."""
+        """
+        Return whether each candidate lies in the union of the cones.
+
+        Parameters
+        ----------
+        v : array_like, (N, 3)
+            Candidate velocities [m/s], tested in blocks of bounded memory.
+
+        Returns
+        -------
+        numpy.ndarray of bool, (N,)
+            True where a candidate is inside some cone.
+
+        """
         v = np.asarray(v, dtype=float).reshape(-1, 3)
         if self.contains_all:
             return np.ones(len(v), dtype=bool)
@@ -139,17 +226,44 @@ class ConeSet:
                                for lo in range(0, len(v), step)])
 
     def distance_lower_bound(self, point):
-        """(P,) a lower bound on the distance from ``point`` (3,) to each cone, <= 0 inside."""
+        """
+        Return a lower bound on the distance from a point to each cone.
+
+        Parameters
+        ----------
+        point : array_like, (3,)
+            The point [m/s] (v^p in the search).
+
+        Returns
+        -------
+        numpy.ndarray, (P,)
+            The distance to each cone's axis segment minus its larger radius: at most the
+            distance to the cone, and <= 0 inside it.
+
+        """
         q = np.asarray(point, dtype=float) - self.c0
         lam = np.clip(dot3(q, self.axis), 0.0, self.length)
         return np.linalg.norm(q - lam[:, None] * self.axis, axis=1) - self.r0
 
     def nearest(self, points, cone):
         """
-        Nearest point of cone ``cone[k]`` to ``points[k]``, a point outside it, (K, 3).
+        Return the nearest point of a cone to each point outside it.
 
-        In the plane through the axis: the lateral line between its tangent points, else the
-        cap whose side of the tangent line the point is on (exact for outside points).
+        In the plane through the axis: the lateral line between its tangent points, else the cap
+        whose side of the tangent line the point is on (exact for outside points).
+
+        Parameters
+        ----------
+        points : array_like, (K, 3)
+            Points outside their cones.
+        cone : numpy.ndarray of int, (K,)
+            The cone of each point.
+
+        Returns
+        -------
+        numpy.ndarray, (K, 3)
+            The nearest point of ``cone[k]`` to ``points[k]``.
+
         """
         points = np.asarray(points, dtype=float).reshape(-1, 3)
         c0, c1, axis = self.c0[cone], self.c1[cone], self.axis[cone]
@@ -175,11 +289,25 @@ class ConeSet:
 
     def project(self, points, cone):
         """
-        Nearest boundary point of cone ``cone[k]`` to ``points[k]``, a point inside it.
+        Return the nearest boundary point of a cone to each point inside it, and the normal there.
 
-        ``points`` (K, 3), ``cone`` (K,) indices. Returns ``(feet (K, 3), normals (K, 3))``,
-        the foot and the outward unit normal there. Of the three pieces of the boundary
-        (cap 0, lateral surface, cap 1), the nearest foot that lies on its own piece is taken.
+        Of the three pieces of the boundary (cap 0, lateral surface, cap 1), the nearest foot that
+        lies on its own piece is taken.
+
+        Parameters
+        ----------
+        points : array_like, (K, 3)
+            Points inside their cones.
+        cone : numpy.ndarray of int, (K,)
+            The cone of each point.
+
+        Returns
+        -------
+        feet : numpy.ndarray, (K, 3)
+            The nearest boundary point of ``cone[k]`` to ``points[k]``.
+        normals : numpy.ndarray, (K, 3)
+            The outward unit normal at each foot.
+
         """
         points = np.asarray(points, dtype=float).reshape(-1, 3)
         c0, c1, axis = self.c0[cone], self.c1[cone], self.axis[cone]

@@ -50,10 +50,24 @@ MAX_PAIRS = 128
 
 def ball_points(normals, roots, radius: float, centre=None):
     """
-    Map draws to points of the 3-D ball of ``radius`` around ``centre`` (default 0).
+    Map draws to points of the 3-D ball of ``radius`` around ``centre``.
 
-    ``normals``: (n, 3) standard normal draws (the directions); ``roots``: (n,) cube roots of
-    uniform draws on [0, 1) (the radii, in units of ``radius``).
+    Parameters
+    ----------
+    normals : numpy.ndarray, (n, 3)
+        Standard normal draws: the directions.
+    roots : numpy.ndarray, (n,)
+        Cube roots of uniform draws on [0, 1): the radii, in units of ``radius``.
+    radius : float
+        The ball's radius [m/s].
+    centre : array_like, (3,), optional
+        The ball's centre (default the origin).
+
+    Returns
+    -------
+    numpy.ndarray, (n, 3)
+        The points, uniform in the ball when the draws are.
+
     """
     direction = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
     points = direction * (radius * roots)[:, None]
@@ -61,13 +75,47 @@ def ball_points(normals, roots, radius: float, centre=None):
 
 
 def uniform_ball(rng: np.random.Generator, n: int, radius: float, centre=None):
-    """``n`` samples uniform in the 3-D ball of ``radius`` around ``centre`` (default 0)."""
+    """
+    Draw ``n`` points uniform in the 3-D ball of ``radius`` around ``centre``.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        The stream: ``standard_normal((n, 3))``, then ``random(n)``.
+    n : int
+        How many points.
+    radius : float
+        The ball's radius [m/s].
+    centre : array_like, (3,), optional
+        The ball's centre (default the origin).
+
+    Returns
+    -------
+    numpy.ndarray, (n, 3)
+        The points (:func:`ball_points` of the draws).
+
+    """
     normals = rng.standard_normal((n, 3))
     return ball_points(normals, rng.random(n) ** (1.0 / 3.0), radius, centre)
 
 
 def clip_to_ball(v, radius):
-    """Scale rows of ``v`` whose norm exceeds ``radius`` back onto the sphere."""
+    """
+    Scale the rows whose norm exceeds ``radius`` back onto the sphere.
+
+    Parameters
+    ----------
+    v : array_like, (N, 3) or (3,)
+        Velocities [m/s].
+    radius : float
+        The speed bound [m/s].
+
+    Returns
+    -------
+    numpy.ndarray, (N, 3)
+        The rows inside the ball unchanged, the others on its sphere.
+
+    """
     v = np.atleast_2d(np.asarray(v, dtype=float))
     norm = np.linalg.norm(v, axis=1, keepdims=True)
     scale = np.where(norm > radius, radius / np.maximum(norm, 1e-300), 1.0)
@@ -88,7 +136,17 @@ class RefinedSearch:
         self.tested = []
 
     def consider(self, cands, admissible):
-        """Take the admissible candidate nearest to v^p as incumbent if it beats the current."""
+        """
+        Take the admissible candidate nearest to v^p as incumbent if it beats the current one.
+
+        Parameters
+        ----------
+        cands : numpy.ndarray, (N, 3)
+            Candidates.
+        admissible : numpy.ndarray of bool, (N,)
+            Which of them are outside every hull.
+
+        """
         if admissible.any():
             cost = np.where(admissible, np.linalg.norm(cands - self.v_pref, axis=1), np.inf)
             i = int(np.argmin(cost))
@@ -98,7 +156,15 @@ class RefinedSearch:
                                              < cost[i])
 
     def test(self, cands):
-        """Test the candidates closer than the incumbent against the hulls near v^p."""
+        """
+        Test the candidates closer to v^p than the incumbent against the hulls near v^p.
+
+        Parameters
+        ----------
+        cands : numpy.ndarray, (N, 3)
+            Candidates; those that could beat the incumbent are recorded as tested.
+
+        """
         cands = cands[np.linalg.norm(cands - self.v_pref, axis=1) < self.cost]
         if len(cands):
             self.tested.append(cands)
@@ -108,9 +174,17 @@ class RefinedSearch:
         """
         Test the foot of v^p on each cone that contains it, then the two-cone points.
 
-        A foot is the optimum when one cone is active. For each foot blocked by another cone,
-        the nearest point to v^p outside both tangent half-spaces is the optimum when two
-        cones are active, to first order (a tangent half-space lies outside its convex cone).
+        A foot is the optimum when one cone is active. For each foot blocked by another cone, the
+        nearest point to v^p outside both tangent half-spaces is the optimum when two cones are
+        active, to first order (a tangent half-space lies outside its convex cone).
+
+        Parameters
+        ----------
+        cones : ConeSet
+            Every hull of the decision.
+        containing : numpy.ndarray of int
+            The cones that contain v^p.
+
         """
         v_pref = self.v_pref
         feet, normals = cones.project(np.repeat(v_pref[None], len(containing), 0), containing)
@@ -137,18 +211,34 @@ class RefinedSearch:
                                    self.v_max))
 
     def sample(self, cands):
-        """Test uniform samples, nearest to v^p first (an admissible chunk bounds the rest)."""
+        """
+        Test uniform samples, nearest to v^p first (an admissible chunk bounds the rest).
+
+        Parameters
+        ----------
+        cands : numpy.ndarray, (N, 3)
+            The samples, tested in chunks of ``SAMPLE_CHUNK``.
+
+        """
         cands = cands[np.argsort(np.linalg.norm(cands - self.v_pref, axis=1))]
         for lo in range(0, len(cands), SAMPLE_CHUNK):
             self.test(cands[lo:lo + SAMPLE_CHUNK])
 
     def refine(self, normals, roots):
         """
-        Local rounds around the incumbent, in a ball whose radius halves each round.
+        Run local rounds around the incumbent, in a ball whose radius halves each round.
 
-        Round k's samples are ``ball_points(normals[k], roots[k])`` (the draws that
-        ``AvoGuidance._refinement_draws`` makes). Each round also tests points of the segment
-        from the incumbent to v^p.
+        Each round also tests points of the segment from the incumbent to v^p. A round is skipped,
+        its draws unused, once the incumbent is v^p itself.
+
+        Parameters
+        ----------
+        normals : numpy.ndarray, (R, S, 3)
+            Standard normal draws of the R rounds (``AvoGuidance._refinement_draws``).
+        roots : numpy.ndarray, (R, S)
+            Cube roots of uniform draws of the R rounds: round k's samples are
+            ``ball_points(normals[k], roots[k], ...)``.
+
         """
         radius = min(self.cost, 0.25 * self.v_max)
         fractions = 0.5 ** np.arange(1, 7)
@@ -164,10 +254,24 @@ class RefinedSearch:
 
 def nearest_outside_two_halfspaces(o, n1, b1, n2, b2):
     """
-    Nearest point to ``o`` of ``{v : n1.v >= b1, n2.v >= b2}`` for rows of unit normals.
+    Return the nearest point to ``o`` of ``{v : n1.v >= b1, n2.v >= b2}``, row by row.
 
-    Returns ``(points (K, 3), valid (K,))``; invalid where the planes are parallel and both
-    constraints bind.
+    Parameters
+    ----------
+    o : numpy.ndarray, (3,)
+        The point (v^p).
+    n1, n2 : numpy.ndarray, (K, 3)
+        Unit normals of the two half-spaces of each row.
+    b1, b2 : numpy.ndarray, (K,)
+        Their offsets.
+
+    Returns
+    -------
+    points : numpy.ndarray, (K, 3)
+        The nearest point of each intersection.
+    valid : numpy.ndarray of bool, (K,)
+        False where the planes are parallel and both constraints bind.
+
     """
     g1 = b1 - dot3(n1, o)
     g2 = b2 - dot3(n2, o)
@@ -187,17 +291,38 @@ def nearest_outside_two_halfspaces(o, n1, b1, n2, b2):
 
 def refined_minimum(cones: ConeSet, v_pref, previous, v_max, draws, rng, n_samples):
     """
-    Run the ``refined`` minimiser; return ``(best or None, [candidate arrays tested])``.
-
-    ``previous``: the last decision (the warm start) or None; ``draws``: the samples of the
-    refinement rounds, ``(normals (R, S, 3), roots (R, S))``; ``rng``: the generator of the
-    ``n_samples`` uniform samples of V, drawn only if step 2 finds nothing.
+    Run the ``refined`` minimiser of (12).
 
     1. v^p and the previous decision (warm start).
-    2. The foot of v^p on the boundary of every cone that contains it, and the points
-       outside two tangent half-spaces (:meth:`RefinedSearch.project_out`).
+    2. The foot of v^p on the boundary of every cone that contains it, and the points outside
+       two tangent half-spaces (:meth:`RefinedSearch.project_out`).
     3. If none of these is admissible, ``n_samples`` uniform samples of V.
     4. The rounds of local samples (:meth:`RefinedSearch.refine`).
+
+    Parameters
+    ----------
+    cones : ConeSet
+        Every hull of the decision (obstacles, then peers).
+    v_pref : numpy.ndarray, (3,)
+        The preferred velocity v^p [m/s].
+    previous : numpy.ndarray, (3,) or None
+        The last decision (the warm start).
+    v_max : float
+        The speed bound [m/s].
+    draws : tuple of numpy.ndarray
+        The rounds' samples, ``(normals (R, S, 3), roots (R, S))``.
+    rng : numpy.random.Generator
+        The stream of the uniform samples of step 3, drawn only if step 2 finds nothing.
+    n_samples : int
+        How many uniform samples.
+
+    Returns
+    -------
+    best : numpy.ndarray, (3,) or None
+        The admissible velocity nearest v^p that the search found, or None.
+    tested : list of numpy.ndarray
+        The candidate arrays tested, in order (for the fallback).
+
     """
     seeds = [v_pref]
     if previous is not None:
@@ -222,16 +347,35 @@ def refined_minimum(cones: ConeSet, v_pref, previous, v_max, draws, rng, n_sampl
 
 def least_penetration(avo_test, cands, v_pref, v_ref0, relative, split, clearance_from_s):
     """
-    Return the tested candidate of least penetration and its clearance: ``(v, clearance_m)``.
+    Return the tested candidate of least penetration, and its predicted clearance.
 
-    ``avo_test``: the :class:`~avo_ismc.core.avo.conservative.ConservativeAvoTest`;
-    ``cands`` (N, 3): the candidates tested; ``relative``: ``(r_ab, v_b, rho)`` of the
-    obstacles (then the peers) left by pruning; ``split``: None, or with peers
-    ``(n_obstacles, inside)``, the obstacles' rows and the membership test of their hulls
-    alone. Obstacles do not give way and peers do: if a candidate keeps out of every
-    obstacle's AVO, the least penetration of the peers (as moving obstacles) among those wins;
-    only if none can, the least of everything. Ties go to the candidate nearest v^p. The
-    clearance is the predicted minimum of distance - rho from ``clearance_from_s`` to tau.
+    Obstacles do not give way and peers do: if a candidate keeps out of every obstacle's AVO,
+    the least penetration of the peers (as moving obstacles) among those wins; only if none
+    can, the least of everything. Ties go to the candidate nearest v^p.
+
+    Parameters
+    ----------
+    avo_test : ConservativeAvoTest
+        The test whose p-space form gives the clearances.
+    cands : numpy.ndarray, (N, 3)
+        The candidates tested.
+    v_pref, v_ref0 : numpy.ndarray, (3,)
+        v^p, and the filter state vbar(t0) (the measured velocity for the baseline).
+    relative : tuple of numpy.ndarray
+        ``(r_ab, v_b, rho)`` of the obstacles, then the peers, left by pruning.
+    split : tuple or None
+        With peers, ``(n_obstacles, inside)``: the obstacles' rows, and the membership test of
+        their hulls alone.
+    clearance_from_s : float
+        The clearance is the predicted minimum of distance - rho from then to tau [s].
+
+    Returns
+    -------
+    v : numpy.ndarray, (3,)
+        The candidate.
+    clearance_m : float
+        Its predicted minimum clearance [m] (negative: a penetration).
+
     """
     r_ab, v_b, rho = relative
     rows = slice(None)
