@@ -24,9 +24,9 @@ def test_pep257():
 
 
 # the modules whose public functions carry numpydoc sections so far (issue 19: all of core/)
-NUMPYDOC = ('avo_ismc/core/guidance.py', 'avo_ismc/core/avo/hulls.py',
-            'avo_ismc/core/avo/conservative.py', 'avo_ismc/core/avo/search.py',
-            'avo_ismc/core/avo/compiled.py')
+NUMPYDOC = ('avo_ismc/core/guidance.py', 'avo_ismc/core/dynamics.py',
+            'avo_ismc/core/avo/hulls.py', 'avo_ismc/core/avo/conservative.py',
+            'avo_ismc/core/avo/search.py', 'avo_ismc/core/avo/compiled.py')
 
 
 def test_public_functions_have_numpydoc_parameters_and_returns():

@@ -48,7 +48,26 @@ class Disturbance:
 
 def plant_step(state: PlantState, u: np.ndarray, d: np.ndarray, dt: float,
                vehicle: VehicleParams) -> PlantState:
-    """Advance eqs. (1)-(2) by one explicit Euler step of ``dt`` seconds under force u + d."""
+    """
+    Advance eqs. (1)-(2) by one explicit Euler step under the force u + d.
+
+    Parameters
+    ----------
+    state : PlantState
+        The state at the step's start.
+    u, d : numpy.ndarray, (3,) or (V, 3)
+        The control force and the disturbance [N] (one row per vehicle for several).
+    dt : float
+        The step [s].
+    vehicle : VehicleParams
+        Mass and gravity.
+
+    Returns
+    -------
+    PlantState
+        The state ``dt`` later.
+
+    """
     accel = -vehicle.gravity_mps2 * E3 + (np.asarray(u) + np.asarray(d)) / vehicle.mass_kg
     return PlantState(t=state.t + dt, r=state.r + dt * state.v, v=state.v + dt * accel)
 
@@ -57,13 +76,39 @@ def steps_with_held_force(state: PlantState, force: np.ndarray, force_stamp_s: f
                           step_s: np.ndarray, timeout_s: float, disturbance, dt: float,
                           vehicle: VehicleParams):
     """
-    Integrate consecutive steps that start at ``step_s`` under a held force, as an actuator does.
+    Integrate consecutive steps under a held force, as an actuator does.
 
-    The force applies to each step that starts at most ``timeout_s`` after its stamp
-    ``force_stamp_s``, and zero force to the later ones (the reaction to a stale command): the
-    age is judged at each step's own time, so a catch-up over several steps at once gives the
-    same state as those steps taken one by one. ``disturbance(t)`` is d at the step's start.
-    Returns the new state and a boolean array: which steps had the force.
+    The force applies to each step that starts at most ``timeout_s`` after its stamp, and zero
+    force to the later ones (the reaction to a stale command): the age is judged at each step's
+    own time, so a catch-up over several steps at once gives the same state as those steps taken
+    one by one.
+
+    Parameters
+    ----------
+    state : PlantState
+        The state at the first step's start.
+    force : numpy.ndarray, (3,)
+        The force [N].
+    force_stamp_s : float
+        Its stamp [s].
+    step_s : numpy.ndarray, (J,)
+        The start of each step [s].
+    timeout_s : float
+        The age beyond which a force is stale [s].
+    disturbance : callable
+        d(t) [N] at a step's start.
+    dt : float
+        The step [s].
+    vehicle : VehicleParams
+        Mass and gravity.
+
+    Returns
+    -------
+    state : PlantState
+        The state after the last step.
+    fresh : numpy.ndarray of bool, (J,)
+        Which steps had the force.
+
     """
     state, fresh, _ = steps_with_forces(state, [force_stamp_s], [force], step_s, timeout_s,
                                         disturbance, dt, vehicle)
@@ -75,13 +120,40 @@ def steps_with_forces(state: PlantState, stamps_s, forces, step_s, timeout_s: fl
     """
     Integrate consecutive steps under the forces that were commanded for them.
 
-    ``stamps_s`` (W,), increasing, and ``forces`` (W, 3) are the commands received, oldest
-    first: each applies from its stamp until the next one's, as an actuator that takes each
-    command in turn would apply it. Step j, starting at ``step_s[j]``, takes the newest force
-    stamped at or before it (the first one for a step before every stamp), or zero force when
-    that force is more than ``timeout_s`` old at the step's start. A catch-up after a stall
-    therefore gives every step the command of its own time, not the newest one for all.
-    Returns the new state, which steps had a fresh force, and the index of the force of each.
+    Each command applies from its stamp until the next one's, as an actuator that takes each
+    command in turn would apply it. Step j takes the newest force stamped at or before its start
+    (the first one for a step before every stamp), or zero force when that force is more than
+    ``timeout_s`` old at the step's start: a catch-up after a stall gives every step the
+    command of its own time, not the newest one for all.
+
+    Parameters
+    ----------
+    state : PlantState
+        The state at the first step's start.
+    stamps_s : array_like, (W,)
+        The commands' stamps [s], increasing, oldest first.
+    forces : array_like, (W, 3)
+        The commanded forces [N].
+    step_s : array_like, (J,)
+        The start of each step [s].
+    timeout_s : float
+        The age beyond which a force is stale [s].
+    disturbance : callable
+        d(t) [N] at a step's start.
+    dt : float
+        The step [s].
+    vehicle : VehicleParams
+        Mass and gravity.
+
+    Returns
+    -------
+    state : PlantState
+        The state after the last step.
+    fresh : numpy.ndarray of bool, (J,)
+        Which steps had a fresh force.
+    index : numpy.ndarray of int, (J,)
+        The force of each step.
+
     """
     step_s = np.asarray(step_s, dtype=float)
     stamps = np.asarray(stamps_s, dtype=float).reshape(-1)
@@ -97,7 +169,22 @@ def steps_with_forces(state: PlantState, stamps_s, forces, step_s, timeout_s: fl
 
 
 def filter_derivative(v_check: np.ndarray, v_bar: np.ndarray, delta_s: float) -> np.ndarray:
-    """Eq. (8): the derivative of the velocity command, (vcheck - vbar) / delta."""
+    """
+    Return the derivative of the velocity command by eq. (8).
+
+    Parameters
+    ----------
+    v_check, v_bar : array_like, (3,)
+        The target velocity and the command [m/s].
+    delta_s : float
+        The filter's time constant [s].
+
+    Returns
+    -------
+    numpy.ndarray, (3,)
+        ``(vcheck - vbar) / delta`` [m/s²].
+
+    """
     return (np.asarray(v_check) - np.asarray(v_bar)) / delta_s
 
 
@@ -118,12 +205,33 @@ class VelocityFilter:
         self.v_bar_dot = np.zeros(3)
 
     def output(self, v_check: np.ndarray):
-        """Return (vbar, dvbar/dt) for the target velocity ``v_check`` at this step."""
+        """
+        Return the command and its derivative for the target velocity at this step.
+
+        Parameters
+        ----------
+        v_check : array_like, (3,)
+            The target velocity [m/s].
+
+        Returns
+        -------
+        v_bar, v_bar_dot : numpy.ndarray, (3,)
+            vbar [m/s] and dvbar/dt [m/s²]; :meth:`advance` integrates with that derivative.
+
+        """
         self.v_bar_dot = filter_derivative(v_check, self.v_bar, self.delta_s)
         return self.v_bar.copy(), self.v_bar_dot.copy()
 
     def advance(self, dt: float):
-        """Integrate the command over one step with the last derivative."""
+        """
+        Integrate the command over one step with the last derivative.
+
+        Parameters
+        ----------
+        dt : float
+            The step [s].
+
+        """
         self.v_bar = self.v_bar + dt * self.v_bar_dot
 
 
@@ -142,7 +250,22 @@ class IntegralSlidingModeController:
         self.d_max = d_max
 
     def force(self, v: np.ndarray, v_bar: np.ndarray, v_bar_dot: np.ndarray) -> np.ndarray:
-        """Return the control force command in newtons."""
+        """
+        Return the control force of eq. (6).
+
+        Parameters
+        ----------
+        v : array_like, (3,)
+            The measured velocity [m/s].
+        v_bar, v_bar_dot : array_like, (3,)
+            The command [m/s] and its derivative [m/s²].
+
+        Returns
+        -------
+        numpy.ndarray, (3,)
+            ``m (g e3 + dvbar/dt) - K sign(v - vbar)`` [N].
+
+        """
         s = np.asarray(v) - np.asarray(v_bar)
         m, g = self.vehicle.mass_kg, self.vehicle.gravity_mps2
         return m * (g * E3 + np.asarray(v_bar_dot)) - self.k * np.sign(s)
@@ -159,10 +282,23 @@ class ProportionalController:
 
     def force(self, v: np.ndarray, v_check: np.ndarray, v_check_dot=None) -> np.ndarray:
         """
-        Return the control force command in newtons.
+        Return the baseline's control force, ``m g e3 + m (vcheck - v) / delta``.
 
-        ``v_check_dot`` is accepted, and ignored, so that both laws are called alike: the
-        baseline has no feed-forward.
+        Parameters
+        ----------
+        v : array_like, (3,)
+            The measured velocity [m/s].
+        v_check : array_like, (3,)
+            The target velocity [m/s].
+        v_check_dot : array_like, optional
+            Accepted, and ignored, so that both laws are called alike: the baseline has no
+            feed-forward.
+
+        Returns
+        -------
+        numpy.ndarray, (3,)
+            The force [N].
+
         """
         m, g = self.vehicle.mass_kg, self.vehicle.gravity_mps2
         return m * g * E3 + m * (np.asarray(v_check) - np.asarray(v)) / self.delta_s
@@ -170,11 +306,26 @@ class ProportionalController:
 
 def command_after(v_bar, v_bar_dot, delta_s, age_s):
     """
-    Return the command of the filter (8) ``age_s`` after (vbar, dvbar/dt), its target held.
+    Return the command of the filter (8) some time after (vbar, dvbar/dt), its target held.
 
     With vcheck = vbar + delta dvbar/dt fixed, (8) gives ``vbar + delta dvbar/dt (1 - e)`` and
-    ``dvbar/dt e``, ``e = exp(-age/delta)``: what a controller that gets a command ``age_s``
-    late should track now. Returns ``(vbar, dvbar/dt)``.
+    ``dvbar/dt e``, ``e = exp(-age/delta)``: what a controller that gets a command ``age_s`` late
+    should track now.
+
+    Parameters
+    ----------
+    v_bar, v_bar_dot : array_like, (3,)
+        The command [m/s] and its derivative [m/s²] at its stamp.
+    delta_s : float
+        The filter's time constant [s].
+    age_s : float
+        The command's age [s] (negative counts as 0).
+
+    Returns
+    -------
+    v_bar, v_bar_dot : numpy.ndarray, (3,)
+        The command and its derivative now.
+
     """
     decay = np.exp(-max(0.0, float(age_s)) / delta_s)
     v_bar_dot = np.asarray(v_bar_dot, dtype=float)
@@ -183,16 +334,48 @@ def command_after(v_bar, v_bar_dot, delta_s, age_s):
 
 
 def gamma(s, delta_s):
-    """Return the paper's g(t) of eq. (10): ``delta (exp(-s/delta) - 1)``, s = t - t0 >= 0."""
+    """
+    Return the paper's g(t) of eq. (10), ``delta (exp(-s/delta) - 1)``.
+
+    Parameters
+    ----------
+    s : array_like
+        Times since the decision, ``t - t0 >= 0`` [s].
+    delta_s : float
+        The filter's time constant [s].
+
+    Returns
+    -------
+    numpy.ndarray
+        g at each s [s], in (-delta, 0].
+
+    """
     return delta_s * (np.exp(-np.asarray(s, dtype=float) / delta_s) - 1.0)
 
 
 def filtered_position(t: np.ndarray, r0: np.ndarray, v_check: np.ndarray,
                       v_bar0: np.ndarray, delta_s: float) -> np.ndarray:
     """
-    Eq. (9): position at times ``t`` (s after t0) under exact tracking of the filter.
+    Return the position under exact tracking of the filter, eq. (9).
 
-    Returns an array of shape (len(t), 3).
+    Parameters
+    ----------
+    t : array_like, (T,)
+        Times since the decision [s].
+    r0 : array_like, (3,)
+        The position at the decision [m].
+    v_check : array_like, (3,)
+        The target velocity [m/s].
+    v_bar0 : array_like, (3,)
+        The filter state at the decision [m/s].
+    delta_s : float
+        The filter's time constant [s].
+
+    Returns
+    -------
+    numpy.ndarray, (T, 3)
+        ``r0 + t vcheck + g(t) (vcheck - vbar0)`` [m].
+
     """
     t = np.asarray(t, dtype=float)[:, None]
     return r0 + t * v_check + gamma(t, delta_s) * (v_check - v_bar0)
