@@ -117,6 +117,14 @@ def _clip_row(v, radius, out):
     out[0], out[1], out[2] = v[0] * s, v[1] * s, v[2] * s
 
 
+@_jit(inline=True)
+def _reach_time(rx, ry, rz, vx, vy, vz, rho, v_max, dv_max, c_max):
+    """``ConservativeAvoTest.earliest_contact`` for one row: r_AB, v_B, rho, the two bounds."""
+    gap = _norm3(rx, ry, rz) - rho - c_max * dv_max
+    rate = v_max + _norm3(vx, vy, vz) + dv_max
+    return max(gap, 0.0) / max(rate, 1e-12)
+
+
 @_jit
 def build_cones(r, obs_pos, obs_vel, rho, v_ref0, speed_ref, v_max, tau, c_max, table):
     """
@@ -141,10 +149,8 @@ def build_cones(r, obs_pos, obs_vel, rho, v_ref0, speed_ref, v_max, tau, c_max, 
     for i in range(m):
         vm = v_max[i if per_row else 0]
         dv_max = vm + speed_ref
-        rx, ry, rz = r[0] - obs_pos[i, 0], r[1] - obs_pos[i, 1], r[2] - obs_pos[i, 2]
-        gap = _norm3(rx, ry, rz) - rho[i] - c_max * dv_max
-        rate = vm + _norm3(obs_vel[i, 0], obs_vel[i, 1], obs_vel[i, 2]) + dv_max
-        s = max(gap, 0.0) / max(rate, 1e-12)
+        s = _reach_time(r[0] - obs_pos[i, 0], r[1] - obs_pos[i, 1], r[2] - obs_pos[i, 2],
+                        obs_vel[i, 0], obs_vel[i, 1], obs_vel[i, 2], rho[i], vm, dv_max, c_max)
         if s <= tau:
             kept[n_kept] = i
             smin[n_kept] = s
@@ -198,9 +204,8 @@ def prune(r_ab, v_b, rho, speed_ref, v_max, tau, c_max):
     kept = np.empty(r_ab.shape[0], np.int64)
     n = 0
     for i in range(r_ab.shape[0]):
-        gap = _norm3(r_ab[i, 0], r_ab[i, 1], r_ab[i, 2]) - rho[i] - c_max * dv_max
-        rate = v_max + _norm3(v_b[i, 0], v_b[i, 1], v_b[i, 2]) + dv_max
-        if max(gap, 0.0) / max(rate, 1e-12) <= tau:
+        if _reach_time(r_ab[i, 0], r_ab[i, 1], r_ab[i, 2], v_b[i, 0], v_b[i, 1], v_b[i, 2],
+                       rho[i], v_max, dv_max, c_max) <= tau:
             kept[n] = i
             n += 1
     return kept[:n]
@@ -535,7 +540,7 @@ def start(r, target, v_max, slowdown, v_ref0, obs_pos, obs_vel, obs_radius, radi
     if status == 0:
         _clip_row(v_pref, v_max, best)
     elif status == 1:
-        best, done, n = search_refine(cones, normals, roots, v_pref, best, cost, near, v_max)
+        best, n = search_refine(cones, normals, roots, v_pref, best, cost, near, v_max)
         n_tested += n
         status = 0
     return status, best, v_pref, cost, near, n_tested, tested, kept, cones
@@ -684,20 +689,17 @@ def search_refine(cones, normals, roots, v_pref, best, cost, near, v_max):
     """
     ``RefinedSearch.refine`` (step 4) from the draws of every round (R, S, 3), (R, S).
 
-    Returns ``(v_check, rounds_done, n_tested)``: the incumbent clipped to V (as
-    ``AvoGuidance.decide`` clips it); a round is skipped, and its draws unused, once the
-    incumbent is v^p itself.
+    Returns ``(v_check, n_tested)``: the incumbent clipped to V (as ``AvoGuidance.decide``
+    clips it); a round is skipped, and its draws unused, once the incumbent is v^p itself.
     """
     radius = min(cost, 0.25 * v_max)
     rounds = roots.shape[0]
     n_local = roots.shape[1]
     n_tested = 0
     cands = np.empty((n_local + 6, 3))
-    done = 0
     for rnd in range(rounds):
         if cost == 0.0:
             break
-        done += 1
         local = ball_points(normals[rnd], roots[rnd], radius, best)
         for i in range(n_local):
             _clip_row(local[i], v_max, cands[i])
@@ -713,7 +715,7 @@ def search_refine(cones, normals, roots, v_pref, best, cost, near, v_max):
         radius *= 0.5
     v_check = np.empty(3)
     _clip_row(best, v_max, v_check)
-    return v_check, done, n_tested
+    return v_check, n_tested
 
 
 @_jit

@@ -166,6 +166,6 @@ def decide(guidance, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers, dra
     if cost == math.inf:
         ordered = samples[np.argsort(np.linalg.norm(samples - v_pref, axis=1))]
         return fallback(np.concatenate([tested, ordered]), n_tested)
-    v_check, _, n = kernel.search_refine(cones, normals, roots, v_pref, best, cost, near,
-                                         p.v_max_mps)
+    v_check, n = kernel.search_refine(cones, normals, roots, v_pref, best, cost, near,
+                                      p.v_max_mps)
     return v_check, v_pref, True, math.inf, n_tested + n, n_kept
