@@ -48,6 +48,7 @@ REPO = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
 sys.path.insert(0, REPO)
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
+from avo_ismc.core.avo.search import ball_draws  # noqa: E402
 from avo_ismc.core.exact_avo import ExactAvo, reference_optimum  # noqa: E402
 from avo_ismc.core.guidance import AvoGuidance, preferred_velocity  # noqa: E402
 from avo_ismc.core.scenario import generate_scenario, load_scenario  # noqa: E402
@@ -179,8 +180,7 @@ def compiled_stages(guidance, states, repeats=3):
     out = {'pruning, segments and hulls': 0.0, 'the search (v^p, projections, rounds)': 0.0,
            'Python around the call, and the draws': 0.0}
     rng = np.random.default_rng(0)
-    draws = (rng.standard_normal((p.refine_rounds, p.refine_samples, 3)),
-             rng.random((p.refine_rounds, p.refine_samples)) ** (1.0 / 3.0))
+    draws = ball_draws(rng, (p.refine_rounds, p.refine_samples))
     for st in states:
         prev = np.zeros(3) if st.previous is None else st.previous
         args = (st.r, st.target, p.v_max_mps, p.slowdown_radius_m, st.v_ref0, st.obs_pos,

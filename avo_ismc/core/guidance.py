@@ -25,7 +25,8 @@ import numpy as np
 from .avo import compiled
 from .avo.conservative import ConservativeAvoTest
 from .avo.hulls import ConeSet, norm3
-from .avo.search import clip_to_ball, least_penetration, refined_minimum, uniform_ball
+from .avo.search import (ball_draws, clip_to_ball, least_penetration, refined_minimum,
+                         uniform_ball)
 from .params import GuidanceParams
 from .reciprocal import pair_constraints
 
@@ -290,6 +291,4 @@ class AvoGuidance:
         p = self.params
         if p.minimizer != 'refined':
             return None
-        shape = (p.refine_rounds, p.refine_samples)
-        normals = self.rng.standard_normal(shape + (3,))
-        return normals, self.rng.random(shape) ** (1.0 / 3.0)
+        return ball_draws(self.rng, (p.refine_rounds, p.refine_samples))

@@ -74,6 +74,30 @@ def ball_points(normals, roots, radius: float, centre=None):
     return points if centre is None else points + np.asarray(centre, dtype=float)
 
 
+def ball_draws(rng: np.random.Generator, shape):
+    """
+    Draw what :func:`ball_points` maps to points of a ball, for ``shape`` points.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        The stream: ``standard_normal(shape + (3,))``, then ``random(shape)``.
+    shape : tuple of int
+        The points' shape: ``(n,)``, or ``(rounds, samples)`` for the refinement.
+
+    Returns
+    -------
+    normals : numpy.ndarray, shape + (3,)
+        The directions.
+    roots : numpy.ndarray, shape
+        The cube roots of the uniform draws, by numpy's power, which the compiled kernel takes
+        as they are (the C library's differs in the last bit).
+
+    """
+    normals = rng.standard_normal(tuple(shape) + (3,))
+    return normals, rng.random(shape) ** (1.0 / 3.0)
+
+
 def uniform_ball(rng: np.random.Generator, n: int, radius: float, centre=None):
     """
     Draw ``n`` points uniform in the 3-D ball of ``radius`` around ``centre``.
@@ -81,13 +105,11 @@ def uniform_ball(rng: np.random.Generator, n: int, radius: float, centre=None):
     Parameters
     ----------
     rng : numpy.random.Generator
-        The stream: ``standard_normal((n, 3))``, then ``random(n)``.
+        The stream (:func:`ball_draws`).
     n : int
         How many points.
-    radius : float
-        The ball's radius [m/s].
-    centre : array_like, (3,), optional
-        The ball's centre (default the origin).
+    radius, centre
+        As :func:`ball_points` takes them.
 
     Returns
     -------
@@ -95,8 +117,7 @@ def uniform_ball(rng: np.random.Generator, n: int, radius: float, centre=None):
         The points (:func:`ball_points` of the draws).
 
     """
-    normals = rng.standard_normal((n, 3))
-    return ball_points(normals, rng.random(n) ** (1.0 / 3.0), radius, centre)
+    return ball_points(*ball_draws(rng, (n,)), radius, centre)
 
 
 def clip_to_ball(v, radius):
