@@ -85,22 +85,12 @@ def steps_with_held_force(state: PlantState, force: np.ndarray, force_stamp_s: f
 
     Parameters
     ----------
-    state : PlantState
-        The state at the first step's start.
     force : numpy.ndarray, (3,)
         The force [N].
     force_stamp_s : float
         Its stamp [s].
-    step_s : numpy.ndarray, (J,)
-        The start of each step [s].
-    timeout_s : float
-        The age beyond which a force is stale [s].
-    disturbance : callable
-        d(t) [N] at a step's start.
-    dt : float
-        The step [s].
-    vehicle : VehicleParams
-        Mass and gravity.
+    state, step_s, timeout_s, disturbance, dt, vehicle
+        As :func:`steps_with_forces` takes them.
 
     Returns
     -------
