@@ -1,8 +1,10 @@
 """
-Run metrics and the paper's figures, from time series of a recorded (or reference) run.
+What ``analyze``, the orchestrator and the campaigns make of a run: tables and figures. No rclpy.
 
-No rclpy. The metrics are those of :func:`avo_ismc.core.metrics.compute_metrics`, whose
-module docstring defines each of them.
+The metrics are those of :func:`avo_ismc.core.metrics.run_metrics`, whose module docstring
+defines each of them. :func:`figure` draws a run: the layout of the paper's Figure 3 (ismc) or
+Figure 4 (avo) for one vehicle (:func:`method_figure`), the 3-D trajectories and a top view
+for several (:func:`trajectories_figure`).
 """
 
 import json
@@ -10,31 +12,7 @@ import math
 
 import numpy as np
 
-from avo_ismc.core.metrics import compute_metrics
-
-
-def metrics_of_recording(rec, tolerance_m=0.1):
-    """Return the metrics of a :class:`avo_ismc.bag_io.RecordedRun`, from its topics alone."""
-    info = rec.info
-    missing = [k for k in ('method', 'v_max_mps', 'vehicle_radius_m', 'target_position_m')
-               if k not in info]
-    if missing:
-        raise ValueError(f'the bag lacks guidance/status or vehicle/markers ({missing})')
-    return compute_metrics(info['method'], rec.t, rec.r, rec.v, rec.v_bar, rec.u,
-                           rec.obstacle_position, rec.obstacle_ids, rec.obstacle_radius,
-                           info['vehicle_radius_m'], info['v_max_mps'],
-                           info['target_position_m'], tolerance_m, rec.admissible)
-
-
-def metrics_of_reference(result, tolerance_m=None):
-    """Return the metrics of a :class:`avo_ismc.core.simulation.RunResult`."""
-    sc = result.scenario
-    tol = sc.params.simulation.target_tolerance_m if tolerance_m is None else tolerance_m
-    return compute_metrics(result.method, result.t, result.r, result.v, result.v_bar,
-                           result.u, result.obstacle_position, [o.id for o in sc.obstacles],
-                           result.obstacle_radius, sc.params.vehicle.radius_m,
-                           sc.params.guidance.v_max_mps, sc.target_position_m, tol,
-                           result.admissible.astype(float))
+from avo_ismc.core.metrics import run_metrics
 
 
 def json_ready(x):
@@ -108,55 +86,60 @@ def _plt():
     return plt
 
 
-def _distances(series):
-    diff = np.asarray(series['r'])[:, None, :] - np.asarray(series['obstacle_position'])
+def _distances(run):
+    diff = np.asarray(run.r)[:, :1] - np.asarray(run.obstacle_position)
     return np.linalg.norm(diff, axis=2)
 
 
-def method_figure(series, path):
+def figure(run, path, metrics=None):
+    """Draw ``run`` to ``path``: :func:`method_figure` for one vehicle, else the trajectories."""
+    if len(run.ids) == 1:
+        return method_figure(run, path)
+    return trajectories_figure(run, path, metrics)
+
+
+def method_figure(run, path):
     """
     Write the paper's Figure 3 (ismc) or Figure 4 (avo) layout to ``path``; return the figure.
 
-    ``series``: a dict with t, r, v, v_bar, v_check, u, obstacle_position, obstacle_radius,
-    vehicle_radius_m, v_max_mps and method. Figure 3: (a) velocity components and commands,
-    (b) |s|, (c) control components, (d) |v| and |vcheck| with the bound, (e) distances to the
-    obstacles with rho_AB. Figure 4: (a) velocities, (b) control, (c) speeds, (d) distances,
-    (e) a zoom of (d) around the closest approach.
+    ``run``: a :class:`~avo_ismc.core.simulation.RunResult` of one vehicle. Figure 3: (a)
+    velocity components and commands, (b) |s|, (c) control components, (d) |v| and |vcheck|
+    with the bound, (e) distances to the obstacles with rho_AB. Figure 4: (a) velocities, (b)
+    control, (c) speeds, (d) distances, (e) a zoom of (d) around the closest approach.
     """
     plt = _plt()
-    t = np.asarray(series['t'])
-    k = min(len(series['u']), len(t))
-    tk = t[:k]
-    v, v_bar = np.asarray(series['v']), np.asarray(series['v_bar'])[:k]
-    u, v_check = np.asarray(series['u'])[:k], np.asarray(series['v_check'])[:k]
-    rho = series['vehicle_radius_m'] + np.asarray(series['obstacle_radius'])
-    dist = _distances(series)
-    ismc = series['method'] == 'ismc'
+    t = np.asarray(run.t)
+    v, v_bar, u, v_check = (np.asarray(getattr(run, name))[:, 0]
+                            for name in ('v', 'v_bar', 'u', 'v_check'))
+    v_max = run.scenario.params.guidance.v_max_mps
+    rho = run.radius[0] + np.asarray(run.obstacle_radius)
+    dist = _distances(run)
+    ismc = run.methods[0] == 'ismc'
     fig, axes = plt.subplots(5, 1, figsize=(8, 14), constrained_layout=True)
     colors = ('tab:blue', 'tab:orange', 'tab:green')
     ax = axes[0]
     for i, name in enumerate('xyz'):
         ax.plot(t, v[:, i], color=colors[i], label=f'$v_{name}$')
-        ax.plot(tk, v_bar[:, i], '--', color=colors[i],
+        ax.plot(t, v_bar[:, i], '--', color=colors[i],
                 label=(r'$\bar v_' if ismc else r'$\check v_') + name + '$')
     ax.set(title='(a) velocity components and commands', xlabel='t [s]', ylabel='[m/s]')
     ax.legend(ncol=3, fontsize='small')
     panels = list(axes[1:])
     if ismc:
         ax = panels.pop(0)
-        ax.plot(tk, np.linalg.norm(v[:k] - v_bar, axis=1), label=r'$\|s\|$')
+        ax.plot(t, np.linalg.norm(v - v_bar, axis=1), label=r'$\|s\|$')
         ax.set(title='(b) sliding variable', xlabel='t [s]', ylabel=r'$\|v - \bar v\|$ [m/s]')
         ax.legend()
     ax = panels.pop(0)
     for i, name in enumerate('xyz'):
-        ax.plot(tk, u[:, i], color=colors[i], label=f'$u_{name}$')
+        ax.plot(t, u[:, i], color=colors[i], label=f'$u_{name}$')
     ax.set(title=f'({"c" if ismc else "b"}) control components', xlabel='t [s]',
            ylabel='[N]')
     ax.legend(ncol=3)
     ax = panels.pop(0)
     ax.plot(t, np.linalg.norm(v, axis=1), label=r'$\|v\|$')
-    ax.plot(tk, np.linalg.norm(v_check, axis=1), '--', label='target speed \u2016v\u030c\u2016')
-    ax.axhline(series['v_max_mps'], color='k', lw=0.8, label='$v^{max}$')
+    ax.plot(t, np.linalg.norm(v_check, axis=1), '--', label='target speed \u2016v\u030c\u2016')
+    ax.axhline(v_max, color='k', lw=0.8, label='$v^{max}$')
     ax.set(title=f'({"d" if ismc else "c"}) speed and target speed', xlabel='t [s]',
            ylabel='[m/s]')
     ax.legend()
@@ -186,20 +169,20 @@ def method_figure(series, path):
     return fig
 
 
-def comparison_figure(series_by_method, path):
-    """Write speeds and clearances of both methods on shared axes to ``path``."""
+def comparison_figure(runs_by_method, path):
+    """Write speeds and clearances of both methods (one vehicle each) on shared axes."""
     plt = _plt()
     fig, axes = plt.subplots(2, 1, figsize=(8, 7), sharex=True, constrained_layout=True)
-    for method, s in series_by_method.items():
-        t = np.asarray(s['t'])
-        axes[0].plot(t, np.linalg.norm(s['v'], axis=1), label=f'{method}: ' + r'$\|v\|$')
-        rho = s['vehicle_radius_m'] + np.asarray(s['obstacle_radius'])
+    for method, run in runs_by_method.items():
+        t = np.asarray(run.t)
+        axes[0].plot(t, np.linalg.norm(run.v[:, 0], axis=1), label=f'{method}: ' + r'$\|v\|$')
+        rho = run.radius[0] + np.asarray(run.obstacle_radius)
         if len(rho):
-            clear = (_distances(s) - rho[None, :]).min(axis=1)
+            clear = (_distances(run) - rho[None, :]).min(axis=1)
         else:
             clear = np.full(len(t), np.nan)
         axes[1].plot(t, clear * 1e3, label=f'{method}')
-    v_max = next(iter(series_by_method.values()))['v_max_mps']
+    v_max = next(iter(runs_by_method.values())).scenario.params.guidance.v_max_mps
     axes[0].axhline(v_max, color='k', lw=0.8, label='$v^{max}$')
     axes[0].set(title='speed', ylabel='[m/s]')
     axes[1].axhline(0.0, color='r', lw=1.0, label='contact')
@@ -212,9 +195,49 @@ def comparison_figure(series_by_method, path):
     return fig
 
 
-def series_of_recording(rec):
-    """Return the figure input of a :class:`avo_ismc.bag_io.RecordedRun`."""
-    return dict(t=rec.t, r=rec.r, v=rec.v, v_bar=rec.v_bar, v_check=rec.v_check, u=rec.u,
-                obstacle_position=rec.obstacle_position, obstacle_radius=rec.obstacle_radius,
-                vehicle_radius_m=rec.info['vehicle_radius_m'], v_max_mps=rec.info['v_max_mps'],
-                method=rec.info['method'])
+def trajectories_figure(run, path, metrics=None):
+    """Write the 3-D trajectories and a top view (x-y) of every vehicle to ``path``."""
+    plt = _plt()
+    metrics = metrics or run_metrics(run)
+    m = metrics['fleet']
+    ids, r_all, target = list(run.ids), np.asarray(run.r), np.asarray(run.target)
+    fig = plt.figure(figsize=(13, 6))
+    ax3 = fig.add_subplot(1, 2, 1, projection='3d')
+    top = fig.add_subplot(1, 2, 2)
+    colours = plt.cm.viridis(np.linspace(0.0, 1.0, max(len(ids), 2)))
+    for i, vid in enumerate(ids):
+        r = r_all[:, i]
+        ax3.plot(r[:, 0], r[:, 1], r[:, 2], color=colours[i], lw=1.0)
+        ax3.scatter(*r[0], color=colours[i], marker='o', s=12)
+        ax3.scatter(*target[i], color=colours[i], marker='x', s=20)
+        top.plot(r[:, 0], r[:, 1], color=colours[i], lw=1.0, label=vid)
+        top.plot(*r[0, :2], 'o', color=colours[i], ms=3)
+        top.plot(*target[i, :2], 'x', color=colours[i], ms=4)
+    obstacles = np.asarray(run.obstacle_position)
+    if obstacles.size:
+        for j in range(obstacles.shape[1]):
+            ax3.plot(*obstacles[:, j].T, color='0.6', lw=0.5)
+            top.plot(obstacles[:, j, 0], obstacles[:, j, 1], color='0.6', lw=0.5)
+    pair = m.get('closest_pair') or []
+    if pair:
+        k = int(np.argmin(np.abs(np.asarray(run.t) - m['min_pair_clearance_t_s'])))
+        a, b = (ids.index(v) for v in pair)
+        top.plot([r_all[k, a, 0], r_all[k, b, 0]], [r_all[k, a, 1], r_all[k, b, 1]], 'r-',
+                 lw=2.0, label=f'closest: {pair[0]}-{pair[1]} '
+                 f'{1e3 * m["min_pair_clearance_m"]:.2f} mm')
+    ax3.set_xlabel('x [m]')
+    ax3.set_ylabel('y [m]')
+    ax3.set_zlabel('z [m]')
+    arrived = metrics['time_to_target_s']
+    ax3.set_title(f'{run.scenario.name}: {len(ids)} vehicles, all arrived '
+                  + (f'{arrived:.2f} s' if math.isfinite(arrived) else 'never'))
+    top.set_aspect('equal', adjustable='datalim')
+    top.set_xlabel('x [m]')
+    top.set_ylabel('y [m]')
+    top.set_title(f'top view; contact steps: pairs {m["pair_contact_steps"]}, '
+                  f'obstacles {m["obstacle_contact_steps"]}')
+    if len(ids) <= 16:
+        top.legend(fontsize=7, loc='best')
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,25 +1,30 @@
 """
-Read an avo_ismc run back from its rosbag2 MCAP bag into aligned numpy time series.
+Read an avo_ismc run back from its rosbag2 MCAP bag: a :class:`~.core.simulation.RunResult`.
 
 No rclpy: messages are decoded with ``mcap_ros2`` from the schemas stored in the file. What
-describes the run (the scenario, with the target, v_max, rho_A and the obstacles' radii; the
+describes the run (the scenario, with the targets, v_max, the radii and the obstacles; the
 method; the nodes' parameters) comes from the bag's run metadata record
-(:data:`avo_ismc.recording.RUN_METADATA`), never from visualisation topics. Rows are aligned on
-the ``odom`` stamps, by sample and hold: row k holds the latest message of each topic stamped at
-or before t_k (in lockstep, the one stamped t_k), and NaN before the first one.
+(:data:`avo_ismc.recording.RUN_METADATA`), never from visualisation topics.
+
+Topics are routed by namespace: ``/<id>/...`` to vehicle ``<id>`` of a scenario that lists its
+vehicles, the rest (the obstacles, ``/clock``, the plant's ``/plant/status`` in lockstep) to the
+root; the root namespace is the single vehicle of a scenario that lists none. Rows are the
+stamps at which every vehicle has its ``odom`` (in lockstep, every step), and each topic is
+aligned on them by sample and hold: row k holds the latest message stamped at or before t_k (in
+lockstep, the one stamped t_k), and NaN before the first one.
 """
 
 from dataclasses import dataclass
 import glob
 import os
-from typing import List
 
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 import numpy as np
 import yaml
 
-from avo_ismc.core.scenario import Scenario, scenario_from_dict
+from avo_ismc.core.scenario import scenario_from_dict
+from avo_ismc.core.simulation import RunResult
 from avo_ismc.recording import recover_metadata, RUN_METADATA
 from avo_ismc.ros import deadlines, obstacle_cloud
 from avo_ismc.ros.interface import TOPICS
@@ -39,40 +44,15 @@ def _vec(v):
 
 
 @dataclass
-class RecordedRun:
+class Recording:
     """
-    Time series of a recorded run, one row per ``odom`` message (t_0 .. t_K).
+    What a bag adds to a run's series.
 
-    ``t`` [s], ``r`` [m], ``v``, ``v_bar`` (cmd_vel), ``v_check`` (target_vel) [m/s],
-    ``v_bar_dot`` (cmd_accel) [m/s^2], ``u`` (wrench force) and ``d`` (disturbance) [N];
-    ``obstacle_position`` and ``obstacle_velocity`` (K+1, M, 3) in the order of ``obstacle_ids``
-    (the scenario's); ``obstacle_radius`` (M,); ``admissible`` (K+1,) 1.0/0.0 per guidance
-    decision (NaN without one); ``info``: method, v_max_mps, vehicle_radius_m and
-    target_position_m of the run; ``scenario``: the run's scenario; ``run``: the whole run
-    metadata record; ``counts``: messages per topic; ``metadata``: rosbag2's metadata.yaml;
-    ``deadlines`` (realtime runs): per node, the figures of
+    ``run``: the run metadata record; ``counts``: messages per topic; ``metadata``: rosbag2's
+    metadata.yaml; ``deadlines`` (realtime runs): per node, the figures of
     :func:`avo_ismc.ros.deadlines.replay` of its outputs.
-
-    ``t`` counts from the start of the run (``t_ns`` are the stamps): from 0 in lockstep, from
-    the start the plant announces on ``plant/status`` in realtime.
     """
 
-    t_ns: np.ndarray
-    t: np.ndarray
-    r: np.ndarray
-    v: np.ndarray
-    v_bar: np.ndarray
-    v_bar_dot: np.ndarray
-    v_check: np.ndarray
-    u: np.ndarray
-    d: np.ndarray
-    obstacle_ids: List[str]
-    obstacle_radius: np.ndarray
-    obstacle_position: np.ndarray
-    obstacle_velocity: np.ndarray
-    admissible: np.ndarray
-    info: dict
-    scenario: Scenario
     run: dict
     counts: dict
     metadata: dict
@@ -273,43 +253,68 @@ def read_run_scenario(bag_dir):
     return run, scenario
 
 
-def read_run(bag_dir) -> RecordedRun:
-    """Load a run's bag into a :class:`RecordedRun`."""
+def read_run(bag_dir) -> RunResult:
+    """
+    Load a run's bag (one vehicle or several) into a :class:`RunResult` (module docstring).
+
+    ``t`` counts from the start of the run (``t_ns`` are the stamps): from 0 in lockstep, from
+    the start the plant announces on ``plant/status`` in realtime. ``v_pref`` is not recorded
+    (NaN); ``recording`` holds the bag's own records (:class:`Recording`).
+    """
     run, scenario = read_run_scenario(bag_dir)
-    series, counts, keys = _Series(), {}, {}
+    vehicles = scenario.fleet()
+    ids = [v.id for v in vehicles]
+    per = {vid: _Series() for vid in ids}
+    root = _Series() if scenario.vehicles else per[ids[0]]
+    counts, route = {}, {}
     for topic, _log_ns, msg in iter_messages(bag_dir):
         counts[topic] = counts.get(topic, 0) + 1
-        if topic not in keys:
-            keys.update(topic_keys([topic]))
-        if topic in keys:
-            series.take(keys[topic], msg)
-    t_ns = np.array(sorted(series.odom), dtype=np.int64)
-    ids = [o.id for o in scenario.obstacles]
-    if series.clouds:
-        pos, vel = _cloud_rows(t_ns, series.clouds, series.names, ids)
+        if topic not in route:
+            head = topic.split('/')[1] if topic.count('/') >= 2 else ''
+            route[topic] = (per.get(head, root), topic_keys([topic]).get(topic))
+        series, key = route[topic]
+        if key is not None:
+            series.take(key, msg)
+    t_ns = np.array(sorted(set.intersection(*(set(per[vid].odom) for vid in ids))),
+                    dtype=np.int64)
+
+    def stack(fn, width=3):
+        return np.stack([fn(per[vid]) for vid in ids], axis=1).reshape(len(t_ns), len(ids),
+                                                                       width)
+
+    def vectors(key):
+        return stack(lambda s: _rows(t_ns, s.vectors[key]))
+
+    obstacle_ids = [o.id for o in scenario.obstacles]
+    if root.clouds:
+        pos, vel = _cloud_rows(t_ns, root.clouds, root.names, obstacle_ids)
     else:
-        pos, vel = _named_rows(t_ns, series.obstacles, ids)
+        pos, vel = _named_rows(t_ns, root.obstacles, obstacle_ids)
     _, meta = mcap_files(bag_dir)
-    start_ns = series.start_ns if series.start_ns is not None else (
+    start_ns = root.start_ns if root.start_ns is not None else (
         int(t_ns[0]) if len(t_ns) else 0)
-    deadlines = _deadlines(series, run, start_ns) if run.get('mode') == 'realtime' else {}
-    p = scenario.params
-    info = dict(method=run.get('method'), v_max_mps=p.guidance.v_max_mps,
-                vehicle_radius_m=p.vehicle.radius_m, target_position_m=scenario.target_position_m)
-    vectors = series.vectors
-    return RecordedRun(
-        t_ns=t_ns, t=(t_ns - start_ns) / 1e9,
-        r=np.array([series.odom[s][0] for s in t_ns], dtype=float).reshape(-1, 3),
-        v=np.array([series.odom[s][1] for s in t_ns], dtype=float).reshape(-1, 3),
-        v_bar=_rows(t_ns, vectors['cmd_vel']), v_bar_dot=_rows(t_ns, vectors['cmd_accel']),
-        v_check=_rows(t_ns, vectors['target_vel']), u=_rows(t_ns, vectors['wrench']),
-        d=_rows(t_ns, vectors['disturbance']), obstacle_ids=ids,
+    realtime = run.get('mode') == 'realtime'
+    target = np.array([v.target_position_m for v in vehicles], dtype=float)
+    r = stack(lambda s: np.array([s.odom[k][0] for k in t_ns], dtype=float))
+    tol = scenario.params.simulation.target_tolerance_m
+    method = run.get('method')
+    return RunResult(
+        scenario=scenario, methods=tuple(v.method or method for v in vehicles), ids=tuple(ids),
+        t_ns=t_ns, t=(t_ns - start_ns) / 1e9, r=r,
+        v=stack(lambda s: np.array([s.odom[k][1] for k in t_ns], dtype=float)),
+        v_bar=vectors('cmd_vel'), v_bar_dot=vectors('cmd_accel'), v_check=vectors('target_vel'),
+        v_pref=np.full((len(t_ns), len(ids), 3), np.nan), u=vectors('wrench'),
+        d=vectors('disturbance'),
+        admissible=stack(lambda s: _rows(t_ns, {k: (1.0 if a else 0.0,)
+                                                for k, (a,) in s.status.items()}, 1), 1)[..., 0],
+        obstacle_ids=tuple(obstacle_ids),
+        obstacle_position=pos.reshape(len(t_ns), len(obstacle_ids), 3),
+        obstacle_velocity=vel.reshape(len(t_ns), len(obstacle_ids), 3),
         obstacle_radius=np.array([o.radius_m for o in scenario.obstacles], dtype=float),
-        obstacle_position=pos, obstacle_velocity=vel,
-        admissible=_rows(t_ns, {s: (1.0 if a else 0.0,) for s, (a,) in series.status.items()},
-                         1)[:, 0],
-        info=info, scenario=scenario, run=run, counts=counts, metadata=meta,
-        deadlines=deadlines)
+        radius=np.array([v.radius_m for v in vehicles], dtype=float), target=target,
+        reached=bool((np.linalg.norm(r - target[None], axis=-1) <= tol).all(axis=1).any()),
+        recording=Recording(run, counts, meta,
+                            _deadlines(root, run, start_ns) if realtime else {}))
 
 
 def _deadlines(series, run, start_ns):

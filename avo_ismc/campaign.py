@@ -17,8 +17,8 @@ is under ``timing``.
 
 With ``vehicles`` (``analyze --campaign N --vehicles V``) each case is a swap of V vehicles
 among that seed's obstacles (:func:`fleet_campaign_scenario`); a collision is then any contact,
-between vehicles or with an obstacle, and reached means that every vehicle arrived
-(:func:`avo_ismc.fleet_analysis.campaign_row`).
+between vehicles or with an obstacle, and reached means that every vehicle arrived, none late
+(:func:`case_row`).
 
 Per method the table gives: the collision rate (runs with any overlap), the speed-bound
 violation rate (runs whose max |v| exceeds v_max by more than the sliding band
@@ -43,9 +43,11 @@ import uuid
 
 import numpy as np
 
-from avo_ismc.analysis import metrics_of_recording, metrics_of_reference
+from avo_ismc.core.generators import (antipodal, generate_scenario, PAPER_CORRIDOR_MIDDLE,
+                                      paper_obstacles_among)
 from avo_ismc.core.method import METHOD_NAMES
-from avo_ismc.core.scenario import generate_scenario, save_scenario, Scenario
+from avo_ismc.core.metrics import run_metrics
+from avo_ismc.core.scenario import save_scenario, Scenario
 from avo_ismc.core.simulation import run_reference
 
 CSV_FIELDS = ('seed', 'method', 'reached', 'time_to_target_s', 'min_clearance_m',
@@ -79,11 +81,9 @@ def fleet_campaign_scenario(seed, n_vehicles):
 
     The sphere (radius 8 m around the middle of the paper's corridor) is turned by a uniformly
     random rotation drawn from ``default_rng([seed, 2])``; the obstacles are those of
-    ``generate_scenario(seed)`` placed as :func:`~avo_ismc.core.fleet_scenario.antipodal` places
+    ``generate_scenario(seed)`` placed as :func:`~avo_ismc.core.generators.antipodal` places
     them, and the disturbance phase is that of :func:`campaign_scenario`.
     """
-    from avo_ismc.core.fleet_scenario import (antipodal, PAPER_CORRIDOR_MIDDLE,
-                                              paper_obstacles_among)
     centre = np.asarray(PAPER_CORRIDOR_MIDDLE)
     w, x, y, z = _unit(np.random.default_rng([seed, 2]).standard_normal(4))
     rotation = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
@@ -146,8 +146,25 @@ def make_cases(n, first_seed=0, dds=False, time_limit=None, bag_root=None, vehic
             for seed in range(first_seed, first_seed + n) for method in METHOD_NAMES]
 
 
-def _dds_metrics(case, root):
-    """Run ``case`` through the orchestrator with its bag under ``root``; return its metrics."""
+def case_row(metrics):
+    """
+    Return the campaign's fields of a run's :func:`~avo_ismc.core.metrics.run_metrics`.
+
+    With several vehicles, also the pair and obstacle clearances and the late vehicles' count,
+    and a run with a late vehicle has not reached.
+    """
+    row = {k: metrics[k] for k in CSV_FIELDS if k in metrics}
+    fleet = metrics.get('fleet')
+    if fleet is not None:
+        row.update(vehicles=fleet['vehicles'], late=len(fleet['late']),
+                   reached=bool(metrics['reached'] and not fleet['late']),
+                   min_pair_clearance_m=fleet['min_pair_clearance_m'],
+                   min_obstacle_clearance_m=fleet['min_obstacle_clearance_m'])
+    return row
+
+
+def _dds_run(case, root):
+    """Run ``case`` through the orchestrator with its bag under ``root``; return it read back."""
     from avo_ismc.bag_io import read_run
     path = os.path.join(root, 'scenarios', f'seed_{case.seed}.yaml')
     os.makedirs(os.path.dirname(path), exist_ok=True)
@@ -160,31 +177,21 @@ def _dds_metrics(case, root):
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         raise RuntimeError(f'orchestrator exited {proc.returncode}:\n{proc.stderr[-2000:]}')
-    bag = proc.stdout.strip().splitlines()[-1][len('bag: '):]
-    if case.scenario.is_fleet:
-        from avo_ismc.fleet_analysis import campaign_row, fleet_metrics_of
-        from avo_ismc.fleet_bag import read_fleet_run
-        return campaign_row(fleet_metrics_of(read_fleet_run(bag)))
-    return metrics_of_recording(read_run(bag), case.scenario.params.simulation.target_tolerance_m)
+    return read_run(proc.stdout.strip().splitlines()[-1][len('bag: '):])
 
 
 def run_case(case):
     """Run one case; return its row (the CSV fields, and ``timing``: wall time and host)."""
     start = time.perf_counter()
-    if not case.dds and case.scenario.is_fleet:
-        from avo_ismc.core.fleet import run_fleet
-        from avo_ismc.fleet_analysis import campaign_row, fleet_metrics_of
-        metrics = campaign_row(fleet_metrics_of(run_fleet(case.scenario, case.method,
-                                                          t_final_s=case.time_limit_s)))
-    elif not case.dds:
-        metrics = metrics_of_reference(run_reference(case.scenario, case.method,
-                                                     t_final_s=case.time_limit_s))
+    if not case.dds:
+        metrics = run_metrics(run_reference(case.scenario, case.method,
+                                            t_final_s=case.time_limit_s))
     elif case.bag_root is not None:
-        metrics = _dds_metrics(case, case.bag_root)
+        metrics = run_metrics(_dds_run(case, case.bag_root))
     else:
         with tempfile.TemporaryDirectory(prefix='avo_ismc_case_') as root:
-            metrics = _dds_metrics(case, root)
-    row = {k: metrics[k] for k in CSV_FIELDS if k in metrics}
+            metrics = run_metrics(_dds_run(case, root))
+    row = case_row(metrics)
     row.update(seed=case.seed, method=case.method,
                speed_tolerance_mps=speed_tolerance(case.scenario))
     row['timing'] = {'wall_s': time.perf_counter() - start, 'host': socket.gethostname()}

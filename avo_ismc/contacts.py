@@ -29,7 +29,7 @@ import numpy as np
 import yaml
 
 from avo_ismc.bag_io import iter_messages, read_run, stamp_ns
-from avo_ismc.core.metrics import clearances
+from avo_ismc.core.metrics import obstacle_clearances
 
 STATUS_KEYS = ('odom_age_ms', 'obstacles_age_ms', 'latency_margin_mm',
                'obstacle_change_margin_mm', 'predicted_clearance_m', 'admissible')
@@ -83,12 +83,12 @@ def _stat(values, how):
 def explain_contacts(bag, window_s=0.5):
     """Return one dict per contact of the bag (see the module docstring)."""
     rec = read_run(bag)
-    radius = rec.info['vehicle_radius_m']
-    d = clearances(rec.r, rec.obstacle_position, radius, rec.obstacle_radius)     # (K+1, M)
+    d = obstacle_clearances(rec.r, rec.radius, rec.obstacle_position,
+                            rec.obstacle_radius)[:, 0]                          # (K+1, M)
     if d.size == 0:
         return []
     stamps, status, wrenches = _status_and_wrenches(bag)
-    params = yaml.safe_load(rec.run.get('node_parameters', '') or '{}') or {}
+    params = yaml.safe_load(rec.recording.run.get('node_parameters', '') or '{}') or {}
     plant = next((v for k, v in params.items() if k.rstrip('/').endswith('plant_simulator')), {})
     timeout = float(plant.get('command_timeout_s', math.inf))
     schedules = {o.id: o.velocity_schedule for o in rec.scenario.obstacles}

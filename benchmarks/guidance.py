@@ -51,7 +51,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from avo_ismc.core.avo.search import ball_draws  # noqa: E402
 from avo_ismc.core.exact_avo import ExactAvo, reference_optimum  # noqa: E402
 from avo_ismc.core.guidance import AvoGuidance, preferred_velocity  # noqa: E402
-from avo_ismc.core.scenario import generate_scenario, load_scenario  # noqa: E402
+from avo_ismc.core.generators import generate_scenario  # noqa: E402
+from avo_ismc.core.scenario import load_scenario  # noqa: E402
 from avo_ismc.core.simulation import ClosedLoop  # noqa: E402
 
 DEFAULT_SCENARIO = os.path.join(REPO, 'config', 'paper_scenario.yaml')
@@ -92,11 +93,11 @@ def collect_states(scenario, n_states, t_final_s, t_first_s=0.0):
     for k in range(n_max):
         if k >= k_first and (k - k_first) % every == 0 and len(states) < n_states:
             obs_pos, obs_vel = loop.obstacles.state(k * loop.dt)
-            states.append(State(loop.state.r.copy(), loop.commander.filter.v_bar.copy(),
-                                loop.target, obs_pos, obs_vel, loop.obstacles.radius.copy(),
+            states.append(State(loop.state.r[0].copy(), loop.commanders[0].filter.v_bar.copy(),
+                                loop.target[0], obs_pos, obs_vel, loop.obstacles.radius.copy(),
                                 None if previous is None else previous.copy()))
         out = loop.step(k)
-        previous = out['v_check']
+        previous = out['v_check'][0]
         if np.linalg.norm(loop.state.r - loop.target) <= tol:
             break
     return states

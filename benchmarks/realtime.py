@@ -44,7 +44,7 @@ sys.path.insert(0, REPO)
 sys.path.insert(0, HERE)
 
 from avo_ismc.bag_io import read_run  # noqa: E402
-from avo_ismc.core.metrics import compute_metrics  # noqa: E402
+from avo_ismc.core.metrics import run_metrics  # noqa: E402
 from avo_ismc.ros.run import run  # noqa: E402
 from avo_ismc.ros.run_config import RunConfig  # noqa: E402
 
@@ -92,10 +92,7 @@ def _orchestrated(n, realtime, time_limit, out):
     if outcome.code != 0:
         raise SystemExit(f'{n} obstacles: the run failed:\n{text.getvalue()}')
     rec = read_run(outcome.bag_dir)
-    info = rec.info
-    m = compute_metrics('ismc', rec.t, rec.r, rec.v, rec.v_bar, rec.u, rec.obstacle_position,
-                        rec.obstacle_ids, rec.obstacle_radius, info['vehicle_radius_m'],
-                        info['v_max_mps'], info['target_position_m'])
+    m = run_metrics(rec)
     steps = max(len(rec.t) - 1, 1)
     wall = outcome.summary.wall_time_s
     if m['collision_steps']:        # say why, from the bag, before it is gone
@@ -106,7 +103,7 @@ def _orchestrated(n, realtime, time_limit, out):
                    min_clearance_mm=1e3 * m['min_clearance_m'], wall_s=wall,
                    cpu={k: round(v, 3) for k, v in outcome.cpu_s.items()})
     if realtime:
-        d = rec.deadlines
+        d = rec.recording.deadlines
         obstacles = d['obstacle_publisher']
         figures.update(canary=canary_figures, decision_hz=d['guidance']['rate_hz'],
                        obstacles_late_pct=100.0 * obstacles['late'] / max(

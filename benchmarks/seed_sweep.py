@@ -4,7 +4,7 @@ Collision and speed-bound rates of both methods over seeded scenarios (reference
 Usage: python benchmarks/seed_sweep.py [--seeds 20] [--first-seed 0] [--jobs 2]
                                        [--safety-margin M]
 
-Each seed draws a scenario with :func:`avo_ismc.core.scenario.generate_scenario` (the paper's
+Each seed draws a scenario with :func:`avo_ismc.core.generators.generate_scenario` (the paper's
 settings, obstacles from that seed) and runs both methods in process. ``--safety-margin``
 overrides ``guidance.safety_margin_m`` (default: the scenario's, the derived 1.03 mm; 0 gives
 the paper's unmargined AVO). Prints one row per run, then the rates side by side.
@@ -19,7 +19,7 @@ import sys
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'))
 
 from avo_ismc.core.metrics import summarize  # noqa: E402
-from avo_ismc.core.scenario import generate_scenario  # noqa: E402
+from avo_ismc.core.generators import generate_scenario  # noqa: E402
 from avo_ismc.core.simulation import run_reference  # noqa: E402
 
 

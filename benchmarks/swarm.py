@@ -44,10 +44,10 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'))
 
 from avo_ismc.analysis import json_ready as finite  # noqa: E402
-from avo_ismc.core.fleet import run_fleet  # noqa: E402
-from avo_ismc.core.fleet_scenario import antipodal  # noqa: E402
+from avo_ismc.core.generators import antipodal  # noqa: E402
+from avo_ismc.core.metrics import run_metrics  # noqa: E402
 from avo_ismc.core.scenario import save_scenario  # noqa: E402
-from avo_ismc.fleet_analysis import fleet_metrics_of  # noqa: E402
+from avo_ismc.core.simulation import run_reference  # noqa: E402
 
 #: RVO2-3D time until all arrive [s], measured here (../shared/anchors/README.md)
 ANCHOR_S = {2: 13.44, 4: 20.96, 8: 22.35, 16: 23.80, 32: 30.46}
@@ -55,20 +55,21 @@ TIME_RATIO_TARGET = 1.25
 DECISION_TARGET_MS = 1.5
 
 
-def figures(metrics, scenario, wall_s, n):
-    """Return the reported figures of one case."""
-    per = metrics['per_vehicle'].values()
+def figures(run, scenario, wall_s, n):
+    """Return the reported figures of one case (in process or read back)."""
+    metrics = run_metrics(run)
+    fleet = metrics['fleet']
+    per = fleet['per_vehicle'].values()
     decisions = [row['median_decision_ms'] for row in per if 'median_decision_ms' in row]
     band = float(np.linalg.norm(scenario.params.sliding_band_mps()))
     out = dict(vehicles=n, obstacles=len(scenario.obstacles),
                reciprocity=scenario.params.guidance.reciprocity,
-               time_all_arrived_s=metrics['time_all_arrived_s'],
-               min_pair_clearance_mm=1e3 * metrics['min_pair_clearance_m'],
-               min_obstacle_clearance_mm=1e3 * metrics['min_obstacle_clearance_m'],
+               time_all_arrived_s=metrics['time_to_target_s'],
+               min_pair_clearance_mm=1e3 * fleet['min_pair_clearance_m'],
+               min_obstacle_clearance_mm=1e3 * fleet['min_obstacle_clearance_m'],
                max_speed_mps=metrics['max_speed_mps'],
                speed_bound_mps=scenario.params.guidance.v_max_mps + band,
-               contact_steps=metrics['pair_contact_steps'] + metrics['obstacle_contact_steps'],
-               late=metrics['late'],
+               contact_steps=metrics['collision_steps'], late=fleet['late'],
                median_decision_ms=float(np.median(decisions)) if decisions else None,
                max_vehicle_median_decision_ms=max(decisions) if decisions else None,
                empty_set_decisions=metrics['empty_set_decisions'], wall_s=wall_s)
@@ -82,9 +83,9 @@ def in_process(n, reciprocity=0.5, with_obstacles=False):
     """Run one swap in process; return (figures, result)."""
     scenario = antipodal(n, reciprocity=reciprocity, with_obstacles=with_obstacles)
     start = time.perf_counter()
-    result = run_fleet(scenario, 'ismc')
+    result = run_reference(scenario, 'ismc')
     wall = time.perf_counter() - start
-    return figures(fleet_metrics_of(result), scenario, wall, n), result
+    return figures(result, scenario, wall, n), result
 
 
 def kernels(n):
@@ -96,7 +97,7 @@ def kernels(n):
         scenario = dataclasses.replace(scenario, params=dataclasses.replace(
             scenario.params, guidance=guidance))
         start = time.perf_counter()
-        runs[kernel] = run_fleet(scenario, 'ismc')
+        runs[kernel] = run_reference(scenario, 'ismc')
         out[f'wall_s_{kernel}'] = time.perf_counter() - start
     out['compiled_over_numpy'] = out['wall_s_numpy'] / out['wall_s_compiled']
     a, b = runs['numpy'].r, runs['compiled'].r
@@ -108,7 +109,7 @@ def kernels(n):
 
 def over_dds(n, processes, reference, root):
     """Run the swap of ``n`` through the orchestrator; compare with ``reference``."""
-    from avo_ismc.fleet_bag import read_fleet_run
+    from avo_ismc.bag_io import read_run
     scenario = antipodal(n)
     path = os.path.join(root, f'antipodal_{n}.yaml')
     save_scenario(scenario, path)
@@ -120,13 +121,13 @@ def over_dds(n, processes, reference, root):
     if proc.returncode != 0:
         raise RuntimeError(f'orchestrator exited {proc.returncode}:\n{proc.stderr[-2000:]}')
     lines = proc.stdout.strip().splitlines()
-    rec = read_fleet_run(lines[-1][len('bag: '):])
-    out = figures(fleet_metrics_of(rec), scenario, wall, n)
+    rec = read_run(lines[-1][len('bag: '):])
+    out = figures(rec, scenario, wall, n)
     same = rec.r.shape == reference.r.shape
     out['max_position_difference_m'] = (float(np.abs(rec.r - reference.r).max()) if same
                                         else None)
     out['rows'] = [len(rec.t), len(reference.t)]
-    speed = [line for line in lines if line.startswith('speed:')]
+    speed = [line.strip() for line in lines if line.strip().startswith('speed ')]
     out['speed_line'] = speed[0] if speed else ''
     out['real_time_factor'] = (len(rec.t) - 1) * scenario.params.simulation.dt_s / wall
     return out

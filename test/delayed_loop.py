@@ -22,6 +22,9 @@ class DelayedLoop(ClosedLoop):
     def __init__(self, scenario, method, obstacle_delay_steps, command_delay_steps,
                  velocity_change_mps):
         super().__init__(scenario, method)
+        # one vehicle: its commander, controller and target (the state stays (1, 3))
+        self.commander, self.controller = self.commanders[0], self.controllers[0]
+        self.target = self.target[0]
         self.obstacle_delay, self.command_delay = obstacle_delay_steps, command_delay_steps
         self.velocity_change = velocity_change_mps
         self.commands = []          # (v_bar, v_bar_dot) of each decision, by step
@@ -37,7 +40,7 @@ class DelayedLoop(ClosedLoop):
         latency = latency_margin_m(p.guidance.v_max_mps, p.guidance.delta_s, delay)
         change = obstacle_change_margin_m(self.velocity_change, min(age, t), delay, self.dt)
         radius = self.obstacles.radius + latency + change
-        r, v = self.state.r, self.state.v
+        r, v = self.state.r[0], self.state.v[0]
         cmd = self.commander.command(r, v, self.target, brought, seen_vel, radius, self.dt)
         self.commands.append((cmd.v_bar, cmd.v_bar_dot))
         j = k - self.command_delay

@@ -14,6 +14,7 @@ import yaml
 
 from avo_ismc import analysis
 from avo_ismc.bag_io import read_run
+from avo_ismc.core.metrics import run_metrics
 from avo_ismc.core.scenario import load_scenario, Obstacle, scenario_to_dict
 from avo_ismc.recording import BagWriter, RUN_METADATA
 from avo_ismc.ros import conversions
@@ -74,7 +75,7 @@ def synthetic(tmp_path_factory):
 
 
 def test_metrics_of_a_synthetic_bag_match_the_known_answers(synthetic):
-    m = analysis.metrics_of_recording(read_run(synthetic['ismc']))
+    m = run_metrics(read_run(synthetic['ismc']), 0.1)
     assert m['method'] == 'ismc' and m['steps'] == 200
     assert m['reached'] and m['time_to_target_s'] == pytest.approx(1.40)
     assert m['min_clearance_m'] == pytest.approx(-0.1, abs=1e-12)
@@ -92,7 +93,7 @@ def test_metrics_of_a_synthetic_bag_match_the_known_answers(synthetic):
 
 
 def test_figures_have_the_papers_panels(synthetic, tmp_path):
-    series = {m: analysis.series_of_recording(read_run(b)) for m, b in synthetic.items()}
+    series = {m: read_run(b) for m, b in synthetic.items()}
     for method in ('ismc', 'avo'):
         path = tmp_path / f'{method}.png'
         fig = analysis.method_figure(series[method], str(path))
@@ -112,7 +113,7 @@ def _line(ax, label):
 
 def test_the_plotted_data_is_the_flight_of_the_bag(synthetic, tmp_path):
     """The panels' lines against the synthetic flight's known answers (write_synthetic_bag)."""
-    series = analysis.series_of_recording(read_run(synthetic['ismc']))
+    series = read_run(synthetic['ismc'])
     fig = analysis.method_figure(series, str(tmp_path / 'ismc.png'))
     k = np.arange(201)
     t = k * 0.01

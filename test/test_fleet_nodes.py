@@ -15,10 +15,10 @@ import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from avo_ismc.core.fleet import run_fleet
-from avo_ismc.core.fleet_scenario import antipodal
+from avo_ismc.bag_io import read_run
+from avo_ismc.core.generators import antipodal
 from avo_ismc.core.scenario import save_scenario
-from avo_ismc.fleet_bag import read_fleet_run
+from avo_ismc.core.simulation import run_reference
 from ros_helpers import config_errors, repo_env
 import rosbag2_v9
 
@@ -34,7 +34,7 @@ def _orchestrate(out, *args, timeout=900):
 
 @pytest.fixture(scope='module')
 def reference():
-    return run_fleet(antipodal(N), 'ismc', t_final_s=LIMIT_S)
+    return run_reference(antipodal(N), 'ismc', t_final_s=LIMIT_S)
 
 
 @pytest.fixture(scope='module', params=['node', 'vehicle'])
@@ -71,7 +71,7 @@ def test_a_fleet_over_dds_equals_the_in_process_loop(fleet_run, reference):
     layout, bag, stdout = fleet_run
     assert f'4 vehicles ({layout} processes)' in stdout
     by_topic = _read_with_rosbags(bag)
-    k = reference.u.shape[0]
+    k = reference.steps
     assert k == int(round(LIMIT_S / 0.01))
     for i, vid in enumerate(reference.ids):
         odom = sorted(by_topic[f'/{vid}/odom'], key=lambda x: x[0])
@@ -82,13 +82,13 @@ def test_a_fleet_over_dds_equals_the_in_process_loop(fleet_run, reference):
         target = sorted(by_topic[f'/{vid}/target_vel'], key=lambda x: x[0])
         v_check = np.array([[m.twist.linear.x, m.twist.linear.y, m.twist.linear.z]
                             for _, m in target])
-        assert np.abs(v_check - reference.v_check[:, i]).max() <= 1e-9
+        assert np.abs(v_check - reference.v_check[:k, i]).max() <= 1e-9
         wrench = sorted(by_topic[f'/{vid}/wrench'], key=lambda x: x[0])
         u = np.array([[m.wrench.force.x, m.wrench.force.y, m.wrench.force.z]
                       for _, m in wrench])
-        assert np.abs(u - reference.u[:, i]).max() <= 1e-9
+        assert np.abs(u - reference.u[:k, i]).max() <= 1e-9
     # the package's own reader gives the same
-    rec = read_fleet_run(bag)
+    rec = read_run(bag)
     assert rec.ids == reference.ids and np.abs(rec.r - reference.r).max() <= 1e-9
 
 
@@ -96,7 +96,7 @@ def test_a_fleet_over_dds_equals_the_in_process_loop(fleet_run, reference):
 def test_one_bag_holds_every_vehicles_topics_once_per_step(fleet_run, reference):
     layout, bag, _ = fleet_run
     by_topic = _read_with_rosbags(bag)
-    k = reference.u.shape[0]
+    k = reference.steps
     steps = np.arange(k) * 10_000_000
     for vid in reference.ids:
         assert [t for t, _ in by_topic[f'/{vid}/odom']] == list(np.arange(k + 1) * 10_000_000)
@@ -178,8 +178,8 @@ def test_a_dead_vehicle_process_is_named_and_the_fleet_bag_stays_readable(tmp_pa
     os.kill(pid, 9)
     out, err = proc.communicate(timeout=deadline.left() + 30)
     assert proc.returncode == 1 and 'node /v01 died' in err, err
-    rec = read_fleet_run(out.strip().splitlines()[-1][len('bag: '):])
-    assert rec.ids == ['v00', 'v01', 'v02', 'v03'] and len(rec.t) > 10
+    rec = read_run(out.strip().splitlines()[-1][len('bag: '):])
+    assert rec.ids == ('v00', 'v01', 'v02', 'v03') and len(rec.t) > 10
     assert _vehicle_process_pid(runs, 'v00') is None, 'orphan vehicle processes'
 
 
@@ -192,10 +192,10 @@ def test_analyze_gives_per_vehicle_metrics_and_a_3d_figure_of_a_fleet_bag(
                            str(tmp_path)], env=repo_env(), capture_output=True, text=True,
                           timeout=300)
     assert proc.returncode == 0, proc.stderr
-    assert '4 vehicles' in proc.stdout and 'min pairwise clearance' in proc.stdout
+    assert 'vehicles              : 4' in proc.stdout and 'min pair clearance' in proc.stdout
     out = tmp_path / os.path.basename(bag)
-    metrics = json.loads((out / 'metrics.json').read_text())
-    assert sorted(metrics['per_vehicle']) == reference.ids
+    metrics = json.loads((out / 'metrics.json').read_text())['fleet']
+    assert sorted(metrics['per_vehicle']) == list(reference.ids)
     gap = np.linalg.norm(reference.r[:, 0] - reference.r[:, 1], axis=-1) - 1.0
     assert metrics['per_vehicle']['v00']['min_pair_clearance_m'] <= gap.min() + 1e-9
     assert metrics['pair_contact_steps'] == 0 and metrics['vehicles'] == N

@@ -24,8 +24,7 @@ if __name__ == '__main__':      # the source tree's package, not an installed co
 
 from avo_ismc import campaign  # noqa: E402
 from avo_ismc.cli import simulate  # noqa: E402
-from avo_ismc.core.fleet import run_fleet  # noqa: E402
-from avo_ismc.core.fleet_scenario import antipodal  # noqa: E402
+from avo_ismc.core.generators import antipodal  # noqa: E402
 from avo_ismc.core.scenario import default_scenario_path, load_scenario  # noqa: E402
 from avo_ismc.core.simulation import run_reference  # noqa: E402
 
@@ -53,8 +52,16 @@ GOLDEN = {
 
 
 def digest_arrays(result, names=SERIES):
-    """Return ``{name: sha256}`` of the named arrays of a result, as little-endian float64."""
-    return {name: hashlib.sha256(np.ascontiguousarray(getattr(result, name), dtype='<f8')
+    """
+    Return ``{name: sha256}`` of the named series of a run, as little-endian float64.
+
+    A per-step series is hashed without its final row, which is NaN (no step follows t_K):
+    the K rows that were taken.
+    """
+    def rows(name):
+        value = getattr(result, name)
+        return value if name in ('r', 'v') else value[:result.steps]
+    return {name: hashlib.sha256(np.ascontiguousarray(rows(name), dtype='<f8')
                                  .tobytes()).hexdigest() for name in names}
 
 
@@ -72,7 +79,7 @@ def paper_runs():
 
 def fleet_run():
     """Return the digests of a 4-vehicle antipodal swap among obstacles, its first 6 s."""
-    result = run_fleet(antipodal(4, with_obstacles=True), 'ismc', t_final_s=6.0)
+    result = run_reference(antipodal(4, with_obstacles=True), 'ismc', t_final_s=6.0)
     return {f'antipodal-4 {name}': value for name, value in digest_arrays(result).items()}
 
 

@@ -24,7 +24,8 @@ from avo_ismc.core.exact_avo import ExactAvo
 from avo_ismc.core.guidance import AvoGuidance
 from avo_ismc.core.params import GuidanceParams
 from avo_ismc.core.reciprocal import Peers
-from avo_ismc.core.scenario import default_scenario_path, generate_scenario, load_scenario
+from avo_ismc.core.generators import generate_scenario
+from avo_ismc.core.scenario import default_scenario_path, load_scenario
 from avo_ismc.core.simulation import ClosedLoop, run_reference
 
 REPO = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
@@ -56,10 +57,10 @@ def run_states(scenario, t_first_s, t_final_s, every):
     for k in range(int(round(t_final_s / loop.dt))):
         if k * loop.dt >= t_first_s and k % every == 0:
             pos, vel = loop.obstacles.state(k * loop.dt)
-            states.append((loop.state.r.copy(), loop.commander.filter.v_bar.copy(),
-                           loop.target.copy(), pos, vel, loop.obstacles.radius.copy(),
+            states.append((loop.state.r[0].copy(), loop.commanders[0].filter.v_bar.copy(),
+                           loop.target[0].copy(), pos, vel, loop.obstacles.radius.copy(),
                            previous))
-        previous = loop.step(k)['v_check'].copy()
+        previous = loop.step(k)['v_check'][0].copy()
         if np.linalg.norm(loop.state.r - loop.target) <= 0.1:
             break
     return states
@@ -218,7 +219,8 @@ def test_the_paper_run_is_the_same_closed_loop_with_both_kernels():
         assert len(a.t) == len(b.t) > 1000
         # bit for bit: the sliding mode's sign() would turn any last bit into another run
         for field in ('r', 'v', 'u', 'v_bar', 'v_check'):
-            assert np.array_equal(getattr(b, field), getattr(a, field)), f'{method}: {field}'
+            assert np.array_equal(getattr(b, field), getattr(a, field), equal_nan=True), \
+                f'{method}: {field}'
 
 
 def test_without_numba_the_compiled_kernel_falls_back_to_numpy_and_says_why():

@@ -65,9 +65,9 @@ def test_lockstep_run_over_dds_reproduces_the_reference_loop(lockstep_run):
     assert np.max(np.abs(rec.r - ref.r)) <= 1e-9
     np.testing.assert_array_equal(rec.t_ns, np.arange(len(ref.t)) * 10_000_000)
     k = ref.steps
-    assert np.max(np.abs(rec.v_check[:k] - ref.v_check)) <= 1e-9
-    assert np.max(np.abs(rec.u[:k] - ref.u)) <= 1e-9
-    assert np.max(np.abs(rec.d[:k] - ref.d)) <= 1e-12
+    assert np.max(np.abs(rec.v_check[:k] - ref.v_check[:k])) <= 1e-9
+    assert np.max(np.abs(rec.u[:k] - ref.u[:k])) <= 1e-9
+    assert np.max(np.abs(rec.d[:k] - ref.d[:k])) <= 1e-12
     assert np.max(np.abs(rec.obstacle_position - ref.obstacle_position)) <= 1e-12
     assert 'reached target        : yes' in stdout
 
@@ -336,7 +336,7 @@ def test_a_namespace_moves_every_topic_and_the_lockstep_run_is_the_same(tmp_path
         assert stamps == [k * 10_000_000 for k in range(len(ref.t))]
         r = np.array([[m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z]
                       for _, m in odom])
-        assert np.max(np.abs(r - ref.r)) <= 1e-9
+        assert np.max(np.abs(r - ref.r[:, 0])) <= 1e-9
     finally:
         codes = [stop(p) for p in procs]
         obs.close()
@@ -427,13 +427,14 @@ def test_realtime_mode_runs_on_wall_clock_timers(tmp_path):
     assert proc.returncode == 0, proc.stdout + proc.stderr
     bag = proc.stdout.strip().splitlines()[-1][len('bag: '):]
     rec = read_run(bag)
+    r, v, deadlines = rec.r[:, 0], rec.v[:, 0], rec.recording.deadlines
     assert len(rec.t) > 100                   # about 100 Hz for 4 s
-    assert np.all(np.isfinite(rec.r))
-    assert rec.r[-1, 0] - rec.r[0, 0] > 0.5   # flying towards the target
+    assert np.all(np.isfinite(r))
+    assert r[-1, 0] - r[0, 0] > 0.5           # flying towards the target
     # asynchronous nodes give no exact tracking, and on a loaded 2-core machine a node can
     # stall for tens of milliseconds; the loop stays bounded
-    assert np.linalg.norm(rec.v, axis=1).max() < 2 * 1.5
-    np.testing.assert_array_equal(rec.r[0], [0.0, 0.0, 5.0])   # held until the first wrench
+    assert np.linalg.norm(v, axis=1).max() < 2 * 1.5
+    np.testing.assert_array_equal(r[0], [0.0, 0.0, 5.0])   # held until the first wrench
     # times count from the plant's start, and the plant keeps to the clock: one step of
     # 0.01 s for each 0.01 s of the run (late ticks integrate the steps they missed)
     assert 0.0 < rec.t[0] <= 0.2 and 3.5 < rec.t[-1] <= 4.2
@@ -443,8 +444,8 @@ def test_realtime_mode_runs_on_wall_clock_timers(tmp_path):
         line = next(x for x in proc.stdout.splitlines() if x.strip().startswith(node))
         assert ' Hz, ' in line and 'periods missed' in line, line
         assert ('p99 latency' in line) == (node in ('guidance', 'velocity_controller')), line
-        assert 50 < rec.deadlines[node]['rate_hz'] < 110, (node, rec.deadlines[node])
-    degraded = any(rec.deadlines[n]['miss_pct'] > 1.0 for n in rec.deadlines)
+        assert 50 < deadlines[node]['rate_hz'] < 110, (node, deadlines[node])
+    degraded = any(deadlines[n]['miss_pct'] > 1.0 for n in deadlines)
     assert ('DEGRADED' in proc.stdout) == degraded
     rosbag2_v9.check_bag(bag)
 
@@ -461,7 +462,7 @@ def test_scenario_without_obstacles_runs_over_dds(tmp_path):
     assert proc.returncode == 0, proc.stdout + proc.stderr
     rec = read_run(proc.stdout.strip().splitlines()[-1][len('bag: '):])
     ref = run_reference(empty, 'ismc', t_final_s=1.0)
-    assert len(rec.t) == 101 and rec.obstacle_ids == []
+    assert len(rec.t) == 101 and rec.obstacle_ids == ()
     assert np.max(np.abs(rec.r - ref.r)) <= 1e-9
 
 
@@ -486,12 +487,12 @@ def test_waypoints_are_flown_through_goal_pose_and_the_last_one_ends_the_run(tmp
     assert watch.startswith(f'watch it from another terminal: export ROS_DOMAIN_ID={domain} '
                             'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST'), watch
     bag = proc.stdout.strip().splitlines()[-1][len('bag: '):]
-    rec = read_run(bag)
+    r = read_run(bag).r[:, 0]
     # it passed each waypoint within the tolerance, in order, and stopped at the last one
-    passed = [int(np.argmax(np.linalg.norm(rec.r - w, axis=1) <= 0.1)) for w in waypoints]
-    assert all(np.linalg.norm(rec.r[k] - w) <= 0.1 for k, w in zip(passed, waypoints))
+    passed = [int(np.argmax(np.linalg.norm(r - w, axis=1) <= 0.1)) for w in waypoints]
+    assert all(np.linalg.norm(r[k] - w) <= 0.1 for k, w in zip(passed, waypoints))
     assert passed == sorted(passed) and passed[0] > 0
-    assert np.linalg.norm(rec.r[-1] - waypoints[-1]) <= 0.1
+    assert np.linalg.norm(r[-1] - waypoints[-1]) <= 0.1
     # the goals on the wire, as the guidance took them (recorded, in order)
     by_topic = {}
     with AnyReader([pathlib.Path(bag)],
@@ -619,4 +620,4 @@ def test_two_runs_at_once_use_different_domains(tmp_path):
     for out, _ in outs:
         rec = read_run(out.strip().splitlines()[-1][len('bag: '):])
         # each bag holds its own run only: one odom per step, no message of the other run
-        assert len(rec.t) == 101 and rec.counts['/odom'] == 101
+        assert len(rec.t) == 101 and rec.recording.counts['/odom'] == 101

@@ -6,12 +6,12 @@ import pytest
 from avo_ismc.core.avo.conservative import ConservativeAvoTest
 from avo_ismc.core.avo.search import uniform_ball
 from avo_ismc.core.dynamics import gamma
-from avo_ismc.core.fleet import run_fleet
-from avo_ismc.core.fleet_scenario import fleet_params
+from avo_ismc.core.generators import fleet_params
+from avo_ismc.core.metrics import run_metrics
 from avo_ismc.core.params import GuidanceParams
 from avo_ismc.core.reciprocal import pair_constraints, predicted_reference, relative_hulls
 from avo_ismc.core.scenario import Scenario, VehicleSpec
-from avo_ismc.fleet_analysis import fleet_metrics_of
+from avo_ismc.core.simulation import run_reference
 
 G = GuidanceParams()
 RHO = 1.0 + 2 * 1e-3
@@ -114,14 +114,14 @@ def _head_on(reciprocity):
 
 @pytest.mark.parametrize('reciprocity', [0.5, 1.0])
 def test_an_exact_head_on_does_not_deadlock_and_stays_symmetric(reciprocity):
-    res = run_fleet(_head_on(reciprocity), 'ismc', t_final_s=30.0)
-    m = fleet_metrics_of(res)
-    assert res.reached and m['pair_contact_steps'] == 0
-    assert m['time_all_arrived_s'] < 1.25 * 12.0 / G.v_max_mps + 2.0
+    res = run_reference(_head_on(reciprocity), 'ismc', t_final_s=30.0)
+    m = run_metrics(res)
+    assert res.reached and m['fleet']['pair_contact_steps'] == 0
+    assert m['time_to_target_s'] < 1.25 * 12.0 / G.v_max_mps + 2.0
     # the tie-break is mirrored: where they meet, each has sidestepped to its own side
     meet = int(np.argmin(np.abs(res.r[:, 0, 0] - res.r[:, 1, 0])))
     side_a, side_b = res.r[meet, 0, 1:] - [0.0, 5.0], res.r[meet, 1, 1:] - [0.0, 5.0]
     assert side_a @ side_b < 0.0
     assert np.linalg.norm(side_a - side_b) >= 1.0
-    again = run_fleet(_head_on(reciprocity), 'ismc', t_final_s=30.0)
+    again = run_reference(_head_on(reciprocity), 'ismc', t_final_s=30.0)
     assert np.array_equal(res.r, again.r)

@@ -7,9 +7,11 @@ import numpy as np
 import pytest
 import yaml
 
+from avo_ismc.core.generators import antipodal, crossing, generate_scenario
 from avo_ismc.core.scenario import (DEFAULT_SEED, ObstacleField, ScenarioError,
-                                    default_scenario_path, generate_scenario, load_scenario,
-                                    save_scenario, scenario_to_dict)
+                                    default_scenario_path, load_scenario, save_scenario,
+                                    scenario_to_dict)
+from avo_ismc.core.simulation import run_reference
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PAPER_FILE = os.path.join(REPO, 'config', 'paper_scenario.yaml')
@@ -143,7 +145,6 @@ def test_params_are_frozen(paper):
 
 
 def test_a_fleet_scenario_round_trips_and_the_single_vehicle_format_is_unchanged(tmp_path):
-    from avo_ismc.core.fleet_scenario import antipodal, crossing
     for sc in (antipodal(4, with_obstacles=True), crossing(3, 2)):
         path = tmp_path / f'{sc.name}.yaml'
         save_scenario(sc, str(path))
@@ -159,7 +160,6 @@ def test_a_fleet_scenario_round_trips_and_the_single_vehicle_format_is_unchanged
 
 
 def test_antipodal_places_the_anchors_sphere_and_keeps_obstacles_off_the_starts():
-    from avo_ismc.core.fleet_scenario import antipodal
     sc = antipodal(8, radius_m=8.0, with_obstacles=True)
     starts = np.array([v.start_position_m for v in sc.vehicles])
     targets = np.array([v.target_position_m for v in sc.vehicles])
@@ -174,7 +174,6 @@ def test_antipodal_places_the_anchors_sphere_and_keeps_obstacles_off_the_starts(
 
 
 def _fleet_dict():
-    from avo_ismc.core.fleet_scenario import antipodal
     return scenario_to_dict(antipodal(2))
 
 
@@ -197,8 +196,12 @@ def test_bad_fleet_files_name_the_vehicle_and_key(tmp_path, mutate, message):
         load_scenario(_write(tmp_path, data))
 
 
-def test_the_single_vehicle_loop_refuses_a_fleet_scenario():
-    from avo_ismc.core.fleet_scenario import antipodal
-    from avo_ismc.core.simulation import run_reference
-    with pytest.raises(ValueError, match='multi-vehicle scenario .*run_fleet'):
-        run_reference(antipodal(2), 'ismc')
+def test_one_vehicle_listed_flies_as_the_single_vehicle_of_the_same_task():
+    single = generate_scenario(seed=3)
+    (spec,) = single.fleet()
+    listed = dataclasses.replace(single, vehicles=(dataclasses.replace(spec, id='uav1'),))
+    a = run_reference(single, 'ismc', t_final_s=2.0)
+    b = run_reference(listed, 'ismc', t_final_s=2.0)
+    assert a.ids == ('vehicle',) and b.ids == ('uav1',)
+    np.testing.assert_array_equal(a.r, b.r)
+    np.testing.assert_array_equal(a.u, b.u)

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from avo_ismc.core.metrics import summarize
-from avo_ismc.core.scenario import generate_scenario, load_scenario
+from avo_ismc.core.generators import generate_scenario
+from avo_ismc.core.scenario import load_scenario
 from avo_ismc.core.simulation import ClosedLoop, run_reference
 
 
@@ -19,8 +20,8 @@ def runs(paper):
 
 
 def test_proposed_method_is_collision_free_and_within_the_speed_bound(paper, runs):
-    res = runs['ismc']
-    s = summarize(res)
+    s = summarize(runs['ismc'])
+    res = runs['ismc'].vehicle(0)
     p = paper.params
     band = p.simulation.dt_s * (np.asarray(p.controller.k_gain_n)
                                 + p.disturbance.d_max_n) / p.vehicle.mass_kg
@@ -35,8 +36,8 @@ def test_proposed_method_is_collision_free_and_within_the_speed_bound(paper, run
 
 
 def test_baseline_violates_the_speed_bound(paper, runs):
-    res = runs['avo']
-    s = summarize(res)
+    s = summarize(runs['avo'])
+    res = runs['avo'].vehicle(0)
     v_max = paper.params.guidance.v_max_mps
     assert s.reached
     # its target velocities are inside the bound, its real speed is not: about delta d / m
@@ -46,10 +47,14 @@ def test_baseline_violates_the_speed_bound(paper, runs):
 
 
 def test_time_series_shapes_and_timing(paper, runs):
-    res = runs['ismc']
-    k = res.steps
-    assert res.t.shape == (k + 1,) and res.r.shape == (k + 1, 3)
-    assert res.u.shape == (k, 3) and res.obstacle_position.shape == (k + 1, 45, 3)
+    run = runs['ismc']
+    k = run.steps
+    assert run.t.shape == (k + 1,) and run.r.shape == (k + 1, 1, 3)
+    assert run.u.shape == (k + 1, 1, 3) and run.obstacle_position.shape == (k + 1, 45, 3)
+    assert np.isnan(run.u[-1]).all() and np.isfinite(run.u[:-1]).all()   # no step after t_K
+    np.testing.assert_array_equal(run.t_ns, np.arange(k + 1) * 10_000_000)
+    res = run.vehicle(0)
+    assert res.r.shape == (k + 1, 3) and res.u.shape == (k, 3)
     np.testing.assert_allclose(np.diff(res.t), 0.01, atol=1e-12)
     np.testing.assert_array_equal(res.v_bar[0], paper.start_velocity_mps)
     # the recorded disturbance is the paper's at every step

@@ -7,14 +7,14 @@
     analyze --campaign N [--seed S] [--jobs J | --scheduler tcp://HOST:PORT] [--dds]
             [--time-limit S] [--vehicles V] [--out DIR]
 
-A bag of several vehicles gets per-vehicle metrics, the pairwise minimum clearance and a 3-D
-figure of the trajectories with a top view (:mod:`avo_ismc.fleet_analysis`).
+A bag of several vehicles also gets the pair clearances and each vehicle's figures in its
+metrics, and its figure shows the 3-D trajectories with a top view.
 
 With bags it reads only the bags (the topics, and the run's ``avo_ismc.run`` metadata record
 for the target, v_max and the radii). For each bag it writes ``<out>/<bag name>/metrics.json`` and
-``figure.png`` (the layout of the paper's Figure 3 for an ismc run, Figure 4 for a baseline run)
-and prints a table. Given one bag of each method it also writes ``comparison.md`` and
-``comparison.png``.
+``figure.png`` (for one vehicle the layout of the paper's Figure 3 for an ismc run, Figure 4 for
+a baseline run) and prints a table. Given one bag of each method (one vehicle each) it also
+writes ``comparison.md`` and ``comparison.png``.
 
 With ``--campaign N`` it runs seeds S..S+N-1 with both methods (in process; ``--dds`` runs each
 case through the orchestrator), each case a task of a Dask cluster: the one at ``--scheduler``,
@@ -53,53 +53,35 @@ def build_parser():
     return p
 
 
-def _is_fleet_bag(bag):
-    from avo_ismc.bag_io import read_run_scenario
-    return read_run_scenario(bag)[1].is_fleet
-
-
-def _analyse_fleet_bag(bag, out):
-    from avo_ismc import fleet_analysis
-    from avo_ismc.fleet_bag import read_fleet_run
-    rec = read_fleet_run(bag)
-    metrics = fleet_analysis.fleet_metrics_of(rec)
-    os.makedirs(out, exist_ok=True)
-    analysis.write_json(metrics, os.path.join(out, 'metrics.json'))
-    fleet_analysis.fleet_figure(rec, os.path.join(out, 'figure.png'), metrics)
-    print(f'{bag}: {out}/metrics.json, {out}/figure.png')
-    print(fleet_analysis.format_fleet_summary(metrics, rec.run.get('method', '')))
-
-
 def _analyse_bags(args):
     from avo_ismc.bag_io import read_run
-    columns, series = [], {}
+    from avo_ismc.core.metrics import fleet_lines, run_metrics
+    columns, single = [], {}
     for bag in args.bags:
         name = os.path.basename(os.path.normpath(bag))
         try:
-            if _is_fleet_bag(bag):
-                _analyse_fleet_bag(bag, os.path.join(args.out, name))
-                continue
             rec = read_run(bag)
-            metrics = analysis.metrics_of_recording(rec, args.tolerance)
+            metrics = run_metrics(rec, args.tolerance)
         except (OSError, ValueError, KeyError) as exc:
             print(f'analyze: {bag}: cannot analyse: {exc}', file=sys.stderr)
             return 2
         out = os.path.join(args.out, name)
         os.makedirs(out, exist_ok=True)
         analysis.write_json(metrics, os.path.join(out, 'metrics.json'))
-        s = analysis.series_of_recording(rec)
-        analysis.method_figure(s, os.path.join(out, 'figure.png'))
+        analysis.figure(rec, os.path.join(out, 'figure.png'), metrics)
         columns.append((f'{metrics["method"]} ({name})', metrics))
-        series.setdefault(metrics['method'], s)
+        if len(rec.ids) == 1:
+            single.setdefault(metrics['method'], rec)
         print(f'{bag}: {out}/metrics.json, {out}/figure.png')
-    if not columns:
-        return 0
     print(analysis.format_table(columns))
+    for title, metrics in columns:
+        if 'fleet' in metrics:
+            print('\n'.join([f'{title}:'] + fleet_lines(metrics['fleet'])))
     methods = [m['method'] for _, m in columns]
-    if len(columns) == 2 and sorted(methods) == ['avo', 'ismc']:
+    if len(columns) == 2 and sorted(methods) == ['avo', 'ismc'] and len(single) == 2:
         with open(os.path.join(args.out, 'comparison.md'), 'w', encoding='utf-8') as f:
             f.write(analysis.format_table(columns, markdown=True) + '\n')
-        analysis.comparison_figure(series, os.path.join(args.out, 'comparison.png'))
+        analysis.comparison_figure(single, os.path.join(args.out, 'comparison.png'))
         print(f'comparison: {args.out}/comparison.md, {args.out}/comparison.png')
     return 0
 

@@ -6,8 +6,8 @@ Example::
     ros2 run avo_ismc simulate                       # the paper's scenario, both methods
     ros2 run avo_ismc simulate --method ismc --scenario my.yaml --json out.json
 
-A scenario with ``vehicles`` runs every vehicle together (:func:`avo_ismc.core.fleet.run_fleet`)
-and prints the summary per vehicle, with the pairwise clearance.
+A scenario with ``vehicles`` runs every vehicle together and adds the pairwise clearance and
+each vehicle's figures to the summary.
 """
 
 import argparse
@@ -65,8 +65,6 @@ def main(argv=None):
           f'minimizer {scenario.params.guidance.minimizer}, '
           f'dt {scenario.params.simulation.dt_s} s)')
     methods = METHOD_NAMES if args.method == 'both' else (args.method,)
-    if scenario.is_fleet:
-        return _simulate_fleet(scenario, path, methods, args)
     summaries = []
     for method in methods:
         result = run_reference(scenario, method, t_final_s=args.time_limit)
@@ -78,28 +76,8 @@ def main(argv=None):
               flush=True)
     if args.json:
         with open(args.json, 'w', encoding='utf-8') as f:
-            json.dump({'scenario': path, 'runs': [s.as_dict() for s in summaries]}, f,
-                      indent=2, allow_nan=True)
-    return 0
-
-
-def _simulate_fleet(scenario, path, methods, args):
-    """Run every vehicle of a multi-vehicle scenario in process, once per method."""
-    from avo_ismc.analysis import write_json
-    from avo_ismc.core.fleet import run_fleet
-    from avo_ismc.fleet_analysis import fleet_metrics_of, format_fleet_summary
-    runs = []
-    for method in methods:
-        result = run_fleet(scenario, method, t_final_s=args.time_limit)
-        metrics = fleet_metrics_of(result)
-        runs.append(dict(method=method, **metrics))
-        print(format_fleet_summary(metrics, get_method(method).label))
-        steps = max(1, metrics['steps'])
-        print(f'  wall time per step    : {1e3 * result.wall_time_s / steps:.2f} ms for '
-              f'{metrics["vehicles"]} vehicles (real-time factor '
-              f'{result.t[-1] / max(result.wall_time_s, 1e-9):.2f})', flush=True)
-    if args.json:
-        write_json({'scenario': path, 'runs': runs}, args.json)
+            json.dump({'scenario': path, 'runs': [s.as_dict() for s in summaries]},
+                      f, indent=2, allow_nan=True)
     return 0
 
 

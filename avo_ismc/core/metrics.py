@@ -1,38 +1,57 @@
 """
-Run metrics of Section 4 from time series (of the reference loop or of a recording).
+Run metrics of Section 4, from a run's time series (in process or read back from a bag).
 
-The metrics of :func:`compute_metrics` (all SI, time in s):
+:func:`run_metrics` takes a :class:`~avo_ismc.core.simulation.RunResult` (V vehicles, V >= 1)
+and gives, all SI, time in s:
 
-* ``time_to_target_s``: the first instant within ``tolerance_m`` of the target (NaN if never).
-* ``min_clearance_m`` (overall) and ``min_clearance_per_obstacle_m``: distance - rho_AB.
-* ``collision_steps``, ``collision_time_s`` (steps x dt) and ``max_penetration_m``.
-* ``max_speed_mps`` and ``time_above_v_max_s``.
+* ``time_to_target_s``: the first instant at which every vehicle is within ``tolerance_m`` of
+  its target (NaN if never), as the RVO2-3D anchor counts arrival; ``reached``: there is one.
+* ``min_clearance_m``: min over time of distance - rho to everything a vehicle may touch
+  (the obstacles, and the other vehicles); ``min_clearance_per_obstacle_m`` and
+  ``closest_obstacle`` over the vehicles. ``collision_steps`` (instants with any overlap),
+  ``collision_time_s`` (steps x dt) and ``max_penetration_m``.
+* ``max_speed_mps`` over every vehicle and instant, and ``time_above_v_max_s``.
 * ``s_max_mps``, ``s_rms_mps`` and ``chattering_amplitude_mps`` of |s| = |v - vbar| over
-  t > 0. The chattering amplitude is the 99th percentile of |s(t)| over t > 0: the height of
-  the band that |s| chatters in, as in the paper's Figure 3(b), whose "maximum amplitude" is
+  t > 0 and the vehicles. The chattering amplitude is the 99th percentile of |s(t)|: the height
+  of the band that |s| chatters in, as in the paper's Figure 3(b), whose "maximum amplitude" is
   0.055 m/s, without the single worst sample. For the baseline, vbar is its command vcheck.
-* ``control_effort_ns``: the integral of |u| dt [N s]; ``max_abs_u_n``: max |u_i| per axis.
+* ``control_effort_ns``: the integral of |u| dt summed over the vehicles [N s];
+  ``max_abs_u_n``: max |u_i| per axis.
 * ``empty_set_decisions``: guidance decisions where no admissible velocity was found.
+
+With several vehicles, ``fleet`` adds the pair terms and each vehicle's own figures:
+
+* ``min_pair_clearance_m`` over time and pairs of ``|r_i - r_j| - r_i - r_j``, the
+  ``closest_pair`` and when, ``pair_contact_steps``; ``min_obstacle_clearance_m`` and
+  ``obstacle_contact_steps``;
+* ``late``: the vehicles not within tolerance by 3x their straight-line time
+  ``|target - start| / v_max`` (each one's first arrival counts; a run that ended sooner says
+  nothing of it), and ``not_arrived``: those never within it during the run;
+* ``per_vehicle``: each vehicle's arrival time, path length, max speed, min clearance to peers
+  and to obstacles, and (in process) its median decision time.
 
 :class:`RunSummary`, what ``simulate`` and the orchestrator print, is a subset of them.
 """
 
 from dataclasses import asdict, dataclass
 import math
+from typing import Optional
 
 import numpy as np
 
 CHATTER_PERCENTILE = 99.0
+#: A vehicle is late if it has not arrived by this many times its straight-line time.
+LATE_FACTOR = 3.0
+_CHUNK = 256
 
 
 @dataclass(frozen=True)
 class RunSummary:
     """
-    The figures ``simulate`` prints for one run.
+    The figures ``simulate`` and the orchestrator print for one run (module docstring).
 
-    ``min_clearance_m``: min over time and obstacles of |r_A - r_B| - rho_AB (negative means
-    overlap); ``collision_steps``: recorded instants with any overlap; ``max_s_norm_mps``:
-    max |v - vbar| after t = 0.
+    ``max_s_norm_mps``: max |v - vbar| after t = 0. ``fleet``: with several vehicles, the
+    ``fleet`` entry of :func:`run_metrics` (pairs, and each vehicle); None for one.
     """
 
     method: str
@@ -48,119 +67,198 @@ class RunSummary:
     max_s_norm_mps: float
     empty_set_decisions: int
     wall_time_s: float
+    fleet: Optional[dict] = None
 
     def as_dict(self):
-        """Return a JSON-ready dictionary."""
-        return asdict(self)
+        """Return a JSON-ready dictionary (without ``fleet`` for one vehicle)."""
+        out = asdict(self)
+        if self.fleet is None:
+            del out['fleet']
+        return out
 
 
-def clearances(r, obstacle_position, vehicle_radius, obstacle_radius):
-    """|r_A - r_B| - rho_AB for every instant and obstacle: (K+1, M) [m]."""
-    diff = np.asarray(r)[:, None, :] - np.asarray(obstacle_position)
-    rho = vehicle_radius + np.asarray(obstacle_radius)[None, :]
-    return np.linalg.norm(diff, axis=2) - rho
+def pair_clearances(r, radius):
+    """(K+1, P) clearance of every pair i < j at every instant, and the pairs (P, 2)."""
+    r = np.asarray(r, dtype=float)
+    radius = np.asarray(radius, dtype=float)
+    i, j = np.triu_indices(r.shape[1], 1)
+    gap = np.linalg.norm(r[:, i] - r[:, j], axis=-1) - (radius[i] + radius[j])[None]
+    return gap, np.stack([i, j], axis=1)
 
 
-def summarize(result) -> RunSummary:
-    """Summarise a :class:`~avo_ismc.core.simulation.RunResult` of the reference loop."""
-    sc = result.scenario
-    return summarize_series(
-        method=result.method, t=result.t, r=result.r, v=result.v, v_bar=result.v_bar,
-        obstacle_position=result.obstacle_position, obstacle_radius=result.obstacle_radius,
-        obstacle_ids=[o.id for o in sc.obstacles], vehicle_radius_m=sc.params.vehicle.radius_m,
-        v_max_mps=sc.params.guidance.v_max_mps, target=sc.target_position_m,
-        tolerance_m=sc.params.simulation.target_tolerance_m, admissible=result.admissible,
-        wall_time_s=result.wall_time_s)
+def obstacle_clearances(r, radius, obstacle_position, obstacle_radius):
+    """(K+1, V, M) distance - (r_vehicle + r_obstacle), every vehicle to every obstacle."""
+    r = np.asarray(r, dtype=float)
+    obs = np.asarray(obstacle_position, dtype=float)
+    rho = np.asarray(radius, dtype=float)[:, None] + np.asarray(obstacle_radius, dtype=float)
+    return np.linalg.norm(r[:, :, None] - obs[:, None], axis=-1) - rho[None]
 
 
-def summarize_series(method, t, r, v, v_bar, obstacle_position, obstacle_radius, obstacle_ids,
-                     vehicle_radius_m, v_max_mps, target, tolerance_m, admissible=None,
-                     wall_time_s=math.nan) -> RunSummary:
+def first_arrival(t, r, target, tolerance_m):
+    """(V,) the first instant each vehicle is within ``tolerance_m`` of its target (or NaN)."""
+    within = np.linalg.norm(np.asarray(r) - np.asarray(target)[None], axis=-1) <= tolerance_m
+    seen = within.any(axis=0)
+    first = np.argmax(within, axis=0)
+    return np.where(seen, np.asarray(t)[first], np.nan)
+
+
+def _obstacle_terms(r, radius, obstacle_position, obstacle_radius):
+    """Min clearance per instant (K+1,), per vehicle (V,), per obstacle (M,); NaN as none."""
+    k, n = r.shape[:2]
+    m = len(obstacle_radius)
+    per_instant, per_vehicle = np.full(k, np.inf), np.full(n, np.inf)
+    per_obstacle = np.full(m, np.inf)
+    if not m:
+        return per_instant, per_vehicle, per_obstacle
+    for lo in range(0, k, _CHUNK):     # bounded memory: (chunk, V, M) at a time
+        gap = obstacle_clearances(r[lo:lo + _CHUNK], radius, obstacle_position[lo:lo + _CHUNK],
+                                  obstacle_radius)
+        gap = np.where(np.isfinite(gap), gap, np.inf)
+        per_instant[lo:lo + _CHUNK] = gap.min(axis=(1, 2))
+        per_vehicle = np.minimum(per_vehicle, gap.min(axis=(0, 2)))
+        per_obstacle = np.minimum(per_obstacle, gap.min(axis=(0, 1)))
+    return per_instant, per_vehicle, per_obstacle
+
+
+def run_metrics(run, tolerance_m: float = None) -> dict:
     """
-    Summarise time series (states K+1 rows, commands per step) with :func:`compute_metrics`.
+    Return the metrics of a run as a JSON-ready dictionary (module docstring).
 
-    ``admissible`` (per decision) may be None when it was not recorded; the count is then -1.
+    Parameters
+    ----------
+    run : RunResult
+        The run's series; per-step rows from K on, and NaN rows, are ignored.
+    tolerance_m : float, optional
+        The distance to the target that counts as arrived [m]; the scenario's
+        ``simulation.target_tolerance_m`` by default.
+
+    Returns
+    -------
+    dict
+        The metrics; ``fleet`` only with several vehicles.
+
     """
-    m = compute_metrics(method, t, r, v, v_bar, None, obstacle_position, obstacle_ids,
-                        obstacle_radius, vehicle_radius_m, v_max_mps, target, tolerance_m,
-                        admissible)
+    p = run.scenario.params
+    tol = p.simulation.target_tolerance_m if tolerance_m is None else tolerance_m
+    v_max = p.guidance.v_max_mps
+    t, r, v = np.asarray(run.t, float), np.asarray(run.r, float), np.asarray(run.v, float)
+    target, radius = np.asarray(run.target, float), np.asarray(run.radius, float)
+    n, steps = r.shape[1], max(0, len(t) - 1)
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    dist = np.linalg.norm(r - target[None], axis=-1)
+    within = np.flatnonzero((dist <= tol).all(axis=1))
+    per_instant, per_vehicle, per_obstacle = _obstacle_terms(
+        r, radius, np.asarray(run.obstacle_position, float), run.obstacle_radius)
+    obstacle_contact = per_instant < 0.0
+    gap, pairs = pair_clearances(r, radius)         # (K+1, 0) for one vehicle
+    gap = np.where(np.isfinite(gap), gap, np.inf)
+    per_instant = np.minimum(per_instant, gap.min(axis=1, initial=np.inf))
+    in_collision = per_instant < 0.0
+    speed = np.linalg.norm(v, axis=-1)
+    k = min(len(run.v_bar), steps)
+    s = np.linalg.norm(v[:k] - np.asarray(run.v_bar, float)[:k], axis=-1)[1:]
+    s = s[np.isfinite(s)]
+    u = np.asarray(run.u, float)[:steps].reshape(-1, 3)
+    u = u[np.all(np.isfinite(u), axis=1)]
+    decided = np.asarray(run.admissible, float)[:steps]
+    ids = list(run.obstacle_ids)
+    out = {
+        'method': run.method,
+        'steps': int(steps),
+        'dt_s': dt,
+        'reached': bool(len(within)),
+        'time_to_target_s': float(t[within[0]]) if len(within) else math.nan,
+        'final_distance_to_target_m': float(dist[-1].max()) if len(dist) else math.nan,
+        'min_clearance_m': float(per_instant.min()) if len(t) else math.inf,
+        'closest_obstacle': ids[int(np.argmin(per_obstacle))] if ids else '',
+        'min_clearance_per_obstacle_m': dict(zip(ids, map(float, per_obstacle))),
+        'collision_steps': int(np.count_nonzero(in_collision)),
+        'collision_time_s': float(np.count_nonzero(in_collision) * dt),
+        'max_penetration_m': float(max(0.0, -per_instant.min())) if len(t) else 0.0,
+        'max_speed_mps': float(speed.max()) if speed.size else 0.0,
+        'v_max_mps': float(v_max),
+        'time_above_v_max_s': float(np.count_nonzero((speed > v_max).any(axis=1)) * dt),
+        's_max_mps': float(s.max()) if len(s) else math.nan,
+        's_rms_mps': float(np.sqrt(np.mean(s ** 2))) if len(s) else math.nan,
+        'chattering_amplitude_mps': (float(np.percentile(s, CHATTER_PERCENTILE)) if len(s)
+                                     else math.nan),
+        'control_effort_ns': float(np.linalg.norm(u, axis=1).sum() * dt),
+        'max_abs_u_n': [float(x) for x in (np.abs(u).max(axis=0) if len(u) else np.zeros(3))],
+        'empty_set_decisions': int(np.count_nonzero(decided[np.isfinite(decided)] < 0.5)),
+    }
+    if n > 1:
+        out['fleet'] = _fleet_terms(run, t, r, speed, gap, pairs, per_vehicle, obstacle_contact,
+                                    tol, v_max)
+    return out
+
+
+def _fleet_terms(run, t, r, speed, gap, pairs, per_vehicle, obstacle_contact, tol, v_max):
+    """Return the pair terms and each vehicle's figures of a run of several vehicles."""
+    ids, n = list(run.ids), r.shape[1]
+    arrival = first_arrival(t, r, run.target, tol)
+    straight = np.linalg.norm(np.asarray(run.target) - r[0], axis=1) / v_max
+    # late: not there by 3x the straight-line time (known only if the run lasted that long)
+    t_end = float(t[-1]) if len(t) else 0.0
+    late = [ids[i] for i in range(n) if arrival[i] > LATE_FACTOR * straight[i]
+            or (np.isnan(arrival[i]) and t_end >= LATE_FACTOR * straight[i])]
+    k, p = np.unravel_index(int(np.argmin(gap)), gap.shape) if gap.size else (0, 0)
+    per_pair, nearest = gap.min(axis=0, initial=np.inf), np.full(n, np.inf)
+    np.minimum.at(nearest, pairs[:, 0], per_pair)
+    np.minimum.at(nearest, pairs[:, 1], per_pair)
+    out = dict(vehicles=n, duration_s=t_end, late=late,
+               not_arrived=[ids[i] for i in range(n) if np.isnan(arrival[i])],
+               min_pair_clearance_m=float(gap[k, p]) if gap.size else math.inf,
+               closest_pair=[ids[pairs[p, 0]], ids[pairs[p, 1]]] if gap.size else [],
+               min_pair_clearance_t_s=float(t[k]) if gap.size else 0.0,
+               pair_contact_steps=int((gap < 0.0).any(axis=1).sum()),
+               min_obstacle_clearance_m=float(per_vehicle.min()),
+               obstacle_contact_steps=int(np.count_nonzero(obstacle_contact)))
+    decision = run.decision_s
+    med = (np.nanmedian(np.asarray(decision, float)[:-1], axis=0) * 1e3
+           if decision is not None and len(decision) > 1 else None)
+    out['per_vehicle'] = {
+        vid: dict(arrival_s=float(arrival[i]), straight_line_s=float(straight[i]),
+                  path_length_m=float(np.linalg.norm(np.diff(r[:, i], axis=0), axis=1).sum()),
+                  max_speed_mps=float(speed[:, i].max(initial=0.0)),
+                  min_pair_clearance_m=float(nearest[i]),
+                  min_obstacle_clearance_m=float(per_vehicle[i]),
+                  **({} if med is None else {'median_decision_ms': float(med[i])}))
+        for i, vid in enumerate(ids)}
+    if med is not None:
+        out['median_decision_ms'] = float(np.median(med))
+    return out
+
+
+def summarize(run, tolerance_m: float = None) -> RunSummary:
+    """
+    Summarise a run with :func:`run_metrics`.
+
+    Parameters
+    ----------
+    run : RunResult
+        In process or read back from a bag.
+    tolerance_m : float, optional
+        As for :func:`run_metrics`.
+
+    Returns
+    -------
+    RunSummary
+        Its figures; ``wall_time_s`` is NaN for a run read back from a bag.
+
+    """
+    m = run_metrics(run, tolerance_m)
     return RunSummary(
-        method=method, reached=m['reached'], time_to_target_s=m['time_to_target_s'],
+        method=m['method'], reached=m['reached'], time_to_target_s=m['time_to_target_s'],
         steps=m['steps'], min_clearance_m=m['min_clearance_m'],
         closest_obstacle=m['closest_obstacle'] or '(none)',
         collision_steps=m['collision_steps'], max_penetration_m=m['max_penetration_m'],
         max_speed_mps=m['max_speed_mps'], v_max_mps=m['v_max_mps'],
         max_s_norm_mps=m['s_max_mps'], empty_set_decisions=m['empty_set_decisions'],
-        wall_time_s=float(wall_time_s))
-
-
-def compute_metrics(method, t, r, v, v_bar, u, obstacle_position, obstacle_ids, obstacle_radius,
-                    vehicle_radius_m, v_max_mps, target, tolerance_m=0.1, admissible=None):
-    """
-    Return the metrics of one run as a JSON-ready dictionary; see the module docstring.
-
-    States ``t``, ``r``, ``v`` and ``obstacle_position`` have one row per instant t_0..t_K;
-    ``v_bar``, ``u`` and ``admissible`` one per step: rows from K on, and NaN rows, are
-    ignored. ``u`` or ``admissible`` may be None (not recorded): effort and forces are then NaN,
-    the empty-set count -1.
-    """
-    t, r, v = np.asarray(t, float), np.asarray(r, float), np.asarray(v, float)
-    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
-    dist = np.linalg.norm(r - np.asarray(target, float), axis=1)
-    within = np.flatnonzero(dist <= tolerance_m)
-    clear = clearances(r, obstacle_position, vehicle_radius_m, obstacle_radius)
-    clear = np.where(np.isfinite(clear), clear, np.inf)
-    per_instant = clear.min(axis=1) if clear.shape[1] else np.full(len(t), np.inf)
-    in_collision = per_instant < 0.0
-    speed = np.linalg.norm(v, axis=1)
-    # per-step quantities of steps 0..K-1 only: a bag also holds the final state's command,
-    # which no step follows
-    steps = max(0, len(t) - 1)
-    n = min(len(v_bar), steps)
-    s = np.linalg.norm(v[:n] - np.asarray(v_bar, float)[:n], axis=1)[1:]
-    s = s[np.isfinite(s)]
-    if u is None:
-        effort, max_u = math.nan, [math.nan] * 3
-    else:
-        u = np.asarray(u, float)[:steps]
-        u = u[np.all(np.isfinite(u), axis=1)] if len(u) else np.zeros((0, 3))
-        effort = float(np.linalg.norm(u, axis=1).sum() * dt)
-        max_u = [float(x) for x in (np.abs(u).max(axis=0) if len(u) else np.zeros(3))]
-    per_obstacle = clear.min(axis=0) if len(t) else np.zeros(len(obstacle_ids))
-    if admissible is None:
-        empty = -1
-    else:
-        decided = np.asarray(admissible, float)[:steps]
-        empty = int(np.count_nonzero(decided[np.isfinite(decided)] < 0.5))
-    return {
-        'method': method,
-        'steps': int(len(t) - 1),
-        'dt_s': dt,
-        'reached': bool(len(within)),
-        'time_to_target_s': float(t[within[0]]) if len(within) else math.nan,
-        'final_distance_to_target_m': float(dist[-1]) if len(dist) else math.nan,
-        'min_clearance_m': float(per_instant.min()) if len(t) else math.inf,
-        'closest_obstacle': (obstacle_ids[int(np.argmin(per_obstacle))]
-                             if len(obstacle_ids) else ''),
-        'min_clearance_per_obstacle_m': dict(zip(obstacle_ids, map(float, per_obstacle))),
-        'collision_steps': int(np.count_nonzero(in_collision)),
-        'collision_time_s': float(np.count_nonzero(in_collision) * dt),
-        'max_penetration_m': float(max(0.0, -per_instant.min())) if len(t) else 0.0,
-        'max_speed_mps': float(speed.max()) if len(speed) else 0.0,
-        'v_max_mps': float(v_max_mps),
-        'time_above_v_max_s': float(np.count_nonzero(speed > v_max_mps) * dt),
-        's_max_mps': float(s.max()) if len(s) else math.nan,
-        's_rms_mps': float(np.sqrt(np.mean(s ** 2))) if len(s) else math.nan,
-        'chattering_amplitude_mps': (float(np.percentile(s, CHATTER_PERCENTILE)) if len(s)
-                                     else math.nan),
-        'control_effort_ns': effort,
-        'max_abs_u_n': max_u,
-        'empty_set_decisions': empty,
-    }
+        wall_time_s=float(run.wall_time_s), fleet=m.get('fleet'))
 
 
 def format_summary(summary: RunSummary, label: str = '') -> str:
-    """Format the summary's figures as a readable block."""
+    """Format the summary's figures as a readable block (with the pairs and each vehicle)."""
     s = summary
     reach = (f'yes, at t = {s.time_to_target_s:.2f} s' if s.reached
              else f'no (stopped after {s.steps} steps)')
@@ -176,9 +274,27 @@ def format_summary(summary: RunSummary, label: str = '') -> str:
         f'({"above" if over > 0 else "within"} by {abs(over):.4f} m/s)',
         f'  max |s| after t = 0   : {s.max_s_norm_mps:.4f} m/s' + (
             ' (baseline: |v - vcheck|, it has no filter)' if s.method == 'avo' else ''),
-        '  empty admissible set  : ' + (
-            f'{s.empty_set_decisions} decisions' if s.empty_set_decisions >= 0
-            else 'not recorded'),
+        f'  empty admissible set  : {s.empty_set_decisions} decisions',
         f'  wall time             : {s.wall_time_s:.2f} s',
     ]
+    if s.fleet is not None:
+        lines += fleet_lines(s.fleet)
     return '\n'.join(lines)
+
+
+def fleet_lines(f):
+    """Return the summary's lines of the ``fleet`` entry of :func:`run_metrics`."""
+    pair = f['closest_pair']
+    lines = [f'  vehicles              : {f["vehicles"]}; not arrived: '
+             f'{", ".join(f["not_arrived"]) or "none"}; late (> 3x straight line): '
+             f'{", ".join(f["late"]) or "none"}',
+             f'  min pair clearance    : {1e3 * f["min_pair_clearance_m"]:+.3f} mm'
+             + (f' ({pair[0]}-{pair[1]} at {f["min_pair_clearance_t_s"]:.2f} s)' if pair else '')
+             + f', steps in contact {f["pair_contact_steps"]}',
+             f'  min obstacle clearance: {1e3 * f["min_obstacle_clearance_m"]:+.3f} mm, '
+             f'steps in contact {f["obstacle_contact_steps"]}']
+    for vid, row in f['per_vehicle'].items():
+        lines.append(f'  {vid:<22}: arrived {row["arrival_s"]:.2f} s, path '
+                     f'{row["path_length_m"]:.2f} m, clearance to peers '
+                     f'{1e3 * row["min_pair_clearance_m"]:+.3f} mm')
+    return lines

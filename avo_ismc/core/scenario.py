@@ -1,41 +1,19 @@
 """
-Scenarios: the vehicle's task, every constant, and moving spherical obstacles; YAML I/O.
+Scenarios: the vehicles' tasks, every constant, and moving spherical obstacles; YAML I/O.
 
-The paper (Section 4) gives 45 spherical obstacles of radius 0.5 m, 5 of them static, but not
-their positions or motions. :func:`generate_scenario` supplies them from a seed:
-
-* The corridor is the segment from the start (0, 0, 5) m to the target (22, 0, 5) m.
-* **Static** obstacles sit on or near it: x uniform in [x_lo + 2, x_hi - 2] m
-  (x_lo = 2, x_hi = 20 along the corridor), at a distance uniform in [0, 1] m from the corridor
-  line in a uniformly random direction.
-* **Moving** obstacles each cross the corridor: a crossing point at x uniform in [x_lo, x_hi],
-  within 0.5 m of the line; a crossing time ``x / v_max + U(-2, 6)`` s (at least 1 s), i.e.
-  around when the vehicle flying at v_max would be there; a speed uniform in [0.3, 1.0] m/s and a
-  uniformly random direction with |cos| to the corridor axis at most 0.6. The initial position
-  follows back from the crossing.
-* A random ``n_switching`` of the moving obstacles **change velocity** once, ``U(0.5, 4)`` s
-  after their crossing, to a new random velocity drawn the same way.
-* Draws are rejected and redrawn until, at t = 0, no obstacle is within rho_AB + 0.5 m of the
-  vehicle, none within 0.5 m plus the sum of radii of another one, and no static one within
-  rho_AB + 0.5 m of the target.
-
-Unless ``params`` are given, the scenario takes the paper's constants with
-``guidance.safety_margin_m`` set to :meth:`MethodParams.discretization_margin_m` (1.03 mm), the
-bound on the one-step deviation of the discrete loop from the AVO's continuous prediction.
-
-All randomness comes from ``numpy.random.default_rng(seed)``; the same seed gives the same
-scenario. ``config/paper_scenario.yaml`` is ``generate_scenario(seed=2023)``, written by
-``python -m avo_ismc.core.scenario config/paper_scenario.yaml``.
+A scenario lists its vehicles (``vehicles``), or has one vehicle whose task is in its
+start/target fields; :meth:`Scenario.fleet` gives every vehicle either way. The seeded
+generators that draw scenarios are in :mod:`avo_ismc.core.generators`.
 
 An obstacle's velocity is piecewise constant (``velocity_schedule``); its position is the exact
 integral, evaluated by :class:`ObstacleField` for many obstacles at once.
 """
 
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, fields
 import math
 import os
 import re
-from typing import List, Optional, Tuple
+from typing import Optional, Tuple
 
 import numpy as np
 import yaml
@@ -163,94 +141,6 @@ class ObstacleField:
         current = (self.t_start <= t) & (t < self.t_end)
         vel = np.einsum('mk,mkd->md', current.astype(float), self.vel)
         return pos, vel
-
-
-def _direction(rng, axis_cos_max):
-    while True:
-        u = rng.standard_normal(3)
-        u /= np.linalg.norm(u)
-        if abs(u[0]) <= axis_cos_max:
-            return u
-
-
-def generate_scenario(seed: int = DEFAULT_SEED, n_obstacles: int = 45, n_static: int = 5,
-                      n_switching: int = 12, params: MethodParams = None,
-                      start=(0.0, 0.0, 5.0), target=(22.0, 0.0, 5.0),
-                      obstacle_radius_m: float = 0.5, name: str = None) -> Scenario:
-    """Draw a scenario of the paper's kind from ``seed``; see the module docstring."""
-    if not (0 <= n_static <= n_obstacles and 0 <= n_switching <= n_obstacles - n_static):
-        raise ValueError('need 0 <= n_static <= n_obstacles and '
-                         '0 <= n_switching <= n_obstacles - n_static')
-    if params is None:
-        params = MethodParams()
-        guidance = replace(params.guidance, safety_margin_m=params.discretization_margin_m())
-        params = replace(params, guidance=guidance)
-    rng = np.random.default_rng(seed)
-    start = np.asarray(start, dtype=float)
-    target = np.asarray(target, dtype=float)
-    length = float(np.linalg.norm(target - start))
-    axis = (target - start) / length
-    # an orthonormal frame around the corridor
-    ref = np.array([0.0, 0.0, 1.0]) if abs(axis[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(axis, ref)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(axis, e1)
-    frame = np.stack([axis, e1, e2])   # rows: corridor axis, two normals
-    x_lo, x_hi = 2.0 / 22.0 * length, 20.0 / 22.0 * length
-    v_max = params.guidance.v_max_mps
-    rho_ab = params.vehicle.radius_m + obstacle_radius_m
-    clearance = 0.5
-
-    def lateral(max_offset):
-        ang = rng.uniform(0.0, 2.0 * math.pi)
-        rad = rng.uniform(0.0, max_offset)
-        return rad * (math.cos(ang) * e1 + math.sin(ang) * e2)
-
-    def velocity():
-        return rng.uniform(0.3, 1.0) * (_direction(rng, 0.6) @ frame)
-
-    switching = set(rng.choice(np.arange(n_static, n_obstacles), size=n_switching,
-                               replace=False).tolist())
-    obstacles: List[Obstacle] = []
-    placed = []
-    for i in range(n_obstacles):
-        for _attempt in range(10_000):
-            if i < n_static:
-                x = rng.uniform(x_lo + 2.0, x_hi - 2.0)
-                p0 = start + x * axis + lateral(1.0)
-                schedule = ((0.0, (0.0, 0.0, 0.0)),)
-            else:
-                x = rng.uniform(x_lo, x_hi)
-                crossing = start + x * axis + lateral(0.5)
-                t_cross = max(1.0, x / v_max + rng.uniform(-2.0, 6.0))
-                v = velocity()
-                p0 = crossing - t_cross * v
-                schedule = ((0.0, tuple(float(c) for c in v)),)
-                if i in switching:
-                    t_switch = round(t_cross + rng.uniform(0.5, 4.0), 2)
-                    schedule += ((t_switch, tuple(float(c) for c in velocity())),)
-            ok = np.linalg.norm(p0 - start) >= rho_ab + clearance
-            if i < n_static:
-                ok = ok and np.linalg.norm(p0 - target) >= rho_ab + clearance
-            ok = ok and all(np.linalg.norm(p0 - q) >= 2 * obstacle_radius_m + clearance
-                            for q in placed)
-            if ok:
-                break
-        else:
-            raise RuntimeError(f'could not place obstacle {i} without overlap')
-        placed.append(p0)
-        obstacles.append(Obstacle(id=f'obs_{i:02d}' if n_obstacles <= 100 else f'obs_{i:04d}',
-                                  radius_m=float(obstacle_radius_m),
-                                  position_m=tuple(float(c) for c in p0),
-                                  velocity_schedule=schedule))
-    generator = dict(function='avo_ismc.core.scenario.generate_scenario', seed=int(seed),
-                     n_obstacles=n_obstacles, n_static=n_static, n_switching=n_switching,
-                     obstacle_radius_m=float(obstacle_radius_m))
-    return Scenario(name=name or f'generated-seed-{seed}', params=params,
-                    start_position_m=tuple(float(c) for c in start),
-                    start_velocity_mps=(0.0, 0.0, 0.0),
-                    target_position_m=tuple(float(c) for c in target),
-                    obstacles=tuple(obstacles), generator=generator)
 
 
 # ----------------------------------------------------------------------------- YAML
@@ -493,21 +383,3 @@ def default_scenario_path() -> str:
         if os.path.isfile(candidate):
             return candidate
     raise ScenarioError(f'{DEFAULT_SCENARIO_FILE} not found in any of {config_dirs()}')
-
-
-def main(argv=None):
-    """Write the paper's scenario (or a seeded one) to a YAML file."""
-    import argparse
-    parser = argparse.ArgumentParser(description=main.__doc__)
-    parser.add_argument('output')
-    parser.add_argument('--seed', type=int, default=DEFAULT_SEED)
-    args = parser.parse_args(argv)
-    scenario = generate_scenario(seed=args.seed,
-                                 name='paper' if args.seed == DEFAULT_SEED else None)
-    save_scenario(scenario, args.output,
-                  note=f'Generated by: python -m avo_ismc.core.scenario {args.output} '
-                       f'--seed {args.seed}')
-
-
-if __name__ == '__main__':
-    main()

@@ -1,47 +1,73 @@
 """
-In-process reference closed loop: guidance -> filter -> controller -> plant, Section 4.
+The closed loop in process, Section 4: every vehicle's guidance, filter, law, one plant step.
 
+One vehicle is a fleet of one: the loop steps (V, 3) arrays and the result has a vehicle axis.
 Time is counted in integer nanoseconds, ``t_k = k * dt_ns``, and converted to seconds with
 :func:`~avo_ismc.core.timebase.ns_to_s`, the same way the ROS nodes convert message stamps; so a
 run over DDS repeats this loop's arithmetic exactly. The method's two halves are those of
 :mod:`avo_ismc.core.method`, which the nodes use as well.
 
-Step k (state r_k, v_k at t_k; obstacles at t_k):
+Step k (states r_k, v_k at t_k; obstacles at t_k), for all vehicles together:
 
-* ``ismc`` (proposed): ``vcheck_k`` = AVO decision from (r_k, vbar_k); the filter gives
-  ``vbar_k`` and ``dvbar_k = (vcheck_k - vbar_k) / delta``; ``u_k`` by eq. (6);
-  ``vbar_{k+1} = vbar_k + dt dvbar_k``.
-* ``avo`` (baseline): ``vcheck_k`` = AVO decision from (r_k, v_k); ``u_k`` by the proportional
-  law. Its "command" is vcheck itself, recorded as ``v_bar`` with ``v_bar_dot = 0``.
-* Plant: ``d_k = d(t_k)``, one explicit Euler step to (r_{k+1}, v_{k+1}).
+1. every vehicle's reference velocity (ismc: its filter state vbar_k; the baseline: its
+   measured velocity) and position are what the others see of it
+   (:class:`~avo_ismc.core.reciprocal.Peers`; a single vehicle has none); over DDS a peer's
+   filter state comes from its previous ``cmd_vel`` by
+   :func:`~avo_ismc.core.reciprocal.predicted_reference`, the same arithmetic;
+2. each vehicle decides among the obstacles and its peers:
 
-The run stops once ``|r_{k+1} - target| <= target_tolerance_m`` or at ``t_final_s``.
+   * ``ismc`` (proposed): ``vcheck_k`` = AVO decision from (r_k, vbar_k); the filter gives
+     ``vbar_k`` and ``dvbar_k = (vcheck_k - vbar_k) / delta``; ``u_k`` by eq. (6);
+     ``vbar_{k+1} = vbar_k + dt dvbar_k``;
+   * ``avo`` (baseline): ``vcheck_k`` = AVO decision from (r_k, v_k); ``u_k`` by the
+     proportional law. Its "command" is vcheck itself, recorded as ``v_bar`` with
+     ``v_bar_dot = 0``;
+3. the plants take one explicit Euler step together under ``d_k = d(t_k)``.
+
+A vehicle that has arrived keeps flying its loop (it holds the target, and still gives way).
+The run ends when every vehicle is within ``target_tolerance_m`` of its target at the same
+instant, or at ``t_final_s``.
 """
 
 from dataclasses import dataclass
+import math
 import time
+from typing import Optional, Tuple
 
 import numpy as np
 
 from .dynamics import Disturbance, PlantState, plant_step
 from .method import get_method
+from .reciprocal import Peers
 from .scenario import Scenario
 from .timebase import dt_to_ns, ns_to_s
+
+#: the per-step series of a run: (K+1, V, 3), a NaN row where there is no command
+STEP_SERIES = ('v_bar', 'v_bar_dot', 'v_check', 'v_pref', 'u', 'd')
 
 
 @dataclass
 class RunResult:
     """
-    Time series of one closed-loop run.
+    Time series of a run, in process or read back from its bag; the vehicle is axis 1.
 
-    State arrays have one row per recorded instant t_0..t_K (K steps): ``t`` [s], ``r`` [m],
-    ``v`` [m/s], ``obstacle_position`` (K+1, M, 3) [m], ``obstacle_velocity`` [m/s].
-    Per-step arrays have K rows: ``v_bar`` and ``v_bar_dot`` (the command and its derivative),
-    ``v_check``, ``v_pref`` [m/s], ``u`` and ``d`` [N], ``admissible`` (bool).
+    Every array has one row per instant t_0 .. t_K. States: ``t_ns`` (K+1,) the stamps [ns],
+    ``t`` (K+1,) [s] from the start of the run, ``r`` [m] and ``v`` [m/s] (K+1, V, 3). Per
+    step, the command taken at t_k: ``v_bar`` and ``v_bar_dot`` (the command and its
+    derivative), ``v_check`` and ``v_pref`` [m/s], ``u`` and ``d`` [N], (K+1, V, 3);
+    ``admissible`` (K+1, V) 1.0 / 0.0 per decision. NaN marks what was not taken or not
+    recorded: in process, the final row of the per-step series (no step follows t_K).
+    ``obstacle_position`` and ``obstacle_velocity`` (K+1, M, 3) in the order of
+    ``obstacle_ids``; ``radius`` (V,), ``target`` (V, 3) and ``methods`` per vehicle;
+    ``reached``: every vehicle within the tolerance at one instant; ``decision_s`` (K+1, V):
+    the wall time of each decision in process (None from a bag); ``recording``: what a bag
+    adds (None in process).
     """
 
-    method: str
     scenario: Scenario
+    methods: Tuple[str, ...]
+    ids: Tuple[str, ...]
+    t_ns: np.ndarray
     t: np.ndarray
     r: np.ndarray
     v: np.ndarray
@@ -52,16 +78,59 @@ class RunResult:
     u: np.ndarray
     d: np.ndarray
     admissible: np.ndarray
+    obstacle_ids: Tuple[str, ...]
     obstacle_position: np.ndarray
     obstacle_velocity: np.ndarray
     obstacle_radius: np.ndarray
+    radius: np.ndarray
+    target: np.ndarray
     reached: bool
-    wall_time_s: float
+    wall_time_s: float = math.nan
+    decision_s: Optional[np.ndarray] = None
+    recording: Optional[object] = None
 
     @property
     def steps(self) -> int:
         """Number of control steps K."""
-        return len(self.u)
+        return max(0, len(self.t) - 1)
+
+    @property
+    def method(self) -> str:
+        """The run's method: that of every vehicle, or ``mixed``."""
+        return self.methods[0] if len(set(self.methods)) == 1 else 'mixed'
+
+    def vehicle(self, i: int) -> 'VehicleSeries':
+        """Vehicle ``i``'s series in single-vehicle shapes (see :class:`VehicleSeries`)."""
+        k = self.steps
+        return VehicleSeries(
+            method=self.methods[i], id=self.ids[i], t=self.t, r=self.r[:, i], v=self.v[:, i],
+            **{name: getattr(self, name)[:k, i] for name in STEP_SERIES},
+            admissible=self.admissible[:k, i], radius_m=float(self.radius[i]),
+            target=self.target[i])
+
+
+@dataclass
+class VehicleSeries:
+    """
+    One vehicle's view of a :class:`RunResult`: states (K+1, 3), per-step series (K, 3).
+
+    ``admissible`` (K,) 1.0 / 0.0 (NaN where not recorded).
+    """
+
+    method: str
+    id: str
+    t: np.ndarray
+    r: np.ndarray
+    v: np.ndarray
+    v_bar: np.ndarray
+    v_bar_dot: np.ndarray
+    v_check: np.ndarray
+    v_pref: np.ndarray
+    u: np.ndarray
+    d: np.ndarray
+    admissible: np.ndarray
+    radius_m: float
+    target: np.ndarray
 
     @property
     def s(self) -> np.ndarray:
@@ -70,103 +139,124 @@ class RunResult:
 
 
 class ClosedLoop:
-    """The components of one method, wired as in Figure 1, stepped one dt at a time."""
+    """Every vehicle's method wired as in Figure 1, with peers, stepped one dt at a time."""
 
-    def __init__(self, scenario: Scenario, method: str):
-        if scenario.is_fleet:
-            raise ValueError(f'{scenario.name}: a multi-vehicle scenario '
-                             f'({len(scenario.vehicles)} vehicles): run it with '
-                             'avo_ismc.core.fleet.run_fleet')
+    def __init__(self, scenario: Scenario, method: str = 'ismc'):
         p = scenario.params
-        self.scenario, self.method = scenario, get_method(method)
+        self.scenario = scenario
+        self.vehicles = scenario.fleet()
+        self.methods = tuple(get_method(spec.method or method) for spec in self.vehicles)
         self.dt_ns = dt_to_ns(p.simulation.dt_s)
         self.dt = ns_to_s(self.dt_ns)
         self.disturbance = Disturbance(p.disturbance)
-        self.target = np.asarray(scenario.target_position_m, dtype=float)
         self.obstacles = scenario.obstacle_field()
-        v0 = np.asarray(scenario.start_velocity_mps, dtype=float)
-        self.state = PlantState(0.0, np.asarray(scenario.start_position_m, dtype=float), v0)
-        self.commander = self.method.commander(p.guidance, p.vehicle.radius_m)
-        self.commander.start(v0)
-        self.controller = self.method.controller(p.vehicle, p.controller, p.disturbance.d_max_n,
-                                                 p.guidance.delta_s)
+        self.radius = np.array([spec.radius_m for spec in self.vehicles])
+        self.target = np.array([spec.target_position_m for spec in self.vehicles], dtype=float)
+        r0 = np.array([spec.start_position_m for spec in self.vehicles], dtype=float)
+        v0 = np.array([spec.start_velocity_mps for spec in self.vehicles], dtype=float)
+        self.state = PlantState(0.0, r0, v0)
+        self.commanders, self.controllers = [], []
+        for m, spec, v in zip(self.methods, self.vehicles, v0):
+            commander = m.commander(p.guidance, spec.radius_m)
+            commander.start(v)
+            self.commanders.append(commander)
+            self.controllers.append(m.controller(p.vehicle, p.controller, p.disturbance.d_max_n,
+                                                 p.guidance.delta_s))
 
-    def step(self, k: int):
-        """Advance from t_k to t_{k+1}; return the per-step record."""
+    def __len__(self):
+        return len(self.vehicles)
+
+    def references(self, v):
+        """(V, 3): what each vehicle's peers take as its reference velocity at this step."""
+        return np.array([c.reference_velocity(vi) for c, vi in zip(self.commanders, v)])
+
+    def peers_of(self, i, r, reference) -> Peers:
+        """Vehicle ``i``'s view of the others."""
+        others = np.arange(len(self)) != i
+        return Peers(r[others], reference[others], self.radius[others])
+
+    def step(self, k: int) -> dict:
+        """Advance every vehicle from t_k to t_{k+1}; return the per-step record."""
         t = ns_to_s(k * self.dt_ns)
         obs_pos, obs_vel = self.obstacles.state(t)
         r, v = self.state.r, self.state.v
-        cmd = self.commander.command(r, v, self.target, obs_pos, obs_vel, self.obstacles.radius,
-                                     self.dt)
-        u = self.controller.force(v, cmd.v_bar, cmd.v_bar_dot).u
-        d = self.disturbance(t)
-        self.state = plant_step(self.state, u, d, self.dt, self.scenario.params.vehicle)
-        self.state = PlantState(ns_to_s((k + 1) * self.dt_ns), self.state.r, self.state.v)
-        return dict(obs_pos=obs_pos, obs_vel=obs_vel, v_bar=cmd.v_bar, v_bar_dot=cmd.v_bar_dot,
-                    v_check=cmd.v_check, v_pref=cmd.decision.v_pref, u=u, d=d,
-                    admissible=cmd.decision.admissible)
+        reference = self.references(v)
+        n = len(self)
+        out = {key: np.zeros((n, 3)) for key in STEP_SERIES}
+        out['admissible'] = np.zeros(n)
+        out['decision_s'] = np.zeros(n)
+        for i, (commander, controller) in enumerate(zip(self.commanders, self.controllers)):
+            # one decision per vehicle, as each vehicle's own guidance node takes it
+            start = time.perf_counter()
+            cmd = commander.command(r[i], v[i], self.target[i], obs_pos, obs_vel,
+                                    self.obstacles.radius, self.dt,
+                                    self.peers_of(i, r, reference))
+            out['decision_s'][i] = time.perf_counter() - start
+            out['v_bar'][i], out['v_bar_dot'][i] = cmd.v_bar, cmd.v_bar_dot
+            out['v_check'][i], out['v_pref'][i] = cmd.v_check, cmd.decision.v_pref
+            out['admissible'][i] = cmd.decision.admissible
+            out['u'][i] = controller.force(v[i], cmd.v_bar, cmd.v_bar_dot).u
+        out['d'][:] = self.disturbance(t)
+        state = plant_step(self.state, out['u'], out['d'], self.dt, self.scenario.params.vehicle)
+        self.state = PlantState(ns_to_s((k + 1) * self.dt_ns), state.r, state.v)
+        out['obs_pos'], out['obs_vel'] = obs_pos, obs_vel
+        return out
+
+    def arrived(self) -> np.ndarray:
+        """(V,) whether each vehicle is within the tolerance of its target now."""
+        tol = self.scenario.params.simulation.target_tolerance_m
+        return np.linalg.norm(self.state.r - self.target, axis=1) <= tol
 
 
-@dataclass
-class Stepped:
-    """What :func:`step_until` recorded: per-step ``records``, states ``t``, ``r``, ``v``."""
-
-    records: dict
-    t: list
-    r: list
-    v: list
-    reached: bool
-    wall_time_s: float
-
-
-def step_until(loop, keys, t_final_s, done) -> Stepped:
+def run_reference(scenario: Scenario, method: str = 'ismc',
+                  t_final_s: float = None) -> RunResult:
     """
-    Step ``loop`` (a ``step(k)`` that returns a record, and a ``state``) from k = 0.
+    Run every vehicle of ``scenario`` in process and return the time series.
 
-    Until ``done()`` holds after a step (or before the first) or ``t_final_s`` is reached;
-    ``keys`` are the entries of each step's record to keep.
+    Parameters
+    ----------
+    scenario : Scenario
+        The run: one vehicle, or several (``scenario.vehicles``).
+    method : str
+        ``ismc`` (proposed) or ``avo`` (baseline), for every vehicle that names none.
+    t_final_s : float, optional
+        The time limit [s]; ``scenario.params.simulation.t_final_s`` by default.
+
+    Returns
+    -------
+    RunResult
+        K+1 rows; the per-step series have a NaN final row.
+
     """
-    n_max = int(round(t_final_s / loop.dt))
-    rec = {k: [] for k in keys}
-    ts, rs, vs = [0.0], [loop.state.r], [loop.state.v]
-    reached = bool(done())
+    loop = ClosedLoop(scenario, method)
+    sim = scenario.params.simulation
+    n_max = int(round((sim.t_final_s if t_final_s is None else t_final_s) / loop.dt))
+    records, ts, rs, vs = [], [0.0], [loop.state.r], [loop.state.v]
+    reached = bool(loop.arrived().all())
     start = time.perf_counter()
-    k = 0
-    while not reached and k < n_max:
-        out = loop.step(k)
-        for key in keys:
-            rec[key].append(out[key])
-        k += 1
+    while not reached and len(records) < n_max:
+        records.append(loop.step(len(records)))
         ts.append(loop.state.t)
         rs.append(loop.state.r)
         vs.append(loop.state.v)
-        reached = bool(done())
-    return Stepped(rec, ts, rs, vs, reached, time.perf_counter() - start)
-
-
-def run_reference(scenario: Scenario, method: str, t_final_s: float = None) -> RunResult:
-    """Run ``method`` ('ismc' or 'avo') on ``scenario`` in process and return its time series."""
-    loop = ClosedLoop(scenario, method)
-    sim = scenario.params.simulation
-    tol = sim.target_tolerance_m
-    keys = ('obs_pos', 'obs_vel', 'v_bar', 'v_bar_dot', 'v_check', 'v_pref', 'u', 'd',
-            'admissible')
-    run = step_until(loop, keys, sim.t_final_s if t_final_s is None else t_final_s,
-                     lambda: np.linalg.norm(loop.state.r - loop.target) <= tol)
-    rec, ts, rs, vs, reached, wall = (run.records, run.t, run.r, run.v, run.reached,
-                                      run.wall_time_s)
+        reached = bool(loop.arrived().all())
+    wall = time.perf_counter() - start
     final_pos, final_vel = loop.obstacles.state(loop.state.t)
-    m = len(loop.obstacles)
+    n, m = len(loop), len(loop.obstacles)
 
-    def stack(key, shape):
-        return np.array(rec[key]) if rec[key] else np.zeros((0,) + shape)
+    def rows(key, shape):
+        last = np.full((1,) + shape, np.nan)
+        taken = np.array([rec[key] for rec in records], dtype=float)
+        return np.concatenate([taken.reshape((len(records),) + shape), last])
 
     return RunResult(
-        method=method, scenario=scenario, t=np.array(ts), r=np.array(rs), v=np.array(vs),
-        v_bar=stack('v_bar', (3,)), v_bar_dot=stack('v_bar_dot', (3,)),
-        v_check=stack('v_check', (3,)), v_pref=stack('v_pref', (3,)),
-        u=stack('u', (3,)), d=stack('d', (3,)),
-        admissible=np.array(rec['admissible'], dtype=bool),
-        obstacle_position=np.concatenate([stack('obs_pos', (m, 3)), final_pos[None]]),
-        obstacle_velocity=np.concatenate([stack('obs_vel', (m, 3)), final_vel[None]]),
-        obstacle_radius=loop.obstacles.radius.copy(), reached=reached, wall_time_s=wall)
+        scenario=scenario, methods=tuple(x.name for x in loop.methods),
+        ids=tuple(spec.id for spec in loop.vehicles),
+        t_ns=loop.dt_ns * np.arange(len(ts), dtype=np.int64), t=np.array(ts), r=np.array(rs),
+        v=np.array(vs), **{key: rows(key, (n, 3)) for key in STEP_SERIES},
+        admissible=rows('admissible', (n,)), decision_s=rows('decision_s', (n,)),
+        obstacle_ids=tuple(loop.obstacles.ids),
+        obstacle_position=np.concatenate([rows('obs_pos', (m, 3))[:-1], final_pos[None]]),
+        obstacle_velocity=np.concatenate([rows('obs_vel', (m, 3))[:-1], final_vel[None]]),
+        obstacle_radius=loop.obstacles.radius.copy(), radius=loop.radius.copy(),
+        target=loop.target.copy(), reached=reached, wall_time_s=wall)

@@ -9,7 +9,7 @@
                  [--force-limit FX FY FZ] [--processes {node,vehicle}]
 
 A scenario with ``vehicles`` runs every vehicle's nodes in its namespace, in lockstep
-(:mod:`avo_ismc.ros.fleet_run`).
+(:class:`avo_ismc.ros.layout.Fleet`).
 
 A thin command over :func:`avo_ismc.ros.run.run`, which documents what a run does. The last line
 printed is ``bag: <bag directory>``. The exit code is 0 for a complete run, 1 if a node died or
