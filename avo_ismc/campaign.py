@@ -165,13 +165,13 @@ def case_row(metrics):
 
 def _dds_run(case, root):
     """Run ``case`` through the orchestrator with its bag under ``root``; return it read back."""
-    from avo_ismc.bag_io import read_run
+    from avo_ismc.bag.reader import read_run
     path = os.path.join(root, 'scenarios', f'seed_{case.seed}.yaml')
     os.makedirs(os.path.dirname(path), exist_ok=True)
     save_scenario(case.scenario, path)
     # the orchestrator picks a domain that is free on this host (a lock file per domain)
-    cmd = [sys.executable, '-m', 'avo_ismc.ros.orchestrator', '--method', case.method,
-           '--scenario', path, '--output', os.path.join(root, 'bags')]
+    cmd = [sys.executable, '-m', 'avo_ismc.ros.orchestration.orchestrator', '--method',
+           case.method, '--scenario', path, '--output', os.path.join(root, 'bags')]
     if case.time_limit_s:
         cmd += ['--time-limit', str(case.time_limit_s)]
     proc = subprocess.run(cmd, capture_output=True, text=True)

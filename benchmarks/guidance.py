@@ -11,7 +11,7 @@ Usage (from the repository, in the workspace environment)::
    obstacle count (22 m x N / 45: the same density). Each decision gets the previous decision
    of the run as its warm start, as it would in operation. Median and p99 over states and
    repeats, for both kernels side by side (``guidance.kernel``: the numpy reference and the
-   compiled one, :mod:`avo_ismc.core.kernel`, timed in alternation), their ratio, and the
+   compiled one, :mod:`avo_ismc.core.avo.kernel`, timed in alternation), their ratio, and the
    stages of one decision in each: preferred velocity, relative states, pruning, segments and
    hulls, the minimiser's membership tests, projections and sampling, and the fallback (numpy,
    by cProfile's own time of the functions of each stage; compiled, by timing the kernel's
@@ -49,9 +49,9 @@ sys.path.insert(0, REPO)
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from avo_ismc.core.avo.search import ball_draws  # noqa: E402
-from avo_ismc.core.exact_avo import ExactAvo, reference_optimum  # noqa: E402
-from avo_ismc.core.guidance import AvoGuidance, preferred_velocity  # noqa: E402
+from avo_ismc.core.avo.exact import ExactAvo, reference_optimum  # noqa: E402
 from avo_ismc.core.generators import generate_scenario  # noqa: E402
+from avo_ismc.core.guidance import AvoGuidance, preferred_velocity  # noqa: E402
 from avo_ismc.core.scenario import load_scenario  # noqa: E402
 from avo_ismc.core.simulation import ClosedLoop  # noqa: E402
 
@@ -175,7 +175,7 @@ def numpy_stages(guidance, states):
 
 def compiled_stages(guidance, states, repeats=3):
     """Microseconds per decision in the compiled kernel's call (built, searched) and around it."""
-    from avo_ismc.core import kernel
+    from avo_ismc.core.avo import kernel
     p, t = guidance.params, guidance.avo_test
     table = kernel.segment_table(t)
     out = {'pruning, segments and hulls': 0.0, 'the search (v^p, projections, rounds)': 0.0,

@@ -6,10 +6,10 @@ Usage (from the repository, in the workspace environment; needs g++ and ``pybind
     bash scripts/env.sh python benchmarks/kernel_choice.py [--quick]
 
 The decision's inner loop, the membership of candidates in the union of the hulls
-(:func:`avo_ismc.core.kernel.inside_any`, the loop that every stage of the search calls), is
+(:func:`avo_ismc.core.avo.kernel.inside_any`, the loop that every stage of the search calls), is
 written a second time in C++ with the same hull rows, the same arithmetic and the same early
 exits, and built here with ``g++ -O3`` as a pybind11 extension. Both run on the hulls of the
-states of the paper's run (:func:`avo_ismc.core.kernel.build_cones`) against 600 uniform
+states of the paper's run (:func:`avo_ismc.core.avo.kernel.build_cones`) against 600 uniform
 samples of V each, and on the 38 candidates of one refinement round (the common call).
 
 Printed, for each tool: the time per candidate test over many candidates (the arithmetic), the
@@ -33,14 +33,14 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, '..'))
 sys.path.insert(0, HERE)
 
-from avo_ismc.core import kernel  # noqa: E402
+from avo_ismc.core.avo import kernel  # noqa: E402
 
 CPP = r'''
 #include <cmath>
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
 namespace py = pybind11;
-// the columns of avo_ismc.core.kernel's hull rows
+// the columns of avo_ismc.core.avo.kernel's hull rows
 enum { R0 = 3, R1 = 7, AX = 8, LEN = 11, SIN = 12, COS = 13, LAT = 15,
        Y_OFF = 16, C0_SQ = 17, R0_SQ = 18, R1_SQ = 19, L_SQ = 20, OUT_SQ = 21, NCOL = 22 };
 
@@ -98,7 +98,7 @@ def build_cpp(directory):
 
 def numba_warm_up():
     """Seconds for a fresh process to import the kernel (cache) and to compile it (none)."""
-    code = 'import avo_ismc.core.kernel as k; assert k.load() is None'
+    code = 'import avo_ismc.core.avo.kernel as k; assert k.load() is None'
     env = dict(os.environ, PYTHONPATH=os.path.join(HERE, '..'))
     start = time.perf_counter()
     subprocess.run([sys.executable, '-c', code], check=True, env=env)

@@ -35,7 +35,7 @@ def pong():
     import rclpy
     from geometry_msgs.msg import TwistStamped
     from rclpy.executors import ExternalShutdownException
-    from avo_ismc.ros.common import make_executor, qos_profile, spin_for
+    from avo_ismc.ros.nodes.common import make_executor, qos_profile, spin_for
     rclpy.init()
     node = rclpy.create_node('pong')
     pub = node.create_publisher(TwistStamped, 'pong', qos_profile('command'))
@@ -64,8 +64,8 @@ def ping(round_trips):
     import rclpy
     from geometry_msgs.msg import TwistStamped
     from rclpy.serialization import serialize_message
-    from avo_ismc.ros.common import make_executor, qos_profile
-    from avo_ismc.ros.supervisor import acquire_domain_id
+    from avo_ismc.ros.nodes.common import make_executor, qos_profile
+    from avo_ismc.ros.orchestration.supervisor import acquire_domain_id
     domain, lock = acquire_domain_id()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
@@ -110,7 +110,7 @@ def orchestrated(method, time_limit):
     """Run the orchestrator; return (steps, stepping wall time [s])."""
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([REPO, os.environ.get('PYTHONPATH', '')]))
     with tempfile.TemporaryDirectory(prefix='avo_ismc_bench_') as out:
-        cmd = [sys.executable, '-m', 'avo_ismc.ros.orchestrator', '--method', method,
+        cmd = [sys.executable, '-m', 'avo_ismc.ros.orchestration.orchestrator', '--method', method,
                '--output', out]
         if time_limit:
             cmd += ['--time-limit', str(time_limit)]

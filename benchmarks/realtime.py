@@ -9,9 +9,9 @@ Usage (from the repository, in the workspace environment)::
 1. **A bare timer.** How late a plain 100 Hz loop (``time.sleep`` to absolute deadlines) wakes
    on this machine: idle, and beside each realtime run (a canary process), the floor of any
    realtime figure here.
-2. **Realtime.** One orchestrated realtime run (``avo_ismc.ros.run``) of the proposed method per
-   scene: the paper's (45 obstacles), and the generator's scenes of 300 and 1,000 obstacles in a
-   corridor 22 m x N / 45 long (the same density, ``benchmarks/guidance.py``), for
+2. **Realtime.** One orchestrated realtime run (``avo_ismc.ros.orchestration.run``) of the proposed
+   method per scene: the paper's (45 obstacles), and the generator's scenes of 300 and 1,000
+   obstacles in a corridor 22 m x N / 45 long (the same density, ``benchmarks/guidance.py``), for
    ``--time-limit`` wall seconds (the 45-obstacle run goes to the target). From the bag: the
    decisions per second, the missed periods of the worst node, the p99 latency from the
    odometry's stamp to the wrench's publication, the steps in collision and max |v|, and the
@@ -20,7 +20,7 @@ Usage (from the repository, in the workspace environment)::
    step of each process (from ``/proc/<pid>/stat``), and the 45-obstacle step time over a bare
    two-process rclpy ping-pong round trip measured in the same run (``benchmarks/lockstep.py``).
 
-A run that touched an obstacle is explained from its bag (:mod:`avo_ismc.contacts`: the ages of
+A run that touched an obstacle is explained from its bag (:mod:`avo_ismc.bag.contacts`: the ages of
 the inputs before it, the obstacle's velocity switches, the wrench gaps, the predicted
 clearance). ``--repeats N`` runs each realtime scene N times (``--scenes`` picks them,
 ``--no-lockstep`` skips part 3) and reports, per run and in total, the steps in collision, the
@@ -43,10 +43,10 @@ REPO = os.path.join(HERE, '..')
 sys.path.insert(0, REPO)
 sys.path.insert(0, HERE)
 
-from avo_ismc.bag_io import read_run  # noqa: E402
+from avo_ismc.bag.reader import read_run  # noqa: E402
 from avo_ismc.core.metrics import run_metrics  # noqa: E402
-from avo_ismc.ros.run import run  # noqa: E402
-from avo_ismc.ros.run_config import RunConfig  # noqa: E402
+from avo_ismc.ros.orchestration.run import run  # noqa: E402
+from avo_ismc.ros.orchestration.run_config import RunConfig  # noqa: E402
 
 
 def bare_timer(seconds, period_s=0.01):
@@ -96,7 +96,7 @@ def _orchestrated(n, realtime, time_limit, out):
     steps = max(len(rec.t) - 1, 1)
     wall = outcome.summary.wall_time_s
     if m['collision_steps']:        # say why, from the bag, before it is gone
-        from avo_ismc.contacts import describe, explain_contacts
+        from avo_ismc.bag.contacts import describe, explain_contacts
         for contact in explain_contacts(outcome.bag_dir):
             print(f'    contact: {describe(contact)}', flush=True)
     figures = dict(collision_steps=m['collision_steps'], max_speed_mps=m['max_speed_mps'],

@@ -18,8 +18,8 @@ import sys
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'))
 
-from avo_ismc.core.metrics import summarize  # noqa: E402
 from avo_ismc.core.generators import generate_scenario  # noqa: E402
+from avo_ismc.core.metrics import summarize  # noqa: E402
 from avo_ismc.core.simulation import run_reference  # noqa: E402
 
 

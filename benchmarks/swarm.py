@@ -109,14 +109,15 @@ def kernels(n):
 
 def over_dds(n, processes, reference, root):
     """Run the swap of ``n`` through the orchestrator; compare with ``reference``."""
-    from avo_ismc.bag_io import read_run
+    from avo_ismc.bag.reader import read_run
     scenario = antipodal(n)
     path = os.path.join(root, f'antipodal_{n}.yaml')
     save_scenario(scenario, path)
     start = time.perf_counter()
-    proc = subprocess.run([sys.executable, '-m', 'avo_ismc.ros.orchestrator', '--method', 'ismc',
-                           '--scenario', path, '--output', os.path.join(root, 'bags'),
-                           '--processes', processes], capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, '-m', 'avo_ismc.ros.orchestration.orchestrator',
+                           '--method', 'ismc', '--scenario', path, '--output',
+                           os.path.join(root, 'bags'), '--processes', processes],
+                          capture_output=True, text=True)
     wall = time.perf_counter() - start
     if proc.returncode != 0:
         raise RuntimeError(f'orchestrator exited {proc.returncode}:\n{proc.stderr[-2000:]}')

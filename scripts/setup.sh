@@ -36,7 +36,7 @@ colcon --log-base log build --base-paths "$repo" --build-base build --install-ba
 echo "[setup] compiling the decision kernel"
 for tree in "$repo" "$repo"/install/avo_ismc/lib/python3*/site-packages; do
   (cd "$tree" && PYTHONPATH="$tree" "$venv/bin/python" -c \
-    'import sys; from avo_ismc.core import kernel; sys.exit(kernel.load())') \
+    'import sys; from avo_ismc.core.avo import kernel; sys.exit(kernel.load())') \
     || echo "[setup] warning: numpy will decide (the compiled kernel is unavailable)" >&2
 done
 echo "[setup] done: installed into $repo/install"

@@ -37,8 +37,8 @@ class Nodes:
         self.lines = {}
 
     def start(self, name, module, *ros_args, env=None):
-        """Start ``python -m avo_ismc.ros.<module> --ros-args ...``; return its LineReader."""
-        proc = start_node(f'avo_ismc.ros.{module}', self.domain, *ros_args, env=env)
+        """Start ``python -m avo_ismc.ros.nodes.<module> --ros-args ...``; return its log."""
+        proc = start_node(f'avo_ismc.ros.nodes.{module}', self.domain, *ros_args, env=env)
         self.procs[name] = proc
         self.lines[name] = LineReader(io.TextIOWrapper(proc.stdout, encoding='utf-8',
                                                        errors='replace'))

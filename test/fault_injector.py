@@ -22,9 +22,9 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from avo_ismc.bag_io import stamp_ns
+from avo_ismc.bag.reader import stamp_ns
 from avo_ismc.core.scenario import load_scenario
-from avo_ismc.ros import conversions
+from avo_ismc.ros.wire import conversions
 from geometry_msgs.msg import AccelStamped, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock

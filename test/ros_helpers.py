@@ -7,7 +7,7 @@ import sys
 import threading
 import time
 
-from avo_ismc.ros.supervisor import acquire_domain_id
+from avo_ismc.ros.orchestration.supervisor import acquire_domain_id
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -136,8 +136,8 @@ class LineReader:
 
 def start_orchestrator(out_dir, *args):
     """Start an orchestrated ``ismc`` run writing under ``out_dir`` (stdout/stderr piped)."""
-    return subprocess.Popen([sys.executable, '-m', 'avo_ismc.ros.orchestrator', '--method',
-                             'ismc', '--output', str(out_dir), *args], env=repo_env(),
+    return subprocess.Popen([sys.executable, '-m', 'avo_ismc.ros.orchestration.orchestrator',
+                             '--method', 'ismc', '--output', str(out_dir), *args], env=repo_env(),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -203,7 +203,7 @@ class Observer:
         rclpy.init(context=self.context, domain_id=domain.domain_id)
         self.node = Node(name, context=self.context)
         if events:                  # the nodes' executor: a tenth of the CPU per message
-            from avo_ismc.ros.common import make_executor
+            from avo_ismc.ros.nodes.common import make_executor
             self.executor = make_executor(context=self.context)
         else:
             self.executor = SingleThreadedExecutor(context=self.context)

@@ -13,12 +13,12 @@ from visualization_msgs.msg import MarkerArray
 import yaml
 
 from avo_ismc import analysis
-from avo_ismc.bag_io import read_run
+from avo_ismc.bag.reader import read_run
+from avo_ismc.bag.recording import BagWriter, RUN_METADATA
 from avo_ismc.core.metrics import run_metrics
 from avo_ismc.core.scenario import load_scenario, Obstacle, scenario_to_dict
-from avo_ismc.recording import BagWriter, RUN_METADATA
-from avo_ismc.ros import conversions
-from avo_ismc.ros.interface import recorded_topics
+from avo_ismc.ros.wire import conversions
+from avo_ismc.ros.wire.interface import recorded_topics
 from ros_helpers import repo_env
 
 DT_NS = 10_000_000
@@ -157,7 +157,7 @@ def test_analyze_command_writes_metrics_figures_and_comparison(synthetic, tmp_pa
 
 def test_each_contact_of_a_bag_is_explained(synthetic, capsys):
     """The synthetic run's one contact: obs_a (static), steps 57..143, 100 mm deep."""
-    from avo_ismc.contacts import explain_contacts, main
+    from avo_ismc.bag.contacts import explain_contacts, main
     (contact,) = explain_contacts(synthetic['ismc'], window_s=0.5)
     assert contact['obstacle'] == 'obs_a' and contact['steps'] == 87
     assert contact['first_s'] == pytest.approx(0.57) and contact['last_s'] == pytest.approx(1.43)

@@ -17,8 +17,8 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import get_typestore, Stores
 import yaml
 
-from avo_ismc.recording import BagWriter, qos_dict, reindex, type_hash
-from avo_ismc.ros import conversions
+from avo_ismc.bag.recording import BagWriter, qos_dict, reindex, type_hash
+from avo_ismc.ros.wire import conversions
 import rosbag2_v9
 
 TOPICS = (('/odom', 'nav_msgs/msg/Odometry', True, True, 50),

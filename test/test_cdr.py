@@ -16,7 +16,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import PointCloud2, PointField
 
-from avo_ismc.ros import cdr, obstacle_cloud
+from avo_ismc.ros.wire import cdr, obstacle_cloud
 
 T = 1_797_000_123_456_789_012 // 1000          # a stamp with both sec and nanosec
 FRAMES = ('world', 'map', '', 'a_frame_of_odd_length')
@@ -134,8 +134,8 @@ def test_truncated_or_foreign_bytes_are_refused():
 def test_a_marker_template_filled_in_is_what_rclpy_serialises():
     """The obstacle publisher's MarkerArray: serialised once, then stamped and moved in place."""
     from visualization_msgs.msg import MarkerArray
-    from avo_ismc.ros import conversions
-    from avo_ismc.ros.cdr_template import CdrTemplate, sentinel_position, sentinel_stamp
+    from avo_ismc.ros.wire import conversions
+    from avo_ismc.ros.wire.cdr_template import CdrTemplate, sentinel_position, sentinel_stamp
     rng = np.random.default_rng(3)
     names = [f'obs_{i:0{1 + i % 4}d}' for i in range(57)]        # names of several lengths
     radii = rng.uniform(0.1, 2.0, len(names))

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from avo_ismc.ros.deadlines import DeadlineMonitor, replay
-from avo_ismc.ros.obstacle_input import ObstacleSet
-from avo_ismc.ros.report import deadline_lines
+from avo_ismc.ros.inputs.deadlines import DeadlineMonitor, replay
+from avo_ismc.ros.inputs.obstacle_input import ObstacleSet
+from avo_ismc.ros.orchestration.report import deadline_lines
 
 MS = 1_000_000
 

@@ -19,7 +19,7 @@ import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import get_typestore, Stores
 
-from avo_ismc.ros.supervisor import STOP_TIMEOUTS_S
+from avo_ismc.ros.orchestration.supervisor import STOP_TIMEOUTS_S
 from ros_helpers import (config_errors, Deadline, IsolatedDomain, LineReader, node_pids, Observer,
                          REPO, repo_env, start_node, start_orchestrator, stop,
                          wait_until_recording)
@@ -112,7 +112,7 @@ def test_bad_messages_on_every_input_are_rejected_counted_and_the_run_goes_on(tm
             extra = [t for t, _ in msgs['/' + topic] if t % STEP_NS != 0]
             assert len(extra) == n, topic
     # and a rejected message changed nothing: the run is the reference run, to 1e-9 m
-    from avo_ismc.bag_io import read_run
+    from avo_ismc.bag.reader import read_run
     from avo_ismc.core.scenario import load_scenario
     from avo_ismc.core.simulation import run_reference
     rec = read_run(bag)
@@ -150,7 +150,7 @@ def test_diagnostics_carry_the_rejection_counts(tmp_path):
                 history.append(status)
         obs.node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 100)
         plant = ('-p', 'autostart:=false', '-p', 'recorder_window_steps:=20')
-        procs = [start_node(f'avo_ismc.ros.{n}_node', domain, '--params-file', NODE_PARAMS,
+        procs = [start_node(f'avo_ismc.ros.nodes.{n}_node', domain, '--params-file', NODE_PARAMS,
                             *(plant if n == 'plant_simulator' else ()), log=logs[n])
                  for n in names]
         pubs = {t: obs.node.create_publisher(cls, t, QOS) for t, (cls, _) in TOPICS.items()}
@@ -203,13 +203,13 @@ def test_diagnostics_carry_the_rejection_counts(tmp_path):
 def _realtime_nodes(domain, logs, *extra_guidance):
     params = ('--params-file', NODE_PARAMS, '-p', 'mode:=realtime', '-p', 'use_sim_time:=false')
     return {
-        'plant': start_node('avo_ismc.ros.plant_simulator_node', domain, *params,
+        'plant': start_node('avo_ismc.ros.nodes.plant_simulator_node', domain, *params,
                             log=logs['plant']),
-        'obstacles': start_node('avo_ismc.ros.obstacle_publisher_node', domain, '-p',
+        'obstacles': start_node('avo_ismc.ros.nodes.obstacle_publisher_node', domain, '-p',
                                 'mode:=realtime', log=logs['obstacles']),
-        'guidance': start_node('avo_ismc.ros.guidance_node', domain, *params,
+        'guidance': start_node('avo_ismc.ros.nodes.guidance_node', domain, *params,
                                *extra_guidance, log=logs['guidance']),
-        'controller': start_node('avo_ismc.ros.velocity_controller_node', domain, *params,
+        'controller': start_node('avo_ismc.ros.nodes.velocity_controller_node', domain, *params,
                                  log=logs['controller']),
     }
 
@@ -229,7 +229,7 @@ def test_stale_obstacles_stop_the_guidance_and_a_dead_guidance_makes_the_control
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import TwistStamped
     from nav_msgs.msg import Odometry
-    from avo_ismc.ros.common import qos_profile
+    from avo_ismc.ros.nodes.common import qos_profile
     domain = IsolatedDomain()
     names = ('plant', 'obstacles', 'guidance', 'controller')
     logs = {n: open(tmp_path / f'{n}.log', 'wb') for n in names}
@@ -346,7 +346,8 @@ def test_parameter_updates_at_run_time_are_validated(tmp_path):
     domain = IsolatedDomain()
     node = None
     try:
-        node = start_node('avo_ismc.ros.guidance_node', domain, log=open(tmp_path / 'g.log', 'wb'))
+        node = start_node('avo_ismc.ros.nodes.guidance_node', domain,
+                          log=open(tmp_path / 'g.log', 'wb'))
         proc = subprocess.run([sys.executable, '-c', SET_PARAMS], env=domain.env(),
                               capture_output=True, text=True, timeout=120)
         alive = node.poll() is None
@@ -379,7 +380,8 @@ def test_parameter_updates_at_run_time_are_validated(tmp_path):
 def test_parameter_file_errors_name_the_key(tmp_path, content, needle):
     path = tmp_path / 'params.yaml'
     path.write_text(content)
-    code, errors, stderr = config_errors('avo_ismc.ros.guidance_node', '--params-file', str(path))
+    code, errors, stderr = config_errors('avo_ismc.ros.nodes.guidance_node', '--params-file',
+                                         str(path))
     assert code == 2
     assert len(errors) == 1 and needle in errors[0], stderr
 
@@ -430,7 +432,7 @@ def test_second_ctrl_c_kills_at_once(tmp_path):
     while node_pids(tmp_path) and not end.passed():
         time.sleep(0.1)
     assert not node_pids(tmp_path), 'orphan node processes'
-    from avo_ismc.recording import recover_messages
+    from avo_ismc.bag.recording import recover_messages
     mcap_file = next(f for f in bag.iterdir() if f.suffix == '.mcap')
     assert any(topic == '/odom' for topic, _, _, _ in recover_messages(str(mcap_file)))
 
@@ -470,14 +472,14 @@ def test_guidance_takes_per_obstacle_odometry_in_lockstep(tmp_path):
     try:
         params = ('--params-file', NODE_PARAMS)
         procs = [
-            start_node('avo_ismc.ros.plant_simulator_node', domain, *params, '-p',
+            start_node('avo_ismc.ros.nodes.plant_simulator_node', domain, *params, '-p',
                        't_final_s:=1.0', '-p', 'autostart:=false', log=logs['plant']),
-            start_node('avo_ismc.ros.obstacle_publisher_node', domain, *params, '-p',
+            start_node('avo_ismc.ros.nodes.obstacle_publisher_node', domain, *params, '-p',
                        'odometry_period_s:=0.01', '-p', 'odometry_max_rate_hz:=1e6',
                        log=logs['obstacles']),
-            start_node('avo_ismc.ros.guidance_node', domain, *params, '-p',
+            start_node('avo_ismc.ros.nodes.guidance_node', domain, *params, '-p',
                        'obstacle_input:=odometry', log=logs['guidance']),
-            start_node('avo_ismc.ros.velocity_controller_node', domain, *params,
+            start_node('avo_ismc.ros.nodes.velocity_controller_node', domain, *params,
                        log=logs['controller']),
         ]
         # step 0 once the watcher hears every topic: nothing is published before it listens
@@ -510,8 +512,8 @@ def test_a_replayed_old_command_is_stale_by_its_stamp(tmp_path):
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     import rclpy
-    from avo_ismc.ros import conversions
-    from avo_ismc.ros.common import qos_profile
+    from avo_ismc.ros.wire import conversions
+    from avo_ismc.ros.nodes.common import qos_profile
     domain = IsolatedDomain()
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain.domain_id)
@@ -525,7 +527,7 @@ def test_a_replayed_old_command_is_stale_by_its_stamp(tmp_path):
         odom = node.create_publisher(Odometry, 'odom', qos_profile('state'))
         node.create_subscription(WrenchStamped, 'wrench', lambda m: forces.append(
             (time.monotonic(), m.wrench.force.x)), qos_profile('command'))
-        controller = start_node('avo_ismc.ros.velocity_controller_node', domain, '-p',
+        controller = start_node('avo_ismc.ros.nodes.velocity_controller_node', domain, '-p',
                                 'mode:=realtime', '-p', 'use_sim_time:=false',
                                 log=open(tmp_path / 'controller.log', 'wb'))
         deadline = Deadline(60)
@@ -589,8 +591,8 @@ def test_realtime_guidance_stops_safely_when_odometry_goes_stale(tmp_path):
     from geometry_msgs.msg import TwistStamped
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import PointCloud2
-    from avo_ismc.ros import conversions
-    from avo_ismc.ros.common import qos_profile
+    from avo_ismc.ros.wire import conversions
+    from avo_ismc.ros.nodes.common import qos_profile
     domain = IsolatedDomain()
     obs = Observer(domain)
     node = None
@@ -608,7 +610,7 @@ def test_realtime_guidance_stops_safely_when_odometry_goes_stale(tmp_path):
             if feed['odom']:
                 odom.publish(conversions.odometry(now, (0, 0, 5), (1.0, 0, 0)))
         obs.every(0.02, publish)
-        node = _realtime_node('avo_ismc.ros.guidance_node', domain, tmp_path)
+        node = _realtime_node('avo_ismc.ros.nodes.guidance_node', domain, tmp_path)
 
         def statuses():
             return [_status_values(m) | {'message': m.status[0].message}
@@ -643,8 +645,8 @@ def test_realtime_controller_gives_the_hover_thrust_when_odometry_goes_stale(tmp
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import AccelStamped, TwistStamped, WrenchStamped
     from nav_msgs.msg import Odometry
-    from avo_ismc.ros import conversions
-    from avo_ismc.ros.common import qos_profile
+    from avo_ismc.ros.wire import conversions
+    from avo_ismc.ros.nodes.common import qos_profile
     domain = IsolatedDomain()
     obs = Observer(domain)
     node = None
@@ -663,7 +665,7 @@ def test_realtime_controller_gives_the_hover_thrust_when_odometry_goes_stale(tmp
             if feed['odom']:
                 odom.publish(conversions.odometry(now, (0, 0, 5), (0, 0, 0)))
         obs.every(0.02, publish)
-        node = _realtime_node('avo_ismc.ros.velocity_controller_node', domain, tmp_path)
+        node = _realtime_node('avo_ismc.ros.nodes.velocity_controller_node', domain, tmp_path)
         obs.wait_for(lambda: sum(_status_values(m)['odom_stale'] == 'false'
                                  for m in obs.since('controller/status', 0)) >= 20, 60,
                      '20 forces on fresh odometry')
@@ -692,8 +694,8 @@ def test_realtime_plant_applies_zero_force_when_the_wrench_goes_stale(tmp_path):
     """With the hover thrust the vehicle holds; once the wrench is stale it falls at g."""
     from geometry_msgs.msg import WrenchStamped
     from nav_msgs.msg import Odometry
-    from avo_ismc.ros import conversions
-    from avo_ismc.ros.common import qos_profile
+    from avo_ismc.ros.wire import conversions
+    from avo_ismc.ros.nodes.common import qos_profile
     domain = IsolatedDomain()
     obs = Observer(domain)
     node = None
@@ -708,7 +710,7 @@ def test_realtime_plant_applies_zero_force_when_the_wrench_goes_stale(tmp_path):
         obs.every(0.02, publish)
         # a timeout well above this host's stalls (100-180 ms seen, CI failed once on a 60 ms
         # fall at the default 0.1 s): the hold phase must not see a gap in its own feed
-        node = _realtime_node('avo_ismc.ros.plant_simulator_node', domain, tmp_path, '-p',
+        node = _realtime_node('avo_ismc.ros.nodes.plant_simulator_node', domain, tmp_path, '-p',
                               'disturbance_kind:=none', '-p', 'command_timeout_s:=0.5')
         obs.wait_for(lambda: len(obs.since('odom', 0)) >= 100, 60, '1 s of odometry')
         held = [m.twist.twist.linear.z for m in obs.since('odom', 0)[-20:]]

@@ -15,7 +15,7 @@ import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from avo_ismc.bag_io import read_run
+from avo_ismc.bag.reader import read_run
 from avo_ismc.core.generators import antipodal
 from avo_ismc.core.scenario import save_scenario
 from avo_ismc.core.simulation import run_reference
@@ -27,7 +27,7 @@ LIMIT_S = 5.0       # the swap takes 13.8 s: this cuts it at 500 steps, before a
 
 
 def _orchestrate(out, *args, timeout=900):
-    return subprocess.run([sys.executable, '-m', 'avo_ismc.ros.orchestrator',
+    return subprocess.run([sys.executable, '-m', 'avo_ismc.ros.orchestration.orchestrator',
                            '--output', str(out), *args], env=repo_env(),
                           capture_output=True, text=True, timeout=timeout)
 
@@ -140,11 +140,11 @@ def test_a_fleet_scenario_refuses_realtime_and_a_single_one_the_vehicle_layout(t
 def test_a_guidance_given_a_fleet_checks_it(tmp_path):
     path = tmp_path / 'antipodal_2.yaml'
     save_scenario(antipodal(2), str(path))
-    code, errors, stderr = config_errors('avo_ismc.ros.guidance_node', '-p',
+    code, errors, stderr = config_errors('avo_ismc.ros.nodes.guidance_node', '-p',
                                          f'fleet_file:={path}', '-p', 'vehicle_id:=v07',
                                          '-p', 'mode:=lockstep')
     assert code == 2 and len(errors) == 1 and "no vehicle 'v07'" in errors[0], stderr
-    code, errors, stderr = config_errors('avo_ismc.ros.guidance_node', '-p',
+    code, errors, stderr = config_errors('avo_ismc.ros.nodes.guidance_node', '-p',
                                          f'fleet_file:={path}', '-p', 'vehicle_id:=v00', '-p',
                                          'mode:=realtime')
     assert code == 2 and 'lockstep only' in errors[0], stderr
@@ -158,7 +158,7 @@ def _vehicle_process_pid(out_dir, vehicle_id):
         except OSError:
             continue
         if any(str(out_dir).encode() in part for part in cmd) and \
-                b'avo_ismc.ros.vehicle_process' in cmd and vehicle_id.encode() in cmd:
+                b'avo_ismc.ros.nodes.vehicle_process' in cmd and vehicle_id.encode() in cmd:
             return int(pid)
     return None
 

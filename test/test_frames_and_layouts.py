@@ -12,9 +12,9 @@ from nav_msgs.msg import Odometry
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import PointCloud2, PointField
 
-from avo_ismc.ros import conversions, obstacle_cloud
-from avo_ismc.ros.validation import (check_goal_pose, check_obstacle_cloud, check_odometry,
-                                     Rejected)
+from avo_ismc.ros.wire import conversions, obstacle_cloud
+from avo_ismc.ros.wire.validation import (check_goal_pose, check_obstacle_cloud, check_odometry,
+                                          Rejected)
 
 IDS = np.array([4, 9, 2])
 POS = np.array([[1.0, 2.0, 3.0], [-4.5, 0.25, 6.0], [7.0, -8.0, 0.5]])

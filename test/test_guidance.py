@@ -6,7 +6,7 @@ import pytest
 from avo_ismc.core.avo.conservative import ConservativeAvoTest
 from avo_ismc.core.avo.hulls import ConeSet
 from avo_ismc.core.avo.search import nearest_outside_two_halfspaces, uniform_ball
-from avo_ismc.core.exact_avo import ExactAvo, reference_optimum
+from avo_ismc.core.avo.exact import ExactAvo, reference_optimum
 from avo_ismc.core.guidance import AvoGuidance, preferred_velocity
 from avo_ismc.core.params import GuidanceParams
 from rollout import rollout_min_distance
@@ -217,7 +217,7 @@ def test_refined_minimizer_is_near_the_exact_optimum_and_closer_than_uniform_sam
     """
     Both against the optimum of (12) over the *exact* AVO, where v^p is blocked.
 
-    The reference (:func:`avo_ismc.core.exact_avo.reference_optimum`) ends its search in balls
+    The reference (:func:`avo_ismc.core.avo.exact.reference_optimum`) ends its search in balls
     of 0.3 mm/s: more than ten times finer than the 0.01 m/s asserted. The conservative test's
     inflation is part of what is measured, as in the benchmark.
     """

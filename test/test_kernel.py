@@ -19,12 +19,12 @@ from hypothesis import given, HealthCheck, settings, strategies as st
 import numpy as np
 import pytest
 
-from avo_ismc.core import kernel
-from avo_ismc.core.exact_avo import ExactAvo
+from avo_ismc.core.avo import kernel
+from avo_ismc.core.avo.exact import ExactAvo
+from avo_ismc.core.generators import generate_scenario
 from avo_ismc.core.guidance import AvoGuidance
 from avo_ismc.core.params import GuidanceParams
 from avo_ismc.core.reciprocal import Peers
-from avo_ismc.core.generators import generate_scenario
 from avo_ismc.core.scenario import default_scenario_path, load_scenario
 from avo_ismc.core.simulation import ClosedLoop, run_reference
 

@@ -19,12 +19,12 @@ import yaml
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from avo_ismc.bag_io import read_run
-from avo_ismc.core.timebase import due_phased_in_lockstep
-from avo_ismc.ros import obstacle_cloud
-from avo_ismc.ros.run_config import write_default_params
+from avo_ismc.bag.reader import read_run
 from avo_ismc.core.scenario import load_scenario
 from avo_ismc.core.simulation import run_reference
+from avo_ismc.core.timebase import due_phased_in_lockstep
+from avo_ismc.ros.orchestration.run_config import write_default_params
+from avo_ismc.ros.wire import obstacle_cloud
 from ros_helpers import (config_errors, Deadline, IsolatedDomain, node_pids, Observer, REPO,
                          repo_env, start_node, start_orchestrator, stop, wait_until_recording)
 import rosbag2_v9
@@ -39,7 +39,7 @@ TOPICS = ['/odom', '/obstacles/cloud', '/obstacles/names', '/obstacles/states', 
 
 
 def _orchestrate(tmp_path, *args, timeout=900):
-    return subprocess.run([sys.executable, '-m', 'avo_ismc.ros.orchestrator',
+    return subprocess.run([sys.executable, '-m', 'avo_ismc.ros.orchestration.orchestrator',
                            '--output', str(tmp_path), *args], env=repo_env(),
                           capture_output=True, text=True, timeout=timeout)
 
@@ -226,12 +226,12 @@ def test_nodes_run_on_their_own_beside_other_ros_tools(tmp_path):
     try:
         params = ('--params-file', NODE_PARAMS)
         procs = [
-            start_node('avo_ismc.ros.plant_simulator_node', domain, *params,
+            start_node('avo_ismc.ros.nodes.plant_simulator_node', domain, *params,
                        '-p', 't_final_s:=30.0', log=logs['plant']),
-            start_node('avo_ismc.ros.obstacle_publisher_node', domain, *params,
+            start_node('avo_ismc.ros.nodes.obstacle_publisher_node', domain, *params,
                        log=logs['obstacles']),
-            start_node('avo_ismc.ros.guidance_node', domain, *params, log=logs['guidance']),
-            start_node('avo_ismc.ros.velocity_controller_node', domain, *params,
+            start_node('avo_ismc.ros.nodes.guidance_node', domain, *params, log=logs['guidance']),
+            start_node('avo_ismc.ros.nodes.velocity_controller_node', domain, *params,
                        log=logs['controller']),
         ]
         specs = ['/odom:nav_msgs/msg/Odometry', '/cmd_vel:geometry_msgs/msg/TwistStamped',
@@ -271,8 +271,8 @@ def test_a_namespace_moves_every_topic_and_the_lockstep_run_is_the_same(tmp_path
     from diagnostic_msgs.msg import DiagnosticArray
     from rosgraph_msgs.msg import Clock
     from std_srvs.srv import Trigger
-    from avo_ismc.ros import interface
-    from avo_ismc.ros.common import qos_profile
+    from avo_ismc.ros.wire import interface
+    from avo_ismc.ros.nodes.common import qos_profile
     domain = IsolatedDomain()
     names = ('plant_simulator', 'obstacle_publisher', 'guidance', 'velocity_controller')
     logs = {n: open(tmp_path / f'{n}.log', 'wb') for n in names}
@@ -288,7 +288,7 @@ def test_a_namespace_moves_every_topic_and_the_lockstep_run_is_the_same(tmp_path
         obs.log['/uav1/odom'] = []
         obs.node.create_subscription(Odometry, '/uav1/odom', on_odom, qos_profile('state'))
         obs.listen('/uav1/plant/status', DiagnosticArray, qos_profile('scene'))
-        procs = [start_node(f'avo_ismc.ros.{n}_node', domain, *ns, *extra, log=logs[n])
+        procs = [start_node(f'avo_ismc.ros.nodes.{n}_node', domain, *ns, *extra, log=logs[n])
                  for n, extra in zip(names, (('-p', 'autostart:=false', '-p',
                                               'recorder_window_steps:=20'), (), (), ()))]
         # every topic of the table (obstacles/states is off by default) under /uav1, except the
@@ -347,16 +347,18 @@ def test_a_namespace_moves_every_topic_and_the_lockstep_run_is_the_same(tmp_path
 
 
 @pytest.mark.parametrize('module, override, needle', [
-    ('avo_ismc.ros.plant_simulator_node', 'mass_kg:=-1.0', 'mass_kg'),
-    ('avo_ismc.ros.guidance_node', 'delta_s:=0.0', 'delta_s'),
-    ('avo_ismc.ros.guidance_node', 'minimizer:=best', 'minimizer'),
-    ('avo_ismc.ros.guidance_node', 'tau_s:=0.0', 'tau_s'),
-    ('avo_ismc.ros.guidance_node', 'v_max_mps:=-1.5', 'v_max_mps'),
-    ('avo_ismc.ros.plant_simulator_node', 'dt_s:=0.0', 'dt_s'),
-    ('avo_ismc.ros.velocity_controller_node', 'mass_kg:=0.0', 'mass_kg'),
-    ('avo_ismc.ros.velocity_controller_node', 'force_limit_n:=[1.0,1.0,5.0]', 'hover thrust'),
-    ('avo_ismc.ros.velocity_controller_node', 'k_gain_n:=[0.5,0.5,0.5]', 'K*1 > d_max'),
-    ('avo_ismc.ros.obstacle_publisher_node', 'scenario_file:=/nonexistent.yaml', 'cannot read'),
+    ('avo_ismc.ros.nodes.plant_simulator_node', 'mass_kg:=-1.0', 'mass_kg'),
+    ('avo_ismc.ros.nodes.guidance_node', 'delta_s:=0.0', 'delta_s'),
+    ('avo_ismc.ros.nodes.guidance_node', 'minimizer:=best', 'minimizer'),
+    ('avo_ismc.ros.nodes.guidance_node', 'tau_s:=0.0', 'tau_s'),
+    ('avo_ismc.ros.nodes.guidance_node', 'v_max_mps:=-1.5', 'v_max_mps'),
+    ('avo_ismc.ros.nodes.plant_simulator_node', 'dt_s:=0.0', 'dt_s'),
+    ('avo_ismc.ros.nodes.velocity_controller_node', 'mass_kg:=0.0', 'mass_kg'),
+    ('avo_ismc.ros.nodes.velocity_controller_node', 'force_limit_n:=[1.0,1.0,5.0]',
+     'hover thrust'),
+    ('avo_ismc.ros.nodes.velocity_controller_node', 'k_gain_n:=[0.5,0.5,0.5]', 'K*1 > d_max'),
+    ('avo_ismc.ros.nodes.obstacle_publisher_node', 'scenario_file:=/nonexistent.yaml',
+     'cannot read'),
 ])
 def test_invalid_parameter_exits_at_once_with_one_line_error(module, override, needle):
     code, errors, stderr = config_errors(module, '-p', override)
@@ -377,7 +379,7 @@ def test_orchestrator_rejects_bad_arguments(tmp_path):
 
 def test_orchestrator_takes_domain_0_and_the_subnet_range():
     """Domain 0 (where every ROS tool is by default) and subnet discovery, to watch a run."""
-    from avo_ismc.ros.orchestrator import build_parser, config_from_args
+    from avo_ismc.ros.orchestration.orchestrator import build_parser, config_from_args
     config = config_from_args(build_parser().parse_args(
         ['--method', 'ismc', '--domain-id', '0', '--discovery-range', 'subnet']))
     assert config.domain_id == 0 and config.discovery_range == 'subnet'
@@ -386,7 +388,7 @@ def test_orchestrator_takes_domain_0_and_the_subnet_range():
 
 
 def test_a_domain_that_another_run_holds_is_refused():
-    from avo_ismc.ros.supervisor import acquire_domain_id, RunError
+    from avo_ismc.ros.orchestration.supervisor import acquire_domain_id, RunError
     domain, lock = acquire_domain_id(0)
     try:
         assert domain == 0
@@ -571,7 +573,7 @@ def test_sigkill_of_the_orchestrator_leaves_recoverable_messages(tmp_path):
     No metadata.yaml and no MCAP summary: recover_messages returns every message of every
     complete chunk, and each one decodes to what its schema says.
     """
-    from avo_ismc.recording import recover_messages
+    from avo_ismc.bag.recording import recover_messages
     proc = start_orchestrator(tmp_path)
     deadline = Deadline(120)
     bag = wait_until_recording(tmp_path, proc, deadline, min_bytes=600_000)
@@ -604,7 +606,7 @@ def test_sigkill_of_the_orchestrator_leaves_recoverable_messages(tmp_path):
     assert {'nav_msgs/msg/Odometry', 'sensor_msgs/msg/PointCloud2',
             'geometry_msgs/msg/WrenchStamped'} <= set(decoded)
     # reindexed, as ros2 bag reindex would: a complete bag with every recovered message
-    from avo_ismc.recording import reindex
+    from avo_ismc.bag.recording import reindex
     assert reindex(str(bag)) == len(messages)
     meta = rosbag2_v9.check_bag(str(bag))
     assert meta['topics']['/odom']['message_count'] == len(odom)

@@ -187,8 +187,8 @@ def _modules():
     return out
 
 
-def test_the_import_graph_has_no_cycle_and_the_core_imports_at_the_top():
-    modules = _modules()
+def _graph(modules):
+    """Return ``({module: imported project modules}, [imports inside a function of core/])``."""
     graph, inside = {}, []
     for name, path in modules.items():
         package = name if path.endswith('__init__.py') else name.rpartition('.')[0]
@@ -199,6 +199,11 @@ def test_the_import_graph_has_no_cycle_and_the_core_imports_at_the_top():
                 if not at_top and name.startswith('avo_ismc.core'):
                     inside.append(f'{name} imports {target} inside a function')
         graph[name] = edges
+    return graph, inside
+
+
+def test_the_import_graph_has_no_cycle_and_the_core_imports_at_the_top():
+    graph, inside = _graph(_modules())
     assert not inside, '\n'.join(inside)
     state, cycles = {}, []
 
@@ -216,6 +221,35 @@ def test_the_import_graph_has_no_cycle_and_the_core_imports_at_the_top():
             visit(node, [node])
     assert len(graph) > 40
     assert not cycles, '\n'.join(cycles)
+
+
+#: the packages of avo_ismc, each allowed to import only those listed after it (and itself)
+LAYERS = ('avo_ismc.cli', 'avo_ismc.ros.orchestration', 'avo_ismc.ros.nodes', 'avo_ismc.bag',
+          'avo_ismc.ros.inputs', 'avo_ismc.ros.wire', 'avo_ismc.core')
+
+
+def _layer(module):
+    return next((i for i, layer in enumerate(LAYERS)
+                 if module == layer or module.startswith(layer + '.')), None)
+
+
+def test_the_packages_depend_one_way_and_no_folder_is_crowded():
+    modules = _modules()
+    graph, _ = _graph(modules)
+    upward = [f'{name} imports {target}' for name, targets in graph.items()
+              for target in targets
+              if _layer(name) is not None and _layer(target) is not None
+              and _layer(target) < _layer(name)]
+    assert not upward, '\n'.join(upward)
+    outside = [name for name in modules if name.count('.') >= 2 and _layer(name) is None]
+    assert not outside, f'in no package of LAYERS: {outside}'
+    folders = {}
+    for path in modules.values():
+        if not path.endswith('__init__.py'):
+            folders.setdefault(os.path.dirname(path), []).append(path)
+    crowded = {os.path.relpath(f, REPO): len(m) for f, m in folders.items() if len(m) > 10}
+    assert not crowded, crowded
+    assert not [name for name in modules if name.rpartition('.')[2].startswith('fleet_')]
 
 
 def _anchor(heading):

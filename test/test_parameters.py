@@ -14,10 +14,10 @@ from rclpy.parameter import Parameter
 
 from avo_ismc.core.params import schema
 from avo_ismc.core.scenario import load_scenario
-from avo_ismc.ros import interface
-from avo_ismc.ros.node_config import NODES, SCHEMAS
-from avo_ismc.ros.parameters import ConfigError, ParameterSet
-from avo_ismc.ros.run_config import node_parameters, RunConfig
+from avo_ismc.ros.nodes.parameters import ConfigError, ParameterSet
+from avo_ismc.ros.orchestration.run_config import node_parameters, RunConfig
+from avo_ismc.ros.wire import interface
+from avo_ismc.ros.wire.node_config import NODES, SCHEMAS
 from ros_helpers import IsolatedDomain
 
 
@@ -181,7 +181,7 @@ def test_expected_messages_per_stamp_follow_the_rates_of_the_table():
 
 
 def test_recorded_topic_names_map_to_the_table_with_or_without_a_namespace():
-    from avo_ismc.bag_io import topic_keys
+    from avo_ismc.bag.reader import topic_keys
     keys = topic_keys(['/odom', '/uav1/odom', '/uav1/obstacles/odom', '/clock',
                        '/obstacles/states', '/uav1/guidance/status', '/unrelated'])
     assert keys == {'/odom': 'odom', '/uav1/odom': 'odom', '/uav1/obstacles/odom': 'obstacle_odom',

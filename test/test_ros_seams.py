@@ -242,7 +242,7 @@ def test_qos_overrides_set_a_topics_policies(nodes, observer, tmp_path):
 
 def test_an_unknown_qos_override_in_a_nodes_own_section_is_refused():
     from ros_helpers import config_errors
-    code, errors, _ = config_errors('avo_ismc.ros.guidance_node', '-p',
+    code, errors, _ = config_errors('avo_ismc.ros.nodes.guidance_node', '-p',
                                     'qos_overrides./odmo.subscription.reliability:=reliable')
     assert code == 2 and len(errors) == 1
     assert "'qos_overrides./odmo.subscription.reliability'" in errors[0]

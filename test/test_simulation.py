@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from avo_ismc.core.metrics import summarize
 from avo_ismc.core.generators import generate_scenario
+from avo_ismc.core.metrics import summarize
 from avo_ismc.core.scenario import load_scenario
 from avo_ismc.core.simulation import ClosedLoop, run_reference
 

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from avo_ismc.ros.obstacle_input import ObstacleAssembler
-from avo_ismc.ros.stamp_join import ExactTimeJoin, LockstepInputs, RealtimeInputs
-from avo_ismc.ros.validation import Rejected
+from avo_ismc.ros.inputs.obstacle_input import ObstacleAssembler
+from avo_ismc.ros.inputs.stamp_join import ExactTimeJoin, LockstepInputs, RealtimeInputs
+from avo_ismc.ros.wire.validation import Rejected
 
 MS = 1_000_000
 

@@ -5,10 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from avo_ismc.ros import conversions
-from avo_ismc.ros.validation import (check_accel_stamped, check_clock, check_obstacle_markers,
-                                     check_obstacle_states, check_odometry, check_twist_stamped,
-                                     check_wrench_stamped, Rejected, StampOrder)
+from avo_ismc.ros.wire import conversions
+from avo_ismc.ros.wire.validation import (check_accel_stamped, check_clock, check_obstacle_markers,
+                                          check_obstacle_states, check_odometry,
+                                          check_twist_stamped, check_wrench_stamped, Rejected,
+                                          StampOrder)
 from rosgraph_msgs.msg import Clock
 from visualization_msgs.msg import MarkerArray
 

@@ -20,7 +20,7 @@ import time
 import rclpy
 from rclpy.node import Node
 
-from avo_ismc.ros.common import qos_profile
+from avo_ismc.ros.nodes.common import qos_profile
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry

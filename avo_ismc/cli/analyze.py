@@ -54,7 +54,7 @@ def build_parser():
 
 
 def _analyse_bags(args):
-    from avo_ismc.bag_io import read_run
+    from avo_ismc.bag.reader import read_run
     from avo_ismc.core.metrics import fleet_lines, run_metrics
     columns, single = [], {}
     for bag in args.bags:

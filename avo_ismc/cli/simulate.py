@@ -15,9 +15,9 @@ import json
 import math
 import sys
 
+from avo_ismc.core.method import get_method, METHOD_NAMES
 from avo_ismc.core.metrics import format_summary, summarize
 from avo_ismc.core.scenario import ScenarioError, default_scenario_path, load_scenario
-from avo_ismc.core.method import get_method, METHOD_NAMES
 from avo_ismc.core.simulation import run_reference
 
 

@@ -5,7 +5,7 @@ Three-dimensional acceleration-velocity obstacle (AVO) guidance, Section 3.2: on
 v^p, outside the conservative AVO of every obstacle and peer and inside the speed ball V. Its
 parts are in :mod:`avo_ismc.core.avo`: the velocity-space hulls (``hulls``), the conservative
 test of the AVO (``conservative``), the minimisers and the fallback (``search``), and the same
-decision through the compiled kernel (``compiled``, :mod:`avo_ismc.core.kernel`). The peers'
+decision through the compiled kernel (``compiled``, :mod:`avo_ismc.core.avo.kernel`). The peers'
 reciprocal half-spaces come from :mod:`avo_ismc.core.reciprocal`. docs/method.md derives it.
 
 A decision takes its steps in order: the refinement rounds' random draws, the peers relative to

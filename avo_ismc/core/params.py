@@ -9,7 +9,7 @@ field's metadata (:class:`Spec`). Construction checks every field against its sp
 (:func:`validate_fields`) and raises ``ValueError`` naming the field and the allowed range; the
 cross-field rules (``chord_step_s <= delta_s``) follow. The ROS parameter declarations, the
 parameters files the orchestrator writes, and the run-time update checks are all derived from
-these specs (:mod:`avo_ismc.ros.parameters`): no other list of ranges exists.
+these specs (:mod:`avo_ismc.ros.nodes.parameters`): no other list of ranges exists.
 """
 
 from dataclasses import dataclass, field, fields
@@ -214,7 +214,7 @@ class GuidanceParams:
         as in reciprocal velocity obstacles, gives the pairwise guarantee when the peer takes
         the other half); 1.0 treats peers as moving obstacles. See
         :mod:`avo_ismc.core.reciprocal`. Obstacles are never reciprocal.
-    kernel: ``'compiled'`` (:mod:`avo_ismc.core.kernel`, numba) or ``'numpy'`` (the readable
+    kernel: ``'compiled'`` (:mod:`avo_ismc.core.avo.kernel`, numba) or ``'numpy'`` (the readable
         reference in :mod:`avo_ismc.core.guidance`). Both give the same decisions to rounding;
         ``'compiled'`` falls back to numpy, and says why, where numba cannot load.
 

@@ -1,5 +1,5 @@
 """
-A guidance decision through the compiled kernel (:mod:`avo_ismc.core.kernel`).
+A guidance decision through the compiled kernel (:mod:`avo_ismc.core.avo.kernel`).
 
 :func:`decide` runs what :meth:`~avo_ismc.core.guidance.AvoGuidance.decide` runs, stage for
 stage, with the kernel in place of the numpy classes of this package; :func:`choose` says
@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from .. import kernel
+from . import kernel
 from .hulls import norm3
 from .search import clip_to_ball, least_penetration, uniform_ball
 
@@ -30,7 +30,7 @@ def choose(asked):
     Returns
     -------
     kernel : str
-        ``'compiled'`` if asked and it loads here (:func:`avo_ismc.core.kernel.load`), else
+        ``'compiled'`` if asked and it loads here (:func:`avo_ismc.core.avo.kernel.load`), else
         ``'numpy'``.
     note : str or None
         Why numpy decides when the compiled kernel was asked for; None otherwise.

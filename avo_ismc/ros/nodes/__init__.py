@@ -1,0 +1,1 @@
+"""The nodes, their shared glue (executors, inputs, diagnostics) and the vehicle process."""

@@ -1,0 +1,385 @@
+"""
+``guidance_node``: 3-D AVO guidance (12) and the velocity reference filter (8).
+
+Subscribes to ``odom`` (the vehicle) and to the obstacles: ``obstacles/cloud``
+(sensor_msgs/PointCloud2, one point per obstacle with its velocity and radius,
+:mod:`avo_ismc.ros.wire.obstacle_cloud`) with ``obstacle_input: cloud`` (default); for trackers
+that publish those, ``obstacles/states`` (sensor_msgs/MultiDOFJointState, all obstacles in one
+message) with ``obstacle_input: states``, or ``obstacles/odom`` (one nav_msgs/Odometry per
+obstacle, ``child_frame_id`` = its id) with ``obstacle_input: odometry``; these two take the
+radii from ``obstacles/markers``, by id. Publishes, stamped with the time of the state they were
+computed from:
+
+* ``cmd_vel`` (TwistStamped): the command vbar. With ``method: avo`` (the baseline, no filter)
+  it is vcheck itself;
+* ``cmd_accel`` (AccelStamped): dvbar/dt, the controller's feed-forward (zero for ``avo``);
+* ``target_vel`` (TwistStamped): vcheck, the AVO decision;
+* ``guidance/status`` (diagnostic_msgs/DiagnosticArray): whether the decision was admissible,
+  its predicted clearance if not, and the figures an analysis needs (method, v_max, rho_A);
+* ``vehicle/markers`` (MarkerArray): the vehicle's sphere, arrows for v and vcheck, the target,
+  once per ``markers_period_s`` of stamps.
+
+**lockstep**: one decision per stamp, once the vehicle's ``odom`` of that stamp and the
+obstacles of that stamp have arrived (:mod:`avo_ismc.ros.inputs.obstacle_input`). The filter then
+advances by ``dt_s``. **realtime**: a decision on every ``odom`` (and, when none comes for 1.5
+periods of ``rate_hz``, on a timer), from the newest data, stamped with the time it is made and
+applies from; the filter advances by the measured time since the last decision. The inputs are
+first brought to that time: each obstacle at constant velocity from its own stamp, the
+vehicle's position with its velocity from the odometry's stamp (see the README for the error
+that remains). When the newest odometry or obstacle state is older than ``input_timeout_s`` by
+its stamp (or before the first markers), it commands a **safe stop** instead: vcheck = 0, so
+vbar goes to zero through the filter, and ``guidance/status`` says ``safe stop: stale ...``.
+Its command reaches the vehicle late, by about its own latency and one period of the
+controller: the obstacles' radii are inflated by the margin that delay calls for
+(:func:`avo_ismc.core.method.latency_margin_m`, from the p99 latency of the recent decisions),
+and each obstacle's by the margin that its own age calls for, under the obstacle model's bound
+``obstacle_velocity_change_mps`` on a change of its velocity since its stamp
+(:func:`avo_ismc.core.method.obstacle_change_margin_m`).
+The status carries the inputs' ages, the margin, the latency (odometry stamp to publication)
+and the missed periods (:mod:`avo_ismc.ros.inputs.deadlines`).
+
+**Peers** (lockstep, ``fleet_file``): the other vehicles of that scenario's ``vehicles`` are
+this one's peers (:mod:`avo_ismc.core.reciprocal`). The decision of step k also waits for each
+peer's ``/<id>/odom`` of t_k and, for a peer that runs the filter (``ismc``), its
+``/<id>/cmd_vel`` and ``/<id>/cmd_accel`` of t_(k-1): the peer's filter state at t_k is then
+``vbar + dt dvbar`` (:func:`~avo_ismc.core.reciprocal.predicted_reference`), exactly what its own
+filter holds (at step 0, its velocity). A baseline peer's reference is its measured velocity. A
+peer without a ``method`` in the file runs this node's method.
+
+**Goals**: a ``goal_pose`` (geometry_msgs/PoseStamped in ``world_frame``, as RViz's "2D Goal
+Pose", nav2 and mission scripts send it) replaces the target from the next decision on; only
+its position is used. ``guidance/status`` carries the target, the distance to it and whether it
+is reached (within ``target_tolerance_m``). The ``~/hold`` service (std_srvs/SetBool) holds the
+vehicle: while it is set, every decision is the method's safe stop (vcheck = 0, through the
+filter), until it is released.
+
+**Frames**: every input must be in ``world_frame`` (``header.frame_id``); the odometry's twist
+is rotated from its ``child_frame_id`` into it by the pose's orientation
+(:func:`avo_ismc.ros.wire.validation.check_odometry`).
+
+Every input is checked (:mod:`avo_ismc.ros.wire.validation`); a rejected message is counted and
+warned about and changes nothing. The first odometry initialises the filter, vbar(0) = v(0)
+(Assumption 2).
+"""
+
+import dataclasses
+import math
+
+import numpy as np
+from std_srvs.srv import SetBool
+
+from avo_ismc.core.method import get_method, latency_margin_m, obstacle_change_margin_m
+from avo_ismc.core.timebase import due, dt_to_ns, ns_to_s
+from avo_ismc.ros.inputs.deadlines import DeadlineMonitor
+from avo_ismc.ros.inputs.obstacle_input import CloudInput, ObstacleAssembler, ObstacleSet
+from avo_ismc.ros.inputs.peer_input import PeerInputs
+from avo_ismc.ros.inputs.stamp_join import LockstepInputs, RealtimeInputs
+from avo_ismc.ros.nodes import diagnostics
+from avo_ismc.ros.nodes.common import AvoNode, ConfigError, run_node
+from avo_ismc.ros.wire import conversions, interface
+from avo_ismc.ros.wire.node_config import GUIDANCE
+from avo_ismc.ros.wire.validation import (check_goal_pose, check_obstacle_cloud,
+                                          check_obstacle_markers, check_obstacle_states,
+                                          check_odometry)
+
+OUTPUTS = ('cmd_vel', 'cmd_accel', 'target_vel', 'guidance_status', 'vehicle_markers')
+#: the topic of each obstacle input
+INPUT_TOPICS = {'cloud': 'obstacle_cloud', 'states': 'obstacle_states',
+                'odometry': 'obstacle_odom'}
+
+
+class GuidanceNode(AvoNode):
+    """The guidance; see the module docstring."""
+
+    NODE_NAME = GUIDANCE
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        values = self.values
+        node = values['node']
+        self.mode = node.mode
+        self.method = get_method(node.method)
+        self.radius = values['vehicle'].radius_m
+        self.target = np.array(values['task'].target_position_m)
+        self.dt = ns_to_s(dt_to_ns(values['simulation'].dt_s))
+        try:
+            self.commander = self.method.commander(values['guidance'], self.radius)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+        self.obstacle_input = node.obstacle_input
+        self.obstacles = (CloudInput() if node.obstacle_input == 'cloud' else
+                          ObstacleAssembler(per_obstacle=node.obstacle_input == 'odometry'))
+        self.world = node.world_frame
+        self.tolerance = values['simulation'].target_tolerance_m
+        self.decisions = 0
+        self.safe_stops = 0             # realtime decisions replaced by a safe stop
+        self.fallbacks = 0              # decisions without an admissible velocity
+        self.hold = False               # ~/hold: command the safe stop until released
+        self._distance = math.nan       # to the target, at the last decision
+        self._stale = ()                # the inputs that were stale at the last realtime tick
+        self._last_tick_ns = None
+        self._markers_ns = None         # stamp of the last vehicle/markers
+        self.pubs = {key: self.publisher(key) for key in OUTPUTS}
+        self.deadlines = None
+        self.peers = self._load_peers(node)
+        if self.mode == 'lockstep':
+            self.inputs = LockstepInputs(('odom', 'obstacles') + self.peers.streams,
+                                         self._on_step)
+            self.peers.subscribe(self, self.inputs, dt_to_ns(values['simulation'].dt_s))
+            self._obstacle_sets = self._join_obstacles
+            on_odom = lambda t_ns, r, v, _child: self.inputs.put('odom', t_ns, (r, v))  # noqa
+            self.watch_lockstep(lambda: self.decisions,
+                                'odom and obstacles/cloud of the same stamp (a lockstep plant '
+                                'and obstacle publisher, in step with /clock)')
+        else:
+            self.inputs = RealtimeInputs(('odom',))
+            self._obstacle_sets = _newest_taken_by_the_timer
+            self.deadlines = DeadlineMonitor(1.0 / node.rate_hz)
+            on_odom = self._on_odom_realtime
+            self._timer = self.create_timer(1.0 / node.rate_hz, self._watchdog)
+        world = self.world
+        self.subscribe('odom', lambda m: check_odometry(m, world), on_odom)
+        max_obstacles = lambda: self.values['node'].max_obstacles      # noqa: E731
+        if node.obstacle_input == 'cloud':
+            self.subscribe(INPUT_TOPICS['cloud'], lambda m: check_obstacle_cloud(
+                m, max_obstacles(), world, self.values['node'].default_obstacle_radius_m or None),
+                self._on_cloud)
+        elif node.obstacle_input == 'states':
+            self.subscribe(INPUT_TOPICS['states'],
+                           lambda m: check_obstacle_states(m, max_obstacles(), world),
+                           self._on_states, raw=False)
+        else:
+            self.subscribe(INPUT_TOPICS['odometry'], lambda m: check_odometry(m, world),
+                           self._on_obstacle_odometry, stream=lambda values: values[3])
+        if node.obstacle_input != 'cloud':
+            self.subscribe('obstacle_markers',
+                           lambda m: check_obstacle_markers(m, max_obstacles(), world),
+                           self._on_markers, raw=False)
+        self.subscribe('goal_pose', lambda m: check_goal_pose(m, world), self._on_goal,
+                       raw=False)
+        self.hold_srv = self.create_service(SetBool, '~/hold', self._on_hold)
+        self.parameter_set.on_update(self._apply_updates)
+        self._kernel_noted = False
+        self._note_kernel()
+        self.get_logger().info(f'{self.mode} guidance for {self.method.name}, minimizer '
+                               f'{self.commander.params.minimizer}, tau '
+                               f'{self.commander.params.tau_s} s, kernel '
+                               f'{self.commander.avo.kernel}')
+
+    def _note_kernel(self):
+        """Warn once when the compiled kernel was asked for and numpy decides instead."""
+        note = self.commander.avo.kernel_note
+        if note and not self._kernel_noted:
+            self._kernel_noted = True
+            self.get_logger().warning(note)
+
+    def _load_peers(self, node):
+        """Read the peers of ``fleet_file`` (a :class:`PeerInputs`)."""
+        if not node.fleet_file:
+            return PeerInputs.none()
+        if self.mode != 'lockstep':
+            raise ConfigError('fleet_file: peers are supported in lockstep only')
+        me = node.vehicle_id or self.get_namespace().rstrip('/').rsplit('/', 1)[-1]
+        try:
+            return PeerInputs.from_file(node.fleet_file, me, self.method.name)
+        except ValueError as exc:
+            raise ConfigError(f'fleet_file: {exc}') from None
+
+    def diagnostic_tasks(self, window):
+        """Report the decisions (safe stops, fallbacks, the target) and the deadlines."""
+        target = self._target_values()
+        return [diagnostics.decision_task(self.decisions, self.safe_stops, self.fallbacks,
+                                          window, {'hold': str(self.hold).lower(), **target})
+                ] + self.deadline_tasks(window)
+
+    def stale_outputs(self):
+        """Return the safe stops for stale inputs, and which inputs were stale last."""
+        return self.safe_stops, ', '.join(self._stale)
+
+    def _target_values(self):
+        reached = bool(self._distance <= self.tolerance)
+        return {'target_position_m': ' '.join(f'{x:.6g}' for x in self.target),
+                'target_distance_m': f'{self._distance:.4f}',
+                'reached': str(reached).lower()}
+
+    def _on_goal(self, t_ns, position):
+        """Take a new target, from the next decision on."""
+        if not np.array_equal(position, self.target):
+            self.target = np.array(position, dtype=float)
+            self.get_logger().info(f'goal_pose: new target {self.target.tolist()} (stamp '
+                                   f'{ns_to_s(t_ns):.3f} s)')
+
+    def _on_hold(self, request, response):
+        """``~/hold``: true holds the vehicle (the safe stop), false releases it."""
+        changed = self.hold != bool(request.data)
+        self.hold = bool(request.data)
+        response.success = True
+        response.message = (('holding: safe stop until released' if self.hold else 'released')
+                            + ('' if changed else ' (unchanged)'))
+        if changed:
+            self.get_logger().info(f'~/hold: {response.message}')
+        return response
+
+    def _apply_updates(self, values, changed):
+        """Take validated parameter updates into use (guidance parameters as one set)."""
+        if values['guidance'] is not self.values['guidance']:
+            self.commander.with_params(values['guidance'])
+            self._note_kernel()
+        if 'target_position_m' in changed:
+            self.target = np.array(values['task'].target_position_m, dtype=float)
+
+    # ------------------------------------------------------------------ inputs
+    def _on_cloud(self, t_ns, ids, position, velocity, radius):
+        self._obstacle_sets(self.obstacles.on_cloud(t_ns, ids, position, velocity, radius))
+
+    def _on_states(self, t_ns, ids, position, velocity):
+        self._obstacle_sets(self.obstacles.on_states(t_ns, ids, position, velocity))
+
+    def _on_obstacle_odometry(self, t_ns, r, v, ident):
+        self._obstacle_sets(self.obstacles.on_odometry(t_ns, ident, r, v))
+
+    def _on_markers(self, _t_ns, radii, clear):
+        done, rejections = self.obstacles.on_markers(radii, clear)
+        topic = self.obstacles_topic
+        for rejection in rejections:
+            self.guard.reject(topic, rejection)
+        self._obstacle_sets(done)
+
+    @property
+    def obstacles_topic(self):
+        """The topic that carries the obstacle states."""
+        return interface.topic(INPUT_TOPICS[self.obstacle_input]).name
+
+    def _join_obstacles(self, sets):
+        for s in sets:
+            self.inputs.put('obstacles', s.t_ns, s)
+
+    # ------------------------------------------------------------------ the two drivers
+    def _on_step(self, t_ns, values):
+        """Lockstep: the odometry and the obstacles of one stamp."""
+        r, v = values['odom']
+        self.obstacles.discard_through(t_ns)
+        self._decide(t_ns, r, v, values['obstacles'], self.dt,
+                     peers=self.peers.at_step(values, self.dt))
+
+    def _on_odom_realtime(self, t_ns, r, v, _child):
+        self.inputs.put('odom', t_ns, (r, v))
+        self._tick()
+
+    def _watchdog(self):
+        """Realtime: decide (a safe stop, if it comes to that) when no odometry comes."""
+        if self.deadlines.silent(self.get_clock().now().nanoseconds):
+            self._tick()
+
+    def _tick(self):
+        """Realtime: decide from the newest inputs, or stop safely if they are stale."""
+        odom = self.inputs.latest.get('odom')
+        if odom is None:
+            return          # no state to act on yet
+        now_ns = self.get_clock().now().nanoseconds
+        timeout = self.values['node'].input_timeout_s
+        snapshot = self.obstacles.snapshot()
+        stale = self.inputs.stale(now_ns, {'odom': timeout})
+        if snapshot is None or (now_ns - snapshot.t_ns) * 1e-9 > timeout:
+            stale += ('obstacles',)
+        if not self.obstacles.markers_seen:
+            stale += (interface.topic('obstacle_markers').name,)
+        if stale:
+            self.safe_stops += 1
+            if stale != self._stale:
+                self.get_logger().warning(
+                    f'safe stop: no fresh {", ".join(stale)} within {timeout} s; '
+                    'commanding zero velocity through the filter')
+        elif self._stale:
+            self.get_logger().info('inputs fresh again: guidance resumed')
+        self._stale = stale
+        dt = self.dt if self._last_tick_ns is None else (now_ns - self._last_tick_ns) * 1e-9
+        self._last_tick_ns = now_ns
+        r, v = odom.value
+        obstacles = snapshot or ObstacleSet.empty(now_ns)
+        ages = {'odom_age_ms': f'{(now_ns - odom.t_ns) * 1e-6:.3f}',
+                'obstacles_age_ms': f'{1e3 * obstacles.age_s(now_ns):.3f}'}
+        # the state and the obstacles at the time the command applies: now
+        r = r + v * ((now_ns - odom.t_ns) * 1e-9)
+        obstacle_ages_s = (now_ns - obstacles.stamps_ns) * 1e-9
+        obstacles = obstacles.at(now_ns)
+        delay = self._command_delay_s(timeout)
+        p = self.commander.params
+        margin = latency_margin_m(p.v_max_mps, p.delta_s, delay)
+        # each obstacle may have changed velocity since its stamp (the obstacle model's bound)
+        change = obstacle_change_margin_m(self.values['node'].obstacle_velocity_change_mps,
+                                          obstacle_ages_s, delay, self.deadlines.period_ns * 1e-9)
+        ages['latency_margin_mm'] = f'{1e3 * margin:.3f}'
+        ages['obstacle_change_margin_mm'] = f'{1e3 * (change.max() if len(change) else 0.0):.3f}'
+        obstacles = dataclasses.replace(obstacles, radius=obstacles.radius + margin + change)
+        self._decide(now_ns, r, v, obstacles, max(0.0, dt) if math.isfinite(dt) else 0.0,
+                     stale, ages, odom.t_ns)
+
+    #: the decisions whose latency the margins' delay is the p99 of (5 s at 100 Hz): recent
+    #: enough that a stall long past (a start-up) does not inflate every obstacle for good
+    MARGIN_WINDOW = 500
+
+    def _command_delay_s(self, timeout):
+        """Return the command delay the margins cover: the recent p99 latency and one period."""
+        period = self.deadlines.period_ns * 1e-9
+        p99 = self.deadlines.latency_s(99.0, recent=self.MARGIN_WINDOW)
+        return min(timeout, (p99 if math.isfinite(p99) else period) + period)
+
+    # ------------------------------------------------------------------ the decision
+    def _decide(self, t_ns, r, v, obstacles, dt, stale=(), realtime=None, odom_ns=None,
+                peers=None):
+        """Decide (or, with ``stale`` inputs, stop safely), advance the filter, publish."""
+        if stale or self.hold:
+            cmd = self.commander.safe_stop(v, dt)
+        else:
+            cmd = self.commander.command(r, v, self.target, obstacles.position,
+                                         obstacles.velocity, obstacles.radius, dt, peers)
+        if not cmd.finite:
+            self.get_logger().error(f'non-finite command at t = {ns_to_s(t_ns):.2f} s; '
+                                    'commanding zero velocity')
+        dec = cmd.decision
+        self._distance = float(np.linalg.norm(r - self.target))
+        if dec is not None and not dec.admissible:
+            self.fallbacks += 1
+            self.get_logger().warning(
+                f'no admissible velocity at t = {ns_to_s(t_ns):.2f} s; least-penetration '
+                f'fallback (predicted clearance {dec.predicted_clearance_m:.4f} m)',
+                throttle_duration_sec=1.0)
+        world = self.world
+        self.pubs['cmd_vel'].publish(conversions.twist_stamped_cdr(t_ns, cmd.v_bar, world))
+        self.pubs['cmd_accel'].publish(conversions.accel_stamped_cdr(t_ns, cmd.v_bar_dot, world))
+        self.pubs['target_vel'].publish(conversions.twist_stamped_cdr(t_ns, cmd.v_check, world))
+        if self.deadlines is not None:
+            self.deadlines.output(self.get_clock().now().nanoseconds, odom_ns, not stale)
+        extra = {'rejected_messages': self.guard.total, 'stale_inputs': ','.join(stale),
+                 **(realtime or {}), **(self.deadlines.values() if self.deadlines else {}),
+                 **self._target_values(), 'hold': str(self.hold).lower()}
+        v_max = self.commander.params.v_max_mps
+        if dec is None:
+            why = 'stale ' + ', '.join(stale) if stale else 'hold (~/hold)'
+            status = conversions.decision_status_cdr(
+                t_ns, False, math.nan, 0, len(obstacles.radius), self.method.name, v_max,
+                self.radius, extra=extra, message='safe stop: ' + why)
+        else:
+            status = conversions.decision_status_cdr(
+                t_ns, dec.admissible, dec.predicted_clearance_m, dec.n_candidates,
+                dec.n_obstacles, self.method.name, v_max, self.radius, extra=extra)
+        self.pubs['guidance_status'].publish(status)
+        if due(t_ns, self._markers_ns, dt_to_ns(self.values['node'].markers_period_s)):
+            self._markers_ns = t_ns
+            self.pubs['vehicle_markers'].publish(conversions.vehicle_markers(
+                t_ns, r, v, cmd.v_check, self.target, self.radius, world))
+        self.decisions += 1
+
+
+def _newest_taken_by_the_timer(_sets):
+    """Realtime: complete sets are not queued; the timer takes the newest states."""
+
+
+def main(args=None):
+    """Entry point of ``guidance_node``."""
+    return run_node(GuidanceNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

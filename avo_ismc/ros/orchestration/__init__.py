@@ -1,0 +1,1 @@
+"""The ``orchestrator``: a run's layout and sequence, its child processes, recorder, summary."""

@@ -1,0 +1,120 @@
+"""
+How a run lays out its nodes: :func:`layout_for` picks one for the orchestrator.
+
+A layout supplies what differs between one vehicle and several, and nothing else: every
+node's parameters and their ``--params-file``, the commands of the processes, and what the
+recorder expects (the graph to match, the topics of a step, who starts the run). The run, the
+recording and the read-back (:func:`avo_ismc.bag.reader.read_run`) are the same for both.
+
+* :class:`OneVehicle`: the four nodes in the root namespace, one process each; the plant owns
+  ``/clock`` and the run (lockstep or realtime).
+* :class:`Fleet` (lockstep): each vehicle's plant, guidance and controller under ``/<id>``
+  with the parameters of :func:`~avo_ismc.ros.orchestration.run_config.fleet_node_parameters`; one
+  obstacle publisher and the lockstep stepper (the run's ``/clock`` and end) serve them all.
+  ``processes``: ``node``, every node its own process (3 V + 2); ``vehicle``, one process per
+  vehicle with its three nodes in one executor (:mod:`avo_ismc.ros.nodes.vehicle_process`), V + 2.
+"""
+
+import sys
+
+from avo_ismc.core.method import get_method
+from avo_ismc.ros.orchestration.recorder import Recorder, StepProgress
+from avo_ismc.ros.orchestration.run_config import (fleet_node_parameters, fleet_params_file,
+                                                   node_parameters, params_file, RunConfig)
+from avo_ismc.ros.wire import interface
+from avo_ismc.ros.wire.node_config import NODES, OBSTACLES, STEPPER, VEHICLE_NODES
+
+NODE_MODULES = {interface.PLANT: 'avo_ismc.ros.nodes.plant_simulator_node',
+                interface.OBSTACLES: 'avo_ismc.ros.nodes.obstacle_publisher_node',
+                interface.GUIDANCE: 'avo_ismc.ros.nodes.guidance_node',
+                interface.CONTROLLER: 'avo_ismc.ros.nodes.velocity_controller_node',
+                STEPPER: 'avo_ismc.ros.nodes.lockstep_stepper_node'}
+VEHICLE_MODULE = 'avo_ismc.ros.nodes.vehicle_process'
+
+
+class OneVehicle:
+    """The four nodes of one vehicle in the root namespace (module docstring)."""
+
+    def __init__(self, config: RunConfig):
+        self.config = config
+
+    def describe(self) -> str:
+        """Name the vehicles, for the run's first line."""
+        return 'one vehicle'
+
+    def parameters(self, scenario_copy) -> dict:
+        """Return every node's parameters, ``{node: {parameter: value}}``."""
+        return node_parameters(self.config, scenario_copy)
+
+    def params_file(self, parameters) -> dict:
+        """Return the ``--params-file`` content of :meth:`parameters`."""
+        return params_file(parameters)
+
+    def recorder(self, writer, parameters) -> Recorder:
+        """Return the recorder, with the graph it waits for and the topics of a step."""
+        sc = self.config.scenario
+        progress = None if self.config.realtime else StepProgress(
+            sc.params.simulation.dt_s, interface.topic_periods(parameters, len(sc.obstacles)),
+            len(sc.obstacles))
+        return Recorder(writer, self.config.realtime, progress)
+
+    def commands(self, params_path) -> dict:
+        """``{child name: command}`` of the processes to start."""
+        return {name: [sys.executable, '-m', NODE_MODULES[name], '--ros-args',
+                       '--params-file', params_path] for name in NODES}
+
+
+class Fleet(OneVehicle):
+    """Several vehicles under their namespaces, stepped together (module docstring)."""
+
+    def describe(self):
+        """Name the vehicles and the process layout."""
+        return f'{len(self.config.scenario.vehicles)} vehicles ({self.config.processes} processes)'
+
+    def parameters(self, scenario_copy):
+        """Return every node's parameters, ``{full node name: {parameter: value}}``."""
+        return fleet_node_parameters(self.config, scenario_copy)
+
+    def params_file(self, parameters):
+        """Return the ``--params-file`` content of :meth:`parameters` (full names)."""
+        return fleet_params_file(parameters)
+
+    def vehicles(self):
+        """``[(id, filtered)]``: each vehicle and whether its method has the filter."""
+        return [(v.id, get_method(v.method or self.config.method).filtered)
+                for v in self.config.scenario.vehicles]
+
+    def recorder(self, writer, parameters):
+        """Return the recorder of the fleet's graph; a step holds every vehicle's topics."""
+        sc = self.config.scenario
+        first = sc.vehicles[0].id
+        # the periods of the periodic topics, from one vehicle's nodes and the shared ones
+        by_node = {name: parameters[f'/{first}/{name}'] for name in VEHICLE_NODES}
+        by_node[OBSTACLES] = parameters[f'/{OBSTACLES}']
+        progress = StepProgress(sc.params.simulation.dt_s,
+                                interface.topic_periods(by_node, len(sc.obstacles)),
+                                len(sc.obstacles), n_vehicles=len(sc.vehicles))
+        return Recorder(writer, False, progress, graph=interface.fleet_graph(self.vehicles()),
+                        starter=(interface.ROOT, STEPPER))
+
+    def commands(self, params_path):
+        """Return the commands of the shared nodes, then each vehicle's process or nodes."""
+        tail = ['--ros-args', '--params-file', params_path]
+        # the vehicles' nodes take the shared obstacle topics from the root namespace
+        shared = [arg for t in interface.TOPICS if t.publisher == OBSTACLES
+                  for arg in ('-r', f'{t.name}:=/{t.name}')]
+        out = {f'/{name}': [sys.executable, '-m', NODE_MODULES[name]] + tail
+               for name in (OBSTACLES, STEPPER)}
+        for vid, _ in self.vehicles():
+            if self.config.processes == 'vehicle':
+                out[f'/{vid}'] = [sys.executable, '-m', VEHICLE_MODULE, vid] + tail + shared
+            else:
+                for name in VEHICLE_NODES:
+                    out[f'/{vid}/{name}'] = ([sys.executable, '-m', NODE_MODULES[name]] + tail
+                                             + ['-r', f'__ns:=/{vid}'] + shared)
+        return out
+
+
+def layout_for(config: RunConfig) -> OneVehicle:
+    """Return the layout of ``config``'s scenario: :class:`Fleet` if it lists its vehicles."""
+    return Fleet(config) if config.scenario.vehicles else OneVehicle(config)

@@ -1,0 +1,210 @@
+"""
+The orchestrator's recorder: every recorded topic of the interface, raw, into the bag.
+
+* :class:`StepProgress` (no rclpy) knows which lockstep steps are completely recorded: a step's
+  stamp is complete once every message that the interface table gives it has been written
+  (:func:`avo_ismc.ros.wire.interface.expected_messages`).
+* :class:`Recorder` is the node. It subscribes to every recorded topic with the topic's own QoS
+  and writes the CDR bytes as received, with log time = the message's stamp. In lockstep it
+  publishes its progress on ``recorder/progress``, which keeps the plant within a few steps
+  (the plant's ``recorder_window_steps``). It learns that the run is over from the plant's
+  ``plant/status``, stamped with the final state.
+"""
+
+import struct
+import time
+
+from avo_ismc.core.timebase import dt_to_ns
+from avo_ismc.ros.wire import interface
+from avo_ismc.ros.wire.node_config import RECORDER
+
+COUNTED_RATES = ('step', 'periodic', 'per_obstacle')
+#: the run's status: the plant's in a single run, the lockstep stepper's in a fleet
+RUN_STATUS = '/' + interface.topic('plant_status').name
+
+
+class StepProgress:
+    """
+    The newest lockstep step up to which every step is completely recorded.
+
+    ``n_vehicles`` None: a single-vehicle run; a number: a fleet run of that many vehicles
+    (:func:`~avo_ismc.ros.wire.interface.expected_messages`).
+    """
+
+    def __init__(self, dt_s, periods_s, n_obstacles, n_vehicles=None):
+        self.dt_s, self.periods_s, self.n_obstacles = dt_s, periods_s, n_obstacles
+        self.n_vehicles = n_vehicles
+        self.dt_ns = dt_to_ns(dt_s)
+        self.progress_ns = -self.dt_ns
+        self.final_ns = None
+        self._counts = {}
+
+    def expected(self, t_ns, final=False):
+        """Messages that carry stamp ``t_ns`` (the final state has no disturbance)."""
+        return interface.expected_messages(t_ns, self.dt_s, self.periods_s, self.n_obstacles,
+                                           final, self.n_vehicles)
+
+    def record(self, t_ns):
+        """Count one recorded message of stamp ``t_ns``; return the new progress if it moved."""
+        self._counts[t_ns] = self._counts.get(t_ns, 0) + 1
+        advanced = False
+        while True:
+            following = self.progress_ns + self.dt_ns
+            if self._counts.get(following, 0) < self.expected(following):
+                break
+            self.progress_ns = following
+            del self._counts[following]
+            advanced = True
+        return self.progress_ns if advanced else None
+
+    def complete(self):
+        """Whether every step up to the final state is completely recorded."""
+        final = self.final_ns
+        return (final is not None and self.progress_ns >= final - self.dt_ns
+                and self._counts.get(final, 0) >= self.expected(final, final=True))
+
+
+def stamp_from_cdr(data, where='header'):
+    """Return the stamp (ns) of a CDR message, or None (see ``Topic.stamp``)."""
+    if len(data) < 12:
+        return None
+    endian = '<' if data[1] == 1 else '>'
+    if where == 'first_marker':
+        (count,) = struct.unpack_from(endian + 'I', data, 4)
+        if count == 0 or len(data) < 16:
+            return None
+        sec, nsec = struct.unpack_from(endian + 'iI', data, 8)
+    else:       # a header, or a Clock: both start with the stamp
+        sec, nsec = struct.unpack_from(endian + 'iI', data, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+def offered_qos(role):
+    """Return the ``offered_qos_profiles`` (rosbag2 version 9) of a role's publishers."""
+    from avo_ismc.bag.recording import qos_dict
+    spec = interface.QOS_ROLES[role]
+    return [qos_dict(True, spec.transient_local, spec.depth)]
+
+
+class Recorder:
+    """
+    The recorder node over a :class:`~avo_ismc.bag.recording.BagWriter` (see the module docstring).
+
+    ``progress`` is a :class:`StepProgress` in lockstep, None in realtime. ``graph`` is the
+    run's graph (:func:`~avo_ismc.ros.wire.interface.single_graph` by default, or
+    :func:`~avo_ismc.ros.wire.interface.fleet_graph`); ``starter`` the node whose ``~/start``
+    begins the run, and which waits on ``recorder/progress``.
+    """
+
+    def __init__(self, writer, realtime, progress=None, graph=None,
+                 starter=(interface.ROOT, interface.PLANT)):
+        from rclpy.node import Node
+        from rclpy.serialization import deserialize_message
+        from std_srvs.srv import Trigger
+        from avo_ismc.ros.nodes.common import message_class
+        from avo_ismc.ros.wire.qos import open_profile, qos_profile
+        from avo_ismc.ros.wire import conversions
+        self.node = Node(RECORDER, parameter_overrides=[])
+        self.writer, self.realtime, self.progress = writer, realtime, progress
+        self.final_ns = None
+        self.first_odom_ns = None
+        self.last_stamp_ns = None
+        self.on_odom = None             # a hook on each recorded odometry: (t_ns, CDR bytes)
+        self.last_message_s = time.monotonic()
+        self.graph = interface.single_graph(realtime) if graph is None else graph
+        self.starter = starter
+        self.subscriptions = {}
+        recorded = [(edge.full_name, edge.topic) for edge in self.graph
+                    if interface.is_recorded(edge.topic, realtime)]
+        # what anyone may publish (goals, diagnostics): recorded, but not waited for
+        vehicles = sorted({e.publisher[0].strip('/') for e in self.graph
+                           if e.publisher[0] != interface.ROOT}) or None
+        recorded += interface.open_topics(vehicles)
+        self._waited = {e.full_name for e in self.graph}
+        for full, topic in recorded:
+            writer.add_topic(full, topic.type_name, offered_qos(topic.qos))
+            # the run's own topics as their publishers offer them; the open ones from anyone
+            qos = qos_profile(topic.qos) if full in self._waited else open_profile(topic.qos)
+            self.subscriptions[full] = self.node.create_subscription(
+                message_class(topic.type_name), full,
+                lambda data, full=full, topic=topic: self._record(full, topic, data),
+                qos, raw=True)
+        status_type = message_class(interface.topic('plant_status').type_name)
+        self._status = lambda data: deserialize_message(data, status_type)
+        self._clock = conversions.clock
+        progress_topic = interface.topic('recorder_progress')
+        self.progress_pub = (None if realtime else self.node.create_publisher(
+            message_class(progress_topic.type_name), progress_topic.name,
+            qos_profile(progress_topic.qos)))
+        namespace, name = starter
+        self.start_client = self.node.create_client(Trigger,
+                                                    f'{namespace.rstrip("/")}/{name}/start')
+
+    def _record(self, full, topic, data):
+        t_ns = stamp_from_cdr(data, topic.stamp)
+        if t_ns is None:
+            t_ns = self.last_stamp_ns or 0
+        self.writer.write(full, data, t_ns)
+        if full not in self._waited:
+            return          # goals and diagnostics: not part of the run's progress
+        self.last_message_s = time.monotonic()
+        if topic.key == 'odom':
+            self.last_stamp_ns = t_ns
+            if self.first_odom_ns is None:
+                self.first_odom_ns = t_ns
+            if self.on_odom is not None:
+                self.on_odom(t_ns, data)
+        elif full == RUN_STATUS:        # a fleet's vehicles have their own, not the run's
+            self._on_plant_status(t_ns, self._status(data))
+        if self.progress is not None and topic.rate in COUNTED_RATES:
+            advanced = self.progress.record(t_ns)
+            if advanced is not None:
+                self.progress_pub.publish(self._clock(advanced))
+
+    def _on_plant_status(self, t_ns, msg):
+        values = {kv.key: kv.value for kv in msg.status[0].values} if msg.status else {}
+        if values.get('finished') == 'true' and self.final_ns is None:
+            self.final_ns = t_ns
+            if self.progress is not None:
+                self.progress.final_ns = t_ns
+
+    def done(self):
+        """Whether the plant has finished and (lockstep) the final step is all recorded."""
+        if self.final_ns is None:
+            return False
+        return self.progress is None or self.progress.complete()
+
+    def missing_endpoints(self):
+        """Every publisher/subscriber pair of the run's graph not yet matched."""
+        node, missing = self.node, []
+
+        def nodes(infos):
+            return {(i.node_namespace or interface.ROOT, i.node_name) for i in infos}
+
+        def label(who):
+            return f'{who[0].rstrip("/")}/{who[1]}'
+
+        for edge in self.graph:
+            full = edge.full_name
+            pubs = nodes(node.get_publishers_info_by_topic(full))
+            subs = nodes(node.get_subscriptions_info_by_topic(full))
+            if edge.publisher not in pubs:
+                missing.append(f'{label(edge.publisher)} -> {full}')
+            missing += [f'{full} -> {label(s)}' for s in edge.subscribers if s not in subs]
+            sub = self.subscriptions.get(full) if full in self._waited else None
+            if sub is not None and sub.get_publisher_count() < 1:
+                missing.append(f'{full} -> recorder')
+        if not self.realtime:
+            progress = interface.topic('recorder_progress')
+            full = node.resolve_topic_name(progress.name)
+            if self.starter not in nodes(node.get_subscriptions_info_by_topic(full)):
+                missing.append(f'{full} -> {label(self.starter)}')
+        return missing
+
+    def seconds_since_message(self):
+        """Seconds (steady clock) since the last recorded message."""
+        return time.monotonic() - self.last_message_s
+
+    def destroy(self):
+        """Destroy the node."""
+        self.node.destroy_node()

@@ -1,0 +1,284 @@
+"""
+An orchestrated run as an API: :func:`run` starts the nodes, records the run, summarises.
+
+The ``orchestrator`` command is a thin layer over it
+(:mod:`avo_ismc.ros.orchestration.orchestrator`). What differs between one vehicle and several is
+the run's layout (:mod:`avo_ismc.ros.orchestration.layout`): the nodes' parameters, the commands
+and the recorder's expectations. A run:
+
+1. takes a ``ROS_DOMAIN_ID`` of its own
+   (:func:`~avo_ismc.ros.orchestration.supervisor.acquire_domain_id`) and localhost-only discovery,
+   which the children inherit;
+2. lays out the bag directory: the bag, ``scenario.yaml``, ``run_params.yaml`` (every
+   parameter of every node, :func:`~avo_ismc.ros.orchestration.run_config.node_parameters`) and
+   ``logs/``; the scenario, the parameters, the method and the package version also go into the bag
+   as an MCAP metadata record, which :func:`avo_ismc.bag.reader.read_run` reads;
+3. starts the recorder and the nodes, waits until every publisher/subscriber pair of the
+   interface is in the graph, and starts step 0 (realtime: the clock) through the ``~/start``
+   of the plant (one vehicle) or of the lockstep stepper (several);
+4. records until the plant reports the end of the run (and, in lockstep, the final step is
+   completely recorded), the time limit (realtime), a signal, a dead node, or a stall;
+5. stops the children, closes the bag, and summarises the run from the bag as read back
+   (:func:`avo_ismc.bag.reader.read_run`, :func:`avo_ismc.core.metrics.summarize`).
+"""
+
+from dataclasses import dataclass
+import datetime
+import os
+import sys
+import time
+from typing import Optional
+
+import yaml
+
+from avo_ismc import __version__
+from avo_ismc.bag.recording import BagWriter, RUN_METADATA
+from avo_ismc.core.method import get_method
+from avo_ismc.core.metrics import format_summary, RunSummary, summarize
+from avo_ismc.core.scenario import save_scenario, scenario_to_dict
+from avo_ismc.ros.nodes.common import make_executor, spin_for
+from avo_ismc.ros.orchestration import report
+from avo_ismc.ros.orchestration.layout import layout_for
+from avo_ismc.ros.orchestration.run_config import run_directory, RunConfig
+from avo_ismc.ros.orchestration.supervisor import (acquire_domain_id, check_children, Child,
+                                                   cpu_seconds, Interrupts, RunError,
+                                                   stop_children, STOP_TIMEOUTS_S)
+
+__all__ = ['run', 'Run', 'RunOutcome']
+MATCH_TIMEOUT_S = 60.0
+STALL_TIMEOUT_S = 60.0
+FINAL_TIMEOUT_S = 10.0
+SPIN_S = 0.02
+KILLED = 'killed by a second signal'
+
+
+@dataclass
+class RunOutcome:
+    """The result of a run: exit code, bag directory, the failure if any, the summary."""
+
+    code: int
+    bag_dir: Optional[str]
+    failure: Optional[str]
+    summary: Optional[RunSummary]
+    cpu_s: Optional[dict] = None        # CPU seconds of each process while the run stepped
+
+
+def run_metadata(config: RunConfig, parameters) -> dict:
+    """Return the MCAP metadata record of a run (string keys and values)."""
+    return {'package_version': __version__, 'method': config.method, 'mode': config.mode,
+            'scenario_source': config.scenario_source,
+            'scenario': yaml.safe_dump(scenario_to_dict(config.scenario), sort_keys=False),
+            'node_parameters': yaml.safe_dump(parameters, sort_keys=False),
+            'recorded_at': datetime.datetime.now(datetime.timezone.utc).isoformat()}
+
+
+class Run:
+    """One orchestrated run; see the module docstring. Call :meth:`execute`."""
+
+    def __init__(self, config: RunConfig, interrupts: Interrupts, out=sys.stdout,
+                 err=sys.stderr):
+        self.config, self.interrupts, self.out, self.err = config, interrupts, out, err
+        self.layout = layout_for(config)
+        self.children = []
+        self.wall_started = self.wall_ended = time.monotonic()
+        self.cpu_s = None
+
+    def _print(self, text, err=False):
+        print(text, file=self.err if err else self.out, flush=True)
+
+    def execute(self) -> RunOutcome:
+        """Run to the end; return the outcome (see :class:`RunOutcome`)."""
+        config = self.config
+        domain_id, _lock = acquire_domain_id(config.domain_id)
+        os.environ['ROS_DOMAIN_ID'] = str(domain_id)
+        discovery = config.discovery_range.upper()
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery
+        bag_dir = run_directory(config, domain_id)
+        os.makedirs(config.output_dir, exist_ok=True)
+        with BagWriter(bag_dir) as writer:
+            scenario_copy = os.path.join(bag_dir, 'scenario.yaml')
+            save_scenario(config.scenario, scenario_copy,
+                          note=f'copy of {config.scenario_source}')
+            parameters = self.layout.parameters(scenario_copy)
+            params_path = os.path.join(bag_dir, 'run_params.yaml')
+            with open(params_path, 'w', encoding='utf-8') as f:
+                yaml.safe_dump(self.layout.params_file(parameters), f, sort_keys=False)
+            writer.add_metadata(RUN_METADATA, run_metadata(config, parameters))
+            self._print(f'run: {get_method(config.method).label}, {self.layout.describe()}, '
+                        f'{len(config.scenario.obstacles)} obstacles, {config.mode}, '
+                        f'ROS_DOMAIN_ID={domain_id}')
+            self._print(f'watch it from another terminal: export ROS_DOMAIN_ID={domain_id} '
+                        f'ROS_AUTOMATIC_DISCOVERY_RANGE={discovery}'
+                        + ('' if config.realtime else '; its clock is /clock (use_sim_time)'))
+            failure = self._record(writer, bag_dir, parameters, params_path, domain_id)
+        self.interrupts.release()       # the bag is closed: Ctrl-C may interrupt from here on
+        if self.interrupts.kill:
+            failure = KILLED
+        if failure == KILLED:
+            self._print(f'run failed: {failure}', err=True)
+            self._print(f'bag: {bag_dir}')
+            return RunOutcome(130, bag_dir, failure, None)
+        if self.interrupts.stop and failure is None:
+            failure = 'interrupted'
+        summary = self._report(bag_dir)
+        counts = writer.counts()
+        self._print(f'recorded {writer.message_count} messages: '
+                    + ', '.join(f'{k} {v}' for k, v in counts.items()))
+        if failure:
+            self._print(f'run failed: {failure}', err=True)
+        self._print(f'bag: {bag_dir}')
+        return RunOutcome(1 if failure else 0, bag_dir, failure, summary, self.cpu_s)
+
+    def _report(self, bag_dir):
+        """Print the summary read back from the bag; return it (None if unreadable)."""
+        config = self.config
+        summary, rec = self._summary(bag_dir)
+        if summary is not None:
+            self._print(format_summary(summary, get_method(config.method).label))
+            wall = self.wall_ended - self.wall_started
+            if not config.realtime:
+                simulated = summary.steps * config.scenario.params.simulation.dt_s
+                self._print(f'  speed                 : {summary.steps} steps in {wall:.1f} s '
+                            f'wall ({simulated / max(wall, 1e-9):.2f}x real time)')
+            self._print(report.cpu_line(self.cpu_s, config.realtime, summary.steps, wall))
+            for line in report.deadline_lines(rec.recording.deadlines):
+                self._print(line)
+        return summary
+
+    # ------------------------------------------------------------------ the run
+    def _record(self, writer, bag_dir, parameters, params_path, domain_id):
+        import rclpy
+        from rclpy.signals import SignalHandlerOptions
+        rclpy.init(domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
+        recorder = executor = None
+        try:
+            recorder = self.layout.recorder(writer, parameters)
+            if self.config.waypoints:
+                from avo_ismc.ros.orchestration.waypoints import WaypointFeeder
+                feeder = WaypointFeeder(recorder.node, self.config.waypoints,
+                                        self.config.scenario.params.simulation.target_tolerance_m)
+                recorder.on_odom = feeder.on_odom
+            executor = make_executor()
+            executor.add_node(recorder.node)
+            self._start_children(bag_dir, params_path)
+            return self._loop(executor, recorder)
+        except RunError as exc:
+            return str(exc)
+        finally:
+            self.wall_ended = time.monotonic()
+            if self.interrupts.stop and not self.interrupts.kill:
+                self._print(f'interrupted: stopping the nodes (SIGINT, SIGTERM after '
+                            f'{STOP_TIMEOUTS_S[0]:.0f} s); a second Ctrl-C kills them at once',
+                            err=True)
+            stop_children(self.children, interrupts=self.interrupts)
+            # the executor goes before the node it spins: the events executor holds callbacks
+            # on the node's subscriptions, which DDS may still call as the peers go away
+            if executor is not None:
+                executor.shutdown(timeout_sec=0)
+            if recorder is not None:
+                recorder.destroy()
+            rclpy.try_shutdown()
+
+    def _start_children(self, bag_dir, params_path):
+        log_dir = os.path.join(bag_dir, 'logs')
+        os.makedirs(log_dir, exist_ok=True)
+        env = dict(os.environ)
+        for name, cmd in self.layout.commands(params_path).items():
+            log = os.path.join(log_dir, name.strip('/').replace('/', '.') + '.log')
+            self.children.append(Child(name, cmd, env, log))
+
+    def _spin_until(self, executor, ready, timeout_s, what):
+        deadline = time.monotonic() + timeout_s
+        while not ready():
+            if self.interrupts.stop:
+                return False
+            check_children(self.children)
+            spin_for(executor, SPIN_S)
+            if time.monotonic() > deadline:
+                raise RunError(f'{what() if callable(what) else what} within {timeout_s:.0f} s')
+        return True
+
+    def _loop(self, executor, recorder):
+        from std_srvs.srv import Trigger
+        missing = ['(not checked yet)']
+
+        def matched():
+            missing[:] = recorder.missing_endpoints()
+            return not missing
+
+        if not self._spin_until(executor, matched, MATCH_TIMEOUT_S,
+                                lambda: 'endpoints not matched: ' + ', '.join(missing)):
+            return 'interrupted before the start'
+        # both modes start on the plant's ~/start once everything is matched
+        client = recorder.start_client
+        starter = recorder.starter[1]
+        if not self._spin_until(executor, client.service_is_ready, MATCH_TIMEOUT_S,
+                                f'{starter} start service not available'):
+            return 'interrupted before the start'
+        future = client.call_async(Trigger.Request())
+        if not self._spin_until(executor, future.done, MATCH_TIMEOUT_S,
+                                f'no answer of the {starter} start service'):
+            return 'interrupted before the start'
+        if not future.result().success:
+            raise RunError(f'{starter} refused to start: {future.result().message}')
+        self.wall_started = started = time.monotonic()
+        recorder.last_message_s = started
+        before = self._cpu()
+        try:
+            return self._step(executor, recorder, started)
+        finally:
+            after = self._cpu()
+            self.cpu_s = {name: after[name] - before[name] for name in before}
+
+    def _cpu(self):
+        """CPU seconds so far of each child and of the orchestrator (the recorder)."""
+        out = {c.name: c.cpu_seconds() for c in self.children}
+        out['recorder'] = cpu_seconds()
+        return out
+
+    def _step(self, executor, recorder, started):
+        done_at = None
+        while True:
+            spin_for(executor, SPIN_S)
+            if self.interrupts.stop:
+                return None
+            check_children(self.children)
+            now = time.monotonic()
+            if self.config.realtime and now - started >= self.config.time_limit:
+                return None
+            if recorder.final_ns is not None:
+                done_at = done_at or now
+                if recorder.done():
+                    return None
+                if now - done_at > FINAL_TIMEOUT_S:
+                    return (f'the final step was not completely recorded within '
+                            f'{FINAL_TIMEOUT_S:.0f} s')
+            if recorder.seconds_since_message() > STALL_TIMEOUT_S:
+                raise RunError(f'no message for {STALL_TIMEOUT_S:.0f} s: the run stalled')
+
+    def _summary(self, bag_dir):
+        from avo_ismc.bag.reader import read_run
+        try:
+            rec = read_run(bag_dir)
+        except Exception as exc:       # an unreadable bag is itself the failure to report
+            self._print(f'could not read back the bag: {exc}', err=True)
+            return None, None
+        if len(rec.t) == 0:
+            return None, rec
+        rec.wall_time_s = self.wall_ended - self.wall_started
+        return summarize(rec), rec
+
+
+def run(config: RunConfig, interrupts: Interrupts = None, out=sys.stdout,
+        err=sys.stderr) -> RunOutcome:
+    """
+    Run ``config`` to the end (module docstring); return its outcome.
+
+    ``interrupts`` counts the signals that stop the run; by default SIGINT and SIGTERM are
+    taken over for the duration of the run (which must then be in the main thread).
+    """
+    interrupts = interrupts or Interrupts().install()
+    try:
+        return Run(config, interrupts, out, err).execute()
+    finally:
+        interrupts.release()

@@ -1,0 +1,226 @@
+"""
+What one orchestrated run is, and the parameters it gives each node. No rclpy.
+
+:class:`RunConfig` holds the method, the scenario, the mode and the limits of a run.
+:func:`node_parameters` derives every parameter of the four nodes from it, through the schema
+of :mod:`avo_ismc.ros.wire.node_config`: the scenario's constants, the task, and the orchestrator's
+choices (the recorder handshake, an explicit start of step 0).
+"""
+
+from dataclasses import dataclass, replace
+import datetime
+import os
+from typing import Optional, Tuple
+
+import yaml
+
+from avo_ismc.core.method import get_method
+from avo_ismc.core.params import TaskParams
+from avo_ismc.core.scenario import Scenario
+from avo_ismc.ros.wire.node_config import (CONTROLLER, ControllerNodeConfig, GUIDANCE,
+                                           GuidanceNodeConfig, OBSTACLES, ObstacleNodeConfig,
+                                           PLANT, PlantNodeConfig, ros_parameters, STEPPER,
+                                           StepperNodeConfig)
+
+RECORDER_WINDOW_STEPS = 5         # the plant never runs further ahead of the recorder
+#: the --discovery-range choices, as ROS_AUTOMATIC_DISCOVERY_RANGE values
+DISCOVERY_RANGES = ('localhost', 'subnet')
+#: how the nodes of a run of several vehicles are laid out in processes
+PROCESS_LAYOUTS = ('node', 'vehicle')
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """One orchestrated run: see the ``orchestrator`` command for each field's meaning."""
+
+    method: str
+    scenario: Scenario
+    scenario_source: str = 'paper scenario'
+    realtime: bool = False
+    time_limit_s: Optional[float] = None
+    force_limit_n: Optional[Tuple[float, float, float]] = None
+    domain_id: Optional[int] = None
+    output_dir: str = 'runs'
+    processes: str = 'node'
+    discovery_range: str = 'localhost'
+    waypoints: Tuple[Tuple[float, float, float], ...] = ()
+
+    def __post_init__(self):
+        get_method(self.method)         # raises ValueError naming the choices
+        if self.processes not in PROCESS_LAYOUTS:
+            raise ValueError(f'processes must be one of {PROCESS_LAYOUTS}, got '
+                             f'{self.processes!r}')
+        if self.scenario.is_fleet and self.realtime:
+            raise ValueError('a scenario with several vehicles runs in lockstep only '
+                             '(no --realtime)')
+        if self.discovery_range not in DISCOVERY_RANGES:
+            raise ValueError(f'discovery_range must be one of {DISCOVERY_RANGES}, got '
+                             f'{self.discovery_range!r}')
+        if self.waypoints and self.scenario.is_fleet:
+            raise ValueError('--waypoints flies one vehicle; a scenario with vehicles has '
+                             'their targets')
+        if self.waypoints and tuple(self.scenario.target_position_m) != self.waypoints[-1]:
+            raise ValueError("the scenario's target must be the last waypoint (the plant ends "
+                             'the run there)')
+        if self.processes == 'vehicle' and not self.scenario.is_fleet:
+            raise ValueError("processes 'vehicle' needs a scenario with vehicles: a single "
+                             'vehicle runs its nodes in processes of their own')
+
+    @property
+    def mode(self) -> str:
+        """``realtime`` or ``lockstep``."""
+        return 'realtime' if self.realtime else 'lockstep'
+
+    @property
+    def time_limit(self) -> float:
+        """Simulated seconds (realtime: wall seconds) after which the run stops."""
+        return self.time_limit_s or self.scenario.params.simulation.t_final_s
+
+    def bag_name(self, domain_id, now=None) -> str:
+        """``<method>_<date>_<time>_d<domain>``."""
+        now = now or datetime.datetime.now()
+        return f'{self.method}_{now.strftime("%Y%m%d_%H%M%S")}_d{domain_id}'
+
+
+def node_parameters(config: RunConfig, scenario_path: str, autostart=False):
+    """Return ``{node name: {parameter: value}}`` of the four nodes for ``config``."""
+    sc = config.scenario
+    p = sc.params
+    mode = config.mode
+    simulation = replace(p.simulation, t_final_s=config.time_limit)
+    task = sc.task
+    # the guidance starts towards the first waypoint; goal_pose gives it the others
+    goal = replace(task, target_position_m=tuple(config.waypoints[0])) if config.waypoints \
+        else task
+    values = {
+        PLANT: dict(node=PlantNodeConfig(
+            mode=mode, autostart=autostart,
+            recorder_window_steps=0 if config.realtime or autostart else RECORDER_WINDOW_STEPS),
+            vehicle=p.vehicle, simulation=simulation, disturbance=p.disturbance, task=task),
+        OBSTACLES: dict(node=ObstacleNodeConfig(mode=mode, scenario_file=scenario_path,
+                                                lookahead_steps=0 if autostart else 1,
+                                                start_with_plant=not autostart),
+                        simulation=simulation),
+        GUIDANCE: dict(node=GuidanceNodeConfig(mode=mode, method=config.method),
+                       vehicle=p.vehicle, task=goal, simulation=simulation,
+                       guidance=p.guidance),
+        CONTROLLER: _controller_groups(config, config.method, p.vehicle),
+    }
+    return {name: _node_values(name, groups, not config.realtime)
+            for name, groups in values.items()}
+
+
+def _controller_groups(config: RunConfig, method, vehicle):
+    """Return the velocity controller's parameter groups for ``method`` and ``vehicle``."""
+    p = config.scenario.params
+    return dict(node=ControllerNodeConfig(
+        mode=config.mode, method=method, d_max_n=tuple(float(x) for x in p.disturbance.d_max_n),
+        force_limit_n=config.force_limit_n or (0.0, 0.0, 0.0)),
+        vehicle=vehicle, controller=p.controller, guidance=p.guidance)
+
+
+def _node_values(name, groups, use_sim_time):
+    """Return ``{parameter: value}`` of node ``name`` from its groups, and ``use_sim_time``."""
+    return dict(use_sim_time=use_sim_time, **ros_parameters(name, groups))
+
+
+def fleet_node_parameters(config: RunConfig, scenario_path: str):
+    """
+    Return ``{full node name: {parameter: value}}`` of a lockstep run of several vehicles.
+
+    Each vehicle's plant, guidance and controller under ``/<id>`` with its own task, radius
+    and method; the plants are fleet members and start by themselves; the guidance takes its
+    peers from the scenario copy. The obstacle publisher and the lockstep stepper sit in the
+    root namespace; the stepper starts on ``~/start`` and keeps within the recorder's window.
+    """
+    sc = config.scenario
+    p = sc.params
+    simulation = replace(p.simulation, t_final_s=config.time_limit)
+    out = {}
+    for spec in sc.fleet():
+        method = spec.method or config.method
+        vehicle = replace(p.vehicle, radius_m=spec.radius_m)
+        task = TaskParams(spec.start_position_m, spec.start_velocity_mps,
+                          spec.target_position_m)
+        groups = {
+            PLANT: dict(node=PlantNodeConfig(mode='lockstep', fleet_member=True),
+                        vehicle=vehicle, simulation=simulation, disturbance=p.disturbance,
+                        task=task),
+            GUIDANCE: dict(node=GuidanceNodeConfig(mode='lockstep', method=method,
+                                                   fleet_file=scenario_path,
+                                                   vehicle_id=spec.id),
+                           vehicle=vehicle, task=task, simulation=simulation,
+                           guidance=p.guidance),
+            CONTROLLER: _controller_groups(config, method, vehicle),
+        }
+        for name, values in groups.items():
+            out[f'/{spec.id}/{name}'] = _node_values(name, values, True)
+    out[f'/{OBSTACLES}'] = _node_values(OBSTACLES, dict(
+        node=ObstacleNodeConfig(mode='lockstep', scenario_file=scenario_path),
+        simulation=simulation), True)
+    out[f'/{STEPPER}'] = _node_values(STEPPER, dict(
+        node=StepperNodeConfig(scenario_file=scenario_path, autostart=False,
+                               recorder_window_steps=RECORDER_WINDOW_STEPS),
+        simulation=simulation), True)
+    return out
+
+
+def fleet_params_file(parameters):
+    """Return the ``--params-file`` content of :func:`fleet_node_parameters` (full names)."""
+    return {name: {'ros__parameters': values} for name, values in parameters.items()}
+
+
+def params_file(parameters):
+    """
+    Return the ``--params-file`` content of :func:`node_parameters`.
+
+    Keyed ``/**/<node>``: the values apply to the node in any namespace (a plain ``<node>`` key
+    matches only the root namespace, and a node under ``__ns:=/uav1`` would run on defaults).
+    """
+    return {f'/**/{name}': {'ros__parameters': values} for name, values in parameters.items()}
+
+
+def write_default_params(path):
+    """Write the nodes' parameters of the paper's scenario (``config/node_params.yaml``)."""
+    from avo_ismc.core.scenario import default_scenario_path, load_scenario
+    config = RunConfig(method='ismc', scenario=load_scenario(default_scenario_path()))
+    parameters = node_parameters(config, '', autostart=True)
+    with open(path, 'w', encoding='utf-8') as f:
+        f.write("# Parameters of the four nodes for the paper's scenario (lockstep, proposed "
+                'method).\n# For the baseline set method: avo for both the guidance and the '
+                'velocity_controller.\n# Generated by: python -m '
+                'avo_ismc.ros.orchestration.orchestrator --write-default-params '
+                'config/node_params.yaml\n')
+        yaml.safe_dump(params_file(parameters), f, sort_keys=False)
+
+
+def load_waypoints(path):
+    """
+    Return the goals of a waypoints file: a YAML list of ``[x, y, z]`` (or ``waypoints:`` one).
+
+    ValueError names what is wrong.
+    """
+    import math
+    try:
+        with open(path, encoding='utf-8') as f:
+            content = yaml.safe_load(f)
+    except (OSError, yaml.YAMLError) as exc:
+        raise ValueError(f'--waypoints {path}: {exc}') from None
+    if isinstance(content, dict):
+        content = content.get('waypoints')
+    if not isinstance(content, list) or not content:
+        raise ValueError(f'--waypoints {path}: needs a non-empty list of [x, y, z]')
+    out = []
+    for i, point in enumerate(content):
+        if (not isinstance(point, (list, tuple)) or len(point) != 3
+                or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                           and math.isfinite(x) for x in point)):
+            raise ValueError(f'--waypoints {path}: waypoint {i} is {point!r}, not [x, y, z] of '
+                             'finite numbers')
+        out.append(tuple(float(x) for x in point))
+    return tuple(out)
+
+
+def run_directory(config: RunConfig, domain_id) -> str:
+    """Return the absolute bag directory of a run on ``domain_id``."""
+    return os.path.abspath(os.path.join(config.output_dir, config.bag_name(domain_id)))

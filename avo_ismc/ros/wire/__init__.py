@@ -1,0 +1,1 @@
+"""The interface on the wire: topics, QoS, conversions, CDR, validation, node parameters."""

@@ -1,0 +1,267 @@
+"""
+The parameters of each node: which parameter sets it declares, under which names.
+
+A node's parameters are groups of dataclass fields. The method's own sets come from
+:mod:`avo_ismc.core.params`; what only a node needs (its mode, rates, timeouts, decimation) is
+declared here, in the same way (:func:`~avo_ismc.core.params.parameter`). Each field's spec
+(description, unit, range, choices, read-only) is the only definition of that parameter: the
+declarations (:mod:`avo_ismc.ros.nodes.parameters`), the parameters files that the orchestrator
+writes (:func:`ros_parameters`) and the run-time checks all come from it.
+
+A group may take a subset of a dataclass's fields and prefix their names (the plant's
+``disturbance_kind`` is :class:`~avo_ismc.core.params.DisturbanceParams` ``kind``). No rclpy here.
+"""
+
+from dataclasses import dataclass, is_dataclass
+from typing import Optional, Tuple
+
+from avo_ismc.core.method import METHOD_NAMES
+from avo_ismc.core.params import (ControllerParams, DisturbanceParams, GuidanceParams,
+                                  parameter, schema, SimulationParams, TaskParams,
+                                  validate_fields, VehicleParams, Vector3)
+from avo_ismc.ros.wire.validation import DEFAULT_MAX_OBSTACLES
+
+MODES = ('lockstep', 'realtime')
+OBSTACLE_INPUTS = ('cloud', 'states', 'odometry')
+
+PLANT = 'plant_simulator'
+OBSTACLES = 'obstacle_publisher'
+GUIDANCE = 'guidance'
+CONTROLLER = 'velocity_controller'
+RECORDER = 'avo_ismc_recorder'
+STEPPER = 'lockstep_stepper'
+NODES = (PLANT, OBSTACLES, GUIDANCE, CONTROLLER)
+#: the nodes of each vehicle of a fleet, in its namespace /<id>
+VEHICLE_NODES = (PLANT, GUIDANCE, CONTROLLER)
+
+#: parameters of earlier versions, with what replaced them (named in the unknown-key error)
+RENAMED = {'law': "'method' (ismc or avo)",
+           'markers_every_n': "'markers_period_s' (a period in seconds, by stamp)",
+           'odometry_every_n': "'odometry_period_s' (a period in seconds, by stamp)"}
+
+
+def _mode():
+    return parameter('realtime', 'realtime (on its own clock, next to a live vehicle) or '
+                     'lockstep (one step per /clock stamp: what the orchestrator selects)',
+                     choices=MODES, read_only=True)
+
+
+def _world_frame():
+    return parameter('world', 'the fixed frame (z up, REP-103) of every position and velocity; '
+                     'an input stamped in another frame is rejected (no tf2 lookup)',
+                     read_only=True)
+
+
+def _base_frame():
+    return parameter('base_link', "the vehicle's body frame: the child_frame_id of its "
+                     'odometry, whose twist is given in it', read_only=True)
+
+
+def _rate(what):
+    return parameter(100.0, f'realtime: {what} rate', unit='Hz', low=0.1, high=1e4,
+                     read_only=True)
+
+
+@dataclass(frozen=True)
+class PlantNodeConfig:
+    """What the plant simulator needs besides the model and the task."""
+
+    mode: str = _mode()
+    world_frame: str = _world_frame()
+    base_frame: str = _base_frame()
+    autostart: bool = parameter(True, 'lockstep: start step 0 once odom and wrench are matched; '
+                                'realtime: start at once (false: both on the ~/start service)')
+    recorder_window_steps: int = parameter(
+        0, 'lockstep: wait for the recorder to be within this many steps (0: do not wait)',
+        low=0, high=100_000, read_only=True)
+    command_timeout_s: float = parameter(0.1, 'realtime: a wrench older than this is dropped',
+                                         unit='s', low=0.0, high=1e3)
+    fleet_member: bool = parameter(False, 'lockstep: one plant of several vehicles; the lockstep '
+                                   'stepper owns /clock, the recorder window and the end of the '
+                                   'run, and this plant takes step k only once /clock has reached '
+                                   't_k', read_only=True)
+
+    def __post_init__(self):
+        validate_fields(self, PLANT)
+
+
+@dataclass(frozen=True)
+class ObstacleNodeConfig:
+    """The obstacle publisher's source, rate and decimation."""
+
+    mode: str = _mode()
+    world_frame: str = _world_frame()
+    scenario_file: str = parameter('', 'scenario YAML with the obstacles ("": the installed '
+                                   "paper scenario)", read_only=True)
+    rate_hz: float = _rate('update')
+    markers_period_s: float = parameter(1.0, 'publish obstacles/markers once per period, by '
+                                        'stamp (0: never)', unit='s', low=0.0, high=1e6)
+    odometry_period_s: float = parameter(1.0, "publish each obstacle's obstacles/odom once per "
+                                         'period, by stamp, spread over it (0: never)',
+                                         unit='s', low=0.0, high=1e6)
+    odometry_max_rate_hz: float = parameter(100.0, 'obstacles/odom messages per second in all, '
+                                            'at most: with many obstacles the period grows',
+                                            unit='Hz', low=1.0, high=1e6)
+    states_period_s: float = parameter(0.0, 'publish obstacles/states once per period, by stamp '
+                                       '(0: never; at most the update period: every update)',
+                                       unit='s', low=0.0, high=1e6)
+    start_with_plant: bool = parameter(False, 'realtime: scenario time 0 is the start that the '
+                                       "plant announces on plant/status (until then the "
+                                       'obstacles hold their initial state); false: the first '
+                                       'update', read_only=True)
+    lookahead_steps: int = parameter(0, 'lockstep: also publish the next steps (dt_s apart) '
+                                     'ahead of /clock; the obstacles do not depend on the '
+                                     'vehicle, so the guidance then has them before the odometry',
+                                     low=0, high=100, read_only=True)
+
+    def __post_init__(self):
+        validate_fields(self, OBSTACLES)
+
+
+@dataclass(frozen=True)
+class GuidanceNodeConfig:
+    """The guidance node's method, inputs, rate and timeouts."""
+
+    mode: str = _mode()
+    world_frame: str = _world_frame()
+    method: str = parameter('ismc', 'ismc (filter, for the sliding mode controller) or avo '
+                            '(baseline)', choices=METHOD_NAMES, read_only=True)
+    obstacle_input: str = parameter(
+        'cloud', 'cloud: obstacles/cloud (PointCloud2, radii included); states: '
+        'obstacles/states; odometry: obstacles/odom (one per obstacle); the last two take the '
+        'radii from obstacles/markers', choices=OBSTACLE_INPUTS, read_only=True)
+    markers_period_s: float = parameter(1.0, 'publish vehicle/markers once per period, by stamp '
+                                        '(0: never)', unit='s', low=0.0, high=1e6)
+    input_timeout_s: float = parameter(0.5, 'realtime: odom or obstacle data older than this '
+                                       'commands a safe stop', unit='s', low=1e-3, high=1e3)
+    obstacle_velocity_change_mps: float = parameter(
+        2.0, "realtime: the obstacle model's bound on how much an obstacle's velocity may change "
+        "after its latest stamp (2: a reversal at the scenarios' 1 m/s); with each obstacle's "
+        'age and the command delay it inflates the radii (0: no such margin)', unit='m/s',
+        low=0.0, high=1e3)
+    max_obstacles: int = parameter(DEFAULT_MAX_OBSTACLES, 'reject obstacle messages with more '
+                                   'obstacles', low=1, high=10_000_000)
+    default_obstacle_radius_m: float = parameter(
+        0.0, "obstacles/cloud: the radius of a cloud's points when it has no radius field (0: "
+        'such a cloud is rejected)', unit='m', low=0.0, high=1e6)
+    rate_hz: float = _rate('decision')
+    fleet_file: str = parameter('', 'lockstep: a scenario YAML with vehicles; the others of its '
+                                'vehicles are this one\'s peers, taken from /<id>/odom and '
+                                '/<id>/cmd_vel, /<id>/cmd_accel ("": no peers)', read_only=True)
+    vehicle_id: str = parameter('', "this vehicle's id in fleet_file (\"\": the last part of "
+                                "the node's namespace)", read_only=True)
+
+    def __post_init__(self):
+        validate_fields(self, GUIDANCE)
+
+
+@dataclass(frozen=True)
+class StepperNodeConfig:
+    """The lockstep stepper of several vehicles: its fleet, its start, the recorder window."""
+
+    scenario_file: str = parameter('', 'scenario YAML with the vehicles to hold in step',
+                                   read_only=True)
+    autostart: bool = parameter(True, 'start step 0 once every vehicle\'s odom 0 is in and '
+                                '/clock has a subscriber (false: on the ~/start service)')
+    recorder_window_steps: int = parameter(
+        0, 'wait for the recorder to be within this many steps (0: do not wait)',
+        low=0, high=100_000, read_only=True)
+
+    def __post_init__(self):
+        validate_fields(self, STEPPER)
+
+
+@dataclass(frozen=True)
+class ControllerNodeConfig:
+    """The controller node's method, the bound it assumes, its actuator limit and timeouts."""
+
+    mode: str = _mode()
+    world_frame: str = _world_frame()
+    method: str = parameter('ismc', 'ismc (integral sliding mode law) or avo (proportional '
+                            'law)', choices=METHOD_NAMES, read_only=True)
+    d_max_n: Vector3 = parameter((0.6, 0.6, 0.6), 'disturbance bound assumed by the law',
+                                 unit='N', low=0.0, high=1e6, read_only=True)
+    force_limit_n: Vector3 = parameter((0.0, 0.0, 0.0), 'per-axis bound on |u_i| (0: no bound '
+                                       'on that axis; z must exceed m g)', unit='N', low=0.0,
+                                       high=1e6)
+    command_timeout_s: float = parameter(0.1, 'realtime: a command older than this is '
+                                         'replaced by zero velocity', unit='s', low=0.0,
+                                         high=1e3)
+    rate_hz: float = _rate('control')
+
+    def __post_init__(self):
+        validate_fields(self, CONTROLLER)
+
+
+@dataclass(frozen=True)
+class Group:
+    """Fields ``only`` (all by default) of dataclass ``cls``, named ``prefix + field``."""
+
+    key: str
+    cls: type
+    prefix: str = ''
+    only: Optional[Tuple[str, ...]] = None
+    read_only: Optional[bool] = None    # overrides the fields' own read-only flags
+
+    def entries(self):
+        """Return ``[(ROS name, field, kind, default, Spec)]`` of the group."""
+        return [(self.prefix + name, name, kind, default, spec)
+                for name, kind, default, spec in schema(self.cls)
+                if self.only is None or name in self.only]
+
+    @property
+    def whole(self) -> bool:
+        """Whether the group takes every field (then it is built as the dataclass itself)."""
+        return self.only is None
+
+
+_VEHICLE_MODEL = Group('vehicle', VehicleParams, only=('mass_kg', 'gravity_mps2'))
+
+SCHEMAS = {
+    PLANT: (Group('node', PlantNodeConfig), _VEHICLE_MODEL, Group('simulation', SimulationParams),
+            Group('disturbance', DisturbanceParams, prefix='disturbance_'),
+            Group('task', TaskParams, read_only=True)),
+    OBSTACLES: (Group('node', ObstacleNodeConfig),
+                Group('simulation', SimulationParams, only=('dt_s',))),
+    GUIDANCE: (Group('node', GuidanceNodeConfig),
+               Group('vehicle', VehicleParams, prefix='vehicle_', only=('radius_m',)),
+               Group('task', TaskParams, only=('target_position_m',)),
+               Group('simulation', SimulationParams, only=('dt_s', 'target_tolerance_m')),
+               Group('guidance', GuidanceParams)),
+    STEPPER: (Group('node', StepperNodeConfig),
+              Group('simulation', SimulationParams)),
+    CONTROLLER: (Group('node', ControllerNodeConfig), _VEHICLE_MODEL,
+                 Group('controller', ControllerParams),
+                 Group('guidance', GuidanceParams, only=('delta_s',))),
+}
+
+
+def per_obstacle_period_s(period_s, max_rate_hz, n_obstacles):
+    """Return each obstacle's Odometry period: the larger of period_s and n / max rate."""
+    if period_s <= 0:
+        return 0.0
+    return max(period_s, n_obstacles / max_rate_hz)
+
+
+def ros_value(value):
+    """Return a field value as a ROS parameter value: tuples become lists of floats."""
+    if isinstance(value, tuple):
+        return [float(x) for x in value]
+    return value
+
+
+def ros_parameters(node_name, values):
+    """
+    Return ``{ROS name: value}`` of a node from its groups' values.
+
+    ``values`` maps a group key to a dataclass instance of that group (a whole instance for
+    subset groups too: only the group's fields are taken).
+    """
+    out = {}
+    for group in SCHEMAS[node_name]:
+        source = values[group.key]
+        if not is_dataclass(source) or type(source) is not group.cls:
+            raise TypeError(f'{node_name}: group {group.key!r} needs a {group.cls.__name__}')
+        for ros_name, name, _kind, _default, _spec in group.entries():
+            out[ros_name] = ros_value(getattr(source, name))
+    return out
