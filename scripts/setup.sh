@@ -31,10 +31,18 @@ echo "[setup] colcon build"
 source "$venv/bin/activate"
 colcon --log-base log build --base-paths "$repo" --build-base build --install-base install \
   --event-handlers console_direct- >/dev/null
-# Compile the decision kernel once for the source tree and once for the install tree (numba
-# caches it next to each copy), so that no node compiles it at start-up.
+# Compile the decision kernel for the source tree, and give the install tree the same cache:
+# numba caches next to each copy and keys the cache on the source file's time and size, which
+# the build keeps. Then load it in both (a compile only if the copy did not hold), so that no
+# node compiles it at start-up.
 echo "[setup] compiling the decision kernel"
-for tree in "$repo" "$repo"/install/avo_ismc/lib/python3*/site-packages; do
+installed=("$repo"/install/avo_ismc/lib/python3*/site-packages)
+for tree in "$repo" "${installed[@]}"; do
+  if [[ "$tree" != "$repo" && -d "$repo/avo_ismc/core/avo/__pycache__" ]]; then
+    mkdir -p "$tree/avo_ismc/core/avo/__pycache__"
+    cp -p "$repo"/avo_ismc/core/avo/__pycache__/kernel.*.nb[ic] \
+      "$tree/avo_ismc/core/avo/__pycache__/" 2>/dev/null || true
+  fi
   (cd "$tree" && PYTHONPATH="$tree" "$venv/bin/python" -c \
     'import sys; from avo_ismc.core.avo import kernel; sys.exit(kernel.load())') \
     || echo "[setup] warning: numpy will decide (the compiled kernel is unavailable)" >&2

@@ -1,15 +1,23 @@
 """
-Shared set-up of the multi-process tests: an isolated domain, an observer, nodes with logs.
+Shared set-up of the multi-process tests: a domain, an observer, nodes, orchestrated runs, bags.
 
 Each fixture cleans up on every way out, a failed assertion included: the nodes are stopped
-(SIGINT, then SIGKILL), their logs closed, and their exit codes checked at teardown.
+(SIGINT, then SIGKILL), their logs closed, and their exit codes checked at teardown; an
+orchestrated run still going is killed, and any process it left behind fails the test.
 """
 
 import io
 import os
+import signal
+import subprocess
+import sys
+import time
 
 import pytest
-from ros_helpers import IsolatedDomain, LineReader, Observer, start_node, stop
+from ros_helpers import (IsolatedDomain, LineReader, Observer, processes_mentioning, read_bag,
+                         repo_env, start_node, stop)
+
+from avo_ismc.bag.reader import read_run
 
 
 @pytest.fixture
@@ -44,6 +52,14 @@ class Nodes:
                                                        errors='replace'))
         return self.lines[name]
 
+    def stop(self, name):
+        """Stop one node now (SIGINT, then SIGKILL); return its exit code."""
+        return stop(self.procs[name])
+
+    def log(self, name):
+        """Return the output of node ``name`` (whole once it has exited)."""
+        return self.lines[name].text(5.0 if self.procs[name].poll() is not None else 0.5)
+
     def stop_all(self):
         """Stop every node; return ``{name: exit code}``, and write each log to the log dir."""
         codes = {name: stop(proc) for name, proc in self.procs.items()}
@@ -62,3 +78,98 @@ def nodes(domain, tmp_path):
     finally:
         codes = factory.stop_all()
     assert all(code == 0 for code in codes.values()), f'exit codes {codes}; logs in {tmp_path}'
+
+
+class Orchestrated:
+    """One orchestrator process writing under ``out_dir``: its exit code, output and bag."""
+
+    def __init__(self, args, out_dir):
+        self.out_dir = out_dir
+        self.proc = subprocess.Popen(
+            [sys.executable, '-m', 'avo_ismc.ros.orchestration.orchestrator', '--output',
+             str(out_dir), *args], env=repo_env(), stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE, text=True)
+        self.code = self.stdout = self.stderr = None
+
+    def wait(self, timeout=900):
+        """Wait for the run to end; return self (``code``, ``stdout``, ``stderr`` are set)."""
+        self.stdout, self.stderr = self.proc.communicate(timeout=timeout)
+        self.code = self.proc.returncode
+        return self
+
+    @property
+    def bag(self):
+        """The bag directory of the last line, ``bag: <dir>``."""
+        last = self.stdout.strip().splitlines()[-1] if self.stdout.strip() else ''
+        assert last.startswith('bag: '), self.stdout + self.stderr
+        return last[len('bag: '):]
+
+    def read(self):
+        """Read the bag back (:func:`avo_ismc.bag.reader.read_run`)."""
+        return read_run(self.bag)
+
+
+class Runs:
+    """Start orchestrated runs, each in a directory of its own under ``root``."""
+
+    def __init__(self, root):
+        self.root, self.runs = root, []
+
+    def start(self, *args, method='ismc'):
+        """Start ``orchestrator --method <method> args``; return it running."""
+        out = self.root / f'run{len(self.runs)}'
+        out.mkdir(parents=True, exist_ok=True)
+        run = Orchestrated(('--method', method) + args if method else args, out)
+        self.runs.append(run)
+        return run
+
+    def run(self, *args, method='ismc', timeout=900):
+        """Run ``orchestrator`` to its end; return it."""
+        return self.start(*args, method=method).wait(timeout)
+
+    def close(self):
+        """Kill the runs still going; return the processes left behind by any run (killed)."""
+        for run in self.runs:
+            if run.proc.poll() is None:
+                run.proc.kill()
+                run.proc.communicate(timeout=30)
+        deadline = time.monotonic() + 10.0          # the nodes die with their orchestrator
+        while True:
+            left = {pid: cmd for run in self.runs
+                    for pid, cmd in processes_mentioning(run.out_dir).items()}
+            if not left or time.monotonic() > deadline:
+                break
+            time.sleep(0.1)
+        for pid in left:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        return left
+
+
+def _runs_under(root):
+    runs = Runs(root)
+    try:
+        yield runs
+    finally:
+        orphans = runs.close()
+    assert not orphans, f'processes left behind: {orphans}'
+
+
+@pytest.fixture
+def orchestrate(tmp_path):
+    """Give a factory of orchestrated runs; at teardown, kill them and fail on orphans."""
+    yield from _runs_under(tmp_path)
+
+
+@pytest.fixture(scope='module')
+def module_runs(tmp_path_factory):
+    """Give the same factory to a module's fixtures (one run shared by its tests)."""
+    yield from _runs_under(tmp_path_factory.mktemp('runs'))
+
+
+@pytest.fixture(scope='session')
+def bag_messages():
+    """Give the one independent bag reader: ``{topic: [(log time ns, message)]}`` by rosbags."""
+    return read_bag

@@ -251,3 +251,48 @@ class Observer:
         self.executor.shutdown(timeout_sec=0)
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
+
+
+def processes_mentioning(path):
+    """``{pid: command line}`` of the processes (not this one) whose command names ``path``."""
+    out, needle = {}, str(path).encode()
+    for pid in os.listdir('/proc'):
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            with open(f'/proc/{pid}/cmdline', 'rb') as f:
+                cmd = f.read().split(b'\0')
+            with open(f'/proc/{pid}/stat', 'rb') as f:
+                zombie = f.read().rsplit(b')', 1)[1].split()[0] == b'Z'
+        except OSError:
+            continue
+        if not zombie and any(needle in part for part in cmd):
+            out[int(pid)] = b' '.join(cmd).decode(errors='replace')
+    return out
+
+
+def read_bag(bag):
+    """{topic: [(log time ns, message)]} of a bag through rosbags, an independent reader."""
+    import pathlib
+
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import get_typestore, Stores
+    out = {}
+    with AnyReader([pathlib.Path(bag)],
+                   default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        for conn, log_time, raw in reader.messages():
+            out.setdefault(conn.topic, []).append((log_time,
+                                                   reader.deserialize(raw, conn.msgtype)))
+    return out
+
+
+def analyze(bag, out_dir):
+    """Run ``analyze BAG --out OUT_DIR``; return ``(its process, the bag's metrics.json)``."""
+    import json
+    proc = subprocess.run([sys.executable, '-m', 'avo_ismc.cli.analyze', str(bag), '--out',
+                           str(out_dir)], env=repo_env(), capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    with open(os.path.join(str(out_dir), os.path.basename(str(bag)), 'metrics.json'),
+              encoding='utf-8') as f:
+        return proc, json.load(f)

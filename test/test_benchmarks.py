@@ -85,9 +85,9 @@ def test_campaign_benchmark_quick_run():
 
 
 @pytest.mark.slow
-def test_swarm_benchmark_quick_run():
+def test_fleet_benchmark_quick_run():
     """The swaps of 2 and 4 vehicles: every figure, no contact, all arrive (no timing)."""
-    figures = quick_run('swarm.py', timeout=600)
+    figures = quick_run('fleet.py', timeout=600)
     assert set(figures['cases']) == {'antipodal_2', 'antipodal_4', 'kernels_4'}
     kernels = figures['cases'].pop('kernels_4')
     # the same swap with both decision kernels

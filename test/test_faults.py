@@ -16,13 +16,11 @@ import time
 
 import numpy as np
 import pytest
-from rosbags.highlevel import AnyReader
-from rosbags.typesys import get_typestore, Stores
 
-from avo_ismc.ros.orchestration.supervisor import STOP_TIMEOUTS_S
-from ros_helpers import (config_errors, Deadline, IsolatedDomain, LineReader, node_pids, Observer,
-                         REPO, repo_env, start_node, start_orchestrator, stop,
-                         wait_until_recording)
+from avo_ismc.bag.reader import read_run
+from ros_helpers import (config_errors, Deadline, LineReader, node_pids, read_bag, REPO,
+                         repo_env, wait_until_recording)
+import rosbag2_v9
 
 NODE_PARAMS = os.path.join(REPO, 'config', 'node_params.yaml')
 STEP_NS = 10_000_000
@@ -44,25 +42,16 @@ def _rejections(log_file):
     return counts
 
 
-def _read_bag(bag):
-    """{topic: [(log time, message)]} through rosbags, an independent reader."""
-    typestore = get_typestore(Stores.ROS2_JAZZY)
-    out = {}
-    with AnyReader([pathlib.Path(bag)], default_typestore=typestore) as reader:
-        for conn, log_time, raw in reader.messages():
-            out.setdefault(conn.topic, []).append((log_time,
-                                                   reader.deserialize(raw, conn.msgtype)))
-    return out
-
-
 def _vec(v):
     return np.array([v.x, v.y, v.z])
 
 
 @pytest.mark.slow
-def test_bad_messages_on_every_input_are_rejected_counted_and_the_run_goes_on(tmp_path):
+def test_bad_messages_on_every_input_are_rejected_counted_and_the_run_goes_on(
+        orchestrate, bag_messages):
     """Faults from a separate process, into every input topic of the four running nodes."""
-    orch = start_orchestrator(tmp_path)
+    run = orchestrate.start()
+    orch = run.proc
     first = orch.stdout.readline()                 # run: ..., ROS_DOMAIN_ID=<n> (its domain)
     domain_id = first.strip().rsplit('ROS_DOMAIN_ID=', 1)[-1]
     assert domain_id.isdigit(), first
@@ -70,14 +59,13 @@ def test_bad_messages_on_every_input_are_rejected_counted_and_the_run_goes_on(tm
         [sys.executable, os.path.join(REPO, 'test', 'fault_injector.py'), '120'],
         env=repo_env(ROS_DOMAIN_ID=domain_id, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST'),
         capture_output=True, text=True, timeout=180)
-    out, err = orch.communicate(timeout=300)
-    out = first + out
+    run.wait(timeout=300)
     sent = json.loads(injector.stdout.strip().splitlines()[-1])
     assert 'error' not in sent, injector.stdout + injector.stderr
     # the run went on to the target, as without the faults
-    assert orch.returncode == 0, out + err
-    assert 'reached target        : yes' in out
-    bag = out.strip().splitlines()[-1][len('bag: '):]
+    assert run.code == 0, first + run.stdout + run.stderr
+    assert 'reached target        : yes' in run.stdout
+    bag = run.bag
     logs = pathlib.Path(bag) / 'logs'
     counted = {node: _rejections(logs / f'{node}.log') for node in
                ('guidance', 'velocity_controller', 'plant_simulator', 'obstacle_publisher')}
@@ -98,7 +86,7 @@ def test_bad_messages_on_every_input_are_rejected_counted_and_the_run_goes_on(tm
     plant_log = (logs / 'plant_simulator.log').read_text()
     assert 'wrench: rejected a message (non-finite): wrench.force' in plant_log
     # nothing lost: the bag has every genuine per-step message, and the faults as well
-    msgs = _read_bag(bag)
+    msgs = bag_messages(bag)
     steps = len([t for t, _ in msgs['/odom'] if t % STEP_NS == 0])
     for topic in ('/cmd_vel', '/cmd_accel', '/wrench', '/guidance/status',
                   '/controller/status', '/obstacles/cloud'):
@@ -129,7 +117,7 @@ def test_bad_messages_on_every_input_are_rejected_counted_and_the_run_goes_on(tm
                 assert np.all(np.isfinite(vec)), (topic, t)
 
 
-def test_diagnostics_carry_the_rejection_counts(tmp_path):
+def test_diagnostics_carry_the_rejection_counts(observer, nodes):
     """
     The four nodes, idle (the plant not started); every fault that does not depend on an
     accepted stamp, into each input: each node's ``<node>: inputs`` status on /diagnostics
@@ -137,81 +125,67 @@ def test_diagnostics_carry_the_rejection_counts(tmp_path):
     """
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     from fault_injector import faults, QOS, TOPICS
-    domain = IsolatedDomain()
     names = ('plant_simulator', 'obstacle_publisher', 'guidance', 'velocity_controller')
-    logs = {n: open(tmp_path / f'{n}.log', 'wb') for n in names}
-    procs, obs = [], Observer(domain)
-    try:
-        latest, history = {}, []
+    obs = observer
+    latest, history = {}, []
 
-        def on_diagnostics(msg):
-            for status in msg.status:
-                latest[status.name] = status
-                history.append(status)
-        obs.node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 100)
-        plant = ('-p', 'autostart:=false', '-p', 'recorder_window_steps:=20')
-        procs = [start_node(f'avo_ismc.ros.nodes.{n}_node', domain, '--params-file', NODE_PARAMS,
-                            *(plant if n == 'plant_simulator' else ()), log=logs[n])
-                 for n in names]
-        pubs = {t: obs.node.create_publisher(cls, t, QOS) for t, (cls, _) in TOPICS.items()}
-        obs.wait_for(lambda: all(pubs[t].get_subscription_count() >= len(RECEIVERS[t])
-                                 for t in TOPICS), 60, 'every node to subscribe')
-        inputs = {n: f'{n}: inputs' for n in names}
-        obs.wait_for(lambda: all(latest.get(inputs[n]) is not None
-                                 and latest[inputs[n]].level == DiagnosticStatus.OK
-                                 for n in names),
-                     30, 'a first status of every node, nothing rejected')
-        assert all(latest[inputs[n]].hardware_id == '/' for n in names)
-        sent = {}
-        for topic, kind, msg in faults(0):
-            if kind != 'out of order':              # needs an accepted stamp before it
-                pubs[topic].publish(msg)
-                sent[(topic, kind)] = sent.get((topic, kind), 0) + 1
-        expected = {n: {f'rejected {t} {k}': str(c) for (t, k), c in sent.items()
-                        if n in RECEIVERS[t]} for n in names}
+    def on_diagnostics(msg):
+        for status in msg.status:
+            latest[status.name] = status
+            history.append(status)
+    obs.node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 100)
+    plant = ('-p', 'autostart:=false', '-p', 'recorder_window_steps:=20')
+    for n in names:
+        nodes.start(n, f'{n}_node', '--params-file', NODE_PARAMS,
+                    *(plant if n == 'plant_simulator' else ()))
+    pubs = {t: obs.node.create_publisher(cls, t, QOS) for t, (cls, _) in TOPICS.items()}
+    obs.wait_for(lambda: all(pubs[t].get_subscription_count() >= len(RECEIVERS[t])
+                             for t in TOPICS), 60, 'every node to subscribe')
+    inputs = {n: f'{n}: inputs' for n in names}
+    obs.wait_for(lambda: all(latest.get(inputs[n]) is not None
+                             and latest[inputs[n]].level == DiagnosticStatus.OK
+                             for n in names),
+                 30, 'a first status of every node, nothing rejected')
+    assert all(latest[inputs[n]].hardware_id == '/' for n in names)
+    sent = {}
+    for topic, kind, msg in faults(0):
+        if kind != 'out of order':              # needs an accepted stamp before it
+            pubs[topic].publish(msg)
+            sent[(topic, kind)] = sent.get((topic, kind), 0) + 1
+    expected = {n: {f'rejected {t} {k}': str(c) for (t, k), c in sent.items()
+                    if n in RECEIVERS[t]} for n in names}
 
-        def counts(status):
-            values = {kv.key: kv.value for kv in status.values} if status else {}
-            return {k: v for k, v in values.items() if k.startswith('rejected ')
-                    and not k.startswith('rejected_')}
-        obs.wait_for(lambda: all(counts(latest.get(inputs[n])) == expected[n] for n in names),
-                     30, f'the counts {expected} on /diagnostics')
-        for n in names:
-            total = sum(int(c) for c in expected[n].values())
-            assert total > 0
-            values = {kv.key: kv.value for kv in latest[inputs[n]].values}
-            assert values['rejected_total'] == str(total)
-            # the periods in which the rejections came were WARN, and named them
-            warned = [s for s in history if s.name == inputs[n]
-                      and s.level == DiagnosticStatus.WARN]
-            assert warned and all('input messages rejected' in s.message for s in warned), n
-            assert sum(int({kv.key: kv.value for kv in s.values}['rejected_last_period'])
-                       for s in warned) == total, n
-        # nothing new: the level comes from the last period, so it is OK again
-        obs.wait_for(lambda: all(latest[inputs[n]].level == DiagnosticStatus.OK
-                                 for n in names), 15, 'every inputs status back to OK')
-        assert all(counts(latest[inputs[n]]) == expected[n] for n in names)
-    finally:
-        codes = [stop(p) for p in procs]
-        obs.close()
-        for f in logs.values():
-            f.close()
-        domain.release()
-    assert codes == [0, 0, 0, 0]
+    def counts(status):
+        values = {kv.key: kv.value for kv in status.values} if status else {}
+        return {k: v for k, v in values.items() if k.startswith('rejected ')
+                and not k.startswith('rejected_')}
+    obs.wait_for(lambda: all(counts(latest.get(inputs[n])) == expected[n] for n in names),
+                 30, f'the counts {expected} on /diagnostics')
+    for n in names:
+        total = sum(int(c) for c in expected[n].values())
+        assert total > 0
+        values = {kv.key: kv.value for kv in latest[inputs[n]].values}
+        assert values['rejected_total'] == str(total)
+        # the periods in which the rejections came were WARN, and named them
+        warned = [s for s in history if s.name == inputs[n]
+                  and s.level == DiagnosticStatus.WARN]
+        assert warned and all('input messages rejected' in s.message for s in warned), n
+        assert sum(int({kv.key: kv.value for kv in s.values}['rejected_last_period'])
+                   for s in warned) == total, n
+    # nothing new: the level comes from the last period, so it is OK again
+    obs.wait_for(lambda: all(latest[inputs[n]].level == DiagnosticStatus.OK
+                             for n in names), 15, 'every inputs status back to OK')
+    assert all(counts(latest[inputs[n]]) == expected[n] for n in names)
 
 
-def _realtime_nodes(domain, logs, *extra_guidance):
+def _realtime_nodes(nodes, *extra_guidance):
+    """Start the four nodes in realtime on wall time; return ``{name: process}``."""
     params = ('--params-file', NODE_PARAMS, '-p', 'mode:=realtime', '-p', 'use_sim_time:=false')
-    return {
-        'plant': start_node('avo_ismc.ros.nodes.plant_simulator_node', domain, *params,
-                            log=logs['plant']),
-        'obstacles': start_node('avo_ismc.ros.nodes.obstacle_publisher_node', domain, '-p',
-                                'mode:=realtime', log=logs['obstacles']),
-        'guidance': start_node('avo_ismc.ros.nodes.guidance_node', domain, *params,
-                               *extra_guidance, log=logs['guidance']),
-        'controller': start_node('avo_ismc.ros.nodes.velocity_controller_node', domain, *params,
-                                 log=logs['controller']),
-    }
+    nodes.start('plant', 'plant_simulator_node', *params)
+    nodes.start('obstacles', 'obstacle_publisher_node', '-p', 'mode:=realtime')
+    nodes.start('guidance', 'guidance_node', *params, *extra_guidance)
+    nodes.start('controller', 'velocity_controller_node', *params)
+    return nodes.procs
 
 
 def _speed(v):
@@ -219,7 +193,7 @@ def _speed(v):
 
 
 def test_stale_obstacles_stop_the_guidance_and_a_dead_guidance_makes_the_controller_hold(
-        tmp_path):
+        observer, nodes):
     """
     Realtime nodes; the obstacle publisher, then the guidance, stopped in mid-run.
 
@@ -230,84 +204,70 @@ def test_stale_obstacles_stop_the_guidance_and_a_dead_guidance_makes_the_control
     from geometry_msgs.msg import TwistStamped
     from nav_msgs.msg import Odometry
     from avo_ismc.ros.nodes.common import qos_profile
-    domain = IsolatedDomain()
-    names = ('plant', 'obstacles', 'guidance', 'controller')
-    logs = {n: open(tmp_path / f'{n}.log', 'wb') for n in names}
-    procs = {}
-    obs = Observer(domain)
-    try:
-        obs.listen('odom', Odometry, qos_profile('state'))
-        obs.listen('cmd_vel', TwistStamped, qos_profile('command'))
-        obs.listen('guidance/status', DiagnosticArray, qos_profile('status'))
-        obs.listen('controller/status', DiagnosticArray, qos_profile('status'))
-        procs = _realtime_nodes(domain, logs)
-        # flying towards the target, on fresh inputs (the observer takes each topic in its
-        # own order, so both are waited for, not read off at one moment)
+    obs = observer
+    obs.listen('odom', Odometry, qos_profile('state'))
+    obs.listen('cmd_vel', TwistStamped, qos_profile('command'))
+    obs.listen('guidance/status', DiagnosticArray, qos_profile('status'))
+    obs.listen('controller/status', DiagnosticArray, qos_profile('status'))
+    procs = _realtime_nodes(nodes)
+    # flying towards the target, on fresh inputs (the observer takes each topic in its
+    # own order, so both are waited for, not read off at one moment)
 
-        def fresh_and_flying():
-            recent = [_status_values(m) for m in obs.since('guidance/status', 0)][-20:]
-            return (len(recent) == 20
-                    and all(v['stale_inputs'] == '' and int(v['n_obstacles']) > 0
-                            for v in recent)
-                    and any(_speed(m.twist.twist.linear) > 0.3 for m in obs.since('odom', 0)))
-        obs.wait_for(fresh_and_flying, 60, 'the vehicle to fly on fresh inputs')
-        assert stop(procs['obstacles']) == 0
-        t_obstacles = time.monotonic()              # the publisher is gone
-        obs.wait_for(lambda: any('obstacles' in _status_values(m)['stale_inputs']
-                                 for m in obs.since('guidance/status', t_obstacles)), 10,
-                     'a safe stop on stale obstacles')
-        t_safe = next(t for t, m in obs.log['guidance/status'] if t >= t_obstacles
-                      and 'obstacles' in _status_values(m)['stale_inputs'])
-        # vbar goes to zero through the filter (delta = 0.2 s)
-        obs.wait_for(lambda: any(_speed(m.twist.linear) < 0.02
-                                 for m in obs.since('cmd_vel', t_safe)), 10,
-                     'the command to fall to zero')
-        obs.spin(1.0)
-        # a cloud already on its way when the publisher stopped may still be fresh when it is
-        # taken (a loaded host delays it past the first safe stop), so the check starts one
-        # input timeout (0.5 s) after the first safe stop: from then on no cloud is fresh
-        stopping = [(_status_values(m), m.status[0].message)
-                    for m in obs.since('guidance/status', t_safe + 0.5)]
-        assert stopping and all(text.startswith('safe stop: stale')
-                                and 'obstacles' in v['stale_inputs']
-                                for v, text in stopping), stopping[:5]
-        assert stop(procs['guidance']) == 0
-        t_guidance = time.monotonic()
-        # the controller holds position with a zero velocity command: the vehicle comes to rest
-        obs.wait_for(lambda: any(_status_values(m)['command_stale'] == 'true'
-                                 for m in obs.since('controller/status', t_guidance)), 10,
-                     'the controller to see the command go stale')
-        t_hold = next(t for t, m in obs.log['controller/status'] if t >= t_guidance
-                      and _status_values(m)['command_stale'] == 'true')
-        obs.wait_for(lambda: any(_speed(m.twist.twist.linear) < 0.05
-                                 for m in obs.since('odom', t_hold)), 20,
-                     'the vehicle to come to rest')
-        t_rest = next(t for t, m in obs.log['odom']
-                      if t >= t_hold and _speed(m.twist.twist.linear) < 0.05)
-        obs.spin(1.0)
-        rest = [_speed(m.twist.twist.linear) for m in obs.since('odom', t_rest)]
-        assert np.median(rest) < 0.05                  # and it stays at rest
-        held = [_status_values(m) for m in obs.since('controller/status', t_hold)]
-        assert held and all(v['command_stale'] == 'true' for v in held)
-        alive = {n: p.poll() is None for n, p in procs.items()}
-    finally:
-        for p in procs.values():
-            stop(p)
-        for f in logs.values():
-            f.close()
-        obs.close()
-        domain.release()
+    def fresh_and_flying():
+        recent = [_status_values(m) for m in obs.since('guidance/status', 0)][-20:]
+        return (len(recent) == 20
+                and all(v['stale_inputs'] == '' and int(v['n_obstacles']) > 0
+                        for v in recent)
+                and any(_speed(m.twist.twist.linear) > 0.3 for m in obs.since('odom', 0)))
+    obs.wait_for(fresh_and_flying, 60, 'the vehicle to fly on fresh inputs')
+    assert nodes.stop('obstacles') == 0
+    t_obstacles = time.monotonic()              # the publisher is gone
+    obs.wait_for(lambda: any('obstacles' in _status_values(m)['stale_inputs']
+                             for m in obs.since('guidance/status', t_obstacles)), 10,
+                 'a safe stop on stale obstacles')
+    t_safe = next(t for t, m in obs.log['guidance/status'] if t >= t_obstacles
+                  and 'obstacles' in _status_values(m)['stale_inputs'])
+    # vbar goes to zero through the filter (delta = 0.2 s)
+    obs.wait_for(lambda: any(_speed(m.twist.linear) < 0.02
+                             for m in obs.since('cmd_vel', t_safe)), 10,
+                 'the command to fall to zero')
+    obs.spin(1.0)
+    # a cloud already on its way when the publisher stopped may still be fresh when it is
+    # taken (a loaded host delays it past the first safe stop), so the check starts one
+    # input timeout (0.5 s) after the first safe stop: from then on no cloud is fresh
+    stopping = [(_status_values(m), m.status[0].message)
+                for m in obs.since('guidance/status', t_safe + 0.5)]
+    assert stopping and all(text.startswith('safe stop: stale')
+                            and 'obstacles' in v['stale_inputs']
+                            for v, text in stopping), stopping[:5]
+    assert nodes.stop('guidance') == 0
+    t_guidance = time.monotonic()
+    # the controller holds position with a zero velocity command: the vehicle comes to rest
+    obs.wait_for(lambda: any(_status_values(m)['command_stale'] == 'true'
+                             for m in obs.since('controller/status', t_guidance)), 10,
+                 'the controller to see the command go stale')
+    t_hold = next(t for t, m in obs.log['controller/status'] if t >= t_guidance
+                  and _status_values(m)['command_stale'] == 'true')
+    obs.wait_for(lambda: any(_speed(m.twist.twist.linear) < 0.05
+                             for m in obs.since('odom', t_hold)), 20,
+                 'the vehicle to come to rest')
+    t_rest = next(t for t, m in obs.log['odom']
+                  if t >= t_hold and _speed(m.twist.twist.linear) < 0.05)
+    obs.spin(1.0)
+    rest = [_speed(m.twist.twist.linear) for m in obs.since('odom', t_rest)]
+    assert np.median(rest) < 0.05                  # and it stays at rest
+    held = [_status_values(m) for m in obs.since('controller/status', t_hold)]
+    assert held and all(v['command_stale'] == 'true' for v in held)
+    alive = {n: p.poll() is None for n, p in procs.items()}
     assert alive['plant'] and alive['controller']
-    guidance_log = (tmp_path / 'guidance.log').read_text()
-    assert 'safe stop: no fresh obstacles' in guidance_log
+    assert 'safe stop: no fresh obstacles' in nodes.log('guidance')
 
 
-def test_force_saturation_is_applied_flagged_and_counted(tmp_path):
+def test_force_saturation_is_applied_flagged_and_counted(orchestrate, bag_messages):
     limit = (1.5, 1.5, 11.0)       # bites while accelerating, as an actuator bound would
-    proc = start_orchestrator(tmp_path, '--time-limit', '3', '--force-limit', *map(str, limit))
-    out, err = proc.communicate(timeout=300)
-    assert proc.returncode == 0, out + err
-    msgs = _read_bag(out.strip().splitlines()[-1][len('bag: '):])
+    run = orchestrate.run('--time-limit', '3', '--force-limit', *map(str, limit), timeout=300)
+    assert run.code == 0, run.stdout + run.stderr
+    msgs = bag_messages(run.bag)
     forces = np.array([_vec(m.wrench.force) for _, m in msgs['/wrench']])
     assert np.all(np.abs(forces) <= np.array(limit) + 1e-12)
     values = [{kv.key: kv.value for kv in m.status[0].values} for _, m in
@@ -342,19 +302,11 @@ for name, value in [('v_max_mps', -1.0), ('tau_s', float('nan')), ('minimizer', 
 '''
 
 
-def test_parameter_updates_at_run_time_are_validated(tmp_path):
-    domain = IsolatedDomain()
-    node = None
-    try:
-        node = start_node('avo_ismc.ros.nodes.guidance_node', domain,
-                          log=open(tmp_path / 'g.log', 'wb'))
-        proc = subprocess.run([sys.executable, '-c', SET_PARAMS], env=domain.env(),
-                              capture_output=True, text=True, timeout=120)
-        alive = node.poll() is None
-    finally:
-        if node is not None:
-            stop(node)
-        domain.release()
+def test_parameter_updates_at_run_time_are_validated(domain, nodes):
+    nodes.start('guidance', 'guidance_node')
+    proc = subprocess.run([sys.executable, '-c', SET_PARAMS], env=domain.env(),
+                          capture_output=True, text=True, timeout=120)
+    alive = nodes.procs['guidance'].poll() is None
     assert proc.returncode == 0, proc.stderr
     rows = [line.split('|') for line in proc.stdout.splitlines()]
     results = [(r[0], r[2] == 'True', r[3]) for r in rows]
@@ -387,111 +339,93 @@ def test_parameter_file_errors_name_the_key(tmp_path, content, needle):
 
 
 def _contiguous_odom(bag):
-    stamps = sorted(t for t, _ in _read_bag(bag)['/odom'])
+    stamps = sorted(t for t, _ in read_bag(bag)['/odom'])
     assert stamps == [k * STEP_NS for k in range(len(stamps))]
     return len(stamps)
 
 
-def test_sigterm_stops_cleanly_with_a_readable_bag(tmp_path):
-    proc = start_orchestrator(tmp_path)
-    err = LineReader(proc.stderr)
-    deadline = Deadline(120)
-    wait_until_recording(tmp_path, proc, deadline, min_bytes=300_000)
-    proc.send_signal(signal.SIGTERM)
-    start = time.monotonic()
-    err.wait_for('interrupted: stopping the nodes', 30)
-    out = proc.stdout.read()
-    assert proc.wait(timeout=30) == 1, err.text()
-    # the nodes stopped within their SIGINT grace period, then the bag was read back
-    assert time.monotonic() - start < STOP_TIMEOUTS_S[0] + 3.0
-    assert 'run failed: interrupted' in err.text()
-    assert _contiguous_odom(out.strip().splitlines()[-1][len('bag: '):]) > 10
-    assert not node_pids(tmp_path)
+def test_sigterm_stops_cleanly_with_a_readable_bag(orchestrate):
+    run = orchestrate.start()
+    wait_until_recording(run.out_dir, run.proc, Deadline(120), min_bytes=300_000)
+    run.proc.send_signal(signal.SIGTERM)
+    run.wait(timeout=60)
+    assert run.code == 1, run.stderr
+    assert 'interrupted: stopping the nodes' in run.stderr
+    # the nodes stopped on their SIGINT, none needed SIGTERM or SIGKILL; then the bag was
+    # read back
+    assert 'did not stop on SIGINT' not in run.stderr, run.stderr
+    assert 'run failed: interrupted' in run.stderr
+    assert _contiguous_odom(run.bag) > 10
+    assert not node_pids(run.out_dir)
 
 
-def test_second_ctrl_c_kills_at_once(tmp_path):
+def test_second_ctrl_c_kills_at_once(orchestrate):
     """
     A node that cannot stop (SIGSTOPped) would hold the orderly stop for the SIGINT and SIGTERM
-    grace periods; a second Ctrl-C kills it at once and leaves a recoverable bag.
+    grace periods; a second Ctrl-C kills it at once, and the bag is still closed: it opens with
+    its metadata.yaml, as ros2 bag info opens it.
     """
-    proc = start_orchestrator(tmp_path)
-    err = LineReader(proc.stderr)
+    run = orchestrate.start()
+    err = LineReader(run.proc.stderr)
     deadline = Deadline(120)
-    bag = wait_until_recording(tmp_path, proc, deadline, min_bytes=300_000)
-    stuck = node_pids(tmp_path)['guidance_node']
+    bag = wait_until_recording(run.out_dir, run.proc, deadline, min_bytes=300_000)
+    stuck = node_pids(run.out_dir)['guidance_node']
     os.kill(stuck, signal.SIGSTOP)          # SIGINT and SIGTERM stay pending; SIGKILL does not
-    proc.send_signal(signal.SIGINT)
+    run.proc.send_signal(signal.SIGINT)
     err.wait_for('interrupted: stopping the nodes', 30)
-    start = time.monotonic()
-    proc.send_signal(signal.SIGINT)
-    assert proc.wait(timeout=30) == 130, err.text()
-    # an orderly stop could not have ended before the grace periods ran out
-    assert time.monotonic() - start < sum(STOP_TIMEOUTS_S) / 2
+    run.proc.send_signal(signal.SIGINT)
+    assert run.proc.wait(timeout=30) == 130, err.text()
+    # killed, not stopped in order: the stuck node was sent SIGKILL at once
     assert 'run failed: killed by a second signal' in err.text()
+    assert 'guidance did not stop on SIGINT' in err.text() and 'SIGKILL' in err.text()
     end = Deadline(10)
-    while node_pids(tmp_path) and not end.passed():
+    while node_pids(run.out_dir) and not end.passed():
         time.sleep(0.1)
-    assert not node_pids(tmp_path), 'orphan node processes'
-    from avo_ismc.bag.recording import recover_messages
-    mcap_file = next(f for f in bag.iterdir() if f.suffix == '.mcap')
-    assert any(topic == '/odom' for topic, _, _, _ in recover_messages(str(mcap_file)))
+    assert not node_pids(run.out_dir), 'orphan node processes'
+    assert (bag / 'metadata.yaml').is_file()
+    meta = rosbag2_v9.check_bag(str(bag))
+    assert meta['topics']['/odom']['message_count'] > 10
+    assert read_run(str(bag)).recording.run['method'] == 'ismc'
 
 
 @pytest.mark.parametrize('victim', ['plant_simulator_node', 'obstacle_publisher_node',
                                     'velocity_controller_node'])
 def test_a_killed_child_ends_the_run_naming_it_with_every_message_up_to_the_failure(
-        tmp_path, victim):
-    proc = start_orchestrator(tmp_path)
-    deadline = Deadline(120)
-    wait_until_recording(tmp_path, proc, deadline, min_bytes=300_000)
-    pid = node_pids(tmp_path).get(victim)
+        orchestrate, victim):
+    run = orchestrate.start()
+    wait_until_recording(run.out_dir, run.proc, Deadline(120), min_bytes=300_000)
+    pid = node_pids(run.out_dir).get(victim)
     assert pid
     os.kill(pid, signal.SIGKILL)
-    out, err = proc.communicate(timeout=60)
-    assert proc.returncode == 1
+    run.wait(timeout=60)
+    assert run.code == 1
     name = victim[:-len('_node')]
-    assert f'node {name} died' in err
-    bag = out.strip().splitlines()[-1][len('bag: '):]
-    msgs = _read_bag(bag)                        # rosbags reads it: metadata and summary
+    assert f'node {name} died' in run.stderr
+    bag = run.bag
+    msgs = read_bag(bag)                         # rosbags reads it: metadata and summary
     n = _contiguous_odom(bag)
     assert n > 10
     # every step before the last recorded state has its command and its force
     for topic in ('/cmd_vel', '/wrench'):
         stamps = sorted(t for t, _ in msgs[topic])
         assert stamps[:n - 2] == [k * STEP_NS for k in range(n - 2)], topic
-    assert not node_pids(tmp_path)
+    assert not node_pids(run.out_dir)
 
 
 @pytest.mark.slow
-def test_guidance_takes_per_obstacle_odometry_in_lockstep(tmp_path):
+def test_guidance_takes_per_obstacle_odometry_in_lockstep(domain, nodes):
     """``obstacle_input: odometry``: one Odometry per obstacle and step, as a tracker sends."""
-    domain = IsolatedDomain()
-    names = ('plant', 'obstacles', 'guidance', 'controller')
-    logs = {n: open(tmp_path / f'{n}.log', 'wb') for n in names}
-    procs = []
-    try:
-        params = ('--params-file', NODE_PARAMS)
-        procs = [
-            start_node('avo_ismc.ros.nodes.plant_simulator_node', domain, *params, '-p',
-                       't_final_s:=1.0', '-p', 'autostart:=false', log=logs['plant']),
-            start_node('avo_ismc.ros.nodes.obstacle_publisher_node', domain, *params, '-p',
-                       'odometry_period_s:=0.01', '-p', 'odometry_max_rate_hz:=1e6',
-                       log=logs['obstacles']),
-            start_node('avo_ismc.ros.nodes.guidance_node', domain, *params, '-p',
-                       'obstacle_input:=odometry', log=logs['guidance']),
-            start_node('avo_ismc.ros.nodes.velocity_controller_node', domain, *params,
-                       log=logs['controller']),
-        ]
-        # step 0 once the watcher hears every topic: nothing is published before it listens
-        watch = subprocess.run([sys.executable, os.path.join(REPO, 'test', 'topic_watch.py'),
-                                '25', '--start'], env=domain.env(), capture_output=True,
-                               text=True, timeout=120)
-    finally:
-        for p in procs:
-            stop(p)
-        for f in logs.values():
-            f.close()
-        domain.release()
+    params = ('--params-file', NODE_PARAMS)
+    nodes.start('plant', 'plant_simulator_node', *params, '-p', 't_final_s:=1.0', '-p',
+                'autostart:=false')
+    nodes.start('obstacles', 'obstacle_publisher_node', *params, '-p',
+                'odometry_period_s:=0.01', '-p', 'odometry_max_rate_hz:=1e6')
+    nodes.start('guidance', 'guidance_node', *params, '-p', 'obstacle_input:=odometry')
+    nodes.start('controller', 'velocity_controller_node', *params)
+    # step 0 once the watcher hears every topic: nothing is published before it listens
+    watch = subprocess.run([sys.executable, os.path.join(REPO, 'test', 'topic_watch.py'),
+                            '60', '--start', '--until-finished'], env=domain.env(),
+                           capture_output=True, text=True, timeout=120)
     events = [json.loads(line) for line in watch.stdout.splitlines() if line.startswith('{')]
     assert {'started': True} in events, watch.stdout + watch.stderr
     status = [e for e in events if e.get('topic') == 'guidance/status']
@@ -500,7 +434,7 @@ def test_guidance_takes_per_obstacle_odometry_in_lockstep(tmp_path):
                for e in status)
 
 
-def test_a_replayed_old_command_is_stale_by_its_stamp(tmp_path):
+def test_a_replayed_old_command_is_stale_by_its_stamp(domain, nodes):
     """
     Commands are transient-local: a publisher's last commands reach a subscriber that matches
     later, a restarted controller among them. Their stamps are old, so the controller must
@@ -514,22 +448,19 @@ def test_a_replayed_old_command_is_stale_by_its_stamp(tmp_path):
     import rclpy
     from avo_ismc.ros.wire import conversions
     from avo_ismc.ros.nodes.common import qos_profile
-    domain = IsolatedDomain()
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain.domain_id)
     node = Node('replayer', context=ctx)
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(node)
-    controller = None
     forces = []
     try:
         clock = node.get_clock()
         odom = node.create_publisher(Odometry, 'odom', qos_profile('state'))
         node.create_subscription(WrenchStamped, 'wrench', lambda m: forces.append(
             (time.monotonic(), m.wrench.force.x)), qos_profile('command'))
-        controller = start_node('avo_ismc.ros.nodes.velocity_controller_node', domain, '-p',
-                                'mode:=realtime', '-p', 'use_sim_time:=false',
-                                log=open(tmp_path / 'controller.log', 'wb'))
+        nodes.start('controller', 'velocity_controller_node', '-p', 'mode:=realtime', '-p',
+                    'use_sim_time:=false')
         deadline = Deadline(60)
 
         def spin_for(seconds):
@@ -567,25 +498,22 @@ def test_a_replayed_old_command_is_stale_by_its_stamp(tmp_path):
         tracked = [x for t, x in forces if t >= fresh_from]
         assert any(x == pytest.approx(1.0) for x in tracked), tracked[:20]
     finally:
-        if controller is not None:
-            stop(controller)
         executor.shutdown(timeout_sec=0)
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
-        domain.release()
 
 
 def _status_values(msg):
     return {kv.key: kv.value for kv in msg.status[0].values}
 
 
-def _realtime_node(module, domain, tmp_path, *params):
-    name = module.rsplit('.', 1)[-1]
-    return start_node(module, domain, '-p', 'mode:=realtime', '-p', 'use_sim_time:=false',
-                      *params, log=open(tmp_path / f'{name}.log', 'wb'))
+def _realtime_node(nodes, module, *params):
+    """Start node ``module`` in realtime on wall time; return its process."""
+    nodes.start(module, module, '-p', 'mode:=realtime', '-p', 'use_sim_time:=false', *params)
+    return nodes.procs[module]
 
 
-def test_realtime_guidance_stops_safely_when_odometry_goes_stale(tmp_path):
+def test_realtime_guidance_stops_safely_when_odometry_goes_stale(observer, nodes):
     """Obstacles stay fresh, odometry stops: a safe stop naming odom, the command to zero."""
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import TwistStamped
@@ -593,143 +521,119 @@ def test_realtime_guidance_stops_safely_when_odometry_goes_stale(tmp_path):
     from sensor_msgs.msg import PointCloud2
     from avo_ismc.ros.wire import conversions
     from avo_ismc.ros.nodes.common import qos_profile
-    domain = IsolatedDomain()
-    obs = Observer(domain)
-    node = None
-    try:
-        odom = obs.node.create_publisher(Odometry, 'odom', qos_profile('state'))
-        cloud = obs.node.create_publisher(PointCloud2, 'obstacles/cloud', qos_profile('state'))
-        obs.listen('guidance/status', DiagnosticArray, qos_profile('status'))
-        obs.listen('cmd_vel', TwistStamped, qos_profile('command'))
-        feed = {'odom': True}
+    obs = observer
+    odom = obs.node.create_publisher(Odometry, 'odom', qos_profile('state'))
+    cloud = obs.node.create_publisher(PointCloud2, 'obstacles/cloud', qos_profile('state'))
+    obs.listen('guidance/status', DiagnosticArray, qos_profile('status'))
+    obs.listen('cmd_vel', TwistStamped, qos_profile('command'))
+    feed = {'odom': True}
 
-        def publish():
-            now = obs.now_ns()
-            cloud.publish(conversions.obstacle_cloud(now, [0], [[50.0, 50.0, 50.0]],
-                                                     [[0.0, 0.0, 0.0]], [0.5]))
-            if feed['odom']:
-                odom.publish(conversions.odometry(now, (0, 0, 5), (1.0, 0, 0)))
-        obs.every(0.02, publish)
-        node = _realtime_node('avo_ismc.ros.nodes.guidance_node', domain, tmp_path)
+    def publish():
+        now = obs.now_ns()
+        cloud.publish(conversions.obstacle_cloud(now, [0], [[50.0, 50.0, 50.0]],
+                                                 [[0.0, 0.0, 0.0]], [0.5]))
+        if feed['odom']:
+            odom.publish(conversions.odometry(now, (0, 0, 5), (1.0, 0, 0)))
+    obs.every(0.02, publish)
+    node = _realtime_node(nodes, 'guidance_node')
 
-        def statuses():
-            return [_status_values(m) | {'message': m.status[0].message}
-                    for m in obs.since('guidance/status', 0)]
-        obs.wait_for(lambda: sum(s['stale_inputs'] == '' for s in statuses()) >= 20, 60,
-                     '20 decisions on fresh inputs')
-        feed['odom'] = False
-        stopped = time.monotonic()
-        # input_timeout_s 0.5 s: then every decision is a safe stop that names the odometry
-        obs.wait_for(lambda: any('odom' in s['stale_inputs'] for s in
-                                 (_status_values(m) for m in obs.since('guidance/status',
-                                                                       stopped))),
-                     10, 'a safe stop on stale odometry')
-        first = next(t for t, m in obs.log['guidance/status']
-                     if t >= stopped and 'odom' in _status_values(m)['stale_inputs'])
-        obs.wait_for(lambda: any(abs(m.twist.linear.x) < 0.02
-                                 for m in obs.since('cmd_vel', first + 1.0)),
-                     10, 'the command to fall to zero through the filter')
-        later = [(_status_values(m), m.status[0].message)
-                 for m in obs.since('guidance/status', first)]
-        assert later and all('odom' in v['stale_inputs'] and text.startswith('safe stop')
-                             for v, text in later)
-        assert node.poll() is None
-    finally:
-        if node is not None:
-            stop(node)
-        obs.close()
-        domain.release()
+    def statuses():
+        return [_status_values(m) | {'message': m.status[0].message}
+                for m in obs.since('guidance/status', 0)]
+    obs.wait_for(lambda: sum(s['stale_inputs'] == '' for s in statuses()) >= 20, 60,
+                 '20 decisions on fresh inputs')
+    feed['odom'] = False
+    stopped = time.monotonic()
+    # input_timeout_s 0.5 s: then every decision is a safe stop that names the odometry
+    obs.wait_for(lambda: any('odom' in s['stale_inputs'] for s in
+                             (_status_values(m) for m in obs.since('guidance/status',
+                                                                   stopped))),
+                 10, 'a safe stop on stale odometry')
+    first = next(t for t, m in obs.log['guidance/status']
+                 if t >= stopped and 'odom' in _status_values(m)['stale_inputs'])
+    obs.wait_for(lambda: any(abs(m.twist.linear.x) < 0.02
+                             for m in obs.since('cmd_vel', first + 1.0)),
+                 10, 'the command to fall to zero through the filter')
+    later = [(_status_values(m), m.status[0].message)
+             for m in obs.since('guidance/status', first)]
+    assert later and all('odom' in v['stale_inputs'] and text.startswith('safe stop')
+                         for v, text in later)
+    assert node.poll() is None
 
 
-def test_realtime_controller_gives_the_hover_thrust_when_odometry_goes_stale(tmp_path):
+def test_realtime_controller_gives_the_hover_thrust_when_odometry_goes_stale(observer, nodes):
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import AccelStamped, TwistStamped, WrenchStamped
     from nav_msgs.msg import Odometry
     from avo_ismc.ros.wire import conversions
     from avo_ismc.ros.nodes.common import qos_profile
-    domain = IsolatedDomain()
-    obs = Observer(domain)
-    node = None
-    try:
-        odom = obs.node.create_publisher(Odometry, 'odom', qos_profile('state'))
-        cmd_vel = obs.node.create_publisher(TwistStamped, 'cmd_vel', qos_profile('command'))
-        cmd_accel = obs.node.create_publisher(AccelStamped, 'cmd_accel', qos_profile('command'))
-        obs.listen('wrench', WrenchStamped, qos_profile('command'))
-        obs.listen('controller/status', DiagnosticArray, qos_profile('status'))
-        feed = {'odom': True}
+    obs = observer
+    odom = obs.node.create_publisher(Odometry, 'odom', qos_profile('state'))
+    cmd_vel = obs.node.create_publisher(TwistStamped, 'cmd_vel', qos_profile('command'))
+    cmd_accel = obs.node.create_publisher(AccelStamped, 'cmd_accel', qos_profile('command'))
+    obs.listen('wrench', WrenchStamped, qos_profile('command'))
+    obs.listen('controller/status', DiagnosticArray, qos_profile('status'))
+    feed = {'odom': True}
 
-        def publish():
-            now = obs.now_ns()
-            cmd_vel.publish(conversions.twist_stamped(now, (0.5, 0, 0)))
-            cmd_accel.publish(conversions.accel_stamped(now, (0, 0, 0)))
-            if feed['odom']:
-                odom.publish(conversions.odometry(now, (0, 0, 5), (0, 0, 0)))
-        obs.every(0.02, publish)
-        node = _realtime_node('avo_ismc.ros.nodes.velocity_controller_node', domain, tmp_path)
-        obs.wait_for(lambda: sum(_status_values(m)['odom_stale'] == 'false'
-                                 for m in obs.since('controller/status', 0)) >= 20, 60,
-                     '20 forces on fresh odometry')
-        fresh = [m.wrench.force.x for _, m in obs.log['wrench'][-5:]]
-        assert fresh and all(x == pytest.approx(1.0) for x in fresh)   # -K sign(v - vbar)
-        feed['odom'] = False
-        stopped = time.monotonic()
-        obs.wait_for(lambda: any(_status_values(m)['odom_stale'] == 'true'
-                                 for m in obs.since('controller/status', stopped)), 10,
-                     'a force on stale odometry')
-        first = next(t for t, m in obs.log['controller/status']
-                     if t >= stopped and _status_values(m)['odom_stale'] == 'true')
-        obs.spin(0.5)
-        hover = [m.wrench.force for m in obs.since('wrench', first)]
-        assert len(hover) >= 5
-        assert all((f.x, f.y, f.z) == (0.0, 0.0, pytest.approx(9.81)) for f in hover)
-        assert node.poll() is None
-    finally:
-        if node is not None:
-            stop(node)
-        obs.close()
-        domain.release()
+    def publish():
+        now = obs.now_ns()
+        cmd_vel.publish(conversions.twist_stamped(now, (0.5, 0, 0)))
+        cmd_accel.publish(conversions.accel_stamped(now, (0, 0, 0)))
+        if feed['odom']:
+            odom.publish(conversions.odometry(now, (0, 0, 5), (0, 0, 0)))
+    obs.every(0.02, publish)
+    node = _realtime_node(nodes, 'velocity_controller_node')
+    obs.wait_for(lambda: sum(_status_values(m)['odom_stale'] == 'false'
+                             for m in obs.since('controller/status', 0)) >= 20, 60,
+                 '20 forces on fresh odometry')
+    fresh = [m.wrench.force.x for _, m in obs.log['wrench'][-5:]]
+    assert fresh and all(x == pytest.approx(1.0) for x in fresh)   # -K sign(v - vbar)
+    feed['odom'] = False
+    stopped = time.monotonic()
+    obs.wait_for(lambda: any(_status_values(m)['odom_stale'] == 'true'
+                             for m in obs.since('controller/status', stopped)), 10,
+                 'a force on stale odometry')
+    first = next(t for t, m in obs.log['controller/status']
+                 if t >= stopped and _status_values(m)['odom_stale'] == 'true')
+    obs.spin(0.5)
+    hover = [m.wrench.force for m in obs.since('wrench', first)]
+    assert len(hover) >= 5
+    assert all((f.x, f.y, f.z) == (0.0, 0.0, pytest.approx(9.81)) for f in hover)
+    assert node.poll() is None
 
 
-def test_realtime_plant_applies_zero_force_when_the_wrench_goes_stale(tmp_path):
+def test_realtime_plant_applies_zero_force_when_the_wrench_goes_stale(observer, nodes):
     """With the hover thrust the vehicle holds; once the wrench is stale it falls at g."""
     from geometry_msgs.msg import WrenchStamped
     from nav_msgs.msg import Odometry
     from avo_ismc.ros.wire import conversions
     from avo_ismc.ros.nodes.common import qos_profile
-    domain = IsolatedDomain()
-    obs = Observer(domain)
-    node = None
-    try:
-        wrench = obs.node.create_publisher(WrenchStamped, 'wrench', qos_profile('command'))
-        obs.listen('odom', Odometry, qos_profile('state'))
-        feed = {'wrench': True}
+    obs = observer
+    wrench = obs.node.create_publisher(WrenchStamped, 'wrench', qos_profile('command'))
+    obs.listen('odom', Odometry, qos_profile('state'))
+    feed = {'wrench': True}
 
-        def publish():
-            if feed['wrench']:
-                wrench.publish(conversions.wrench_stamped(obs.now_ns(), (0.0, 0.0, 9.81)))
-        obs.every(0.02, publish)
-        # a timeout well above this host's stalls (100-180 ms seen, CI failed once on a 60 ms
-        # fall at the default 0.1 s): the hold phase must not see a gap in its own feed
-        node = _realtime_node('avo_ismc.ros.nodes.plant_simulator_node', domain, tmp_path, '-p',
-                              'disturbance_kind:=none', '-p', 'command_timeout_s:=0.5')
-        obs.wait_for(lambda: len(obs.since('odom', 0)) >= 100, 60, '1 s of odometry')
-        held = [m.twist.twist.linear.z for m in obs.since('odom', 0)[-20:]]
-        assert max(abs(vz) for vz in held) < 1e-9              # the hover thrust holds it
-        feed['wrench'] = False
-        stopped = time.monotonic()
-        obs.wait_for(lambda: len(obs.since('odom', stopped)) >= 120, 10, 'odometry after it')
-        after = [m for m in obs.since('odom', stopped)]
-        # command_timeout_s 0.5 s, then gravity alone: vz falls by g per second of stamps
-        t = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in after])
-        vz = np.array([m.twist.twist.linear.z for m in after])
-        falling = vz < -1e-9
-        assert falling.any(), 'the plant kept the stale wrench'
-        k = np.flatnonzero(falling)
-        slope = np.polyfit(t[k], vz[k], 1)[0]
-        assert slope == pytest.approx(-9.81, rel=0.02)
-        assert node.poll() is None
-    finally:
-        if node is not None:
-            stop(node)
-        obs.close()
-        domain.release()
+    def publish():
+        if feed['wrench']:
+            wrench.publish(conversions.wrench_stamped(obs.now_ns(), (0.0, 0.0, 9.81)))
+    obs.every(0.02, publish)
+    # a timeout well above this host's stalls (100-180 ms seen, CI failed once on a 60 ms
+    # fall at the default 0.1 s): the hold phase must not see a gap in its own feed
+    node = _realtime_node(nodes, 'plant_simulator_node', '-p', 'disturbance_kind:=none',
+                          '-p', 'command_timeout_s:=0.5')
+    obs.wait_for(lambda: len(obs.since('odom', 0)) >= 100, 60, '1 s of odometry')
+    held = [m.twist.twist.linear.z for m in obs.since('odom', 0)[-20:]]
+    assert max(abs(vz) for vz in held) < 1e-9              # the hover thrust holds it
+    feed['wrench'] = False
+    stopped = time.monotonic()
+    obs.wait_for(lambda: len(obs.since('odom', stopped)) >= 120, 10, 'odometry after it')
+    after = [m for m in obs.since('odom', stopped)]
+    # command_timeout_s 0.5 s, then gravity alone: vz falls by g per second of stamps
+    t = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in after])
+    vz = np.array([m.twist.twist.linear.z for m in after])
+    falling = vz < -1e-9
+    assert falling.any(), 'the plant kept the stale wrench'
+    k = np.flatnonzero(falling)
+    slope = np.polyfit(t[k], vz[k], 1)[0]
+    assert slope == pytest.approx(-9.81, rel=0.02)
+    assert node.poll() is None

@@ -5,74 +5,52 @@ Each lockstep run of the antipodal swap of 4 is read back with rosbags (an indep
 and compared with the in-process fleet loop, and its bag is checked message by message.
 """
 
+import functools
 import os
-import pathlib
-import subprocess
-import sys
 
 import numpy as np
 import pytest
-from rosbags.highlevel import AnyReader
-from rosbags.typesys import Stores, get_typestore
 
 from avo_ismc.bag.reader import read_run
 from avo_ismc.core.generators import antipodal
+from avo_ismc.core.metrics import run_metrics
 from avo_ismc.core.scenario import save_scenario
 from avo_ismc.core.simulation import run_reference
-from ros_helpers import config_errors, repo_env
+from ros_helpers import config_errors
 import rosbag2_v9
 
 N = 4
 LIMIT_S = 5.0       # the swap takes 13.8 s: this cuts it at 500 steps, before anyone arrives
+#: the time limit of each process layout's run: the vehicle layout runs to the stepper's own end
+LAYOUTS = {'node': LIMIT_S, 'vehicle': None}
 
 
-def _orchestrate(out, *args, timeout=900):
-    return subprocess.run([sys.executable, '-m', 'avo_ismc.ros.orchestration.orchestrator',
-                           '--output', str(out), *args], env=repo_env(),
-                          capture_output=True, text=True, timeout=timeout)
+@functools.lru_cache(maxsize=None)
+def _reference(limit):
+    return run_reference(antipodal(N), 'ismc', t_final_s=limit)
 
 
-@pytest.fixture(scope='module')
-def reference():
-    return run_reference(antipodal(N), 'ismc', t_final_s=LIMIT_S)
-
-
-@pytest.fixture(scope='module', params=['node', 'vehicle'])
-def fleet_run(request, tmp_path_factory):
-    out = tmp_path_factory.mktemp(f'fleet_{request.param}')
-    path = out / 'antipodal_4.yaml'
+@pytest.fixture(scope='module', params=sorted(LAYOUTS))
+def fleet_run(request, module_runs, tmp_path_factory):
+    """``(layout, bag, stdout, the in-process run of the same length)`` of a swap of 4."""
+    path = tmp_path_factory.mktemp('scenario') / 'antipodal_4.yaml'
     save_scenario(antipodal(N), str(path))
-    proc = _orchestrate(out, '--method', 'ismc', '--scenario', str(path), '--time-limit',
-                        str(LIMIT_S), '--processes', request.param)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    bag = proc.stdout.strip().splitlines()[-1][len('bag: '):]
-    return request.param, bag, proc.stdout
-
-
-def _read_with_rosbags(bag):
-    """Every message of the bag as {topic: [(stamp ns, decoded)]}, by rosbags."""
-    out = {}
-    with AnyReader([pathlib.Path(bag)],
-                   default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
-        for conn, _t, raw in reader.messages():
-            msg = reader.deserialize(raw, conn.msgtype)
-            if conn.topic == '/clock':
-                stamp = msg.clock
-            elif hasattr(msg, 'header'):
-                stamp = msg.header.stamp
-            else:               # a MarkerArray: its first marker's
-                stamp = msg.markers[0].header.stamp
-            out.setdefault(conn.topic, []).append((stamp.sec * 10**9 + stamp.nanosec, msg))
-    return out
+    limit = LAYOUTS[request.param]
+    run = module_runs.run('--scenario', str(path), '--processes', request.param,
+                          *(('--time-limit', str(limit)) if limit else ()))
+    assert run.code == 0, run.stdout + run.stderr
+    return request.param, run.bag, run.stdout, _reference(limit)
 
 
 @pytest.mark.slow
-def test_a_fleet_over_dds_equals_the_in_process_loop(fleet_run, reference):
-    layout, bag, stdout = fleet_run
+def test_a_fleet_over_dds_equals_the_in_process_loop(fleet_run, bag_messages):
+    layout, bag, stdout, reference = fleet_run
     assert f'4 vehicles ({layout} processes)' in stdout
-    by_topic = _read_with_rosbags(bag)
+    by_topic = bag_messages(bag)
     k = reference.steps
-    assert k == int(round(LIMIT_S / 0.01))
+    limit = LAYOUTS[layout]
+    # cut at the time limit, or (none) at the instant every vehicle is at its target
+    assert k == int(round(limit / 0.01)) if limit else reference.reached
     for i, vid in enumerate(reference.ids):
         odom = sorted(by_topic[f'/{vid}/odom'], key=lambda x: x[0])
         r = np.array([[m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z]
@@ -90,12 +68,18 @@ def test_a_fleet_over_dds_equals_the_in_process_loop(fleet_run, reference):
     # the package's own reader gives the same
     rec = read_run(bag)
     assert rec.ids == reference.ids and np.abs(rec.r - reference.r).max() <= 1e-9
+    if limit is None:       # the whole swap, to the stepper's own end: as safe as in process
+        m = run_metrics(rec)
+        band = float(np.linalg.norm(rec.scenario.params.sliding_band_mps()))
+        assert m['reached'] and m['time_to_target_s'] == reference.t[-1]
+        assert m['collision_steps'] == 0 and m['fleet']['pair_contact_steps'] == 0
+        assert m['max_speed_mps'] <= rec.scenario.params.guidance.v_max_mps + band
 
 
 @pytest.mark.slow
-def test_one_bag_holds_every_vehicles_topics_once_per_step(fleet_run, reference):
-    layout, bag, _ = fleet_run
-    by_topic = _read_with_rosbags(bag)
+def test_one_bag_holds_every_vehicles_topics_once_per_step(fleet_run, bag_messages):
+    layout, bag, _, reference = fleet_run
+    by_topic = bag_messages(bag)
     k = reference.steps
     steps = np.arange(k) * 10_000_000
     for vid in reference.ids:
@@ -107,7 +91,8 @@ def test_one_bag_holds_every_vehicles_topics_once_per_step(fleet_run, reference)
         # a fleet member reports its own start and its time limit (not its target: the run's
         # end is the stepper's)
         assert [(t, m.status[0].message) for t, m in by_topic[f'/{vid}/plant/status']] == [
-            (0, 'running'), (k * 10_000_000, 'finished: time limit')]
+            (0, 'running')] + ([(k * 10_000_000, 'finished: time limit')]
+                               if LAYOUTS[layout] else [])
     # one /clock and one obstacle cloud per step, for every vehicle: no /clock for the
     # final state, so nothing is stepped past it
     assert sorted(t for t, _ in by_topic['/clock']) == list(steps)
@@ -115,7 +100,8 @@ def test_one_bag_holds_every_vehicles_topics_once_per_step(fleet_run, reference)
     status = by_topic['/plant/status']
     finished = [m for _, m in status if {kv.key: kv.value for kv in m.status[0].values}
                 .get('finished') == 'true']
-    assert len(finished) == 1 and 'time limit' in finished[0].status[0].message
+    reason = 'time limit' if LAYOUTS[layout] else 'every vehicle at its target'
+    assert len(finished) == 1 and reason in finished[0].status[0].message
     logs = sorted(os.listdir(os.path.join(bag, 'logs')))
     if layout == 'vehicle':       # one process per vehicle, and the two shared nodes
         assert logs == sorted([f'{v}.log' for v in reference.ids]
@@ -128,13 +114,14 @@ def test_one_bag_holds_every_vehicles_topics_once_per_step(fleet_run, reference)
     assert meta['topics']['/diagnostics']['message_count'] > 0
 
 
-def test_a_fleet_scenario_refuses_realtime_and_a_single_one_the_vehicle_layout(tmp_path):
+def test_a_fleet_scenario_refuses_realtime_and_a_single_one_the_vehicle_layout(
+        orchestrate, tmp_path):
     path = tmp_path / 'antipodal_2.yaml'
     save_scenario(antipodal(2), str(path))
-    proc = _orchestrate(tmp_path, '--method', 'ismc', '--scenario', str(path), '--realtime')
-    assert proc.returncode == 2 and 'lockstep only' in proc.stderr
-    proc = _orchestrate(tmp_path, '--method', 'ismc', '--processes', 'vehicle')
-    assert proc.returncode == 2 and 'needs a scenario with vehicles' in proc.stderr
+    run = orchestrate.run('--scenario', str(path), '--realtime')
+    assert run.code == 2 and 'lockstep only' in run.stderr
+    run = orchestrate.run('--processes', 'vehicle')
+    assert run.code == 2 and 'needs a scenario with vehicles' in run.stderr
 
 
 def test_a_guidance_given_a_fleet_checks_it(tmp_path):
@@ -164,37 +151,31 @@ def _vehicle_process_pid(out_dir, vehicle_id):
 
 
 @pytest.mark.slow
-def test_a_dead_vehicle_process_is_named_and_the_fleet_bag_stays_readable(tmp_path):
-    from ros_helpers import Deadline, start_orchestrator, wait_until_recording
+def test_a_dead_vehicle_process_is_named_and_the_fleet_bag_stays_readable(orchestrate, tmp_path):
+    from ros_helpers import Deadline, wait_until_recording
     path = tmp_path / 'antipodal_4.yaml'
     save_scenario(antipodal(N), str(path))
-    runs = tmp_path / 'runs'
-    runs.mkdir()
-    proc = start_orchestrator(runs, '--scenario', str(path), '--processes', 'vehicle')
+    run = orchestrate.start('--scenario', str(path), '--processes', 'vehicle')
     deadline = Deadline(120)
-    wait_until_recording(runs, proc, deadline)
-    pid = _vehicle_process_pid(runs, 'v01')
+    wait_until_recording(run.out_dir, run.proc, deadline)
+    pid = _vehicle_process_pid(run.out_dir, 'v01')
     assert pid is not None, 'the run did not get under way'
     os.kill(pid, 9)
-    out, err = proc.communicate(timeout=deadline.left() + 30)
-    assert proc.returncode == 1 and 'node /v01 died' in err, err
-    rec = read_run(out.strip().splitlines()[-1][len('bag: '):])
+    run.wait(timeout=deadline.left() + 30)
+    assert run.code == 1 and 'node /v01 died' in run.stderr, run.stderr
+    rec = run.read()
     assert rec.ids == ('v00', 'v01', 'v02', 'v03') and len(rec.t) > 10
-    assert _vehicle_process_pid(runs, 'v00') is None, 'orphan vehicle processes'
+    # the other vehicles' processes are gone: the fixture fails on any process left behind
 
 
 @pytest.mark.slow
-def test_analyze_gives_per_vehicle_metrics_and_a_3d_figure_of_a_fleet_bag(
-        fleet_run, reference, tmp_path):
-    import json
-    _, bag, _ = fleet_run
-    proc = subprocess.run([sys.executable, '-m', 'avo_ismc.cli.analyze', bag, '--out',
-                           str(tmp_path)], env=repo_env(), capture_output=True, text=True,
-                          timeout=300)
-    assert proc.returncode == 0, proc.stderr
+def test_analyze_gives_per_vehicle_metrics_and_a_3d_figure_of_a_fleet_bag(fleet_run, tmp_path):
+    from ros_helpers import analyze
+    _, bag, _, reference = fleet_run
+    proc, metrics = analyze(bag, tmp_path)
     assert 'vehicles              : 4' in proc.stdout and 'min pair clearance' in proc.stdout
     out = tmp_path / os.path.basename(bag)
-    metrics = json.loads((out / 'metrics.json').read_text())['fleet']
+    metrics = metrics['fleet']
     assert sorted(metrics['per_vehicle']) == list(reference.ids)
     gap = np.linalg.norm(reference.r[:, 0] - reference.r[:, 1], axis=-1) - 1.0
     assert metrics['per_vehicle']['v00']['min_pair_clearance_m'] <= gap.min() + 1e-9

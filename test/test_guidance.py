@@ -60,13 +60,15 @@ def test_grazing_between_time_samples_is_not_missed():
     test = ConservativeAvoTest(DELTA, TAU)
     v_ref0 = np.array([1.5, 0.0, 0.0])
     v = np.array([1.5, 0.0, 0.0])
-    for t_close in np.linspace(0.04, 1.9, 37):
-        # obstacle ahead, passing so that the closest approach is rho - 1 mm at t_close
-        r_ab = np.array([-1.5 * t_close, RHO - 1e-3, 0.0])
-        assert np.linalg.norm(r_ab) > RHO      # not overlapping now
-        dmin, when = rollout_min_distance(v, r_ab, np.zeros(3), v_ref0, DELTA, TAU)
-        assert dmin[0] < RHO and when[0] == pytest.approx(t_close, abs=1e-3)
-        assert test.evaluate(v[None], r_ab[None], np.zeros((1, 3)), v_ref0,
+    t_close = np.linspace(0.04, 1.9, 37)
+    # obstacles ahead, passing so that the closest approach is rho - 1 mm at t_close
+    r_ab = np.stack([-1.5 * t_close, np.full(37, RHO - 1e-3), np.zeros(37)], axis=1)
+    assert np.all(np.linalg.norm(r_ab, axis=1) > RHO)      # not overlapping now
+    dmin, when = rollout_min_distance(v, r_ab, np.zeros(3), v_ref0, DELTA, TAU)
+    assert np.all(dmin < RHO)
+    np.testing.assert_allclose(when, t_close, atol=1e-3)
+    for i in range(37):
+        assert test.evaluate(v[None], r_ab[i:i + 1], np.zeros((1, 3)), v_ref0,
                              np.array([RHO]))[0]
 
 
@@ -178,13 +180,12 @@ def _scene(rng, n_obs):
     return r, v_ref0, target, obs_pos, obs_vel, np.full(n_obs, 0.5)
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize('minimizer', ['uniform', 'refined'])
 def test_chosen_velocity_is_admissible_by_rollout_and_within_speed_bound(minimizer):
     rng = np.random.default_rng(7)
     params = GuidanceParams(tau_s=TAU, minimizer=minimizer, seed=3)
     guide = AvoGuidance(params, vehicle_radius_m=0.5)
-    admissible = 0
+    admissible, cases = 0, []
     for _ in range(25):
         r, v_ref0, target, obs_pos, obs_vel, radius = _scene(rng, 8)
         dec = guide.decide(r, v_ref0, target, obs_pos, obs_vel, radius)
@@ -194,10 +195,13 @@ def test_chosen_velocity_is_admissible_by_rollout_and_within_speed_bound(minimiz
             continue
         admissible += 1
         n = len(obs_pos)
-        dmin, _ = rollout_min_distance(np.tile(dec.v_check, (n, 1)), r - obs_pos, obs_vel,
-                                       v_ref0, DELTA, TAU)
-        assert np.all(dmin >= 1.0 - INT_TOL), dmin.min()
+        cases.append((np.tile(dec.v_check, (n, 1)), r - obs_pos, obs_vel,
+                      np.tile(v_ref0, (n, 1))))
     assert admissible >= 20
+    # every admissible pick against each of its obstacles, in one rollout
+    v, r_ab, v_b, v_ref0 = (np.concatenate(x) for x in zip(*cases))
+    dmin, _ = rollout_min_distance(v, r_ab, v_b, v_ref0, DELTA, TAU)
+    assert np.all(dmin >= 1.0 - INT_TOL), dmin.min()
 
 
 def _blocked_scenes(rng, n):

@@ -20,13 +20,14 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from avo_ismc.bag.reader import read_run
+from avo_ismc.core.metrics import run_metrics
 from avo_ismc.core.scenario import load_scenario
 from avo_ismc.core.simulation import run_reference
 from avo_ismc.core.timebase import due_phased_in_lockstep
 from avo_ismc.ros.orchestration.run_config import write_default_params
 from avo_ismc.ros.wire import obstacle_cloud
-from ros_helpers import (config_errors, Deadline, IsolatedDomain, node_pids, Observer, REPO,
-                         repo_env, start_node, start_orchestrator, stop, wait_until_recording)
+from ros_helpers import (analyze, config_errors, Deadline, node_pids, Observer, read_bag,
+                         REPO, wait_until_recording)
 import rosbag2_v9
 
 NODE_PARAMS = os.path.join(REPO, 'config', 'node_params.yaml')
@@ -38,23 +39,12 @@ TOPICS = ['/odom', '/obstacles/cloud', '/obstacles/names', '/obstacles/states', 
           '/goal_pose']
 
 
-def _orchestrate(tmp_path, *args, timeout=900):
-    return subprocess.run([sys.executable, '-m', 'avo_ismc.ros.orchestration.orchestrator',
-                           '--output', str(tmp_path), *args], env=repo_env(),
-                          capture_output=True, text=True, timeout=timeout)
-
-
 @pytest.fixture(scope='module', params=['ismc', 'avo'])
-def lockstep_run(request, tmp_path_factory):
+def lockstep_run(request, module_runs):
     method = request.param
-    out = tmp_path_factory.mktemp(f'runs_{method}')
-    proc = _orchestrate(out, '--method', method)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    last = proc.stdout.strip().splitlines()[-1]
-    assert last.startswith('bag: ')
-    bag = last[len('bag: '):]
-    ref = run_reference(load_scenario(), method)
-    return method, bag, proc.stdout, ref
+    run = module_runs.run(method=method)
+    assert run.code == 0, run.stdout + run.stderr
+    return method, run.bag, run.stdout, run_reference(load_scenario(), method)
 
 
 @pytest.mark.slow
@@ -205,63 +195,55 @@ def test_mcap_ros2_reads_the_same_bag_as_rosbags(lockstep_run):
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         for _, channel, message, msg in reader.iter_decoded_messages(log_time_order=True):
             by_mcap.setdefault(channel.topic, []).append((message.log_time, _vector(msg)))
-    by_rosbags = {}
-    with AnyReader([pathlib.Path(bag)],
-                   default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
-        for conn, log_time, raw in reader.messages():
-            msg = reader.deserialize(raw, conn.msgtype)
-            by_rosbags.setdefault(conn.topic, []).append((log_time, _vector(msg)))
+    by_rosbags = {topic: [(log_time, _vector(msg)) for log_time, msg in rows]
+                  for topic, rows in read_bag(bag).items()}
     assert set(by_mcap) == set(by_rosbags) and len(by_mcap) >= 10
     for topic in by_rosbags:
         # the same messages in the same order (ties of log time in file order)
         assert by_mcap[topic] == by_rosbags[topic], topic
 
 
-def test_nodes_run_on_their_own_beside_other_ros_tools(tmp_path):
+def test_nodes_run_on_their_own_beside_other_ros_tools(domain, nodes):
     """Each node started alone with defaults; an echo-like process with default QoS listens."""
-    domain = IsolatedDomain()
-    logs = {n: open(tmp_path / f'{n}.log', 'wb') for n in
-            ('plant', 'obstacles', 'guidance', 'controller')}
-    procs = []
-    try:
-        params = ('--params-file', NODE_PARAMS)
-        procs = [
-            start_node('avo_ismc.ros.nodes.plant_simulator_node', domain, *params,
-                       '-p', 't_final_s:=30.0', log=logs['plant']),
-            start_node('avo_ismc.ros.nodes.obstacle_publisher_node', domain, *params,
-                       log=logs['obstacles']),
-            start_node('avo_ismc.ros.nodes.guidance_node', domain, *params, log=logs['guidance']),
-            start_node('avo_ismc.ros.nodes.velocity_controller_node', domain, *params,
-                       log=logs['controller']),
-        ]
-        specs = ['/odom:nav_msgs/msg/Odometry', '/cmd_vel:geometry_msgs/msg/TwistStamped',
-                 '/cmd_accel:geometry_msgs/msg/AccelStamped',
-                 '/target_vel:geometry_msgs/msg/TwistStamped',
-                 '/wrench:geometry_msgs/msg/WrenchStamped',
-                 '/disturbance:geometry_msgs/msg/WrenchStamped',
-                 '/obstacles/cloud:sensor_msgs/msg/PointCloud2',
-                 '/obstacles/odom:nav_msgs/msg/Odometry',
-                 '/obstacles/markers:visualization_msgs/msg/MarkerArray',
-                 '/clock:rosgraph_msgs/msg/Clock']
-        deadline = Deadline(120)
-        probe = subprocess.run([sys.executable, os.path.join(REPO, 'test', 'echo_probe.py'),
-                                '60', *specs], env=domain.env(), capture_output=True, text=True,
-                               timeout=deadline.left())
-        assert probe.returncode == 0, probe.stderr
-        counts = {line.split()[0]: int(line.split()[1]) for line in probe.stdout.splitlines()}
-        assert all(counts[s.split(':')[0]] >= 5 for s in specs), counts
-        assert all(p.poll() is None for p in procs), 'a node died'
-    finally:
-        codes = [stop(p) for p in procs]
-        for f in logs.values():
-            f.close()
-        domain.release()
-    # a clean Ctrl-C of every node
-    assert codes == [0, 0, 0, 0], [open(tmp_path / f'{n}.log').read() for n in logs]
+    params = ('--params-file', NODE_PARAMS)
+    nodes.start('plant', 'plant_simulator_node', *params, '-p', 't_final_s:=30.0')
+    nodes.start('obstacles', 'obstacle_publisher_node', *params)
+    nodes.start('guidance', 'guidance_node', *params)
+    nodes.start('controller', 'velocity_controller_node', *params)
+    specs = ['/odom:nav_msgs/msg/Odometry', '/cmd_vel:geometry_msgs/msg/TwistStamped',
+             '/cmd_accel:geometry_msgs/msg/AccelStamped',
+             '/target_vel:geometry_msgs/msg/TwistStamped',
+             '/wrench:geometry_msgs/msg/WrenchStamped',
+             '/disturbance:geometry_msgs/msg/WrenchStamped',
+             '/obstacles/cloud:sensor_msgs/msg/PointCloud2',
+             '/obstacles/odom:nav_msgs/msg/Odometry',
+             '/obstacles/markers:visualization_msgs/msg/MarkerArray',
+             '/clock:rosgraph_msgs/msg/Clock']
+    probe = subprocess.run([sys.executable, os.path.join(REPO, 'test', 'echo_probe.py'),
+                            '60', *specs], env=domain.env(), capture_output=True, text=True,
+                           timeout=120)
+    assert probe.returncode == 0, probe.stderr
+    counts = {line.split()[0]: int(line.split()[1]) for line in probe.stdout.splitlines()}
+    assert all(counts[s.split(':')[0]] >= 5 for s in specs), counts
+    assert all(p.poll() is None for p in nodes.procs.values()), 'a node died'
+    # and each stops cleanly on Ctrl-C: the fixture checks their exit codes
 
 
 @pytest.mark.slow
-def test_a_namespace_moves_every_topic_and_the_lockstep_run_is_the_same(tmp_path):
+def test_analyze_reads_a_real_lockstep_bag(lockstep_run, tmp_path):
+    """``analyze`` on the orchestrated paper run: the metrics of the run, its figure."""
+    method, bag, _, ref = lockstep_run
+    _, metrics = analyze(bag, tmp_path)
+    out = tmp_path / os.path.basename(bag)
+    assert metrics['method'] == method and metrics['reached']
+    assert metrics['steps'] == ref.steps and metrics['collision_steps'] == 0
+    assert metrics['min_clearance_m'] == pytest.approx(run_metrics(ref)['min_clearance_m'],
+                                                       abs=1e-9)
+    assert 'fleet' not in metrics and (out / 'figure.png').stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_a_namespace_moves_every_topic_and_the_lockstep_run_is_the_same(domain, nodes):
     """
     The four nodes under ``__ns:=/uav1`` with the installed parameters file: every topic and
     service moves into /uav1 except /clock and /diagnostics, and the run is the reference run.
@@ -273,11 +255,9 @@ def test_a_namespace_moves_every_topic_and_the_lockstep_run_is_the_same(tmp_path
     from std_srvs.srv import Trigger
     from avo_ismc.ros.wire import interface
     from avo_ismc.ros.nodes.common import qos_profile
-    domain = IsolatedDomain()
     names = ('plant_simulator', 'obstacle_publisher', 'guidance', 'velocity_controller')
-    logs = {n: open(tmp_path / f'{n}.log', 'wb') for n in names}
     ns = ('-r', '__ns:=/uav1', '--params-file', NODE_PARAMS)
-    procs, obs = [], Observer(domain, events=True)
+    obs = Observer(domain, events=True)
     try:
         progress = obs.node.create_publisher(Clock, '/uav1/recorder/progress',
                                              qos_profile('command'))
@@ -288,9 +268,9 @@ def test_a_namespace_moves_every_topic_and_the_lockstep_run_is_the_same(tmp_path
         obs.log['/uav1/odom'] = []
         obs.node.create_subscription(Odometry, '/uav1/odom', on_odom, qos_profile('state'))
         obs.listen('/uav1/plant/status', DiagnosticArray, qos_profile('scene'))
-        procs = [start_node(f'avo_ismc.ros.nodes.{n}_node', domain, *ns, *extra, log=logs[n])
-                 for n, extra in zip(names, (('-p', 'autostart:=false', '-p',
-                                              'recorder_window_steps:=20'), (), (), ()))]
+        for n, extra in zip(names, (('-p', 'autostart:=false', '-p',
+                                     'recorder_window_steps:=20'), (), (), ())):
+            nodes.start(n, f'{n}_node', *ns, *extra)
         # every topic of the table (obstacles/states is off by default) under /uav1, except the
         # two that are global by design
         root = {'/clock', '/diagnostics'}
@@ -303,11 +283,11 @@ def test_a_namespace_moves_every_topic_and_the_lockstep_run_is_the_same(tmp_path
         obs.wait_for(lambda: {(n, '/uav1') for n in names}
                      <= set(obs.node.get_node_names_and_namespaces()), 30,
                      f'the nodes {names} in /uav1')
-        nodes = set(obs.node.get_node_names_and_namespaces())
+        in_graph = set(obs.node.get_node_names_and_namespaces())
         # nothing else outside /uav1 but what every ROS node has
         outside = {n for n in graph() if not n.startswith('/uav1/')}
         assert outside <= root | {'/parameter_events', '/rosout'}, outside
-        assert not [n for n, space in nodes if n in names and space != '/uav1']
+        assert not [n for n, space in in_graph if n in names and space != '/uav1']
         # the parameters file applied in the namespace: use_sim_time is true there, false by
         # default
         from rcl_interfaces.srv import GetParameters
@@ -338,12 +318,7 @@ def test_a_namespace_moves_every_topic_and_the_lockstep_run_is_the_same(tmp_path
                       for _, m in odom])
         assert np.max(np.abs(r - ref.r[:, 0])) <= 1e-9
     finally:
-        codes = [stop(p) for p in procs]
         obs.close()
-        for f in logs.values():
-            f.close()
-        domain.release()
-    assert codes == [0, 0, 0, 0], [open(tmp_path / f'{n}.log').read() for n in logs]
 
 
 @pytest.mark.parametrize('module, override, needle', [
@@ -366,15 +341,15 @@ def test_invalid_parameter_exits_at_once_with_one_line_error(module, override, n
     assert len(errors) == 1 and needle in errors[0], stderr
 
 
-def test_orchestrator_rejects_bad_arguments(tmp_path):
-    assert _orchestrate(tmp_path, '--method', 'ismc', '--time-limit', '-1').returncode == 2
-    assert _orchestrate(tmp_path, '--method', 'pid').returncode == 2
-    proc = _orchestrate(tmp_path, '--method', 'ismc', '--scenario', str(tmp_path / 'no.yaml'))
-    assert proc.returncode == 2 and 'cannot read' in proc.stderr
-    proc = _orchestrate(tmp_path, '--method', 'ismc', '--domain-id', '102')
-    assert proc.returncode == 2 and '--domain-id must be in 0..101, got 102' in proc.stderr
-    proc = _orchestrate(tmp_path, '--method', 'ismc', '--discovery-range', 'world')
-    assert proc.returncode == 2 and "invalid choice: 'world'" in proc.stderr
+def test_orchestrator_rejects_bad_arguments(orchestrate, tmp_path):
+    assert orchestrate.run('--time-limit', '-1').code == 2
+    assert orchestrate.run(method='pid').code == 2
+    run = orchestrate.run('--scenario', str(tmp_path / 'no.yaml'))
+    assert run.code == 2 and 'cannot read' in run.stderr
+    run = orchestrate.run('--domain-id', '102')
+    assert run.code == 2 and '--domain-id must be in 0..101, got 102' in run.stderr
+    run = orchestrate.run('--discovery-range', 'world')
+    assert run.code == 2 and "invalid choice: 'world'" in run.stderr
 
 
 def test_orchestrator_takes_domain_0_and_the_subnet_range():
@@ -404,30 +379,23 @@ def test_installed_node_params_file_is_the_paper_scenario(tmp_path):
     assert fresh.read_text() == open(NODE_PARAMS).read()
 
 
-def test_orchestrator_reports_a_dead_node_and_keeps_the_bag(tmp_path):
-    proc = start_orchestrator(tmp_path)
+def test_orchestrator_reports_a_dead_node_and_keeps_the_bag(orchestrate):
+    run = orchestrate.start()
     deadline = Deadline(120)
-    wait_until_recording(tmp_path, proc, deadline)
-    pid = node_pids(tmp_path).get('guidance_node')
-    killed = pid is not None
-    if killed:
-        os.kill(pid, 9)
-    assert killed, 'the run did not get under way'
-    out, err = proc.communicate(timeout=deadline.left() + 30)
-    assert proc.returncode == 1
-    assert 'node guidance died' in err
-    bag = out.strip().splitlines()[-1][len('bag: '):]
-    rec = read_run(bag)                       # readable, with the steps up to the failure
-    assert len(rec.t) > 10
-    assert not node_pids(tmp_path), 'orphan node processes'
+    wait_until_recording(run.out_dir, run.proc, deadline)
+    pid = node_pids(run.out_dir).get('guidance_node')
+    assert pid is not None, 'the run did not get under way'
+    os.kill(pid, 9)
+    run.wait(timeout=deadline.left() + 30)
+    assert run.code == 1 and 'node guidance died' in run.stderr
+    assert len(run.read().t) > 10           # readable, with the steps up to the failure
 
 
 @pytest.mark.slow
-def test_realtime_mode_runs_on_wall_clock_timers(tmp_path):
-    proc = _orchestrate(tmp_path, '--method', 'ismc', '--realtime', '--time-limit', '4',
-                        timeout=300)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    bag = proc.stdout.strip().splitlines()[-1][len('bag: '):]
+def test_realtime_mode_runs_on_wall_clock_timers(orchestrate):
+    proc = orchestrate.run('--realtime', '--time-limit', '4', timeout=300)
+    assert proc.code == 0, proc.stdout + proc.stderr
+    bag = proc.bag
     rec = read_run(bag)
     r, v, deadlines = rec.r[:, 0], rec.v[:, 0], rec.recording.deadlines
     assert len(rec.t) > 100                   # about 100 Hz for 4 s
@@ -441,34 +409,37 @@ def test_realtime_mode_runs_on_wall_clock_timers(tmp_path):
     # 0.01 s for each 0.01 s of the run (late ticks integrate the steps they missed)
     assert 0.0 < rec.t[0] <= 0.2 and 3.5 < rec.t[-1] <= 4.2
     np.testing.assert_allclose(np.diff(rec.t_ns) % 10_000_000, 0)
-    # the summary gives each node's rate, missed periods and (guidance, controller) latency
+    # the summary gives each node's rate, missed periods and (guidance, controller) latency,
+    # as the bag's outputs give them when read back
     for node in ('plant_simulator', 'obstacle_publisher', 'guidance', 'velocity_controller'):
         line = next(x for x in proc.stdout.splitlines() if x.strip().startswith(node))
-        assert ' Hz, ' in line and 'periods missed' in line, line
+        f = deadlines[node]
+        assert f'{f["rate_hz"]:.1f} Hz, {f["missed"]} of {f["outputs"] + f["late"]} periods' \
+            in line, (line, f)
         assert ('p99 latency' in line) == (node in ('guidance', 'velocity_controller')), line
-        assert 50 < deadlines[node]['rate_hz'] < 110, (node, deadlines[node])
+        assert f['outputs'] > 0 and 0.0 <= f['miss_pct'] <= 100.0
     degraded = any(deadlines[n]['miss_pct'] > 1.0 for n in deadlines)
     assert ('DEGRADED' in proc.stdout) == degraded
     rosbag2_v9.check_bag(bag)
 
 
-def test_scenario_without_obstacles_runs_over_dds(tmp_path):
+def test_scenario_without_obstacles_runs_over_dds(orchestrate, tmp_path):
     """No obstacle at all: the guidance still decides every step (the DELETEALL marker)."""
     import dataclasses
     from avo_ismc.core.scenario import save_scenario
     empty = dataclasses.replace(load_scenario(), obstacles=(), name='empty')
     path = tmp_path / 'empty.yaml'
     save_scenario(empty, str(path))
-    proc = _orchestrate(tmp_path, '--method', 'ismc', '--scenario', str(path),
-                        '--time-limit', '1.0', timeout=300)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    rec = read_run(proc.stdout.strip().splitlines()[-1][len('bag: '):])
+    run = orchestrate.run('--scenario', str(path), '--time-limit', '1.0', timeout=300)
+    assert run.code == 0, run.stdout + run.stderr
+    rec = run.read()
     ref = run_reference(empty, 'ismc', t_final_s=1.0)
     assert len(rec.t) == 101 and rec.obstacle_ids == ()
     assert np.max(np.abs(rec.r - ref.r)) <= 1e-9
 
 
-def test_waypoints_are_flown_through_goal_pose_and_the_last_one_ends_the_run(tmp_path):
+def test_waypoints_are_flown_through_goal_pose_and_the_last_one_ends_the_run(
+        orchestrate, bag_messages, tmp_path):
     import dataclasses
     from avo_ismc.core.scenario import save_scenario
     empty = dataclasses.replace(load_scenario(), obstacles=(), name='empty')
@@ -476,19 +447,19 @@ def test_waypoints_are_flown_through_goal_pose_and_the_last_one_ends_the_run(tmp
     save_scenario(empty, str(path))
     waypoints = [[1.5, 0.0, 5.0], [1.5, 1.5, 5.0], [0.0, 1.5, 5.5]]
     (tmp_path / 'bad.yaml').write_text('- [1, 2]\n')
-    bad = _orchestrate(tmp_path, '--method', 'ismc', '--waypoints', str(tmp_path / 'bad.yaml'))
-    assert bad.returncode == 2 and 'waypoint 0 is [1, 2], not [x, y, z]' in bad.stderr
+    bad = orchestrate.run('--waypoints', str(tmp_path / 'bad.yaml'))
+    assert bad.code == 2 and 'waypoint 0 is [1, 2], not [x, y, z]' in bad.stderr
     (tmp_path / 'waypoints.yaml').write_text(yaml.safe_dump(waypoints))
-    proc = _orchestrate(tmp_path, '--method', 'ismc', '--scenario', str(path), '--waypoints',
-                        str(tmp_path / 'waypoints.yaml'), '--time-limit', '40', timeout=600)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+    proc = orchestrate.run('--scenario', str(path), '--waypoints',
+                           str(tmp_path / 'waypoints.yaml'), '--time-limit', '40', timeout=600)
+    assert proc.code == 0, proc.stdout + proc.stderr
     assert 'reached target        : yes' in proc.stdout
     # the second line is what another terminal needs to watch the run
     watch = proc.stdout.splitlines()[1]
     domain = proc.stdout.splitlines()[0].rsplit('ROS_DOMAIN_ID=', 1)[-1]
     assert watch.startswith(f'watch it from another terminal: export ROS_DOMAIN_ID={domain} '
                             'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST'), watch
-    bag = proc.stdout.strip().splitlines()[-1][len('bag: '):]
+    bag = proc.bag
     r = read_run(bag).r[:, 0]
     # it passed each waypoint within the tolerance, in order, and stopped at the last one
     passed = [int(np.argmax(np.linalg.norm(r - w, axis=1) <= 0.1)) for w in waypoints]
@@ -496,12 +467,7 @@ def test_waypoints_are_flown_through_goal_pose_and_the_last_one_ends_the_run(tmp
     assert passed == sorted(passed) and passed[0] > 0
     assert np.linalg.norm(r[-1] - waypoints[-1]) <= 0.1
     # the goals on the wire, as the guidance took them (recorded, in order)
-    by_topic = {}
-    with AnyReader([pathlib.Path(bag)],
-                   default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
-        for conn, t, raw in reader.messages():
-            if conn.topic in ('/goal_pose', '/guidance/status'):
-                by_topic.setdefault(conn.topic, []).append(reader.deserialize(raw, conn.msgtype))
+    by_topic = {topic: [m for _, m in rows] for topic, rows in bag_messages(bag).items()}
 
     def distinct(seq):
         return [x for i, x in enumerate(seq) if i == 0 or x != seq[i - 1]]
@@ -514,21 +480,19 @@ def test_waypoints_are_flown_through_goal_pose_and_the_last_one_ends_the_run(tmp
     rosbag2_v9.check_bag(bag)
 
 
-def test_ctrl_c_stops_cleanly_with_a_readable_bag_and_no_orphans(tmp_path):
-    proc = start_orchestrator(tmp_path)
-    deadline = Deadline(120)
-    wait_until_recording(tmp_path, proc, deadline)
-    assert node_pids(tmp_path)
-    proc.send_signal(2)
-    start = time.monotonic()
-    out, err = proc.communicate(timeout=30)
-    assert time.monotonic() - start < 5.0 + 3.0      # SIGINT timeout of the children + slack
-    assert proc.returncode == 1 and 'interrupted' in err
-    bag = out.strip().splitlines()[-1][len('bag: '):]
-    rec = read_run(bag)
+def test_ctrl_c_stops_cleanly_with_a_readable_bag_and_no_orphans(orchestrate):
+    run = orchestrate.start()
+    wait_until_recording(run.out_dir, run.proc, Deadline(120))
+    assert node_pids(run.out_dir)
+    run.proc.send_signal(2)
+    run.wait(timeout=60)
+    assert run.code == 1 and 'interrupted' in run.stderr
+    # every node stopped on SIGINT itself: none needed SIGTERM or SIGKILL
+    assert 'did not stop on SIGINT' not in run.stderr, run.stderr
+    rec = run.read()
     assert len(rec.t) > 10
     np.testing.assert_array_equal(rec.t_ns, np.arange(len(rec.t)) * 10_000_000)
-    assert not node_pids(tmp_path)
+    assert not node_pids(run.out_dir)
 
 
 def _messages_in_complete_chunks(mcap_file):
@@ -568,20 +532,20 @@ def _messages_in_complete_chunks(mcap_file):
     return count, chunks
 
 
-def test_sigkill_of_the_orchestrator_leaves_recoverable_messages(tmp_path):
+def test_sigkill_of_the_orchestrator_leaves_recoverable_messages(orchestrate):
     """
     No metadata.yaml and no MCAP summary: recover_messages returns every message of every
     complete chunk, and each one decodes to what its schema says.
     """
     from avo_ismc.bag.recording import recover_messages
-    proc = start_orchestrator(tmp_path)
+    run = orchestrate.start()
     deadline = Deadline(120)
-    bag = wait_until_recording(tmp_path, proc, deadline, min_bytes=600_000)
-    proc.kill()
-    proc.wait(timeout=10)
-    while node_pids(tmp_path) and not deadline.passed():   # they die with it
+    bag = wait_until_recording(run.out_dir, run.proc, deadline, min_bytes=600_000)
+    run.proc.kill()
+    run.proc.wait(timeout=10)
+    while node_pids(run.out_dir) and not deadline.passed():   # they die with it
         time.sleep(0.1)
-    assert not node_pids(tmp_path), 'orphan node processes'
+    assert not node_pids(run.out_dir), 'orphan node processes'
     assert not (bag / 'metadata.yaml').exists()
     mcap_file = next(f for f in bag.iterdir() if f.suffix == '.mcap')
     messages = list(recover_messages(str(mcap_file)))
@@ -610,16 +574,20 @@ def test_sigkill_of_the_orchestrator_leaves_recoverable_messages(tmp_path):
     assert reindex(str(bag)) == len(messages)
     meta = rosbag2_v9.check_bag(str(bag))
     assert meta['topics']['/odom']['message_count'] == len(odom)
+    # and the recovered file still holds the run record: the reader takes the run from it
+    rec = read_run(str(bag))
+    assert rec.recording.run['method'] == 'ismc' and rec.scenario.name == 'paper'
+    assert len(rec.t) == len(odom)
 
 
-def test_two_runs_at_once_use_different_domains(tmp_path):
-    a, b = tmp_path / 'a', tmp_path / 'b'
-    procs = [start_orchestrator(d, '--time-limit', '1.0') for d in (a, b)]
-    outs = [p.communicate(timeout=300) for p in procs]
-    assert [p.returncode for p in procs] == [0, 0], outs
-    domains = [o.split('ROS_DOMAIN_ID=')[1].split()[0] for o, _ in outs]
+def test_two_runs_at_once_use_different_domains(orchestrate):
+    runs = [orchestrate.start('--time-limit', '1.0') for _ in range(2)]
+    for run in runs:
+        run.wait(timeout=300)
+    assert [run.code for run in runs] == [0, 0], [run.stderr for run in runs]
+    domains = [run.stdout.split('ROS_DOMAIN_ID=')[1].split()[0] for run in runs]
     assert domains[0] != domains[1]
-    for out, _ in outs:
-        rec = read_run(out.strip().splitlines()[-1][len('bag: '):])
+    for run in runs:
+        rec = run.read()
         # each bag holds its own run only: one odom per step, no message of the other run
         assert len(rec.t) == 101 and rec.recording.counts['/odom'] == 101

@@ -56,7 +56,24 @@ def colcon_install(tmp_path_factory):
         cwd=base, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert 'avo_ismc' in proc.stdout
+    _copy_kernel_cache(base / 'install')
     return base / 'install'
+
+
+def _copy_kernel_cache(install):
+    """
+    Give the install numba's cache of the source tree's kernel, as scripts/setup.sh does.
+
+    numba keys its cache on the source file's time and size, which the copy and the build keep;
+    without it each node of the install would compile the kernel (about a minute) at start.
+    """
+    cache = os.path.join(REPO, 'avo_ismc', 'core', 'avo', '__pycache__')
+    site = (install / 'avo_ismc' / 'lib' / f'python{sys.version_info[0]}.{sys.version_info[1]}'
+            / 'site-packages' / 'avo_ismc' / 'core' / 'avo' / '__pycache__')
+    site.mkdir(parents=True, exist_ok=True)
+    for name in os.listdir(cache) if os.path.isdir(cache) else ():
+        if name.startswith('kernel.') and name.endswith(('.nbi', '.nbc')):
+            shutil.copy2(os.path.join(cache, name), site / name)
 
 
 def _env_with_prefix(install):
@@ -84,36 +101,41 @@ def test_ros2_run_lookup_finds_every_executable(colcon_install):
     assert proc.returncode == 0, proc.stderr
     paths = proc.stdout.split()
     assert len(paths) == len(EXECUTABLES)
-    for path in paths:
-        assert path.startswith(str(colcon_install))
-        if os.path.basename(path) in CLI_EXECUTABLES:
-            run = subprocess.run([path, '--help'], env=env, capture_output=True, text=True,
-                                 timeout=60)
-            assert run.returncode == 0, run.stderr
-            assert 'usage:' in run.stdout
-        else:
-            _node_starts_and_stops(path, env)
-
-
-def _node_starts_and_stops(path, env):
-    """Run a node executable on an isolated domain until it logs, then Ctrl-C it."""
+    assert all(path.startswith(str(colcon_install)) for path in paths)
+    # every executable at once: the commands print their usage, the nodes start and stop
     from ros_helpers import IsolatedDomain, LineReader
-    domain = IsolatedDomain()
-    proc = None
+    started, domains = {}, []
     try:
-        node_env = dict(env, ROS_DOMAIN_ID=str(domain.domain_id),
-                        ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
-        proc = subprocess.Popen([path] + START_ARGS.get(os.path.basename(path), []),
-                                env=node_env, stdout=subprocess.PIPE,
-                                stderr=subprocess.STDOUT, text=True)
-        LineReader(proc.stdout).wait_for('[INFO]', 60)     # the node's start-up log line
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=30) == 0
+        for path in paths:
+            name = os.path.basename(path)
+            if name in CLI_EXECUTABLES:
+                started[name] = subprocess.Popen([path, '--help'], env=env, text=True,
+                                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                continue
+            domains.append(IsolatedDomain())
+            node_env = dict(env, ROS_DOMAIN_ID=str(domains[-1].domain_id),
+                            ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
+            proc = subprocess.Popen([path] + START_ARGS.get(name, []), env=node_env, text=True,
+                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+            started[name] = (proc, LineReader(proc.stdout))
+        for name, item in started.items():
+            if name in CLI_EXECUTABLES:
+                out, err = item.communicate(timeout=120)
+                assert item.returncode == 0 and 'usage:' in out, (name, err)
+            else:
+                item[1].wait_for('[INFO]', 120)     # the node's start-up log line
+                item[0].send_signal(signal.SIGINT)
+        for name, item in started.items():
+            if name not in CLI_EXECUTABLES:
+                assert item[0].wait(timeout=30) == 0, (name, item[1].text(5.0))
     finally:
-        if proc is not None and proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=10)
-        domain.release()
+        for item in started.values():
+            proc = item if isinstance(item, subprocess.Popen) else item[0]
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(timeout=10)
+        for domain in domains:
+            domain.release()
 
 
 def test_installed_share_holds_package_xml_and_config(colcon_install):

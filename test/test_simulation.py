@@ -72,3 +72,27 @@ def test_reference_loop_is_deterministic():
 def test_closed_loop_rejects_unknown_method(paper):
     with pytest.raises(ValueError, match='method must be one of'):
         ClosedLoop(paper, 'pid')
+
+
+@pytest.mark.parametrize('seed', range(5))
+def test_the_proposed_method_is_safe_and_within_the_speed_bound_on_seeded_scenarios(seed):
+    """Full-length runs of five seeded scenes: no contact, and |v| within v_max + the band."""
+    scenario = generate_scenario(seed=seed)
+    s = summarize(run_reference(scenario, 'ismc'))
+    band = float(np.linalg.norm(scenario.params.sliding_band_mps()))
+    assert s.reached and s.collision_steps == 0 and s.min_clearance_m >= 0.0
+    assert s.max_speed_mps <= scenario.params.guidance.v_max_mps + band + 1e-12
+
+
+def test_four_vehicles_swap_among_the_obstacles_without_contact():
+    """The antipodal swap of 4 among the paper's obstacles, in process, to the end."""
+    from avo_ismc.core.generators import antipodal
+    from avo_ismc.core.metrics import run_metrics
+    scenario = antipodal(4, with_obstacles=True)
+    m = run_metrics(run_reference(scenario, 'ismc'))
+    band = float(np.linalg.norm(scenario.params.sliding_band_mps()))
+    assert len(scenario.obstacles) > 30
+    assert m['reached'] and m['fleet']['not_arrived'] == [] and m['fleet']['late'] == []
+    assert m['fleet']['pair_contact_steps'] == 0 and m['fleet']['obstacle_contact_steps'] == 0
+    assert m['collision_steps'] == 0
+    assert m['max_speed_mps'] <= scenario.params.guidance.v_max_mps + band + 1e-12

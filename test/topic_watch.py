@@ -1,8 +1,9 @@
 """
 Print what a few topics carry, one JSON line per message, with the system's monotonic time.
 
-Usage: python topic_watch.py SECONDS [--start]. Topics: ``cmd_vel`` and ``odom`` (the norm of
-the linear velocity), ``guidance/status`` and ``controller/status`` (the message and values).
+Usage: python topic_watch.py SECONDS [--start] [--until-finished]. Topics: ``cmd_vel`` and
+``odom`` (the norm of the linear velocity), ``guidance/status`` and ``controller/status`` (the
+message and values).
 The times are ``time.monotonic()``, which is the same clock in every process, so a test can line
 them up with the moments it stopped a node.
 
@@ -10,6 +11,9 @@ With ``--start`` (a lockstep plant with ``autostart: false``) it waits until eve
 watches has a publisher, then starts step 0 through the plant's ``~/start`` service, so that
 nothing is published before it listens (the status topics are volatile). It prints
 ``{"started": true}`` then, or exits 1 if that does not happen within 60 s.
+
+With ``--until-finished`` it ends once the plant has said on ``plant/status`` that the run is
+finished and nothing more came for a second (the last decisions are in), or at ``SECONDS``.
 """
 
 import json
@@ -31,8 +35,11 @@ def main():
     rclpy.init()
     node = Node('topic_watch')
 
+    finished, last = [False], [time.monotonic()]
+
     def emit(topic, **fields):
-        print(json.dumps(dict(t=time.monotonic(), topic=topic, **fields)), flush=True)
+        last[0] = time.monotonic()
+        print(json.dumps(dict(t=last[0], topic=topic, **fields)), flush=True)
 
     def speed(v):
         return math.sqrt(v.x * v.x + v.y * v.y + v.z * v.z)
@@ -49,6 +56,12 @@ def main():
             lambda m, topic=topic: emit(topic, message=m.status[0].message,
                                         values={kv.key: kv.value for kv in m.status[0].values}),
             qos)
+    if '--until-finished' in sys.argv[2:]:
+        def on_plant(m):
+            finished[0] = finished[0] or any(kv.key == 'finished' and kv.value == 'true'
+                                             for kv in m.status[0].values)
+        node.create_subscription(DiagnosticArray, 'plant/status', on_plant,
+                                 qos_profile('scene'))
     if '--start' in sys.argv[2:] and not _start_when_matched(node):
         print(json.dumps({'started': False}), flush=True)
         node.destroy_node()
@@ -56,7 +69,7 @@ def main():
         return 1
     end = time.monotonic() + seconds
     try:
-        while time.monotonic() < end:
+        while time.monotonic() < end and not (finished[0] and time.monotonic() - last[0] > 1.0):
             rclpy.spin_once(node, timeout_sec=0.05)
     except KeyboardInterrupt:       # how the test stops it
         pass

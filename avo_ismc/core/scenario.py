@@ -54,7 +54,7 @@ class Obstacle:
 @dataclass(frozen=True)
 class VehicleSpec:
     """
-    One vehicle of a multi-vehicle scenario: its task, its size and (optionally) its method.
+    One vehicle of a fleet: its task, its size and (optionally) its method.
 
     ``id`` names its namespace (``/<id>/odom`` ...): letters, digits and ``_``, not starting
     with a digit. ``method`` None takes the run's method.
@@ -78,7 +78,7 @@ class Scenario:
     A complete, reproducible run description: constants, task(s) and obstacles.
 
     A single-vehicle scenario has ``vehicles == ()`` and its task in the start/target fields.
-    A multi-vehicle one lists its vehicles; its start/target fields are then those of the
+    A fleet lists its vehicles; its start/target fields are then those of the
     first vehicle, and the single-vehicle loop refuses it (see :meth:`fleet`).
     """
 
@@ -93,7 +93,7 @@ class Scenario:
 
     @property
     def is_fleet(self) -> bool:
-        """Whether the scenario lists its vehicles (a multi-vehicle scenario)."""
+        """Whether the scenario lists its vehicles (a fleet)."""
         return bool(self.vehicles)
 
     def fleet(self) -> Tuple[VehicleSpec, ...]:

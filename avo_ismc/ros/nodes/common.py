@@ -299,7 +299,16 @@ def run_nodes(factories, args=None, namespace=None, name='nodes'):
 
     Each stays a node of its own in the graph (``namespace`` for all of them, if given); the
     process ends, as :func:`run_node`'s, on Ctrl-C, on shutdown or on an invalid parameter.
+
+    A factory's ``prepare()``, if it has one, runs first, before ROS takes over the signals:
+    the guidance loads (on a new install, compiles) its kernel there, and numba, which runs
+    callbacks of its own while it compiles, could swallow a Ctrl-C that came then.
     """
+    try:
+        for factory in factories:
+            getattr(factory, 'prepare', lambda: None)()
+    except KeyboardInterrupt:       # a Ctrl-C while starting: a clean end
+        return 0
     rclpy.init(args=args)
     # an executor of our own, shut down below: a global one created after an early Ctrl-C
     # would be collected at exit, after the context, and could crash there

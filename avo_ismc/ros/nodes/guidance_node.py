@@ -68,6 +68,7 @@ import math
 import numpy as np
 from std_srvs.srv import SetBool
 
+from avo_ismc.core.avo import kernel
 from avo_ismc.core.method import get_method, latency_margin_m, obstacle_change_margin_m
 from avo_ismc.core.timebase import due, dt_to_ns, ns_to_s
 from avo_ismc.ros.inputs.deadlines import DeadlineMonitor
@@ -92,6 +93,11 @@ class GuidanceNode(AvoNode):
     """The guidance; see the module docstring."""
 
     NODE_NAME = GUIDANCE
+
+    @staticmethod
+    def prepare():
+        """Load (or compile, once per install) the decision kernel, before the node exists."""
+        kernel.load()
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

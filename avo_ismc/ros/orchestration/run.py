@@ -170,7 +170,9 @@ class Run:
                 self._print(f'interrupted: stopping the nodes (SIGINT, SIGTERM after '
                             f'{STOP_TIMEOUTS_S[0]:.0f} s); a second Ctrl-C kills them at once',
                             err=True)
-            stop_children(self.children, interrupts=self.interrupts)
+            for name, sig in stop_children(self.children, interrupts=self.interrupts):
+                self._print(f'{name} did not stop on SIGINT within {STOP_TIMEOUTS_S[0]:.0f} s:'
+                            f' stopped by {sig}', err=True)
             # the executor goes before the node it spins: the events executor holds callbacks
             # on the node's subscriptions, which DDS may still call as the peers go away
             if executor is not None:

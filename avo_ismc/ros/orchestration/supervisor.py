@@ -131,6 +131,8 @@ class Child:
         self.name = name
         self.log_path = log_path
         self._log = open(log_path, 'wb')
+        #: the last signal :func:`stop_children` sent it (None: never signalled)
+        self.stopped_by = None
         self.proc = subprocess.Popen(cmd, env=env, stdout=self._log, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, start_new_session=True,
                                      preexec_fn=_die_with_parent)
@@ -177,7 +179,8 @@ def stop_children(children, timeouts=STOP_TIMEOUTS_S, interrupts=None):
     """
     SIGINT, then SIGTERM, then SIGKILL, each after a timeout; wait for every child.
 
-    With ``interrupts``, a second signal during the wait kills the rest at once.
+    With ``interrupts``, a second signal during the wait kills the rest at once. Return the
+    children that SIGINT did not stop, as ``[(name, the signal that did)]``.
     """
     for sig, timeout in ((signal.SIGINT, timeouts[0]), (signal.SIGTERM, timeouts[1]),
                          (signal.SIGKILL, 5.0)):
@@ -188,6 +191,7 @@ def stop_children(children, timeouts=STOP_TIMEOUTS_S, interrupts=None):
             break
         for c in running:
             c.signal(sig)
+            c.stopped_by = sig
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline and any(c.alive() for c in running):
             if sig != signal.SIGKILL and interrupts is not None and interrupts.kill:
@@ -199,3 +203,5 @@ def stop_children(children, timeouts=STOP_TIMEOUTS_S, interrupts=None):
         except subprocess.TimeoutExpired:
             pass
         c.close()
+    return [(c.name, signal.Signals(c.stopped_by).name) for c in children
+            if c.stopped_by not in (None, signal.SIGINT)]

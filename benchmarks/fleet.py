@@ -3,7 +3,7 @@ Several vehicles: the antipodal swap against the RVO2-3D anchor, in process and 
 
 Usage (from the repository, in the workspace environment)::
 
-    bash scripts/env.sh python benchmarks/swarm.py [--quick] [--skip-dds] [--sizes 2 4 8 16 32]
+    bash scripts/env.sh python benchmarks/fleet.py [--quick] [--skip-dds] [--sizes 2 4 8 16 32]
         [--kernel-sizes 8 32]
 
 Cases (the proposed method, ``ismc``; sphere of radius 8 m around (0, 0, 5) m, the anchor's):
@@ -189,7 +189,7 @@ def main():
                 print(f'obstacles, {n}: {json.dumps(cases[f"antipodal_{n}_obstacles"])}',
                       flush=True)
         if not args.skip_dds and 4 in results:
-            with tempfile.TemporaryDirectory(prefix='avo_ismc_swarm_') as root:
+            with tempfile.TemporaryDirectory(prefix='avo_ismc_fleet_') as root:
                 for processes in ('node', 'vehicle'):
                     name = f'dds_antipodal_4_{processes}'
                     cases[name] = over_dds(4, processes, results[4], root)
