@@ -28,7 +28,7 @@ def test_proposed_method_is_collision_free_and_within_the_speed_bound(paper, run
     assert s.reached
     assert s.collision_steps == 0 and s.min_clearance_m >= 0.0
     # sliding variable: within the discrete band on every axis at every step
-    assert np.all(np.abs(res.s) <= band + 1e-12)
+    assert np.all(np.abs(res.v[:-1] - res.v_bar) <= band + 1e-12)
     # speed: the command stays in the ball, the vehicle within the ball plus the chattering
     assert np.linalg.norm(res.v_bar, axis=1).max() <= p.guidance.v_max_mps + 1e-12
     assert s.max_speed_mps <= p.guidance.v_max_mps + np.linalg.norm(band) + 1e-12

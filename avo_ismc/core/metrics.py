@@ -33,7 +33,7 @@ With several vehicles, ``fleet`` adds the pair terms and each vehicle's own figu
 :class:`RunSummary`, what ``simulate`` and the orchestrator print, is a subset of them.
 """
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 import math
 from typing import Optional
 
@@ -247,14 +247,10 @@ def summarize(run, tolerance_m: float = None) -> RunSummary:
 
     """
     m = run_metrics(run, tolerance_m)
-    return RunSummary(
-        method=m['method'], reached=m['reached'], time_to_target_s=m['time_to_target_s'],
-        steps=m['steps'], min_clearance_m=m['min_clearance_m'],
-        closest_obstacle=m['closest_obstacle'] or '(none)',
-        collision_steps=m['collision_steps'], max_penetration_m=m['max_penetration_m'],
-        max_speed_mps=m['max_speed_mps'], v_max_mps=m['v_max_mps'],
-        max_s_norm_mps=m['s_max_mps'], empty_set_decisions=m['empty_set_decisions'],
-        wall_time_s=float(run.wall_time_s), fleet=m.get('fleet'))
+    shared = {f.name for f in fields(RunSummary)} & set(m)    # the metrics of the same name
+    return RunSummary(**{**{k: m[k] for k in shared},
+                         'closest_obstacle': m['closest_obstacle'] or '(none)',
+                         'max_s_norm_mps': m['s_max_mps'], 'wall_time_s': float(run.wall_time_s)})
 
 
 def format_summary(summary: RunSummary, label: str = '') -> str:

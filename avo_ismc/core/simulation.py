@@ -29,6 +29,7 @@ The run ends when every vehicle is within ``target_tolerance_m`` of its target a
 instant, or at ``t_final_s``.
 """
 
+from collections import namedtuple
 from dataclasses import dataclass
 import math
 import time
@@ -100,7 +101,7 @@ class RunResult:
         return self.methods[0] if len(set(self.methods)) == 1 else 'mixed'
 
     def vehicle(self, i: int) -> 'VehicleSeries':
-        """Vehicle ``i``'s series in single-vehicle shapes (see :class:`VehicleSeries`)."""
+        """Vehicle ``i``'s series in single-vehicle shapes (a :data:`VehicleSeries`)."""
         k = self.steps
         return VehicleSeries(
             method=self.methods[i], id=self.ids[i], t=self.t, r=self.r[:, i], v=self.v[:, i],
@@ -109,33 +110,11 @@ class RunResult:
             target=self.target[i])
 
 
-@dataclass
-class VehicleSeries:
-    """
-    One vehicle's view of a :class:`RunResult`: states (K+1, 3), per-step series (K, 3).
-
-    ``admissible`` (K,) 1.0 / 0.0 (NaN where not recorded).
-    """
-
-    method: str
-    id: str
-    t: np.ndarray
-    r: np.ndarray
-    v: np.ndarray
-    v_bar: np.ndarray
-    v_bar_dot: np.ndarray
-    v_check: np.ndarray
-    v_pref: np.ndarray
-    u: np.ndarray
-    d: np.ndarray
-    admissible: np.ndarray
-    radius_m: float
-    target: np.ndarray
-
-    @property
-    def s(self) -> np.ndarray:
-        """Sliding variable s_k = v_k - vbar_k, (K, 3)."""
-        return self.v[:-1] - self.v_bar
+#: One vehicle's view of a :class:`RunResult` (:meth:`RunResult.vehicle`): ``t`` and the
+#: states ``r``, ``v`` (K+1, 3); the per-step series (K, 3) and ``admissible`` (K,) 1.0 / 0.0
+#: (NaN where not recorded); its ``method``, ``id``, ``radius_m`` and ``target``.
+VehicleSeries = namedtuple('VehicleSeries', ('method', 'id', 't', 'r', 'v') + STEP_SERIES
+                           + ('admissible', 'radius_m', 'target'))
 
 
 class ClosedLoop:

@@ -18,9 +18,9 @@ from avo_ismc.core.method import get_method
 from avo_ismc.core.params import TaskParams
 from avo_ismc.core.scenario import Scenario
 from avo_ismc.ros.wire.node_config import (CONTROLLER, ControllerNodeConfig, GUIDANCE,
-                                           GuidanceNodeConfig, OBSTACLES, ObstacleNodeConfig,
-                                           PLANT, PlantNodeConfig, ros_parameters, STEPPER,
-                                           StepperNodeConfig)
+                                           GuidanceNodeConfig, NODES, OBSTACLES,
+                                           ObstacleNodeConfig, PLANT, PlantNodeConfig,
+                                           ros_parameters, STEPPER, StepperNodeConfig)
 
 RECORDER_WINDOW_STEPS = 5         # the plant never runs further ahead of the recorder
 #: the --discovery-range choices, as ROS_AUTOMATIC_DISCOVERY_RANGE values
@@ -84,39 +84,36 @@ class RunConfig:
 
 def node_parameters(config: RunConfig, scenario_path: str, autostart=False):
     """Return ``{node name: {parameter: value}}`` of the four nodes for ``config``."""
-    sc = config.scenario
-    p = sc.params
-    mode = config.mode
-    simulation = replace(p.simulation, t_final_s=config.time_limit)
-    task = sc.task
+    p = config.scenario.params
+    mode, task = config.mode, config.scenario.task
     # the guidance starts towards the first waypoint; goal_pose gives it the others
     goal = replace(task, target_position_m=tuple(config.waypoints[0])) if config.waypoints \
         else task
-    values = {
-        PLANT: dict(node=PlantNodeConfig(
+    values = _vehicle_groups(
+        config, config.method, p.vehicle, task, PlantNodeConfig(
             mode=mode, autostart=autostart,
             recorder_window_steps=0 if config.realtime or autostart else RECORDER_WINDOW_STEPS),
-            vehicle=p.vehicle, simulation=simulation, disturbance=p.disturbance, task=task),
-        OBSTACLES: dict(node=ObstacleNodeConfig(mode=mode, scenario_file=scenario_path,
-                                                lookahead_steps=0 if autostart else 1,
-                                                start_with_plant=not autostart),
-                        simulation=simulation),
-        GUIDANCE: dict(node=GuidanceNodeConfig(mode=mode, method=config.method),
-                       vehicle=p.vehicle, task=goal, simulation=simulation,
-                       guidance=p.guidance),
-        CONTROLLER: _controller_groups(config, config.method, p.vehicle),
-    }
-    return {name: _node_values(name, groups, not config.realtime)
-            for name, groups in values.items()}
+        GuidanceNodeConfig(mode=mode, method=config.method), goal)
+    values[OBSTACLES] = dict(node=ObstacleNodeConfig(mode=mode, scenario_file=scenario_path,
+                                                     lookahead_steps=0 if autostart else 1,
+                                                     start_with_plant=not autostart),
+                             simulation=values[PLANT]['simulation'])
+    return {name: _node_values(name, values[name], not config.realtime) for name in NODES}
 
 
-def _controller_groups(config: RunConfig, method, vehicle):
-    """Return the velocity controller's parameter groups for ``method`` and ``vehicle``."""
+def _vehicle_groups(config: RunConfig, method, vehicle, task, plant, guidance, goal=None):
+    """Return the parameter groups of one vehicle's plant, guidance and controller."""
     p = config.scenario.params
-    return dict(node=ControllerNodeConfig(
-        mode=config.mode, method=method, d_max_n=tuple(float(x) for x in p.disturbance.d_max_n),
-        force_limit_n=config.force_limit_n or (0.0, 0.0, 0.0)),
-        vehicle=vehicle, controller=p.controller, guidance=p.guidance)
+    simulation = replace(p.simulation, t_final_s=config.time_limit)
+    return {PLANT: dict(node=plant, vehicle=vehicle, simulation=simulation,
+                        disturbance=p.disturbance, task=task),
+            GUIDANCE: dict(node=guidance, vehicle=vehicle, task=goal or task,
+                           simulation=simulation, guidance=p.guidance),
+            CONTROLLER: dict(node=ControllerNodeConfig(
+                mode=config.mode, method=method,
+                d_max_n=tuple(float(x) for x in p.disturbance.d_max_n),
+                force_limit_n=config.force_limit_n or (0.0, 0.0, 0.0)),
+                vehicle=vehicle, controller=p.controller, guidance=p.guidance)}
 
 
 def _node_values(name, groups, use_sim_time):
@@ -139,20 +136,12 @@ def fleet_node_parameters(config: RunConfig, scenario_path: str):
     out = {}
     for spec in sc.fleet():
         method = spec.method or config.method
-        vehicle = replace(p.vehicle, radius_m=spec.radius_m)
-        task = TaskParams(spec.start_position_m, spec.start_velocity_mps,
-                          spec.target_position_m)
-        groups = {
-            PLANT: dict(node=PlantNodeConfig(mode='lockstep', fleet_member=True),
-                        vehicle=vehicle, simulation=simulation, disturbance=p.disturbance,
-                        task=task),
-            GUIDANCE: dict(node=GuidanceNodeConfig(mode='lockstep', method=method,
-                                                   fleet_file=scenario_path,
-                                                   vehicle_id=spec.id),
-                           vehicle=vehicle, task=task, simulation=simulation,
-                           guidance=p.guidance),
-            CONTROLLER: _controller_groups(config, method, vehicle),
-        }
+        groups = _vehicle_groups(
+            config, method, replace(p.vehicle, radius_m=spec.radius_m),
+            TaskParams(spec.start_position_m, spec.start_velocity_mps, spec.target_position_m),
+            PlantNodeConfig(mode='lockstep', fleet_member=True),
+            GuidanceNodeConfig(mode='lockstep', method=method, fleet_file=scenario_path,
+                               vehicle_id=spec.id))
         for name, values in groups.items():
             out[f'/{spec.id}/{name}'] = _node_values(name, values, True)
     out[f'/{OBSTACLES}'] = _node_values(OBSTACLES, dict(
