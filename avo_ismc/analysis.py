@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from avo_ismc.core.metrics import run_metrics
+from avo_ismc.core.metrics import obstacle_clearances, run_metrics
 
 
 def json_ready(x):
@@ -170,18 +170,20 @@ def method_figure(run, path):
 
 
 def comparison_figure(runs_by_method, path):
-    """Write speeds and clearances of both methods (one vehicle each) on shared axes."""
+    """
+    Write speeds and clearances of both methods on shared axes to ``path``.
+
+    With several vehicles, the highest speed and the smallest clearance of any of them.
+    """
     plt = _plt()
     fig, axes = plt.subplots(2, 1, figsize=(8, 7), sharex=True, constrained_layout=True)
     for method, run in runs_by_method.items():
         t = np.asarray(run.t)
-        axes[0].plot(t, np.linalg.norm(run.v[:, 0], axis=1), label=f'{method}: ' + r'$\|v\|$')
-        rho = run.radius[0] + np.asarray(run.obstacle_radius)
-        if len(rho):
-            clear = (_distances(run) - rho[None, :]).min(axis=1)
-        else:
-            clear = np.full(len(t), np.nan)
-        axes[1].plot(t, clear * 1e3, label=f'{method}')
+        axes[0].plot(t, np.linalg.norm(run.v, axis=-1).max(axis=1),
+                     label=f'{method}: ' + r'$\|v\|$')
+        clear = obstacle_clearances(run.r, run.radius, run.obstacle_position,
+                                    run.obstacle_radius).min(axis=(1, 2), initial=np.inf)
+        axes[1].plot(t, np.where(np.isfinite(clear), clear, np.nan) * 1e3, label=f'{method}')
     v_max = next(iter(runs_by_method.values())).scenario.params.guidance.v_max_mps
     axes[0].axhline(v_max, color='k', lw=0.8, label='$v^{max}$')
     axes[0].set(title='speed', ylabel='[m/s]')

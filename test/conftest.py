@@ -6,11 +6,14 @@ Each fixture cleans up on every way out, a failed assertion included: the nodes 
 orchestrated run still going is killed, and any process it left behind fails the test.
 """
 
+import contextlib
+import fcntl
 import io
 import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 
 import pytest
@@ -18,6 +21,44 @@ from ros_helpers import (IsolatedDomain, LineReader, Observer, processes_mention
                          repo_env, start_node, stop)
 
 from avo_ismc.bag.reader import read_run
+
+
+@contextlib.contextmanager
+def _alone_or_together(config, alone):
+    """
+    Across pytest-xdist workers, hold a readers-writer lock: shared, or alone if ``alone``.
+
+    A turnstile in front of the lock lets a waiting writer in before the next reader. Without
+    xdist (one process) it holds nothing.
+    """
+    uid = getattr(config, 'workerinput', {}).get('testrunuid')
+    if uid is None:
+        yield
+        return
+    base = os.path.join(tempfile.gettempdir(), f'avo_ismc_tests_{uid}')
+    with open(base + '.turnstile', 'a') as turnstile, open(base + '.lock', 'a') as lock:
+        fcntl.flock(turnstile, fcntl.LOCK_EX)
+        if not alone:
+            fcntl.flock(turnstile, fcntl.LOCK_UN)
+        fcntl.flock(lock, fcntl.LOCK_EX if alone else fcntl.LOCK_SH)
+        if alone:
+            fcntl.flock(turnstile, fcntl.LOCK_UN)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    """
+    Run a ``realtime`` test alone: the other workers wait until it ends, its set-up included.
+
+    Realtime nodes keep to the wall clock, and their deadlines and ages are what these tests
+    judge; a lockstep test beside them on a 2-core machine would change what they measure.
+    """
+    with _alone_or_together(item.config, item.get_closest_marker('realtime') is not None):
+        yield
 
 
 @pytest.fixture

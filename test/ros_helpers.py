@@ -266,7 +266,7 @@ def processes_mentioning(path):
                 zombie = f.read().rsplit(b')', 1)[1].split()[0] == b'Z'
         except OSError:
             continue
-        if not zombie and any(needle in part for part in cmd):
+        if not zombie and any(part == needle or needle + b'/' in part for part in cmd):
             out[int(pid)] = b' '.join(cmd).decode(errors='replace')
     return out
 

@@ -8,6 +8,7 @@ import sys
 
 import pytest
 
+
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 KEYS = ('decision_ms_median_45', 'decision_ms_p99_45', 'decision_ms_median_200',
         'decision_ms_median_1000', 'suboptimality_median_mps', 'suboptimality_max_mps',

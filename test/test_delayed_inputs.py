@@ -24,6 +24,9 @@ from sensor_msgs.msg import PointCloud2
 from avo_ismc.core.scenario import save_scenario
 from test_delay_margin import _switching_obstacle
 
+#: realtime nodes judged on their inputs' ages: each test runs alone (conftest.py)
+pytestmark = pytest.mark.realtime
+
 NODE_PARAMS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
                            'config', 'node_params.yaml')
 TARGET = '[12.0, 0.0, 5.0]'

@@ -192,6 +192,7 @@ def _speed(v):
     return math.sqrt(v.x * v.x + v.y * v.y + v.z * v.z)
 
 
+@pytest.mark.realtime
 def test_stale_obstacles_stop_the_guidance_and_a_dead_guidance_makes_the_controller_hold(
         observer, nodes):
     """
@@ -434,6 +435,7 @@ def test_guidance_takes_per_obstacle_odometry_in_lockstep(domain, nodes):
                for e in status)
 
 
+@pytest.mark.realtime
 def test_a_replayed_old_command_is_stale_by_its_stamp(domain, nodes):
     """
     Commands are transient-local: a publisher's last commands reach a subscriber that matches
@@ -513,6 +515,7 @@ def _realtime_node(nodes, module, *params):
     return nodes.procs[module]
 
 
+@pytest.mark.realtime
 def test_realtime_guidance_stops_safely_when_odometry_goes_stale(observer, nodes):
     """Obstacles stay fresh, odometry stops: a safe stop naming odom, the command to zero."""
     from diagnostic_msgs.msg import DiagnosticArray
@@ -561,6 +564,7 @@ def test_realtime_guidance_stops_safely_when_odometry_goes_stale(observer, nodes
     assert node.poll() is None
 
 
+@pytest.mark.realtime
 def test_realtime_controller_gives_the_hover_thrust_when_odometry_goes_stale(observer, nodes):
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import AccelStamped, TwistStamped, WrenchStamped
@@ -602,6 +606,7 @@ def test_realtime_controller_gives_the_hover_thrust_when_odometry_goes_stale(obs
     assert node.poll() is None
 
 
+@pytest.mark.realtime
 def test_realtime_plant_applies_zero_force_when_the_wrench_goes_stale(observer, nodes):
     """With the hover thrust the vehicle holds; once the wrench is stale it falls at g."""
     from geometry_msgs.msg import WrenchStamped

@@ -392,6 +392,7 @@ def test_orchestrator_reports_a_dead_node_and_keeps_the_bag(orchestrate):
 
 
 @pytest.mark.slow
+@pytest.mark.realtime
 def test_realtime_mode_runs_on_wall_clock_timers(orchestrate):
     proc = orchestrate.run('--realtime', '--time-limit', '4', timeout=300)
     assert proc.code == 0, proc.stdout + proc.stderr

@@ -13,8 +13,8 @@ metrics, and its figure shows the 3-D trajectories with a top view.
 With bags it reads only the bags (the topics, and the run's ``avo_ismc.run`` metadata record
 for the target, v_max and the radii). For each bag it writes ``<out>/<bag name>/metrics.json`` and
 ``figure.png`` (for one vehicle the layout of the paper's Figure 3 for an ismc run, Figure 4 for
-a baseline run) and prints a table. Given one bag of each method (one vehicle each) it also
-writes ``comparison.md`` and ``comparison.png``.
+a baseline run) and prints a table. Given one bag of each method it also writes
+``comparison.md`` and ``comparison.png``.
 
 With ``--campaign N`` it runs seeds S..S+N-1 with both methods (in process; ``--dds`` runs each
 case through the orchestrator), each case a task of a Dask cluster: the one at ``--scheduler``,
@@ -56,7 +56,7 @@ def build_parser():
 def _analyse_bags(args):
     from avo_ismc.bag.reader import read_run
     from avo_ismc.core.metrics import fleet_lines, run_metrics
-    columns, single = [], {}
+    columns, runs = [], {}
     for bag in args.bags:
         name = os.path.basename(os.path.normpath(bag))
         try:
@@ -70,18 +70,17 @@ def _analyse_bags(args):
         analysis.write_json(metrics, os.path.join(out, 'metrics.json'))
         analysis.figure(rec, os.path.join(out, 'figure.png'), metrics)
         columns.append((f'{metrics["method"]} ({name})', metrics))
-        if len(rec.ids) == 1:
-            single.setdefault(metrics['method'], rec)
+        runs.setdefault(metrics['method'], rec)
         print(f'{bag}: {out}/metrics.json, {out}/figure.png')
     print(analysis.format_table(columns))
     for title, metrics in columns:
         if 'fleet' in metrics:
             print('\n'.join([f'{title}:'] + fleet_lines(metrics['fleet'])))
     methods = [m['method'] for _, m in columns]
-    if len(columns) == 2 and sorted(methods) == ['avo', 'ismc'] and len(single) == 2:
+    if len(columns) == 2 and sorted(methods) == ['avo', 'ismc']:
         with open(os.path.join(args.out, 'comparison.md'), 'w', encoding='utf-8') as f:
             f.write(analysis.format_table(columns, markdown=True) + '\n')
-        analysis.comparison_figure(single, os.path.join(args.out, 'comparison.png'))
+        analysis.comparison_figure(runs, os.path.join(args.out, 'comparison.png'))
         print(f'comparison: {args.out}/comparison.md, {args.out}/comparison.png')
     return 0
 
