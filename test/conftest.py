@@ -160,7 +160,7 @@ class Runs:
         """Start ``orchestrator --method <method> args``; return it running."""
         out = self.root / f'run{len(self.runs)}'
         out.mkdir(parents=True, exist_ok=True)
-        run = Orchestrated(('--method', method) + args if method else args, out)
+        run = Orchestrated(('--method', method) + args, out)
         self.runs.append(run)
         return run
 
@@ -186,7 +186,7 @@ class Runs:
                 os.kill(pid, signal.SIGKILL)
             except ProcessLookupError:
                 pass
-        return left
+        return {pid: ' '.join(cmd) for pid, cmd in left.items()}
 
 
 def _runs_under(root):

@@ -134,13 +134,6 @@ class LineReader:
         return ''.join(self.lines)
 
 
-def start_orchestrator(out_dir, *args):
-    """Start an orchestrated ``ismc`` run writing under ``out_dir`` (stdout/stderr piped)."""
-    return subprocess.Popen([sys.executable, '-m', 'avo_ismc.ros.orchestration.orchestrator',
-                             '--method', 'ismc', '--output', str(out_dir), *args], env=repo_env(),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
 def wait_until_recording(out_dir, proc, deadline, min_bytes=200_000):
     """Return the bag directory once its .mcap holds ``min_bytes``: steps are being recorded."""
     while not deadline.passed() and proc.poll() is None:
@@ -154,20 +147,8 @@ def wait_until_recording(out_dir, proc, deadline, min_bytes=200_000):
 
 def node_pids(out_dir):
     """{node module (``guidance_node``, ...): pid} of node processes of a run in ``out_dir``."""
-    pids = {}
-    for pid in os.listdir('/proc'):
-        if not pid.isdigit():
-            continue
-        try:
-            with open(f'/proc/{pid}/cmdline', 'rb') as f:
-                cmd = f.read().split(b'\0')
-        except OSError:
-            continue
-        if any(str(out_dir).encode() in part for part in cmd):
-            for part in cmd:
-                if part.startswith(b'avo_ismc.ros.') and part.endswith(b'_node'):
-                    pids[part.decode().rsplit('.', 1)[-1]] = int(pid)
-    return pids
+    return {part.rsplit('.', 1)[-1]: pid for pid, cmd in processes_mentioning(out_dir).items()
+            for part in cmd if part.startswith('avo_ismc.ros.') and part.endswith('_node')}
 
 
 def config_errors(module, *ros_args):
@@ -254,20 +235,23 @@ class Observer:
 
 
 def processes_mentioning(path):
-    """``{pid: command line}`` of the processes (not this one) whose command names ``path``."""
-    out, needle = {}, str(path).encode()
+    """
+    ``{pid: command line arguments}`` of the processes (not this one) that name ``path``.
+
+    An argument names it if it is ``path`` or holds ``path/``. A zombie has no command line,
+    so only processes still running are found.
+    """
+    out, needle = {}, str(path)
     for pid in os.listdir('/proc'):
         if not pid.isdigit() or int(pid) == os.getpid():
             continue
         try:
             with open(f'/proc/{pid}/cmdline', 'rb') as f:
-                cmd = f.read().split(b'\0')
-            with open(f'/proc/{pid}/stat', 'rb') as f:
-                zombie = f.read().rsplit(b')', 1)[1].split()[0] == b'Z'
+                cmd = f.read().decode(errors='replace').split('\0')
         except OSError:
             continue
-        if not zombie and any(part == needle or needle + b'/' in part for part in cmd):
-            out[int(pid)] = b' '.join(cmd).decode(errors='replace')
+        if any(part == needle or needle + '/' in part for part in cmd):
+            out[int(pid)] = cmd
     return out
 
 

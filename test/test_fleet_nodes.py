@@ -138,16 +138,9 @@ def test_a_guidance_given_a_fleet_checks_it(tmp_path):
 
 
 def _vehicle_process_pid(out_dir, vehicle_id):
-    for pid in filter(str.isdigit, os.listdir('/proc')):
-        try:
-            with open(f'/proc/{pid}/cmdline', 'rb') as f:
-                cmd = f.read().split(b'\0')
-        except OSError:
-            continue
-        if any(str(out_dir).encode() in part for part in cmd) and \
-                b'avo_ismc.ros.nodes.vehicle_process' in cmd and vehicle_id.encode() in cmd:
-            return int(pid)
-    return None
+    from ros_helpers import processes_mentioning
+    return next((pid for pid, cmd in processes_mentioning(out_dir).items()
+                 if 'avo_ismc.ros.nodes.vehicle_process' in cmd and vehicle_id in cmd), None)
 
 
 @pytest.mark.slow
