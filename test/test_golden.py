@@ -4,20 +4,27 @@ Golden digests: the runs that a refactoring must leave unchanged, bit for bit.
 SHA-256 digests of the paper run's time series (both methods), of a 4-vehicle antipodal swap
 among obstacles, of ``simulate --json`` (without its wall times) and of a campaign's
 ``campaign.csv``, taken at the commit that added this file. A change of behaviour must change
-them on purpose: run ``bash scripts/env.sh python test/test_golden.py``, paste what it prints
+them on purpose: run ``NPY_DISABLE_CPU_FEATURES='X86_V4 AVX512_ICL AVX512_SPR' bash
+scripts/env.sh python test/test_golden.py``, paste what it prints
 into ``GOLDEN``, and say why in the commit. The arrays are hashed as little-endian float64,
 each under its name, so that a failure names the series that moved.
 
-The digests hold on x86-64 with numpy's AVX-512 loops (this machine and CI): numpy's SIMD
-power, on which the samplers' radii depend, rounds differently on other CPUs.
+numpy's AVX-512 loops (SVML's power, sin, ...) round differently from its other loops, and the
+samplers' radii depend on its power: so the digests are computed in a process of their own with
+those loops off (``NPY_DISABLE_CPU_FEATURES``, :data:`PORTABLE`), which makes them the same on
+every x86-64 machine, with AVX-512 or without. (They were first taken on a machine with
+AVX-512 loops; retaken without them at 4ce90c7, where 14c48d7, the commit that added this file,
+gives the same digests.)
 """
 
 import hashlib
 import json
 import os
+import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 if __name__ == '__main__':      # the source tree's package, not an installed copy
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -28,26 +35,29 @@ from avo_ismc.core.generators import antipodal  # noqa: E402
 from avo_ismc.core.scenario import default_scenario_path, load_scenario  # noqa: E402
 from avo_ismc.core.simulation import run_reference  # noqa: E402
 
+#: numpy's AVX-512 loops off: the digests of every x86-64 machine (module docstring)
+PORTABLE = {'NPY_DISABLE_CPU_FEATURES': 'X86_V4 AVX512_ICL AVX512_SPR'}
+
 SERIES = ('r', 'v', 'u', 'v_bar', 'v_check')
 
 GOLDEN = {
-    'paper ismc r': 'bc4214216c05698d3a061a086f37e5921a3405fd5990d78eb51d052b104ec086',
-    'paper ismc v': '92f54dad27fc5b1e42c9ebea94e8998d568d0dc00200c6d79a94b69e3b558757',
-    'paper ismc u': 'f58fac29b6389b29e8d472f09f0e175c063b287941f26cf84b73ac81aeb20f92',
-    'paper ismc v_bar': '9b299b1e5097057b8509488099f8fba60fd59a221475d230a0840baa6107d34c',
-    'paper ismc v_check': 'cb1f9495d4f2f58a53640f1b7f0eb964afca38704a799d7083328cbbe8d5554f',
-    'paper avo r': 'e428c6b7065cf0f4c7b4ad317df2e156fbf5997e88d2fb7a33c91a3a292826c4',
-    'paper avo v': '3dfe327ffabb595f944a51c0d7966b85100db479d328f77d12a52e49c63ffc56',
-    'paper avo u': 'ca07b41193cdc351db4f03b18be881eca56c0e7e0d2afb3bfc55e8a025f79cfe',
-    'paper avo v_bar': 'f1f10b0c42ae4ac24b6fc852a4cbb35511a7775ce665c6065d2c91e214136dc1',
-    'paper avo v_check': 'f1f10b0c42ae4ac24b6fc852a4cbb35511a7775ce665c6065d2c91e214136dc1',
-    'antipodal-4 r': '84f7cec6e1a98eca193b9cff3afa78a1bccb19bd325dedd8c5a839f63925f58e',
-    'antipodal-4 v': '76ce42a7635eecd953fce073710a9af94d8cafb590e6e17ef866b8bc54b6e446',
-    'antipodal-4 u': '3d7535df579e5074c9550b571918ddf83b162af3b2fb7583f58918a8d13e6667',
-    'antipodal-4 v_bar': '6a77ca6b6c881ca12ff54578611da21f5ace3714a408d12917c7a69c958c629c',
-    'antipodal-4 v_check': 'd02bd55a8872f54c69001507eb8a281121e96415d42f20f096066f8a8cde4ee8',
+    'paper ismc r': '6e73840aef058382d5df4dad34dc5f6839cf9dc41ba8bf2d7d86d9e7e110fd83',
+    'paper ismc v': 'c826adffbcd21491eb991d1e5efd336a432d72815856e05d8b552911d1d0e888',
+    'paper ismc u': 'e2d2206bb0ece7ff0c90afafb55086ed89330be9ad7b20a835f6d7a38d016641',
+    'paper ismc v_bar': '4a7ac3446f21b9f39fe6f03f180d795daf5d62ddaa9a0db7e0890e8e4189c57c',
+    'paper ismc v_check': 'cd374323e5a11529d7fd4fec1ad66a1b77e62e95b6cb207f3143380f6c5b54ac',
+    'paper avo r': '96decc47865dc721dc52da1796904189e2a06aade1e473e6fcb954fd9f4f2fe2',
+    'paper avo v': 'b1d355163696373e46853c04a623ed2523edd36bf4656cc5c2d827c5ecece202',
+    'paper avo u': 'c94c074780c1ee36b4bed948a9db144400241cb000fad5748458c3c25004c62c',
+    'paper avo v_bar': '33a9ce12e1ad821ec274ccac634efa447a8ae978b230f4bc4bf0b8e1b6c9c7c8',
+    'paper avo v_check': '33a9ce12e1ad821ec274ccac634efa447a8ae978b230f4bc4bf0b8e1b6c9c7c8',
+    'antipodal-4 r': '0baeae10f012783723ab41d27c258cd278e0e1327c1962235ff35c31459b3131',
+    'antipodal-4 v': 'ad51ff3a9ec63e3255b3670aed5bfa63fd82d1dec55610449581f986ab42645e',
+    'antipodal-4 u': 'e7c5b4f3ff7ec09297f99a09378c94b89ce6e03f784365b88a28a5d1c98abb8a',
+    'antipodal-4 v_bar': 'd5f4d19c74fa626789a39568d5701c25e72a05b63150e47b98c0ceb17773986e',
+    'antipodal-4 v_check': 'd83aa4c0be6329d22dd49e5832f54c8b26c61ff858ee85530d050793beb126da',
     'simulate --json': '8f3128a2a0a68e03cf4440ecc9211e17bc3e77f03e468dc65571100e4fa256c4',
-    'campaign.csv': 'a99ed2be84ede616e2047dd7aea05661fbc21e1c24a701195ba9bd6b1abc3038',
+    'campaign.csv': '7f2cb2d4e16b511941e50ade8b9d4e75669d46481362fc4fbd36d32c02daf90c',
 }
 
 
@@ -104,32 +114,60 @@ def campaign_csv(tmp_dir):
         return {'campaign.csv': digest_bytes(f.read())}
 
 
-def _check(found):
-    expected = {key: GOLDEN.get(key) for key in found}
-    assert found == expected, 'moved: ' + ', '.join(
-        key for key in found if found[key] != expected[key])
-
-
-def test_the_paper_run_is_unchanged():
-    _check(paper_runs())
-
-
-def test_a_four_vehicle_swap_among_obstacles_is_unchanged():
-    _check(fleet_run())
-
-
-def test_simulate_json_is_unchanged(tmp_path, capsys):
-    _check(simulate_json(str(tmp_path)))
-
-
-def test_a_campaign_csv_is_unchanged(tmp_path):
-    _check(campaign_csv(str(tmp_path)))
-
-
-if __name__ == '__main__':   # print the digests of this tree, to paste into GOLDEN
+def all_digests():
+    """Return every digest of :data:`GOLDEN`, computed in this process."""
     import tempfile
     with tempfile.TemporaryDirectory() as tmp:
-        out = {**paper_runs(), **fleet_run(), **simulate_json(tmp), **campaign_csv(tmp)}
-    for key, value in out.items():
-        print(f'    {key!r}: {value!r},')
+        return {**paper_runs(), **fleet_run(), **simulate_json(tmp), **campaign_csv(tmp)}
+
+
+@pytest.fixture(scope='module')
+def found():
+    """The digests, from a process with numpy's AVX-512 loops off (:data:`PORTABLE`)."""
+    proc = subprocess.run([sys.executable, os.path.abspath(__file__), '--json'],
+                          env={**os.environ, **PORTABLE}, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(proc.stdout.splitlines()[-1])
+
+
+def _check(found, prefix):
+    mine = {key: value for key, value in found.items() if key.startswith(prefix)}
+    assert mine, f'no digest named {prefix}*'
+    expected = {key: GOLDEN.get(key) for key in mine}
+    assert mine == expected, 'moved: ' + ', '.join(
+        key for key in mine if mine[key] != expected[key])
+
+
+def test_the_paper_run_is_unchanged(found):
+    _check(found, 'paper ')
+
+
+def test_a_four_vehicle_swap_among_obstacles_is_unchanged(found):
+    _check(found, 'antipodal-4 ')
+
+
+def test_simulate_json_is_unchanged(found):
+    _check(found, 'simulate --json')
+
+
+def test_a_campaign_csv_is_unchanged(found):
+    _check(found, 'campaign.csv')
+
+
+def test_every_digest_is_computed(found):
+    assert sorted(found) == sorted(GOLDEN)
+
+
+if __name__ == '__main__':
+    # the digests of this tree: --json for the test's fixture, else lines to paste into GOLDEN
+    for var, value in PORTABLE.items():
+        if os.environ.get(var) != value:
+            sys.exit(f'run with {var}="{value}" (the module docstring says why)')
+    out = all_digests()
+    if '--json' in sys.argv[1:]:
+        print(json.dumps(out))
+    else:
+        for key, value in out.items():
+            print(f'    {key!r}: {value!r},')
     sys.exit(0 if out else 1)

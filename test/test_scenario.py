@@ -29,9 +29,28 @@ def test_generator_is_deterministic_by_seed():
         scenario_to_dict(a)['obstacles']
 
 
+def _leaves(tree, path=''):
+    """``{path: leaf}`` of a nested dict/list."""
+    if isinstance(tree, dict):
+        return {k: v for key, x in tree.items() for k, v in _leaves(x, f'{path}.{key}').items()}
+    if isinstance(tree, list):
+        return {k: v for i, x in enumerate(tree) for k, v in _leaves(x, f'{path}[{i}]').items()}
+    return {path: tree}
+
+
 def test_paper_file_is_the_documented_generator_output(paper):
-    fresh = generate_scenario(seed=DEFAULT_SEED, name='paper')
-    assert scenario_to_dict(paper) == scenario_to_dict(fresh)
+    """
+    Equal to the last bits but for rounding: the file was written on a machine whose numpy
+    has AVX-512 loops (SVML), which round sin, cos and power differently from numpy's others.
+    """
+    kept = _leaves(scenario_to_dict(paper))
+    fresh = _leaves(scenario_to_dict(generate_scenario(seed=DEFAULT_SEED, name='paper')))
+    assert kept.keys() == fresh.keys()
+    floats = [k for k, v in kept.items() if isinstance(v, float)]
+    assert {k: v for k, v in kept.items() if k not in floats} == \
+        {k: v for k, v in fresh.items() if k not in floats}
+    np.testing.assert_allclose([kept[k] for k in floats], [fresh[k] for k in floats],
+                               rtol=1e-14, atol=1e-15)
 
 
 def test_paper_scenario_holds_every_constant_of_section_4(paper):
