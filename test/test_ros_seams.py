@@ -133,7 +133,10 @@ def test_the_controller_reads_the_odometry_twist_in_the_child_frame(nodes, obser
         accel.publish(_stamped(AccelStamped(), obs))
         odom.publish(_odometry(obs, yaw=math.pi / 2, v=(1.0, 0.0, 0.0)))
     obs.every(0.02, feed)
-    obs.wait_for(lambda: len(forces) > 30, 60, 'wrenches')
+    # until the command is in effect: before the controller has matched cmd_vel it holds
+    # (hover force only); either reading of the twist then pushes sideways
+    obs.wait_for(lambda: len(forces) > 5 and forces[-1].wrench.force.x != 0.0, 60,
+                 'a wrench of the command')
     f = forces[-1].wrench.force
     assert forces[-1].header.frame_id == 'world'
     assert f.x > 0.1 and f.y < -0.1 and f.x == -f.y

@@ -354,7 +354,13 @@ def run_nodes(factories, args=None, namespace=None, name='nodes'):
         for node in nodes:
             node.shutdown_summary()
             node.destroy_node()
-        rclpy.try_shutdown()
+        try:
+            rclpy.try_shutdown()
+        except Exception:
+            # rclpy's signal handler shuts the context down from a thread of its own: when it
+            # does so between try_shutdown's check and its call, rcl says "already called"
+            if rclpy.ok():
+                raise
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
     return code
