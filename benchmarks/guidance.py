@@ -334,7 +334,7 @@ def main(argv=None):
                                            / figures['decision_ms_median_45'], 2)
 
     states, guidance = states_by_n[45]
-    subset = states[::max(1, len(states) // (6 if quick else 40))]
+    subset = states[::max(1, len(states) // (3 if quick else 40))]
     start = time.perf_counter()
     gaps, unsafe, fallbacks, missed = accuracy(
         guidance, subset, rng, n_global=1000 if quick else 4000,

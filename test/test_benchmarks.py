@@ -12,21 +12,25 @@ import pytest
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 KEYS = ('decision_ms_median_45', 'decision_ms_p99_45', 'decision_ms_median_200',
         'decision_ms_median_1000', 'suboptimality_median_mps', 'suboptimality_max_mps',
-        'unsafe_picks', 'peak_mib_1000', 'rtf_lockstep', 'step_over_pingpong')
+        'unsafe_picks', 'peak_mib_1000')
+#: the figures of guidance.py's lockstep DDS run, None with --no-dds
+DDS_KEYS = ('rtf_lockstep', 'step_over_pingpong')
 
 
-def quick_run(script, timeout):
-    """Run ``benchmarks/<script> --quick``; return the JSON object of its last line."""
-    proc = subprocess.run([sys.executable, os.path.join(REPO, 'benchmarks', script), '--quick'],
-                          cwd=REPO, capture_output=True, text=True, timeout=timeout)
+def quick_run(script, timeout, *args):
+    """Run ``benchmarks/<script> --quick [args]``; return the JSON object of its last line."""
+    proc = subprocess.run([sys.executable, os.path.join(REPO, 'benchmarks', script), '--quick',
+                           *args], cwd=REPO, capture_output=True, text=True, timeout=timeout)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
 @pytest.mark.slow
 def test_guidance_benchmark_quick_run():
-    figures = quick_run('guidance.py', timeout=900)
+    # without its lockstep DDS run: test_realtime_benchmark_quick_run runs that end to end
+    figures = quick_run('guidance.py', 900, '--no-dds')
     assert set(KEYS) <= set(figures)
+    assert [figures[key] for key in DDS_KEYS] == [None, None]
     assert figures['kernel'] == 'compiled'
     for n in (45, 200, 1000):
         assert 0.0 <= figures[f'kernels_agree_{n}'] <= 1.0

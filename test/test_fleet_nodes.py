@@ -20,21 +20,22 @@ from ros_helpers import config_errors
 import rosbag2_v9
 
 N = 4
-LIMIT_S = 5.0       # the swap takes 13.8 s: this cuts it at 500 steps, before anyone arrives
+SWAP_RADIUS_M = 4.0     # the swap across a sphere of 4 m takes 9.07 s
+LIMIT_S = 4.0           # this cuts it at 400 steps, past the encounter, before anyone arrives
 #: the time limit of each process layout's run: the vehicle layout runs to the stepper's own end
 LAYOUTS = {'node': LIMIT_S, 'vehicle': None}
 
 
 @functools.lru_cache(maxsize=None)
 def _reference(limit):
-    return run_reference(antipodal(N), 'ismc', t_final_s=limit)
+    return run_reference(antipodal(N, SWAP_RADIUS_M), 'ismc', t_final_s=limit)
 
 
 @pytest.fixture(scope='module', params=sorted(LAYOUTS))
 def fleet_run(request, module_runs, tmp_path_factory):
     """``(layout, bag, stdout, the in-process run of the same length)`` of a swap of 4."""
     path = tmp_path_factory.mktemp('scenario') / 'antipodal_4.yaml'
-    save_scenario(antipodal(N), str(path))
+    save_scenario(antipodal(N, SWAP_RADIUS_M), str(path))
     limit = LAYOUTS[request.param]
     run = module_runs.run('--scenario', str(path), '--processes', request.param,
                           *(('--time-limit', str(limit)) if limit else ()))
@@ -117,7 +118,7 @@ def test_one_bag_holds_every_vehicles_topics_once_per_step(fleet_run, bag_messag
 def test_a_fleet_scenario_refuses_realtime_and_a_single_one_the_vehicle_layout(
         orchestrate, tmp_path):
     path = tmp_path / 'antipodal_2.yaml'
-    save_scenario(antipodal(2), str(path))
+    save_scenario(antipodal(2, SWAP_RADIUS_M), str(path))
     run = orchestrate.run('--scenario', str(path), '--realtime')
     assert run.code == 2 and 'lockstep only' in run.stderr
     run = orchestrate.run('--processes', 'vehicle')
@@ -126,7 +127,7 @@ def test_a_fleet_scenario_refuses_realtime_and_a_single_one_the_vehicle_layout(
 
 def test_a_guidance_given_a_fleet_checks_it(tmp_path):
     path = tmp_path / 'antipodal_2.yaml'
-    save_scenario(antipodal(2), str(path))
+    save_scenario(antipodal(2, SWAP_RADIUS_M), str(path))
     code, errors, stderr = config_errors('avo_ismc.ros.nodes.guidance_node', '-p',
                                          f'fleet_file:={path}', '-p', 'vehicle_id:=v07',
                                          '-p', 'mode:=lockstep')
@@ -147,7 +148,7 @@ def _vehicle_process_pid(out_dir, vehicle_id):
 def test_a_dead_vehicle_process_is_named_and_the_fleet_bag_stays_readable(orchestrate, tmp_path):
     from ros_helpers import Deadline, wait_until_recording
     path = tmp_path / 'antipodal_4.yaml'
-    save_scenario(antipodal(N), str(path))
+    save_scenario(antipodal(N, SWAP_RADIUS_M), str(path))
     run = orchestrate.start('--scenario', str(path), '--processes', 'vehicle')
     deadline = Deadline(120)
     wait_until_recording(run.out_dir, run.proc, deadline)
