@@ -138,6 +138,58 @@ def test_a_guidance_given_a_fleet_checks_it(tmp_path):
     assert code == 2 and 'lockstep only' in errors[0], stderr
 
 
+def test_a_guidance_takes_one_message_per_peer_and_announces_its_own(nodes, observer,
+                                                                     tmp_path):
+    """
+    Of its peers it takes ``peer_state`` only (n - 1 subscriptions, no odometry or commands),
+    and it announces its own state as soon as its odometry arrives, before any decision.
+    """
+    from nav_msgs.msg import Odometry
+    from rclpy.qos import DurabilityPolicy, QoSProfile
+    from sensor_msgs.msg import PointCloud2
+    from avo_ismc.ros.wire.validation import check_peer_state
+    from rclpy.serialization import serialize_message
+    path = tmp_path / 'antipodal_4.yaml'
+    save_scenario(antipodal(N, SWAP_RADIUS_M), str(path))
+    log = nodes.start('guidance', 'guidance_node', '-p', f'fleet_file:={path}', '-p',
+                      'mode:=lockstep', '-r', '__ns:=/v00')
+    log.wait_for('lockstep guidance', 60)
+    node = observer.node
+    peers = {f'/v0{i}/peer_state' for i in range(1, N)}
+
+    def subscribed():
+        from rclpy.node import NodeNameNonExistentError
+        try:
+            return {name for name, _ in node.get_subscriber_names_and_types_by_node(
+                'guidance', '/v00')}
+        except NodeNameNonExistentError:     # not discovered yet
+            return set()
+    observer.wait_for(lambda: peers <= subscribed(), 30, 'the peer subscriptions')
+    assert {t for t in subscribed() if not t.startswith('/v00/')} == peers
+    published = {name for name, _ in node.get_publisher_names_and_types_by_node('guidance',
+                                                                                '/v00')}
+    assert '/v00/peer_state' in published
+    # its odometry of t = 0 (lockstep inputs are transient-local, so is this publisher)
+    observer.listen('/v00/peer_state', PointCloud2, 10)
+    odom = node.create_publisher(Odometry, '/v00/odom',
+                                 QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    msg = Odometry()
+    msg.header.frame_id, msg.child_frame_id = 'world', 'base_link'
+    msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z = 1.0, 2.0, 3.0
+    msg.pose.pose.orientation.w = 1.0
+    msg.twist.twist.linear.x = 0.5
+    odom.publish(msg)
+    observer.wait_for(lambda: observer.log['/v00/peer_state'], 30, 'its peer_state')
+    t_ns, state = check_peer_state(serialize_message(observer.log['/v00/peer_state'][0][1]),
+                                   'world')
+    # at t = 0 the filter starts at the velocity (Assumption 2), with no derivative yet
+    assert t_ns == 0 and state.position.tolist() == [[1.0, 2.0, 3.0]]
+    assert state.velocity.tolist() == state.v_bar.tolist() == [[0.5, 0.0, 0.0]]
+    assert state.v_bar_dot.tolist() == [[0.0, 0.0, 0.0]]
+    assert (state.radius.tolist(), state.reciprocity.tolist(), state.method) == (
+        [0.5], [0.5], ('ismc',))
+
+
 def _vehicle_process_pid(out_dir, vehicle_id):
     from ros_helpers import processes_mentioning
     return next((pid for pid, cmd in processes_mentioning(out_dir).items()

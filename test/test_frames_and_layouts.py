@@ -12,6 +12,7 @@ from nav_msgs.msg import Odometry
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import PointCloud2, PointField
 
+from avo_ismc.core.method import METHOD_NAMES
 from avo_ismc.ros.wire import conversions, obstacle_cloud
 from avo_ismc.ros.wire.validation import (check_goal_pose, check_obstacle_cloud, check_odometry,
                                           Rejected)
@@ -198,3 +199,87 @@ def test_an_empty_cloud_is_no_obstacles_in_any_layout_or_frame():
     _t, ids, pos, vel, radius = check_obstacle_cloud(serialize_message(empty), 100, 'world')
     assert len(ids) == 0 and pos.shape == (0, 3) and vel.shape == (0, 3) and len(radius) == 0
     assert obstacle_cloud.unpack([], 0, 0, 0, 0, b'')[1].shape == (0, 3)
+
+
+# ----------------------------------------------------------------------------- peer states
+PEER = dict(position=[[1.0, -2.0, 5.0]], velocity=[[0.5, 0.25, 0.0]],
+            v_bar=[[0.75, 0.25, -0.125]], v_bar_dot=[[0.0, 1.5, -2.0]], radius=[0.5],
+            reciprocity=[0.5], method=['ismc'])
+
+
+def _peer_message(**changes):
+    from avo_ismc.ros.wire import peer_state
+    values = {**PEER, **changes}
+    data = conversions.peer_state_cdr(7_000_000, *(values[k] for k in (
+        'position', 'velocity', 'v_bar', 'v_bar_dot', 'radius', 'reciprocity', 'method')))
+    assert peer_state.POINT_STEP == 113
+    return data
+
+
+def test_a_peer_state_reads_back_exactly_as_rosbags_and_rclpy_see_it():
+    from rclpy.serialization import deserialize_message
+    from avo_ismc.ros.wire.validation import check_peer_state
+    data = _peer_message()
+    t_ns, state = check_peer_state(data, 'world')
+    assert t_ns == 7_000_000 and len(state) == 1 and state.method == ('ismc',)
+    for name in ('position', 'velocity', 'v_bar', 'v_bar_dot', 'radius', 'reciprocity'):
+        assert np.asarray(getattr(state, name)).tolist() == PEER[name], name
+    # an ordinary PointCloud2 to any other client: named fields, one point, frame world
+    msg = deserialize_message(data, PointCloud2)
+    assert (msg.header.frame_id, msg.height, msg.width, msg.point_step) == ('world', 1, 1, 113)
+    assert [f.name for f in msg.fields][:3] == ['x', 'y', 'z'] and msg.fields[-1].name == 'method'
+    # and the same message object, in another layout (float32, reordered, big-endian)
+    from avo_ismc.ros.wire import peer_state
+    fields = list(reversed(peer_state.FLOAT_FIELDS))
+    layout = [(name, 4 * i, 'f4') for i, name in enumerate(fields)] + [('method', 56, 'u1')]
+    dtype = np.dtype({'names': [n for n, _, _ in layout],
+                      'formats': ['>' + f for _, _, f in layout],
+                      'offsets': [o for _, o, _ in layout], 'itemsize': 60})
+    points = np.zeros(1, dtype)
+    for i, f in enumerate(peer_state.VECTORS['position']):
+        points[f] = PEER['position'][0][i]
+    for group in ('velocity', 'v_bar', 'v_bar_dot'):
+        for i, f in enumerate(peer_state.VECTORS[group]):
+            points[f] = PEER[group][0][i]
+    points['radius'], points['reciprocity'] = 0.5, 0.5
+    points['method'] = METHOD_NAMES.index('ismc')
+    foreign = PointCloud2()
+    foreign.header.frame_id = 'world'
+    foreign.height = foreign.width = 1
+    kinds = {'f4': 7, 'u1': 2}
+    foreign.fields = [PointField(name=n, offset=o, datatype=kinds[f], count=1)
+                      for n, o, f in layout]
+    foreign.is_bigendian, foreign.point_step, foreign.row_step = True, 60, 60
+    foreign.data = points.tobytes()
+    _t, other = check_peer_state(serialize_message(foreign), 'world')
+    for name in ('position', 'velocity', 'v_bar', 'v_bar_dot', 'radius', 'reciprocity'):
+        assert np.asarray(getattr(other, name)).tolist() == PEER[name], name
+    assert other.method == ('ismc',)
+
+
+@pytest.mark.parametrize('change, field', [
+    ({'v_bar': [[math.nan, 0.0, 0.0]]}, 'data[0].vbar_x vbar_y vbar_z'),
+    ({'radius': [0.0]}, 'data[0].radius'),
+    ({'reciprocity': [1.5]}, 'data[0].reciprocity'),
+    ({'position': [[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]], 'velocity': [[0.0] * 3] * 2,
+      'v_bar': [[0.0] * 3] * 2, 'v_bar_dot': [[0.0] * 3] * 2, 'radius': [0.5, 0.5],
+      'reciprocity': [0.5, 0.5], 'method': ['ismc', 'avo']}, 'width'),
+])
+def test_a_bad_peer_state_is_rejected_naming_the_field(change, field):
+    from avo_ismc.ros.wire.validation import check_peer_state
+    with pytest.raises(Rejected) as info:
+        check_peer_state(_peer_message(**change), 'world')
+    assert info.value.field == field
+
+
+def test_a_peer_state_without_a_field_or_in_another_frame_is_rejected():
+    from rclpy.serialization import deserialize_message
+    from avo_ismc.ros.wire.validation import check_peer_state
+    msg = deserialize_message(_peer_message(), PointCloud2)
+    msg.header.frame_id = 'map'
+    with pytest.raises(Rejected, match='world frame'):
+        check_peer_state(serialize_message(msg), 'world')
+    msg.header.frame_id = 'world'
+    msg.fields = [f for f in msg.fields if f.name != 'reciprocity']
+    with pytest.raises(Rejected, match="no field 'reciprocity'"):
+        check_peer_state(serialize_message(msg), 'world')

@@ -34,7 +34,7 @@ NODE_PARAMS = os.path.join(REPO, 'config', 'node_params.yaml')
 TOPICS = ['/odom', '/obstacles/cloud', '/obstacles/names', '/obstacles/states', '/obstacles/odom',
           '/obstacles/markers', '/cmd_vel',
           '/cmd_accel',
-          '/target_vel', '/wrench', '/disturbance', '/clock', '/guidance/status',
+          '/target_vel', '/peer_state', '/wrench', '/disturbance', '/clock', '/guidance/status',
           '/vehicle/markers', '/controller/status', '/plant/status', '/diagnostics',
           '/goal_pose']
 
@@ -118,7 +118,7 @@ def test_bag_holds_every_message_exactly_once(lockstep_run):
     assert sorted(stamps['/disturbance']) == step_ns
     assert sorted(stamps['/vehicle/markers']) == [t for t in state_ns if t % 10**9 == 0]
     for topic in ('/wrench', '/cmd_vel', '/cmd_accel', '/target_vel', '/guidance/status',
-                  '/controller/status'):
+                  '/controller/status', '/peer_state'):
         # every step has its message; the final state has one as well (no step follows it)
         assert sorted(stamps[topic]) == state_ns, topic
     # each obstacle's odometry once per second, obstacle i of m shifted by i/m s: no burst
@@ -218,7 +218,7 @@ def test_nodes_run_on_their_own_beside_other_ros_tools(domain, nodes):
              '/obstacles/cloud:sensor_msgs/msg/PointCloud2',
              '/obstacles/odom:nav_msgs/msg/Odometry',
              '/obstacles/markers:visualization_msgs/msg/MarkerArray',
-             '/clock:rosgraph_msgs/msg/Clock']
+             '/peer_state:sensor_msgs/msg/PointCloud2', '/clock:rosgraph_msgs/msg/Clock']
     probe = subprocess.run([sys.executable, os.path.join(REPO, 'test', 'echo_probe.py'),
                             '60', *specs], env=domain.env(), capture_output=True, text=True,
                            timeout=120)
@@ -565,7 +565,7 @@ def test_sigkill_of_the_orchestrator_leaves_recoverable_messages(orchestrate):
         if schema == 'nav_msgs/msg/Odometry' and topic == '/odom':
             assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == t
             assert np.all(np.isfinite([msg.pose.pose.position.x, msg.twist.twist.linear.x]))
-        if schema == 'sensor_msgs/msg/PointCloud2':
+        if topic == '/obstacles/cloud':
             points = np.frombuffer(msg.data, dtype=obstacle_cloud.DTYPE)
             assert len(points) == msg.width == 45
     assert {'nav_msgs/msg/Odometry', 'sensor_msgs/msg/PointCloud2',

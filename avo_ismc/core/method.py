@@ -135,6 +135,19 @@ class Commander:
         """vbar(t0) for ismc, the measured v(t0) for the baseline: where the AVO starts from."""
         return self.filter.v_bar if self.method.filtered else np.asarray(v, dtype=float)
 
+    def reference_state(self, v):
+        """
+        Return ``(vbar, dvbar/dt)`` as this vehicle's peers take them now.
+
+        For ismc the filter's state and its last derivative (before the first decision v and
+        0: the filter starts at the velocity, Assumption 2); for the baseline the measured
+        ``v`` and 0. In lockstep the state after the decision of t_(k-1) is vbar(t_k), the
+        previous command advanced by one step.
+        """
+        if self.method.filtered and self.filter is not None:
+            return self.filter.v_bar.copy(), self.filter.v_bar_dot.copy()
+        return np.array(v, dtype=float), np.zeros(3)
+
     def command(self, r, v, target, obs_pos, obs_vel, obs_radius, dt, peers=None) -> Command:
         """
         Decide (12) from the state (r, v), the obstacles and the peer vehicles, if any.

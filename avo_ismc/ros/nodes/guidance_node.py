@@ -39,12 +39,12 @@ The status carries the inputs' ages, the margin, the latency (odometry stamp to 
 and the missed periods (:mod:`avo_ismc.ros.inputs.deadlines`).
 
 **Peers** (lockstep, ``fleet_file``): the other vehicles of that scenario's ``vehicles`` are
-this one's peers (:mod:`avo_ismc.core.reciprocal`). The decision of step k also waits for each
-peer's ``/<id>/odom`` of t_k and, for a peer that runs the filter (``ismc``), its
-``/<id>/cmd_vel`` and ``/<id>/cmd_accel`` of t_(k-1): the peer's filter state at t_k is then
-``vbar + dt dvbar`` (:func:`~avo_ismc.core.reciprocal.predicted_reference`), exactly what its own
-filter holds (at step 0, its velocity). A baseline peer's reference is its measured velocity. A
-peer without a ``method`` in the file runs this node's method.
+this one's peers (:mod:`avo_ismc.core.reciprocal`). Every guidance announces its vehicle on
+``peer_state`` (:mod:`avo_ismc.ros.wire.peer_state`): position, velocity, the reference it
+follows (its filter state; a baseline vehicle's velocity), radius, reciprocity and method; in
+lockstep as soon as its odometry of t_k arrives, in realtime at each decision. The decision of
+step k also waits for each peer's ``/<id>/peer_state`` of t_k
+(:mod:`avo_ismc.ros.inputs.peer_input`): one message per peer and step.
 
 **Goals**: a ``goal_pose`` (geometry_msgs/PoseStamped in ``world_frame``, as RViz's "2D Goal
 Pose", nav2 and mission scripts send it) replaces the target from the next decision on; only
@@ -83,7 +83,8 @@ from avo_ismc.ros.wire.validation import (check_goal_pose, check_obstacle_cloud,
                                           check_obstacle_markers, check_obstacle_states,
                                           check_odometry)
 
-OUTPUTS = ('cmd_vel', 'cmd_accel', 'target_vel', 'guidance_status', 'vehicle_markers')
+OUTPUTS = ('cmd_vel', 'cmd_accel', 'target_vel', 'guidance_status', 'vehicle_markers',
+           'peer_state')
 #: the topic of each obstacle input
 INPUT_TOPICS = {'cloud': 'obstacle_cloud', 'states': 'obstacle_states',
                 'odometry': 'obstacle_odom'}
@@ -131,9 +132,9 @@ class GuidanceNode(AvoNode):
         if self.mode == 'lockstep':
             self.inputs = LockstepInputs(('odom', 'obstacles') + self.peers.streams,
                                          self._on_step)
-            self.peers.subscribe(self, self.inputs, dt_to_ns(values['simulation'].dt_s))
+            self.peers.subscribe(self, self.inputs, node.world_frame)
             self._obstacle_sets = self._join_obstacles
-            on_odom = lambda t_ns, r, v, _child: self.inputs.put('odom', t_ns, (r, v))  # noqa
+            on_odom = self._on_odom_lockstep
             self.watch_lockstep(lambda: self.decisions,
                                 'odom and obstacles/cloud of the same stamp (a lockstep plant '
                                 'and obstacle publisher, in step with /clock)')
@@ -187,7 +188,7 @@ class GuidanceNode(AvoNode):
             raise ConfigError('fleet_file: peers are supported in lockstep only')
         me = node.vehicle_id or self.get_namespace().rstrip('/').rsplit('/', 1)[-1]
         try:
-            return PeerInputs.from_file(node.fleet_file, me, self.method.name)
+            return PeerInputs.from_file(node.fleet_file, me)
         except ValueError as exc:
             raise ConfigError(f'fleet_file: {exc}') from None
 
@@ -261,12 +262,23 @@ class GuidanceNode(AvoNode):
             self.inputs.put('obstacles', s.t_ns, s)
 
     # ------------------------------------------------------------------ the two drivers
+    def _on_odom_lockstep(self, t_ns, r, v, _child):
+        """Lockstep: announce the state of t_k to the peers at once, then join it."""
+        self._announce(t_ns, r, v)
+        self.inputs.put('odom', t_ns, (r, v))
+
     def _on_step(self, t_ns, values):
-        """Lockstep: the odometry and the obstacles of one stamp."""
+        """Lockstep: the odometry, the obstacles and the peers of one stamp."""
         r, v = values['odom']
         self.obstacles.discard_through(t_ns)
-        self._decide(t_ns, r, v, values['obstacles'], self.dt,
-                     peers=self.peers.at_step(values, self.dt))
+        self._decide(t_ns, r, v, values['obstacles'], self.dt, peers=self.peers.at_step(values))
+
+    def _announce(self, t_ns, r, v):
+        """Publish ``peer_state``: the vehicle at ``t_ns`` as its peers need it."""
+        v_bar, v_bar_dot = self.commander.reference_state(v)
+        self.pubs['peer_state'].publish(conversions.peer_state_cdr(
+            t_ns, r, v, v_bar, v_bar_dot, self.radius, self.commander.params.reciprocity,
+            self.method.name, self.world))
 
     def _on_odom_realtime(self, t_ns, r, v, _child):
         self.inputs.put('odom', t_ns, (r, v))
@@ -318,6 +330,7 @@ class GuidanceNode(AvoNode):
         ages['latency_margin_mm'] = f'{1e3 * margin:.3f}'
         ages['obstacle_change_margin_mm'] = f'{1e3 * (change.max() if len(change) else 0.0):.3f}'
         obstacles = dataclasses.replace(obstacles, radius=obstacles.radius + margin + change)
+        self._announce(now_ns, r, v)
         self._decide(now_ns, r, v, obstacles, max(0.0, dt) if math.isfinite(dt) else 0.0,
                      stale, ages, odom.t_ns)
 

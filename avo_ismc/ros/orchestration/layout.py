@@ -17,7 +17,6 @@ recording and the read-back (:func:`avo_ismc.bag.reader.read_run`) are the same 
 
 import sys
 
-from avo_ismc.core.method import get_method
 from avo_ismc.ros.orchestration.recorder import Recorder, StepProgress
 from avo_ismc.ros.orchestration.run_config import (fleet_node_parameters, fleet_params_file,
                                                    node_parameters, params_file, RunConfig)
@@ -79,10 +78,9 @@ class Fleet(OneVehicle):
         """Return the ``--params-file`` content of :meth:`parameters` (full names)."""
         return fleet_params_file(parameters)
 
-    def vehicles(self):
-        """``[(id, filtered)]``: each vehicle and whether its method has the filter."""
-        return [(v.id, get_method(v.method or self.config.method).filtered)
-                for v in self.config.scenario.vehicles]
+    def ids(self):
+        """Return the vehicles' ids."""
+        return [v.id for v in self.config.scenario.vehicles]
 
     def recorder(self, writer, parameters):
         """Return the recorder of the fleet's graph; a step holds every vehicle's topics."""
@@ -94,7 +92,7 @@ class Fleet(OneVehicle):
         progress = StepProgress(sc.params.simulation.dt_s,
                                 interface.topic_periods(by_node, len(sc.obstacles)),
                                 len(sc.obstacles), n_vehicles=len(sc.vehicles))
-        return Recorder(writer, False, progress, graph=interface.fleet_graph(self.vehicles()),
+        return Recorder(writer, False, progress, graph=interface.fleet_graph(self.ids()),
                         starter=(interface.ROOT, STEPPER))
 
     def commands(self, params_path):
@@ -105,7 +103,7 @@ class Fleet(OneVehicle):
                   for arg in ('-r', f'{t.name}:=/{t.name}')]
         out = {f'/{name}': [sys.executable, '-m', NODE_MODULES[name]] + tail
                for name in (OBSTACLES, STEPPER)}
-        for vid, _ in self.vehicles():
+        for vid in self.ids():
             if self.config.processes == 'vehicle':
                 out[f'/{vid}'] = [sys.executable, '-m', VEHICLE_MODULE, vid] + tail + shared
             else:

@@ -24,6 +24,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from avo_ismc.ros.wire import cdr
 from avo_ismc.ros.wire import obstacle_cloud as cloud_layout
+from avo_ismc.ros.wire import peer_state as peer_layout
 
 WORLD_FRAME = 'world'
 BODY_FRAME = 'base_link'
@@ -125,6 +126,14 @@ def obstacle_cloud_cdr(t_ns, ids, positions, velocities, radii, frame_id=WORLD_F
     """:func:`obstacle_cloud` as CDR bytes."""
     return cdr.write_point_cloud(t_ns, frame_id, cloud_layout.LAYOUT, cloud_layout.POINT_STEP,
                                  cloud_layout.pack(ids, positions, velocities, radii))
+
+
+def peer_state_cdr(t_ns, position, velocity, v_bar, v_bar_dot, radius, reciprocity, method,
+                   frame_id=WORLD_FRAME) -> bytes:
+    """Return a vehicle's ``peer_state`` (:mod:`.peer_state`): PointCloud2 CDR bytes."""
+    return cdr.write_point_cloud(t_ns, frame_id, peer_layout.LAYOUT, peer_layout.POINT_STEP,
+                                 peer_layout.pack(position, velocity, v_bar, v_bar_dot, radius,
+                                                  reciprocity, method))
 
 
 def _cloud_message(t_ns, data, frame_id):

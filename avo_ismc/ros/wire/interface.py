@@ -131,6 +131,8 @@ TOPICS = (
           'command', external=True),
     Topic('cmd_accel', 'cmd_accel', 'geometry_msgs/msg/AccelStamped', GUIDANCE, (CONTROLLER,),
           'command', external=True),
+    Topic('peer_state', 'peer_state', 'sensor_msgs/msg/PointCloud2', GUIDANCE, (), 'state',
+          external=True),
     Topic('target_vel', 'target_vel', 'geometry_msgs/msg/TwistStamped', GUIDANCE, (), 'status'),
     Topic('guidance_status', 'guidance/status', 'diagnostic_msgs/msg/DiagnosticArray', GUIDANCE,
           (), 'status'),
@@ -215,6 +217,11 @@ def topic_periods(node_parameters, n_obstacles=0):
     return out
 
 
+#: what each vehicle of a fleet sends of its final state: nothing is decided from it, but its
+#: plant publishes the odometry, and its guidance announces that state to its peers
+FLEET_FINAL = ('odom', 'peer_state')
+
+
 def expected_messages(t_ns, dt_s, periods_s, n_obstacles, final=False, n_vehicles=None):
     """
     Return how many recorded messages carry stamp ``t_ns`` in a lockstep run.
@@ -222,11 +229,11 @@ def expected_messages(t_ns, dt_s, periods_s, n_obstacles, final=False, n_vehicle
     ``periods_s`` is :func:`topic_periods` of the nodes' parameters; ``final`` is True for the
     final state, which gets no disturbance (no step follows it). Event topics are not counted.
     ``n_vehicles``: a run of that many vehicles, whose own topics count once per vehicle;
-    its final state has only their odometry (the lockstep stepper sends no ``/clock`` for
-    it, so nothing is decided or stepped from it).
+    its final state has only :data:`FLEET_FINAL` of each (the lockstep stepper sends no
+    ``/clock`` for it, so nothing is decided or stepped from it).
     """
     if n_vehicles is not None and final:
-        return n_vehicles
+        return n_vehicles * len(FLEET_FINAL)
     dt_ns = dt_to_ns(dt_s)
     count = 0
     for t in recorded_topics():
@@ -274,17 +281,15 @@ def single_graph(realtime=False):
     return out
 
 
-def fleet_graph(vehicles):
+def fleet_graph(ids):
     """
-    Return the graph of a lockstep run of the ``vehicles`` ((id, filtered) pairs).
+    Return the graph of a lockstep run of the vehicles ``ids``.
 
     Each vehicle's topics are under ``/<id>``, with its own nodes as in a single run, and the
-    peers' guidance as subscribers of its odom (and, if it filters, its commands); the
-    lockstep stepper publishes ``/clock`` (to the obstacle publisher and every plant) and the
-    run's ``/plant/status``, and subscribes to every odom.
+    peers' guidance as subscribers of its ``peer_state``; the lockstep stepper publishes
+    ``/clock`` (to the obstacle publisher and every plant) and the run's ``/plant/status``, and
+    subscribes to every odom.
     """
-    ids = [vid for vid, _ in vehicles]
-    filtered = dict(vehicles)
     out = []
     for t in TOPICS:
         if t.publisher not in NODES:
@@ -294,9 +299,8 @@ def fleet_graph(vehicles):
                 ns = ROOT + vid
                 subs = [(ns, s) for s in t.subscribers if s in NODES]
                 if t.key == 'odom':
-                    subs += [(ROOT + o, GUIDANCE) for o in ids if o != vid]
                     subs.append((ROOT, STEPPER))
-                elif t.key in ('cmd_vel', 'cmd_accel') and filtered[vid]:
+                elif t.key == 'peer_state':
                     subs += [(ROOT + o, GUIDANCE) for o in ids if o != vid]
                 out.append(Edge(vehicle_topic_name(t.key, vid), t, (ns, t.publisher),
                                 tuple(subs)))

@@ -19,7 +19,9 @@ Each ``check_*`` function takes a message and returns the arrays the node needs,
   empty obstacle cloud has nothing to transform, and is taken in any frame;
 * an Odometry whose orientation is not a unit quaternion (norm off 1 by more than
   ``QUATERNION_TOLERANCE``): its twist could not be rotated into the world frame;
-* an obstacle id that no marker has given a radius (checked by the guidance).
+* an obstacle id that no marker has given a radius (checked by the guidance);
+* a ``peer_state`` without every field of its layout, of more or less than one vehicle, with a
+  radius that is not > 0 or a reciprocity outside [0, 1].
 
 The checks of the per-step messages take either a message object or its CDR bytes (what a
 ``raw=True`` subscription delivers; read with :mod:`avo_ismc.ros.wire.cdr`), and check both the
@@ -32,7 +34,7 @@ import math
 
 import numpy as np
 
-from avo_ismc.ros.wire import cdr, obstacle_cloud
+from avo_ismc.ros.wire import cdr, obstacle_cloud, peer_state
 
 POSITION_LIMIT_M = 1e6
 VELOCITY_LIMIT_MPS = 1e3
@@ -289,6 +291,38 @@ def check_obstacle_cloud(msg, max_obstacles=DEFAULT_MAX_OBSTACLES, world=None,
     if len(np.unique(ids)) != len(ids):
         raise Rejected('malformed', 'data[].id', 'repeated obstacle id')
     return t_ns, ids, pos, vel, radius
+
+
+def check_peer_state(msg, world=None):
+    """Return ``(t_ns, PeerState)`` of one vehicle's ``peer_state`` (:mod:`.peer_state`)."""
+    (sec, nanosec, frame, height, width, fields, bigendian, point_step, row_step, data,
+     _dense) = _read(cdr.read_point_cloud, msg)
+    t_ns = _time('header.stamp', sec, nanosec)
+    check_frame(frame, world)
+    if height * width != 1:
+        raise Rejected('malformed', 'width', f'{height * width} points: a peer_state holds '
+                       'the one vehicle that publishes it')
+    try:
+        state = peer_state.unpack(t_ns, fields, height, width, point_step, row_step, data,
+                                  bigendian)
+    except obstacle_cloud.LayoutError as exc:
+        raise Rejected('malformed', exc.field, exc.reason) from None
+    for name, group in peer_state.VECTORS.items():
+        if not np.isfinite(getattr(state, name)).all():
+            raise Rejected('non-finite', f'data[0].{" ".join(group)}', 'not finite (NaN or Inf)')
+    _bounded_rows('data', 'x y z', state.position, POSITION_LIMIT_M, 'm')
+    for name in ('velocity', 'v_bar'):
+        _bounded_rows('data', ' '.join(peer_state.VECTORS[name]), getattr(state, name),
+                      VELOCITY_LIMIT_MPS, 'm/s')
+    _bounded_rows('data', ' '.join(peer_state.VECTORS['v_bar_dot']), state.v_bar_dot,
+                  ACCEL_LIMIT_MPS2, 'm/s^2')
+    if not (np.isfinite(state.radius) & (state.radius > 0)).all():
+        raise Rejected('bad radius', 'data[0].radius',
+                       f'radius {state.radius[0]:g} m is not a finite number > 0')
+    if not ((state.reciprocity >= 0) & (state.reciprocity <= 1)).all():
+        raise Rejected('malformed', 'data[0].reciprocity',
+                       f'reciprocity {state.reciprocity[0]:g} is not in [0, 1]')
+    return t_ns, state
 
 
 def _bounded_rows(array, member, rows, limit, unit):

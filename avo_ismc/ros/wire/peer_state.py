@@ -1,0 +1,131 @@
+"""
+A vehicle's state for its peers, as one sensor_msgs/PointCloud2: layout, packing, unpacking.
+
+Each guidance publishes ``peer_state`` (``/<id>/peer_state`` in a fleet) once per decision,
+stamped with the time of the state: one point per vehicle, in frame ``world``, with all that a
+peer's reciprocal AVO needs (:mod:`avo_ismc.core.reciprocal`). Its peers take that one message
+instead of the vehicle's odometry and commands (``n - 1`` messages a step, not ``3 (n - 1)``).
+
+===========================  ========  ======  ==============================================
+field                        type      offset  meaning
+===========================  ========  ======  ==============================================
+x y z                        float64   0..16   position at the stamp [m]
+vx vy vz                     float64   24..40  velocity at the stamp [m/s]
+vbar_x vbar_y vbar_z         float64   48..64  the reference the vehicle follows from the stamp:
+                                               its filter state (ismc), its velocity (avo)
+vbar_dot_x .. vbar_dot_z     float64   72..88  the filter's last dvbar/dt [m/s^2] (0 for avo)
+radius                       float64   96      the vehicle's radius [m]
+reciprocity                  float64   104     its share of each pair's avoidance (0.5 each)
+method                       uint8     112     its method, an index of ``METHOD_NAMES``
+===========================  ========  ======  ==============================================
+
+``point_step`` is 113 bytes, little-endian, ``height`` 1. In lockstep the reference of stamp
+t_k is exactly the sender's filter state at t_k, so a peer takes it as it is; in realtime a
+peer brings it to its own decision time (:func:`avo_ismc.ros.inputs.peer_input.PeerStates`).
+:func:`unpack` also reads float32 fields, in any order, and either byte order.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from avo_ismc.core.method import METHOD_NAMES
+from avo_ismc.ros.wire.obstacle_cloud import FLOAT32, FLOAT64, LayoutError, UINT8
+
+VECTORS = {'position': ('x', 'y', 'z'), 'velocity': ('vx', 'vy', 'vz'),
+           'v_bar': ('vbar_x', 'vbar_y', 'vbar_z'),
+           'v_bar_dot': ('vbar_dot_x', 'vbar_dot_y', 'vbar_dot_z')}
+SCALARS = ('radius', 'reciprocity')
+FLOAT_FIELDS = tuple(f for group in VECTORS.values() for f in group) + SCALARS
+METHOD_FIELD = 'method'
+#: (name, offset, datatype) of the layout that avo_ismc publishes
+LAYOUT = tuple((name, 8 * i, FLOAT64) for i, name in enumerate(FLOAT_FIELDS)) + (
+    (METHOD_FIELD, 8 * len(FLOAT_FIELDS), UINT8),)
+POINT_STEP = 8 * len(FLOAT_FIELDS) + 1
+DTYPE = np.dtype({'names': [n for n, _, _ in LAYOUT],
+                  'formats': ['<f8'] * len(FLOAT_FIELDS) + ['u1'],
+                  'offsets': [o for _, o, _ in LAYOUT], 'itemsize': POINT_STEP})
+
+
+@dataclass(frozen=True)
+class PeerState:
+    """The vehicles of one ``peer_state`` message, one row each (see the module docstring)."""
+
+    t_ns: int
+    position: np.ndarray
+    velocity: np.ndarray
+    v_bar: np.ndarray
+    v_bar_dot: np.ndarray
+    radius: np.ndarray
+    reciprocity: np.ndarray
+    method: tuple
+
+    def __len__(self):
+        return len(self.radius)
+
+
+def pack(position, velocity, v_bar, v_bar_dot, radius, reciprocity, method) -> bytes:
+    """Return the ``data`` of V vehicles: (V, 3) vectors, (V,) radii and shares, V names."""
+    rows = np.asarray(position, dtype=float).reshape(-1, 3)
+    points = np.zeros(len(rows), DTYPE)
+    for name, value in (('position', rows), ('velocity', velocity), ('v_bar', v_bar),
+                        ('v_bar_dot', v_bar_dot)):
+        value = np.asarray(value, dtype=float).reshape(-1, 3)
+        for i, field in enumerate(VECTORS[name]):
+            points[field] = value[:, i]
+    points['radius'] = radius
+    points['reciprocity'] = reciprocity
+    points[METHOD_FIELD] = [METHOD_NAMES.index(m) for m in np.atleast_1d(method)]
+    return points.tobytes()
+
+
+def unpack(t_ns, fields, height, width, point_step, row_step, data, bigendian=False):
+    """
+    Return the :class:`PeerState` of a message's points.
+
+    Raises :class:`~avo_ismc.ros.wire.obstacle_cloud.LayoutError` naming the field when one of
+    the layout's fields is missing, repeated or of another type, when the sizes do not match
+    the data, or when a method index names no method.
+    """
+    order = '>' if bigendian else '<'
+    by_name = {}
+    for name, offset, datatype, count in fields:
+        if name in by_name:
+            raise LayoutError('fields', f'field {name!r} appears twice')
+        by_name[name] = (offset, datatype, count)
+    formats = []
+    for name in FLOAT_FIELDS + (METHOD_FIELD,):
+        if name not in by_name:
+            raise LayoutError('fields', f'no field {name!r} (a peer_state has every field of '
+                              'avo_ismc.ros.wire.peer_state.LAYOUT)')
+        offset, datatype, count = by_name[name]
+        allowed = {FLOAT32: 'f4', FLOAT64: 'f8'} if name != METHOD_FIELD else {UINT8: 'u1'}
+        if datatype not in allowed or count != 1:
+            raise LayoutError(f'fields[{name}]', f'datatype {datatype} count {count}: needs '
+                              f'{"a float32 or float64" if name != METHOD_FIELD else "a uint8"}'
+                              ' with count 1')
+        size = np.dtype(allowed[datatype]).itemsize
+        if offset < 0 or offset + size > point_step:
+            raise LayoutError(f'fields[{name}]', f'offset {offset} + {size} bytes does not fit '
+                              f'in point_step {point_step}')
+        formats.append((name, order + allowed[datatype], offset))
+    if row_step != width * point_step:
+        raise LayoutError('row_step', f'row_step {row_step} != width {width} x point_step '
+                          f'{point_step}')
+    if len(data) != height * row_step:
+        raise LayoutError('data', f'{len(data)} bytes, but height {height} x row_step '
+                          f'{row_step} = {height * row_step}')
+    dtype = np.dtype({'names': [f[0] for f in formats], 'formats': [f[1] for f in formats],
+                      'offsets': [f[2] for f in formats], 'itemsize': max(point_step, 1)})
+    points = np.frombuffer(data, dtype=dtype)
+    codes = points[METHOD_FIELD].astype(int)
+    bad = codes >= len(METHOD_NAMES)
+    if bad.any():
+        raise LayoutError(f'data[{int(np.argmax(bad))}].method',
+                          f'method {int(codes[bad][0])} is none of 0..{len(METHOD_NAMES) - 1} '
+                          f'({", ".join(METHOD_NAMES)})')
+    vectors = {name: np.stack([points[f] for f in group], axis=1).astype(float)
+               for name, group in VECTORS.items()}
+    return PeerState(t_ns, radius=points['radius'].astype(float),
+                     reciprocity=points['reciprocity'].astype(float),
+                     method=tuple(METHOD_NAMES[c] for c in codes), **vectors)
