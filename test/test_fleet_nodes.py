@@ -7,6 +7,7 @@ and compared with the in-process fleet loop, and its bag is checked message by m
 
 import functools
 import os
+import time
 
 import numpy as np
 import pytest
@@ -133,9 +134,9 @@ def test_a_guidance_given_a_fleet_checks_it(tmp_path):
                                          '-p', 'mode:=lockstep')
     assert code == 2 and len(errors) == 1 and "no vehicle 'v07'" in errors[0], stderr
     code, errors, stderr = config_errors('avo_ismc.ros.nodes.guidance_node', '-p',
-                                         f'fleet_file:={path}', '-p', 'vehicle_id:=v00', '-p',
+                                         f'fleet_file:={path}', '-p', 'vehicle_id:=v07', '-p',
                                          'mode:=realtime')
-    assert code == 2 and 'lockstep only' in errors[0], stderr
+    assert code == 2 and len(errors) == 1 and "no vehicle 'v07'" in errors[0], stderr
 
 
 def test_a_guidance_takes_one_message_per_peer_and_announces_its_own(nodes, observer,
@@ -227,3 +228,79 @@ def test_analyze_gives_per_vehicle_metrics_and_a_3d_figure_of_a_fleet_bag(fleet_
     assert metrics['per_vehicle']['v00']['min_pair_clearance_m'] <= gap.min() + 1e-9
     assert metrics['pair_contact_steps'] == 0 and metrics['vehicles'] == N
     assert (out / 'figure.png').stat().st_size > 10_000
+
+
+def _peer_cloud(stamp, position, velocity):
+    """Return a peer_state as any program builds it: a PointCloud2 of the documented layout."""
+    from sensor_msgs.msg import PointCloud2, PointField
+    from avo_ismc.ros.wire import peer_state
+    points = np.zeros(1, peer_state.DTYPE)
+    for name, value in (('position', position), ('velocity', velocity), ('v_bar', velocity)):
+        for field, x in zip(peer_state.VECTORS[name], value):
+            points[field] = x
+    points['radius'], points['reciprocity'], points['method'] = 0.5, 0.5, 0
+    msg = PointCloud2()
+    msg.header.stamp, msg.header.frame_id = stamp, 'world'
+    msg.height = msg.width = 1
+    msg.fields = [PointField(name=n, offset=o, datatype=d, count=1)
+                  for n, o, d in peer_state.LAYOUT]
+    msg.point_step = msg.row_step = peer_state.POINT_STEP
+    msg.data = points.tobytes()
+    return msg
+
+
+@pytest.mark.realtime
+def test_a_realtime_guidance_reports_its_peers_ages_and_avoids_a_silent_one(
+        nodes, observer, tmp_path):
+    """
+    Realtime, peers from publishers with QoS defaults: v01 is heard, v02 never. v01 falls
+    silent: first stale (avoided as one more moving obstacle), then dropped; each named.
+    """
+    from diagnostic_msgs.msg import DiagnosticArray
+    from nav_msgs.msg import Odometry
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import PointCloud2
+    from avo_ismc.ros.wire import conversions
+    path = tmp_path / 'antipodal_3.yaml'
+    save_scenario(antipodal(3, SWAP_RADIUS_M), str(path))
+    obs = observer
+    odom = obs.node.create_publisher(Odometry, '/v00/odom', qos_profile_sensor_data)
+    cloud = obs.node.create_publisher(PointCloud2, '/v00/obstacles/cloud', 10)
+    peer = obs.node.create_publisher(PointCloud2, '/v01/peer_state', 10)
+    obs.listen('/v00/guidance/status', DiagnosticArray, 10)
+    feed = {'peer': True}
+
+    def publish():
+        now = obs.node.get_clock().now()
+        cloud.publish(conversions.obstacle_cloud(now.nanoseconds, [0], [[50.0, 50.0, 50.0]],
+                                                 [[0.0, 0.0, 0.0]], [0.5]))
+        odom.publish(conversions.odometry(now.nanoseconds, (0, 0, 5), (0.5, 0, 0)))
+        if feed['peer']:
+            peer.publish(_peer_cloud(now.to_msg(), (6.0, 0.0, 5.0), (-0.5, 0.0, 0.0)))
+    obs.every(0.02, publish)
+    nodes.start('guidance', 'guidance_node', '-p', 'mode:=realtime', '-p',
+                'use_sim_time:=false', '-p', f'fleet_file:={path}', '-p', 'peer_drop_s:=1.5',
+                '-r', '__ns:=/v00')
+
+    def statuses(since=0.0):
+        return [{kv.key: kv.value for kv in m.status[0].values}
+                for m in obs.since('/v00/guidance/status', since)]
+
+    def heard(s):
+        return 'v01=' in s.get('peer_ages_ms', '') and s['peers_stale'] == ''
+    obs.wait_for(lambda: sum(heard(s) for s in statuses()) >= 10, 60, 'decisions with v01')
+    fresh = [s for s in statuses() if heard(s)]
+    assert all(s['peers_unheard'] == 'v02' and s['peers_dropped'] == '' for s in fresh)
+    assert all(float(s['peer_ages_ms'].split('=')[1]) < 200.0 for s in fresh)
+    assert all((s['peers_cooperating'], s['peers_as_obstacles']) == ('1', '0') for s in fresh)
+    feed['peer'] = False
+    silent = time.monotonic()
+    obs.wait_for(lambda: any(s['peers_stale'] == 'v01' for s in statuses(silent)), 10,
+                 'v01 named stale')
+    stale = [s for s in statuses(silent) if s['peers_stale'] == 'v01']
+    assert all((s['peers_cooperating'], s['peers_as_obstacles']) == ('0', '1') for s in stale)
+    obs.wait_for(lambda: any(s['peers_dropped'] == 'v01' for s in statuses(silent)), 10,
+                 'v01 dropped')
+    dropped = [s for s in statuses(silent) if s['peers_dropped'] == 'v01']
+    assert all(s['peers_stale'] == '' and s['peers_as_obstacles'] == '0' for s in dropped)
+    assert 'peers stale (avoided as moving obstacles): v01' in nodes.log('guidance')

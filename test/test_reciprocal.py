@@ -104,6 +104,103 @@ def test_predicted_reference_is_the_filter_advance():
     assert np.array_equal(predicted_reference(v_bar, v_bar_dot, 0.01), f.v_bar)
 
 
+def _ball(rng, n, v_max):
+    """``n`` velocities in the ball of radius ``v_max``, many on its surface."""
+    v = uniform_ball(rng, n, v_max)
+    edge = rng.random(n) < 0.5
+    v[edge] *= v_max / np.linalg.norm(v[edge], axis=1)[:, None]
+    return v
+
+
+def test_a_peer_brought_along_its_filter_is_within_the_age_margin_of_every_rollout():
+    """
+    A peer's state of its stamp (vbar, and dvbar of the command it held then), brought to a
+    decision ``age`` later and held from there for ``period + delay``: against 4000 rollouts of
+    the filter under commands that switch at random (reversals included), at 1 ms, the true
+    position is never further from the predicted one than peer_change_margin_m.
+    """
+    from avo_ismc.core.reciprocal import along_filter, peer_change_margin_m
+    rng = np.random.default_rng(7)
+    v_max, delta, dt = 1.5, 0.2, 1e-3
+    n = 4000
+    v_bar0 = _ball(rng, n, v_max)
+    v_check_old = _ball(rng, n, v_max)
+    v_bar_dot0 = (v_check_old - v_bar0) / delta
+    age = rng.choice([0.0, 0.01, 0.05, 0.1, 0.3, 1.0], n)
+    period, delay = 0.01, 0.02
+    horizon = age + period + delay
+    # the true peer: a new command at random instants, each a point of the ball (or the
+    # reverse of the current reference, the worst turn)
+    steps = int(np.ceil(horizon.max() / dt))
+    v_bar, r = v_bar0.copy(), np.zeros((n, 3))
+    command = v_check_old.copy()
+    errors = np.zeros(n)
+    predicted_path = np.zeros((n, 3))
+    pos_a, ref_a = along_filter(np.zeros((n, 3)), v_bar0, v_bar_dot0, delta, age)
+    for k in range(steps):
+        t = (k + 1) * dt
+        switch = rng.random(n) < 0.02
+        reverse = rng.random(n) < 0.5
+        command[switch] = np.where(reverse[switch][:, None],
+                                   -v_max * v_bar[switch] / np.maximum(
+                                       np.linalg.norm(v_bar[switch], axis=1), 1e-9)[:, None],
+                                   _ball(rng, int(switch.sum()), v_max))
+        # exact step of the filter with the command held over dt
+        v_next = command + (v_bar - command) * np.exp(-dt / delta)
+        r = r + command * dt + (v_bar - command) * delta * (1 - np.exp(-dt / delta))
+        v_bar = v_next
+        # the prediction: along the old command up to the age, then held at ref_a
+        before = t <= age
+        p_before, _ = along_filter(np.zeros((n, 3)), v_bar0, v_bar_dot0, delta,
+                                   np.minimum(t, age))
+        predicted_path = np.where(before[:, None], p_before,
+                                  pos_a + ref_a * (t - age)[:, None])
+        inside = t <= horizon
+        errors = np.where(inside, np.maximum(errors, np.linalg.norm(r - predicted_path,
+                                                                    axis=1)), errors)
+    margin = peer_change_margin_m(v_max, delta, age, delay, period)
+    assert (errors <= margin + 1e-9).all(), float((errors - margin).max())
+    # and the bound is not loose by orders of magnitude: the worst rollout comes within 3x
+    for a in (0.0, 0.05, 0.3):
+        sel = age == a
+        assert errors[sel].max() >= margin[sel][0] / 3.0, a
+
+
+def test_realtime_peers_are_brought_to_the_decision_and_named_by_age():
+    from avo_ismc.core.reciprocal import along_filter
+    from avo_ismc.ros.inputs.peer_input import RealtimePeers
+    from avo_ismc.ros.wire.peer_state import PeerState
+    peers = RealtimePeers(('v01', 'v02', 'v03', 'v04'), 0.2)
+
+    def state(x):
+        return PeerState(0, np.array([[x, 0.0, 5.0]]), np.array([[0.5, 0.0, 0.0]]),
+                         np.array([[0.5, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]),
+                         np.array([0.5]), np.array([0.5]), ('ismc',))
+    now = 10 * 10**9
+    for i, age_s in ((0, 0.05), (1, 0.5), (2, 9.0)):           # v04 never heard
+        peers.take(i, now - int(age_s * 1e9), state(float(i)))
+    view = peers.at(now, timeout_s=0.2, drop_s=5.0, margin=lambda age: 0.01 + age)
+    assert (view.stale, view.dropped, view.unheard) == (('v02',), ('v03',), ('v04',))
+    np.testing.assert_allclose(view.ages_s[:3], [0.05, 0.5, 9.0])
+    assert np.isnan(view.ages_s[3])
+    pos, ref = along_filter(np.array([[0.0, 0.0, 5.0], [1.0, 0.0, 5.0]]),
+                            np.array([[0.5, 0.0, 0.0]] * 2), np.array([[0.0, 1.0, 0.0]] * 2),
+                            0.2, np.array([0.05, 0.5]))
+    # the cooperating peer, brought 50 ms forward; the stale one as an obstacle row
+    np.testing.assert_array_equal(view.peers.position, pos[:1])
+    np.testing.assert_array_equal(view.peers.reference_velocity, ref[:1])
+    np.testing.assert_allclose(view.peers.radius, [0.5 + 0.01 + 0.05])
+    o_pos, o_vel, o_radius = view.obstacles
+    np.testing.assert_array_equal(o_pos, pos[1:])
+    np.testing.assert_array_equal(o_vel, ref[1:])
+    np.testing.assert_allclose(o_radius, [0.5 + 0.01 + 0.5])
+    # its reference moved towards vcheck = vbar + delta dvbar = (0.5, 0.2, 0), never past it
+    assert 0.0 < ref[1, 1] < 0.2
+    values = view.values(peers.ids)
+    assert values['peer_ages_ms'] == 'v01=50.0 v02=500.0 v03=9000.0'
+    assert (values['peers_cooperating'], values['peers_as_obstacles']) == ('1', '1')
+
+
 def _head_on(reciprocity):
     params = fleet_params(reciprocity)
     vehicles = (VehicleSpec('a', (-6.0, 0.0, 5.0), (0.0, 0.0, 0.0), (6.0, 0.0, 5.0), 0.5),

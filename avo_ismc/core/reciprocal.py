@@ -124,6 +124,71 @@ def predicted_reference(v_bar, v_bar_dot, dt):
     return np.asarray(v_bar, dtype=float) + dt * np.asarray(v_bar_dot, dtype=float)
 
 
+def along_filter(position, v_bar, v_bar_dot, delta_s, age_s):
+    """
+    Bring peers' states ``age_s`` forward along the filter, their command held.
+
+    Parameters
+    ----------
+    position, v_bar, v_bar_dot : numpy.ndarray, (P, 3)
+        Each peer's position [m], reference [m/s] and the filter's last derivative [m/s^2] at
+        its stamp.
+    delta_s : float
+        The filter constant (8).
+    age_s : numpy.ndarray, (P,)
+        The time from each stamp to the decision [s] (0: the states as they are).
+
+    Returns
+    -------
+    position, v_bar : numpy.ndarray, (P, 3)
+        With the command ``vcheck = vbar + delta dvbar`` held, the filter gives
+        ``vbar(a) = vbar + delta (1 - exp(-a / delta)) dvbar`` and the position its integral,
+        ``r + a vbar + delta (a - delta (1 - exp(-a / delta))) dvbar``. The reference stays
+        between vbar and vcheck, so in the speed ball.
+
+    """
+    a = np.maximum(np.asarray(age_s, dtype=float), 0.0)[:, None]
+    grown = delta_s * -np.expm1(-a / delta_s)
+    v_bar_dot = np.asarray(v_bar_dot, dtype=float)
+    return (np.asarray(position, dtype=float) + a * v_bar + delta_s * (a - grown) * v_bar_dot,
+            np.asarray(v_bar, dtype=float) + grown * v_bar_dot)
+
+
+def peer_change_margin_m(v_max_mps, delta_s, age_s, delay_s, period_s):
+    """
+    Return the margin on each peer's radius that the age of its state calls for [m].
+
+    Parameters
+    ----------
+    v_max_mps, delta_s : float
+        The guidance's speed bound and filter constant, which the peers share.
+    age_s : numpy.ndarray, (P,)
+        The age of each peer's state at the decision [s].
+    delay_s, period_s : float
+        The command delay and the decision period, as for the obstacles
+        (:func:`~avo_ismc.core.method.obstacle_change_margin_m`).
+
+    Returns
+    -------
+    numpy.ndarray, (P,)
+        The bound on how far the peer can be from where :func:`along_filter` puts it, over the
+        window ``w = age + period + delay`` in which this decision governs (its reference held
+        from the decision on). Both the peer's true reference and the predicted one start at
+        its vbar and stay in the speed ball; each moves at no more than ``2 v_max / delta``
+        (the filter's rate with ``|vcheck - vbar| <= 2 v_max``). Their difference is then at
+        most ``min(2 v_max, 4 v_max t / delta)`` at ``t`` after the stamp, and its integral
+        over ``w`` is the margin: ``2 v_max w^2 / delta`` up to ``w = delta / 2``, ``2 v_max
+        (w - delta / 4)`` beyond; 18 mm at 1.5 m/s, delta 0.2 s and 20 + 10 + 5 ms. This
+        holds under exact tracking, whatever the peer commanded since its stamp
+        (``test/test_reciprocal.py`` checks it against rollouts of the filter).
+
+    """
+    w = np.maximum(np.asarray(age_s, dtype=float), 0.0) + float(period_s) + float(delay_s)
+    v_max, delta = float(v_max_mps), float(delta_s)
+    return np.where(w <= delta / 2.0, 2.0 * v_max * w * w / delta,
+                    2.0 * v_max * (w - delta / 4.0))
+
+
 def relative_hulls(avo_test, r_ab, u, rho, bound_mps) -> ConeSet:
     """
     Build the conservative AVO of each pair's relative motion in dw-space (round cones).

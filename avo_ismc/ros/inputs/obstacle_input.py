@@ -53,6 +53,17 @@ class ObstacleSet:
         return ObstacleSet(t_ns, self.ids, self.position + self.velocity * age_s[:, None],
                            self.velocity, self.radius, np.full(len(self.ids), t_ns))
 
+    def with_rows(self, position, velocity, radius):
+        """Return the set with more obstacles, stamped ``t_ns`` (ids: None)."""
+        if not len(radius):
+            return self
+        n = len(radius)
+        return ObstacleSet(self.t_ns, tuple(self.ids) + (None,) * n,
+                           np.concatenate([self.position, position]),
+                           np.concatenate([self.velocity, velocity]),
+                           np.concatenate([self.radius, radius]),
+                           np.concatenate([self.stamps_ns, np.full(n, self.t_ns)]))
+
     def age_s(self, t_ns):
         """Seconds from the oldest obstacle's stamp to ``t_ns`` (0 without obstacles)."""
         return float((t_ns - self.stamps_ns.min()) * 1e-9) if len(self.stamps_ns) else 0.0

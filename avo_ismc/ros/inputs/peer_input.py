@@ -15,7 +15,7 @@ from typing import Tuple
 
 import numpy as np
 
-from avo_ismc.core.reciprocal import Peers
+from avo_ismc.core.reciprocal import along_filter, Peers
 from avo_ismc.core.scenario import load_scenario
 from avo_ismc.ros.wire.validation import check_peer_state
 
@@ -62,3 +62,85 @@ class PeerInputs:
         states = [values[f'peer:{vid}'] for vid in self.ids]
         return Peers(*(np.concatenate([getattr(s, name) for s in states])
                        for name in ('position', 'v_bar', 'radius')))
+
+
+@dataclass(frozen=True)
+class PeerView:
+    """
+    Realtime: the peers at a decision (:meth:`RealtimePeers.at`).
+
+    ``peers``: the cooperating ones, brought to the decision time (None: none); ``obstacles``:
+    ``(position, velocity, radius)`` rows of those too old to count as cooperating, avoided as
+    moving obstacles with the whole share; ``ages_s`` every peer's age (NaN: never heard);
+    ``stale``, ``dropped`` and ``unheard`` name them.
+    """
+
+    peers: Peers
+    obstacles: Tuple[np.ndarray, np.ndarray, np.ndarray]
+    ages_s: np.ndarray
+    stale: Tuple[str, ...]
+    dropped: Tuple[str, ...]
+    unheard: Tuple[str, ...]
+
+    def values(self, ids):
+        """Return the ``guidance/status`` values of the peers."""
+        return {'peers_cooperating': str(0 if self.peers is None else len(self.peers)),
+                'peers_as_obstacles': str(len(self.obstacles[2])),
+                'peer_ages_ms': ' '.join(f'{vid}={1e3 * a:.1f}' for vid, a in
+                                         zip(ids, self.ages_s) if a == a),
+                'peers_stale': ','.join(self.stale), 'peers_dropped': ','.join(self.dropped),
+                'peers_unheard': ','.join(self.unheard)}
+
+
+class RealtimePeers:
+    """
+    Realtime: the newest ``peer_state`` of each peer, one row each, taken to each decision.
+
+    A peer's state is brought to the decision time along its filter, its command held
+    (:func:`~avo_ismc.core.reciprocal.along_filter`, with the filter constant ``delta_s`` that
+    the fleet shares); its radius grows by the margin its age calls for
+    (:func:`~avo_ismc.core.reciprocal.peer_change_margin_m`, passed in as ``margin``). A
+    peer older than ``timeout_s`` does not count as cooperating any more: it is avoided as a
+    moving obstacle at that reference, with the whole share (the guidance's obstacles), and
+    named stale. One silent for longer than ``drop_s`` is dropped, and one never heard is not
+    avoided at all: both are named.
+    """
+
+    def __init__(self, ids, delta_s):
+        n = len(ids)
+        self.ids = tuple(ids)
+        self.delta_s = float(delta_s)
+        self.stamp_ns = np.full(n, -1, dtype=np.int64)      # -1: never heard
+        self.position = np.zeros((n, 3))
+        self.v_bar, self.v_bar_dot = np.zeros((n, 3)), np.zeros((n, 3))
+        self.radius = np.zeros(n)
+
+    def subscribe(self, node, world=None):
+        """Subscribe ``node`` to every peer's ``peer_state``, keeping the newest of each."""
+        for i, vid in enumerate(self.ids):
+            node.subscribe('peer_state', lambda m: check_peer_state(m, world),
+                           lambda t_ns, state, i=i: self.take(i, t_ns, state), vehicle=vid)
+
+    def take(self, i, t_ns, state):
+        """Keep peer ``i``'s state of ``t_ns`` (the input guard keeps the stamps in order)."""
+        self.stamp_ns[i] = t_ns
+        self.position[i] = state.position[0]
+        self.v_bar[i], self.v_bar_dot[i] = state.v_bar[0], state.v_bar_dot[0]
+        self.radius[i] = state.radius[0]
+
+    def at(self, now_ns, timeout_s, drop_s, margin) -> PeerView:
+        """Return the :class:`PeerView` at ``now_ns``; ``margin(ages_s)`` the radius margins."""
+        heard = self.stamp_ns >= 0
+        ages = np.where(heard, np.maximum(now_ns - self.stamp_ns, 0) * 1e-9, np.nan)
+        age0 = np.where(heard, ages, 0.0)
+        fresh = heard & (age0 <= timeout_s)
+        stale = heard & (age0 > timeout_s) & (age0 <= drop_s)
+        dropped = heard & (age0 > drop_s)
+        position, reference = along_filter(self.position, self.v_bar, self.v_bar_dot,
+                                           self.delta_s, age0)
+        radius = self.radius + margin(age0)
+        ids = np.array(self.ids, dtype=object)
+        return PeerView(
+            Peers(position[fresh], reference[fresh], radius[fresh]) if fresh.any() else None,
+            (position[stale], reference[stale], radius[stale]), ages,
+            tuple(ids[stale]), tuple(ids[dropped]), tuple(ids[~heard]))

@@ -38,13 +38,18 @@ and each obstacle's by the margin that its own age calls for, under the obstacle
 The status carries the inputs' ages, the margin, the latency (odometry stamp to publication)
 and the missed periods (:mod:`avo_ismc.ros.inputs.deadlines`).
 
-**Peers** (lockstep, ``fleet_file``): the other vehicles of that scenario's ``vehicles`` are
-this one's peers (:mod:`avo_ismc.core.reciprocal`). Every guidance announces its vehicle on
+**Peers** (``fleet_file``): the other vehicles of that scenario's ``vehicles`` are this one's
+peers (:mod:`avo_ismc.core.reciprocal`). Every guidance announces its vehicle on
 ``peer_state`` (:mod:`avo_ismc.ros.wire.peer_state`): position, velocity, the reference it
 follows (its filter state; a baseline vehicle's velocity), radius, reciprocity and method; in
-lockstep as soon as its odometry of t_k arrives, in realtime at each decision. The decision of
-step k also waits for each peer's ``/<id>/peer_state`` of t_k
-(:mod:`avo_ismc.ros.inputs.peer_input`): one message per peer and step.
+lockstep as soon as its odometry of t_k arrives, in realtime at each decision. It takes one
+message per peer and update (:mod:`avo_ismc.ros.inputs.peer_input`). In lockstep the decision
+of step k waits for each peer's ``/<id>/peer_state`` of t_k. In realtime it takes each peer's
+newest, brought to the decision time along the filter, its radius grown by the margin its age
+calls for (:func:`~avo_ismc.core.reciprocal.peer_change_margin_m`) and by the command delay's;
+a peer older than ``peer_timeout_s`` is avoided as a moving obstacle with the whole share
+instead, one silent for ``peer_drop_s`` is dropped; ``guidance/status`` carries every peer's
+age (``peer_ages_ms``) and names them (``peers_stale``, ``peers_dropped``, ``peers_unheard``).
 
 **Goals**: a ``goal_pose`` (geometry_msgs/PoseStamped in ``world_frame``, as RViz's "2D Goal
 Pose", nav2 and mission scripts send it) replaces the target from the next decision on; only
@@ -70,10 +75,11 @@ from std_srvs.srv import SetBool
 
 from avo_ismc.core.avo import kernel
 from avo_ismc.core.method import get_method, latency_margin_m, obstacle_change_margin_m
+from avo_ismc.core.reciprocal import peer_change_margin_m
 from avo_ismc.core.timebase import due, dt_to_ns, ns_to_s
 from avo_ismc.ros.inputs.deadlines import DeadlineMonitor
 from avo_ismc.ros.inputs.obstacle_input import CloudInput, ObstacleAssembler, ObstacleSet
-from avo_ismc.ros.inputs.peer_input import PeerInputs
+from avo_ismc.ros.inputs.peer_input import PeerInputs, RealtimePeers
 from avo_ismc.ros.inputs.stamp_join import LockstepInputs, RealtimeInputs
 from avo_ismc.ros.nodes import diagnostics
 from avo_ismc.ros.nodes.common import AvoNode, ConfigError, run_node
@@ -125,6 +131,7 @@ class GuidanceNode(AvoNode):
         self._distance = math.nan       # to the target, at the last decision
         self._stale = ()                # the inputs that were stale at the last realtime tick
         self._last_tick_ns = None
+        self._peer_state = ((), ())     # the stale and dropped peers last named
         self._markers_ns = None         # stamp of the last vehicle/markers
         self.pubs = {key: self.publisher(key) for key in OUTPUTS}
         self.deadlines = None
@@ -140,6 +147,8 @@ class GuidanceNode(AvoNode):
                                 'and obstacle publisher, in step with /clock)')
         else:
             self.inputs = RealtimeInputs(('odom',))
+            self.realtime_peers = RealtimePeers(self.peers.ids, values['guidance'].delta_s)
+            self.realtime_peers.subscribe(self, node.world_frame)
             self._obstacle_sets = _newest_taken_by_the_timer
             self.deadlines = DeadlineMonitor(1.0 / node.rate_hz)
             on_odom = self._on_odom_realtime
@@ -184,8 +193,6 @@ class GuidanceNode(AvoNode):
         """Read the peers of ``fleet_file`` (a :class:`PeerInputs`)."""
         if not node.fleet_file:
             return PeerInputs.none()
-        if self.mode != 'lockstep':
-            raise ConfigError('fleet_file: peers are supported in lockstep only')
         me = node.vehicle_id or self.get_namespace().rstrip('/').rsplit('/', 1)[-1]
         try:
             return PeerInputs.from_file(node.fleet_file, me)
@@ -322,17 +329,38 @@ class GuidanceNode(AvoNode):
         obstacle_ages_s = (now_ns - obstacles.stamps_ns) * 1e-9
         obstacles = obstacles.at(now_ns)
         delay = self._command_delay_s(timeout)
+        period = self.deadlines.period_ns * 1e-9
+        node = self.values['node']
         p = self.commander.params
         margin = latency_margin_m(p.v_max_mps, p.delta_s, delay)
         # each obstacle may have changed velocity since its stamp (the obstacle model's bound)
-        change = obstacle_change_margin_m(self.values['node'].obstacle_velocity_change_mps,
-                                          obstacle_ages_s, delay, self.deadlines.period_ns * 1e-9)
+        change = obstacle_change_margin_m(node.obstacle_velocity_change_mps, obstacle_ages_s,
+                                          delay, period)
         ages['latency_margin_mm'] = f'{1e3 * margin:.3f}'
         ages['obstacle_change_margin_mm'] = f'{1e3 * (change.max() if len(change) else 0.0):.3f}'
         obstacles = dataclasses.replace(obstacles, radius=obstacles.radius + margin + change)
+        view = self.realtime_peers.at(
+            now_ns, node.peer_timeout_s, node.peer_drop_s,
+            lambda age: margin + peer_change_margin_m(p.v_max_mps, p.delta_s, age, delay,
+                                                      period))
+        ages.update(view.values(self.peers.ids))
+        self._note_peers(view)
+        obstacles = obstacles.with_rows(*view.obstacles)
         self._announce(now_ns, r, v)
         self._decide(now_ns, r, v, obstacles, max(0.0, dt) if math.isfinite(dt) else 0.0,
-                     stale, ages, odom.t_ns)
+                     stale, ages, odom.t_ns, view.peers)
+
+    def _note_peers(self, view):
+        """Log when a peer goes stale, is dropped, or cooperates again."""
+        state = (view.stale, view.dropped)
+        if state != self._peer_state:
+            if view.stale or view.dropped:
+                self.get_logger().warning(
+                    f'peers stale (avoided as moving obstacles): {", ".join(view.stale) or "-"};'
+                    f' dropped: {", ".join(view.dropped) or "-"}')
+            elif any(self._peer_state):
+                self.get_logger().info('every peer cooperating again')
+            self._peer_state = state
 
     #: the decisions whose latency the margins' delay is the p99 of (5 s at 100 Hz): recent
     #: enough that a stall long past (a start-up) does not inflate every obstacle for good

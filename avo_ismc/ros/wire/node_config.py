@@ -145,11 +145,18 @@ class GuidanceNodeConfig:
         0.0, "obstacles/cloud: the radius of a cloud's points when it has no radius field (0: "
         'such a cloud is rejected)', unit='m', low=0.0, high=1e6)
     rate_hz: float = _rate('decision')
-    fleet_file: str = parameter('', 'lockstep: a scenario YAML with vehicles; the others of its '
-                                'vehicles are this one\'s peers, taken from /<id>/odom and '
-                                '/<id>/cmd_vel, /<id>/cmd_accel ("": no peers)', read_only=True)
+    fleet_file: str = parameter('', 'a scenario YAML with vehicles; the others of its vehicles '
+                                'are this one\'s peers, taken from /<id>/peer_state ("": no '
+                                'peers)', read_only=True)
     vehicle_id: str = parameter('', "this vehicle's id in fleet_file (\"\": the last part of "
                                 "the node's namespace)", read_only=True)
+    peer_timeout_s: float = parameter(
+        0.2, 'realtime: a peer whose peer_state is older than this no longer counts as '
+        'cooperating; it is avoided as a moving obstacle, with the whole share', unit='s',
+        low=1e-3, high=1e3)
+    peer_drop_s: float = parameter(
+        5.0, 'realtime: a peer silent for longer than this is dropped (named in '
+        'guidance/status)', unit='s', low=1e-3, high=1e6)
 
     def __post_init__(self):
         validate_fields(self, GUIDANCE)
