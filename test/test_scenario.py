@@ -202,6 +202,8 @@ def _fleet_dict():
     (lambda d: d.update(vehicles=[]), r'vehicles: expected a non-empty list'),
     (lambda d: d['vehicles'][1].update(id='v00'), r'vehicles\[1\].id: expected a unique name'),
     (lambda d: d['vehicles'][1].update(id='1st'), r'vehicles\[1\].id: expected a unique name'),
+    (lambda d: d['vehicles'][1].update(id='vehicle'), r"vehicles\[1\].id: expected another "
+     r"name than 'vehicle'"),
     (lambda d: d['vehicles'][0].pop('radius_m'), r'vehicles\[0\].radius_m: expected a value'),
     (lambda d: d['vehicles'][0].update(method='pid'), r"vehicles\[0\].method: expected one of"),
     (lambda d: d['vehicles'][0].update(colour=1), r'vehicles\[0\].colour: expected one of'),

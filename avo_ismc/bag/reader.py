@@ -24,7 +24,7 @@ import numpy as np
 import yaml
 
 from avo_ismc.bag.recording import recover_metadata, RUN_METADATA
-from avo_ismc.core.scenario import scenario_from_dict
+from avo_ismc.core.scenario import scenario_from_dict, SINGLE_VEHICLE_ID
 from avo_ismc.core.simulation import RunResult
 from avo_ismc.ros.inputs import deadlines
 from avo_ismc.ros.wire import obstacle_cloud
@@ -266,7 +266,9 @@ def read_run(bag_dir) -> RunResult:
     vehicles = scenario.fleet()
     ids = [v.id for v in vehicles]
     per = {vid: _Series() for vid in ids}
-    root = _Series() if scenario.vehicles else per[ids[0]]
+    # the root namespace's series: the single vehicle's own (SINGLE_VEHICLE_ID), or for listed
+    # vehicles one more, of the shared topics
+    root = per.setdefault(SINGLE_VEHICLE_ID, _Series())
     counts, route = {}, {}
     for topic, _log_ns, msg in iter_messages(bag_dir):
         counts[topic] = counts.get(topic, 0) + 1

@@ -178,6 +178,9 @@ def _vehicles_from(source, raw_vehicles):
         if not isinstance(vid, str) or not VEHICLE_ID_PATTERN.fullmatch(vid) or vid in seen:
             raise _err(source, f'{where}.id', 'a unique name of letters, digits and _ that '
                        'does not start with a digit (it becomes a ROS namespace)', vid)
+        if vid == SINGLE_VEHICLE_ID:
+            raise _err(source, f'{where}.id', f'another name than {SINGLE_VEHICLE_ID!r}, the '
+                       "id of a scenario's single vehicle (at the root namespace)", vid)
         seen.add(vid)
         radius = _number(source, f'{where}.radius_m', raw['radius_m'])
         if radius <= 0:
