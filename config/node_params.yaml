@@ -64,6 +64,8 @@
     rate_hz: 100.0
     fleet_file: ''
     vehicle_id: ''
+    peer_timeout_s: 0.2
+    peer_drop_s: 5.0
     vehicle_radius_m: 0.5
     target_position_m:
     - 22.0

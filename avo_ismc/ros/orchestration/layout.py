@@ -54,7 +54,7 @@ class OneVehicle:
         sc = self.config.scenario
         progress = None if self.config.realtime else StepProgress(
             sc.params.simulation.dt_s, interface.topic_periods(parameters, len(sc.obstacles)),
-            len(sc.obstacles))
+            len(sc.obstacles), lookahead_steps=parameters[OBSTACLES]['lookahead_steps'])
         return Recorder(writer, self.config.realtime, progress)
 
     def commands(self, params_path) -> dict:
@@ -91,7 +91,8 @@ class Fleet(OneVehicle):
         by_node[OBSTACLES] = parameters[f'/{OBSTACLES}']
         progress = StepProgress(sc.params.simulation.dt_s,
                                 interface.topic_periods(by_node, len(sc.obstacles)),
-                                len(sc.obstacles), n_vehicles=len(sc.vehicles))
+                                len(sc.obstacles), n_vehicles=len(sc.vehicles),
+                                lookahead_steps=by_node[OBSTACLES]['lookahead_steps'])
         return Recorder(writer, False, progress, graph=interface.fleet_graph(self.ids()),
                         starter=(interface.ROOT, STEPPER))
 

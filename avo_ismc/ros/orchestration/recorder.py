@@ -28,12 +28,15 @@ class StepProgress:
     The newest lockstep step up to which every step is completely recorded.
 
     ``n_vehicles`` None: a single-vehicle run; a number: a fleet run of that many vehicles
-    (:func:`~avo_ismc.ros.wire.interface.expected_messages`).
+    (:func:`~avo_ismc.ros.wire.interface.expected_messages`). ``lookahead_steps``: the obstacle
+    publisher's; its messages of the stamps past the final state are part of the run too, so
+    the run is complete only once they are recorded (the bag then always ends the same way).
     """
 
-    def __init__(self, dt_s, periods_s, n_obstacles, n_vehicles=None):
+    def __init__(self, dt_s, periods_s, n_obstacles, n_vehicles=None, lookahead_steps=0):
         self.dt_s, self.periods_s, self.n_obstacles = dt_s, periods_s, n_obstacles
         self.n_vehicles = n_vehicles
+        self.lookahead_steps = lookahead_steps
         self.dt_ns = dt_to_ns(dt_s)
         self.progress_ns = -self.dt_ns
         self.final_ns = None
@@ -60,8 +63,13 @@ class StepProgress:
     def complete(self):
         """Whether every step up to the final state is completely recorded."""
         final = self.final_ns
-        return (final is not None and self.progress_ns >= final - self.dt_ns
-                and self._counts.get(final, 0) >= self.expected(final, final=True))
+        if final is None or self.progress_ns < final - self.dt_ns \
+                or self._counts.get(final, 0) < self.expected(final, final=True):
+            return False
+        past = [final + k * self.dt_ns for k in range(1, self.lookahead_steps + 1)]
+        return all(self._counts.get(t, 0) >= interface.expected_messages(
+            t, self.dt_s, self.periods_s, self.n_obstacles, publishers=(interface.OBSTACLES,))
+            for t in past)
 
 
 def stamp_from_cdr(data, where='header'):

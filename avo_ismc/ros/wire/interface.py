@@ -222,7 +222,8 @@ def topic_periods(node_parameters, n_obstacles=0):
 FLEET_FINAL = ('odom', 'peer_state')
 
 
-def expected_messages(t_ns, dt_s, periods_s, n_obstacles, final=False, n_vehicles=None):
+def expected_messages(t_ns, dt_s, periods_s, n_obstacles, final=False, n_vehicles=None,
+                      publishers=None):
     """
     Return how many recorded messages carry stamp ``t_ns`` in a lockstep run.
 
@@ -230,13 +231,16 @@ def expected_messages(t_ns, dt_s, periods_s, n_obstacles, final=False, n_vehicle
     final state, which gets no disturbance (no step follows it). Event topics are not counted.
     ``n_vehicles``: a run of that many vehicles, whose own topics count once per vehicle;
     its final state has only :data:`FLEET_FINAL` of each (the lockstep stepper sends no
-    ``/clock`` for it, so nothing is decided or stepped from it).
+    ``/clock`` for it, so nothing is decided or stepped from it). ``publishers``: count only
+    the topics of those nodes.
     """
     if n_vehicles is not None and final:
         return n_vehicles * len(FLEET_FINAL)
     dt_ns = dt_to_ns(dt_s)
     count = 0
     for t in recorded_topics():
+        if publishers is not None and t.publisher not in publishers:
+            continue
         times = n_vehicles if n_vehicles is not None and is_vehicle_topic(t) else 1
         if t.rate == 'step':
             count += 0 if final and not t.final else times
