@@ -65,6 +65,59 @@ def pack(ids, position, velocity, radius) -> bytes:
     return points.tobytes()
 
 
+#: the PointField datatypes a float field may have, and an integer field
+FLOATS = {FLOAT32: 'f4', FLOAT64: 'f8'}
+INTEGERS = {d: _NUMPY[d] for d in _INTEGERS}
+
+
+def fields_by_name(fields):
+    """Return ``{name: (offset, datatype, count)}``; LayoutError when a name repeats."""
+    by_name = {}
+    for name, offset, datatype, count in fields:
+        if name in by_name:
+            raise LayoutError('fields', f'field {name!r} appears twice')
+        by_name[name] = (offset, datatype, count)
+    return by_name
+
+
+def fields_dtype(by_name, kinds, point_step, bigendian=False):
+    """
+    Return the numpy dtype of the fields ``kinds`` names, from :func:`fields_by_name`.
+
+    ``kinds``: ``{name: (allowed datatypes, what they are)}``, each a field the cloud has.
+    Raises :class:`LayoutError` when one is of another type or count, or does not fit in
+    ``point_step``.
+    """
+    order = '>' if bigendian else '<'
+    names, formats, offsets = [], [], []
+    for name, (allowed, what) in kinds.items():
+        offset, datatype, count = by_name[name]
+        if datatype not in allowed or count != 1:
+            raise LayoutError(f'fields[{name}]', f'datatype {datatype} count {count}: needs '
+                              f'{what} with count 1')
+        size = np.dtype(allowed[datatype]).itemsize
+        if offset < 0 or offset + size > point_step:
+            raise LayoutError(f'fields[{name}]', f'offset {offset} + {size} bytes does not fit '
+                              f'in point_step {point_step}')
+        names.append(name)
+        formats.append(order + allowed[datatype])
+        offsets.append(offset)
+    return np.dtype({'names': names, 'formats': formats, 'offsets': offsets,
+                     'itemsize': point_step})
+
+
+def check_sizes(height, width, point_step, row_step, data):
+    """Raise :class:`LayoutError` unless the sizes describe ``data``."""
+    if point_step <= 0:
+        raise LayoutError('point_step', f'point_step {point_step} must be > 0')
+    if row_step != width * point_step:
+        raise LayoutError('row_step', f'row_step {row_step} != width {width} x point_step '
+                          f'{point_step}')
+    if len(data) != height * row_step:
+        raise LayoutError('data', f'{len(data)} bytes, but height {height} x row_step '
+                          f'{row_step} = {height * row_step}')
+
+
 def dtype_of(fields, point_step, bigendian=False):
     """
     Return the numpy dtype of a cloud's points from its ``(name, offset, datatype, count)``.
@@ -74,36 +127,16 @@ def dtype_of(fields, point_step, bigendian=False):
     is missing beside the others, a field is repeated, of an unsupported type or count, or does
     not fit in ``point_step``.
     """
-    order = '>' if bigendian else '<'
-    by_name = {}
-    for name, offset, datatype, count in fields:
-        if name in by_name:
-            raise LayoutError('fields', f'field {name!r} appears twice')
-        by_name[name] = (offset, datatype, count)
+    by_name = fields_by_name(fields)
     for group, what in ((POSITION_FIELDS, 'required'), (VELOCITY_FIELDS, 'all three or none')):
         have = [n for n in group if n in by_name]
         if (what == 'required' or have) and len(have) != len(group):
             missing = [n for n in group if n not in by_name]
             raise LayoutError('fields', f'no field {missing[0]!r} ({" ".join(group)}: {what})')
-    names, formats, offsets = [], [], []
-    for name in FLOAT_FIELDS + (ID_FIELD,):
-        if name not in by_name:
-            continue
-        offset, datatype, count = by_name[name]
-        allowed = (FLOAT32, FLOAT64) if name != ID_FIELD else _INTEGERS
-        if datatype not in allowed or count != 1:
-            raise LayoutError(f'fields[{name}]', f'datatype {datatype} count {count}: needs '
-                              f'{"a float32 or float64" if name != ID_FIELD else "an integer"}'
-                              ' with count 1')
-        size = np.dtype(_NUMPY[datatype]).itemsize
-        if offset < 0 or offset + size > point_step:
-            raise LayoutError(f'fields[{name}]', f'offset {offset} + {size} bytes does not fit '
-                              f'in point_step {point_step}')
-        names.append(name)
-        formats.append(order + _NUMPY[datatype])
-        offsets.append(offset)
-    return np.dtype({'names': names, 'formats': formats, 'offsets': offsets,
-                     'itemsize': point_step})
+    return fields_dtype(by_name, {name: (FLOATS, 'a float32 or float64') if name != ID_FIELD
+                                  else (INTEGERS, 'an integer')
+                                  for name in FLOAT_FIELDS + (ID_FIELD,) if name in by_name},
+                        point_step, bigendian)
 
 
 def unpack(fields, height, width, point_step, row_step, data, bigendian=False,
@@ -119,14 +152,7 @@ def unpack(fields, height, width, point_step, row_step, data, bigendian=False,
     if height * width == 0 and not len(data):
         # no obstacles: nothing to misread, whatever the fields say (an empty message is one)
         return np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
-    if point_step <= 0:
-        raise LayoutError('point_step', f'point_step {point_step} must be > 0')
-    if row_step != width * point_step:
-        raise LayoutError('row_step', f'row_step {row_step} != width {width} x point_step '
-                          f'{point_step}')
-    if len(data) != height * row_step:
-        raise LayoutError('data', f'{len(data)} bytes, but height {height} x row_step '
-                          f'{row_step} = {height * row_step}')
+    check_sizes(height, width, point_step, row_step, data)
     dtype = dtype_of(fields, point_step, bigendian)
     if 'radius' not in dtype.names and default_radius is None:
         raise LayoutError('fields', "no field 'radius', and no default radius "

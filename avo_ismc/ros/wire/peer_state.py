@@ -30,7 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from avo_ismc.core.method import METHOD_NAMES
-from avo_ismc.ros.wire.obstacle_cloud import FLOAT32, FLOAT64, LayoutError, UINT8
+from avo_ismc.ros.wire.obstacle_cloud import (check_sizes, fields_by_name, fields_dtype, FLOATS,
+                                              FLOAT64, LayoutError, UINT8)
 
 VECTORS = {'position': ('x', 'y', 'z'), 'velocity': ('vx', 'vy', 'vz'),
            'v_bar': ('vbar_x', 'vbar_y', 'vbar_z'),
@@ -87,36 +88,15 @@ def unpack(t_ns, fields, height, width, point_step, row_step, data, bigendian=Fa
     the layout's fields is missing, repeated or of another type, when the sizes do not match
     the data, or when a method index names no method.
     """
-    order = '>' if bigendian else '<'
-    by_name = {}
-    for name, offset, datatype, count in fields:
-        if name in by_name:
-            raise LayoutError('fields', f'field {name!r} appears twice')
-        by_name[name] = (offset, datatype, count)
-    formats = []
+    by_name = fields_by_name(fields)
     for name in FLOAT_FIELDS + (METHOD_FIELD,):
         if name not in by_name:
             raise LayoutError('fields', f'no field {name!r} (a peer_state has every field of '
                               'avo_ismc.ros.wire.peer_state.LAYOUT)')
-        offset, datatype, count = by_name[name]
-        allowed = {FLOAT32: 'f4', FLOAT64: 'f8'} if name != METHOD_FIELD else {UINT8: 'u1'}
-        if datatype not in allowed or count != 1:
-            raise LayoutError(f'fields[{name}]', f'datatype {datatype} count {count}: needs '
-                              f'{"a float32 or float64" if name != METHOD_FIELD else "a uint8"}'
-                              ' with count 1')
-        size = np.dtype(allowed[datatype]).itemsize
-        if offset < 0 or offset + size > point_step:
-            raise LayoutError(f'fields[{name}]', f'offset {offset} + {size} bytes does not fit '
-                              f'in point_step {point_step}')
-        formats.append((name, order + allowed[datatype], offset))
-    if row_step != width * point_step:
-        raise LayoutError('row_step', f'row_step {row_step} != width {width} x point_step '
-                          f'{point_step}')
-    if len(data) != height * row_step:
-        raise LayoutError('data', f'{len(data)} bytes, but height {height} x row_step '
-                          f'{row_step} = {height * row_step}')
-    dtype = np.dtype({'names': [f[0] for f in formats], 'formats': [f[1] for f in formats],
-                      'offsets': [f[2] for f in formats], 'itemsize': max(point_step, 1)})
+    dtype = fields_dtype(by_name, {name: (FLOATS, 'a float32 or float64') for name in
+                                   FLOAT_FIELDS} | {METHOD_FIELD: ({UINT8: 'u1'}, 'a uint8')},
+                         point_step, bigendian)
+    check_sizes(height, width, point_step, row_step, data)
     points = np.frombuffer(data, dtype=dtype)
     codes = points[METHOD_FIELD].astype(int)
     bad = codes >= len(METHOD_NAMES)
