@@ -11,8 +11,10 @@ Cases (the proposed method, ``ismc``; sphere of radius 8 m around (0, 0, 5) m, t
 * the swap of n = 2, 4, 8, 16, 32 in process, reciprocity 0.5;
 * reciprocity 1.0 (peers as moving obstacles) for n = 4 and 16;
 * among the paper's 45 obstacles (seed 2023, moved to the sphere's centre) for n = 4, 16, 32;
-* n = 4 over DDS in lockstep, in both process layouts (``--processes node`` and ``vehicle``),
-  each compared with the in-process run: the largest position difference over the run;
+* the swaps of ``--dds-sizes`` (4 and 8) over DDS in lockstep, n = 4 in both process layouts
+  (``--processes node`` and ``vehicle``), larger ones in the vehicle layout, each compared with
+  the in-process run (the largest position difference over the run), with the real-time
+  factor and the orchestrator's CPU per step of each process;
 * the swaps of ``--kernel-sizes`` (8 and 32; 4 with ``--quick``) in process with each decision
   kernel (``guidance.kernel``: numpy, then compiled, side by side): the wall times, their ratio
   and the largest position difference between the two runs (cases ``kernels_<n>``). The peers'
@@ -130,6 +132,9 @@ def over_dds(n, processes, reference, root):
     out['rows'] = [len(rec.t), len(reference.t)]
     speed = [line.strip() for line in lines if line.strip().startswith('speed ')]
     out['speed_line'] = speed[0] if speed else ''
+    cpu = [line.split(':', 1)[1].strip() for line in lines
+           if line.strip().startswith('cpu per step')]
+    out['cpu_per_step_ms'] = cpu[0] if cpu else ''
     out['real_time_factor'] = (len(rec.t) - 1) * scenario.params.simulation.dt_s / wall
     return out
 
@@ -166,6 +171,9 @@ def main():
     parser.add_argument('--quick', action='store_true', help='n = 2 and 4 in process only')
     parser.add_argument('--skip-dds', action='store_true', help='no DDS cases')
     parser.add_argument('--sizes', type=int, nargs='+', default=[2, 4, 8, 16, 32])
+    parser.add_argument('--dds-sizes', type=int, nargs='*', default=[4, 8],
+                        help='swaps run over DDS in lockstep (4: both process layouts; more: '
+                        'the vehicle layout)')
     parser.add_argument('--kernel-sizes', type=int, nargs='*', default=[8, 32],
                         help='swaps run with both decision kernels, side by side')
     args = parser.parse_args()
@@ -188,12 +196,15 @@ def main():
                 cases[f'antipodal_{n}_obstacles'], _ = in_process(n, with_obstacles=True)
                 print(f'obstacles, {n}: {json.dumps(cases[f"antipodal_{n}_obstacles"])}',
                       flush=True)
-        if not args.skip_dds and 4 in results:
+        if not args.skip_dds:
             with tempfile.TemporaryDirectory(prefix='avo_ismc_fleet_') as root:
-                for processes in ('node', 'vehicle'):
-                    name = f'dds_antipodal_4_{processes}'
-                    cases[name] = over_dds(4, processes, results[4], root)
-                    print(f'DDS, {processes} processes: {json.dumps(cases[name])}', flush=True)
+                for n in args.dds_sizes:
+                    reference = results[n] if n in results else in_process(n)[1]
+                    for processes in ('node', 'vehicle') if n <= 4 else ('vehicle',):
+                        name = f'dds_antipodal_{n}_{processes}'
+                        cases[name] = over_dds(n, processes, reference, root)
+                        print(f'DDS, {n} vehicles, {processes} processes: '
+                              f'{json.dumps(cases[name])}', flush=True)
     print(json.dumps(finite({'cases': cases, 'targets': targets(cases)})))
 
 
