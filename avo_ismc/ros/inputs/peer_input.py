@@ -1,5 +1,8 @@
 """
-A guidance node's peers: the stream it joins for each, and the Peers of one step.
+A guidance node's peers: the lockstep join's streams, and realtime's newest states.
+
+In lockstep, the stream it joins for each peer and the Peers of a step; in realtime the newest
+state of each, brought to the decision (:class:`RealtimePeers`).
 
 Each peer vehicle ``<id>`` publishes one ``/<id>/peer_state`` per decision
 (:mod:`avo_ismc.ros.wire.peer_state`): its position, velocity and the reference it follows at
