@@ -9,7 +9,7 @@ from avo_ismc.core.dynamics import gamma
 from avo_ismc.core.generators import fleet_params
 from avo_ismc.core.metrics import run_metrics
 from avo_ismc.core.params import GuidanceParams
-from avo_ismc.core.reciprocal import pair_constraints, predicted_reference, relative_hulls
+from avo_ismc.core.reciprocal import pair_constraints, relative_hulls
 from avo_ismc.core.scenario import Scenario, VehicleSpec
 from avo_ismc.core.simulation import run_reference
 
@@ -96,12 +96,25 @@ def test_shares_that_do_not_sum_to_one_lose_the_guarantee():
     assert (gaps < -1e-3).any()
 
 
-def test_predicted_reference_is_the_filter_advance():
-    from avo_ismc.core.dynamics import VelocityFilter
-    f = VelocityFilter(0.2, np.array([0.3, -0.1, 0.2]))
-    v_bar, v_bar_dot = f.output(np.array([1.0, 0.5, -0.7]))
-    f.advance(0.01)
-    assert np.array_equal(predicted_reference(v_bar, v_bar_dot, 0.01), f.v_bar)
+def test_the_announced_reference_is_the_last_command_advanced_by_one_step():
+    """What a peer gets in lockstep: exactly vbar + dt dvbar of the command of t_(k-1)."""
+    from avo_ismc.core.method import get_method
+    params = GuidanceParams()
+    commander = get_method('ismc').commander(params, 0.5)
+    v0 = np.array([0.3, -0.1, 0.2])
+    # before the first decision: the velocity and no derivative (Assumption 2)
+    v_bar, v_bar_dot = commander.reference_state(v0)
+    assert v_bar.tolist() == v0.tolist() and v_bar_dot.tolist() == [0.0, 0.0, 0.0]
+    cmd = commander.command(np.array([0.0, 0.0, 5.0]), v0, np.array([22.0, 0.0, 5.0]),
+                            np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), 0.01)
+    v_bar, v_bar_dot = commander.reference_state(v0)
+    assert np.array_equal(v_bar, cmd.v_bar + 0.01 * cmd.v_bar_dot)
+    assert np.array_equal(v_bar_dot, cmd.v_bar_dot)
+    # the baseline's reference is its measured velocity
+    baseline = get_method('avo').commander(params, 0.5)
+    baseline.command(np.array([0.0, 0.0, 5.0]), v0, np.array([22.0, 0.0, 5.0]),
+                     np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), 0.01)
+    assert baseline.reference_state(v0)[0].tolist() == v0.tolist()
 
 
 def _ball(rng, n, v_max):
@@ -196,7 +209,7 @@ def test_realtime_peers_are_brought_to_the_decision_and_named_by_age():
     np.testing.assert_allclose(o_radius, [0.5 + 0.01 + 0.5])
     # its reference moved towards vcheck = vbar + delta dvbar = (0.5, 0.2, 0), never past it
     assert 0.0 < ref[1, 1] < 0.2
-    values = view.values(peers.ids)
+    values = view.values()
     assert values['peer_ages_ms'] == 'v01=50.0 v02=500.0 v03=9000.0'
     assert (values['peers_cooperating'], values['peers_as_obstacles']) == ('1', '1')
 

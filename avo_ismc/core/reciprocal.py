@@ -47,7 +47,8 @@ What breaks it, and what covers the discrete loop:
   decision at all, a stale state): the sum is no longer 1. A non-cooperating peer should be
   given to the guidance as an obstacle, or the vehicle should use reciprocity 1.0;
 * inputs that the two vehicles do not share exactly: each takes the other's position and
-  reference velocity of the same step (:func:`predicted_reference`);
+  reference velocity of the same step (over DDS the sender's own filter state,
+  :meth:`~avo_ismc.core.method.Commander.reference_state`);
 * an empty admissible set: the decision is the fallback (least penetration), with no guarantee.
 
 The discrete loop departs from the filter's continuous path by at most the one-step margin
@@ -112,16 +113,6 @@ class Peers:
     def none(cls) -> 'Peers':
         """No peers."""
         return cls(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
-
-
-def predicted_reference(v_bar, v_bar_dot, dt):
-    """
-    Return a peer's filter state at this step from the command it sent for the last one.
-
-    The filter advances ``vbar + dt dvbar`` (:meth:`VelocityFilter.advance`): the same
-    arithmetic, so the vehicle that receives the command gets its sender's state exactly.
-    """
-    return np.asarray(v_bar, dtype=float) + dt * np.asarray(v_bar_dot, dtype=float)
 
 
 def along_filter(position, v_bar, v_bar_dot, delta_s, age_s):

@@ -11,9 +11,9 @@ Step k (states r_k, v_k at t_k; obstacles at t_k), for all vehicles together:
 
 1. every vehicle's reference velocity (ismc: its filter state vbar_k; the baseline: its
    measured velocity) and position are what the others see of it
-   (:class:`~avo_ismc.core.reciprocal.Peers`; a single vehicle has none); over DDS a peer's
-   filter state comes from its previous ``cmd_vel`` by
-   :func:`~avo_ismc.core.reciprocal.predicted_reference`, the same arithmetic;
+   (:class:`~avo_ismc.core.reciprocal.Peers`; a single vehicle has none); over DDS each
+   vehicle sends its own filter state in its ``peer_state``
+   (:meth:`~avo_ismc.core.method.Commander.reference_state`), the same numbers;
 2. each vehicle decides among the obstacles and its peers:
 
    * ``ismc`` (proposed): ``vcheck_k`` = AVO decision from (r_k, vbar_k); the filter gives

@@ -10,7 +10,7 @@ the stamp. The lockstep join gets a stream ``peer:<id>`` of them: the peer's sta
 which it announces as soon as its own odometry of t_k arrives, before it waits for its peers
 (so no vehicle waits for another's decision). Its reference of t_k is exactly its filter state
 then (at t_0 its velocity, Assumption 2; a baseline peer's is its measured velocity), the
-previous command advanced by one step (:func:`~avo_ismc.core.reciprocal.predicted_reference`).
+previous command advanced by one step (:meth:`~avo_ismc.core.method.Commander.reference_state`).
 """
 
 from dataclasses import dataclass
@@ -51,12 +51,16 @@ class PeerInputs:
         """The join's streams for the peers."""
         return tuple(f'peer:{vid}' for vid in self.ids)
 
-    def subscribe(self, node, inputs, world=None):
-        """Subscribe ``node`` to every peer's ``peer_state``, feeding the lockstep ``inputs``."""
-        for vid in self.ids:
+    def subscribe(self, node, on_state, world=None):
+        """Subscribe ``node`` to every peer's ``peer_state``: ``on_state(i, t_ns, state)``."""
+        for i, vid in enumerate(self.ids):
             node.subscribe('peer_state', lambda m: check_peer_state(m, world),
-                           lambda t_ns, state, vid=vid: inputs.put(f'peer:{vid}', t_ns, state),
-                           vehicle=vid)
+                           lambda t_ns, state, i=i: on_state(i, t_ns, state), vehicle=vid)
+
+    def joined(self, inputs):
+        """Return the ``on_state`` of :meth:`subscribe` that feeds the lockstep ``inputs``."""
+        streams = self.streams
+        return lambda i, t_ns, state: inputs.put(streams[i], t_ns, state)
 
     def at_step(self, values) -> Peers:
         """Return the :class:`~avo_ismc.core.reciprocal.Peers` of a joined step (None: none)."""
@@ -74,10 +78,11 @@ class PeerView:
 
     ``peers``: the cooperating ones, brought to the decision time (None: none); ``obstacles``:
     ``(position, velocity, radius)`` rows of those too old to count as cooperating, avoided as
-    moving obstacles with the whole share; ``ages_s`` every peer's age (NaN: never heard);
-    ``stale``, ``dropped`` and ``unheard`` name them.
+    moving obstacles with the whole share; ``ids`` every peer, ``ages_s`` its age (NaN: never
+    heard); ``stale``, ``dropped`` and ``unheard`` name them.
     """
 
+    ids: Tuple[str, ...]
     peers: Peers
     obstacles: Tuple[np.ndarray, np.ndarray, np.ndarray]
     ages_s: np.ndarray
@@ -85,12 +90,12 @@ class PeerView:
     dropped: Tuple[str, ...]
     unheard: Tuple[str, ...]
 
-    def values(self, ids):
+    def values(self):
         """Return the ``guidance/status`` values of the peers."""
         return {'peers_cooperating': str(0 if self.peers is None else len(self.peers)),
                 'peers_as_obstacles': str(len(self.obstacles[2])),
                 'peer_ages_ms': ' '.join(f'{vid}={1e3 * a:.1f}' for vid, a in
-                                         zip(ids, self.ages_s) if a == a),
+                                         zip(self.ids, self.ages_s) if a == a),
                 'peers_stale': ','.join(self.stale), 'peers_dropped': ','.join(self.dropped),
                 'peers_unheard': ','.join(self.unheard)}
 
@@ -98,6 +103,8 @@ class PeerView:
 class RealtimePeers:
     """
     Realtime: the newest ``peer_state`` of each peer, one row each, taken to each decision.
+
+    :meth:`take` is the ``on_state`` of :meth:`PeerInputs.subscribe`.
 
     A peer's state is brought to the decision time along its filter, its command held
     (:func:`~avo_ismc.core.reciprocal.along_filter`, with the filter constant ``delta_s`` that
@@ -117,12 +124,9 @@ class RealtimePeers:
         self.position = np.zeros((n, 3))
         self.v_bar, self.v_bar_dot = np.zeros((n, 3)), np.zeros((n, 3))
         self.radius = np.zeros(n)
-
-    def subscribe(self, node, world=None):
-        """Subscribe ``node`` to every peer's ``peer_state``, keeping the newest of each."""
-        for i, vid in enumerate(self.ids):
-            node.subscribe('peer_state', lambda m: check_peer_state(m, world),
-                           lambda t_ns, state, i=i: self.take(i, t_ns, state), vehicle=vid)
+        z = np.zeros((0, 3))
+        #: the view of no peers, which every decision of a vehicle without peers gets
+        self._none = PeerView((), None, (z, z, np.zeros(0)), np.zeros(0), (), (), ())
 
     def take(self, i, t_ns, state):
         """Keep peer ``i``'s state of ``t_ns`` (the input guard keeps the stamps in order)."""
@@ -133,6 +137,8 @@ class RealtimePeers:
 
     def at(self, now_ns, timeout_s, drop_s, margin) -> PeerView:
         """Return the :class:`PeerView` at ``now_ns``; ``margin(ages_s)`` the radius margins."""
+        if not self.ids:
+            return self._none
         heard = self.stamp_ns >= 0
         ages = np.where(heard, np.maximum(now_ns - self.stamp_ns, 0) * 1e-9, np.nan)
         age0 = np.where(heard, ages, 0.0)
@@ -143,7 +149,8 @@ class RealtimePeers:
                                            self.delta_s, age0)
         radius = self.radius + margin(age0)
         ids = np.array(self.ids, dtype=object)
+        cooperating = (Peers(position[fresh], reference[fresh], radius[fresh]) if fresh.any()
+                       else None)
         return PeerView(
-            Peers(position[fresh], reference[fresh], radius[fresh]) if fresh.any() else None,
-            (position[stale], reference[stale], radius[stale]), ages,
+            self.ids, cooperating, (position[stale], reference[stale], radius[stale]), ages,
             tuple(ids[stale]), tuple(ids[dropped]), tuple(ids[~heard]))

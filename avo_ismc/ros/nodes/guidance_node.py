@@ -139,7 +139,7 @@ class GuidanceNode(AvoNode):
         if self.mode == 'lockstep':
             self.inputs = LockstepInputs(('odom', 'obstacles') + self.peers.streams,
                                          self._on_step)
-            self.peers.subscribe(self, self.inputs, node.world_frame)
+            self.peers.subscribe(self, self.peers.joined(self.inputs), node.world_frame)
             self._obstacle_sets = self._join_obstacles
             on_odom = self._on_odom_lockstep
             self.watch_lockstep(lambda: self.decisions,
@@ -148,7 +148,7 @@ class GuidanceNode(AvoNode):
         else:
             self.inputs = RealtimeInputs(('odom',))
             self.realtime_peers = RealtimePeers(self.peers.ids, values['guidance'].delta_s)
-            self.realtime_peers.subscribe(self, node.world_frame)
+            self.peers.subscribe(self, self.realtime_peers.take, node.world_frame)
             self._obstacle_sets = _newest_taken_by_the_timer
             self.deadlines = DeadlineMonitor(1.0 / node.rate_hz)
             on_odom = self._on_odom_realtime
@@ -343,7 +343,7 @@ class GuidanceNode(AvoNode):
             now_ns, node.peer_timeout_s, node.peer_drop_s,
             lambda age: margin + peer_change_margin_m(p.v_max_mps, p.delta_s, age, delay,
                                                       period))
-        ages.update(view.values(self.peers.ids))
+        ages.update(view.values())
         self._note_peers(view)
         obstacles = obstacles.with_rows(*view.obstacles)
         self._announce(now_ns, r, v)
