@@ -21,7 +21,8 @@ method                       uint8     112     its method, an index of ``METHOD_
 
 ``point_step`` is 113 bytes, little-endian, ``height`` 1. In lockstep the reference of stamp
 t_k is exactly the sender's filter state at t_k, so a peer takes it as it is; in realtime a
-peer brings it to its own decision time (:class:`avo_ismc.ros.inputs.peer_input.RealtimePeers`).
+peer brings it to its own decision time
+(:class:`avo_ismc.ros.inputs.peer_input.RealtimePeers`).
 :func:`unpack` also reads float32 fields, in any order, and either byte order.
 """
 
