@@ -9,7 +9,8 @@ A realtime node is expected to give one fresh output per period (``1 / rate_hz``
   ``round(g / period) - 1`` periods (late outputs); an output made from stale inputs (a safe
   stop, a hold, the hover thrust) misses its own period (stale outputs);
 * the **latency** of each output: from the stamp of the input it was computed from (the
-  odometry) to its publication, with its 99th percentile over the last 10,000 outputs.
+  odometry) to its publication, with its 99th percentile over the last 10,000 outputs
+  (computed afresh every ``PERCENTILE_REFRESH`` outputs: 0.1 s at 100 Hz).
 
 :meth:`DeadlineMonitor.values` gives the figures as strings, for a status message.
 """
@@ -17,6 +18,7 @@ A realtime node is expected to give one fresh output per period (``1 / rate_hz``
 import numpy as np
 
 WINDOW = 10_000
+PERCENTILE_REFRESH = 10
 
 
 class DeadlineMonitor:
@@ -32,6 +34,7 @@ class DeadlineMonitor:
         self.first_ns = self.last_ns = None
         self._latency = np.zeros(WINDOW)
         self._n_latency = 0
+        self._percentiles = {}          # (q, recent) -> (outputs when computed, value)
 
     @property
     def missed(self):
@@ -80,11 +83,21 @@ class DeadlineMonitor:
         n = min(self._n_latency, WINDOW)
         if not n:
             return float('nan')
+        # a percentile over thousands of latencies costs about 0.1 ms: computed afresh once
+        # per PERCENTILE_REFRESH outputs, and at once while the window is young
+        key = (q, recent)
+        kept = self._percentiles.get(key)
+        if kept is not None and self._n_latency - kept[0] < PERCENTILE_REFRESH \
+                and self._n_latency > PERCENTILE_REFRESH:
+            return kept[1]
         if recent is not None and recent < n:
             end = self._n_latency % WINDOW
             idx = (end - 1 - np.arange(recent)) % WINDOW
-            return float(np.percentile(self._latency[idx], q))
-        return float(np.percentile(self._latency[:n], q))
+            value = float(np.percentile(self._latency[idx], q))
+        else:
+            value = float(np.percentile(self._latency[:n], q))
+        self._percentiles[key] = (self._n_latency, value)
+        return value
 
     def last_latency_s(self):
         """Return the latency of the last output [s] (NaN without one)."""

@@ -175,6 +175,19 @@ class AvoNode(Node):
         self.parameter_set = ParameterSet(self, self.NODE_NAME)
         self.mode = getattr(self.values['node'], 'mode', 'lockstep')
         self.guard = InputGuard(self, tasks=self.diagnostic_tasks)
+        self._warned = {}
+
+    def warn_every(self, key, text, period_s=1.0):
+        """
+        Log ``text`` as a warning at most once per ``period_s`` (steady clock) for ``key``.
+
+        rclpy's ``throttle_duration_sec`` finds the caller's frame before it throttles, about
+        50 us a call: too much for a warning that may come at every period of a loaded host.
+        """
+        now = time.monotonic()
+        if now - self._warned.get(key, -math.inf) >= period_s:
+            self._warned[key] = now
+            self.get_logger().warning(text)
 
     @property
     def values(self):

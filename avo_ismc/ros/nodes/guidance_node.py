@@ -388,10 +388,9 @@ class GuidanceNode(AvoNode):
         self._distance = float(np.linalg.norm(r - self.target))
         if dec is not None and not dec.admissible:
             self.fallbacks += 1
-            self.get_logger().warning(
-                f'no admissible velocity at t = {ns_to_s(t_ns):.2f} s; least-penetration '
-                f'fallback (predicted clearance {dec.predicted_clearance_m:.4f} m)',
-                throttle_duration_sec=1.0)
+            self.warn_every('fallback', f'no admissible velocity at t = {ns_to_s(t_ns):.2f} s; '
+                            'least-penetration fallback (predicted clearance '
+                            f'{dec.predicted_clearance_m:.4f} m)')
         world = self.world
         self.pubs['cmd_vel'].publish(conversions.twist_stamped_cdr(t_ns, cmd.v_bar, world))
         self.pubs['cmd_accel'].publish(conversions.accel_stamped_cdr(t_ns, cmd.v_bar_dot, world))

@@ -252,8 +252,7 @@ class PlantSimulatorNode(AvoNode):
         # ones stamped after it
         self.wrenches = queue[int(index[-1]):]
         if not fresh.all():
-            self.get_logger().warning('wrench: stale, applying zero force',
-                                      throttle_duration_sec=1.0)
+            self.warn_every('wrench', 'wrench: stale, applying zero force')
         self.k += due
         d = self.disturbance(ns_to_s((self.k - 1) * self.dt_ns))
         t_ns = self._t0_ns + self.k * self.dt_ns

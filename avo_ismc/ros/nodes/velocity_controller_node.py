@@ -142,15 +142,13 @@ class VelocityControllerNode(AvoNode):
         odom_stale = self.inputs.age_s('odom', now_ns) > timeout
         if command_stale:
             cmd, accel, command_age_s = np.zeros(3), np.zeros(3), 0.0
-            self.get_logger().warning('no fresh cmd_vel: holding position (zero velocity)',
-                                      throttle_duration_sec=1.0)
+            self.warn_every('cmd_vel', 'no fresh cmd_vel: holding position (zero velocity)')
         else:
             cmd = self.inputs.value('cmd_vel')
             accel = self.inputs.value('cmd_accel', np.zeros(3))
             command_age_s = self.inputs.age_s('cmd_vel', now_ns)
         if odom_stale:
-            self.get_logger().warning('no fresh odom: hover thrust only',
-                                      throttle_duration_sec=1.0)
+            self.warn_every('odom', 'no fresh odom: hover thrust only')
             force = self.controller.hover()
         else:
             force = self.controller.force(self.inputs.value('odom'), cmd, accel, command_age_s)

@@ -104,15 +104,16 @@ class Reader:
 class Writer:
     """Sequential writes of one little-endian message."""
 
-    __slots__ = ('parts', 'size')
+    __slots__ = ('parts', 'size', 'pad')
 
-    def __init__(self):
-        self.parts, self.size = [_LE], 0
+    def __init__(self, pad=b'\x00'):
+        """``pad``: the byte written into alignment padding (any: readers skip it)."""
+        self.parts, self.size, self.pad = [_LE], 0, pad
 
     def _align(self, size):
         pad = (-self.size) % size
         if pad:
-            self.parts.append(b'\x00' * pad)
+            self.parts.append(self.pad * pad)
             self.size += pad
 
     def pack(self, fmt, size, *values):
@@ -173,6 +174,49 @@ def read_clock(data):
     return Reader(data).stamp()
 
 
+class _FieldsForm:
+    """The CDR bytes of one list of PointField, padding aside (see :func:`register_fields`)."""
+
+    def __init__(self, fields):
+        plain, padded = Writer(), Writer(b'\xff')
+        for w in (plain, padded):
+            _write_fields(w, fields)
+        a, b = plain.bytes()[4:], padded.bytes()[4:]
+        mask = bytes(0xff if x == y else 0 for x, y in zip(a, b))
+        self.size, self.fields = len(a), [(n, o, d, 1) for n, o, d in fields]
+        self.mask = int.from_bytes(mask, 'little')
+        self.expected = int.from_bytes(a, 'little') & self.mask
+
+    def matches(self, buf, pos):
+        chunk = buf[pos:pos + self.size]
+        return len(chunk) == self.size and (int.from_bytes(chunk, 'little') & self.mask
+                                            == self.expected)
+
+
+_FORMS = []
+
+
+def register_fields(fields):
+    """
+    Let :func:`read_point_cloud` recognise a list of ``(name, offset, datatype)`` at once.
+
+    Reading 15 PointFields one value at a time costs about 50 us in Python; a registered
+    list (the obstacle cloud's, the peer state's) is recognised by one masked comparison
+    (alignment padding may hold anything), and a little-endian message in it is read so.
+    """
+    _FORMS.append(_FieldsForm(fields))
+
+
+def _known_fields(r):
+    if r.order != '<' or (r.pos - 4) % 4:
+        return None
+    for form in _FORMS:
+        if form.matches(r.buf, r.pos):
+            r.pos += form.size
+            return list(form.fields)
+    return None
+
+
 def read_point_cloud(data):
     """
     Read a sensor_msgs/PointCloud2.
@@ -183,12 +227,14 @@ def read_point_cloud(data):
     r = Reader(data)
     sec, nanosec, frame = r.header()
     height, width = r.u32(), r.u32()
-    fields = []
-    for _ in range(r.u32()):
-        name = r.string()
-        offset = r.u32()
-        datatype = r.u8()
-        fields.append((name, offset, datatype, r.u32()))
+    fields = _known_fields(r)
+    if fields is None:
+        fields = []
+        for _ in range(r.u32()):
+            name = r.string()
+            offset = r.u32()
+            datatype = r.u8()
+            fields.append((name, offset, datatype, r.u32()))
     bigendian = bool(r.u8())
     point_step, row_step = r.u32(), r.u32()
     cloud = r.octets()
@@ -229,22 +275,26 @@ def write_clock(t_ns):
     return w.bytes()
 
 
-def write_point_cloud(t_ns, frame_id, fields, point_step, data):
+def write_point_cloud(t_ns, frame_id, fields, point_step, data, pad=b'\x00'):
     """Write a one-row, dense, little-endian sensor_msgs/PointCloud2 of ``data``."""
-    w = Writer()
+    w = Writer(pad)
     w.header(t_ns, frame_id)
     w.pack('II', 4, 1, len(data) // point_step)
+    _write_fields(w, fields)
+    w.pack('B', 1, 0)
+    w.pack('II', 4, point_step, len(data))
+    w.octets(data)
+    w.pack('B', 1, 1)
+    return w.bytes()
+
+
+def _write_fields(w, fields):
     w.pack('I', 4, len(fields))
     for name, offset, datatype in fields:
         w.string(name)
         w.pack('I', 4, offset)
         w.pack('B', 1, datatype)
         w.pack('I', 4, 1)
-    w.pack('B', 1, 0)
-    w.pack('II', 4, point_step, len(data))
-    w.octets(data)
-    w.pack('B', 1, 1)
-    return w.bytes()
 
 
 def write_diagnostic_array(t_ns, frame_id, statuses):

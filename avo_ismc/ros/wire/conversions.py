@@ -22,11 +22,13 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import MultiDOFJointState, PointCloud2, PointField
 from visualization_msgs.msg import Marker, MarkerArray
 
+from avo_ismc.core.method import METHOD_NAMES
 from avo_ismc.ros.wire import cdr
 from avo_ismc.ros.wire import obstacle_cloud as cloud_layout
 from avo_ismc.ros.wire import peer_state as peer_layout
 
 WORLD_FRAME = 'world'
+_OWN_PEER_MESSAGES = {}
 BODY_FRAME = 'base_link'
 
 
@@ -131,6 +133,14 @@ def obstacle_cloud_cdr(t_ns, ids, positions, velocities, radii, frame_id=WORLD_F
 def peer_state_cdr(t_ns, position, velocity, v_bar, v_bar_dot, radius, reciprocity, method,
                    frame_id=WORLD_FRAME) -> bytes:
     """Return a vehicle's ``peer_state`` (:mod:`.peer_state`): PointCloud2 CDR bytes."""
+    if np.size(radius) == 1:        # one vehicle: its own message, filled in directly
+        own = _OWN_PEER_MESSAGES.get(frame_id)
+        if own is None:
+            own = _OWN_PEER_MESSAGES[frame_id] = peer_layout.OwnMessage(frame_id)
+        values = np.concatenate([np.ravel(position), np.ravel(velocity), np.ravel(v_bar),
+                                 np.ravel(v_bar_dot), np.ravel(radius), np.ravel(reciprocity)])
+        return own.write(t_ns, values.tolist(),
+                         METHOD_NAMES.index(np.atleast_1d(method)[0]))
     return cdr.write_point_cloud(t_ns, frame_id, peer_layout.LAYOUT, peer_layout.POINT_STEP,
                                  peer_layout.pack(position, velocity, v_bar, v_bar_dot, radius,
                                                   reciprocity, method))

@@ -25,7 +25,11 @@ fields, in any order, with other fields or padding beside them, in either byte o
 * ``id`` (any integer type), absent meaning the point's index.
 """
 
+import functools
+
 import numpy as np
+
+from avo_ismc.ros.wire import cdr
 
 # sensor_msgs/PointField datatypes
 INT8, UINT8, INT16, UINT16, INT32, UINT32, FLOAT32, FLOAT64 = range(1, 9)
@@ -40,6 +44,7 @@ _INTEGERS = (UINT8, UINT16, UINT32, INT8, INT16, INT32)
 LAYOUT = tuple((name, 8 * i, FLOAT64) for i, name in enumerate(FLOAT_FIELDS)) + (
     (ID_FIELD, 56, UINT32),)
 POINT_STEP = 60
+cdr.register_fields(LAYOUT)        # read at once by cdr.read_point_cloud
 DTYPE = np.dtype({'names': [n for n, _, _ in LAYOUT],
                   'formats': ['<' + _NUMPY[d] for _, _, d in LAYOUT],
                   'offsets': [o for _, o, _ in LAYOUT], 'itemsize': POINT_STEP})
@@ -119,6 +124,17 @@ def check_sizes(height, width, point_step, row_step, data):
 
 
 def dtype_of(fields, point_step, bigendian=False):
+    """
+    Return the numpy dtype of a cloud's points (:func:`_dtype_of`), kept per layout.
+
+    A layout is checked once: every cloud of a publisher has the same, and building the dtype
+    costs about 60 us in Python.
+    """
+    return _dtype_of(tuple(tuple(f) for f in fields), point_step, bool(bigendian))
+
+
+@functools.lru_cache(maxsize=64)
+def _dtype_of(fields, point_step, bigendian):
     """
     Return the numpy dtype of a cloud's points from its ``(name, offset, datatype, count)``.
 

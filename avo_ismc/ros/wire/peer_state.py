@@ -24,13 +24,20 @@ t_k is exactly the sender's filter state at t_k, so a peer takes it as it is; in
 peer brings it to its own decision time
 (:class:`avo_ismc.ros.inputs.peer_input.RealtimePeers`).
 :func:`unpack` also reads float32 fields, in any order, and either byte order.
+
+:class:`OwnMessage` writes and reads the CDR bytes of this very layout directly (the header's
+frame fixed): a peer_state is written and read about 100 times a second per vehicle and peer,
+and the general PointCloud2 path costs some hundreds of microseconds in Python. Every other
+layout takes the general path (``test/test_cdr.py`` checks that both read the same).
 """
 
 from dataclasses import dataclass
+import struct
 
 import numpy as np
 
 from avo_ismc.core.method import METHOD_NAMES
+from avo_ismc.ros.wire import cdr
 from avo_ismc.ros.wire.obstacle_cloud import (check_sizes, fields_by_name, fields_dtype, FLOATS,
                                               FLOAT64, LayoutError, UINT8)
 
@@ -44,6 +51,7 @@ METHOD_FIELD = 'method'
 LAYOUT = tuple((name, 8 * i, FLOAT64) for i, name in enumerate(FLOAT_FIELDS)) + (
     (METHOD_FIELD, 8 * len(FLOAT_FIELDS), UINT8),)
 POINT_STEP = 8 * len(FLOAT_FIELDS) + 1
+cdr.register_fields(LAYOUT)        # read at once by cdr.read_point_cloud
 DTYPE = np.dtype({'names': [n for n, _, _ in LAYOUT],
                   'formats': ['<f8'] * len(FLOAT_FIELDS) + ['u1'],
                   'offsets': [o for _, o, _ in LAYOUT], 'itemsize': POINT_STEP})
@@ -110,3 +118,65 @@ def unpack(t_ns, fields, height, width, point_step, row_step, data, bigendian=Fa
     return PeerState(t_ns, radius=points['radius'].astype(float),
                      reciprocity=points['reciprocity'].astype(float),
                      method=tuple(METHOD_NAMES[c] for c in codes), **vectors)
+
+
+_VALUES = struct.Struct('<' + 'd' * len(FLOAT_FIELDS) + 'B')
+_STAMP = struct.Struct('<iI')
+_STAMP_AT = 4            # after the encapsulation header
+
+
+class OwnMessage:
+    """
+    The CDR bytes of one vehicle's ``peer_state`` in :data:`LAYOUT`, frame ``frame_id``.
+
+    Everything but the stamp and the point is the same in every such message: :meth:`write`
+    fills them into the bytes, :meth:`read` recognises them and reads the point (None for any
+    other message, which then takes the general path).
+    """
+
+    def __init__(self, frame_id):
+        write_point_cloud = cdr.write_point_cloud
+        probe = write_point_cloud(0, frame_id, LAYOUT, POINT_STEP, bytes(POINT_STEP))
+        self.data_at = len(probe) - 1 - POINT_STEP          # the point, then is_dense
+        assert probe[self.data_at - 4:self.data_at] == struct.pack('<I', POINT_STEP)
+        self.prefix = probe[:_STAMP_AT]
+        self.middle = probe[_STAMP_AT + _STAMP.size:self.data_at]
+        self.suffix = probe[self.data_at + POINT_STEP:]
+        self.size = len(probe)
+        # what must be as in the probe: all but the stamp, the point and the alignment padding
+        # (which a serialiser may leave as it finds it: rclpy's does)
+        padded = write_point_cloud(0, frame_id, LAYOUT, POINT_STEP, bytes(POINT_STEP), b'\xff')
+        mask = bytearray(0xff if a == b else 0 for a, b in zip(probe, padded))
+        mask[_STAMP_AT:_STAMP_AT + _STAMP.size] = bytes(_STAMP.size)
+        mask[self.data_at:self.data_at + POINT_STEP] = bytes(POINT_STEP)
+        self._mask = int.from_bytes(mask, 'little')
+        self._expected = int.from_bytes(probe, 'little') & self._mask
+
+    def write(self, t_ns, values, method_code) -> bytes:
+        """Return the message of stamp ``t_ns``: ``values`` the floats of FLOAT_FIELDS."""
+        sec, nanosec = divmod(int(t_ns), 1_000_000_000)
+        return b''.join((self.prefix, _STAMP.pack(sec, nanosec), self.middle,
+                         _VALUES.pack(*values, method_code), self.suffix))
+
+    def read(self, data):
+        """Return ``(sec, nanosec, floats, method code)`` of a message in this form, or None."""
+        if len(data) != self.size:      # DDS may pad the payload to a multiple of 4 bytes
+            if len(data) != self.size + (-self.size) % 4:
+                return None
+            data = data[:self.size]
+        if int.from_bytes(data, 'little') & self._mask != self._expected:
+            return None
+        sec, nanosec = _STAMP.unpack_from(data, _STAMP_AT)
+        *values, code = _VALUES.unpack_from(data, self.data_at)
+        return sec, nanosec, values, code
+
+
+def from_values(t_ns, values, code) -> PeerState:
+    """Return the :class:`PeerState` of one vehicle from the floats of FLOAT_FIELDS."""
+    if code >= len(METHOD_NAMES):
+        raise LayoutError('data[0].method', f'method {code} is none of 0..'
+                          f'{len(METHOD_NAMES) - 1} ({", ".join(METHOD_NAMES)})')
+    block = np.array(values, dtype=float)
+    return PeerState(t_ns, position=block[0:3].reshape(1, 3), velocity=block[3:6].reshape(1, 3),
+                     v_bar=block[6:9].reshape(1, 3), v_bar_dot=block[9:12].reshape(1, 3),
+                     radius=block[12:13], reciprocity=block[13:14], method=(METHOD_NAMES[code],))

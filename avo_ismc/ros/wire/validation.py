@@ -293,8 +293,56 @@ def check_obstacle_cloud(msg, max_obstacles=DEFAULT_MAX_OBSTACLES, world=None,
     return t_ns, ids, pos, vel, radius
 
 
+_OWN_PEER_MESSAGES = {}
+#: the limits of the peer_state's vectors, in the order of peer_state.VECTORS
+_PEER_LIMITS = ((POSITION_LIMIT_M, 'm'), (VELOCITY_LIMIT_MPS, 'm/s'),
+                (VELOCITY_LIMIT_MPS, 'm/s'), (ACCEL_LIMIT_MPS2, 'm/s^2'))
+
+
 def check_peer_state(msg, world=None):
-    """Return ``(t_ns, PeerState)`` of one vehicle's ``peer_state`` (:mod:`.peer_state`)."""
+    """
+    Return ``(t_ns, PeerState)`` of one vehicle's ``peer_state`` (:mod:`.peer_state`).
+
+    A message in avo_ismc's own layout and ``world`` frame is read directly
+    (:class:`~avo_ismc.ros.wire.peer_state.OwnMessage`), any other through the general
+    PointCloud2 path; both are checked alike.
+    """
+    frame = world or 'world'        # without a frame to check: the usual one
+    own = _OWN_PEER_MESSAGES.get(frame)
+    if own is None:
+        own = _OWN_PEER_MESSAGES[frame] = peer_state.OwnMessage(frame)
+    fast = own.read(msg) if _raw(msg) else None
+    try:
+        if fast is not None:
+            sec, nanosec, values, code = fast
+            t_ns = _time('header.stamp', sec, nanosec)
+            state = peer_state.from_values(t_ns, values, code)
+        else:
+            t_ns, state = _general_peer_state(msg, world)
+    except obstacle_cloud.LayoutError as exc:
+        raise Rejected('malformed', exc.field, exc.reason) from None
+    block = np.concatenate([state.position, state.velocity, state.v_bar, state.v_bar_dot],
+                           axis=1).reshape(4, 3)
+    if not np.isfinite(block).all():
+        name = list(peer_state.VECTORS)[int(np.argmin(np.isfinite(block).all(axis=1)))]
+        raise Rejected('non-finite', f'data[0].{" ".join(peer_state.VECTORS[name])}',
+                       'not finite (NaN or Inf)')
+    norms = np.sqrt((block * block).sum(axis=1))
+    for norm, group, (limit, unit) in zip(norms, peer_state.VECTORS.values(), _PEER_LIMITS):
+        if norm > limit:
+            raise Rejected('absurd magnitude', f'data[0].{" ".join(group)}',
+                           f'magnitude {norm:.3g} {unit} exceeds the limit {limit:.0e} {unit}')
+    radius, share = float(state.radius[0]), float(state.reciprocity[0])
+    if not (math.isfinite(radius) and radius > 0):
+        raise Rejected('bad radius', 'data[0].radius',
+                       f'radius {radius:g} m is not a finite number > 0')
+    if not 0 <= share <= 1:
+        raise Rejected('malformed', 'data[0].reciprocity',
+                       f'reciprocity {share:g} is not in [0, 1]')
+    return t_ns, state
+
+
+def _general_peer_state(msg, world):
     (sec, nanosec, frame, height, width, fields, bigendian, point_step, row_step, data,
      _dense) = _read(cdr.read_point_cloud, msg)
     t_ns = _time('header.stamp', sec, nanosec)
@@ -302,27 +350,8 @@ def check_peer_state(msg, world=None):
     if height * width != 1:
         raise Rejected('malformed', 'width', f'{height * width} points: a peer_state holds '
                        'the one vehicle that publishes it')
-    try:
-        state = peer_state.unpack(t_ns, fields, height, width, point_step, row_step, data,
-                                  bigendian)
-    except obstacle_cloud.LayoutError as exc:
-        raise Rejected('malformed', exc.field, exc.reason) from None
-    for name, group in peer_state.VECTORS.items():
-        if not np.isfinite(getattr(state, name)).all():
-            raise Rejected('non-finite', f'data[0].{" ".join(group)}', 'not finite (NaN or Inf)')
-    _bounded_rows('data', 'x y z', state.position, POSITION_LIMIT_M, 'm')
-    for name in ('velocity', 'v_bar'):
-        _bounded_rows('data', ' '.join(peer_state.VECTORS[name]), getattr(state, name),
-                      VELOCITY_LIMIT_MPS, 'm/s')
-    _bounded_rows('data', ' '.join(peer_state.VECTORS['v_bar_dot']), state.v_bar_dot,
-                  ACCEL_LIMIT_MPS2, 'm/s^2')
-    if not (np.isfinite(state.radius) & (state.radius > 0)).all():
-        raise Rejected('bad radius', 'data[0].radius',
-                       f'radius {state.radius[0]:g} m is not a finite number > 0')
-    if not ((state.reciprocity >= 0) & (state.reciprocity <= 1)).all():
-        raise Rejected('malformed', 'data[0].reciprocity',
-                       f'reciprocity {state.reciprocity[0]:g} is not in [0, 1]')
-    return t_ns, state
+    return t_ns, peer_state.unpack(t_ns, fields, height, width, point_step, row_step, data,
+                                   bigendian)
 
 
 def _bounded_rows(array, member, rows, limit, unit):
