@@ -255,8 +255,12 @@ def processes_mentioning(path):
     return out
 
 
-def read_bag(bag):
-    """{topic: [(log time ns, message)]} of a bag through rosbags, an independent reader."""
+def read_bag(bag, topics=None):
+    """
+    {topic: [(log time ns, message)]} of a bag through rosbags, an independent reader.
+
+    ``topics``: only those (default: every topic).
+    """
     import pathlib
 
     from rosbags.highlevel import AnyReader
@@ -264,7 +268,8 @@ def read_bag(bag):
     out = {}
     with AnyReader([pathlib.Path(bag)],
                    default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
-        for conn, log_time, raw in reader.messages():
+        connections = [c for c in reader.connections if topics is None or c.topic in topics]
+        for conn, log_time, raw in reader.messages(connections=connections):
             out.setdefault(conn.topic, []).append((log_time,
                                                    reader.deserialize(raw, conn.msgtype)))
     return out

@@ -116,14 +116,20 @@ def test_one_bag_holds_every_vehicles_topics_once_per_step(fleet_run, bag_messag
     assert meta['topics']['/diagnostics']['message_count'] > 0
 
 
-def test_a_fleet_scenario_refuses_realtime_and_a_single_one_the_vehicle_layout(
-        orchestrate, tmp_path):
+def test_the_orchestrator_names_what_does_not_fit_a_fleet_run(orchestrate, tmp_path):
     path = tmp_path / 'antipodal_2.yaml'
     save_scenario(antipodal(2, SWAP_RADIUS_M), str(path))
-    run = orchestrate.run('--scenario', str(path), '--realtime')
-    assert run.code == 2 and 'lockstep only' in run.stderr
-    run = orchestrate.run('--processes', 'vehicle')
-    assert run.code == 2 and 'needs a scenario with vehicles' in run.stderr
+    for args, words in (
+            (('--processes', 'vehicle'), 'needs a scenario with vehicles'),
+            (('--scenario', str(path), '--fault', 'kill:v00@1'), 'realtime run of several'),
+            (('--scenario', str(path), '--realtime', '--fault', 'cut:v00@1+1'),
+             'needs --processes host'),
+            (('--scenario', str(path), '--realtime', '--fault', 'stop:v09@1+1'),
+             "no vehicle 'v09'"),
+            (('--scenario', str(path), '--realtime', '--fault', 'stop:v00'),
+             'expected KIND:VEHICLE@AT')):
+        run = orchestrate.run(*args)
+        assert run.code == 2 and words in run.stderr, (args, run.stderr)
 
 
 def test_a_guidance_given_a_fleet_checks_it(tmp_path):

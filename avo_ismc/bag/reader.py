@@ -9,21 +9,24 @@ method; the nodes' parameters) comes from the bag's run metadata record
 Topics are routed by namespace: ``/<id>/...`` to vehicle ``<id>`` of a scenario that lists its
 vehicles, the rest (the obstacles, ``/clock``, the plant's ``/plant/status`` in lockstep) to the
 root; the root namespace is the single vehicle of a scenario that lists none. Rows are the
-stamps at which every vehicle has its ``odom`` (in lockstep, every step), and each topic is
-aligned on them by sample and hold: row k holds the latest message stamped at or before t_k (in
-lockstep, the one stamped t_k), and NaN before the first one.
+``odom`` stamps of the vehicle heard longest, from the first at which every vehicle has one (in
+lockstep every step, the same for all). Each vehicle's odometry is brought to a row along its
+velocity from its latest one (a realtime fleet's plants run on timers of their own), and every
+other topic is aligned by sample and hold: row k holds the latest message stamped at or before
+t_k (in lockstep, the one stamped t_k), and NaN before the first one.
 """
 
 from dataclasses import dataclass
 import glob
 import os
+from typing import Optional
 
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 import numpy as np
 import yaml
 
-from avo_ismc.bag.recording import recover_metadata, RUN_METADATA
+from avo_ismc.bag.recording import FAULTS_METADATA, recover_metadata, RUN_METADATA
 from avo_ismc.core.scenario import scenario_from_dict, SINGLE_VEHICLE_ID
 from avo_ismc.core.simulation import RunResult
 from avo_ismc.ros.inputs import deadlines
@@ -51,13 +54,15 @@ class Recording:
 
     ``run``: the run metadata record; ``counts``: messages per topic; ``metadata``: rosbag2's
     metadata.yaml; ``deadlines`` (realtime runs): per node, the figures of
-    :func:`avo_ismc.ros.inputs.deadlines.replay` of its outputs.
+    :func:`avo_ismc.ros.inputs.deadlines.replay` of its outputs; ``faults``: what
+    :func:`read_faults` gives (None: no fault rehearsed).
     """
 
     run: dict
     counts: dict
     metadata: dict
     deadlines: dict
+    faults: Optional[dict] = None
 
 
 def mcap_files(bag_dir):
@@ -81,20 +86,41 @@ def iter_messages(bag_dir):
                 yield channel.topic, message.log_time, decoded
 
 
-def read_run_metadata(bag_dir) -> dict:
-    """Return the run metadata record of a bag (raises :class:`BagError` without one)."""
+def read_metadata(bag_dir, name):
+    """Return a bag's MCAP metadata record ``name`` (None without one)."""
     files, _ = mcap_files(bag_dir)
     for path in files:
         try:
             with open(path, 'rb') as f:
                 for record in make_reader(f).iter_metadata():
-                    if record.name == RUN_METADATA:
+                    if record.name == name:
                         return dict(record.metadata)
         except Exception:       # noqa: S110 (no summary: a killed recorder; read it as a stream)
             pass
-        found = recover_metadata(path).get(RUN_METADATA)
+        found = recover_metadata(path).get(name)
         if found is not None:
             return found
+    return None
+
+
+def read_faults(bag_dir):
+    """
+    Return the faults a run rehearsed (``orchestrator --fault``), or None.
+
+    ``{'events': [[seconds of the run, what happened]], 'lost': {vehicle: why}}``.
+    """
+    record = read_metadata(bag_dir, FAULTS_METADATA)
+    if record is None:
+        return None
+    return {key: yaml.safe_load(record.get(key, '')) or empty
+            for key, empty in (('events', []), ('lost', {}))}
+
+
+def read_run_metadata(bag_dir) -> dict:
+    """Return the run metadata record of a bag (raises :class:`BagError` without one)."""
+    found = read_metadata(bag_dir, RUN_METADATA)
+    if found is not None:
+        return found
     raise BagError(f'{bag_dir}: no {RUN_METADATA!r} metadata record: not a bag recorded by '
                    'the avo_ismc orchestrator')
 
@@ -197,6 +223,40 @@ def _rows(t_ns, table, width=3):
     return out
 
 
+def _row_stamps(odoms):
+    """
+    Return the rows' stamps: the odometry stamps of the vehicle heard longest.
+
+    Of the vehicle whose last odometry is the latest (the first listed on ties), from the first
+    stamp at which every vehicle has odometry. In lockstep, and for one vehicle, these are every
+    vehicle's stamps; in a realtime fleet the plants run on timers of their own.
+    """
+    if not all(odoms):
+        return np.zeros(0, dtype=np.int64)
+    longest = max(range(len(odoms)), key=lambda i: (max(odoms[i]), -i))
+    first = max(min(table) for table in odoms)
+    return np.array(sorted(t for t in odoms[longest] if t >= first), dtype=np.int64)
+
+
+def _odom_rows(t_ns, odom, dt_ns):
+    """
+    Rows (K+1, 3) of position and velocity of one vehicle at the stamps ``t_ns``.
+
+    Each row takes the latest odometry stamped at or before t_k and moves it on at its velocity
+    to t_k, if that odometry is at most two periods older (a plant on a timer of its own, as in
+    a realtime fleet); an older one is held (a vehicle no longer heard). At its own stamps,
+    the row is the odometry itself.
+    """
+    stamps = np.array(sorted(odom), dtype=np.int64)
+    table = np.array([odom[t] for t in stamps], dtype=float).reshape(len(stamps), 2, 3)
+    idx = np.searchsorted(stamps, t_ns, side='right') - 1
+    pos, vel = table[idx, 0], table[idx, 1]
+    ahead = t_ns - stamps[idx]
+    moving = (ahead > 0) & (ahead <= 2 * dt_ns)
+    pos[moving] += vel[moving] * (ahead[moving] * 1e-9)[:, None]
+    return pos, vel
+
+
 def _named_rows(t_ns, obstacles, ids):
     """Rows (K+1, M, 3) of positions and velocities from {stamp: {name: (p, v)}}."""
     pos = np.full((len(t_ns), len(ids), 3), np.nan)
@@ -278,8 +338,8 @@ def read_run(bag_dir) -> RunResult:
         series, key = route[topic]
         if key is not None:
             series.take(key, msg)
-    t_ns = np.array(sorted(set.intersection(*(set(per[vid].odom) for vid in ids))),
-                    dtype=np.int64)
+    dt_ns = int(round(scenario.params.simulation.dt_s * 1e9))
+    t_ns = _row_stamps([per[vid].odom for vid in ids])
 
     def stack(fn, width=3):
         return np.stack([fn(per[vid]) for vid in ids], axis=1).reshape(len(t_ns), len(ids),
@@ -294,17 +354,19 @@ def read_run(bag_dir) -> RunResult:
     else:
         pos, vel = _named_rows(t_ns, root.obstacles, obstacle_ids)
     _, meta = mcap_files(bag_dir)
-    start_ns = root.start_ns if root.start_ns is not None else (
-        int(t_ns[0]) if len(t_ns) else 0)
+    # the start: the plant's, or in a realtime fleet the first plant's
+    starts = [s.start_ns for s in per.values() if s.start_ns is not None]
+    start_ns = min(starts) if starts else (int(t_ns[0]) if len(t_ns) else 0)
     realtime = run.get('mode') == 'realtime'
     target = np.array([v.target_position_m for v in vehicles], dtype=float)
-    r = stack(lambda s: np.array([s.odom[k][0] for k in t_ns], dtype=float))
+    states = [_odom_rows(t_ns, per[vid].odom, dt_ns) for vid in ids]
+    r = np.stack([p for p, _ in states], axis=1).reshape(len(t_ns), len(ids), 3)
     tol = scenario.params.simulation.target_tolerance_m
     method = run.get('method')
     return RunResult(
         scenario=scenario, methods=tuple(v.method or method for v in vehicles), ids=tuple(ids),
         t_ns=t_ns, t=(t_ns - start_ns) / 1e9, r=r,
-        v=stack(lambda s: np.array([s.odom[k][1] for k in t_ns], dtype=float)),
+        v=np.stack([v for _, v in states], axis=1).reshape(len(t_ns), len(ids), 3),
         v_bar=vectors('cmd_vel'), v_bar_dot=vectors('cmd_accel'), v_check=vectors('target_vel'),
         v_pref=np.full((len(t_ns), len(ids), 3), np.nan), u=vectors('wrench'),
         d=vectors('disturbance'),
@@ -317,23 +379,32 @@ def read_run(bag_dir) -> RunResult:
         radius=np.array([v.radius_m for v in vehicles], dtype=float), target=target,
         reached=bool((np.linalg.norm(r - target[None], axis=-1) <= tol).all(axis=1).any()),
         recording=Recording(run, counts, meta,
-                            _deadlines(root, run, start_ns) if realtime else {}))
+                            _deadlines(per, ids, root, run, start_ns) if realtime else {},
+                            read_faults(bag_dir)))
 
 
-def _deadlines(series, run, start_ns):
-    """Per node, the deadline figures of its outputs from the start of a realtime run."""
+def _deadlines(per, ids, root, run, start_ns):
+    """
+    Per node, the deadline figures of its outputs from the start of a realtime run.
+
+    Keyed by node name; in a fleet each vehicle's nodes are keyed ``<id>/<node>``.
+    """
     params = yaml.safe_load(run.get('node_parameters', '{}')) or {}
 
     def period(node, key='rate_hz'):
         values = params.get(node, {})
         return values['dt_s'] if key == 'dt_s' else 1.0 / values.get(key, 100.0)
 
-    out = {'plant_simulator': deadlines.replay(
-        [t for t in series.odom if t >= start_ns], period('plant_simulator', 'dt_s')),
-        'obstacle_publisher': deadlines.replay(
-            [t for t in series.clouds if t >= start_ns], period('obstacle_publisher'))}
-    for node, rows in series.outputs.items():
-        rows = [row for row in rows if row[0] >= start_ns]
-        stamps, fresh, latency = zip(*rows) if rows else ((), (), ())
-        out[node] = deadlines.replay(stamps, period(node), fresh, latency)
+    publisher = '/obstacle_publisher' if '/obstacle_publisher' in params else 'obstacle_publisher'
+    out = {'obstacle_publisher': deadlines.replay([t for t in root.clouds if t >= start_ns],
+                                                  period(publisher))}
+    for vid in ids:
+        series = per[vid]
+        key, full = ('', '') if series is root else (f'{vid}/', f'/{vid}/')
+        out[key + 'plant_simulator'] = deadlines.replay(
+            [t for t in series.odom if t >= start_ns], period(full + 'plant_simulator', 'dt_s'))
+        for node, rows in series.outputs.items():
+            rows = [row for row in rows if row[0] >= start_ns]
+            stamps, fresh, latency = zip(*rows) if rows else ((), (), ())
+            out[key + node] = deadlines.replay(stamps, period(full + node), fresh, latency)
     return out

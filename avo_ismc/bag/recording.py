@@ -45,6 +45,8 @@ PRIMITIVES = {'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'in
 SEPARATOR = '=' * 80
 ROSBAG2_VERSION = 9
 RUN_METADATA = 'avo_ismc.run'
+#: the MCAP metadata record of the faults a run rehearsed (``events``, ``lost``: YAML)
+FAULTS_METADATA = 'avo_ismc.faults'
 
 
 def interface_share_dirs():

@@ -8,15 +8,19 @@ recording and the read-back (:func:`avo_ismc.bag.reader.read_run`) are the same 
 
 * :class:`OneVehicle`: the four nodes in the root namespace, one process each; the plant owns
   ``/clock`` and the run (lockstep or realtime).
-* :class:`Fleet` (lockstep): each vehicle's plant, guidance and controller under ``/<id>``
-  with the parameters of :func:`~avo_ismc.ros.orchestration.run_config.fleet_node_parameters`; one
-  obstacle publisher and the lockstep stepper (the run's ``/clock`` and end) serve them all.
+* :class:`Fleet`: each vehicle's plant, guidance and controller under ``/<id>`` with the
+  parameters of :func:`~avo_ismc.ros.orchestration.run_config.fleet_node_parameters`; one
+  obstacle publisher serves them all, and in lockstep the lockstep stepper (the run's
+  ``/clock`` and end). In realtime each plant runs on its own timer from its own ``~/start``.
   ``processes``: ``node``, every node its own process (3 V + 2); ``vehicle``, one process per
-  vehicle with its three nodes in one executor (:mod:`avo_ismc.ros.nodes.vehicle_process`), V + 2.
+  vehicle with its three nodes in one executor (:mod:`avo_ismc.ros.nodes.vehicle_process`), V + 2;
+  ``host``, as ``vehicle``, each vehicle's process on a host of its own
+  (:mod:`avo_ismc.ros.orchestration.hosts`).
 """
 
 import sys
 
+from avo_ismc.ros.orchestration.hosts import Hosts
 from avo_ismc.ros.orchestration.recorder import Recorder, StepProgress
 from avo_ismc.ros.orchestration.run_config import (fleet_node_parameters, fleet_params_file,
                                                    node_parameters, params_file, RunConfig)
@@ -34,8 +38,19 @@ VEHICLE_MODULE = 'avo_ismc.ros.nodes.vehicle_process'
 class OneVehicle:
     """The four nodes of one vehicle in the root namespace (module docstring)."""
 
+    #: the network hosts of the vehicles (:class:`~avo_ismc.ros.orchestration.hosts.Hosts`)
+    hosts = None
+
     def __init__(self, config: RunConfig):
         self.config = config
+
+    def vehicle_of(self, child_name):
+        """Return the vehicle of a child process whose loss the run survives (None: none)."""
+        return None
+
+    def enter(self, child_name):
+        """Return what a child calls to enter its host before it runs (None: stay here)."""
+        return None
 
     def describe(self) -> str:
         """Name the vehicles, for the run's first line."""
@@ -64,7 +79,17 @@ class OneVehicle:
 
 
 class Fleet(OneVehicle):
-    """Several vehicles under their namespaces, stepped together (module docstring)."""
+    """Several vehicles under their namespaces (module docstring)."""
+
+    def __init__(self, config: RunConfig):
+        super().__init__(config)
+        if config.processes == 'host':
+            self.hosts = Hosts(self.ids())
+
+    def enter(self, child_name):
+        """Return the ``preexec_fn`` that moves a vehicle's process onto its host (or None)."""
+        vid = self.vehicle_of(child_name)
+        return None if self.hosts is None or vid is None else self.hosts.preexec(vid)
 
     def describe(self):
         """Name the vehicles and the process layout."""
@@ -83,18 +108,38 @@ class Fleet(OneVehicle):
         return [v.id for v in self.config.scenario.vehicles]
 
     def recorder(self, writer, parameters):
-        """Return the recorder of the fleet's graph; a step holds every vehicle's topics."""
-        sc = self.config.scenario
-        first = sc.vehicles[0].id
+        """
+        Return the recorder of the fleet's graph.
+
+        Lockstep: a step holds every vehicle's topics; the stepper starts and ends the run.
+        Realtime: every plant starts on its ``~/start``, and the run ends once every plant has
+        reached its target (or the time limit).
+        """
+        sc, ids = self.config.scenario, self.ids()
+        graph = interface.fleet_graph(ids, self.config.realtime)
+        if self.config.realtime:
+            return Recorder(writer, True, None, graph=graph,
+                            starters=[(interface.ROOT + vid, interface.PLANT) for vid in ids],
+                            finishers=[self.status_topic(vid) for vid in ids])
         # the periods of the periodic topics, from one vehicle's nodes and the shared ones
-        by_node = {name: parameters[f'/{first}/{name}'] for name in VEHICLE_NODES}
+        by_node = {name: parameters[f'/{ids[0]}/{name}'] for name in VEHICLE_NODES}
         by_node[OBSTACLES] = parameters[f'/{OBSTACLES}']
         progress = StepProgress(sc.params.simulation.dt_s,
                                 interface.topic_periods(by_node, len(sc.obstacles)),
                                 len(sc.obstacles), n_vehicles=len(sc.vehicles),
                                 lookahead_steps=by_node[OBSTACLES]['lookahead_steps'])
-        return Recorder(writer, False, progress, graph=interface.fleet_graph(self.ids()),
-                        starter=(interface.ROOT, STEPPER))
+        return Recorder(writer, False, progress, graph=graph,
+                        starters=[(interface.ROOT, STEPPER)])
+
+    @staticmethod
+    def status_topic(vid):
+        """Return the full name of vehicle ``vid``'s ``plant/status``."""
+        return interface.vehicle_topic_name('plant_status', vid)
+
+    def vehicle_of(self, child_name):
+        """Return the vehicle id of a child process (None: a shared node)."""
+        head = child_name.strip('/').split('/')[0]
+        return head if head in self.ids() else None
 
     def commands(self, params_path):
         """Return the commands of the shared nodes, then each vehicle's process or nodes."""
@@ -102,15 +147,19 @@ class Fleet(OneVehicle):
         # the vehicles' nodes take the shared obstacle topics from the root namespace
         shared = [arg for t in interface.TOPICS if t.publisher == OBSTACLES
                   for arg in ('-r', f'{t.name}:=/{t.name}')]
+        shared_nodes = (OBSTACLES,) if self.config.realtime else (OBSTACLES, STEPPER)
         out = {f'/{name}': [sys.executable, '-m', NODE_MODULES[name]] + tail
-               for name in (OBSTACLES, STEPPER)}
+               for name in shared_nodes}
+        if self.config.realtime:        # the obstacles start with the first vehicle
+            out[f'/{OBSTACLES}'] += ['-r', f'{interface.topic("plant_status").name}:='
+                                     f'{self.status_topic(self.ids()[0])}']
         for vid in self.ids():
-            if self.config.processes == 'vehicle':
-                out[f'/{vid}'] = [sys.executable, '-m', VEHICLE_MODULE, vid] + tail + shared
-            else:
+            if self.config.processes == 'node':
                 for name in VEHICLE_NODES:
                     out[f'/{vid}/{name}'] = ([sys.executable, '-m', NODE_MODULES[name]] + tail
                                              + ['-r', f'__ns:=/{vid}'] + shared)
+            else:
+                out[f'/{vid}'] = [sys.executable, '-m', VEHICLE_MODULE, vid] + tail + shared
         return out
 
 

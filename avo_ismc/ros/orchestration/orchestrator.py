@@ -6,10 +6,14 @@
     orchestrator --method {ismc,avo} [--scenario FILE] [--seed N] [--output DIR]
                  [--time-limit S] [--realtime] [--domain-id N]
                  [--discovery-range {localhost,subnet}] [--waypoints FILE]
-                 [--force-limit FX FY FZ] [--processes {node,vehicle}]
+                 [--force-limit FX FY FZ] [--processes {node,vehicle,host}]
+                 [--fault KIND:VEHICLE@AT[+FOR] ...]
 
-A scenario with ``vehicles`` runs every vehicle's nodes in its namespace, in lockstep
-(:class:`avo_ismc.ros.orchestration.layout.Fleet`).
+A scenario with ``vehicles`` runs every vehicle's nodes in its namespace, in lockstep or in
+realtime (:class:`avo_ismc.ros.orchestration.layout.Fleet`); ``--processes host`` puts each
+vehicle on a network host of its own (:mod:`avo_ismc.ros.orchestration.hosts`, needs root), and
+``--fault`` rehearses a link cut, a stopped or a killed vehicle
+(:mod:`avo_ismc.ros.orchestration.faults`).
 
 A thin command over :func:`avo_ismc.ros.orchestration.run.run`, which documents what a run does.
 The last line printed is ``bag: <bag directory>``. The exit code is 0 for a complete run, 1 if a
@@ -24,6 +28,7 @@ import sys
 
 from avo_ismc.core.method import METHOD_NAMES
 from avo_ismc.core.scenario import load_scenario, ScenarioError
+from avo_ismc.ros.orchestration.faults import parse_fault
 from avo_ismc.ros.orchestration.run_config import (DISCOVERY_RANGES, load_waypoints,
                                                    PROCESS_LAYOUTS, RunConfig,
                                                    write_default_params)
@@ -58,7 +63,13 @@ def build_parser():
                    help="the controller's per-axis actuator bound [N] (0: none on that axis)")
     p.add_argument('--processes', choices=PROCESS_LAYOUTS, default='node',
                    help='with several vehicles: node (default), every node its own process; '
-                   "vehicle, each vehicle's three nodes in one process and executor")
+                   "vehicle, each vehicle's three nodes in one process and executor; host, as "
+                   'vehicle, each vehicle in a network namespace of its own on one bridge '
+                   '(needs root)')
+    p.add_argument('--fault', action='append', default=[], metavar='KIND:VEHICLE@AT[+FOR]',
+                   help='realtime fleet: at AT s of the run, cut VEHICLE\'s link (cut, host '
+                   'layout), stop its process (stop) for FOR s, or kill it (kill); repeatable, '
+                   'e.g. cut:uav2@3+1 stop:uav1@4+0.5 kill:uav3@5')
     return p
 
 
@@ -74,11 +85,18 @@ def config_from_args(args) -> RunConfig:
                          f'{REQUESTABLE_DOMAINS.stop - 1}, got {args.domain_id}')
     if args.seed is not None and args.seed < 0:
         raise ValueError('--seed must be >= 0')
+    if args.processes == 'host':
+        from avo_ismc.ros.orchestration.hosts import HostError, require_root
+        try:
+            require_root()
+        except HostError as exc:
+            raise ValueError(str(exc)) from None
     try:
         scenario = load_scenario(args.scenario)
     except ScenarioError as exc:
         raise ValueError(str(exc)) from None
     waypoints = load_waypoints(args.waypoints) if args.waypoints else ()
+    faults = tuple(parse_fault(text) for text in args.fault)
     if waypoints:       # the run ends at the last one: that is the plant's target
         scenario = dataclasses.replace(scenario, target_position_m=waypoints[-1])
     if args.seed is not None:
@@ -91,7 +109,7 @@ def config_from_args(args) -> RunConfig:
                      force_limit_n=tuple(args.force_limit) if args.force_limit else None,
                      domain_id=args.domain_id, output_dir=args.output,
                      processes=args.processes, discovery_range=args.discovery_range,
-                     waypoints=waypoints)
+                     waypoints=waypoints, faults=faults)
 
 
 def main(argv=None):

@@ -7,8 +7,10 @@ The orchestrator's recorder: every recorded topic of the interface, raw, into th
 * :class:`Recorder` is the node. It subscribes to every recorded topic with the topic's own QoS
   and writes the CDR bytes as received, with log time = the message's stamp. In lockstep it
   publishes its progress on ``recorder/progress``, which keeps the plant within a few steps
-  (the plant's ``recorder_window_steps``). It learns that the run is over from the plant's
-  ``plant/status``, stamped with the final state.
+  (the plant's ``recorder_window_steps``). It learns that the run is over from the
+  ``plant/status`` of the nodes that end it (its ``finishers``), stamped with the final state:
+  the plant of one vehicle, the lockstep stepper of a fleet, or every plant of a realtime
+  fleet (each vehicle flies on to the end; a vehicle lost on the way no longer counts).
 """
 
 import struct
@@ -19,7 +21,7 @@ from avo_ismc.ros.wire import interface
 from avo_ismc.ros.wire.node_config import RECORDER
 
 COUNTED_RATES = ('step', 'periodic', 'per_obstacle')
-#: the run's status: the plant's in a single run, the lockstep stepper's in a fleet
+#: the run's status: the plant's in a single run, the lockstep stepper's in a lockstep fleet
 RUN_STATUS = '/' + interface.topic('plant_status').name
 
 
@@ -100,12 +102,13 @@ class Recorder:
 
     ``progress`` is a :class:`StepProgress` in lockstep, None in realtime. ``graph`` is the
     run's graph (:func:`~avo_ismc.ros.wire.interface.single_graph` by default, or
-    :func:`~avo_ismc.ros.wire.interface.fleet_graph`); ``starter`` the node whose ``~/start``
-    begins the run, and which waits on ``recorder/progress``.
+    :func:`~avo_ismc.ros.wire.interface.fleet_graph`); ``starters`` the nodes whose ``~/start``
+    begins the run (in lockstep one, which waits on ``recorder/progress``); ``finishers`` the
+    full names of the ``plant/status`` topics that end it once every one has said finished.
     """
 
     def __init__(self, writer, realtime, progress=None, graph=None,
-                 starter=(interface.ROOT, interface.PLANT)):
+                 starters=((interface.ROOT, interface.PLANT),), finishers=(RUN_STATUS,)):
         from rclpy.node import Node
         from rclpy.serialization import deserialize_message
         from std_srvs.srv import Trigger
@@ -115,12 +118,15 @@ class Recorder:
         self.node = Node(RECORDER, parameter_overrides=[])
         self.writer, self.realtime, self.progress = writer, realtime, progress
         self.final_ns = None
+        self.finishers = tuple(finishers)
+        self.finished = {}              # finisher -> the stamp of its final state
+        self.lost = set()               # finishers that no longer count (their vehicle is lost)
         self.first_odom_ns = None
         self.last_stamp_ns = None
         self.on_odom = None             # a hook on each recorded odometry: (t_ns, CDR bytes)
         self.last_message_s = time.monotonic()
         self.graph = interface.single_graph(realtime) if graph is None else graph
-        self.starter = starter
+        self.starters = tuple(starters)
         self.subscriptions = {}
         recorded = [(edge.full_name, edge.topic) for edge in self.graph
                     if interface.is_recorded(edge.topic, realtime)]
@@ -144,9 +150,9 @@ class Recorder:
         self.progress_pub = (None if realtime else self.node.create_publisher(
             message_class(progress_topic.type_name), progress_topic.name,
             qos_profile(progress_topic.qos)))
-        namespace, name = starter
-        self.start_client = self.node.create_client(Trigger,
-                                                    f'{namespace.rstrip("/")}/{name}/start')
+        self.start_clients = [self.node.create_client(Trigger,
+                                                      f'{namespace.rstrip("/")}/{name}/start')
+                              for namespace, name in self.starters]
 
     def _record(self, full, topic, data):
         t_ns = stamp_from_cdr(data, topic.stamp)
@@ -162,19 +168,32 @@ class Recorder:
                 self.first_odom_ns = t_ns
             if self.on_odom is not None:
                 self.on_odom(t_ns, data)
-        elif full == RUN_STATUS:        # a fleet's vehicles have their own, not the run's
-            self._on_plant_status(t_ns, self._status(data))
+        elif full in self.finishers:
+            self._on_plant_status(full, t_ns, self._status(data))
         if self.progress is not None and topic.rate in COUNTED_RATES:
             advanced = self.progress.record(t_ns)
             if advanced is not None:
                 self.progress_pub.publish(self._clock(advanced))
 
-    def _on_plant_status(self, t_ns, msg):
+    def _on_plant_status(self, full, t_ns, msg):
         values = {kv.key: kv.value for kv in msg.status[0].values} if msg.status else {}
-        if values.get('finished') == 'true' and self.final_ns is None:
-            self.final_ns = t_ns
-            if self.progress is not None:
-                self.progress.final_ns = t_ns
+        if values.get('finished') == 'true':
+            self.finished.setdefault(full, t_ns)
+            self._check_final()
+
+    def lose(self, finisher):
+        """Stop waiting for ``finisher`` (its vehicle is lost); the others still end the run."""
+        self.lost.add(finisher)
+        self._check_final()
+
+    def _check_final(self):
+        waited = [f for f in self.finishers if f not in self.lost]
+        if self.final_ns is not None or not waited or any(f not in self.finished
+                                                          for f in waited):
+            return
+        self.final_ns = max(self.finished[f] for f in waited)
+        if self.progress is not None:
+            self.progress.final_ns = self.final_ns
 
     def done(self):
         """Whether the plant has finished and (lockstep) the final step is all recorded."""
@@ -205,8 +224,9 @@ class Recorder:
         if not self.realtime:
             progress = interface.topic('recorder_progress')
             full = node.resolve_topic_name(progress.name)
-            if self.starter not in nodes(node.get_subscriptions_info_by_topic(full)):
-                missing.append(f'{full} -> {label(self.starter)}')
+            starter = self.starters[0]
+            if starter not in nodes(node.get_subscriptions_info_by_topic(full)):
+                missing.append(f'{full} -> {label(starter)}')
         return missing
 
     def seconds_since_message(self):

@@ -31,7 +31,11 @@ def _latency(figures):
 
 def deadline_lines(deadlines):
     """Return each node's rate, missed periods and p99 latency, then the verdict."""
-    nodes = [n for n in NODE_ORDER if n in deadlines]
+    def order(name):        # a fleet's are '<id>/<node>': by vehicle, then along the chain
+        vehicle, _, node = name.rpartition('/')
+        return (vehicle, NODE_ORDER.index(node) if node in NODE_ORDER else len(NODE_ORDER))
+
+    nodes = sorted(deadlines, key=order)
     lines = [f'  {name:<22}: {f["rate_hz"]:.1f} Hz, {f["missed"]} of {f["outputs"] + f["late"]} '
              f'periods missed ({f["miss_pct"]:.1f} %: {f["late"]} late, {f["stale"]} from '
              f'stale inputs){_latency(f)}' for name, f in ((n, deadlines[n]) for n in nodes)]

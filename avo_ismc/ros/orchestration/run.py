@@ -32,12 +32,14 @@ from typing import Optional
 import yaml
 
 from avo_ismc import __version__
-from avo_ismc.bag.recording import BagWriter, RUN_METADATA
+from avo_ismc.bag.recording import BagWriter, FAULTS_METADATA, RUN_METADATA
 from avo_ismc.core.method import get_method
 from avo_ismc.core.metrics import format_summary, RunSummary, summarize
 from avo_ismc.core.scenario import save_scenario, scenario_to_dict
 from avo_ismc.ros.nodes.common import make_executor, spin_for
 from avo_ismc.ros.orchestration import report
+from avo_ismc.ros.orchestration.faults import FaultPlan
+from avo_ismc.ros.orchestration.hosts import ENVIRONMENT as HOST_ENVIRONMENT
 from avo_ismc.ros.orchestration.layout import layout_for
 from avo_ismc.ros.orchestration.run_config import run_directory, RunConfig
 from avo_ismc.ros.orchestration.supervisor import (acquire_domain_id, check_children, Child,
@@ -82,6 +84,11 @@ class Run:
         self.children = []
         self.wall_started = self.wall_ended = time.monotonic()
         self.cpu_s = None
+        self.hosts = self.layout.hosts       # network hosts of the vehicles, or None
+        self.faults = None                   # the FaultPlan of a run that rehearses faults
+        self.lost = {}                       # vehicle id -> why it was lost
+        self._gone = set()                   # the children whose exit is accounted for
+        self.counts = {}                     # messages recorded per topic
 
     def _print(self, text, err=False):
         print(text, file=self.err if err else self.out, flush=True)
@@ -93,8 +100,41 @@ class Run:
         os.environ['ROS_DOMAIN_ID'] = str(domain_id)
         discovery = config.discovery_range.upper()
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery
+        if self.hosts is not None:
+            os.environ.update(HOST_ENVIRONMENT)
+            discovery = os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']
         bag_dir = run_directory(config, domain_id)
         os.makedirs(config.output_dir, exist_ok=True)
+        try:
+            if self.hosts is not None:
+                self.hosts.create()
+            failure = self._write(bag_dir, domain_id, discovery)
+        finally:
+            if self.hosts is not None:
+                self.hosts.remove()
+        self.interrupts.release()       # the bag is closed: Ctrl-C may interrupt from here on
+        if self.interrupts.kill:
+            failure = KILLED
+        if failure == KILLED:
+            self._print(f'run failed: {failure}', err=True)
+            self._print(f'bag: {bag_dir}')
+            return RunOutcome(130, bag_dir, failure, None)
+        if self.interrupts.stop and failure is None:
+            failure = 'interrupted'
+        if self.lost and failure is None:
+            failure = 'lost ' + '; '.join(f'{v} ({why})' for v, why in self.lost.items())
+        summary = self._report(bag_dir)
+        counts = self.counts
+        self._print(f'recorded {sum(counts.values())} messages: '
+                    + ', '.join(f'{k} {v}' for k, v in counts.items()))
+        if failure:
+            self._print(f'run failed: {failure}', err=True)
+        self._print(f'bag: {bag_dir}')
+        return RunOutcome(1 if failure else 0, bag_dir, failure, summary, self.cpu_s)
+
+    def _write(self, bag_dir, domain_id, discovery):
+        """Record the run into its bag directory; return the failure (None: complete)."""
+        config = self.config
         with BagWriter(bag_dir) as writer:
             scenario_copy = os.path.join(bag_dir, 'scenario.yaml')
             save_scenario(config.scenario, scenario_copy,
@@ -107,27 +147,22 @@ class Run:
             self._print(f'run: {get_method(config.method).label}, {self.layout.describe()}, '
                         f'{len(config.scenario.obstacles)} obstacles, {config.mode}, '
                         f'ROS_DOMAIN_ID={domain_id}')
-            self._print(f'watch it from another terminal: export ROS_DOMAIN_ID={domain_id} '
-                        f'ROS_AUTOMATIC_DISCOVERY_RANGE={discovery}'
+            watch = f'ROS_DOMAIN_ID={domain_id} ROS_AUTOMATIC_DISCOVERY_RANGE={discovery}'
+            if self.hosts is not None:      # only from the ground station's host
+                watch = (f'sudo ip netns exec {self.hosts.ground} env {watch} '
+                         f'FASTDDS_BUILTIN_TRANSPORTS=UDPv4 ros2 topic list')
+            else:
+                watch = f'export {watch}'
+            self._print(f'watch it from another terminal: {watch}'
                         + ('' if config.realtime else '; its clock is /clock (use_sim_time)'))
             failure = self._record(writer, bag_dir, parameters, params_path, domain_id)
-        self.interrupts.release()       # the bag is closed: Ctrl-C may interrupt from here on
-        if self.interrupts.kill:
-            failure = KILLED
-        if failure == KILLED:
-            self._print(f'run failed: {failure}', err=True)
-            self._print(f'bag: {bag_dir}')
-            return RunOutcome(130, bag_dir, failure, None)
-        if self.interrupts.stop and failure is None:
-            failure = 'interrupted'
-        summary = self._report(bag_dir)
-        counts = writer.counts()
-        self._print(f'recorded {writer.message_count} messages: '
-                    + ', '.join(f'{k} {v}' for k, v in counts.items()))
-        if failure:
-            self._print(f'run failed: {failure}', err=True)
-        self._print(f'bag: {bag_dir}')
-        return RunOutcome(1 if failure else 0, bag_dir, failure, summary, self.cpu_s)
+            if self.faults is not None and self.faults.events:
+                writer.add_metadata(FAULTS_METADATA, {
+                    'events': yaml.safe_dump([[round(t, 3), text]
+                                              for t, text in self.faults.events]),
+                    'lost': yaml.safe_dump(self.lost)})
+            self.counts = writer.counts()
+        return failure
 
     def _report(self, bag_dir):
         """Print the summary read back from the bag; return it (None if unreadable)."""
@@ -143,12 +178,18 @@ class Run:
             self._print(report.cpu_line(self.cpu_s, config.realtime, summary.steps, wall))
             for line in report.deadline_lines(rec.recording.deadlines):
                 self._print(line)
+        for t, text in self.faults.events if self.faults is not None else ():
+            self._print(f'  fault at {t:6.2f} s     : {text}')
+        for vid, why in self.lost.items():
+            self._print(f'  lost                  : {vid}: {why}')
         return summary
 
     # ------------------------------------------------------------------ the run
     def _record(self, writer, bag_dir, parameters, params_path, domain_id):
         import rclpy
         from rclpy.signals import SignalHandlerOptions
+        if self.hosts is not None:      # the recorder is on the ground station's host
+            self.hosts.enter_ground()
         rclpy.init(domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
         recorder = executor = None
         try:
@@ -166,6 +207,8 @@ class Run:
             return str(exc)
         finally:
             self.wall_ended = time.monotonic()
+            if self.faults is not None:
+                self.faults.restore()   # a stopped vehicle continues, to stop on SIGINT
             if self.interrupts.stop and not self.interrupts.kill:
                 self._print(f'interrupted: stopping the nodes (SIGINT, SIGTERM after '
                             f'{STOP_TIMEOUTS_S[0]:.0f} s); a second Ctrl-C kills them at once',
@@ -180,6 +223,8 @@ class Run:
             if recorder is not None:
                 recorder.destroy()
             rclpy.try_shutdown()
+            if self.hosts is not None:
+                self.hosts.leave_ground()
 
     def _start_children(self, bag_dir, params_path):
         log_dir = os.path.join(bag_dir, 'logs')
@@ -187,7 +232,39 @@ class Run:
         env = dict(os.environ)
         for name, cmd in self.layout.commands(params_path).items():
             log = os.path.join(log_dir, name.strip('/').replace('/', '.') + '.log')
-            self.children.append(Child(name, cmd, env, log))
+            self.children.append(Child(name, cmd, env, log, self.layout.enter(name)))
+        if self.config.faults:
+            self.faults = FaultPlan(
+                self.config.faults, self._signal_vehicle,
+                self.hosts.set_link if self.hosts is not None else None)
+
+    def _signal_vehicle(self, vid, sig):
+        """Send ``sig`` to every process of vehicle ``vid``."""
+        for c in self.children:
+            if self.layout.vehicle_of(c.name) == vid:
+                c.signal(sig)
+
+    def _check_children(self, recorder=None):
+        """
+        Raise :class:`RunError` naming a child that has exited.
+
+        In a realtime fleet (with ``recorder``) a vehicle's dead process loses that vehicle
+        instead: the others fly on, and the run no longer waits for it.
+        """
+        for c in self.children:
+            if c.alive() or c.name in self._gone:
+                continue
+            vid = self.layout.vehicle_of(c.name) if recorder is not None else None
+            if vid is None or not self.config.realtime:
+                check_children([c])
+            self._gone.add(c.name)
+            if vid not in self.lost:
+                self.lost[vid] = f'node {c.name} died (exit code {c.proc.returncode})'
+                self._print(f'vehicle {vid} lost: {self.lost[vid]}; the others fly on',
+                            err=True)
+                recorder.lose(self.layout.status_topic(vid))
+        if recorder is not None and self.lost and len(self.lost) == len(self.layout.ids()):
+            raise RunError('every vehicle is lost: ' + '; '.join(self.lost.values()))
 
     def _spin_until(self, executor, ready, timeout_s, what):
         deadline = time.monotonic() + timeout_s
@@ -211,18 +288,22 @@ class Run:
         if not self._spin_until(executor, matched, MATCH_TIMEOUT_S,
                                 lambda: 'endpoints not matched: ' + ', '.join(missing)):
             return 'interrupted before the start'
-        # both modes start on the plant's ~/start once everything is matched
-        client = recorder.start_client
-        starter = recorder.starter[1]
-        if not self._spin_until(executor, client.service_is_ready, MATCH_TIMEOUT_S,
-                                f'{starter} start service not available'):
+        # both modes start on the ~/start of the starters (every plant of a realtime fleet,
+        # called together) once everything is matched
+        clients = recorder.start_clients
+        names = [f'{ns.rstrip("/")}/{name}' for ns, name in recorder.starters]
+        waiting = lambda: 'start service not available: ' + ', '.join(  # noqa: E731
+            n for n, c in zip(names, clients) if not c.service_is_ready())
+        if not self._spin_until(executor, lambda: all(c.service_is_ready() for c in clients),
+                                MATCH_TIMEOUT_S, waiting):
             return 'interrupted before the start'
-        future = client.call_async(Trigger.Request())
-        if not self._spin_until(executor, future.done, MATCH_TIMEOUT_S,
-                                f'no answer of the {starter} start service'):
+        futures = [c.call_async(Trigger.Request()) for c in clients]
+        if not self._spin_until(executor, lambda: all(f.done() for f in futures),
+                                MATCH_TIMEOUT_S, 'no answer of a start service'):
             return 'interrupted before the start'
-        if not future.result().success:
-            raise RunError(f'{starter} refused to start: {future.result().message}')
+        for name, future in zip(names, futures):
+            if not future.result().success:
+                raise RunError(f'{name} refused to start: {future.result().message}')
         self.wall_started = started = time.monotonic()
         recorder.last_message_s = started
         before = self._cpu()
@@ -244,8 +325,11 @@ class Run:
             spin_for(executor, SPIN_S)
             if self.interrupts.stop:
                 return None
-            check_children(self.children)
             now = time.monotonic()
+            if self.faults is not None:
+                for t, text in self.faults.poll(now - started):
+                    self._print(f'fault at {t:.2f} s: {text}')
+            self._check_children(recorder)
             if self.config.realtime and now - started >= self.config.time_limit:
                 return None
             if recorder.final_ns is not None:

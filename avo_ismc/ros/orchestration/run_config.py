@@ -17,6 +17,7 @@ import yaml
 from avo_ismc.core.method import get_method
 from avo_ismc.core.params import TaskParams
 from avo_ismc.core.scenario import Scenario
+from avo_ismc.ros.orchestration.faults import check_faults, Fault
 from avo_ismc.ros.wire.node_config import (CONTROLLER, ControllerNodeConfig, GUIDANCE,
                                            GuidanceNodeConfig, NODES, OBSTACLES,
                                            ObstacleNodeConfig, PLANT, PlantNodeConfig,
@@ -25,8 +26,8 @@ from avo_ismc.ros.wire.node_config import (CONTROLLER, ControllerNodeConfig, GUI
 RECORDER_WINDOW_STEPS = 5         # the plant never runs further ahead of the recorder
 #: the --discovery-range choices, as ROS_AUTOMATIC_DISCOVERY_RANGE values
 DISCOVERY_RANGES = ('localhost', 'subnet')
-#: how the nodes of a run of several vehicles are laid out in processes
-PROCESS_LAYOUTS = ('node', 'vehicle')
+#: how the nodes of a run of several vehicles are laid out in processes (and hosts)
+PROCESS_LAYOUTS = ('node', 'vehicle', 'host')
 
 
 @dataclass(frozen=True)
@@ -44,15 +45,15 @@ class RunConfig:
     processes: str = 'node'
     discovery_range: str = 'localhost'
     waypoints: Tuple[Tuple[float, float, float], ...] = ()
+    faults: Tuple[Fault, ...] = ()
 
     def __post_init__(self):
         get_method(self.method)         # raises ValueError naming the choices
+        check_faults(self.faults, [v.id for v in self.scenario.vehicles], self.realtime,
+                     self.processes)
         if self.processes not in PROCESS_LAYOUTS:
             raise ValueError(f'processes must be one of {PROCESS_LAYOUTS}, got '
                              f'{self.processes!r}')
-        if self.scenario.is_fleet and self.realtime:
-            raise ValueError('a scenario with several vehicles runs in lockstep only '
-                             '(no --realtime)')
         if self.discovery_range not in DISCOVERY_RANGES:
             raise ValueError(f'discovery_range must be one of {DISCOVERY_RANGES}, got '
                              f'{self.discovery_range!r}')
@@ -62,9 +63,9 @@ class RunConfig:
         if self.waypoints and tuple(self.scenario.target_position_m) != self.waypoints[-1]:
             raise ValueError("the scenario's target must be the last waypoint (the plant ends "
                              'the run there)')
-        if self.processes == 'vehicle' and not self.scenario.is_fleet:
-            raise ValueError("processes 'vehicle' needs a scenario with vehicles: a single "
-                             'vehicle runs its nodes in processes of their own')
+        if self.processes != 'node' and not self.scenario.is_fleet:
+            raise ValueError(f"processes {self.processes!r} needs a scenario with vehicles: a "
+                             'single vehicle runs its nodes in processes of their own')
 
     @property
     def mode(self) -> str:
@@ -123,15 +124,18 @@ def _node_values(name, groups, use_sim_time):
 
 def fleet_node_parameters(config: RunConfig, scenario_path: str):
     """
-    Return ``{full node name: {parameter: value}}`` of a lockstep run of several vehicles.
+    Return ``{full node name: {parameter: value}}`` of a run of several vehicles.
 
     Each vehicle's plant, guidance and controller under ``/<id>`` with its own task, radius
-    and method; the plants are fleet members and start by themselves; the guidance takes its
-    peers from the scenario copy. The obstacle publisher and the lockstep stepper sit in the
-    root namespace; the stepper starts on ``~/start`` and keeps within the recorder's window.
+    and method; the guidance takes its peers from the scenario copy. The obstacle publisher
+    sits in the root namespace. In lockstep the plants are fleet members, and the lockstep
+    stepper (root namespace) starts the run on ``~/start``, keeps within the recorder's window
+    and ends the run. In realtime there is no stepper: each plant runs on its own timer from
+    its own ``~/start``, and the obstacles start with the first vehicle's plant.
     """
     sc = config.scenario
     p = sc.params
+    mode, lockstep = config.mode, not config.realtime
     simulation = replace(p.simulation, t_final_s=config.time_limit)
     out = {}
     for spec in sc.fleet():
@@ -139,18 +143,20 @@ def fleet_node_parameters(config: RunConfig, scenario_path: str):
         groups = _vehicle_groups(
             config, method, replace(p.vehicle, radius_m=spec.radius_m),
             TaskParams(spec.start_position_m, spec.start_velocity_mps, spec.target_position_m),
-            PlantNodeConfig(mode='lockstep', fleet_member=True),
-            GuidanceNodeConfig(mode='lockstep', method=method, fleet_file=scenario_path,
+            PlantNodeConfig(mode=mode, fleet_member=lockstep, autostart=lockstep),
+            GuidanceNodeConfig(mode=mode, method=method, fleet_file=scenario_path,
                                vehicle_id=spec.id))
         for name, values in groups.items():
-            out[f'/{spec.id}/{name}'] = _node_values(name, values, True)
+            out[f'/{spec.id}/{name}'] = _node_values(name, values, lockstep)
     out[f'/{OBSTACLES}'] = _node_values(OBSTACLES, dict(
-        node=ObstacleNodeConfig(mode='lockstep', scenario_file=scenario_path),
-        simulation=simulation), True)
-    out[f'/{STEPPER}'] = _node_values(STEPPER, dict(
-        node=StepperNodeConfig(scenario_file=scenario_path, autostart=False,
-                               recorder_window_steps=RECORDER_WINDOW_STEPS),
-        simulation=simulation), True)
+        node=ObstacleNodeConfig(mode=mode, scenario_file=scenario_path,
+                                start_with_plant=not lockstep),
+        simulation=simulation), lockstep)
+    if lockstep:
+        out[f'/{STEPPER}'] = _node_values(STEPPER, dict(
+            node=StepperNodeConfig(scenario_file=scenario_path, autostart=False,
+                                   recorder_window_steps=RECORDER_WINDOW_STEPS),
+            simulation=simulation), True)
     return out
 
 

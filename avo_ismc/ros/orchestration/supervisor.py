@@ -127,7 +127,8 @@ def _die_with_parent():
 class Child:
     """One node process, its log file and its name."""
 
-    def __init__(self, name, cmd, env, log_path):
+    def __init__(self, name, cmd, env, log_path, enter=None):
+        """``enter``: a function the child calls before it executes ``cmd`` (its host)."""
         self.name = name
         self.log_path = log_path
         self._log = open(log_path, 'wb')
@@ -135,7 +136,8 @@ class Child:
         self.stopped_by = None
         self.proc = subprocess.Popen(cmd, env=env, stdout=self._log, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, start_new_session=True,
-                                     preexec_fn=_die_with_parent)
+                                     preexec_fn=_die_with_parent if enter is None
+                                     else lambda: (_die_with_parent(), enter()))
 
     def alive(self):
         """Whether the process still runs."""
@@ -146,7 +148,7 @@ class Child:
         return cpu_seconds(self.proc.pid)
 
     def signal(self, sig):
-        """Send ``sig`` if the process still runs."""
+        """Send ``sig`` if the process still runs (also used by the faults)."""
         try:
             self.proc.send_signal(sig)
         except ProcessLookupError:

@@ -285,27 +285,30 @@ def single_graph(realtime=False):
     return out
 
 
-def fleet_graph(ids):
+def fleet_graph(ids, realtime=False):
     """
-    Return the graph of a lockstep run of the vehicles ``ids``.
+    Return the graph of a run of the vehicles ``ids``.
 
     Each vehicle's topics are under ``/<id>``, with its own nodes as in a single run, and the
-    peers' guidance as subscribers of its ``peer_state``; the lockstep stepper publishes
-    ``/clock`` (to the obstacle publisher and every plant) and the run's ``/plant/status``, and
-    subscribes to every odom.
+    peers' guidance as subscribers of its ``peer_state``. In lockstep the lockstep stepper
+    publishes ``/clock`` (to the obstacle publisher and every plant) and the run's
+    ``/plant/status``, and subscribes to every odom. In realtime there is neither ``/clock`` nor
+    a stepper: the obstacle publisher starts with the first vehicle's ``plant/status``.
     """
     out = []
     for t in TOPICS:
-        if t.publisher not in NODES:
+        if t.publisher not in NODES or (realtime and t.lockstep_only):
             continue
         if is_vehicle_topic(t):
             for vid in ids:
                 ns = ROOT + vid
                 subs = [(ns, s) for s in t.subscribers if s in NODES]
-                if t.key == 'odom':
+                if t.key == 'odom' and not realtime:
                     subs.append((ROOT, STEPPER))
                 elif t.key == 'peer_state':
                     subs += [(ROOT + o, GUIDANCE) for o in ids if o != vid]
+                elif t.key == 'plant_status' and realtime and vid == ids[0]:
+                    subs.append((ROOT, OBSTACLES))
                 out.append(Edge(vehicle_topic_name(t.key, vid), t, (ns, t.publisher),
                                 tuple(subs)))
         elif t.key == 'clock':
@@ -314,6 +317,7 @@ def fleet_graph(ids):
         else:
             subs = tuple((ROOT + v, s) for v in ids for s in t.subscribers if s in NODES)
             out.append(Edge(ROOT + t.name, t, (ROOT, t.publisher), subs))
-    status = topic('plant_status')
-    out.append(Edge(ROOT + status.name, status, (ROOT, STEPPER), ()))
+    if not realtime:
+        status = topic('plant_status')
+        out.append(Edge(ROOT + status.name, status, (ROOT, STEPPER), ()))
     return out

@@ -1,0 +1,207 @@
+"""
+A fleet in real time: the run's pieces without ROS (layers 1-2), and a run across hosts (3-4).
+
+The run: three vehicles swap across a 4 m sphere, each ``vehicle_process`` on a network host of
+its own (``--processes host``: network namespaces on one bridge), with every fault of the
+orchestrator's ``--fault`` on the way: a link cut for 1 s, a process stopped for 0.5 s, and a
+vehicle killed. Read back by rosbags (an independent reader) and by the package's reader.
+"""
+
+import os
+import re
+import signal
+import subprocess
+
+import numpy as np
+import pytest
+
+from avo_ismc.bag.reader import _odom_rows, _row_stamps, read_run, read_run_metadata
+from avo_ismc.core.generators import antipodal
+from avo_ismc.core.scenario import load_scenario, save_scenario
+from avo_ismc.ros.orchestration import hosts
+from avo_ismc.ros.orchestration.faults import Fault, FaultPlan, parse_fault
+from avo_ismc.ros.orchestration.run_config import fleet_node_parameters, RunConfig
+from avo_ismc.ros.wire import interface
+import rosbag2_v9
+
+SWAP_RADIUS_M = 4.0
+DT_NS = 10_000_000
+ROOT = os.geteuid() == 0
+
+
+# ----------------------------------------------------------------------------- faults
+def test_faults_are_parsed_and_bad_ones_named():
+    assert parse_fault('cut:uav2@3+1') == Fault('cut', 'uav2', 3.0, 1.0)
+    assert parse_fault(' stop:v_1@0.5+0.25 ') == Fault('stop', 'v_1', 0.5, 0.25)
+    assert parse_fault('kill:uav3@4') == Fault('kill', 'uav3', 4.0, 0.0)
+    assert str(parse_fault('cut:uav2@3+1')) == 'cut:uav2@3+1'
+    for text, words in (('cut:uav2', 'expected KIND:VEHICLE@AT'), ('melt:uav2@3+1', 'kind'),
+                        ('cut:uav2@x+1', 'numbers'), ('stop:uav2@3', 'needs +FOR'),
+                        ('kill:uav2@3+1', 'no +FOR'), ('cut:uav2@-1+1', '>= 0'),
+                        ('cut:uav2@inf+1', 'finite')):
+        with pytest.raises(ValueError, match=re.escape(words)):
+            parse_fault(text)
+
+
+def test_a_fault_plan_applies_each_action_at_its_time_and_undoes_what_is_left():
+    signals, links = [], []
+    plan = FaultPlan([parse_fault('stop:b@1+0.5'), parse_fault('cut:a@0.5+2'),
+                      parse_fault('kill:c@1')],
+                     lambda v, sig: signals.append((v, sig)),
+                     lambda v, up: links.append((v, up)))
+    assert plan.poll(0.4) == [] and not signals and not links
+    assert [text for _, text in plan.poll(0.5)] == ['a: link cut']
+    assert [text for _, text in plan.poll(1.2)] == ['b: stopped (SIGSTOP)', 'c: killed (SIGKILL)']
+    assert [text for _, text in plan.poll(1.5)] == ['b: continued (SIGCONT)']
+    assert signals == [('b', signal.SIGSTOP), ('c', signal.SIGKILL), ('b', signal.SIGCONT)]
+    plan.restore()          # the run ends at 1.6 s: the cut link comes up, nothing is pending
+    assert links == [('a', False), ('a', True)]
+    assert plan.poll(10.0) == [] and len(plan.events) == 4
+
+
+def test_faults_that_do_not_fit_the_run_are_refused(tmp_path):
+    scenario = antipodal(2, SWAP_RADIUS_M)
+    with pytest.raises(ValueError, match='realtime run of several vehicles'):
+        RunConfig('ismc', scenario, faults=(parse_fault('kill:v00@1'),))
+    with pytest.raises(ValueError, match="no vehicle 'v07'"):
+        RunConfig('ismc', scenario, realtime=True, faults=(parse_fault('kill:v07@1'),))
+    with pytest.raises(ValueError, match='needs --processes host'):
+        RunConfig('ismc', scenario, realtime=True, processes='vehicle',
+                  faults=(parse_fault('cut:v00@1+1'),))
+    RunConfig('ismc', scenario, realtime=True, processes='vehicle',
+              faults=(parse_fault('stop:v00@1+1'),))
+
+
+# ----------------------------------------------------------------------------- the layout
+def test_a_realtime_fleet_has_no_stepper_and_no_clock_and_the_obstacles_follow_a_plant():
+    ids = ['v00', 'v01', 'v02']
+    graph = interface.fleet_graph(ids, realtime=True)
+    names = {e.full_name for e in graph}
+    assert '/clock' not in names and '/plant/status' not in names
+    assert not any(interface.STEPPER in (e.publisher[1], *[s[1] for s in e.subscribers])
+                   for e in graph)
+    status = {e.full_name: e for e in graph if e.topic.key == 'plant_status'}
+    assert set(status) == {f'/{v}/plant/status' for v in ids}
+    assert (interface.ROOT, interface.OBSTACLES) in status['/v00/plant/status'].subscribers
+    peers = {e.full_name: e.subscribers for e in graph if e.topic.key == 'peer_state'}
+    assert sorted(peers['/v01/peer_state']) == [('/v00', 'guidance'), ('/v02', 'guidance')]
+    # the lockstep graph keeps its stepper
+    assert '/clock' in {e.full_name for e in interface.fleet_graph(ids)}
+
+
+def test_realtime_fleet_parameters_run_every_plant_on_its_own_timer_from_its_start():
+    config = RunConfig('ismc', antipodal(2, SWAP_RADIUS_M), realtime=True,
+                       processes='vehicle')
+    params = fleet_node_parameters(config, '/tmp/scenario.yaml')
+    assert '/lockstep_stepper' not in params
+    for vid in ('v00', 'v01'):
+        plant = params[f'/{vid}/plant_simulator']
+        assert plant['mode'] == 'realtime' and plant['autostart'] is False
+        assert plant['fleet_member'] is False and plant['use_sim_time'] is False
+        assert params[f'/{vid}/guidance']['fleet_file'] == '/tmp/scenario.yaml'
+    assert params['/obstacle_publisher']['start_with_plant'] is True
+
+
+# ----------------------------------------------------------------------------- the reader
+def test_vehicles_on_timers_of_their_own_are_brought_to_common_rows():
+    # a at k dt, b 3 ms later, both flying at constant velocity: exact at every row
+    va, vb = np.array([1.0, 0.0, 0.0]), np.array([0.0, -2.0, 0.5])
+    a = {k * DT_NS: (tuple(va * k * 0.01), tuple(va)) for k in range(50)}
+    b = {k * DT_NS + 3_000_000: (tuple(vb * (k * 0.01 + 0.003)), tuple(vb)) for k in range(40)}
+    t = _row_stamps([a, b])
+    # the rows: a's stamps (heard longest), from when both are heard
+    assert t[0] == DT_NS and t[-1] == 49 * DT_NS and len(t) == 49
+    pos, vel = _odom_rows(t, b, DT_NS)
+    heard = t <= 39 * DT_NS + 3_000_000 + 2 * DT_NS
+    assert np.allclose(pos[heard], vb * (t[heard, None] * 1e-9), atol=1e-12)
+    # b is silent after its last odometry: held there, not flown on
+    last = np.array(b[39 * DT_NS + 3_000_000][0])
+    assert np.allclose(pos[~heard], last) and (~heard).sum() == 8
+    assert np.allclose(vel, vb)
+    # a vehicle's own stamps give its own odometry, unchanged
+    pos_a, _ = _odom_rows(t, a, DT_NS)
+    assert np.array_equal(pos_a, np.array([a[s][0] for s in t]))
+    assert len(_row_stamps([a, {}])) == 0
+
+
+# ----------------------------------------------------------------------------- hosts
+def test_without_root_the_host_layout_says_what_it_needs(monkeypatch):
+    monkeypatch.setattr(os, 'geteuid', lambda: 1000)
+    with pytest.raises(hosts.HostError, match='needs root.*--processes vehicle'):
+        hosts.require_root()
+
+
+@pytest.mark.skipif(not ROOT, reason='network namespaces need root')
+def test_namespaces_of_a_dead_run_are_removed_and_those_of_a_live_one_kept():
+    dead = subprocess.Popen(['true'])
+    dead.wait()
+    gone = f'{hosts.PREFIX}-{dead.pid}-{hosts.GROUND}'
+    kept = f'{hosts.PREFIX}-{os.getpid()}-test'
+    try:
+        for name in (gone, kept):
+            subprocess.run(['ip', 'netns', 'add', name], check=True)
+        assert gone in hosts.remove_stale()
+        assert gone not in hosts.namespaces() and kept in hosts.namespaces()
+    finally:
+        for name in (gone, kept):
+            subprocess.run(['ip', 'netns', 'del', name], capture_output=True)
+
+
+# ----------------------------------------------------------------------------- a run
+@pytest.fixture(scope='module')
+def fault_run(module_runs, tmp_path_factory):
+    if not ROOT:
+        pytest.skip('the host layout needs root')
+    path = tmp_path_factory.mktemp('scenario') / 'antipodal_3.yaml'
+    save_scenario(antipodal(3, SWAP_RADIUS_M), str(path))
+    before = set(hosts.namespaces())
+    run = module_runs.run('--scenario', str(path), '--realtime', '--processes', 'host',
+                          '--time-limit', '40', '--fault', 'cut:v01@2+1',
+                          '--fault', 'stop:v02@3+0.5', '--fault', 'kill:v00@6', timeout=300)
+    return run, before
+
+
+@pytest.mark.slow
+@pytest.mark.realtime
+def test_a_fleet_across_hosts_survives_a_cut_link_a_stopped_and_a_killed_vehicle(
+        fault_run, bag_messages):
+    run, before = fault_run
+    # the lost vehicle fails the run, named; the others fly on to their targets
+    assert run.code == 1, run.stderr
+    assert 'run failed: lost v00 (node /v00 died (exit code -9))' in run.stderr
+    for text in ('v01: link cut', 'v01: link restored', 'v02: stopped (SIGSTOP)',
+                 'v02: continued (SIGCONT)', 'v00: killed (SIGKILL)'):
+        assert text in run.stdout, run.stdout
+    assert 'not arrived: v00;' in run.stdout
+    # every namespace of the run is gone
+    assert not [n for n in set(hosts.namespaces()) - before if n.startswith(hosts.PREFIX)]
+    bag = run.bag
+    rec = read_run(bag)
+    assert rec.ids == ('v00', 'v01', 'v02')
+    gaps = np.linalg.norm(rec.r[:, :, None] - rec.r[:, None, :], axis=-1)
+    pairs = np.triu_indices(3, 1)
+    clearance = gaps[:, pairs[0], pairs[1]] - (rec.radius[pairs[0]] + rec.radius[pairs[1]])
+    assert clearance.min() > 0, clearance.min()
+    target = np.array([v.target_position_m for v in load_scenario(
+        os.path.join(bag, 'scenario.yaml')).vehicles])
+    arrived = (np.linalg.norm(rec.r - target[None], axis=-1)
+               <= rec.scenario.params.simulation.target_tolerance_m).any(axis=0)
+    assert arrived.tolist() == [False, True, True]
+    # the faults are in the bag, and the bag is whole: rosbags reads it, ros2 bag info opens it
+    assert read_run_metadata(bag)['mode'] == 'realtime'
+    events = [text for _, text in rec.recording.faults['events']]
+    assert events == ['v01: link cut', 'v01: link restored', 'v02: stopped (SIGSTOP)',
+                      'v02: continued (SIGCONT)', 'v00: killed (SIGKILL)']
+    assert list(rec.recording.faults['lost']) == ['v00']
+    read = ['/v00/odom', '/v01/odom'] + [f'/{v}/{name}' for v in ('v00', 'v01', 'v02')
+                                         for name in ('peer_state', 'guidance/status')]
+    by_topic = bag_messages(bag, read)
+    assert len(by_topic['/v00/odom']) < len(by_topic['/v01/odom']) / 2
+    for vid in ('v00', 'v01', 'v02'):
+        assert by_topic[f'/{vid}/peer_state'] and by_topic[f'/{vid}/guidance/status']
+    assert rosbag2_v9.check_bag(bag)['topics']['/v01/odom']['message_count'] == len(
+        by_topic['/v01/odom'])
+    # v02's peers saw v01 go stale while its link was down, and named it
+    stale = [{kv.key: kv.value for kv in m.status[0].values}.get('peers_stale', '')
+             for _, m in by_topic['/v02/guidance/status']]
+    assert any('v01' in s for s in stale)
