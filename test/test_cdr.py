@@ -159,3 +159,68 @@ def test_a_marker_template_filled_in_is_what_rclpy_serialises():
         assert len(filled) == len(reference)
     with pytest.raises(ValueError, match='item 0'):
         CdrTemplate(serialize_message(markers([0] * len(names), positions)), len(names))
+
+
+def _peer_cloud(frame='world', fields=None, point_step=None, data=None):
+    from avo_ismc.ros.wire import peer_state
+    msg = PointCloud2()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = 12, 345_678_901
+    msg.header.frame_id = frame
+    layout = fields or peer_state.LAYOUT
+    msg.fields = [PointField(name=n, offset=o, datatype=d, count=1) for n, o, d in layout]
+    msg.height, msg.width = 1, 1
+    msg.point_step = msg.row_step = point_step or peer_state.POINT_STEP
+    msg.data = data if data is not None else peer_state.pack(
+        [1.0, -2.0, 3.5], [0.25, 0.5, -1.0], [0.125, 0.0, 2.0], [0.5, 0.25, -3.0], [0.4], [0.5],
+        ['avo'])
+    msg.is_dense = True
+    return msg
+
+
+def test_own_peer_state_messages_are_read_and_written_directly_as_rclpy_has_them():
+    from avo_ismc.ros.wire import conversions, peer_state
+    from avo_ismc.ros.wire.validation import _general_peer_state, check_peer_state
+    msg = _peer_cloud()
+    # rclpy leaves what it finds in the alignment padding, and DDS pads to 4 bytes: both read
+    rclpy_bytes = serialize_message(msg)
+    padded = rclpy_bytes + b'\x00' * ((-len(rclpy_bytes)) % 4)
+    own = peer_state.OwnMessage('world')
+    for data in (rclpy_bytes, padded):
+        assert own.read(data) is not None
+        t_ns, fast = check_peer_state(data, 'world')
+        _, general = _general_peer_state(data, 'world')
+        assert t_ns == 12_345_678_901 and fast.method == general.method == ('avo',)
+        for name in ('position', 'velocity', 'v_bar', 'v_bar_dot', 'radius', 'reciprocity'):
+            assert np.array_equal(getattr(fast, name), getattr(general, name)), name
+    # the direct writer's bytes are rclpy's message
+    written = conversions.peer_state_cdr(12_345_678_901, [1.0, -2.0, 3.5], [0.25, 0.5, -1.0],
+                                         [0.125, 0.0, 2.0], [0.5, 0.25, -3.0], 0.4, 0.5, 'avo')
+    assert deserialize_message(written, PointCloud2) == msg
+    # another frame, another layout, another size: not this form (the general path reads them)
+    assert own.read(serialize_message(_peer_cloud(frame='map'))) is None
+    assert own.read(rclpy_bytes + b'\x00' * 8) is None
+    f32 = [(n, 4 * i, 7) for i, (n, _, _) in enumerate(peer_state.LAYOUT[:-1])] + [
+        ('method', 4 * len(peer_state.FLOAT_FIELDS), 2)]
+    values = np.array([1.0, -2.0, 3.5, 0.25, 0.5, -1.0, 0.125, 0.0, 2.0, 0.5, 0.25, -3.0, 0.4,
+                       0.5], dtype='<f4').tobytes() + b'\x01'
+    foreign = serialize_message(_peer_cloud(fields=f32, point_step=57, data=values))
+    assert own.read(foreign) is None
+    _, state = check_peer_state(foreign, 'world')
+    assert np.allclose(state.v_bar_dot, [[0.5, 0.25, -3.0]]) and state.method == ('avo',)
+
+
+@pytest.mark.parametrize('which', ['obstacle', 'peer', 'foreign'])
+def test_registered_point_fields_are_recognised_and_others_read_one_by_one(which):
+    from avo_ismc.ros.wire import peer_state
+    if which == 'obstacle':
+        msg = PointCloud2(height=1, width=0, point_step=obstacle_cloud.POINT_STEP, fields=[
+            PointField(name=n, offset=o, datatype=d, count=1)
+            for n, o, d in obstacle_cloud.LAYOUT])
+    elif which == 'peer':
+        msg = _peer_cloud()
+    else:       # the peer's fields but one name changed: never taken for a registered list
+        layout = [('q' if n == 'vbar_y' else n, o, d) for n, o, d in peer_state.LAYOUT]
+        msg = _peer_cloud(fields=layout)
+    got = cdr.read_point_cloud(serialize_message(msg))
+    assert got[5] == [(f.name, f.offset, f.datatype, f.count) for f in msg.fields]
+    assert (got[3], got[4], got[7]) == (msg.height, msg.width, msg.point_step)

@@ -52,6 +52,7 @@ STALL_TIMEOUT_S = 60.0
 FINAL_TIMEOUT_S = 10.0
 SPIN_S = 0.02
 KILLED = 'killed by a second signal'
+_HOSTS_USED = False         # whether this process ran a host run (see Run.execute)
 
 
 @dataclass
@@ -95,11 +96,20 @@ class Run:
 
     def execute(self) -> RunOutcome:
         """Run to the end; return the outcome (see :class:`RunOutcome`)."""
+        global _HOSTS_USED
         config = self.config
+        if _HOSTS_USED:
+            raise RunError('this process already ran a --processes host run: Fast DDS keeps '
+                           "the ground namespace's interfaces for the life of a process, so "
+                           'another run here would not be found; start it in a new process')
+        _HOSTS_USED = self.hosts is not None
         domain_id, _lock = acquire_domain_id(config.domain_id)
         os.environ['ROS_DOMAIN_ID'] = str(domain_id)
         discovery = config.discovery_range.upper()
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery
+        # the host layout's DDS settings, for this run only (a later run in this process
+        # must not inherit UDPv4 only)
+        before = {key: os.environ.get(key) for key in HOST_ENVIRONMENT}
         if self.hosts is not None:
             os.environ.update(HOST_ENVIRONMENT)
             discovery = os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']
@@ -112,6 +122,11 @@ class Run:
         finally:
             if self.hosts is not None:
                 self.hosts.remove()
+                for key, value in before.items():
+                    if value is None:
+                        os.environ.pop(key, None)
+                    else:
+                        os.environ[key] = value
         self.interrupts.release()       # the bag is closed: Ctrl-C may interrupt from here on
         if self.interrupts.kill:
             failure = KILLED

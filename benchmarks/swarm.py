@@ -1,0 +1,203 @@
+"""
+A fleet in real time: the antipodal swap of 4 and 8 vehicles, on hosts of their own or not.
+
+Usage (from the repository, in the workspace environment; the host layout needs root)::
+
+    bash scripts/env.sh python benchmarks/swarm.py [--quick] [--sizes 4 8]
+        [--layouts host vehicle] [--radius 8] [--time-limit S] [--repeats N]
+        [--lockstep-sizes 8]
+
+For each size n and layout (``host``: each ``vehicle_process`` in a network namespace of its
+own on one bridge; ``vehicle``: every process on this host), one orchestrated realtime run of the
+proposed method (``avo_ismc.ros.orchestration.run``) of n vehicles swapping across a sphere of
+``--radius`` m, beside a bare 100 Hz canary loop in a process of its own (the floor of any
+realtime figure on this machine). Each run is a process of its own: Fast DDS keeps the network
+interfaces it found first for the life of a process, and a host run's recorder finds those of
+the ground namespace. From the bag and the orchestrator:
+
+* per vehicle: the guidance's decision rate, the missed periods of its worst node (late, or
+  from stale inputs), the controller's p99 latency from the odometry's stamp to the wrench,
+  the CPU per 10 ms step of its process, and its arrival time against the same swap in process
+  (``run_reference``);
+* per run: the steps in pair contact and the minimum pair clearance, max |v| against v_max plus
+  the sliding band, the peer messages published and taken per vehicle and update (from the bag's
+  counts and the graph: each vehicle's ``peer_state`` goes to its n - 1 peers), the CPU of every
+  process, and the canary's late periods.
+
+``--lockstep-sizes``: the lockstep figures of ``benchmarks/fleet.py`` over DDS for those sizes
+(vehicle layout): the real-time factor and the CPU per step of each process. ``--quick``: two
+vehicles across a 4 m sphere, in the host layout if root (else the vehicle layout), no lockstep
+run. The last line is one JSON object: ``cases`` and ``targets`` (each target of the issue: met
+or not).
+"""
+
+import argparse
+import io
+import json
+import math
+import os
+import sys
+import tempfile
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(HERE, '..'))
+sys.path.insert(0, HERE)
+
+from avo_ismc.analysis import json_ready  # noqa: E402
+from avo_ismc.bag.reader import read_run  # noqa: E402
+from avo_ismc.core.generators import antipodal  # noqa: E402
+from avo_ismc.core.metrics import first_arrival, run_metrics  # noqa: E402
+from avo_ismc.core.simulation import run_reference  # noqa: E402
+from avo_ismc.ros.orchestration.run import run  # noqa: E402
+from avo_ismc.ros.orchestration.run_config import RunConfig  # noqa: E402
+
+ARRIVAL_RATIO_TARGET = 1.2
+MISSED_OVER_CANARY_POINTS = 1.0
+CPU_TARGET_MS = 2.0
+STARTUP_S = 6.0
+
+
+def arrivals(result):
+    """Each vehicle's first arrival at its target [s] (NaN: never)."""
+    tol = result.scenario.params.simulation.target_tolerance_m
+    return first_arrival(result.t, result.r, result.target, tol)
+
+
+def realtime_case(n, layout, radius_m, time_limit_s, reference):
+    """One realtime run of ``n`` vehicles in ``layout``; return its figures."""
+    import realtime as rt       # the canary of benchmarks/realtime.py
+    scenario = antipodal(n, radius_m)
+    with tempfile.TemporaryDirectory(prefix='avo_ismc_swarm_') as out:
+        config = RunConfig(method='ismc', scenario=scenario, scenario_source=f'antipodal {n}',
+                           realtime=True, time_limit_s=time_limit_s, output_dir=out,
+                           processes=layout)
+        # beside the run's start-up (about 6 s) and its flight
+        canary = rt.canary_process(min(time_limit_s, STARTUP_S + np.nanmax(arrivals(reference))))
+        text = io.StringIO()
+        outcome = run(config, out=text, err=text)
+        lines = canary.communicate(timeout=time_limit_s + 60)[0].strip().splitlines()
+        canary_figures = json.loads(lines[-1]) if lines else None
+        if outcome.summary is None:
+            raise SystemExit(f'{n} vehicles, {layout}: the run failed:\n{text.getvalue()}')
+        rec = read_run(outcome.bag_dir)
+    m = run_metrics(rec)
+    fleet = m['fleet']
+    steps = max(len(rec.t) - 1, 1)
+    wall = outcome.summary.wall_time_s
+    d = rec.recording.deadlines
+    ids = list(rec.ids)
+    own = arrivals(rec)
+    ref = arrivals(reference)
+    per = {}
+    for i, vid in enumerate(ids):
+        nodes = {k.split('/', 1)[1]: f for k, f in d.items() if k.startswith(vid + '/')}
+        cpu = outcome.cpu_s.get(f'/{vid}', math.nan)
+        per[vid] = dict(
+            decision_hz=nodes['guidance']['rate_hz'],
+            missed_pct=max(f['miss_pct'] for f in nodes.values()),
+            latency_ms_p99=nodes['velocity_controller']['latency_ms_p99'],
+            cpu_per_step_ms=1e3 * cpu * rec.scenario.params.simulation.dt_s / wall,
+            arrival_s=float(own[i]), in_process_arrival_s=float(ref[i]),
+            arrival_ratio=float(own[i] / ref[i]))
+    counts = rec.recording.counts
+    decisions = {vid: counts.get(f'/{vid}/guidance/status', 0) for vid in ids}
+    published = {vid: counts.get(f'/{vid}/peer_state', 0) / max(1, decisions[vid])
+                 for vid in ids}
+    band = float(np.linalg.norm(rec.scenario.params.sliding_band_mps()))
+    return dict(
+        vehicles=n, layout=layout, radius_m=radius_m, wall_s=wall, steps=steps,
+        contact_steps=fleet['pair_contact_steps'],
+        min_pair_clearance_mm=1e3 * fleet['min_pair_clearance_m'],
+        not_arrived=fleet['not_arrived'], max_speed_mps=m['max_speed_mps'],
+        speed_bound_mps=rec.scenario.params.guidance.v_max_mps + band,
+        peer_messages_published_per_update=float(np.mean(list(published.values()))),
+        peer_messages_taken_per_update=n - 1,
+        per_vehicle=per, canary=canary_figures,
+        obstacle_publisher_missed_pct=d['obstacle_publisher']['miss_pct'],
+        cpu_share_pct={k: 100 * v / wall for k, v in outcome.cpu_s.items()},
+        failure=outcome.failure)
+
+
+def realtime_case_alone(n, layout, radius_m, time_limit_s):
+    """:func:`realtime_case` in a process of its own (Fast DDS keeps a process's interfaces)."""
+    import subprocess
+    proc = subprocess.run([sys.executable, os.path.abspath(__file__), '--one', str(n), layout,
+                           str(radius_m), str(time_limit_s)], capture_output=True, text=True)
+    lines = proc.stdout.strip().splitlines()
+    if proc.returncode != 0 or not lines:
+        raise SystemExit(f'{n} vehicles, {layout}: {proc.stdout[-3000:]}{proc.stderr[-3000:]}')
+    return json.loads(lines[-1])
+
+
+def lockstep_case(n, root):
+    """The lockstep figures of benchmarks/fleet.py over DDS (vehicle layout)."""
+    import fleet
+    _, reference = fleet.in_process(n)
+    return fleet.over_dds(n, 'vehicle', reference, root)
+
+
+def targets(cases):
+    """Each target of the issue over the cases run: met (True/False), with the figure."""
+    out = {}
+    for name, c in cases.items():
+        if name.startswith('lockstep_'):
+            out[f'{name}_rtf_0_6'] = c['real_time_factor'] >= 0.6
+            continue
+        per = c['per_vehicle'].values()
+        out[f'{name}_zero_contact'] = c['contact_steps'] == 0
+        out[f'{name}_all_arrive'] = not c['not_arrived']
+        out[f'{name}_one_peer_message_published'] = abs(
+            c['peer_messages_published_per_update'] - 1.0) < 0.01
+        if c['vehicles'] <= 4:
+            out[f'{name}_arrival_within_1_2'] = all(
+                r['arrival_ratio'] <= ARRIVAL_RATIO_TARGET for r in per)
+            out[f'{name}_speed_within_band'] = c['max_speed_mps'] <= c['speed_bound_mps']
+            canary = (c['canary'] or {}).get('late_pct', math.nan)
+            out[f'{name}_missed_within_canary_plus_1'] = all(
+                r['missed_pct'] <= canary + MISSED_OVER_CANARY_POINTS for r in per)
+        out[f'{name}_cpu_2_ms_per_step'] = all(r['cpu_per_step_ms'] <= CPU_TARGET_MS
+                                               for r in per)
+    return out
+
+
+def main(argv=None):
+    """Run the cases; print each, then one JSON object."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    parser.add_argument('--quick', action='store_true', help='two vehicles, 4 m, one layout')
+    parser.add_argument('--sizes', type=int, nargs='+', default=[4, 8])
+    parser.add_argument('--layouts', nargs='+', default=['host', 'vehicle'],
+                        choices=['host', 'vehicle', 'node'])
+    parser.add_argument('--radius', type=float, default=8.0, help='sphere radius [m]')
+    parser.add_argument('--time-limit', type=float, default=45.0,
+                        help='wall seconds at most per run (it ends when all arrive)')
+    parser.add_argument('--repeats', type=int, default=1)
+    parser.add_argument('--lockstep-sizes', type=int, nargs='*', default=[8])
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ['--one']:
+        n, layout, radius, limit = int(argv[1]), argv[2], float(argv[3]), float(argv[4])
+        reference = run_reference(antipodal(n, radius), 'ismc')
+        print(json.dumps(json_ready(realtime_case(n, layout, radius, limit, reference))))
+        return
+    args = parser.parse_args(argv)
+    if args.quick:
+        args.sizes, args.radius, args.time_limit, args.lockstep_sizes = [2], 4.0, 30.0, []
+        args.layouts = ['host' if os.geteuid() == 0 else 'vehicle']
+    cases = {}
+    for n in args.sizes:
+        for layout in args.layouts:
+            for k in range(args.repeats):
+                name = f'realtime_{n}_{layout}' + (f'_{k}' if args.repeats > 1 else '')
+                cases[name] = realtime_case_alone(n, layout, args.radius, args.time_limit)
+                print(f'{name}: {json.dumps(json_ready(cases[name]))}', flush=True)
+    with tempfile.TemporaryDirectory(prefix='avo_ismc_swarm_') as root:
+        for n in args.lockstep_sizes:
+            cases[f'lockstep_{n}'] = lockstep_case(n, root)
+            print(f'lockstep_{n}: {json.dumps(json_ready(cases[f"lockstep_{n}"]))}',
+                  flush=True)
+    print(json.dumps(json_ready({'cases': cases, 'targets': targets(cases)})))
+
+
+if __name__ == '__main__':
+    main()
