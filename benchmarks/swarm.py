@@ -132,7 +132,7 @@ def realtime_case_alone(n, layout, radius_m, time_limit_s):
 
 
 def lockstep_case(n, root):
-    """The lockstep figures of benchmarks/fleet.py over DDS (vehicle layout)."""
+    """Return the lockstep figures of benchmarks/fleet.py over DDS (vehicle layout)."""
     import fleet
     _, reference = fleet.in_process(n)
     return fleet.over_dds(n, 'vehicle', reference, root)

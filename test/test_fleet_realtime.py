@@ -188,8 +188,10 @@ def test_a_fleet_across_hosts_survives_a_cut_link_a_stopped_and_a_killed_vehicle
                <= rec.scenario.params.simulation.target_tolerance_m).any(axis=0)
     assert not arrived[0]
     # the others keep flying: heard to the end of the run, the killed one not after its death
-    by_vehicle = bag_messages(bag, [f'/{v}/odom' for v in rec.ids])
-    last = {v: max(t for t, _ in by_vehicle[f'/{v}/odom']) for v in rec.ids}
+    read = [f'/{v}/{name}' for v in rec.ids
+            for name in ('odom', 'peer_state', 'guidance/status')]
+    by_topic = bag_messages(bag, read)
+    last = {v: max(t for t, _ in by_topic[f'/{v}/odom']) for v in rec.ids}
     end = max(last.values())
     assert end - last['v01'] < 0.5e9 and end - last['v02'] < 0.5e9
     assert end - last['v00'] > 5e9
@@ -199,9 +201,6 @@ def test_a_fleet_across_hosts_survives_a_cut_link_a_stopped_and_a_killed_vehicle
     assert events == ['v01: link cut', 'v01: link restored', 'v02: stopped (SIGSTOP)',
                       'v02: continued (SIGCONT)', 'v00: killed (SIGKILL)']
     assert list(rec.recording.faults['lost']) == ['v00']
-    read = ['/v01/odom'] + [f'/{v}/{name}' for v in ('v00', 'v01', 'v02')
-                            for name in ('peer_state', 'guidance/status')]
-    by_topic = bag_messages(bag, read)
     for vid in ('v00', 'v01', 'v02'):
         assert by_topic[f'/{vid}/peer_state'] and by_topic[f'/{vid}/guidance/status']
     assert rosbag2_v9.check_bag(bag)['topics']['/v01/odom']['message_count'] == len(
