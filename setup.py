@@ -14,7 +14,8 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         (os.path.join('share', PACKAGE), ['package.xml']),
-        (os.path.join('share', PACKAGE, 'config'), sorted(glob('config/*.yaml'))),
+        (os.path.join('share', PACKAGE, 'config'),
+         sorted(glob('config/*.yaml') + glob('config/*.xml'))),
     ],
     install_requires=['setuptools', 'numpy', 'PyYAML'],
     zip_safe=True,

@@ -172,7 +172,7 @@ def test_a_fleet_across_hosts_survives_a_cut_link_a_stopped_and_a_killed_vehicle
     for text in ('v01: link cut', 'v01: link restored', 'v02: stopped (SIGSTOP)',
                  'v02: continued (SIGCONT)', 'v00: killed (SIGKILL)'):
         assert text in run.stdout, run.stdout
-    assert 'not arrived: v00' in run.stdout
+    assert 'not arrived: v00;' in run.stdout
     # every namespace of the run is gone
     assert not [n for n in set(hosts.namespaces()) - before if n.startswith(hosts.PREFIX)]
     bag = run.bag
@@ -186,7 +186,8 @@ def test_a_fleet_across_hosts_survives_a_cut_link_a_stopped_and_a_killed_vehicle
         os.path.join(bag, 'scenario.yaml')).vehicles])
     arrived = (np.linalg.norm(rec.r - target[None], axis=-1)
                <= rec.scenario.params.simulation.target_tolerance_m).any(axis=0)
-    assert not arrived[0]
+    # the cut and the stopped vehicle fly on to their targets
+    assert arrived.tolist() == [False, True, True]
     # the others keep flying: heard to the end of the run, the killed one not after its death
     read = [f'/{v}/{name}' for v in rec.ids
             for name in ('odom', 'peer_state', 'guidance/status')]
@@ -209,3 +210,20 @@ def test_a_fleet_across_hosts_survives_a_cut_link_a_stopped_and_a_killed_vehicle
     stale = [{kv.key: kv.value for kv in m.status[0].values}.get('peers_stale', '')
              for _, m in by_topic['/v02/guidance/status']]
     assert any('v01' in s for s in stale)
+
+
+def test_every_process_of_a_host_run_drops_a_udp_send_that_would_block():
+    import xml.etree.ElementTree as ET
+    env = hosts.environment()
+    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET'
+    assert env['FASTRTPS_DEFAULT_PROFILES_FILE'] == env['FASTDDS_DEFAULT_PROFILES_FILE']
+    ns = {'d': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
+    root = ET.parse(env['FASTRTPS_DEFAULT_PROFILES_FILE']).getroot()
+    transport = root.find('.//d:transport_descriptor', ns)
+    assert transport.find('d:type', ns).text == 'UDPv4'
+    assert transport.find('d:non_blocking_send', ns).text == 'true'
+    participant = root.find('.//d:participant', ns)
+    assert participant.get('is_default_profile') == 'true'
+    assert participant.find('.//d:useBuiltinTransports', ns).text == 'false'
+    assert participant.find('.//d:userTransports/d:transport_id', ns).text == \
+        transport.find('d:transport_id', ns).text

@@ -13,9 +13,12 @@ The addresses are in 198.18.0.0/15, the range reserved for benchmarks (RFC 2544)
 lives in the ground namespace, not the machine's own: no interface of the run is in the root
 namespace, nothing has a default route, and traffic never leaves the namespaces. The only routes
 are the subnet's own and multicast (224.0.0.0/4) on the link, for DDS discovery. Each
-namespace has its loopback up. Every process of the run uses Fast DDS's UDPv4 transport only
-(``FASTDDS_BUILTIN_TRANSPORTS=UDPv4``): shared memory would join the "hosts" behind the network's
-back, and a cut link would cut nothing. Discovery is ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET``.
+namespace has its loopback up. Every process of the run uses the Fast DDS profile
+``config/fastdds_vehicle.xml`` (:func:`environment`): UDPv4 only (shared memory would join the
+"hosts" behind the network's back, and a cut link would cut nothing), with ``non_blocking_send``
+(a send that would block is dropped: without it a cut link blocks every publish of the vehicle,
+its own control loop's included, until the link is back). Discovery is
+``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET``.
 
 Names carry the orchestrator's pid (``avo_ismc-<pid>-ground``, ``avo_ismc-<pid>-<id>``), so two
 runs never meet, and the leftovers of a run killed by SIGKILL (whose pid is gone) are removed by
@@ -45,8 +48,11 @@ MAX_VEHICLES = 240
 MULTICAST = '224.0.0.0/4'
 CLONE_NEWNET = 0x40000000
 NETNS_DIR = '/run/netns'
-#: the environment of every process of a host run
-ENVIRONMENT = {'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4', 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}
+#: the Fast DDS profile of every process of a host run (and of a vehicle on its own network)
+PROFILE_FILE = 'fastdds_vehicle.xml'
+#: the variables :func:`environment` sets
+ENVIRONMENT_KEYS = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE',
+                    'ROS_AUTOMATIC_DISCOVERY_RANGE')
 _NAME = re.compile(rf'^{PREFIX}-(\d+)-')
 
 
@@ -62,6 +68,23 @@ def require_root():
                         'vehicle for every vehicle on this host')
     if shutil.which('ip') is None:
         raise HostError("--processes host needs iproute2's ip command (apt install iproute2)")
+
+
+def profile_path():
+    """Return the installed (or source) ``config/fastdds_vehicle.xml``."""
+    from avo_ismc.core.scenario import config_dirs
+    for d in config_dirs():
+        candidate = os.path.join(d, PROFILE_FILE)
+        if os.path.isfile(candidate):
+            return candidate
+    raise HostError(f'{PROFILE_FILE} not found in any of {config_dirs()}')
+
+
+def environment():
+    """Return the environment of every process of a host run (module docstring)."""
+    path = profile_path()
+    return {'FASTRTPS_DEFAULT_PROFILES_FILE': path, 'FASTDDS_DEFAULT_PROFILES_FILE': path,
+            'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}
 
 
 def _ip(*args, check=True):

@@ -39,7 +39,7 @@ from avo_ismc.core.scenario import save_scenario, scenario_to_dict
 from avo_ismc.ros.nodes.common import make_executor, spin_for
 from avo_ismc.ros.orchestration import report
 from avo_ismc.ros.orchestration.faults import FaultPlan
-from avo_ismc.ros.orchestration.hosts import ENVIRONMENT as HOST_ENVIRONMENT
+from avo_ismc.ros.orchestration import hosts as host_layout
 from avo_ismc.ros.orchestration.layout import layout_for
 from avo_ismc.ros.orchestration.run_config import run_directory, RunConfig
 from avo_ismc.ros.orchestration.supervisor import (acquire_domain_id, check_children, Child,
@@ -109,9 +109,9 @@ class Run:
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery
         # the host layout's DDS settings, for this run only (a later run in this process
         # must not inherit UDPv4 only)
-        before = {key: os.environ.get(key) for key in HOST_ENVIRONMENT}
+        before = {key: os.environ.get(key) for key in host_layout.ENVIRONMENT_KEYS}
         if self.hosts is not None:
-            os.environ.update(HOST_ENVIRONMENT)
+            os.environ.update(host_layout.environment())
             discovery = os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']
         bag_dir = run_directory(config, domain_id)
         os.makedirs(config.output_dir, exist_ok=True)
@@ -165,7 +165,8 @@ class Run:
             watch = f'ROS_DOMAIN_ID={domain_id} ROS_AUTOMATIC_DISCOVERY_RANGE={discovery}'
             if self.hosts is not None:      # only from the ground station's host
                 watch = (f'sudo ip netns exec {self.hosts.ground} env {watch} '
-                         f'FASTDDS_BUILTIN_TRANSPORTS=UDPv4 ros2 topic list')
+                         f'FASTRTPS_DEFAULT_PROFILES_FILE={host_layout.profile_path()} '
+                         'ros2 topic list')
             else:
                 watch = f'export {watch}'
             self._print(f'watch it from another terminal: {watch}'
