@@ -24,6 +24,7 @@ the ground namespace. From the bag and the orchestrator:
   counts and the graph: each vehicle's ``peer_state`` goes to its n - 1 peers), the CPU of every
   process, and the canary's late periods.
 
+A run with a pair in contact keeps its bag in ``runs/swarm_contacts/``, to be explained.
 ``--lockstep-sizes``: the lockstep figures of ``benchmarks/fleet.py`` over DDS for those sizes
 (vehicle layout): the real-time factor and the CPU per step of each process. ``--quick``: two
 vehicles across a 4 m sphere, in the host layout if root (else the vehicle layout), no lockstep
@@ -82,6 +83,13 @@ def realtime_case(n, layout, radius_m, time_limit_s, reference):
         if outcome.summary is None:
             raise SystemExit(f'{n} vehicles, {layout}: the run failed:\n{text.getvalue()}')
         rec = read_run(outcome.bag_dir)
+        kept = None
+        if run_metrics(rec)['fleet']['pair_contact_steps']:     # kept, to be explained
+            import shutil
+            kept = os.path.abspath(os.path.join('runs', 'swarm_contacts',
+                                                os.path.basename(outcome.bag_dir)))
+            shutil.copytree(outcome.bag_dir, kept)
+            print(f'contact: the bag is kept in {kept}', file=sys.stderr, flush=True)
     m = run_metrics(rec)
     fleet = m['fleet']
     steps = max(len(rec.t) - 1, 1)
@@ -117,7 +125,7 @@ def realtime_case(n, layout, radius_m, time_limit_s, reference):
         per_vehicle=per, canary=canary_figures,
         obstacle_publisher_missed_pct=d['obstacle_publisher']['miss_pct'],
         cpu_share_pct={k: 100 * v / wall for k, v in outcome.cpu_s.items()},
-        failure=outcome.failure)
+        failure=outcome.failure, kept_bag=kept)
 
 
 def realtime_case_alone(n, layout, radius_m, time_limit_s):

@@ -104,15 +104,17 @@ def test_realtime_fleet_parameters_run_every_plant_on_its_own_timer_from_its_sta
 
 # ----------------------------------------------------------------------------- the reader
 def test_vehicles_on_timers_of_their_own_are_brought_to_common_rows():
-    # a at k dt, b 3 ms later, both flying at constant velocity: exact at every row
+    # a at k dt, b 3 ms later, both at constant velocity: exact at every row
     va, vb = np.array([1.0, 0.0, 0.0]), np.array([0.0, -2.0, 0.5])
     a = {k * DT_NS: (tuple(va * k * 0.01), tuple(va)) for k in range(50)}
-    b = {k * DT_NS + 3_000_000: (tuple(vb * (k * 0.01 + 0.003)), tuple(vb)) for k in range(40)}
+    b = {k * DT_NS + 3_000_000: (tuple(vb * (k * 0.01 + 0.003)), tuple(vb)) for k in range(40)
+         if not 10 <= k < 15}          # b's plant caught up after a stall: 5 steps unpublished
     t = _row_stamps([a, b])
     # the rows: a's stamps (heard longest), from when both are heard
     assert t[0] == DT_NS and t[-1] == 49 * DT_NS and len(t) == 49
     pos, vel = _odom_rows(t, b, DT_NS)
     heard = t <= 39 * DT_NS + 3_000_000 + 2 * DT_NS
+    # interpolated across the stall, moved on for two periods after the last
     assert np.allclose(pos[heard], vb * (t[heard, None] * 1e-9), atol=1e-12)
     # b is silent after its last odometry: held there, not flown on
     last = np.array(b[39 * DT_NS + 3_000_000][0])
@@ -122,6 +124,10 @@ def test_vehicles_on_timers_of_their_own_are_brought_to_common_rows():
     pos_a, _ = _odom_rows(t, a, DT_NS)
     assert np.array_equal(pos_a, np.array([a[s][0] for s in t]))
     assert len(_row_stamps([a, {}])) == 0
+    # accelerating: interpolation between the two around a row, not the velocity of the first
+    c = {0: ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), 2 * DT_NS: ((0.0, 0.0, 1.0), (0.0, 0.0, 2.0))}
+    pos_c, vel_c = _odom_rows(np.array([DT_NS]), c, DT_NS)
+    assert np.allclose(pos_c, [[0, 0, 0.5]]) and np.allclose(vel_c, [[0, 0, 1.0]])
 
 
 # ----------------------------------------------------------------------------- hosts

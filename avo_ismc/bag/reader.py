@@ -10,8 +10,8 @@ Topics are routed by namespace: ``/<id>/...`` to vehicle ``<id>`` of a scenario 
 vehicles, the rest (the obstacles, ``/clock``, the plant's ``/plant/status`` in lockstep) to the
 root; the root namespace is the single vehicle of a scenario that lists none. Rows are the
 ``odom`` stamps of the vehicle heard longest, from the first at which every vehicle has one (in
-lockstep every step, the same for all). Each vehicle's odometry is brought to a row along its
-velocity from its latest one (a realtime fleet's plants run on timers of their own), and every
+lockstep every step, the same for all). Each vehicle's odometry is interpolated to a row
+between the two around it (a realtime fleet's plants run on timers of their own), and every
 other topic is aligned by sample and hold: row k holds the latest message stamped at or before
 t_k (in lockstep, the one stamped t_k), and NaN before the first one.
 """
@@ -238,21 +238,33 @@ def _row_stamps(odoms):
     return np.array(sorted(t for t in odoms[longest] if t >= first), dtype=np.int64)
 
 
+#: the longest gap between two odometries across which a vehicle's rows are interpolated [s]
+INTERPOLATION_GAP_S = 1.0
+
+
 def _odom_rows(t_ns, odom, dt_ns):
     """
     Rows (K+1, 3) of position and velocity of one vehicle at the stamps ``t_ns``.
 
-    Each row takes the latest odometry stamped at or before t_k and moves it on at its velocity
-    to t_k, if that odometry is at most two periods older (a plant on a timer of its own, as in
-    a realtime fleet); an older one is held (a vehicle no longer heard). At its own stamps,
-    the row is the odometry itself.
+    At its own stamps, a row is the odometry itself. Between two of its odometries at most
+    :data:`INTERPOLATION_GAP_S` apart, a row is interpolated linearly between them (a plant on
+    a timer of its own, as in a realtime fleet, stamps other times than the rows', and one that
+    catches up after a stall publishes only the last of the steps it took). After its last
+    odometry, a row is moved on at that velocity for at most two periods, and held after that
+    (a vehicle no longer heard).
     """
     stamps = np.array(sorted(odom), dtype=np.int64)
     table = np.array([odom[t] for t in stamps], dtype=float).reshape(len(stamps), 2, 3)
     idx = np.searchsorted(stamps, t_ns, side='right') - 1
-    pos, vel = table[idx, 0], table[idx, 1]
+    pos, vel = table[idx, 0].copy(), table[idx, 1].copy()
     ahead = t_ns - stamps[idx]
-    moving = (ahead > 0) & (ahead <= 2 * dt_ns)
+    nxt = np.minimum(idx + 1, len(stamps) - 1)
+    gap = stamps[nxt] - stamps[idx]
+    between = (ahead > 0) & (nxt > idx) & (gap <= INTERPOLATION_GAP_S * 1e9)
+    w = (ahead[between] / np.maximum(gap[between], 1))[:, None]
+    pos[between] += w * (table[nxt[between], 0] - pos[between])
+    vel[between] += w * (table[nxt[between], 1] - vel[between])
+    moving = (ahead > 0) & (nxt == idx) & (ahead <= 2 * dt_ns)
     pos[moving] += vel[moving] * (ahead[moving] * 1e-9)[:, None]
     return pos, vel
 
