@@ -174,18 +174,31 @@ def read_clock(data):
     return Reader(data).stamp()
 
 
+def padding_mask(write):
+    """
+    Return ``(bytes, mask)`` of what ``write(pad)`` writes, and which of its bytes are not padding.
+
+    ``write`` serialises one message with ``pad`` in its alignment padding; the mask has 0xff
+    where the bytes do not depend on it, 0 in the padding (which a serialiser may leave as it
+    finds it: rclpy's does). Comparing under the mask recognises the same message from anyone.
+    """
+    plain, padded = write(b'\x00'), write(b'\xff')
+    return plain, bytearray(0xff if x == y else 0 for x, y in zip(plain, padded))
+
+
 class _FieldsForm:
     """The CDR bytes of one list of PointField, padding aside (see :func:`register_fields`)."""
 
     def __init__(self, fields):
-        plain, padded = Writer(), Writer(b'\xff')
-        for w in (plain, padded):
+        def write(pad):
+            w = Writer(pad)
             _write_fields(w, fields)
-        a, b = plain.bytes()[4:], padded.bytes()[4:]
-        mask = bytes(0xff if x == y else 0 for x, y in zip(a, b))
-        self.size, self.fields = len(a), [(n, o, d, 1) for n, o, d in fields]
+            return w.bytes()[4:]
+
+        plain, mask = padding_mask(write)
+        self.size, self.fields = len(plain), [(n, o, d, 1) for n, o, d in fields]
         self.mask = int.from_bytes(mask, 'little')
-        self.expected = int.from_bytes(a, 'little') & self.mask
+        self.expected = int.from_bytes(plain, 'little') & self.mask
 
     def matches(self, buf, pos):
         chunk = buf[pos:pos + self.size]

@@ -28,7 +28,6 @@ from avo_ismc.ros.wire import obstacle_cloud as cloud_layout
 from avo_ismc.ros.wire import peer_state as peer_layout
 
 WORLD_FRAME = 'world'
-_OWN_PEER_MESSAGES = {}
 BODY_FRAME = 'base_link'
 
 
@@ -134,13 +133,10 @@ def peer_state_cdr(t_ns, position, velocity, v_bar, v_bar_dot, radius, reciproci
                    frame_id=WORLD_FRAME) -> bytes:
     """Return a vehicle's ``peer_state`` (:mod:`.peer_state`): PointCloud2 CDR bytes."""
     if np.size(radius) == 1:        # one vehicle: its own message, filled in directly
-        own = _OWN_PEER_MESSAGES.get(frame_id)
-        if own is None:
-            own = _OWN_PEER_MESSAGES[frame_id] = peer_layout.OwnMessage(frame_id)
         values = np.concatenate([np.ravel(position), np.ravel(velocity), np.ravel(v_bar),
                                  np.ravel(v_bar_dot), np.ravel(radius), np.ravel(reciprocity)])
-        return own.write(t_ns, values.tolist(),
-                         METHOD_NAMES.index(np.atleast_1d(method)[0]))
+        code = METHOD_NAMES.index(np.atleast_1d(method)[0])
+        return peer_layout.own_message(frame_id).write(t_ns, values.tolist(), code)
     return cdr.write_point_cloud(t_ns, frame_id, peer_layout.LAYOUT, peer_layout.POINT_STEP,
                                  peer_layout.pack(position, velocity, v_bar, v_bar_dot, radius,
                                                   reciprocity, method))

@@ -32,6 +32,7 @@ layout takes the general path (``test/test_cdr.py`` checks that both read the sa
 """
 
 from dataclasses import dataclass
+import functools
 import struct
 
 import numpy as np
@@ -135,18 +136,15 @@ class OwnMessage:
     """
 
     def __init__(self, frame_id):
-        write_point_cloud = cdr.write_point_cloud
-        probe = write_point_cloud(0, frame_id, LAYOUT, POINT_STEP, bytes(POINT_STEP))
+        probe, mask = cdr.padding_mask(lambda pad: cdr.write_point_cloud(
+            0, frame_id, LAYOUT, POINT_STEP, bytes(POINT_STEP), pad))
         self.data_at = len(probe) - 1 - POINT_STEP          # the point, then is_dense
         assert probe[self.data_at - 4:self.data_at] == struct.pack('<I', POINT_STEP)
         self.prefix = probe[:_STAMP_AT]
         self.middle = probe[_STAMP_AT + _STAMP.size:self.data_at]
         self.suffix = probe[self.data_at + POINT_STEP:]
         self.size = len(probe)
-        # what must be as in the probe: all but the stamp, the point and the alignment padding
-        # (which a serialiser may leave as it finds it: rclpy's does)
-        padded = write_point_cloud(0, frame_id, LAYOUT, POINT_STEP, bytes(POINT_STEP), b'\xff')
-        mask = bytearray(0xff if a == b else 0 for a, b in zip(probe, padded))
+        # what must be as in the probe: all but the stamp, the point and the padding
         mask[_STAMP_AT:_STAMP_AT + _STAMP.size] = bytes(_STAMP.size)
         mask[self.data_at:self.data_at + POINT_STEP] = bytes(POINT_STEP)
         self._mask = int.from_bytes(mask, 'little')
@@ -169,6 +167,12 @@ class OwnMessage:
         sec, nanosec = _STAMP.unpack_from(data, _STAMP_AT)
         *values, code = _VALUES.unpack_from(data, self.data_at)
         return sec, nanosec, values, code
+
+
+@functools.lru_cache(maxsize=8)
+def own_message(frame_id) -> OwnMessage:
+    """Return the :class:`OwnMessage` of ``frame_id`` (one per frame, for writers and readers)."""
+    return OwnMessage(frame_id)
 
 
 def from_values(t_ns, values, code) -> PeerState:

@@ -293,7 +293,6 @@ def check_obstacle_cloud(msg, max_obstacles=DEFAULT_MAX_OBSTACLES, world=None,
     return t_ns, ids, pos, vel, radius
 
 
-_OWN_PEER_MESSAGES = {}
 #: the limits of the peer_state's vectors, in the order of peer_state.VECTORS
 _PEER_LIMITS = ((POSITION_LIMIT_M, 'm'), (VELOCITY_LIMIT_MPS, 'm/s'),
                 (VELOCITY_LIMIT_MPS, 'm/s'), (ACCEL_LIMIT_MPS2, 'm/s^2'))
@@ -307,11 +306,8 @@ def check_peer_state(msg, world=None):
     (:class:`~avo_ismc.ros.wire.peer_state.OwnMessage`), any other through the general
     PointCloud2 path; both are checked alike.
     """
-    frame = world or 'world'        # without a frame to check: the usual one
-    own = _OWN_PEER_MESSAGES.get(frame)
-    if own is None:
-        own = _OWN_PEER_MESSAGES[frame] = peer_state.OwnMessage(frame)
-    fast = own.read(msg) if _raw(msg) else None
+    # without a frame to check, the usual one's form
+    fast = peer_state.own_message(world or 'world').read(msg) if _raw(msg) else None
     try:
         if fast is not None:
             sec, nanosec, values, code = fast
