@@ -90,7 +90,6 @@ class InputGuard:
         self.counts = Counter()
         self.order = StampOrder()
         self.qos_events = QosEvents(node.get_logger())
-        self._last_warn = {}
         self._tasks = tasks or (lambda: [])
         self._window = diagnostics.Window()
         from diagnostic_msgs.msg import DiagnosticArray
@@ -109,13 +108,11 @@ class InputGuard:
     def reject(self, topic, exc: Rejected):
         """Count a rejected message and warn (throttled per topic)."""
         self.counts[(topic, exc.kind)] += 1
-        now = time.monotonic()
-        if now - self._last_warn.get(topic, -math.inf) >= self.WARN_PERIOD_S:
-            self._last_warn[topic] = now
-            on_topic = sum(n for (t, _), n in self.counts.items() if t == topic)
-            self.node.get_logger().warning(
-                f'{topic}: rejected a message ({exc.kind}): {exc.field}: {exc.reason}; '
-                f'{on_topic} rejected on {topic} so far')
+        on_topic = sum(n for (t, _), n in self.counts.items() if t == topic)
+        self.node.warn_every(('rejected', topic),
+                             f'{topic}: rejected a message ({exc.kind}): {exc.field}: '
+                             f'{exc.reason}; {on_topic} rejected on {topic} so far',
+                             self.WARN_PERIOD_S)
 
     def callback(self, topic, check, handler, stream=None):
         """
@@ -174,8 +171,8 @@ class AvoNode(Node):
         super().__init__(self.NODE_NAME, **kwargs)
         self.parameter_set = ParameterSet(self, self.NODE_NAME)
         self.mode = getattr(self.values['node'], 'mode', 'lockstep')
+        self._warned = {}               # warn_every: key -> when it last warned
         self.guard = InputGuard(self, tasks=self.diagnostic_tasks)
-        self._warned = {}
 
     def warn_every(self, key, text, period_s=1.0):
         """
