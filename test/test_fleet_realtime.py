@@ -4,13 +4,15 @@ A fleet in real time: the run's pieces without ROS (layers 1-2), and a run acros
 The run: three vehicles swap across a 4 m sphere, each ``vehicle_process`` on a network host of
 its own (``--processes host``: network namespaces on one bridge), with every fault of the
 orchestrator's ``--fault`` on the way: a link cut for 1 s, a process stopped for 0.5 s, and a
-vehicle killed. Read back by rosbags (an independent reader) and by the package's reader.
+vehicle killed. Watched by a default-QoS subscriber on the ground station's host, read back by
+rosbags (an independent reader) and by the package's reader.
 """
 
 import os
 import re
 import signal
 import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -22,6 +24,7 @@ from avo_ismc.ros.orchestration import hosts
 from avo_ismc.ros.orchestration.faults import Fault, FaultPlan, parse_fault
 from avo_ismc.ros.orchestration.run_config import fleet_node_parameters, RunConfig
 from avo_ismc.ros.wire import interface
+from ros_helpers import REPO, repo_env
 import rosbag2_v9
 
 SWAP_RADIUS_M = 4.0
@@ -161,17 +164,37 @@ def fault_run(module_runs, tmp_path_factory):
     path = tmp_path_factory.mktemp('scenario') / 'antipodal_3.yaml'
     save_scenario(antipodal(3, SWAP_RADIUS_M), str(path))
     before = set(hosts.namespaces())
-    run = module_runs.run('--scenario', str(path), '--realtime', '--processes', 'host',
-                          '--time-limit', '40', '--fault', 'cut:v01@2+1',
-                          '--fault', 'stop:v02@3+0.5', '--fault', 'kill:v00@6', timeout=300)
-    return run, before
+    run = module_runs.start('--scenario', str(path), '--realtime', '--processes', 'host',
+                            '--time-limit', '40', '--fault', 'cut:v01@2+1',
+                            '--fault', 'stop:v02@3+0.5', '--fault', 'kill:v00@6')
+    # a client of ours it is not: ros2 topic echo's QoS, on the ground station's host, as the
+    # start line tells a user to watch the run
+    head = []
+    while not head or 'watch it' not in head[-1]:
+        head.append(run.proc.stdout.readline())
+        assert head[-1], ''.join(head)
+    ground = re.search(r'ip netns exec (\S+) ', head[-1]).group(1)
+    domain = re.search(r'ROS_DOMAIN_ID=(\d+)', head[-1]).group(1)
+    probe = subprocess.run(
+        ['ip', 'netns', 'exec', ground, sys.executable, os.path.join(REPO, 'test',
+                                                                     'echo_probe.py'), '30',
+         '/v01/peer_state:sensor_msgs/msg/PointCloud2', '/v02/odom:nav_msgs/msg/Odometry'],
+        env=repo_env(ROS_DOMAIN_ID=domain, **hosts.environment()), capture_output=True,
+        text=True, timeout=90)
+    run.wait(timeout=300)
+    run.stdout = ''.join(head) + run.stdout
+    return run, before, probe
 
 
 @pytest.mark.slow
 @pytest.mark.realtime
 def test_a_fleet_across_hosts_survives_a_cut_link_a_stopped_and_a_killed_vehicle(
         fault_run, bag_messages):
-    run, before = fault_run
+    run, before, probe = fault_run
+    # the ground station's default-QoS subscriber got the vehicles' topics across the bridge
+    got = {line.split()[0]: int(line.split()[1]) for line in probe.stdout.splitlines()}
+    assert got.get('/v01/peer_state', 0) > 0 and got.get('/v02/odom', 0) > 0, (
+        probe.stdout + probe.stderr)
     # the lost vehicle fails the run, named; the others fly on to their targets
     assert run.code == 1, run.stderr
     assert 'run failed: lost v00 (node /v00 died (exit code -9))' in run.stderr
