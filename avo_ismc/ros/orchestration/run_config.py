@@ -94,12 +94,23 @@ def node_parameters(config: RunConfig, scenario_path: str, autostart=False):
         config, config.method, p.vehicle, task, PlantNodeConfig(
             mode=mode, autostart=autostart,
             recorder_window_steps=0 if config.realtime or autostart else RECORDER_WINDOW_STEPS),
-        GuidanceNodeConfig(mode=mode, method=config.method), goal)
+        GuidanceNodeConfig(mode=mode, method=config.method, rate_hz=_rate_hz(config)), goal)
     values[OBSTACLES] = dict(node=ObstacleNodeConfig(mode=mode, scenario_file=scenario_path,
                                                      lookahead_steps=0 if autostart else 1,
-                                                     start_with_plant=not autostart),
+                                                     start_with_plant=not autostart,
+                                                     rate_hz=_rate_hz(config)),
                              simulation=values[PLANT]['simulation'])
     return {name: _node_values(name, values[name], not config.realtime) for name in NODES}
+
+
+def _rate_hz(config: RunConfig):
+    """
+    Return the realtime rate of the guidance, the controller and the obstacles: 1 / dt_s.
+
+    The plant steps at the scenario's ``dt_s``; every other node of a run keeps its pace, so
+    that a period missed is one of the run's steps (a scenario at 50 Hz is a run at 50 Hz).
+    """
+    return 1.0 / config.scenario.params.simulation.dt_s
 
 
 def _vehicle_groups(config: RunConfig, method, vehicle, task, plant, guidance, goal=None):
@@ -111,7 +122,7 @@ def _vehicle_groups(config: RunConfig, method, vehicle, task, plant, guidance, g
             GUIDANCE: dict(node=guidance, vehicle=vehicle, task=goal or task,
                            simulation=simulation, guidance=p.guidance),
             CONTROLLER: dict(node=ControllerNodeConfig(
-                mode=config.mode, method=method,
+                mode=config.mode, method=method, rate_hz=_rate_hz(config),
                 d_max_n=tuple(float(x) for x in p.disturbance.d_max_n),
                 force_limit_n=config.force_limit_n or (0.0, 0.0, 0.0)),
                 vehicle=vehicle, controller=p.controller, guidance=p.guidance)}
@@ -145,12 +156,12 @@ def fleet_node_parameters(config: RunConfig, scenario_path: str):
             TaskParams(spec.start_position_m, spec.start_velocity_mps, spec.target_position_m),
             PlantNodeConfig(mode=mode, fleet_member=lockstep, autostart=lockstep),
             GuidanceNodeConfig(mode=mode, method=method, fleet_file=scenario_path,
-                               vehicle_id=spec.id))
+                               vehicle_id=spec.id, rate_hz=_rate_hz(config)))
         for name, values in groups.items():
             out[f'/{spec.id}/{name}'] = _node_values(name, values, lockstep)
     out[f'/{OBSTACLES}'] = _node_values(OBSTACLES, dict(
         node=ObstacleNodeConfig(mode=mode, scenario_file=scenario_path,
-                                start_with_plant=not lockstep),
+                                start_with_plant=not lockstep, rate_hz=_rate_hz(config)),
         simulation=simulation), lockstep)
     if lockstep:
         out[f'/{STEPPER}'] = _node_values(STEPPER, dict(
