@@ -8,6 +8,7 @@ vehicle killed. Watched by a default-QoS subscriber on the ground station's host
 rosbags (an independent reader) and by the package's reader.
 """
 
+from dataclasses import replace
 import os
 import re
 import signal
@@ -22,8 +23,10 @@ from avo_ismc.core.generators import antipodal
 from avo_ismc.core.scenario import load_scenario, save_scenario
 from avo_ismc.ros.orchestration import hosts
 from avo_ismc.ros.orchestration.faults import Fault, FaultPlan, parse_fault
-from avo_ismc.ros.orchestration.run_config import fleet_node_parameters, RunConfig
+from avo_ismc.ros.orchestration.run_config import (fleet_node_parameters, node_parameters,
+                                                   RunConfig)
 from avo_ismc.ros.wire import interface
+from avo_ismc.ros.wire.node_config import CONTROLLER, GUIDANCE, OBSTACLES
 from ros_helpers import REPO, repo_env
 import rosbag2_v9
 
@@ -55,9 +58,11 @@ def test_a_fault_plan_applies_each_action_at_its_time_and_undoes_what_is_left():
     assert plan.poll(0.4) == [] and not signals and not links
     assert [text for _, text in plan.poll(0.5)] == ['a: link cut']
     assert [text for _, text in plan.poll(1.2)] == ['b: stopped (SIGSTOP)', 'c: killed (SIGKILL)']
-    assert [text for _, text in plan.poll(1.5)] == ['b: continued (SIGCONT)']
+    # b was stopped 0.2 s late: it stays stopped for the 0.5 s asked, from when it was
+    assert plan.poll(1.5) == [] and plan.poll(1.69) == []
+    assert [text for _, text in plan.poll(1.7)] == ['b: continued (SIGCONT)']
     assert signals == [('b', signal.SIGSTOP), ('c', signal.SIGKILL), ('b', signal.SIGCONT)]
-    plan.restore()          # the run ends at 1.6 s: the cut link comes up, nothing is pending
+    plan.restore()          # the run ends at 1.8 s: the cut link comes up, nothing is pending
     assert links == [('a', False), ('a', True)]
     assert plan.poll(10.0) == [] and len(plan.events) == 4
 
@@ -103,6 +108,29 @@ def test_realtime_fleet_parameters_run_every_plant_on_its_own_timer_from_its_sta
         assert plant['fleet_member'] is False and plant['use_sim_time'] is False
         assert params[f'/{vid}/guidance']['fleet_file'] == '/tmp/scenario.yaml'
     assert params['/obstacle_publisher']['start_with_plant'] is True
+
+
+def test_realtime_runs_keep_every_node_at_the_scenarios_step():
+    """A scenario at 50 Hz (dt_s 0.02) is a run at 50 Hz: the plant's step sets every rate."""
+    fleet = antipodal(2, SWAP_RADIUS_M)
+    slow = replace(fleet, params=replace(fleet.params, simulation=replace(
+        fleet.params.simulation, dt_s=0.02)))
+    for scenario, rate in ((fleet, 100.0), (slow, 50.0)):
+        config = RunConfig('ismc', scenario, realtime=True, processes='vehicle')
+        params = fleet_node_parameters(config, '/tmp/scenario.yaml')
+        rates = {name: values['rate_hz'] for name, values in params.items()
+                 if 'rate_hz' in values}
+        assert set(rates) == {'/obstacle_publisher', '/v00/guidance', '/v00/velocity_controller',
+                              '/v01/guidance', '/v01/velocity_controller'}
+        assert set(rates.values()) == {rate}
+        assert params['/v00/plant_simulator']['dt_s'] == pytest.approx(1.0 / rate)
+    paper = load_scenario()
+    assert paper.params.simulation.dt_s == 0.01
+    paper_50 = replace(paper, params=replace(paper.params, simulation=replace(
+        paper.params.simulation, dt_s=0.02)))
+    for scenario, rate in ((paper, 100.0), (paper_50, 50.0)):
+        single = node_parameters(RunConfig('ismc', scenario, realtime=True), '/tmp/paper.yaml')
+        assert {single[name]['rate_hz'] for name in (OBSTACLES, GUIDANCE, CONTROLLER)} == {rate}
 
 
 # ----------------------------------------------------------------------------- the reader
