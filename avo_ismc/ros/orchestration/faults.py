@@ -11,7 +11,9 @@ and ``FOR`` in seconds of the run (wall time from the start):
   reports the vehicle as lost and not arrived.
 
 :class:`FaultPlan` applies them as the run goes (:meth:`FaultPlan.poll`), logs what it did with
-the times, and undoes what is still applied on every way out (:meth:`FaultPlan.restore`).
+the times, and undoes what is still applied on every way out (:meth:`FaultPlan.restore`). A fault
+applied late (the orchestrator is a process of the same loaded host) lasts ``FOR`` from when it
+was applied; the times printed and stored are those at which each action was taken.
 """
 
 from dataclasses import dataclass
@@ -72,13 +74,11 @@ class FaultPlan:
 
     def __init__(self, faults, signal_vehicle: Callable, set_link: Callable = None):
         self.signal_vehicle, self.set_link = signal_vehicle, set_link
-        # (time, order, fault, begin?): begins and ends, in time order
-        actions = []
-        for i, fault in enumerate(faults):
-            actions.append((fault.at_s, i, fault, True))
-            if fault.kind != 'kill':
-                actions.append((fault.at_s + fault.for_s, i, fault, False))
-        self._pending = sorted(actions, key=lambda a: (a[0], a[1], a[3]))
+        # (time, order, fault, begin?), in time order: the begins; each end is scheduled when
+        # its begin is applied, FOR after it, so that a begin applied late (the orchestrator is
+        # a process of a loaded host too) still lasts as long as asked
+        self._pending = sorted(((fault.at_s, i, fault, True) for i, fault in enumerate(faults)),
+                               key=lambda a: (a[0], a[1]))
         self._applied = []
         #: what was done: (seconds of the run, text)
         self.events: List[Tuple[float, str]] = []
@@ -87,10 +87,13 @@ class FaultPlan:
         """Apply every action due at ``elapsed_s``; return the new events."""
         new = []
         while self._pending and self._pending[0][0] <= elapsed_s:
-            _t, _i, fault, begin = self._pending.pop(0)
+            _t, i, fault, begin = self._pending.pop(0)
             text = self._apply(fault, begin)
             self.events.append((elapsed_s, text))
             new.append((elapsed_s, text))
+            if begin and fault.kind != 'kill':
+                self._pending.append((elapsed_s + fault.for_s, i, fault, False))
+                self._pending.sort(key=lambda a: (a[0], a[1], a[3]))
         return new
 
     def _apply(self, fault, begin):
