@@ -3,10 +3,11 @@
 import numpy as np
 import pytest
 
-from avo_ismc.core.dynamics import (E3, Disturbance, IntegralSlidingModeController,
-                                    PlantState, ProportionalController, VelocityFilter,
-                                    filtered_position, plant_step, steps_with_forces,
-                                    steps_with_held_force)
+from avo_ismc.core.dynamics import (E3, Disturbance, hover_force,
+                                    IntegralSlidingModeController, PlantState,
+                                    ProportionalController, realtime_filter_step_s,
+                                    VelocityFilter, filtered_position, plant_step,
+                                    steps_with_forces, steps_with_held_force)
 from avo_ismc.core.params import ControllerParams, DisturbanceParams, VehicleParams
 
 VEHICLE = VehicleParams()
@@ -49,6 +50,55 @@ def test_a_held_force_is_judged_stale_at_each_steps_own_time():
     held, fresh = steps_with_held_force(start, force, 0.29, steps, timeout, sin, dt, VEHICLE)
     assert fresh.all()
     np.testing.assert_array_equal(held.v, plain.v)
+
+
+def test_a_stale_force_is_the_hover_thrust_when_asked():
+    """With the hover failsafe a vehicle whose command is stale coasts: v holds, under d only."""
+    dt, timeout = 0.01, 0.1
+    hover = hover_force(VEHICLE)
+    np.testing.assert_array_equal(hover, VEHICLE.mass_kg * VEHICLE.gravity_mps2 * E3)
+    climb = hover + np.array([0.5, 0.0, 1.0])              # 0.5 and 1 m/s^2 while fresh
+    steps = np.arange(40) * 10_000_000 / 1e9                 # 0 .. 0.39 s
+    start = PlantState(0.0, np.array([0.0, 0.0, 5.0]), np.array([0.3, 0.0, 0.0]))
+    none = Disturbance(DisturbanceParams(kind='none'))
+    state, fresh = steps_with_held_force(start, climb, 0.0, steps, timeout, none, dt, VEHICLE,
+                                         stale_force=hover)
+    assert fresh.tolist() == [True] * 11 + [False] * 29
+    # 11 steps of the command, then 29 of nothing but the hover thrust: no acceleration
+    np.testing.assert_allclose(state.v, [0.3 + 0.5 * 0.11, 0.0, 1.0 * 0.11], atol=1e-12)
+    # the default stays zero force: the same steps fall at g
+    fell, _ = steps_with_held_force(start, climb, 0.0, steps, timeout, none, dt, VEHICLE)
+    assert fell.v[2] == pytest.approx(0.11 - VEHICLE.gravity_mps2 * 0.29, abs=1e-12)
+    # under a disturbance the coasting vehicle takes d/m and nothing else
+    sin = Disturbance(DisturbanceParams())
+    held, _ = steps_with_held_force(start, climb, -1.0, steps, timeout, sin, dt, VEHICLE,
+                                    stale_force=hover)
+    expected = start
+    for t in steps:
+        expected = plant_step(expected, hover, sin(t), dt, VEHICLE)
+    np.testing.assert_array_equal(held.v, expected.v)
+
+
+def test_a_realtime_filter_step_after_a_stall_never_throws_vbar_past_the_target():
+    """Explicit Euler of (8) over dt > delta overshoots; the realtime step is capped at delta/2."""
+    delta = 0.2
+    assert realtime_filter_step_s(0.01, delta) == 0.01       # a period: unchanged
+    assert realtime_filter_step_s(1.5, delta) == pytest.approx(0.1)
+    assert realtime_filter_step_s(-0.003, delta) == 0.0      # clock jitter
+    assert realtime_filter_step_s(float('nan'), delta) == 0.0
+    v_check = np.array([1.5, 0.0, 0.0])
+    for stall in (0.01, 0.15, 0.3, 1.5, 10.0):
+        for cap in (False, True):
+            filt = VelocityFilter(delta, np.array([-1.5, 0.0, 0.0]))
+            filt.output(v_check)
+            filt.advance(realtime_filter_step_s(stall, delta) if cap else stall)
+            overshoot = filt.v_bar[0] > v_check[0] + 1e-12
+            # uncapped, a step longer than delta goes past vcheck (by 6 m/s after 1.5 s)
+            assert overshoot == (not cap and stall > delta)
+            if cap:
+                assert -1.5 <= filt.v_bar[0] <= v_check[0]
+                moved = (filt.v_bar[0] + 1.5) / 3.0
+                assert moved == pytest.approx(min(stall, delta / 2) / delta)
 
 
 def test_disturbance_models():

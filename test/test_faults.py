@@ -607,8 +607,12 @@ def test_realtime_controller_gives_the_hover_thrust_when_odometry_goes_stale(obs
 
 
 @pytest.mark.realtime
-def test_realtime_plant_applies_zero_force_when_the_wrench_goes_stale(observer, nodes):
-    """With the hover thrust the vehicle holds; once the wrench is stale it falls at g."""
+@pytest.mark.parametrize('loss, slope_after', [('hover', 0.0), ('zero', -9.81)])
+def test_realtime_plant_failsafe_once_the_wrench_goes_stale(observer, nodes, loss, slope_after):
+    """
+    A wrench 1 N above the hover thrust climbs at 1 m/s^2; once it is stale the plant applies
+    its command_loss force: hover (the default), and vz holds; zero, and it falls at g.
+    """
     from geometry_msgs.msg import WrenchStamped
     from nav_msgs.msg import Odometry
     from avo_ismc.ros.wire import conversions
@@ -620,25 +624,26 @@ def test_realtime_plant_applies_zero_force_when_the_wrench_goes_stale(observer, 
 
     def publish():
         if feed['wrench']:
-            wrench.publish(conversions.wrench_stamped(obs.now_ns(), (0.0, 0.0, 9.81)))
+            wrench.publish(conversions.wrench_stamped(obs.now_ns(), (0.0, 0.0, 10.81)))
     obs.every(0.02, publish)
     # a timeout well above this host's stalls (100-180 ms seen, CI failed once on a 60 ms
-    # fall at the default 0.1 s): the hold phase must not see a gap in its own feed
+    # fall at the default 0.1 s): the climb must not see a gap in its own feed
+    extra = () if loss == 'hover' else ('-p', 'command_loss:=zero')     # hover: the default
     node = _realtime_node(nodes, 'plant_simulator_node', '-p', 'disturbance_kind:=none',
-                          '-p', 'command_timeout_s:=0.5')
+                          '-p', 'command_timeout_s:=0.5', *extra)
     obs.wait_for(lambda: len(obs.since('odom', 0)) >= 100, 60, '1 s of odometry')
-    held = [m.twist.twist.linear.z for m in obs.since('odom', 0)[-20:]]
-    assert max(abs(vz) for vz in held) < 1e-9              # the hover thrust holds it
+
+    def stamps_and_vz(msgs):
+        return (np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in msgs]),
+                np.array([m.twist.twist.linear.z for m in msgs]))
+    t, vz = stamps_and_vz([m for m in obs.since('odom', 0) if m.twist.twist.linear.z > 0][-30:])
+    assert np.polyfit(t, vz, 1)[0] == pytest.approx(1.0, rel=0.02)      # the wrench climbs
     feed['wrench'] = False
     stopped = time.monotonic()
     obs.wait_for(lambda: len(obs.since('odom', stopped)) >= 120, 10, 'odometry after it')
-    after = [m for m in obs.since('odom', stopped)]
-    # command_timeout_s 0.5 s, then gravity alone: vz falls by g per second of stamps
-    t = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in after])
-    vz = np.array([m.twist.twist.linear.z for m in after])
-    falling = vz < -1e-9
-    assert falling.any(), 'the plant kept the stale wrench'
-    k = np.flatnonzero(falling)
-    slope = np.polyfit(t[k], vz[k], 1)[0]
-    assert slope == pytest.approx(-9.81, rel=0.02)
+    t, vz = stamps_and_vz(obs.since('odom', stopped))
+    # command_timeout_s 0.5 s by the stamps, then the failsafe force; the last 0.4 s of stamps
+    after = t > t[-1] - 0.4
+    assert t[-1] - t[0] > 1.0
+    assert np.polyfit(t[after], vz[after], 1)[0] == pytest.approx(slope_after, abs=0.1)
     assert node.poll() is None

@@ -72,16 +72,34 @@ def plant_step(state: PlantState, u: np.ndarray, d: np.ndarray, dt: float,
     return PlantState(t=state.t + dt, r=state.r + dt * state.v, v=state.v + dt * accel)
 
 
+def hover_force(vehicle: VehicleParams) -> np.ndarray:
+    """
+    Return the force that holds the vehicle against gravity, ``m g e3``.
+
+    Parameters
+    ----------
+    vehicle : VehicleParams
+        Mass and gravity.
+
+    Returns
+    -------
+    numpy.ndarray, (3,)
+        The force [N].
+
+    """
+    return vehicle.mass_kg * vehicle.gravity_mps2 * E3
+
+
 def steps_with_held_force(state: PlantState, force: np.ndarray, force_stamp_s: float,
                           step_s: np.ndarray, timeout_s: float, disturbance, dt: float,
-                          vehicle: VehicleParams):
+                          vehicle: VehicleParams, stale_force=None):
     """
     Integrate consecutive steps under a held force, as an actuator does.
 
-    The force applies to each step that starts at most ``timeout_s`` after its stamp, and zero
-    force to the later ones (the reaction to a stale command): the age is judged at each step's
-    own time, so a catch-up over several steps at once gives the same state as those steps taken
-    one by one.
+    The force applies to each step that starts at most ``timeout_s`` after its stamp, and
+    ``stale_force`` (zero by default) to the later ones (the reaction to a stale command): the
+    age is judged at each step's own time, so a catch-up over several steps at once gives the
+    same state as those steps taken one by one.
 
     Parameters
     ----------
@@ -89,7 +107,7 @@ def steps_with_held_force(state: PlantState, force: np.ndarray, force_stamp_s: f
         The force [N].
     force_stamp_s : float
         Its stamp [s].
-    state, step_s, timeout_s, disturbance, dt, vehicle
+    state, step_s, timeout_s, disturbance, dt, vehicle, stale_force
         As :func:`steps_with_forces` takes them.
 
     Returns
@@ -101,19 +119,19 @@ def steps_with_held_force(state: PlantState, force: np.ndarray, force_stamp_s: f
 
     """
     state, fresh, _ = steps_with_forces(state, [force_stamp_s], [force], step_s, timeout_s,
-                                        disturbance, dt, vehicle)
+                                        disturbance, dt, vehicle, stale_force)
     return state, fresh
 
 
 def steps_with_forces(state: PlantState, stamps_s, forces, step_s, timeout_s: float,
-                      disturbance, dt: float, vehicle: VehicleParams):
+                      disturbance, dt: float, vehicle: VehicleParams, stale_force=None):
     """
     Integrate consecutive steps under the forces that were commanded for them.
 
     Each command applies from its stamp until the next one's, as an actuator that takes each
     command in turn would apply it. Step j takes the newest force stamped at or before its start
-    (the first one for a step before every stamp), or zero force when that force is more than
-    ``timeout_s`` old at the step's start: a catch-up after a stall gives every step the
+    (the first one for a step before every stamp), or ``stale_force`` when that force is more
+    than ``timeout_s`` old at the step's start: a catch-up after a stall gives every step the
     command of its own time, not the newest one for all.
 
     Parameters
@@ -134,6 +152,9 @@ def steps_with_forces(state: PlantState, stamps_s, forces, step_s, timeout_s: fl
         The step [s].
     vehicle : VehicleParams
         Mass and gravity.
+    stale_force : array_like, (3,), optional
+        The force of a step whose command is stale [N]: zero (the motors stop) by default;
+        :func:`hover_force` for a failsafe that holds the vehicle against gravity.
 
     Returns
     -------
@@ -152,9 +173,9 @@ def steps_with_forces(state: PlantState, stamps_s, forces, step_s, timeout_s: fl
         raise ValueError('stamps_s must be increasing, one per force, and not empty')
     index = np.maximum(np.searchsorted(stamps, step_s, side='right') - 1, 0)
     fresh = step_s - stamps[index] <= timeout_s
-    zero = np.zeros(3)
+    stale = np.zeros(3) if stale_force is None else np.asarray(stale_force, dtype=float)
     for t, i, has_force in zip(step_s, index, fresh):
-        state = plant_step(state, forces[i] if has_force else zero, disturbance(t), dt, vehicle)
+        state = plant_step(state, forces[i] if has_force else stale, disturbance(t), dt, vehicle)
     return state, fresh, index
 
 
@@ -176,6 +197,36 @@ def filter_derivative(v_check: np.ndarray, v_bar: np.ndarray, delta_s: float) ->
 
     """
     return (np.asarray(v_check) - np.asarray(v_bar)) / delta_s
+
+
+def realtime_filter_step_s(elapsed_s: float, delta_s: float) -> float:
+    """
+    Return the step of the filter (8) in realtime: the time since the last decision, <= delta/2.
+
+    The explicit Euler step of (8) moves vbar by ``dt / delta`` of the way to vcheck: past the
+    target for ``dt > delta``, and unstable for ``dt > 2 delta``. A realtime decision advances the
+    filter by the time since the previous one, and after a stall of its process (1.5 s was seen)
+    that step would throw vbar, and the feed-forward dvbar/dt with it, several times past the
+    target velocity. Capped at half of delta, vbar moves at most half way to vcheck in one step
+    and never past it; the filter does not pretend to have run while its process did not. A
+    NaN or negative elapsed time gives 0. Lockstep steps (dt_s, 0.01 s) are far below the cap.
+
+    Parameters
+    ----------
+    elapsed_s : float
+        The time since the previous decision [s].
+    delta_s : float
+        The filter's time constant [s].
+
+    Returns
+    -------
+    float
+        The step to advance the filter by [s].
+
+    """
+    if not elapsed_s > 0.0:
+        return 0.0
+    return min(float(elapsed_s), 0.5 * float(delta_s))
 
 
 class VelocityFilter:

@@ -23,7 +23,9 @@ computed from:
 obstacles of that stamp have arrived (:mod:`avo_ismc.ros.inputs.obstacle_input`). The filter then
 advances by ``dt_s``. **realtime**: a decision on every ``odom`` (and, when none comes for 1.5
 periods of ``rate_hz``, on a timer), from the newest data, stamped with the time it is made and
-applies from; the filter advances by the measured time since the last decision. The inputs are
+applies from; the filter advances by the measured time since the last decision, at most
+delta_s / 2, so that a stall of the process does not throw vbar past the target
+(:func:`avo_ismc.core.dynamics.realtime_filter_step_s`). The inputs are
 first brought to that time: each obstacle at constant velocity from its own stamp, the
 vehicle's position with its velocity from the odometry's stamp (see the README for the error
 that remains). When the newest odometry or obstacle state is older than ``input_timeout_s`` by
@@ -74,6 +76,7 @@ import numpy as np
 from std_srvs.srv import SetBool
 
 from avo_ismc.core.avo import kernel
+from avo_ismc.core.dynamics import realtime_filter_step_s
 from avo_ismc.core.method import get_method, latency_margin_m, obstacle_change_margin_m
 from avo_ismc.core.reciprocal import peer_change_margin_m
 from avo_ismc.core.timebase import due, dt_to_ns, ns_to_s
@@ -347,8 +350,8 @@ class GuidanceNode(AvoNode):
         self._note_peers(view)
         obstacles = obstacles.with_rows(*view.obstacles)
         self._announce(now_ns, r, v)
-        self._decide(now_ns, r, v, obstacles, max(0.0, dt) if math.isfinite(dt) else 0.0,
-                     stale, ages, odom.t_ns, view.peers)
+        self._decide(now_ns, r, v, obstacles, realtime_filter_step_s(dt, p.delta_s), stale, ages,
+                     odom.t_ns, view.peers)
 
     def _note_peers(self, view):
         """Log when a peer goes stale, is dropped, or cooperates again."""

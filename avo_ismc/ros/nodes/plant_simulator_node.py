@@ -19,13 +19,16 @@ never lags by more than L steps, so no publisher's history can overflow before i
 
 **realtime**: a timer at 1/dt_s on the node's clock steps the plant with the newest wrench; a
 wrench older than ``command_timeout_s`` by its stamp, at the time of the step it would apply to, is
-dropped and the plant gets zero force (the period counts as missed). With ``autostart`` (the
-default) the run starts at once: the plant publishes its initial state, and holds it until the
-first wrench arrives. Without it, the plant publishes nothing until its ``~/start`` service is
-called (the orchestrator does so once every node is matched). The start is announced on
-``plant/status`` (``running``, stamped with the start: the run's time 0, which the obstacle
-publisher can follow), and so is reaching the target; the plant goes on stepping. The missed
-periods and the achieved rate go to ``/diagnostics``.
+dropped (the period counts as missed) and the plant applies what ``command_loss`` says: ``hover``
+(the default), the thrust m g that holds the vehicle against gravity, as a flight controller's
+failsafe holds a vehicle whose offboard commands stop (it coasts at the velocity it had, which is
+how its peers extrapolate a silent vehicle); ``zero``, no force (the motors stop, it falls). With
+``autostart`` (the default) the run starts at once: the plant publishes its initial state, and
+holds it until the first wrench arrives. Without it, the plant publishes nothing until its
+``~/start`` service is called (the orchestrator does so once every node is matched). The start is
+announced on ``plant/status`` (``running``, stamped with the start: the run's time 0, which the
+obstacle publisher can follow), and so is reaching the target; the plant goes on stepping. The
+missed periods and the achieved rate go to ``/diagnostics``.
 
 **fleet_member** (lockstep, one plant of several vehicles): the lockstep stepper
 (:mod:`avo_ismc.ros.nodes.lockstep_stepper_node`) publishes ``/clock`` once every vehicle's
@@ -46,7 +49,8 @@ import numpy as np
 from rclpy.clock import Clock, ClockType
 from std_srvs.srv import Trigger
 
-from avo_ismc.core.dynamics import Disturbance, PlantState, plant_step, steps_with_forces
+from avo_ismc.core.dynamics import (Disturbance, hover_force, PlantState, plant_step,
+                                    steps_with_forces)
 from avo_ismc.core.params import VehicleParams
 from avo_ismc.core.timebase import dt_to_ns, ns_to_s, step_stamp
 from avo_ismc.ros.inputs.deadlines import DeadlineMonitor
@@ -245,14 +249,18 @@ class PlantSimulatorNode(AvoNode):
         # times of the run (from t0): the disturbance's time, and exact enough in float
         step_s = (self.k + np.arange(due)) * self.dt_ns / 1e9
         stamps_s = [ns_to_s(t - self._t0_ns) for t, _ in queue]
+        node = self.values['node']
+        hover = node.command_loss == 'hover'
         self.state, fresh, index = steps_with_forces(
-            self.state, stamps_s, [f for _, f in queue], step_s,
-            self.values['node'].command_timeout_s, self.disturbance, self.dt, self.vehicle)
+            self.state, stamps_s, [f for _, f in queue], step_s, node.command_timeout_s,
+            self.disturbance, self.dt, self.vehicle,
+            hover_force(self.vehicle) if hover else None)
         # what the steps to come may still need: the wrench of the last step taken, and the
         # ones stamped after it
         self.wrenches = queue[int(index[-1]):]
         if not fresh.all():
-            self.warn_every('wrench', 'wrench: stale, applying zero force')
+            self.warn_every('wrench', 'wrench: stale, applying '
+                            + ('the hover thrust (m g up)' if hover else 'zero force'))
         self.k += due
         d = self.disturbance(ns_to_s((self.k - 1) * self.dt_ns))
         t_ns = self._t0_ns + self.k * self.dt_ns

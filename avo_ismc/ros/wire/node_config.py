@@ -23,6 +23,8 @@ from avo_ismc.ros.wire.validation import DEFAULT_MAX_OBSTACLES
 
 MODES = ('lockstep', 'realtime')
 OBSTACLE_INPUTS = ('cloud', 'states', 'odometry')
+#: what the realtime plant applies once its wrench is stale (PlantNodeConfig.command_loss)
+COMMAND_LOSS = ('hover', 'zero')
 
 PLANT = 'plant_simulator'
 OBSTACLES = 'obstacle_publisher'
@@ -76,6 +78,11 @@ class PlantNodeConfig:
         low=0, high=100_000, read_only=True)
     command_timeout_s: float = parameter(0.1, 'realtime: a wrench older than this is dropped',
                                          unit='s', low=0.0, high=1e3)
+    command_loss: str = parameter(
+        'hover', 'realtime: the force of a step whose wrench is older than command_timeout_s: '
+        'hover (m g upwards: the vehicle holds its altitude and coasts, as a flight '
+        "controller's failsafe holds it) or zero (the motors stop: it falls)",
+        choices=COMMAND_LOSS)
     fleet_member: bool = parameter(False, 'lockstep: one plant of several vehicles; the lockstep '
                                    'stepper owns /clock, the recorder window and the end of the '
                                    'run, and this plant takes step k only once /clock has reached '
