@@ -255,9 +255,17 @@ def test_a_fleet_across_hosts_survives_a_cut_link_a_stopped_and_a_killed_vehicle
     assert end - last['v00'] > 5e9
     # the faults are in the bag, and the bag is whole: rosbags reads it, ros2 bag info opens it
     assert read_run_metadata(bag)['mode'] == 'realtime'
-    events = [text for _, text in rec.recording.faults['events']]
-    assert events == ['v01: link cut', 'v01: link restored', 'v02: stopped (SIGSTOP)',
-                      'v02: continued (SIGCONT)', 'v00: killed (SIGKILL)']
+    events = rec.recording.faults['events']
+    # each vehicle's in its order, each lasting as long as asked from when it was applied (a
+    # loaded host may apply one late, and then the cut's end and the stop may swap)
+    by_vehicle = {}
+    for t, text in events:
+        by_vehicle.setdefault(text.split(':')[0], []).append((t, text.split(': ', 1)[1]))
+    assert [[what for _, what in by_vehicle[v]] for v in ('v01', 'v02', 'v00')] == [
+        ['link cut', 'link restored'], ['stopped (SIGSTOP)', 'continued (SIGCONT)'],
+        ['killed (SIGKILL)']]
+    assert by_vehicle['v01'][1][0] - by_vehicle['v01'][0][0] >= 1.0
+    assert by_vehicle['v02'][1][0] - by_vehicle['v02'][0][0] >= 0.5
     assert list(rec.recording.faults['lost']) == ['v00']
     for vid in ('v00', 'v01', 'v02'):
         assert by_topic[f'/{vid}/peer_state'] and by_topic[f'/{vid}/guidance/status']
