@@ -106,3 +106,15 @@ def test_fleet_benchmark_quick_run():
         assert case['time_over_anchor'] == pytest.approx(
             case['time_all_arrived_s'] / case['anchor_s']), name
     assert figures['targets']['zero_contact'] and figures['targets']['all_arrive']
+
+
+@pytest.mark.slow
+def test_host_costs_benchmark_quick_run():
+    """Every figure of the host's costs comes out, finite and positive (no timing asserted)."""
+    figures = quick_run('host_costs.py', 300)
+    keys = ('sleep_wake_us', 'thread_wake_us', 'timers_pct_0', 'timers_pct_1', 'timers_pct_3',
+            'take_us_3', 'publish_us_0', 'publish_us_3')
+    assert set(keys) <= set(figures) and figures['profile'] == 'vehicle'
+    for key in keys:
+        assert math.isfinite(figures[key]), key
+        assert figures[key] > 0 or key in ('timers_pct_0', 'publish_us_0'), (key, figures[key])
