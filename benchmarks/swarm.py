@@ -5,7 +5,7 @@ Usage (from the repository, in the workspace environment; the host layout needs 
 
     bash scripts/env.sh python benchmarks/swarm.py [--quick] [--sizes 4 8]
         [--layouts host vehicle] [--radius 8] [--time-limit S] [--repeats N]
-        [--lockstep-sizes 8]
+        [--lockstep-sizes 8] [--dt S]
 
 For each size n and layout (``host``: each ``vehicle_process`` in a network namespace of its
 own on one bridge; ``vehicle``: every process on this host), one orchestrated realtime run of the
@@ -28,11 +28,13 @@ A run with a pair in contact keeps its bag in ``runs/swarm_contacts/``, to be ex
 ``--lockstep-sizes``: the lockstep figures of ``benchmarks/fleet.py`` over DDS for those sizes
 (vehicle layout): the real-time factor and the CPU per step of each process. ``--quick``: two
 vehicles across a 4 m sphere, in the host layout if root (else the vehicle layout), no lockstep
-run. The last line is one JSON object: ``cases`` and ``targets`` (each target of the issue: met
-or not).
+run. ``--dt 0.02``: the realtime runs at 50 Hz (every node at 1/dt; the cases are named
+``realtime_8_host_50hz``, ...; the canary stays at 100 Hz). The last line is one JSON object:
+``cases`` and ``targets`` (each target of the issue: met or not).
 """
 
 import argparse
+from dataclasses import replace
 import io
 import json
 import math
@@ -66,10 +68,19 @@ def arrivals(result):
     return first_arrival(result.t, result.r, result.target, tol)
 
 
-def realtime_case(n, layout, radius_m, time_limit_s, reference):
-    """One realtime run of ``n`` vehicles in ``layout``; return its figures."""
-    import realtime as rt       # the canary of benchmarks/realtime.py
+def swap(n, radius_m, dt_s=None):
+    """The antipodal swap of ``n`` vehicles across ``radius_m``, at a step of ``dt_s``."""
     scenario = antipodal(n, radius_m)
+    if dt_s is None:
+        return scenario
+    p = scenario.params
+    return replace(scenario, params=replace(p, simulation=replace(p.simulation, dt_s=dt_s)))
+
+
+def realtime_case(n, layout, radius_m, time_limit_s, reference, dt_s=None):
+    """One realtime run of ``n`` vehicles in ``layout`` (at ``dt_s``); return its figures."""
+    import realtime as rt       # the canary of benchmarks/realtime.py
+    scenario = swap(n, radius_m, dt_s)
     with tempfile.TemporaryDirectory(prefix='avo_ismc_swarm_') as out:
         config = RunConfig(method='ismc', scenario=scenario, scenario_source=f'antipodal {n}',
                            realtime=True, time_limit_s=time_limit_s, output_dir=out,
@@ -115,7 +126,8 @@ def realtime_case(n, layout, radius_m, time_limit_s, reference):
                  for vid in ids}
     band = float(np.linalg.norm(rec.scenario.params.sliding_band_mps()))
     return dict(
-        vehicles=n, layout=layout, radius_m=radius_m, wall_s=wall, steps=steps,
+        vehicles=n, layout=layout, radius_m=radius_m, dt_s=rec.scenario.params.simulation.dt_s,
+        wall_s=wall, steps=steps,
         contact_steps=fleet['pair_contact_steps'],
         min_pair_clearance_mm=1e3 * fleet['min_pair_clearance_m'],
         not_arrived=fleet['not_arrived'], max_speed_mps=m['max_speed_mps'],
@@ -128,11 +140,12 @@ def realtime_case(n, layout, radius_m, time_limit_s, reference):
         failure=outcome.failure, kept_bag=kept)
 
 
-def realtime_case_alone(n, layout, radius_m, time_limit_s):
+def realtime_case_alone(n, layout, radius_m, time_limit_s, dt_s=None):
     """:func:`realtime_case` in a process of its own (Fast DDS keeps a process's interfaces)."""
     import subprocess
     proc = subprocess.run([sys.executable, os.path.abspath(__file__), '--one', str(n), layout,
-                           str(radius_m), str(time_limit_s)], capture_output=True, text=True)
+                           str(radius_m), str(time_limit_s), str(dt_s or '')],
+                          capture_output=True, text=True)
     lines = proc.stdout.strip().splitlines()
     if proc.returncode != 0 or not lines:
         raise SystemExit(f'{n} vehicles, {layout}: {proc.stdout[-3000:]}{proc.stderr[-3000:]}')
@@ -182,11 +195,15 @@ def main(argv=None):
                         help='wall seconds at most per run (it ends when all arrive)')
     parser.add_argument('--repeats', type=int, default=1)
     parser.add_argument('--lockstep-sizes', type=int, nargs='*', default=[8])
+    parser.add_argument('--dt', type=float, default=None,
+                        help="the realtime runs' step [s] (default: the swap's 0.01, 100 Hz); "
+                        'every node runs at 1/dt')
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ['--one']:
         n, layout, radius, limit = int(argv[1]), argv[2], float(argv[3]), float(argv[4])
-        reference = run_reference(antipodal(n, radius), 'ismc')
-        print(json.dumps(json_ready(realtime_case(n, layout, radius, limit, reference))))
+        dt = float(argv[5]) if len(argv) > 5 and argv[5] else None
+        reference = run_reference(swap(n, radius, dt), 'ismc')
+        print(json.dumps(json_ready(realtime_case(n, layout, radius, limit, reference, dt))))
         return
     args = parser.parse_args(argv)
     if args.quick:
@@ -196,8 +213,10 @@ def main(argv=None):
     for n in args.sizes:
         for layout in args.layouts:
             for k in range(args.repeats):
-                name = f'realtime_{n}_{layout}' + (f'_{k}' if args.repeats > 1 else '')
-                cases[name] = realtime_case_alone(n, layout, args.radius, args.time_limit)
+                name = (f'realtime_{n}_{layout}' + (f'_{1 / args.dt:g}hz' if args.dt else '')
+                        + (f'_{k}' if args.repeats > 1 else ''))
+                cases[name] = realtime_case_alone(n, layout, args.radius, args.time_limit,
+                                                  args.dt)
                 print(f'{name}: {json.dumps(json_ready(cases[name]))}', flush=True)
     with tempfile.TemporaryDirectory(prefix='avo_ismc_swarm_') as root:
         for n in args.lockstep_sizes:
