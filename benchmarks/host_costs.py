@@ -115,7 +115,7 @@ def timers_pct(k, seconds):
 
 
 def publisher_role(topic, n):
-    """A child: publish ``n`` messages on ``topic`` at 100 Hz, after the discovery wait."""
+    """Publish ``n`` messages on ``topic`` at 100 Hz after the discovery wait (a child)."""
     import rclpy
     from sensor_msgs.msg import PointCloud2
     rclpy.init()
@@ -134,7 +134,7 @@ def publisher_role(topic, n):
 
 
 def subscriber_role(topic, seconds):
-    """A child: take ``topic`` for ``seconds`` (a reader for the publish measurement)."""
+    """Take ``topic`` for ``seconds`` (a child: a reader for the publish measurement)."""
     import rclpy
     from sensor_msgs.msg import PointCloud2
     from avo_ismc.ros.nodes.common import make_executor

@@ -69,7 +69,7 @@ def arrivals(result):
 
 
 def swap(n, radius_m, dt_s=None):
-    """The antipodal swap of ``n`` vehicles across ``radius_m``, at a step of ``dt_s``."""
+    """Return the antipodal swap of ``n`` vehicles across ``radius_m``, at a step of ``dt_s``."""
     scenario = antipodal(n, radius_m)
     if dt_s is None:
         return scenario
