@@ -38,7 +38,8 @@ sys.path.insert(0, REPO)
 PROFILE = os.path.join(REPO, 'config', 'fastdds_vehicle.xml')
 PERIOD_S = 0.01
 PAYLOAD_BYTES = 160
-START_S = 3.0           # the publishers' wait for discovery before they start
+MATCH_TIMEOUT_S = 30.0  # how long a publisher waits for its reader (a loaded host starts late)
+SETTLE_S = 0.5          # and then for the reader's side of the match
 
 
 def sleep_wake_us(n):
@@ -122,7 +123,11 @@ def publisher_role(topic, n):
     node = rclpy.create_node(f'pub_{os.getpid()}')
     pub = node.create_publisher(PointCloud2, topic, _qos(True))
     raw = _message()
-    time.sleep(START_S)
+    # the taker's process may start late on a loaded host: wait until it is matched
+    deadline = time.monotonic() + MATCH_TIMEOUT_S
+    while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(SETTLE_S)
     t = time.monotonic()
     for _ in range(n):
         pub.publish(raw)
@@ -177,7 +182,7 @@ def take_us(k, n):
                                  raw=True)
     executor = make_executor()
     executor.add_node(node)
-    deadline = time.monotonic() + START_S + n * PERIOD_S + 10.0
+    deadline = time.monotonic() + MATCH_TIMEOUT_S + SETTLE_S + n * PERIOD_S + 10.0
     while state['to'] is None and time.monotonic() < deadline:
         _spin(executor, 0.5)
     for child in children:
@@ -195,17 +200,17 @@ def publish_us(k, n):
     import rclpy
     from sensor_msgs.msg import PointCloud2
     from avo_ismc.ros.nodes.common import make_executor
-    seconds = START_S + 2 * n * PERIOD_S + 5.0
+    seconds = MATCH_TIMEOUT_S + 2 * n * PERIOD_S + 5.0
     children = [_child('subscriber', '/costs_publish', str(seconds)) for _ in range(k)]
     rclpy.init()
     node = rclpy.create_node('publisher')
     pub = node.create_publisher(PointCloud2, '/costs_publish', _qos(True))
     executor = make_executor()
     executor.add_node(node)
-    deadline = time.monotonic() + 10.0
+    deadline = time.monotonic() + MATCH_TIMEOUT_S
     while pub.get_subscription_count() < k and time.monotonic() < deadline:
         _spin(executor, 0.1)
-    _spin(executor, 1.0)
+    _spin(executor, SETTLE_S)
     raw = _message()
 
     def loop(send):
@@ -218,8 +223,9 @@ def publish_us(k, n):
         return time.process_time() - t0
     busy = loop(True)
     idle = loop(False)
-    for child in children:
-        child.wait()
+    for child in children:      # readers only: they end when told
+        child.terminate()
+        child.wait(timeout=30)
     executor.shutdown()
     node.destroy_node()
     rclpy.shutdown()
