@@ -238,6 +238,9 @@ def test_qos_overrides_set_a_topics_policies(nodes, observer, tmp_path):
     (info,) = obs.node.get_publishers_info_by_topic('/cmd_vel')
     assert info.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
     assert info.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL    # not overridden
+    # each endpoint is discovered on its own: the publisher may be seen before the subscription
+    obs.wait_for(lambda: obs.node.get_subscriptions_info_by_topic('/odom'), 30,
+                 'the odom subscription')
     (sub,) = obs.node.get_subscriptions_info_by_topic('/odom')
     assert sub.qos_profile.reliability == ReliabilityPolicy.RELIABLE
     # /wrench is not the guidance's: the shared section's key is for another node
