@@ -34,7 +34,6 @@ run. ``--dt 0.02``: the realtime runs at 50 Hz (every node at 1/dt; the cases ar
 """
 
 import argparse
-from dataclasses import replace
 import io
 import json
 import math
@@ -71,10 +70,7 @@ def arrivals(result):
 def swap(n, radius_m, dt_s=None):
     """Return the antipodal swap of ``n`` vehicles across ``radius_m``, at a step of ``dt_s``."""
     scenario = antipodal(n, radius_m)
-    if dt_s is None:
-        return scenario
-    p = scenario.params
-    return replace(scenario, params=replace(p, simulation=replace(p.simulation, dt_s=dt_s)))
+    return scenario if dt_s is None else scenario.with_step(dt_s)
 
 
 def realtime_case(n, layout, radius_m, time_limit_s, reference, dt_s=None):

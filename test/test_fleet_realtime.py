@@ -8,7 +8,6 @@ vehicle killed. Watched by a default-QoS subscriber on the ground station's host
 rosbags (an independent reader) and by the package's reader.
 """
 
-from dataclasses import replace
 import os
 import re
 import signal
@@ -113,9 +112,7 @@ def test_realtime_fleet_parameters_run_every_plant_on_its_own_timer_from_its_sta
 def test_realtime_runs_keep_every_node_at_the_scenarios_step():
     """A scenario at 50 Hz (dt_s 0.02) is a run at 50 Hz: the plant's step sets every rate."""
     fleet = antipodal(2, SWAP_RADIUS_M)
-    slow = replace(fleet, params=replace(fleet.params, simulation=replace(
-        fleet.params.simulation, dt_s=0.02)))
-    for scenario, rate in ((fleet, 100.0), (slow, 50.0)):
+    for scenario, rate in ((fleet, 100.0), (fleet.with_step(0.02), 50.0)):
         config = RunConfig('ismc', scenario, realtime=True, processes='vehicle')
         params = fleet_node_parameters(config, '/tmp/scenario.yaml')
         rates = {name: values['rate_hz'] for name, values in params.items()
@@ -126,9 +123,7 @@ def test_realtime_runs_keep_every_node_at_the_scenarios_step():
         assert params['/v00/plant_simulator']['dt_s'] == pytest.approx(1.0 / rate)
     paper = load_scenario()
     assert paper.params.simulation.dt_s == 0.01
-    paper_50 = replace(paper, params=replace(paper.params, simulation=replace(
-        paper.params.simulation, dt_s=0.02)))
-    for scenario, rate in ((paper, 100.0), (paper_50, 50.0)):
+    for scenario, rate in ((paper, 100.0), (paper.with_step(0.02), 50.0)):
         single = node_parameters(RunConfig('ismc', scenario, realtime=True), '/tmp/paper.yaml')
         assert {single[name]['rate_hz'] for name in (OBSTACLES, GUIDANCE, CONTROLLER)} == {rate}
 

@@ -226,3 +226,13 @@ def test_one_vehicle_listed_flies_as_the_single_vehicle_of_the_same_task():
     assert a.ids == ('vehicle',) and b.ids == ('uav1',)
     np.testing.assert_array_equal(a.r, b.r)
     np.testing.assert_array_equal(a.u, b.u)
+
+
+def test_with_step_changes_the_step_and_nothing_else():
+    from avo_ismc.core.scenario import load_scenario
+    paper = load_scenario()
+    slow = paper.with_step(0.02)
+    assert slow.params.simulation.dt_s == 0.02 and paper.params.simulation.dt_s == 0.01
+    assert slow.params.simulation.t_final_s == paper.params.simulation.t_final_s
+    assert (slow.params.guidance, slow.obstacles, slow.vehicles, slow.task) == (
+        paper.params.guidance, paper.obstacles, paper.vehicles, paper.task)

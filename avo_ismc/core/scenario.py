@@ -9,7 +9,7 @@ An obstacle's velocity is piecewise constant (``velocity_schedule``); its positi
 integral, evaluated by :class:`ObstacleField` for many obstacles at once.
 """
 
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 import math
 import os
 import re
@@ -111,6 +111,11 @@ class Scenario:
     def task(self) -> TaskParams:
         """The vehicle's start and target as :class:`~avo_ismc.core.params.TaskParams`."""
         return TaskParams(self.start_position_m, self.start_velocity_mps, self.target_position_m)
+
+    def with_step(self, dt_s: float) -> 'Scenario':
+        """Return the same scenario at another step ``dt_s`` [s] (a realtime run at 1/dt_s)."""
+        p = self.params
+        return replace(self, params=replace(p, simulation=replace(p.simulation, dt_s=dt_s)))
 
 
 class ObstacleField:
