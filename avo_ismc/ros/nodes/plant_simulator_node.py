@@ -80,6 +80,7 @@ class PlantSimulatorNode(AvoNode):
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
         self.disturbance = Disturbance(values['disturbance'])
+        self.hover = hover_force(self.vehicle)      # command_loss: hover
         self.target = np.array(task.target_position_m)
         self.tolerance = sim.target_tolerance_m
         self.window = node.recorder_window_steps
@@ -253,8 +254,7 @@ class PlantSimulatorNode(AvoNode):
         hover = node.command_loss == 'hover'
         self.state, fresh, index = steps_with_forces(
             self.state, stamps_s, [f for _, f in queue], step_s, node.command_timeout_s,
-            self.disturbance, self.dt, self.vehicle,
-            hover_force(self.vehicle) if hover else None)
+            self.disturbance, self.dt, self.vehicle, self.hover if hover else None)
         # what the steps to come may still need: the wrench of the last step taken, and the
         # ones stamped after it
         self.wrenches = queue[int(index[-1]):]

@@ -64,6 +64,11 @@ def parse_fault(text) -> Fault:
     return Fault(kind, match['vehicle'], at_s, for_s)
 
 
+def _when(action):
+    """Order pending actions ``(time, order, fault, begin?)`` by time, then as given."""
+    return action[0], action[1], action[3]
+
+
 class FaultPlan:
     """
     Apply faults as a run goes.
@@ -78,7 +83,7 @@ class FaultPlan:
         # its begin is applied, FOR after it, so that a begin applied late (the orchestrator is
         # a process of a loaded host too) still lasts as long as asked
         self._pending = sorted(((fault.at_s, i, fault, True) for i, fault in enumerate(faults)),
-                               key=lambda a: (a[0], a[1]))
+                               key=_when)
         self._applied = []
         #: what was done: (seconds of the run, text)
         self.events: List[Tuple[float, str]] = []
@@ -93,7 +98,7 @@ class FaultPlan:
             new.append((elapsed_s, text))
             if begin and fault.kind != 'kill':
                 self._pending.append((elapsed_s + fault.for_s, i, fault, False))
-                self._pending.sort(key=lambda a: (a[0], a[1], a[3]))
+                self._pending.sort(key=_when)
         return new
 
     def _apply(self, fault, begin):
