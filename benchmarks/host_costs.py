@@ -88,72 +88,88 @@ def _qos(reliable):
                       if reliable else ReliabilityPolicy.BEST_EFFORT)
 
 
-def _spin(executor, seconds):
-    from avo_ismc.ros.nodes.common import spin_for
-    spin_for(executor, seconds)
+class _Ros:
+    """
+    A context, a node and (from its first :meth:`spin`) the nodes' executor; torn down on exit.
+
+    The executor is made on the first spin, once the node's entities exist.
+    """
+
+    def __init__(self, name):
+        import rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.executor = None
+
+    def spin(self, seconds):
+        """Run the node's callbacks for ``seconds``."""
+        from avo_ismc.ros.nodes.common import make_executor, spin_for
+        if self.executor is None:
+            self.executor = make_executor(self.context)
+            self.executor.add_node(self.node)
+        spin_for(self.executor, seconds)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *_exc):
+        import rclpy
+        if self.executor is not None:
+            self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
+
+
+def _paced(n, action):
+    """Call ``action()`` ``n`` times at 100 Hz (on a monotonic schedule)."""
+    t = time.monotonic()
+    for _ in range(n):
+        action()
+        t += PERIOD_S
+        time.sleep(max(0.0, t - time.monotonic()))
+
+
+def _await_readers(pub, k, wait):
+    """Call ``wait()`` until ``pub`` has ``k`` readers (at most MATCH_TIMEOUT_S), then settle."""
+    deadline = time.monotonic() + MATCH_TIMEOUT_S
+    while pub.get_subscription_count() < k and time.monotonic() < deadline:
+        wait()
+    time.sleep(SETTLE_S)
 
 
 def timers_pct(k, seconds):
     """Return the CPU of an executor with ``k`` timers at 100 Hz, in % of a core."""
-    import rclpy
-    from avo_ismc.ros.nodes.common import make_executor
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node('timers', context=context)
-    for _ in range(k):
-        time.sleep(PERIOD_S / 3)        # three phases, as nodes created one after another
-        node.create_timer(PERIOD_S, lambda: None)
-    executor = make_executor(context)
-    executor.add_node(node)
-    _spin(executor, 0.5)
-    t = time.process_time()
-    _spin(executor, seconds)
-    pct = (time.process_time() - t) / seconds * 100.0
-    executor.shutdown()
-    node.destroy_node()
-    rclpy.shutdown(context=context)
-    return pct
+    with _Ros('timers') as ros:
+        for _ in range(k):
+            time.sleep(PERIOD_S / 3)        # three phases, as nodes created one after another
+            ros.node.create_timer(PERIOD_S, lambda: None)
+        ros.spin(0.5)
+        t = time.process_time()
+        ros.spin(seconds)
+        return (time.process_time() - t) / seconds * 100.0
 
 
 def publisher_role(topic, n):
-    """Publish ``n`` messages on ``topic`` at 100 Hz after the discovery wait (a child)."""
-    import rclpy
+    """Publish ``n`` messages on ``topic`` at 100 Hz once it has a reader (a child)."""
     from sensor_msgs.msg import PointCloud2
-    rclpy.init()
-    node = rclpy.create_node(f'pub_{os.getpid()}')
-    pub = node.create_publisher(PointCloud2, topic, _qos(True))
-    raw = _message()
-    # the taker's process may start late on a loaded host: wait until it is matched
-    deadline = time.monotonic() + MATCH_TIMEOUT_S
-    while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
-        time.sleep(0.05)
-    time.sleep(SETTLE_S)
-    t = time.monotonic()
-    for _ in range(n):
-        pub.publish(raw)
-        t += PERIOD_S
-        time.sleep(max(0.0, t - time.monotonic()))
-    time.sleep(1.0)
-    node.destroy_node()
-    rclpy.shutdown()
+    with _Ros(f'pub_{os.getpid()}') as ros:
+        pub = ros.node.create_publisher(PointCloud2, topic, _qos(True))
+        raw = _message()
+        # the taker's process may start late on a loaded host: wait until it is matched
+        _await_readers(pub, 1, lambda: time.sleep(0.05))
+        _paced(n, lambda: pub.publish(raw))
+        time.sleep(1.0)
 
 
 def subscriber_role(topic, seconds):
     """Take ``topic`` for ``seconds`` (a child: a reader for the publish measurement)."""
-    import rclpy
     from sensor_msgs.msg import PointCloud2
-    from avo_ismc.ros.nodes.common import make_executor
-    rclpy.init()
-    node = rclpy.create_node(f'sub_{os.getpid()}')
-    node.create_subscription(PointCloud2, topic, lambda m: None, _qos(False), raw=True)
-    executor = make_executor()
-    executor.add_node(node)
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        _spin(executor, 0.5)
-    executor.shutdown()
-    node.destroy_node()
-    rclpy.shutdown()
+    with _Ros(f'sub_{os.getpid()}') as ros:
+        ros.node.create_subscription(PointCloud2, topic, lambda m: None, _qos(False), raw=True)
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            ros.spin(0.5)
 
 
 def _child(*args):
@@ -162,12 +178,8 @@ def _child(*args):
 
 def take_us(k, n):
     """Return the CPU per message taken from ``k`` publisher processes at 100 Hz [us]."""
-    import rclpy
     from sensor_msgs.msg import PointCloud2
-    from avo_ismc.ros.nodes.common import make_executor
     children = [_child('publisher', f'/costs_take_{i}', str(n)) for i in range(k)]
-    rclpy.init()
-    node = rclpy.create_node('taker')
     state = {'count': 0, 'from': None, 'to': None}
     skip, window = n // 4 * k, n // 2 * k    # a quarter to settle, then half of the messages
 
@@ -177,19 +189,15 @@ def take_us(k, n):
             state['from'] = time.process_time()
         elif state['count'] == skip + window:
             state['to'] = time.process_time()
-    for i in range(k):
-        node.create_subscription(PointCloud2, f'/costs_take_{i}', on_message, _qos(False),
-                                 raw=True)
-    executor = make_executor()
-    executor.add_node(node)
-    deadline = time.monotonic() + MATCH_TIMEOUT_S + SETTLE_S + n * PERIOD_S + 10.0
-    while state['to'] is None and time.monotonic() < deadline:
-        _spin(executor, 0.5)
-    for child in children:
-        child.wait()
-    executor.shutdown()
-    node.destroy_node()
-    rclpy.shutdown()
+    with _Ros('taker') as ros:
+        for i in range(k):
+            ros.node.create_subscription(PointCloud2, f'/costs_take_{i}', on_message,
+                                         _qos(False), raw=True)
+        deadline = time.monotonic() + MATCH_TIMEOUT_S + SETTLE_S + n * PERIOD_S + 10.0
+        while state['to'] is None and time.monotonic() < deadline:
+            ros.spin(0.5)
+        for child in children:
+            child.wait()
     if state['to'] is None:
         raise RuntimeError(f'take_us({k}): {state["count"]} of {skip + window} messages came')
     return (state['to'] - state['from']) / window * 1e6
@@ -197,38 +205,23 @@ def take_us(k, n):
 
 def publish_us(k, n):
     """Return the publisher's CPU per publish to ``k`` reader processes, idle subtracted [us]."""
-    import rclpy
     from sensor_msgs.msg import PointCloud2
-    from avo_ismc.ros.nodes.common import make_executor
     seconds = MATCH_TIMEOUT_S + 2 * n * PERIOD_S + 5.0
     children = [_child('subscriber', '/costs_publish', str(seconds)) for _ in range(k)]
-    rclpy.init()
-    node = rclpy.create_node('publisher')
-    pub = node.create_publisher(PointCloud2, '/costs_publish', _qos(True))
-    executor = make_executor()
-    executor.add_node(node)
-    deadline = time.monotonic() + MATCH_TIMEOUT_S
-    while pub.get_subscription_count() < k and time.monotonic() < deadline:
-        _spin(executor, 0.1)
-    _spin(executor, SETTLE_S)
-    raw = _message()
+    with _Ros('publisher') as ros:
+        pub = ros.node.create_publisher(PointCloud2, '/costs_publish', _qos(True))
+        _await_readers(pub, k, lambda: ros.spin(0.1))
+        raw = _message()
 
-    def loop(send):
-        t0, t = time.process_time(), time.monotonic()
-        for _ in range(n):
-            if send:
-                pub.publish(raw)
-            t += PERIOD_S
-            time.sleep(max(0.0, t - time.monotonic()))
-        return time.process_time() - t0
-    busy = loop(True)
-    idle = loop(False)
-    for child in children:      # readers only: they end when told
-        child.terminate()
-        child.wait(timeout=30)
-    executor.shutdown()
-    node.destroy_node()
-    rclpy.shutdown()
+        def cpu_of(action):
+            t0 = time.process_time()
+            _paced(n, action)
+            return time.process_time() - t0
+        busy = cpu_of(lambda: pub.publish(raw))
+        idle = cpu_of(lambda: None)
+        for child in children:      # readers only: they end when told
+            child.terminate()
+            child.wait(timeout=30)
     return (busy - idle) / n * 1e6
 
 
