@@ -90,14 +90,14 @@ def realtime_case(n, layout, radius_m, time_limit_s, reference, dt_s=None):
         if outcome.summary is None:
             raise SystemExit(f'{n} vehicles, {layout}: the run failed:\n{text.getvalue()}')
         rec = read_run(outcome.bag_dir)
+        m = run_metrics(rec)
         kept = None
-        if run_metrics(rec)['fleet']['pair_contact_steps']:     # kept, to be explained
+        if m['fleet']['pair_contact_steps']:     # kept, to be explained
             import shutil
             kept = os.path.abspath(os.path.join('runs', 'swarm_contacts',
                                                 os.path.basename(outcome.bag_dir)))
             shutil.copytree(outcome.bag_dir, kept)
             print(f'contact: the bag is kept in {kept}', file=sys.stderr, flush=True)
-    m = run_metrics(rec)
     fleet = m['fleet']
     steps = max(len(rec.t) - 1, 1)
     wall = outcome.summary.wall_time_s
