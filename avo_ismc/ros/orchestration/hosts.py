@@ -50,9 +50,6 @@ CLONE_NEWNET = 0x40000000
 NETNS_DIR = '/run/netns'
 #: the Fast DDS profile of every process of a host run (and of a vehicle on its own network)
 PROFILE_FILE = 'fastdds_vehicle.xml'
-#: the variables :func:`environment` sets
-ENVIRONMENT_KEYS = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE',
-                    'ROS_AUTOMATIC_DISCOVERY_RANGE')
 _NAME = re.compile(rf'^{PREFIX}-(\d+)-')
 
 

@@ -109,9 +109,10 @@ class Run:
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery
         # the host layout's DDS settings, for this run only (a later run in this process
         # must not inherit UDPv4 only)
-        before = {key: os.environ.get(key) for key in host_layout.ENVIRONMENT_KEYS}
-        if self.hosts is not None:
-            os.environ.update(host_layout.environment())
+        host_env = host_layout.environment() if self.hosts is not None else {}
+        before = {key: os.environ.get(key) for key in host_env}
+        if host_env:
+            os.environ.update(host_env)
             discovery = os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']
         bag_dir = run_directory(config, domain_id)
         os.makedirs(config.output_dir, exist_ok=True)
