@@ -91,6 +91,7 @@ class InputGuard:
         self.order = StampOrder()
         self.qos_events = QosEvents(node.get_logger())
         self._tasks = tasks or (lambda: [])
+        self.required = []              # (topic, subscription) of the inputs the node needs
         self._window = diagnostics.Window()
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.clock import Clock, ClockType
@@ -139,7 +140,11 @@ class InputGuard:
         """Return the ``inputs`` task of the last period (:func:`diagnostics.inputs_task`)."""
         stale_total, stale_what = self.node.stale_outputs()
         return diagnostics.inputs_task(self.counts, self.qos_events, self._window, stale_total,
-                                       stale_what)
+                                       stale_what, self.unmatched())
+
+    def unmatched(self):
+        """Return the node's required inputs that no publisher is matched to yet."""
+        return [topic for topic, sub in self.required if sub.get_publisher_count() < 1]
 
     def publish_diagnostics(self):
         """Publish the node's statuses on ``/diagnostics``."""
@@ -246,7 +251,7 @@ class AvoNode(Node):
             qos_overriding_options=overriding_options())
 
     def subscribe(self, key, check, handler, stream=None, raw=True, vehicle=None, qos=None,
-                  entity_id=None, gate=None):
+                  entity_id=None, gate=None, required=True):
         """
         Subscribe to topic ``key`` through the input guard (see :meth:`InputGuard.callback`).
 
@@ -256,6 +261,8 @@ class AvoNode(Node):
         ``qos``: another profile than the mode's; ``entity_id`` tells a second subscription
         to the same topic apart in its ``qos_overrides`` parameters; ``gate()``, when given,
         drops every message for which it is false before it is checked or counted.
+        ``required``: an input the node needs (``inputs`` on ``/diagnostics`` names it in
+        ``unmatched_inputs`` while no publisher is matched to it); goals are not.
         """
         spec = interface.topic(key)
         name = spec.name if vehicle is None else interface.vehicle_topic_name(key, vehicle)
@@ -263,11 +270,15 @@ class AvoNode(Node):
         if gate is not None:
             guarded = callback
             callback = lambda msg: guarded(msg) if gate() else None      # noqa: E731
-        return self.create_subscription(
+        full = self.resolve_topic_name(name)
+        sub = self.create_subscription(
             message_class(spec.type_name), name, callback,
             qos or subscription_profile(spec, self.mode), raw=raw,
-            event_callbacks=self.guard.qos_events.subscription(self.resolve_topic_name(name)),
+            event_callbacks=self.guard.qos_events.subscription(full),
             qos_overriding_options=overriding_options(entity_id))
+        if required and all(topic != full for topic, _ in self.guard.required):
+            self.guard.required.append((full, sub))
+        return sub
 
     def shutdown_summary(self):
         """Log the rejections at shutdown (on stderr once the context is gone)."""

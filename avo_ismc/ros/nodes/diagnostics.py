@@ -54,13 +54,15 @@ class Window:
         return total - previous
 
 
-def inputs_task(counts, qos_events, window, stale_total=0, stale_what=''):
+def inputs_task(counts, qos_events, window, stale_total=0, stale_what='', unmatched=()):
     """
     Return the ``inputs`` task of a node.
 
     ``counts``: ``{(topic, kind): rejected}``; ``qos_events``: the node's
     :class:`~avo_ismc.ros.wire.qos.QosEvents`; ``stale_total``: the outputs made from stale inputs
-    so far, ``stale_what`` the inputs that were stale.
+    so far, ``stale_what`` the inputs that were stale; ``unmatched``: the required inputs with no
+    publisher matched yet (``unmatched_inputs``, space-separated; the orchestrator starts a
+    realtime run once every node's is empty).
     """
     total = sum(counts.values())
     rejected = window.delta('rejected', total)
@@ -71,6 +73,7 @@ def inputs_task(counts, qos_events, window, stale_total=0, stale_what=''):
         values[f'rejected {topic} {kind}'] = str(n)
     values.update(qos_events.values())
     values['stale_outputs_total'] = str(stale_total)
+    values['unmatched_inputs'] = ' '.join(unmatched)
     if stale:
         return Task('inputs', ERROR, f'stale inputs: {stale_what or "yes"}', values)
     if rejected or incompatible:

@@ -145,6 +145,7 @@ class Recorder:
                 qos, raw=True)
         status_type = message_class(interface.topic('plant_status').type_name)
         self._status = lambda data: deserialize_message(data, status_type)
+        self.unmatched = {}             # (namespace, node) -> its unmatched_inputs, reported
         self._clock = conversions.clock
         progress_topic = interface.topic('recorder_progress')
         self.progress_pub = (None if realtime else self.node.create_publisher(
@@ -160,6 +161,8 @@ class Recorder:
             t_ns = self.last_stamp_ns or 0
         self.writer.write(full, data, t_ns)
         if full not in self._waited:
+            if topic.key == 'diagnostics':
+                self._on_diagnostics(self._status(data))
             return          # goals and diagnostics: not part of the run's progress
         self.last_message_s = time.monotonic()
         if topic.key == 'odom':
@@ -180,6 +183,33 @@ class Recorder:
         if values.get('finished') == 'true':
             self.finished.setdefault(full, t_ns)
             self._check_final()
+
+    def _on_diagnostics(self, msg):
+        for status in msg.status:
+            node, _, task = status.name.rpartition(': ')
+            if task == 'inputs':
+                values = {kv.key: kv.value for kv in status.values}
+                if 'unmatched_inputs' in values:
+                    self.unmatched[(status.hardware_id or interface.ROOT, node)] = (
+                        values['unmatched_inputs'])
+
+    def unready_inputs(self):
+        """
+        Every subscriber of the run's graph not yet known to have each input it needs.
+
+        A node's ``inputs`` status on ``/diagnostics`` (once a second) names the inputs that no
+        publisher is matched to (``unmatched_inputs``): a node that has not said so yet, or has
+        named some, is listed with them. The graph being complete in the recorder's view does
+        not mean that each pair of remote nodes has matched: a guidance whose cloud came 1.4 s
+        after the start hovered, safely stopped, into an obstacle's way.
+        """
+        waiting = []
+        for who in sorted({s for edge in self.graph for s in edge.subscribers}):
+            said = self.unmatched.get(who)
+            if said is None or said:
+                name = f'{who[0].rstrip("/")}/{who[1]}'
+                waiting.append(f'{name} ({said or "no inputs status yet"})')
+        return waiting
 
     def lose(self, finisher):
         """Stop waiting for ``finisher`` (its vehicle is lost); the others still end the run."""

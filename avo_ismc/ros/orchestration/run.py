@@ -305,6 +305,16 @@ class Run:
         if not self._spin_until(executor, matched, MATCH_TIMEOUT_S,
                                 lambda: 'endpoints not matched: ' + ', '.join(missing)):
             return 'interrupted before the start'
+        if self.config.realtime:
+            # realtime has no stepper to wait for late inputs: every node must have each one
+            unready = ['(not checked yet)']
+
+            def inputs_ready():
+                unready[:] = recorder.unready_inputs()
+                return not unready
+            if not self._spin_until(executor, inputs_ready, MATCH_TIMEOUT_S,
+                                    lambda: 'inputs without a publisher: ' + ', '.join(unready)):
+                return 'interrupted before the start'
         # both modes start on the ~/start of the starters (every plant of a realtime fleet,
         # called together) once everything is matched
         clients = recorder.start_clients
