@@ -60,6 +60,7 @@
     markers_period_s: 1.0
     input_timeout_s: 0.5
     obstacle_velocity_change_mps: 2.0
+    tracking_tolerance_mps: 0.0
     max_obstacles: 10000
     default_obstacle_radius_m: 0.0
     rate_hz: 100.0

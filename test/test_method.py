@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from avo_ismc.core.dynamics import E3
+from avo_ismc.core.dynamics import E3, plant_step, PlantState
 from avo_ismc.core.method import AVO, get_method, ISMC, METHOD_NAMES
 from avo_ismc.core.params import ControllerParams, GuidanceParams, VehicleParams
 
@@ -94,3 +94,54 @@ def test_a_non_finite_force_becomes_the_hover_thrust():
     assert not f.finite
     np.testing.assert_allclose(f.u, [0.0, 0.0, 9.81])
     np.testing.assert_allclose(c.hover().u, [0.0, 0.0, 9.81])
+
+
+def test_the_filter_restarts_at_the_measured_velocity_only_when_tracking_is_lost():
+    c = _commander(ISMC, v0=(1.0, 0.0, 0.0))
+    c.filter.v_bar_dot = np.array([5.0, 0.0, 0.0])
+    # within the tolerance: vbar is kept
+    error, restarted = c.resync([1.03, 0.0, 0.0], 0.0, 0.05)
+    assert not restarted and error == pytest.approx(0.03)
+    np.testing.assert_array_equal(c.filter.v_bar, [1.0, 0.0, 0.0])
+    # vbar is compared at the measurement's time: 20 ms ago it was 1.0 - 0.02 * 5 = 0.9
+    error, restarted = c.resync([0.9, 0.0, 0.0], 0.02, 0.05)
+    assert not restarted and error == pytest.approx(0.0, abs=1e-12)
+    # beyond it (a stall left the vehicle 0.8 m/s off): vbar(t0) = v(t0) again, at rest
+    error, restarted = c.resync([0.2, 0.0, -0.1], 0.0, 0.05)
+    assert restarted and error == pytest.approx(0.8)
+    np.testing.assert_array_equal(c.filter.v_bar, [0.2, 0.0, -0.1])
+    np.testing.assert_array_equal(c.filter.v_bar_dot, 0.0)
+    # tolerance 0 never restarts; the baseline plans from the measured velocity anyway
+    assert c.resync([5.0, 0.0, 0.0], 0.0, 0.0) == (pytest.approx(4.8), False)
+    assert _commander(AVO).resync([5.0, 0.0, 0.0], 0.0, 0.05) == (0.0, False)
+
+
+def test_a_lost_track_leaves_the_planned_path_until_the_filter_restarts():
+    """
+    Rollout: the sliding mode brings s = v - vbar back at K/m only; restarted, no deviation.
+
+    After a stall the vehicle is 1 m/s off vbar. Kept, the vehicle leaves the path the filter
+    plans by about s^2 / (2 K / m) = 0.5 m (K = 1 N, m = 1 kg, no disturbance); restarted at the
+    measured velocity, it follows the new plan within the sliding band.
+    """
+    vehicle, dt = VehicleParams(), 0.01
+    law = _controller(ISMC)
+    v_check = np.array([1.5, 0.0, 0.0])
+
+    def deviation(restart):
+        c = _commander(ISMC, v0=(0.0, 0.0, 0.0))
+        state = PlantState(0.0, np.zeros(3), np.array([-1.0, 0.0, 0.0]))
+        if restart:
+            assert c.resync(state.v, 0.0, 0.05)[1]
+        planned, worst = np.zeros(3), 0.0
+        for _ in range(400):
+            v_bar, v_bar_dot = c.filter.output(v_check)
+            c.filter.advance(dt)
+            state = plant_step(state, law.force(state.v, v_bar, v_bar_dot).u, np.zeros(3), dt,
+                               vehicle)
+            planned = planned + dt * v_bar
+            worst = max(worst, float(np.linalg.norm(state.r - planned)))
+        return worst
+
+    assert deviation(restart=False) > 0.4
+    assert deviation(restart=True) < 0.02

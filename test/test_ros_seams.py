@@ -159,6 +159,8 @@ def test_odometry_in_another_frame_is_rejected_counted_and_named(nodes, observer
         return status is not None and int(_values(status).get('rejected odom wrong frame', 0))
     obs.wait_for(counted, 15, 'the wrong-frame count on /diagnostics')
     assert statuses['guidance: inputs'].level == DiagnosticStatus.WARN
+    # odom has a publisher (it is rejected, not missing); nothing publishes the obstacles
+    assert _values(statuses['guidance: inputs'])['unmatched_inputs'] == '/obstacles/cloud'
 
 
 def test_goal_pose_moves_the_target_and_hold_stops_until_released(nodes, observer):
@@ -193,6 +195,57 @@ def test_goal_pose_moves_the_target_and_hold_stops_until_released(nodes, observe
         assert future.result().success
         obs.wait_for(lambda m=message: status[-1].message == m, 15, f'status {message!r}')
         assert _values(status[-1])['hold'] == str(hold).lower()
+
+
+@pytest.mark.parametrize('tolerance', [0.0, 0.05])
+def test_a_vehicle_that_does_not_follow_vbar_restarts_the_filter_only_when_asked(
+        nodes, observer, tolerance):
+    """
+    The odometry stays at rest while vbar heads for the target: tracking is lost.
+
+    With ``tracking_tolerance_mps`` (as the orchestrator sets it) the filter restarts at the
+    measured velocity, and says so; with the default 0 it is left to the vehicle's own loop.
+    """
+    log = nodes.start('guidance', 'guidance_node', '-p', f'tracking_tolerance_mps:={tolerance}')
+    log.wait_for('realtime guidance', 60)
+    obs = observer
+    odom = obs.node.create_publisher(Odometry, '/odom', DEFAULT)
+    cloud = obs.node.create_publisher(PointCloud2, '/obstacles/cloud', DEFAULT)
+    status, commands = [], []
+    obs.node.create_subscription(DiagnosticArray, '/guidance/status',
+                                 lambda m: status.append(_values(m.status[0])), DEFAULT)
+    obs.node.create_subscription(TwistStamped, '/cmd_vel',
+                                 lambda m: commands.append(m.twist.linear.x), DEFAULT)
+    statuses = _statuses(obs)
+    obs.every(0.02, lambda: odom.publish(_odometry(obs)))
+    obs.every(0.05, lambda: cloud.publish(_stamped(PointCloud2(), obs)))
+    obs.wait_for(lambda: sum(s['stale_inputs'] == '' for s in status) > 100, 60,
+                 '100 decisions on fresh inputs')
+    fresh = [s for s in status if s['stale_inputs'] == '']
+    restarts = int(fresh[-1]['filter_restarts'])
+    errors = [float(s['tracking_error_mps']) for s in fresh]
+    if tolerance:
+        assert restarts > 10 and max(errors) > tolerance
+        # vbar restarts at rest whenever it has gone one step (up to delta/2) ahead: it stays
+        # far below the 1.5 m/s it heads for without restarts
+        assert max(commands) < 0.5
+    else:
+        assert restarts == 0
+        assert max(errors) > 1.0                     # vbar went on towards v_max
+        assert max(commands) > 1.0
+
+    def restarts_on_diagnostics():
+        status = statuses.get('guidance: decision')
+        return None if status is None else int(_values(status)['filter_restarts'])
+    if tolerance:
+        obs.wait_for(lambda: (restarts_on_diagnostics() or 0) > 0, 10,
+                     'the restarts on /diagnostics')
+    else:
+        obs.wait_for(lambda: restarts_on_diagnostics() is not None, 10, 'the decision status')
+        assert restarts_on_diagnostics() == 0
+    # the inputs it needs are matched; goal_pose, which it does not need, is not named
+    obs.wait_for(lambda: 'guidance: inputs' in statuses, 10, 'the inputs status')
+    assert _values(statuses['guidance: inputs'])['unmatched_inputs'] == ''
 
 
 def test_a_remaining_mismatch_warns_once_naming_topic_and_policy(nodes, observer):

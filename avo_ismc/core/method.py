@@ -148,6 +148,46 @@ class Commander:
             return self.filter.v_bar.copy(), self.filter.v_bar_dot.copy()
         return np.array(v, dtype=float), np.zeros(3)
 
+    def resync(self, v, age_s, tolerance_mps):
+        """
+        Restart the filter at the measured velocity when the vehicle no longer tracks vbar.
+
+        The ismc decision plans from vbar: the vehicle follows the filter's path within the
+        sliding band, and the margins cover the rest. When it does not (a stall of its process:
+        the plant holds a wrench whose feed-forward was meant for one period; a disturbance
+        beyond d_max), the sliding mode brings ``s = v - vbar`` back only at ``(K - d_max) / m``
+        per axis (0.4 m/s^2 with the paper's numbers): an s of 1 m/s leaves the vehicle up to
+        ``s^2 / (2 (K - d_max) / m)`` = 1.25 m off every path the decisions plan, for 2.5 s.
+        Restarting vbar at the measured velocity (Assumption 2 again) makes the next decision
+        plan from where the vehicle goes; the controller then tracks from s = 0.
+
+        Parameters
+        ----------
+        v : array_like, (3,)
+            The measured velocity [m/s], ``age_s`` old.
+        age_s : float
+            The measurement's age at the decision [s]; vbar is compared at its time.
+        tolerance_mps : float
+            The largest ``abs(s_i)`` kept [m/s]; 0 never restarts.
+
+        Returns
+        -------
+        error : float
+            ``max_i abs(s_i)`` before any restart [m/s] (0 for the baseline, or before the start).
+        restarted : bool
+            Whether the filter restarted at ``v``.
+
+        """
+        if not self.method.filtered or self.filter is None:
+            return 0.0, False
+        v = np.asarray(v, dtype=float)
+        then = self.filter.v_bar - max(float(age_s), 0.0) * self.filter.v_bar_dot
+        error = float(np.max(np.abs(v - then)))
+        if tolerance_mps > 0.0 and not error <= tolerance_mps:
+            self.start(v)
+            return error, True
+        return error, False
+
     def command(self, r, v, target, obs_pos, obs_vel, obs_radius, dt, peers=None) -> Command:
         """
         Decide (12) from the state (r, v), the obstacles and the peer vehicles, if any.

@@ -130,6 +130,7 @@ class GuidanceNode(AvoNode):
         self.decisions = 0
         self.safe_stops = 0             # realtime decisions replaced by a safe stop
         self.fallbacks = 0              # decisions without an admissible velocity
+        self.restarts = 0               # realtime: filter restarts at the measured velocity
         self.hold = False               # ~/hold: command the safe stop until released
         self._distance = math.nan       # to the target, at the last decision
         self._stale = ()                # the inputs that were stale at the last realtime tick
@@ -175,7 +176,7 @@ class GuidanceNode(AvoNode):
                            lambda m: check_obstacle_markers(m, max_obstacles(), world),
                            self._on_markers, raw=False)
         self.subscribe('goal_pose', lambda m: check_goal_pose(m, world), self._on_goal,
-                       raw=False)
+                       raw=False, required=False)
         self.hold_srv = self.create_service(SetBool, '~/hold', self._on_hold)
         self.parameter_set.on_update(self._apply_updates)
         self._kernel_noted = False
@@ -206,7 +207,9 @@ class GuidanceNode(AvoNode):
         """Report the decisions (safe stops, fallbacks, the target) and the deadlines."""
         target = self._target_values()
         return [diagnostics.decision_task(self.decisions, self.safe_stops, self.fallbacks,
-                                          window, {'hold': str(self.hold).lower(), **target})
+                                          window, {'hold': str(self.hold).lower(),
+                                                   'filter_restarts': str(self.restarts),
+                                                   **target})
                 ] + self.deadline_tasks(window)
 
     def stale_outputs(self):
@@ -324,16 +327,23 @@ class GuidanceNode(AvoNode):
         dt = self.dt if self._last_tick_ns is None else (now_ns - self._last_tick_ns) * 1e-9
         self._last_tick_ns = now_ns
         r, v = odom.value
+        node = self.values['node']
         obstacles = snapshot or ObstacleSet.empty(now_ns)
+        error, restarted = self.commander.resync(v, (now_ns - odom.t_ns) * 1e-9,
+                                                 node.tracking_tolerance_mps)
+        if restarted:
+            self.restarts += 1
+            self.warn_every('restart', f'tracking lost (|v - vbar| = {error:.3f} m/s on an axis): '
+                            'the filter restarts at the measured velocity')
         ages = {'odom_age_ms': f'{(now_ns - odom.t_ns) * 1e-6:.3f}',
-                'obstacles_age_ms': f'{1e3 * obstacles.age_s(now_ns):.3f}'}
+                'obstacles_age_ms': f'{1e3 * obstacles.age_s(now_ns):.3f}',
+                'tracking_error_mps': f'{error:.4f}', 'filter_restarts': str(self.restarts)}
         # the state and the obstacles at the time the command applies: now
         r = r + v * ((now_ns - odom.t_ns) * 1e-9)
         obstacle_ages_s = (now_ns - obstacles.stamps_ns) * 1e-9
         obstacles = obstacles.at(now_ns)
         delay = self._command_delay_s(timeout)
         period = self.deadlines.period_ns * 1e-9
-        node = self.values['node']
         p = self.commander.params
         margin = latency_margin_m(p.v_max_mps, p.delta_s, delay)
         # each obstacle may have changed velocity since its stamp (the obstacle model's bound)

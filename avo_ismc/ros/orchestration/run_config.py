@@ -94,7 +94,8 @@ def node_parameters(config: RunConfig, scenario_path: str, autostart=False):
         config, config.method, p.vehicle, task, PlantNodeConfig(
             mode=mode, autostart=autostart,
             recorder_window_steps=0 if config.realtime or autostart else RECORDER_WINDOW_STEPS),
-        GuidanceNodeConfig(mode=mode, method=config.method, rate_hz=_rate_hz(config)), goal)
+        GuidanceNodeConfig(mode=mode, method=config.method, rate_hz=_rate_hz(config),
+                           tracking_tolerance_mps=_tracking_tolerance_mps(config)), goal)
     values[OBSTACLES] = dict(node=ObstacleNodeConfig(mode=mode, scenario_file=scenario_path,
                                                      lookahead_steps=0 if autostart else 1,
                                                      start_with_plant=not autostart,
@@ -111,6 +112,25 @@ def _rate_hz(config: RunConfig):
     that a period missed is one of the run's steps (a scenario at 50 Hz is a run at 50 Hz).
     """
     return 1.0 / config.scenario.params.simulation.dt_s
+
+
+#: the realtime guidance's tracking tolerance, in sliding bands (see _tracking_tolerance_mps)
+TRACKING_TOLERANCE_BANDS = 3.0
+
+
+def _tracking_tolerance_mps(config: RunConfig):
+    """
+    Return the guidance's ``tracking_tolerance_mps`` of a realtime run: 3 sliding bands.
+
+    The simulated vehicle tracks vbar within ``dt (K + d_max) / m`` per axis (16 mm/s with the
+    paper's numbers) while its loop keeps time; a stall of its process leaves it up to 1.5 m/s
+    off (0.1 s of a held wrench). Beyond 3 bands the guidance restarts its filter at the
+    measured velocity (:meth:`avo_ismc.core.method.Commander.resync`). Lockstep never departs
+    from the band: 0 there, and the run stays equal to the in-process reference.
+    """
+    if not config.realtime:
+        return 0.0
+    return float(TRACKING_TOLERANCE_BANDS * config.scenario.params.sliding_band_mps().max())
 
 
 def _vehicle_groups(config: RunConfig, method, vehicle, task, plant, guidance, goal=None):
@@ -156,7 +176,8 @@ def fleet_node_parameters(config: RunConfig, scenario_path: str):
             TaskParams(spec.start_position_m, spec.start_velocity_mps, spec.target_position_m),
             PlantNodeConfig(mode=mode, fleet_member=lockstep, autostart=lockstep),
             GuidanceNodeConfig(mode=mode, method=method, fleet_file=scenario_path,
-                               vehicle_id=spec.id, rate_hz=_rate_hz(config)))
+                               vehicle_id=spec.id, rate_hz=_rate_hz(config),
+                               tracking_tolerance_mps=_tracking_tolerance_mps(config)))
         for name, values in groups.items():
             out[f'/{spec.id}/{name}'] = _node_values(name, values, lockstep)
     out[f'/{OBSTACLES}'] = _node_values(OBSTACLES, dict(

@@ -146,6 +146,12 @@ class GuidanceNodeConfig:
         "after its latest stamp (2: a reversal at the scenarios' 1 m/s); with each obstacle's "
         'age and the command delay it inflates the radii (0: no such margin)', unit='m/s',
         low=0.0, high=1e3)
+    tracking_tolerance_mps: float = parameter(
+        0.0, 'realtime, ismc: when the measured velocity departs from vbar by more than this on '
+        'an axis (a stall of the process, a disturbance beyond d_max), the filter restarts at '
+        'the measured velocity, and the decision plans from where the vehicle goes. For a '
+        'vehicle that tracks vbar within the sliding band (the orchestrator sets 3 bands); 0: '
+        'never (a vehicle whose own loop lags vbar)', unit='m/s', low=0.0, high=1e3)
     max_obstacles: int = parameter(DEFAULT_MAX_OBSTACLES, 'reject obstacle messages with more '
                                    'obstacles', low=1, high=10_000_000)
     default_obstacle_radius_m: float = parameter(
