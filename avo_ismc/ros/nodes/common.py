@@ -232,6 +232,19 @@ class AvoNode(Node):
         self._lockstep_watch = self.create_timer(1.0, check,
                                                  clock=Clock(clock_type=ClockType.STEADY_TIME))
 
+    #: a realtime node's watchdog acts after this many periods without an output
+    SILENT_PERIODS = 1.5
+
+    def create_watchdog(self, period_s, act):
+        """
+        Return a timer that calls ``act`` once no output came for 1.5 periods, and on after.
+
+        Each output resets it (``timer.reset()``): a node whose inputs keep coming is never woken
+        by it. A timer at the node's rate cost 1.7 % of a core per node on the 2-core host that
+        flies four vehicles (``benchmarks/host_costs.py``), and each vehicle had two.
+        """
+        return self.create_timer(self.SILENT_PERIODS * period_s, act)
+
     def stale_outputs(self):
         """Return ``(outputs made from stale inputs so far, which inputs)``, for ``inputs``."""
         deadlines = getattr(self, 'deadlines', None)

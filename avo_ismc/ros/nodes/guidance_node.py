@@ -156,7 +156,7 @@ class GuidanceNode(AvoNode):
             self._obstacle_sets = _newest_taken_by_the_timer
             self.deadlines = DeadlineMonitor(1.0 / node.rate_hz)
             on_odom = self._on_odom_realtime
-            self._timer = self.create_timer(1.0 / node.rate_hz, self._watchdog)
+            self._timer = self.create_watchdog(1.0 / node.rate_hz, self._watchdog)
         world = self.world
         self.subscribe('odom', lambda m: check_odometry(m, world), on_odom)
         max_obstacles = lambda: self.values['node'].max_obstacles      # noqa: E731
@@ -299,7 +299,7 @@ class GuidanceNode(AvoNode):
 
     def _watchdog(self):
         """Realtime: decide (a safe stop, if it comes to that) when no odometry comes."""
-        if self.deadlines.silent(self.get_clock().now().nanoseconds):
+        if self.deadlines.silent(self.get_clock().now().nanoseconds, periods=1.0):
             self._tick()
 
     def _tick(self):
@@ -410,6 +410,7 @@ class GuidanceNode(AvoNode):
         self.pubs['target_vel'].publish(conversions.twist_stamped_cdr(t_ns, cmd.v_check, world))
         if self.deadlines is not None:
             self.deadlines.output(self.get_clock().now().nanoseconds, odom_ns, not stale)
+            self._timer.reset()
         extra = {'rejected_messages': self.guard.total, 'stale_inputs': ','.join(stale),
                  **(realtime or {}), **(self.deadlines.values() if self.deadlines else {}),
                  **self._target_values(), 'hold': str(self.hold).lower()}

@@ -79,7 +79,7 @@ class VelocityControllerNode(AvoNode):
             self.inputs = RealtimeInputs(STREAMS)
             self.deadlines = DeadlineMonitor(1.0 / node.rate_hz)
             on_odom = self._on_odom_realtime
-            self._timer = self.create_timer(1.0 / node.rate_hz, self._watchdog)
+            self._timer = self.create_watchdog(1.0 / node.rate_hz, self._watchdog)
         self.subscribe('odom', lambda m: check_odometry(m, world), on_odom)
         self.subscribe('cmd_vel', lambda m: check_twist_stamped(m, world),
                        lambda t_ns, v: self.inputs.put('cmd_vel', t_ns, v))
@@ -113,6 +113,7 @@ class VelocityControllerNode(AvoNode):
         if self.deadlines is not None:
             self.deadlines.output(self.get_clock().now().nanoseconds, odom_ns,
                                   not (command_stale or odom_stale))
+            self._timer.reset()
             extra = self.deadlines.values()
         self.status_pub.publish(conversions.controller_status_cdr(
             t_ns, force.saturated, self.saturations, self.guard.total, command_stale,
@@ -129,7 +130,7 @@ class VelocityControllerNode(AvoNode):
 
     def _watchdog(self):
         """Realtime: act (the hover thrust, if it comes to that) when no odometry comes."""
-        if self.deadlines.silent(self.get_clock().now().nanoseconds):
+        if self.deadlines.silent(self.get_clock().now().nanoseconds, periods=1.0):
             self._tick()
 
     def _tick(self):

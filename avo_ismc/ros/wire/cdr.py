@@ -20,6 +20,7 @@ import struct
 import numpy as np
 
 _LE, _BE = b'\x00\x01\x00\x00', b'\x00\x00\x00\x00'
+_U32 = struct.Struct('<I').pack
 
 
 class CdrError(ValueError):
@@ -129,6 +130,16 @@ class Writer:
         self.pack('I', 4, len(data))
         self.parts.append(data)
         self.size += len(data)
+
+    def strings(self, texts):
+        """Write strings one after another, as :meth:`string` does each, in one pass."""
+        parts, size, pad = self.parts, self.size, self.pad
+        for text in texts:
+            data = text.encode()
+            align = (-size) % 4
+            parts.append(pad * align + _U32(len(data) + 1) + data + b'\x00')
+            size += align + len(data) + 5
+        self.size = size
 
     def octets(self, data):
         """Write a sequence<uint8>."""
@@ -325,7 +336,5 @@ def write_diagnostic_array(t_ns, frame_id, statuses):
         w.string(message)
         w.string(hardware_id)
         w.pack('I', 4, len(values))
-        for key, value in values:
-            w.string(key)
-            w.string(value)
+        w.strings([text for pair in values for text in pair])
     return w.bytes()
