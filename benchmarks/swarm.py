@@ -5,7 +5,7 @@ Usage (from the repository, in the workspace environment; the host layout needs 
 
     bash scripts/env.sh python benchmarks/swarm.py [--quick] [--sizes 4 8]
         [--layouts host vehicle] [--radius 8] [--time-limit S] [--repeats N]
-        [--lockstep-sizes 8] [--dt S]
+        [--lockstep-sizes 8] [--dt S] [--rate HZ]
 
 For each size n and layout (``host``: each ``vehicle_process`` in a network namespace of its
 own on one bridge; ``vehicle``: every process on this host), one orchestrated realtime run of the
@@ -29,8 +29,12 @@ A run with a pair in contact keeps its bag in ``runs/swarm_contacts/``, to be ex
 (vehicle layout): the real-time factor and the CPU per step of each process. ``--quick``: two
 vehicles across a 4 m sphere, in the host layout if root (else the vehicle layout), no lockstep
 run. ``--dt 0.02``: the realtime runs at 50 Hz (every node at 1/dt; the cases are named
-``realtime_8_host_50hz``, ...; the canary stays at 100 Hz). The last line is one JSON object:
-``cases`` and ``targets`` (each target of the issue: met or not).
+``realtime_8_host_50hz``, ...; the canary stays at 100 Hz). By default the orchestrator shares
+1 / dt out among this machine's cores (``RunConfig.realtime_rate_hz``: 4 vehicles on 2 cores fly
+at 50 Hz); ``--rate 100`` flies every node at that rate instead (cases ``..._at_100hz``). Each
+case gives its ``rate_hz``; its speed bound is v_max plus the sliding band of a controller at
+that rate. The last line is one JSON object: ``cases`` and ``targets`` (each target of the
+issue: met or not).
 """
 
 import argparse
@@ -73,14 +77,14 @@ def swap(n, radius_m, dt_s=None):
     return scenario if dt_s is None else scenario.with_step(dt_s)
 
 
-def realtime_case(n, layout, radius_m, time_limit_s, reference, dt_s=None):
-    """One realtime run of ``n`` vehicles in ``layout`` (at ``dt_s``); return its figures."""
+def realtime_case(n, layout, radius_m, time_limit_s, reference, dt_s=None, rate_hz=None):
+    """One realtime run of ``n`` vehicles in ``layout`` (at ``dt_s``, ``rate_hz``): its figures."""
     import realtime as rt       # the canary of benchmarks/realtime.py
     scenario = swap(n, radius_m, dt_s)
     with tempfile.TemporaryDirectory(prefix='avo_ismc_swarm_') as out:
         config = RunConfig(method='ismc', scenario=scenario, scenario_source=f'antipodal {n}',
                            realtime=True, time_limit_s=time_limit_s, output_dir=out,
-                           processes=layout)
+                           processes=layout, rate_hz=rate_hz)
         # beside the run's start-up (about 6 s) and its flight
         canary = rt.canary_process(min(time_limit_s, STARTUP_S + np.nanmax(arrivals(reference))))
         text = io.StringIO()
@@ -114,15 +118,20 @@ def realtime_case(n, layout, radius_m, time_limit_s, reference, dt_s=None):
             missed_pct=max(f['miss_pct'] for f in nodes.values()),
             latency_ms_p99=nodes['velocity_controller']['latency_ms_p99'],
             cpu_per_step_ms=1e3 * cpu * rec.scenario.params.simulation.dt_s / wall,
+            cpu_per_update_ms=1e3 * cpu / (wall * config.realtime_rate_hz),
             arrival_s=float(own[i]), in_process_arrival_s=float(ref[i]),
             arrival_ratio=float(own[i] / ref[i]))
     counts = rec.recording.counts
     decisions = {vid: counts.get(f'/{vid}/guidance/status', 0) for vid in ids}
     published = {vid: counts.get(f'/{vid}/peer_state', 0) / max(1, decisions[vid])
                  for vid in ids}
-    band = float(np.linalg.norm(rec.scenario.params.sliding_band_mps()))
+    # the band of a controller acting once per period of the run's rate
+    rate = config.realtime_rate_hz
+    band = float(np.linalg.norm(rec.scenario.params.sliding_band_mps())
+                 / rec.scenario.params.simulation.dt_s / rate)
     return dict(
         vehicles=n, layout=layout, radius_m=radius_m, dt_s=rec.scenario.params.simulation.dt_s,
+        rate_hz=rate,
         wall_s=wall, steps=steps,
         contact_steps=fleet['pair_contact_steps'],
         min_pair_clearance_mm=1e3 * fleet['min_pair_clearance_m'],
@@ -136,11 +145,12 @@ def realtime_case(n, layout, radius_m, time_limit_s, reference, dt_s=None):
         failure=outcome.failure, kept_bag=kept)
 
 
-def realtime_case_alone(n, layout, radius_m, time_limit_s, dt_s=None):
+def realtime_case_alone(n, layout, radius_m, time_limit_s, dt_s=None, rate_hz=None):
     """:func:`realtime_case` in a process of its own (Fast DDS keeps a process's interfaces)."""
     import subprocess
     proc = subprocess.run([sys.executable, os.path.abspath(__file__), '--one', str(n), layout,
-                           str(radius_m), str(time_limit_s), str(dt_s or '')],
+                           str(radius_m), str(time_limit_s), str(dt_s or ''),
+                           str(rate_hz or '')],
                           capture_output=True, text=True)
     lines = proc.stdout.strip().splitlines()
     if proc.returncode != 0 or not lines:
@@ -194,12 +204,17 @@ def main(argv=None):
     parser.add_argument('--dt', type=float, default=None,
                         help="the realtime runs' step [s] (default: the swap's 0.01, 100 Hz); "
                         'every node runs at 1/dt')
+    parser.add_argument('--rate', type=float, default=None,
+                        help="every realtime node's rate [Hz] (default: the orchestrator's, 1/dt "
+                        "shared out among the machine's cores)")
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ['--one']:
         n, layout, radius, limit = int(argv[1]), argv[2], float(argv[3]), float(argv[4])
         dt = float(argv[5]) if len(argv) > 5 and argv[5] else None
+        rate = float(argv[6]) if len(argv) > 6 and argv[6] else None
         reference = run_reference(swap(n, radius, dt), 'ismc')
-        print(json.dumps(json_ready(realtime_case(n, layout, radius, limit, reference, dt))))
+        print(json.dumps(json_ready(realtime_case(n, layout, radius, limit, reference, dt,
+                                                  rate))))
         return
     args = parser.parse_args(argv)
     if args.quick:
@@ -210,9 +225,10 @@ def main(argv=None):
         for layout in args.layouts:
             for k in range(args.repeats):
                 name = (f'realtime_{n}_{layout}' + (f'_{1 / args.dt:g}hz' if args.dt else '')
+                        + (f'_at_{args.rate:g}hz' if args.rate else '')
                         + (f'_{k}' if args.repeats > 1 else ''))
                 cases[name] = realtime_case_alone(n, layout, args.radius, args.time_limit,
-                                                  args.dt)
+                                                  args.dt, args.rate)
                 print(f'{name}: {json.dumps(json_ready(cases[name]))}', flush=True)
     with tempfile.TemporaryDirectory(prefix='avo_ismc_swarm_') as root:
         for n in args.lockstep_sizes:

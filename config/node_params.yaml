@@ -10,6 +10,7 @@
     autostart: true
     recorder_window_steps: 0
     command_timeout_s: 0.1
+    rate_hz: 0.0
     command_loss: hover
     fleet_member: false
     mass_kg: 1.0

@@ -25,7 +25,7 @@ from avo_ismc.ros.orchestration.faults import Fault, FaultPlan, parse_fault
 from avo_ismc.ros.orchestration.run_config import (fleet_node_parameters, node_parameters,
                                                    RunConfig)
 from avo_ismc.ros.wire import interface
-from avo_ismc.ros.wire.node_config import CONTROLLER, GUIDANCE, OBSTACLES
+from avo_ismc.ros.wire.node_config import CONTROLLER, GUIDANCE, OBSTACLES, PLANT
 from ros_helpers import REPO, repo_env
 import rosbag2_v9
 
@@ -113,19 +113,56 @@ def test_realtime_runs_keep_every_node_at_the_scenarios_step():
     """A scenario at 50 Hz (dt_s 0.02) is a run at 50 Hz: the plant's step sets every rate."""
     fleet = antipodal(2, SWAP_RADIUS_M)
     for scenario, rate in ((fleet, 100.0), (fleet.with_step(0.02), 50.0)):
-        config = RunConfig('ismc', scenario, realtime=True, processes='vehicle')
+        config = RunConfig('ismc', scenario, realtime=True, processes='vehicle', cores=2)
         params = fleet_node_parameters(config, '/tmp/scenario.yaml')
         rates = {name: values['rate_hz'] for name, values in params.items()
                  if 'rate_hz' in values}
-        assert set(rates) == {'/obstacle_publisher', '/v00/guidance', '/v00/velocity_controller',
-                              '/v01/guidance', '/v01/velocity_controller'}
+        assert set(rates) == {'/obstacle_publisher'} | {
+            f'/{v}/{n}' for v in ('v00', 'v01')
+            for n in ('guidance', 'velocity_controller', 'plant_simulator')}
         assert set(rates.values()) == {rate}
         assert params['/v00/plant_simulator']['dt_s'] == pytest.approx(1.0 / rate)
     paper = load_scenario()
     assert paper.params.simulation.dt_s == 0.01
     for scenario, rate in ((paper, 100.0), (paper.with_step(0.02), 50.0)):
         single = node_parameters(RunConfig('ismc', scenario, realtime=True), '/tmp/paper.yaml')
-        assert {single[name]['rate_hz'] for name in (OBSTACLES, GUIDANCE, CONTROLLER)} == {rate}
+        assert {single[name]['rate_hz'] for name in (OBSTACLES, GUIDANCE, CONTROLLER, PLANT)} \
+            == {rate}
+
+
+@pytest.mark.parametrize('n,cores,rate', [(2, 2, 100.0), (3, 2, 50.0), (4, 2, 50.0),
+                                          (6, 2, 100.0 / 3), (8, 2, 25.0), (8, 8, 100.0)])
+def test_a_fleet_on_one_machine_shares_its_cores_out(n, cores, rate):
+    """n vehicles on c cores fly at 1 / (ceil(n / c) dt); the plant still integrates at dt."""
+    config = RunConfig('ismc', antipodal(n, SWAP_RADIUS_M), realtime=True, processes='host',
+                       cores=cores)
+    assert config.realtime_rate_hz == pytest.approx(rate)
+    params = fleet_node_parameters(config, '/tmp/scenario.yaml')
+    assert params['/v00/plant_simulator']['rate_hz'] == pytest.approx(rate)
+    assert params['/v00/plant_simulator']['dt_s'] == 0.01
+    assert params['/v00/guidance']['rate_hz'] == pytest.approx(rate)
+    # the filter restarts beyond 3 bands of a controller acting once per period
+    k, d, m = 1.0, 0.6, 1.0
+    assert params['/v00/guidance']['tracking_tolerance_mps'] == pytest.approx(
+        3 * (k + d) / m / rate)
+    # --rate chooses; lockstep steps at dt whatever the cores
+    chosen = RunConfig('ismc', antipodal(n, SWAP_RADIUS_M), realtime=True, processes='host',
+                       cores=cores, rate_hz=100.0)
+    assert chosen.realtime_rate_hz == 100.0
+    lockstep = RunConfig('ismc', antipodal(n, SWAP_RADIUS_M), processes='vehicle', cores=cores)
+    assert lockstep.realtime_rate_hz == 100.0
+    assert fleet_node_parameters(lockstep, '/tmp/s.yaml')['/v00/guidance'][
+        'tracking_tolerance_mps'] == 0.0
+
+
+def test_a_rate_beyond_the_step_or_in_lockstep_is_refused():
+    fleet = antipodal(2, SWAP_RADIUS_M)
+    with pytest.raises(ValueError, match='at most the scenario'):
+        RunConfig('ismc', fleet, realtime=True, rate_hz=200.0)
+    with pytest.raises(ValueError, match='must be > 0'):
+        RunConfig('ismc', fleet, realtime=True, rate_hz=0.0)
+    with pytest.raises(ValueError, match='lockstep steps at dt_s'):
+        RunConfig('ismc', fleet, rate_hz=50.0)
 
 
 # ----------------------------------------------------------------------------- the reader

@@ -405,7 +405,9 @@ def _deadlines(per, ids, root, run, start_ns):
 
     def period(node, key='rate_hz'):
         values = params.get(node, {})
-        return values['dt_s'] if key == 'dt_s' else 1.0 / values.get(key, 100.0)
+        if key == 'dt_s':       # the plant: its rate_hz (0 or absent: one update per step)
+            return 1.0 / values['rate_hz'] if values.get('rate_hz') else values['dt_s']
+        return 1.0 / values.get(key, 100.0)
 
     publisher = '/obstacle_publisher' if '/obstacle_publisher' in params else 'obstacle_publisher'
     out = {'obstacle_publisher': deadlines.replay([t for t in root.clouds if t >= start_ns],

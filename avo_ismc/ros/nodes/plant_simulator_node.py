@@ -17,7 +17,9 @@ it publishes the state of step k, until ``recorder/progress`` (rosgraph_msgs/Clo
 the last step the recorder has completely written) has reached step k - L. The recorder then
 never lags by more than L steps, so no publisher's history can overflow before it is recorded.
 
-**realtime**: a timer at 1/dt_s on the node's clock steps the plant with the newest wrench; a
+**realtime**: a timer at ``rate_hz`` (default 1/dt_s) on the node's clock integrates every step
+of dt_s up to now and publishes the state once (a vehicle whose controller runs slower than its
+physics: each step takes the wrench of its own time); a
 wrench older than ``command_timeout_s`` by its stamp, at the time of the step it would apply to, is
 dropped (the period counts as missed) and the plant applies what ``command_loss`` says: ``hover``
 (the default), the thrust m g that holds the vehicle against gravity, as a flight controller's
@@ -114,8 +116,9 @@ class PlantSimulatorNode(AvoNode):
         else:
             self.inputs = RealtimeInputs(('wrench',))
             on_wrench = self._on_wrench_realtime
-            self.deadlines = DeadlineMonitor(self.dt)
-            self._timer = self.create_timer(self.dt, self._step_realtime)
+            period = 1.0 / node.rate_hz if node.rate_hz > 0 else self.dt
+            self.deadlines = DeadlineMonitor(period)
+            self._timer = self.create_timer(period, self._step_realtime)
         self.wrenches = []              # realtime: the wrenches since the last step, oldest first
         self.clock_ns = -1              # fleet member: the newest /clock, the steps allowed
         self.held = None                # fleet member: a wrench that came before its /clock

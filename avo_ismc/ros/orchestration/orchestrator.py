@@ -49,7 +49,11 @@ def build_parser():
     p.add_argument('--time-limit', type=float, metavar='S',
                    help="simulated seconds (realtime: wall seconds); default: the scenario's")
     p.add_argument('--realtime', action='store_true',
-                   help='wall-clock mode at 100 Hz instead of lockstep simulated time')
+                   help="wall-clock mode at 1 / dt_s (100 Hz) instead of lockstep simulated "
+                   'time; a fleet shares that out among this machine\'s cores (--rate)')
+    p.add_argument('--rate', type=float, metavar='HZ',
+                   help="realtime: every node's rate, at most 1 / dt_s (default: 1 / dt_s, "
+                   'for a fleet divided by ceil(vehicles / cores))')
     p.add_argument('--domain-id', type=int, metavar='N',
                    help='ROS_DOMAIN_ID to use, 0..101 (default: a free one in 1..101; one that '
                    'another run holds is refused)')
@@ -109,7 +113,7 @@ def config_from_args(args) -> RunConfig:
                      force_limit_n=tuple(args.force_limit) if args.force_limit else None,
                      domain_id=args.domain_id, output_dir=args.output,
                      processes=args.processes, discovery_range=args.discovery_range,
-                     waypoints=waypoints, faults=faults)
+                     waypoints=waypoints, faults=faults, rate_hz=args.rate)
 
 
 def main(argv=None):

@@ -41,7 +41,7 @@ from avo_ismc.ros.orchestration import report
 from avo_ismc.ros.orchestration.faults import FaultPlan
 from avo_ismc.ros.orchestration import hosts as host_layout
 from avo_ismc.ros.orchestration.layout import layout_for
-from avo_ismc.ros.orchestration.run_config import run_directory, RunConfig
+from avo_ismc.ros.orchestration.run_config import available_cores, run_directory, RunConfig
 from avo_ismc.ros.orchestration.supervisor import (acquire_domain_id, check_children, Child,
                                                    cpu_seconds, Interrupts, RunError,
                                                    stop_children, STOP_TIMEOUTS_S)
@@ -160,8 +160,16 @@ class Run:
             with open(params_path, 'w', encoding='utf-8') as f:
                 yaml.safe_dump(self.layout.params_file(parameters), f, sort_keys=False)
             writer.add_metadata(RUN_METADATA, run_metadata(config, parameters))
+            mode = config.mode
+            if config.realtime:
+                mode += f' at {config.realtime_rate_hz:g} Hz'
+                step_hz = 1.0 / config.scenario.params.simulation.dt_s
+                if config.rate_hz is None and config.realtime_rate_hz < step_hz:
+                    mode += (f' (1 / dt_s = {step_hz:g} Hz shared among '
+                             f'{len(config.scenario.vehicles)} vehicles on {available_cores()} '
+                             'cores; --rate to choose)')
             self._print(f'run: {get_method(config.method).label}, {self.layout.describe()}, '
-                        f'{len(config.scenario.obstacles)} obstacles, {config.mode}, '
+                        f'{len(config.scenario.obstacles)} obstacles, {mode}, '
                         f'ROS_DOMAIN_ID={domain_id}')
             watch = f'ROS_DOMAIN_ID={domain_id} ROS_AUTOMATIC_DISCOVERY_RANGE={discovery}'
             if self.hosts is not None:      # only from the ground station's host

@@ -9,6 +9,7 @@ choices (the recorder handshake, an explicit start of step 0).
 
 from dataclasses import dataclass, replace
 import datetime
+import math
 import os
 from typing import Optional, Tuple
 
@@ -46,9 +47,18 @@ class RunConfig:
     discovery_range: str = 'localhost'
     waypoints: Tuple[Tuple[float, float, float], ...] = ()
     faults: Tuple[Fault, ...] = ()
+    rate_hz: Optional[float] = None
+    cores: Optional[int] = None
 
     def __post_init__(self):
         get_method(self.method)         # raises ValueError naming the choices
+        if self.rate_hz is not None:
+            if not self.realtime:
+                raise ValueError('--rate sets the realtime nodes\' rate: lockstep steps at dt_s')
+            step_hz = 1.0 / self.scenario.params.simulation.dt_s
+            if not (math.isfinite(self.rate_hz) and 0 < self.rate_hz <= step_hz + 1e-9):
+                raise ValueError(f'--rate must be > 0 and at most the scenario\'s 1 / dt_s = '
+                                 f'{step_hz:g} Hz, got {self.rate_hz}')
         check_faults(self.faults, [v.id for v in self.scenario.vehicles], self.realtime,
                      self.processes)
         if self.processes not in PROCESS_LAYOUTS:
@@ -73,6 +83,28 @@ class RunConfig:
         return 'realtime' if self.realtime else 'lockstep'
 
     @property
+    def realtime_rate_hz(self) -> float:
+        """
+        The rate of every realtime node: ``rate_hz``, or 1 / dt_s shared out among the cores.
+
+        A realtime fleet on one machine (any ``processes`` layout, the host rehearsal included)
+        shares its cores: a vehicle process takes about 0.4 of a core at 100 Hz here, so that
+        four vehicles, their recorder and obstacles saturated two cores and stalled every
+        process (latencies of 0.1-0.5 s, contacts). Unless ``rate_hz`` is given, n vehicles on
+        c cores run at 1 / (ceil(n / c) dt_s): the nodes' rate, not the plant's step, which
+        integrates at dt_s whatever the rate (:mod:`~avo_ismc.ros.nodes.plant_simulator_node`).
+        On a vehicle's own computer ``vehicle_process`` runs at the rate its parameters say.
+        """
+        step_hz = 1.0 / self.scenario.params.simulation.dt_s
+        if not self.realtime:
+            return step_hz
+        if self.rate_hz is not None:
+            return float(self.rate_hz)
+        n = len(self.scenario.vehicles) if self.scenario.is_fleet else 1
+        cores = self.cores or available_cores()
+        return step_hz / max(1, math.ceil(n / max(1, cores)))
+
+    @property
     def time_limit(self) -> float:
         """Simulated seconds (realtime: wall seconds) after which the run stops."""
         return self.time_limit_s or self.scenario.params.simulation.t_final_s
@@ -92,7 +124,7 @@ def node_parameters(config: RunConfig, scenario_path: str, autostart=False):
         else task
     values = _vehicle_groups(
         config, config.method, p.vehicle, task, PlantNodeConfig(
-            mode=mode, autostart=autostart,
+            mode=mode, autostart=autostart, rate_hz=_rate_hz(config) if config.realtime else 0.0,
             recorder_window_steps=0 if config.realtime or autostart else RECORDER_WINDOW_STEPS),
         GuidanceNodeConfig(mode=mode, method=config.method, rate_hz=_rate_hz(config),
                            tracking_tolerance_mps=_tracking_tolerance_mps(config)), goal)
@@ -104,14 +136,22 @@ def node_parameters(config: RunConfig, scenario_path: str, autostart=False):
     return {name: _node_values(name, values[name], not config.realtime) for name in NODES}
 
 
+def available_cores():
+    """Return the cores this process may run on (its affinity; 1 at least)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:          # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
 def _rate_hz(config: RunConfig):
     """
-    Return the realtime rate of the guidance, the controller and the obstacles: 1 / dt_s.
+    Return the realtime rate of every node: :attr:`RunConfig.realtime_rate_hz`.
 
-    The plant steps at the scenario's ``dt_s``; every other node of a run keeps its pace, so
-    that a period missed is one of the run's steps (a scenario at 50 Hz is a run at 50 Hz).
+    The plant integrates at the scenario's ``dt_s`` and publishes at this rate; every node of
+    a run keeps the same pace, so that a period missed is one of the run's updates.
     """
-    return 1.0 / config.scenario.params.simulation.dt_s
+    return config.realtime_rate_hz
 
 
 #: the realtime guidance's tracking tolerance, in sliding bands (see _tracking_tolerance_mps)
@@ -130,7 +170,10 @@ def _tracking_tolerance_mps(config: RunConfig):
     """
     if not config.realtime:
         return 0.0
-    return float(TRACKING_TOLERANCE_BANDS * config.scenario.params.sliding_band_mps().max())
+    p = config.scenario.params
+    # the band of a controller that acts once per period: dt (K + d_max) / m with dt the period
+    band = p.sliding_band_mps().max() / p.simulation.dt_s / _rate_hz(config)
+    return float(TRACKING_TOLERANCE_BANDS * band)
 
 
 def _vehicle_groups(config: RunConfig, method, vehicle, task, plant, guidance, goal=None):
@@ -174,7 +217,8 @@ def fleet_node_parameters(config: RunConfig, scenario_path: str):
         groups = _vehicle_groups(
             config, method, replace(p.vehicle, radius_m=spec.radius_m),
             TaskParams(spec.start_position_m, spec.start_velocity_mps, spec.target_position_m),
-            PlantNodeConfig(mode=mode, fleet_member=lockstep, autostart=lockstep),
+            PlantNodeConfig(mode=mode, fleet_member=lockstep, autostart=lockstep,
+                            rate_hz=0.0 if lockstep else _rate_hz(config)),
             GuidanceNodeConfig(mode=mode, method=method, fleet_file=scenario_path,
                                vehicle_id=spec.id, rate_hz=_rate_hz(config),
                                tracking_tolerance_mps=_tracking_tolerance_mps(config)))

@@ -78,6 +78,9 @@ class PlantNodeConfig:
         low=0, high=100_000, read_only=True)
     command_timeout_s: float = parameter(0.1, 'realtime: a wrench older than this is dropped',
                                          unit='s', low=0.0, high=1e3)
+    rate_hz: float = parameter(0.0, 'realtime: the odometry rate; each update integrates every '
+                               'step of dt_s up to now, with the wrench of its time (0: 1 / dt_s)',
+                               unit='Hz', low=0.0, high=1e4, read_only=True)
     command_loss: str = parameter(
         'hover', 'realtime: the force of a step whose wrench is older than command_timeout_s: '
         'hover (m g upwards: the vehicle holds its altitude and coasts, as a flight '
