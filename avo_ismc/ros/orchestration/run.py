@@ -302,27 +302,25 @@ class Run:
                 raise RunError(f'{what() if callable(what) else what} within {timeout_s:.0f} s')
         return True
 
+    def _spin_until_none(self, executor, pending, what):
+        """Spin until ``pending()`` returns an empty list; the error names what is left."""
+        left = ['(not checked yet)']
+
+        def done():
+            left[:] = pending()
+            return not left
+        return self._spin_until(executor, done, MATCH_TIMEOUT_S,
+                                lambda: f'{what}: ' + ', '.join(left))
+
     def _loop(self, executor, recorder):
         from std_srvs.srv import Trigger
-        missing = ['(not checked yet)']
-
-        def matched():
-            missing[:] = recorder.missing_endpoints()
-            return not missing
-
-        if not self._spin_until(executor, matched, MATCH_TIMEOUT_S,
-                                lambda: 'endpoints not matched: ' + ', '.join(missing)):
+        if not self._spin_until_none(executor, recorder.missing_endpoints,
+                                     'endpoints not matched'):
             return 'interrupted before the start'
-        if self.config.realtime:
-            # realtime has no stepper to wait for late inputs: every node must have each one
-            unready = ['(not checked yet)']
-
-            def inputs_ready():
-                unready[:] = recorder.unready_inputs()
-                return not unready
-            if not self._spin_until(executor, inputs_ready, MATCH_TIMEOUT_S,
-                                    lambda: 'inputs without a publisher: ' + ', '.join(unready)):
-                return 'interrupted before the start'
+        # realtime has no stepper to wait for late inputs: every node must have each one
+        if self.config.realtime and not self._spin_until_none(
+                executor, recorder.unready_inputs, 'inputs without a publisher'):
+            return 'interrupted before the start'
         # both modes start on the ~/start of the starters (every plant of a realtime fleet,
         # called together) once everything is matched
         clients = recorder.start_clients
