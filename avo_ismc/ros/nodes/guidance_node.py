@@ -375,14 +375,15 @@ class GuidanceNode(AvoNode):
                 self.get_logger().info('every peer cooperating again')
             self._peer_state = state
 
-    #: the decisions whose latency the margins' delay is the p99 of (5 s at 100 Hz): recent
-    #: enough that a stall long past (a start-up) does not inflate every obstacle for good
-    MARGIN_WINDOW = 500
+    #: the seconds of decisions whose latency the margins' delay is the p99 of: recent enough
+    #: that a stall long past (a start-up) does not inflate every obstacle for good
+    MARGIN_WINDOW_S = 5.0
 
     def _command_delay_s(self, timeout):
         """Return the command delay the margins cover: the recent p99 latency and one period."""
         period = self.deadlines.period_ns * 1e-9
-        p99 = self.deadlines.latency_s(99.0, recent=self.MARGIN_WINDOW)
+        recent = max(1, round(self.MARGIN_WINDOW_S * 1e9 / self.deadlines.period_ns))
+        p99 = self.deadlines.latency_s(99.0, recent=recent)
         return min(timeout, (p99 if math.isfinite(p99) else period) + period)
 
     # ------------------------------------------------------------------ the decision
