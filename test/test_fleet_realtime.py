@@ -22,7 +22,8 @@ from avo_ismc.core.generators import antipodal
 from avo_ismc.core.scenario import load_scenario, save_scenario
 from avo_ismc.ros.orchestration import hosts
 from avo_ismc.ros.orchestration.faults import Fault, FaultPlan, parse_fault
-from avo_ismc.ros.orchestration.run_config import (fleet_node_parameters, node_parameters,
+from avo_ismc.ros.orchestration.run_config import (CORE_BUDGET, fleet_load,
+                                                   fleet_node_parameters, node_parameters,
                                                    RunConfig)
 from avo_ismc.ros.wire import interface
 from avo_ismc.ros.wire.node_config import CONTROLLER, GUIDANCE, OBSTACLES, PLANT
@@ -131,9 +132,11 @@ def test_realtime_runs_keep_every_node_at_the_scenarios_step():
 
 
 @pytest.mark.parametrize('n,cores,rate', [(2, 2, 100.0), (3, 2, 50.0), (4, 2, 50.0),
-                                          (6, 2, 100.0 / 3), (8, 2, 25.0), (8, 8, 100.0)])
+                                          (5, 2, 100.0 / 3), (6, 2, 25.0), (8, 2, 100.0 / 6),
+                                          (8, 4, 100.0 / 3), (4, 8, 100.0)])
 def test_a_fleet_on_one_machine_shares_its_cores_out(n, cores, rate):
-    """n vehicles on c cores fly at 1 / (ceil(n / c) dt); the plant still integrates at dt."""
+    """A fleet's nodes slow to 1 / (k dt) to fit the cores; the plant still integrates at dt."""
+    assert fleet_load(n, rate) <= CORE_BUDGET * cores < fleet_load(n, 100.0) or rate == 100.0
     config = RunConfig('ismc', antipodal(n, SWAP_RADIUS_M), realtime=True, processes='host',
                        cores=cores)
     assert config.realtime_rate_hz == pytest.approx(rate)

@@ -53,7 +53,7 @@ def build_parser():
                    'time; a fleet shares that out among this machine\'s cores (--rate)')
     p.add_argument('--rate', type=float, metavar='HZ',
                    help="realtime: every node's rate, at most 1 / dt_s (default: 1 / dt_s, "
-                   'for a fleet divided by ceil(vehicles / cores))')
+                   'for a fleet divided to fit this machine\'s cores)')
     p.add_argument('--domain-id', type=int, metavar='N',
                    help='ROS_DOMAIN_ID to use, 0..101 (default: a free one in 1..101; one that '
                    'another run holds is refused)')

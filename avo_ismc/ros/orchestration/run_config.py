@@ -85,24 +85,30 @@ class RunConfig:
     @property
     def realtime_rate_hz(self) -> float:
         """
-        The rate of every realtime node: ``rate_hz``, or 1 / dt_s shared out among the cores.
+        The rate of every realtime node: ``rate_hz``, or 1 / dt_s divided to fit the cores.
 
         A realtime fleet on one machine (any ``processes`` layout, the host rehearsal included)
-        shares its cores: a vehicle process takes about 0.4 of a core at 100 Hz here, so that
-        four vehicles, their recorder and obstacles saturated two cores and stalled every
-        process (latencies of 0.1-0.5 s, contacts). Unless ``rate_hz`` is given, n vehicles on
-        c cores run at 1 / (ceil(n / c) dt_s): the nodes' rate, not the plant's step, which
-        integrates at dt_s whatever the rate (:mod:`~avo_ismc.ros.nodes.plant_simulator_node`).
-        On a vehicle's own computer ``vehicle_process`` runs at the rate its parameters say.
+        shares its cores. At 1 / dt_s, four vehicles, their recorder and the obstacles saturated
+        two cores and stalled every process (latencies of 0.1-0.5 s, contacts). Unless
+        ``rate_hz`` is given, a fleet runs at 1 / (k dt_s) with the smallest k whose load
+        (:func:`fleet_load`) stays within :data:`CORE_BUDGET` of the cores: on 2 cores, 2
+        vehicles at 100 Hz, 3-4 at 50, 5 at 33, 6 at 25, 7 at 20 and 8 at 16.7 Hz. It is the
+        nodes' rate, not the plant's step: the plant integrates at dt_s whatever the rate
+        (:mod:`~avo_ismc.ros.nodes.plant_simulator_node`). On a vehicle's own computer
+        ``vehicle_process`` runs at the rate its parameters say.
         """
         step_hz = 1.0 / self.scenario.params.simulation.dt_s
         if not self.realtime:
             return step_hz
         if self.rate_hz is not None:
             return float(self.rate_hz)
-        n = len(self.scenario.vehicles) if self.scenario.is_fleet else 1
-        cores = self.cores or available_cores()
-        return step_hz / max(1, math.ceil(n / max(1, cores)))
+        if not self.scenario.is_fleet:
+            return step_hz
+        n, cores = len(self.scenario.vehicles), self.cores or available_cores()
+        k = 1
+        while k < MAX_RATE_DIVISOR and fleet_load(n, step_hz / k) > CORE_BUDGET * cores:
+            k += 1
+        return step_hz / k
 
     @property
     def time_limit(self) -> float:
@@ -134,6 +140,26 @@ def node_parameters(config: RunConfig, scenario_path: str, autostart=False):
                                                      rate_hz=_rate_hz(config)),
                              simulation=values[PLANT]['simulation'])
     return {name: _node_values(name, values[name], not config.realtime) for name in NODES}
+
+
+#: the CPU of a vehicle process per update [s]: a base and one more per peer, and the
+#: recorder's per vehicle update, measured on the 2-core host (docs/benchmarks.md): 5.25 ms
+#: at 4 vehicles (4.7-5.5 in swarm.py at 50 Hz; 7 % of a core at 10 Hz, 28 at 50), 8.5 at 8
+#: among 43 obstacles at 20 Hz; the recorder 23-25 % of a core at 200 vehicle updates a second
+VEHICLE_UPDATE_CPU_S = (3.0e-3, 0.75e-3)
+RECORDER_UPDATE_CPU_S = 1.2e-3
+#: the share of the cores a realtime fleet's nodes may load: at 84 % (8 vehicles among 43
+#: obstacles at 20 Hz) every process stalled now and then for 0.1-0.3 s, and two touched an
+#: obstacle; at 65 % (4 vehicles among 44 at 50 Hz) none did
+CORE_BUDGET = 0.7
+#: the slowest a fleet is slowed: 1 / (20 dt_s), 5 Hz at the paper's step
+MAX_RATE_DIVISOR = 20
+
+
+def fleet_load(n, rate_hz):
+    """Return the cores ``n`` vehicle processes and their recorder take at ``rate_hz``."""
+    base, per_peer = VEHICLE_UPDATE_CPU_S
+    return n * rate_hz * (base + per_peer * (n - 1) + RECORDER_UPDATE_CPU_S)
 
 
 def available_cores():
