@@ -41,7 +41,8 @@ from avo_ismc.ros.orchestration import report
 from avo_ismc.ros.orchestration.faults import FaultPlan
 from avo_ismc.ros.orchestration import hosts as host_layout
 from avo_ismc.ros.orchestration.layout import layout_for
-from avo_ismc.ros.orchestration.run_config import available_cores, run_directory, RunConfig
+from avo_ismc.ros.orchestration.run_config import (available_cores, CORE_BUDGET, fleet_load,
+                                                   run_directory, RunConfig)
 from avo_ismc.ros.orchestration.supervisor import (acquire_domain_id, check_children, Child,
                                                    cpu_seconds, Interrupts, RunError,
                                                    stop_children, STOP_TIMEOUTS_S)
@@ -162,12 +163,17 @@ class Run:
             writer.add_metadata(RUN_METADATA, run_metadata(config, parameters))
             mode = config.mode
             if config.realtime:
-                mode += f' at {config.realtime_rate_hz:g} Hz'
+                mode += f' at {config.realtime_rate_hz:.4g} Hz'
                 step_hz = 1.0 / config.scenario.params.simulation.dt_s
+                n, cores = len(config.scenario.vehicles), available_cores()
                 if config.rate_hz is None and config.realtime_rate_hz < step_hz:
-                    mode += (f' (1 / dt_s = {step_hz:g} Hz shared among '
-                             f'{len(config.scenario.vehicles)} vehicles on {available_cores()} '
-                             'cores; --rate to choose)')
+                    mode += (f' (1 / dt_s = {step_hz:g} Hz shared among {n} vehicles on '
+                             f'{cores} cores; --rate to choose)')
+                if config.scenario.is_fleet and fleet_load(n, config.realtime_rate_hz) > \
+                        CORE_BUDGET * cores:
+                    mode += (f'; WARNING: {n} vehicles at {config.realtime_rate_hz:g} Hz need '
+                             f'about {fleet_load(n, config.realtime_rate_hz):.1f} cores, more '
+                             'than this machine has to spare: expect stalls')
             self._print(f'run: {get_method(config.method).label}, {self.layout.describe()}, '
                         f'{len(config.scenario.obstacles)} obstacles, {mode}, '
                         f'ROS_DOMAIN_ID={domain_id}')
