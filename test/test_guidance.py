@@ -5,7 +5,8 @@ import pytest
 
 from avo_ismc.core.avo.conservative import ConservativeAvoTest
 from avo_ismc.core.avo.hulls import ConeSet
-from avo_ismc.core.avo.search import nearest_outside_two_halfspaces, uniform_ball
+from avo_ismc.core.avo.search import (least_penetration, nearest_outside_two_halfspaces,
+                                      uniform_ball)
 from avo_ismc.core.avo.exact import ExactAvo, reference_optimum
 from avo_ismc.core.guidance import AvoGuidance, preferred_velocity
 from avo_ismc.core.params import GuidanceParams
@@ -282,6 +283,36 @@ def test_empty_admissible_set_falls_back_to_least_penetration():
                                            clearance_from_s=DELTA)
     assert np.all(clearance < 0.0)
     assert dec.predicted_clearance_m >= clearance.max() - 0.02
+
+
+@pytest.mark.parametrize('with_peers', [False, True])
+def test_a_pruned_fallback_picks_what_the_full_one_picks(with_peers):
+    """
+    Realtime prunes the least-penetration fallback; it must choose as the full evaluation does.
+
+    Random dense scenes (every candidate penetrates something), with peers as the last rows:
+    the same candidate, the same clearance up to the products' rounding.
+    """
+    test = ConservativeAvoTest(DELTA, TAU, 0.02)
+    rng = np.random.default_rng(4)
+    for scene in range(25):
+        m = int(rng.integers(12, 60))
+        direction = rng.normal(size=(m, 3))
+        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+        r_ab = -direction * rng.uniform(1.2, 6.0, size=(m, 1))
+        v_b = -direction * rng.uniform(0.0, 1.0, size=(m, 1)) + rng.normal(0, 0.3, (m, 3))
+        rho = rng.uniform(0.8, 1.6, size=m)
+        v_ref0 = rng.normal(0, 0.5, 3)
+        cands = uniform_ball(rng, int(rng.integers(200, 1200)), 1.5)
+        v_pref = np.array([1.5, 0.0, 0.0])
+        split = None
+        if with_peers:      # the last 6 rows are peers; "free" of the obstacles' hulls: none
+            split = (m - 6, lambda v: np.ones(len(v), dtype=bool))
+        args = (test, cands, v_pref, v_ref0, (r_ab, v_b, rho), split, DELTA)
+        v_full, c_full = least_penetration(*args)
+        v_pruned, c_pruned = least_penetration(*args, prune=True)
+        np.testing.assert_array_equal(v_pruned, v_full, err_msg=f'scene {scene}')
+        assert c_pruned == pytest.approx(c_full, abs=1e-9)
 
 
 def test_overlapping_obstacle_gives_the_fastest_way_out():

@@ -91,6 +91,9 @@ class AvoGuidance:
         #: the kernel that decides, 'compiled' or 'numpy', and why it is not the one asked for
         self.kernel, self.kernel_note = compiled.choose(params.kernel)
         self._table = None
+        #: evaluate only the fallback candidates that can win (realtime: the same choice up to
+        #: the last bit of the clearances; lockstep keeps the exact reference)
+        self.prune_fallback = False
 
     @property
     def previous(self):
@@ -128,6 +131,7 @@ class AvoGuidance:
         """
         out = AvoGuidance(params, self.vehicle_radius_m)
         out._previous = self._previous
+        out.prune_fallback = self.prune_fallback
         return out
 
     def warm_start(self, v_check):
@@ -278,7 +282,8 @@ class AvoGuidance:
             return v_check, v_pref, True, math.inf, n_tested, len(keep)
         split = None if peer_cones is None else (n_obstacles, obstacle_cones.inside)
         v, clearance = least_penetration(self.avo_test, np.concatenate(tested), v_pref, v_ref0,
-                                         (r_ab, v_b, rho), split, min(p.delta_s, p.tau_s))
+                                         (r_ab, v_b, rho), split, min(p.delta_s, p.tau_s),
+                                         self.prune_fallback)
         return clip_to_ball(v, p.v_max_mps)[0], v_pref, False, clearance, n_tested, len(keep)
 
     def _refinement_draws(self):

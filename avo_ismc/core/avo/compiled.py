@@ -148,7 +148,7 @@ def decide(guidance, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers, dra
             every = np.arange(len(obstacles))
             split = (len(kept), lambda v: kernel.inside_any(obstacles, every, v))
         v, clearance = least_penetration(t, cands, v_pref, v_ref0, relative, split,
-                                         min(p.delta_s, p.tau_s))
+                                         min(p.delta_s, p.tau_s), guidance.prune_fallback)
         return clip_to_ball(v, p.v_max_mps)[0], v_pref, False, clearance, n_tested, n_kept
 
     if status == 3:

@@ -366,13 +366,56 @@ def refined_minimum(cones: ConeSet, v_pref, previous, v_max, draws, rng, n_sampl
     return search.best, search.tested
 
 
-def least_penetration(avo_test, cands, v_pref, v_ref0, relative, split, clearance_from_s):
+#: a pruned fallback first bounds every candidate's clearance with the nearest obstacles...
+PRUNE_NEAREST = 2
+#: ...then evaluates the most promising candidates in batches of this many
+PRUNE_BATCH = 64
+
+
+def _clearances(avo_test, cands, r_ab, v_b, v_ref0, rho, clearance_from_s, prune):
+    """
+    Return ``(candidates, clearances)``: every candidate's, or (``prune``) those that can win.
+
+    Pruned, the clearance over the :data:`PRUNE_NEAREST` nearest obstacles bounds each
+    candidate's from above (a minimum over fewer segments); the candidates are then evaluated
+    against everything in batches, the highest bound first, until no bound left is within
+    1e-12 of the best clearance found: a candidate left out cannot be among the near-top ones.
+    The choice is the unpruned one; only the products' rounding in the last bit may differ, so
+    lockstep, which must equal the in-process reference, does not prune.
+    """
+    def full(c):
+        return avo_test.evaluate(c, r_ab, v_b, v_ref0, rho, need_clearance=True,
+                                 clearance_from_s=clearance_from_s)[1]
+
+    if not prune or len(cands) <= PRUNE_BATCH or len(r_ab) <= PRUNE_NEAREST:
+        return cands, full(cands)
+    near = np.argsort(np.linalg.norm(r_ab, axis=1) - rho, kind='stable')[:PRUNE_NEAREST]
+    _, bound = avo_test.evaluate(cands, r_ab[near], v_b[near], v_ref0, rho[near],
+                                 need_clearance=True, clearance_from_s=clearance_from_s)
+    order = np.argsort(-bound, kind='stable')
+    chosen, clearances, best = [], [], -np.inf
+    for start in range(0, len(order), PRUNE_BATCH):
+        batch = order[start:start + PRUNE_BATCH]
+        batch = batch[bound[batch] >= best - 1e-12]
+        if not len(batch):
+            break           # the bounds only fall from here on
+        c = full(cands[batch])
+        chosen.append(batch)
+        clearances.append(c)
+        best = max(best, float(c.max()))
+    chosen = np.concatenate(chosen)
+    return cands[chosen], np.concatenate(clearances)
+
+
+def least_penetration(avo_test, cands, v_pref, v_ref0, relative, split, clearance_from_s,
+                      prune=False):
     """
     Return the tested candidate of least penetration, and its predicted clearance.
 
     Obstacles do not give way and peers do: if a candidate keeps out of every obstacle's AVO,
     the least penetration of the peers (as moving obstacles) among those wins; only if none
-    can, the least of everything. Ties go to the candidate nearest v^p.
+    can, the least of everything. Ties go to the candidate nearest v^p. ``prune`` evaluates only
+    the candidates that can win (:func:`_clearances`; realtime decisions).
 
     Parameters
     ----------
@@ -389,6 +432,8 @@ def least_penetration(avo_test, cands, v_pref, v_ref0, relative, split, clearanc
         their hulls alone.
     clearance_from_s : float
         The clearance is the predicted minimum of distance - rho from then to tau [s].
+    prune : bool
+        Evaluate only the candidates that can win (the same choice, faster).
 
     Returns
     -------
@@ -405,8 +450,8 @@ def least_penetration(avo_test, cands, v_pref, v_ref0, relative, split, clearanc
         free = ~inside_obstacles(cands)
         if free.any():
             cands, rows = cands[free], slice(n_obstacles, None)
-    _, clearance = avo_test.evaluate(cands, r_ab[rows], v_b[rows], v_ref0, rho[rows],
-                                     need_clearance=True, clearance_from_s=clearance_from_s)
+    cands, clearance = _clearances(avo_test, cands, r_ab[rows], v_b[rows], v_ref0, rho[rows],
+                                   clearance_from_s, prune)
     cost = np.linalg.norm(cands - v_pref, axis=1)
     top = clearance.max()
     near_top = np.flatnonzero(clearance >= top - 1e-12)

@@ -155,6 +155,9 @@ class GuidanceNode(AvoNode):
             self.peers.subscribe(self, self.realtime_peers.take, node.world_frame)
             self._obstacle_sets = _newest_taken_by_the_timer
             self.deadlines = DeadlineMonitor(1.0 / node.rate_hz)
+            # a fallback that costs its decision's period raises the latency, the margins and
+            # so the next fallbacks: evaluate only the candidates that can win
+            self.commander.avo.prune_fallback = True
             on_odom = self._on_odom_realtime
             self._timer = self.create_watchdog(1.0 / node.rate_hz, self._watchdog)
         world = self.world
