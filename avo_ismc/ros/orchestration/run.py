@@ -171,7 +171,7 @@ class Run:
                              f'{cores} cores; --rate to choose)')
                 if config.scenario.is_fleet and fleet_load(n, config.realtime_rate_hz) > \
                         CORE_BUDGET * cores:
-                    mode += (f'; WARNING: {n} vehicles at {config.realtime_rate_hz:g} Hz need '
+                    mode += (f'; WARNING: {n} vehicles at {config.realtime_rate_hz:.4g} Hz need '
                              f'about {fleet_load(n, config.realtime_rate_hz):.1f} cores, more '
                              'than this machine has to spare: expect stalls')
             self._print(f'run: {get_method(config.method).label}, {self.layout.describe()}, '
