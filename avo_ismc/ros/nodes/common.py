@@ -367,9 +367,12 @@ def run_nodes(factories, args=None, namespace=None, name='nodes'):
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ConfigError as exc:
-        where = factory.NODE_NAME if factory is not None else name
-        print(f'{where}: invalid configuration: {exc}', file=sys.stderr, flush=True)
-        code = 2
+        # a Ctrl-C in the middle of the start-up shuts the context down, and a parameter being
+        # declared then fails as if it were invalid: that too is the clean end
+        if rclpy.ok():
+            where = factory.NODE_NAME if factory is not None else name
+            print(f'{where}: invalid configuration: {exc}', file=sys.stderr, flush=True)
+            code = 2
     except Exception:
         # a Ctrl-C shuts the context down at once, and whatever was using it then (a
         # callback publishing, a node being created) fails with it: that is the clean end
