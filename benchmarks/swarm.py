@@ -127,8 +127,7 @@ def realtime_case(n, layout, radius_m, time_limit_s, reference, dt_s=None, rate_
                  for vid in ids}
     # the band of a controller acting once per period of the run's rate
     rate = config.realtime_rate_hz
-    band = float(np.linalg.norm(rec.scenario.params.sliding_band_mps())
-                 / rec.scenario.params.simulation.dt_s / rate)
+    band = float(np.linalg.norm(rec.scenario.params.sliding_band_mps(1.0 / rate)))
     return dict(
         vehicles=n, layout=layout, radius_m=radius_m, dt_s=rec.scenario.params.simulation.dt_s,
         rate_hz=rate,

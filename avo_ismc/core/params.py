@@ -290,10 +290,24 @@ class MethodParams:
     guidance: GuidanceParams = field(default_factory=GuidanceParams)
     simulation: SimulationParams = field(default_factory=SimulationParams)
 
-    def sliding_band_mps(self) -> np.ndarray:
-        """Per-axis bound ``dt (K_ii + d_max,i) / m`` of the discrete sliding variable [m/s]."""
-        return (self.simulation.dt_s * (np.asarray(self.controller.k_gain_n)
-                                        + self.disturbance.d_max_n) / self.vehicle.mass_kg)
+    def sliding_band_mps(self, period_s=None) -> np.ndarray:
+        """
+        Return the per-axis bound ``T (K_ii + d_max,i) / m`` of the discrete sliding variable.
+
+        Parameters
+        ----------
+        period_s : float, optional
+            T, the period the controller acts at [s] (default: the step dt_s).
+
+        Returns
+        -------
+        numpy.ndarray, (3,)
+            The band [m/s].
+
+        """
+        period = self.simulation.dt_s if period_s is None else float(period_s)
+        return period * (np.asarray(self.controller.k_gain_n)
+                         + self.disturbance.d_max_n) / self.vehicle.mass_kg
 
     def discretization_margin_m(self) -> float:
         """

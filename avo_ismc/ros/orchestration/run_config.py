@@ -196,9 +196,8 @@ def _tracking_tolerance_mps(config: RunConfig):
     """
     if not config.realtime:
         return 0.0
-    p = config.scenario.params
-    # the band of a controller that acts once per period: dt (K + d_max) / m with dt the period
-    band = p.sliding_band_mps().max() / p.simulation.dt_s / _rate_hz(config)
+    # the band of a controller that acts once per period of the run's rate
+    band = config.scenario.params.sliding_band_mps(1.0 / _rate_hz(config)).max()
     return float(TRACKING_TOLERANCE_BANDS * band)
 
 
