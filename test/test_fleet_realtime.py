@@ -158,6 +158,20 @@ def test_a_fleet_on_one_machine_shares_its_cores_out(n, cores, rate):
         'tracking_tolerance_mps'] == 0.0
 
 
+def test_the_start_line_says_how_the_rate_was_chosen_and_warns_past_the_budget():
+    fleet = antipodal(4, SWAP_RADIUS_M)
+    shared = RunConfig('ismc', fleet, realtime=True, processes='host', cores=2)
+    assert shared.rate_description() == (
+        'realtime at 50 Hz (1 / dt_s = 100 Hz shared among 4 vehicles on 2 cores; --rate to '
+        'choose)')
+    forced = RunConfig('ismc', fleet, realtime=True, processes='host', cores=2, rate_hz=100.0)
+    warning = 'realtime at 100 Hz; WARNING: 4 vehicles at 100 Hz need about 2.6 cores'
+    assert forced.rate_description().startswith(warning)
+    assert RunConfig('ismc', fleet, processes='vehicle').rate_description() == 'lockstep'
+    assert RunConfig('ismc', load_scenario(), realtime=True).rate_description() == \
+        'realtime at 100 Hz'
+
+
 def test_a_rate_beyond_the_step_or_in_lockstep_is_refused():
     fleet = antipodal(2, SWAP_RADIUS_M)
     with pytest.raises(ValueError, match='at most the scenario'):

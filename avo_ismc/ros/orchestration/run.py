@@ -41,8 +41,7 @@ from avo_ismc.ros.orchestration import report
 from avo_ismc.ros.orchestration.faults import FaultPlan
 from avo_ismc.ros.orchestration import hosts as host_layout
 from avo_ismc.ros.orchestration.layout import layout_for
-from avo_ismc.ros.orchestration.run_config import (available_cores, CORE_BUDGET, fleet_load,
-                                                   run_directory, RunConfig)
+from avo_ismc.ros.orchestration.run_config import run_directory, RunConfig
 from avo_ismc.ros.orchestration.supervisor import (acquire_domain_id, check_children, Child,
                                                    cpu_seconds, Interrupts, RunError,
                                                    stop_children, STOP_TIMEOUTS_S)
@@ -161,22 +160,9 @@ class Run:
             with open(params_path, 'w', encoding='utf-8') as f:
                 yaml.safe_dump(self.layout.params_file(parameters), f, sort_keys=False)
             writer.add_metadata(RUN_METADATA, run_metadata(config, parameters))
-            mode = config.mode
-            if config.realtime:
-                mode += f' at {config.realtime_rate_hz:.4g} Hz'
-                step_hz = 1.0 / config.scenario.params.simulation.dt_s
-                n, cores = len(config.scenario.vehicles), available_cores()
-                if config.rate_hz is None and config.realtime_rate_hz < step_hz:
-                    mode += (f' (1 / dt_s = {step_hz:g} Hz shared among {n} vehicles on '
-                             f'{cores} cores; --rate to choose)')
-                if config.scenario.is_fleet and fleet_load(n, config.realtime_rate_hz) > \
-                        CORE_BUDGET * cores:
-                    mode += (f'; WARNING: {n} vehicles at {config.realtime_rate_hz:.4g} Hz need '
-                             f'about {fleet_load(n, config.realtime_rate_hz):.1f} cores, more '
-                             'than this machine has to spare: expect stalls')
             self._print(f'run: {get_method(config.method).label}, {self.layout.describe()}, '
-                        f'{len(config.scenario.obstacles)} obstacles, {mode}, '
-                        f'ROS_DOMAIN_ID={domain_id}')
+                        f'{len(config.scenario.obstacles)} obstacles, '
+                        f'{config.rate_description()}, ROS_DOMAIN_ID={domain_id}')
             watch = f'ROS_DOMAIN_ID={domain_id} ROS_AUTOMATIC_DISCOVERY_RANGE={discovery}'
             if self.hosts is not None:      # only from the ground station's host
                 watch = (f'sudo ip netns exec {self.hosts.ground} env {watch} '

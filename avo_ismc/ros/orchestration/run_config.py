@@ -55,10 +55,9 @@ class RunConfig:
         if self.rate_hz is not None:
             if not self.realtime:
                 raise ValueError('--rate sets the realtime nodes\' rate: lockstep steps at dt_s')
-            step_hz = 1.0 / self.scenario.params.simulation.dt_s
-            if not (math.isfinite(self.rate_hz) and 0 < self.rate_hz <= step_hz + 1e-9):
+            if not (math.isfinite(self.rate_hz) and 0 < self.rate_hz <= self.step_hz + 1e-9):
                 raise ValueError(f'--rate must be > 0 and at most the scenario\'s 1 / dt_s = '
-                                 f'{step_hz:g} Hz, got {self.rate_hz}')
+                                 f'{self.step_hz:g} Hz, got {self.rate_hz}')
         check_faults(self.faults, [v.id for v in self.scenario.vehicles], self.realtime,
                      self.processes)
         if self.processes not in PROCESS_LAYOUTS:
@@ -83,6 +82,16 @@ class RunConfig:
         return 'realtime' if self.realtime else 'lockstep'
 
     @property
+    def step_hz(self) -> float:
+        """1 / dt_s: the plant's steps per second."""
+        return 1.0 / self.scenario.params.simulation.dt_s
+
+    @property
+    def core_count(self) -> int:
+        """The cores a realtime fleet shares: ``cores``, or those this process may run on."""
+        return self.cores or available_cores()
+
+    @property
     def realtime_rate_hz(self) -> float:
         """
         The rate of every realtime node: ``rate_hz``, or 1 / dt_s divided to fit the cores.
@@ -97,18 +106,41 @@ class RunConfig:
         (:mod:`~avo_ismc.ros.nodes.plant_simulator_node`). On a vehicle's own computer
         ``vehicle_process`` runs at the rate its parameters say.
         """
-        step_hz = 1.0 / self.scenario.params.simulation.dt_s
+        step_hz = self.step_hz
         if not self.realtime:
             return step_hz
         if self.rate_hz is not None:
             return float(self.rate_hz)
         if not self.scenario.is_fleet:
             return step_hz
-        n, cores = len(self.scenario.vehicles), self.cores or available_cores()
+        n, budget = len(self.scenario.vehicles), CORE_BUDGET * self.core_count
         k = 1
-        while k < MAX_RATE_DIVISOR and fleet_load(n, step_hz / k) > CORE_BUDGET * cores:
+        while k < MAX_RATE_DIVISOR and fleet_load(n, step_hz / k) > budget:
             k += 1
         return step_hz / k
+
+    def rate_description(self) -> str:
+        """
+        Return how the run keeps time, for its start line: the mode, and in realtime the rate.
+
+        A rate shared out among the cores says so; a fleet whose load exceeds the cores' budget
+        at its rate (``--rate``, or past the slowest shared rate) is warned about.
+        """
+        if not self.realtime:
+            return self.mode
+        rate = self.realtime_rate_hz
+        text = f'{self.mode} at {rate:.4g} Hz'
+        if not self.scenario.is_fleet:
+            return text
+        n, cores = len(self.scenario.vehicles), self.core_count
+        if self.rate_hz is None and rate < self.step_hz:
+            text += (f' (1 / dt_s = {self.step_hz:g} Hz shared among {n} vehicles on {cores} '
+                     'cores; --rate to choose)')
+        load = fleet_load(n, rate)
+        if load > CORE_BUDGET * cores:
+            text += (f'; WARNING: {n} vehicles at {rate:.4g} Hz need about {load:.1f} cores, '
+                     'more than this machine has to spare: expect stalls')
+        return text
 
     @property
     def time_limit(self) -> float:
