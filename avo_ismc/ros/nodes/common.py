@@ -235,15 +235,21 @@ class AvoNode(Node):
     #: a realtime node's watchdog acts after this many periods without an output
     SILENT_PERIODS = 1.5
 
-    def create_watchdog(self, period_s, act):
+    def create_watchdog(self, act):
         """
         Return a timer that calls ``act`` once no output came for 1.5 periods, and on after.
 
-        Each output resets it (``timer.reset()``): a node whose inputs keep coming is never woken
-        by it. A timer at the node's rate cost 1.7 % of a core per node on the 2-core host that
-        flies four vehicles (``benchmarks/host_costs.py``), and each vehicle had two.
+        The periods and the outputs are the node's ``deadlines`` monitor's. Each output resets
+        the timer (``timer.reset()``): a node whose inputs keep coming is never woken by it. A
+        timer at the node's rate cost 1.7 % of a core per node on the 2-core host that flies
+        four vehicles (``benchmarks/host_costs.py``), and each vehicle had two.
         """
-        return self.create_timer(self.SILENT_PERIODS * period_s, act)
+        deadlines = self.deadlines
+
+        def check():
+            if deadlines.silent(self.get_clock().now().nanoseconds, periods=1.0):
+                act()
+        return self.create_timer(self.SILENT_PERIODS * deadlines.period_ns * 1e-9, check)
 
     def stale_outputs(self):
         """Return ``(outputs made from stale inputs so far, which inputs)``, for ``inputs``."""

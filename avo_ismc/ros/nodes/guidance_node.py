@@ -159,7 +159,8 @@ class GuidanceNode(AvoNode):
             # so the next fallbacks: evaluate only the candidates that can win
             self.commander.avo.prune_fallback = True
             on_odom = self._on_odom_realtime
-            self._timer = self.create_watchdog(1.0 / node.rate_hz, self._watchdog)
+            # no odometry for 1.5 periods: decide anyway (a safe stop, if it comes to that)
+            self._timer = self.create_watchdog(self._tick)
         world = self.world
         self.subscribe('odom', lambda m: check_odometry(m, world), on_odom)
         max_obstacles = lambda: self.values['node'].max_obstacles      # noqa: E731
@@ -299,11 +300,6 @@ class GuidanceNode(AvoNode):
     def _on_odom_realtime(self, t_ns, r, v, _child):
         self.inputs.put('odom', t_ns, (r, v))
         self._tick()
-
-    def _watchdog(self):
-        """Realtime: decide (a safe stop, if it comes to that) when no odometry comes."""
-        if self.deadlines.silent(self.get_clock().now().nanoseconds, periods=1.0):
-            self._tick()
 
     def _tick(self):
         """Realtime: decide from the newest inputs, or stop safely if they are stale."""

@@ -79,7 +79,8 @@ class VelocityControllerNode(AvoNode):
             self.inputs = RealtimeInputs(STREAMS)
             self.deadlines = DeadlineMonitor(1.0 / node.rate_hz)
             on_odom = self._on_odom_realtime
-            self._timer = self.create_watchdog(1.0 / node.rate_hz, self._watchdog)
+            # no odometry for 1.5 periods: act anyway (the hover thrust, if it comes to that)
+            self._timer = self.create_watchdog(self._tick)
         self.subscribe('odom', lambda m: check_odometry(m, world), on_odom)
         self.subscribe('cmd_vel', lambda m: check_twist_stamped(m, world),
                        lambda t_ns, v: self.inputs.put('cmd_vel', t_ns, v))
@@ -127,11 +128,6 @@ class VelocityControllerNode(AvoNode):
     def _on_odom_realtime(self, t_ns, _r, v, _child):
         self.inputs.put('odom', t_ns, v)
         self._tick()
-
-    def _watchdog(self):
-        """Realtime: act (the hover thrust, if it comes to that) when no odometry comes."""
-        if self.deadlines.silent(self.get_clock().now().nanoseconds, periods=1.0):
-            self._tick()
 
     def _tick(self):
         """Realtime: the newest odometry and command, judged fresh or stale by their stamps."""
