@@ -206,10 +206,11 @@ def test_filter_starts_at_vehicle_velocity_and_stays_in_the_speed_ball():
 def test_a_catch_up_gives_each_step_the_force_of_its_own_time():
     """
     After a stall, three wrenches queued at 0.0, 0.025 and 0.05 s; ten steps of 0.01 s at once.
-    Steps 0-2 take the first, 3-4 the second, 5-9 the third (a force applies from its stamp on,
-    the step at 0.05 s included): exactly the loop that takes each
-    wrench when its time comes, not the newest one for all. A force older than the timeout at a
-    step's start gives that step zero force.
+    Steps 0-1 take the first, 3-4 the second, 5-9 the third, and step 2 (0.02-0.03 s) the first
+    for its first half and the second for its other half (a force applies from its stamp on, the
+    step at 0.05 s included): exactly the loop that takes each wrench when its time comes, not
+    the newest one for all. A force older than the timeout at a step's start gives that step zero
+    force.
     """
     dt, timeout = 0.01, 0.1
     sin = Disturbance(DisturbanceParams())
@@ -222,10 +223,12 @@ def test_a_catch_up_gives_each_step_the_force_of_its_own_time():
                                             VEHICLE)
     assert index.tolist() == [0, 0, 0, 1, 1, 2, 2, 2, 2, 2] and fresh.all()
     expected = start
+    shared = (np.asarray(forces[0]) + forces[1]) / 2
     for t, i in zip(steps, [0, 0, 0, 1, 1, 2, 2, 2, 2, 2]):
-        expected = plant_step(expected, np.asarray(forces[i]), sin(t), dt, VEHICLE)
-    np.testing.assert_array_equal(state.r, expected.r)
-    np.testing.assert_array_equal(state.v, expected.v)
+        force = shared if t == steps[2] else np.asarray(forces[i])
+        expected = plant_step(expected, force, sin(t), dt, VEHICLE)
+    np.testing.assert_allclose(state.r, expected.r, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(state.v, expected.v, rtol=0, atol=1e-12)
     newest_only, _ = steps_with_held_force(start, forces[-1], stamps[-1], steps, timeout, sin,
                                            dt, VEHICLE)
     assert not np.array_equal(newest_only.v, state.v)       # what the plant used to do
@@ -236,3 +239,31 @@ def test_a_catch_up_gives_each_step_the_force_of_its_own_time():
     assert fresh.tolist() == [True] * 6 + [False] * 4      # 0.16 s is 0.11 s after 0.05 s
     with pytest.raises(ValueError, match='increasing'):
         steps_with_forces(start, [0.05, 0.0], forces[:2], steps, timeout, sin, dt, VEHICLE)
+
+
+def test_a_command_within_a_step_applies_from_its_stamp():
+    """
+    The velocity change of a step is that of the piecewise-constant force, exactly: a command
+    stamped 3 ms into a step of 10 ms acts for 7 ms of it, not from the next step on (which
+    lengthened every hold of a realtime controller by up to a step). A command that comes while
+    the previous one is stale acts from its stamp too; before it, the stale force.
+    """
+    dt, timeout, m = 0.01, 0.1, 2.0
+    vehicle = VehicleParams(mass_kg=m)
+    none = Disturbance(DisturbanceParams(kind='none'))
+    hover = hover_force(vehicle)
+    push = hover + [1.0, -2.0, 0.5]
+    start = PlantState(0.0, np.zeros(3), np.zeros(3))
+    steps = np.arange(3) * dt                                   # 0, 0.01, 0.02 s
+    state, fresh, index = steps_with_forces(start, [0.0, 0.013], [hover, push], steps, timeout,
+                                            none, dt, vehicle)
+    assert fresh.all() and index.tolist() == [0, 0, 1]
+    np.testing.assert_allclose(state.v, (0.03 - 0.013) * (push - hover) / m, atol=1e-12)
+    # the position is explicit Euler's: the velocity at each step's start, 0, 0 and 7 ms of push
+    np.testing.assert_allclose(state.r, dt * 0.007 * (push - hover) / m, atol=1e-12)
+    # stale from 0.1 s on: the step at 0.2 s falls freely for 5 ms, then takes the push
+    state, fresh, _ = steps_with_forces(start, [0.0, 0.205], [hover, push], [0.2], timeout,
+                                        none, dt, vehicle)
+    assert not fresh[0]
+    expected = (0.005 * (np.zeros(3) - hover) + 0.005 * (push - hover)) / m
+    np.testing.assert_allclose(state.v, expected, atol=1e-12)

@@ -129,10 +129,15 @@ def steps_with_forces(state: PlantState, stamps_s, forces, step_s, timeout_s: fl
     Integrate consecutive steps under the forces that were commanded for them.
 
     Each command applies from its stamp until the next one's, as an actuator that takes each
-    command in turn would apply it. Step j takes the newest force stamped at or before its start
-    (the first one for a step before every stamp), or ``stale_force`` when that force is more
-    than ``timeout_s`` old at the step's start: a catch-up after a stall gives every step the
-    command of its own time, not the newest one for all.
+    command in turn would apply it. Step j starts with the newest force stamped at or before its
+    start (the first one for a step before every stamp), or ``stale_force`` when that force is
+    more than ``timeout_s`` old at the step's start: a catch-up after a stall gives every step
+    the command of its own time, not the newest one for all. A command stamped within a step
+    applies from its stamp on: the step takes the mean force over its span, so its velocity
+    change is that of the piecewise-constant force exactly (a command a few milliseconds after a
+    step's start is not held back to the next step, which would lengthen every hold of a
+    realtime controller by up to ``dt``). A step without a stamp inside it is the plain Euler
+    step of its force.
 
     Parameters
     ----------
@@ -174,8 +179,16 @@ def steps_with_forces(state: PlantState, stamps_s, forces, step_s, timeout_s: fl
     index = np.maximum(np.searchsorted(stamps, step_s, side='right') - 1, 0)
     fresh = step_s - stamps[index] <= timeout_s
     stale = np.zeros(3) if stale_force is None else np.asarray(stale_force, dtype=float)
-    for t, i, has_force in zip(step_s, index, fresh):
-        state = plant_step(state, forces[i] if has_force else stale, disturbance(t), dt, vehicle)
+    # the commands stamped inside each step: index[j] + 1 .. last[j]
+    last = np.searchsorted(stamps, step_s + dt, side='left') - 1
+    for t, i, has_force, j in zip(step_s, index, fresh, last):
+        force = forces[i] if has_force else stale
+        if j > i:
+            # the force at the step's start until the next stamp, then each command stamped
+            # inside the step until the next stamp or the step's end
+            spans = np.diff(np.concatenate(([t], stamps[i + 1:j + 1], [t + dt])))
+            force = (spans[0] * force + spans[1:] @ forces[i + 1:j + 1]) / dt
+        state = plant_step(state, force, disturbance(t), dt, vehicle)
     return state, fresh, index
 
 
