@@ -17,9 +17,10 @@ it publishes the state of step k, until ``recorder/progress`` (rosgraph_msgs/Clo
 the last step the recorder has completely written) has reached step k - L. The recorder then
 never lags by more than L steps, so no publisher's history can overflow before it is recorded.
 
-**realtime**: a timer at ``rate_hz`` (default 1/dt_s) on the node's clock integrates every step
-of dt_s up to now and publishes the state once (a vehicle whose controller runs slower than its
-physics: each step takes the wrench of its own time); a
+**realtime**: a timer at ``rate_hz`` (default 1/dt_s) on the node's clock, its periods counted
+from the start, integrates every step of dt_s up to now and publishes the state once (a vehicle
+whose controller runs slower than its physics: each step takes the wrench of its own time, from
+its stamp on); a
 wrench older than ``command_timeout_s`` by its stamp, at the time of the step it would apply to, is
 dropped (the period counts as missed) and the plant applies what ``command_loss`` says: ``hover``
 (the default), the thrust m g that holds the vehicle against gravity, as a flight controller's
@@ -182,6 +183,10 @@ class PlantSimulatorNode(AvoNode):
             self._publish_state()
         else:
             self._t0_ns = self.get_clock().now().nanoseconds
+            # the timer's periods from the start on: each tick then lands just after a step's
+            # end, and the state it publishes is that late, not up to a step (a start on
+            # ~/start came at any phase of the timer)
+            self._timer.reset()
             self._status(self._t0_ns, False, 'running')
 
     def _on_progress(self, t_ns):
