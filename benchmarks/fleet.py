@@ -36,6 +36,7 @@ import dataclasses
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -135,7 +136,10 @@ def over_dds(n, processes, reference, root):
     cpu = [line.split(':', 1)[1].strip() for line in lines
            if line.strip().startswith('cpu per step')]
     out['cpu_per_step_ms'] = cpu[0] if cpu else ''
+    # with the start-up of every process; the run alone: the orchestrator's speed line
     out['real_time_factor'] = (len(rec.t) - 1) * scenario.params.simulation.dt_s / wall
+    run_factor = re.search(r'\(([0-9.]+)x real time\)', out['speed_line'])
+    out['run_real_time_factor'] = float(run_factor.group(1)) if run_factor else None
     return out
 
 

@@ -26,7 +26,9 @@ the ground namespace. From the bag and the orchestrator:
 
 A run with a pair in contact keeps its bag in ``runs/swarm_contacts/``, to be explained.
 ``--lockstep-sizes``: the lockstep figures of ``benchmarks/fleet.py`` over DDS for those sizes
-(vehicle layout): the real-time factor and the CPU per step of each process. ``--quick``: two
+(vehicle layout): the real-time factor of the run (``run_real_time_factor``, the orchestrator's
+speed line, which the 0.6x target is judged on; ``real_time_factor`` counts the start-up of every
+process too) and the CPU per step of each process. ``--quick``: two
 vehicles across a 4 m sphere, in the host layout if root (else the vehicle layout), no lockstep
 run. ``--dt 0.02``: the realtime runs at 50 Hz (every node at 1/dt; the cases are named
 ``realtime_8_host_50hz``, ...; the canary stays at 100 Hz). By default the orchestrator shares
@@ -169,7 +171,7 @@ def targets(cases):
     out = {}
     for name, c in cases.items():
         if name.startswith('lockstep_'):
-            out[f'{name}_rtf_0_6'] = c['real_time_factor'] >= 0.6
+            out[f'{name}_rtf_0_6'] = (c['run_real_time_factor'] or 0.0) >= 0.6
             continue
         per = c['per_vehicle'].values()
         out[f'{name}_zero_contact'] = c['contact_steps'] == 0
