@@ -5,8 +5,8 @@ import pytest
 
 from avo_ismc.core.avo.conservative import ConservativeAvoTest
 from avo_ismc.core.avo.hulls import ConeSet
-from avo_ismc.core.avo.search import (least_penetration, nearest_outside_two_halfspaces,
-                                      uniform_ball)
+from avo_ismc.core.avo.search import (least_penetration, nearest_in_halfspaces,
+                                      nearest_outside_two_halfspaces, uniform_ball)
 from avo_ismc.core.avo.exact import ExactAvo, reference_optimum
 from avo_ismc.core.guidance import AvoGuidance, preferred_velocity
 from avo_ismc.core.params import GuidanceParams
@@ -341,3 +341,30 @@ def test_free_space_decision_is_the_preferred_velocity():
                        [0.5])
     np.testing.assert_allclose(dec.v_check, [1.5, 0, 0])
     assert dec.n_obstacles == 0       # pruned: unreachable within tau
+
+
+def test_nearest_in_halfspaces_is_the_nearest_feasible_point_in_the_ball():
+    """Against dense samples: feasible, and no sample that satisfies everything is nearer."""
+    rng = np.random.default_rng(7)
+    samples = uniform_ball(rng, 200_000, 1.5)
+    solved = 0
+    for case in range(40):
+        m = int(rng.integers(1, 5))
+        normals = rng.normal(size=(m, 3))
+        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+        offsets = rng.uniform(-1.2, 1.0, size=m)
+        o = uniform_ball(rng, 1, 1.5)[0]
+        found = nearest_in_halfspaces(o, normals, offsets, 1.5)
+        ok = np.all(samples @ normals.T >= offsets, axis=1)
+        if found is None:
+            assert not ok.any(), f'case {case}: feasible samples, none found'
+            continue
+        x, active = found
+        solved += 1
+        assert np.all(normals @ x >= offsets - 1e-9) and np.linalg.norm(x) <= 1.5 + 1e-9
+        if ok.any():
+            assert np.linalg.norm(x - o) <= np.linalg.norm(samples[ok] - o, axis=1).min() + 1e-9
+        # what binds is on its plane
+        assert np.allclose(active @ x, [b for n, b in zip(normals, offsets)
+                                        if any(np.array_equal(n, a) for a in active)])
+    assert solved >= 20

@@ -1,5 +1,7 @@
 """The reciprocal AVO: mirrored hulls, the pairwise guarantee against exact rollouts, symmetry."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -235,3 +237,53 @@ def test_an_exact_head_on_does_not_deadlock_and_stays_symmetric(reciprocity):
     assert np.linalg.norm(side_a - side_b) >= 1.0
     again = run_reference(_head_on(reciprocity), 'ismc', t_final_s=30.0)
     assert np.array_equal(res.r, again.r)
+
+
+#: a realtime decision of the 4-vehicle swap (v00 at 2.38 s, 50 Hz): the peers' states about
+#: 20 ms old, brought to the decision and their radii grown by the margins of that age
+SLIVER = dict(
+    r=np.array([3.468801423994102, 0.02364563968678391, 8.89213352881226]),
+    v_ref0=np.array([-0.9944084773582967, -0.00282126650784723, -1.1229489944319064]),
+    target=np.array([-5.291502622129181, 0.0, -1.0]),
+    previous=np.array([-0.9944549004275288, -0.00269325232119117, -1.122965804202251]),
+    position=np.array([[-3.8346739675761627, 3.7772072794134406, 6.662051898919913],
+                       [0.5849204218984333, -5.531606908592515, 3.1719308053629125],
+                       [2.4249817131296556, 2.4720362427847027, 0.927118713808547]]),
+    reference=np.array([[1.0371378521429593, -0.871669652404082, -0.24470256429186693],
+                        [-0.08569977357911289, 1.3957556399393107, 0.09698236207966268],
+                        [-0.47418130345469617, -0.8870208011142325, 1.0402463294899995]]),
+    radius=np.array([0.5786797075241845, 0.5872338513084918, 0.5834375690812358]))
+
+
+@pytest.mark.parametrize('kernel', ['numpy', 'compiled'])
+def test_an_empty_looking_decision_is_rescued_from_its_sliver(kernel):
+    """
+    Three peers' half-spaces and the speed bound leave a sliver by the previous decision: 600
+    uniform samples miss it (the decision falls back, reversing), dense samples do not; with
+    ``rescue_empty`` (the realtime guidance) the search finds a velocity in it, by the last one.
+    """
+    from avo_ismc.core.guidance import AvoGuidance
+    from avo_ismc.core.reciprocal import Peers
+    params = dataclasses.replace(GuidanceParams(safety_margin_m=0.0010271281292110203),
+                                 kernel=kernel)
+    peers = Peers(SLIVER['position'], SLIVER['reference'], SLIVER['radius'])
+    none = (np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+    decisions = {}
+    for rescue in (False, True):
+        guidance = AvoGuidance(params, 0.5)
+        guidance.warm_start(SLIVER['previous'])
+        guidance.rescue_empty = rescue
+        decisions[rescue] = guidance.decide(SLIVER['r'], SLIVER['v_ref0'], SLIVER['target'],
+                                            *none, peers)
+    r_ab, v_b, rho, bound = guidance._peer_states(SLIVER['r'], SLIVER['v_ref0'], peers)
+    cones = pair_constraints(guidance.avo_test, r_ab, SLIVER['v_ref0'] - v_b, rho, bound,
+                             SLIVER['v_ref0'], params.reciprocity, params.v_max_mps)
+    dense = uniform_ball(np.random.default_rng(0), 2_000_000, params.v_max_mps)
+    assert (~cones.inside(dense)).sum() > 0                  # not empty: a sliver
+    assert not decisions[False].admissible
+    assert np.linalg.norm(decisions[False].v_check - SLIVER['previous']) > 1.0
+    rescued = decisions[True]
+    assert rescued.admissible
+    assert not cones.inside(rescued.v_check[None])[0]
+    assert np.linalg.norm(rescued.v_check) <= params.v_max_mps + 1e-12
+    assert np.linalg.norm(rescued.v_check - SLIVER['previous']) < 0.05

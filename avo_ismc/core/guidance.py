@@ -94,6 +94,10 @@ class AvoGuidance:
         #: evaluate only the fallback candidates that can win (realtime: the same choice up to
         #: the last bit of the clearances; lockstep keeps the exact reference)
         self.prune_fallback = False
+        #: before an empty decision, rescue the search from the previous decision and v^p
+        #: (:func:`~avo_ismc.core.avo.search.rescue`; realtime, where asynchronous peers make
+        #: slivers that samples miss; lockstep keeps the exact reference)
+        self.rescue_empty = False
 
     @property
     def previous(self):
@@ -132,6 +136,7 @@ class AvoGuidance:
         out = AvoGuidance(params, self.vehicle_radius_m)
         out._previous = self._previous
         out.prune_fallback = self.prune_fallback
+        out.rescue_empty = self.rescue_empty
         return out
 
     def warm_start(self, v_check):
@@ -230,7 +235,8 @@ class AvoGuidance:
         if self.kernel == 'compiled':
             found = compiled.decide(self, r, v_ref0, target, obs_pos, obs_vel, obs_radius,
                                     peers, draws)
-        if found is None:
+        if found is None or (self.rescue_empty and not found[2]):
+            # the compiled kernel has no rescue: an empty decision is searched again in numpy
             found = self._minimise(r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers,
                                    draws)
         self._previous = found[0]
@@ -275,7 +281,7 @@ class AvoGuidance:
                 best = cands[np.argmin(cost)]
         else:
             best, tested = refined_minimum(cones, v_pref, self._previous, p.v_max_mps, draws,
-                                           self.rng, p.n_samples)
+                                           self.rng, p.n_samples, self.rescue_empty)
         n_tested = sum(len(c) for c in tested)
         if best is not None:
             v_check = clip_to_ball(best, p.v_max_mps)[0]

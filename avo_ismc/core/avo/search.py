@@ -26,7 +26,10 @@ compiled kernel takes the draws and runs the whole search in one call.
 When no candidate is admissible (V_AV empty, or too thin for the samples), the decision is the
 candidate with the **largest predicted minimum clearance** from ``delta`` to ``tau`` (the least
 penetration: min over obstacles and segments of ``distance - inflation - rho_AB``; ties broken by
-closeness to v^p), and :class:`Decision` reports ``admissible=False`` with that clearance. Before
+closeness to v^p), and :class:`Decision` reports ``admissible=False`` with that clearance.
+With ``rescue_empty`` (the realtime guidance), an empty search first tries :func:`rescue` from the
+previous decision and from v^p: the optimum of (12) has up to three active hulls in 3-D, and
+the geometric candidates above reach two. Before
 ``delta`` the filter has not yet moved the vehicle much whatever vcheck is, so that part would
 only tie the candidates. The decision never raises. With peer vehicles
 (:mod:`avo_ismc.core.reciprocal`) the obstacles come first: if some tested candidate is
@@ -34,6 +37,7 @@ outside every obstacle's AVO, the fallback is the one of those with the least pe
 the peers (as moving obstacles), since the peers give way and the obstacles do not.
 """
 
+import itertools
 import math
 
 import numpy as np
@@ -46,6 +50,8 @@ PUSH_MPS = 1e-9
 SAMPLE_CHUNK = 100
 # At most this many (foot, blocking cone) pairs per decision.
 MAX_PAIRS = 128
+# A rescue keeps at most this many tangent half-spaces.
+RESCUE_PLANES = 6
 
 
 def ball_points(normals, roots, radius: float, centre=None):
@@ -310,7 +316,8 @@ def nearest_outside_two_halfspaces(o, n1, b1, n2, b2):
     return x, ok1 | ok2 | (det > 1e-9)
 
 
-def refined_minimum(cones: ConeSet, v_pref, previous, v_max, draws, rng, n_samples):
+def refined_minimum(cones: ConeSet, v_pref, previous, v_max, draws, rng, n_samples,
+                    rescue_empty=False):
     """
     Run the ``refined`` minimiser of (12).
 
@@ -318,6 +325,8 @@ def refined_minimum(cones: ConeSet, v_pref, previous, v_max, draws, rng, n_sampl
     2. The foot of v^p on the boundary of every cone that contains it, and the points outside
        two tangent half-spaces (:meth:`RefinedSearch.project_out`).
     3. If none of these is admissible, ``n_samples`` uniform samples of V.
+    3a. With ``rescue_empty``, if none of those either: :func:`rescue` from the previous decision,
+       then from v^p.
     4. The rounds of local samples (:meth:`RefinedSearch.refine`).
 
     Parameters
@@ -336,6 +345,8 @@ def refined_minimum(cones: ConeSet, v_pref, previous, v_max, draws, rng, n_sampl
         The stream of the uniform samples of step 3, drawn only if step 2 finds nothing.
     n_samples : int
         How many uniform samples.
+    rescue_empty : bool
+        Whether step 3a runs.
 
     Returns
     -------
@@ -360,10 +371,132 @@ def refined_minimum(cones: ConeSet, v_pref, previous, v_max, draws, rng, n_sampl
         search.project_out(cones, np.flatnonzero(blocking[0]))
     if search.best is None:
         search.sample(uniform_ball(rng, n_samples, v_max))
+    if search.best is None and rescue_empty and not cones.contains_all:
+        for seed in seeds[::-1]:        # the previous decision first: the sliver is near it
+            found = rescue(cones, seed, v_max)
+            if found is not None:
+                search.tested.append(found[None])
+                search.consider(found[None], np.ones(1, dtype=bool))
+                break
     if search.best is None:
         return None, search.tested
     search.refine(*draws)
     return search.best, search.tested
+
+
+def rescue(cones: ConeSet, seed, v_max):
+    """
+    Return a velocity of the speed ball outside every cone, near ``seed``, or None.
+
+    The last resort of a search whose candidates were all inside: the admissible set can be a
+    sliver that samples miss. Where three peers' reciprocal half-spaces bind at once near the
+    speed bound (a realtime swap of 4 vehicles, the peers' states 20 ms old), 600 uniform
+    samples of the ball found none of it and 2,000,000 found 25. Each round projects the point
+    onto the nearest boundary of the cones that still contain it, adds the tangent half-space
+    there (which lies outside its convex cone) to those kept, and moves to the point nearest
+    ``seed`` of all of them within the ball (:func:`nearest_in_halfspaces`), until no cone
+    contains it, for at most :data:`RESCUE_PLANES` rounds.
+
+    Parameters
+    ----------
+    cones : ConeSet
+        Every hull of the decision.
+    seed : numpy.ndarray, (3,)
+        Where to start (the previous decision, v^p).
+    v_max : float
+        The speed bound [m/s].
+
+    Returns
+    -------
+    numpy.ndarray, (3,) or None
+        The velocity, tested outside every cone, or None.
+
+    """
+    origin = clip_to_ball(np.asarray(seed, dtype=float), v_max)[0]
+    point = origin
+    normals, offsets = [], []
+    for _ in range(RESCUE_PLANES):
+        blocking = np.flatnonzero(cones.inside_matrix(point[None])[0])
+        if not len(blocking):
+            return point
+        feet, outward = cones.project(np.repeat(point[None], len(blocking), 0), blocking)
+        k = int(np.argmin(np.linalg.norm(feet - point, axis=1)))
+        normals.append(outward[k])
+        offsets.append(float(outward[k] @ feet[k]))
+        found = nearest_in_halfspaces(origin, np.array(normals), np.array(offsets), v_max)
+        if found is None:
+            return None
+        point, active = found
+        point = clip_to_ball(point + PUSH_MPS * active.sum(axis=0), v_max)[0]
+    return None if cones.inside_matrix(point[None])[0].any() else point
+
+
+def nearest_in_halfspaces(o, normals, offsets, radius):
+    """
+    Return the point nearest ``o`` of ``{v : n_i . v >= b_i, |v| <= radius}``, and what binds.
+
+    A convex problem in 3-D: at its optimum at most three planes bind, or the sphere and at most
+    two planes. Every such set is tried: the projection of ``o`` on the planes (their affine
+    intersection), or the point nearest ``o`` of the sphere cut by them (a circle, or the two
+    points of a line); the nearest of those that satisfy every constraint is the optimum.
+
+    Parameters
+    ----------
+    o : numpy.ndarray, (3,)
+        The point, in the ball.
+    normals : numpy.ndarray, (m, 3)
+        Unit normals.
+    offsets : numpy.ndarray, (m,)
+        The offsets b_i.
+    radius : float
+        The ball's radius.
+
+    Returns
+    -------
+    tuple or None
+        ``(point (3,), the normals of the planes that bind (a, 3))``, or None if nothing
+        satisfies every constraint.
+
+    """
+    tol = 1e-12
+
+    def feasible(x):
+        return np.all(normals @ x >= offsets - tol) and x @ x <= radius * radius * (1 + tol)
+
+    if feasible(o):
+        return o, normals[:0]
+    best, best_d = None, math.inf
+    m = len(offsets)
+    for size in range(1, min(3, m) + 1):
+        for rows in itertools.combinations(range(m), size):
+            n, b = normals[list(rows)], offsets[list(rows)]
+            gram = n @ n.T
+            if abs(np.linalg.det(gram)) < 1e-12:
+                continue
+            # on every plane of the set: the affine projection, then the sphere's cut
+            lam = np.linalg.solve(gram, b - n @ o)
+            x = o + lam @ n
+            points = [x]
+            if size < 3:
+                # the nearest point of the set's planes to the origin, and the sphere's cut
+                centre = np.linalg.solve(gram, b) @ n
+                left = radius * radius - centre @ centre
+                if left > 0.0:
+                    along = x - centre
+                    if size == 1:
+                        length = np.linalg.norm(along)
+                        if length > 1e-15:
+                            points.append(centre + math.sqrt(left) * along / length)
+                    else:
+                        line = np.cross(n[0], n[1])
+                        line /= np.linalg.norm(line)
+                        points += [centre + math.sqrt(left) * line,
+                                   centre - math.sqrt(left) * line]
+            for x in points:
+                d = float(np.linalg.norm(x - o))
+                if d < best_d and feasible(x):
+                    best, best_d = (x, n), d
+    return best
 
 
 #: a pruned fallback first bounds every candidate's clearance with the nearest obstacles...

@@ -158,6 +158,9 @@ class GuidanceNode(AvoNode):
             # a fallback that costs its decision's period raises the latency, the margins and
             # so the next fallbacks: evaluate only the candidates that can win
             self.commander.avo.prune_fallback = True
+            # peers' states of different ages can leave a sliver between their half-spaces
+            # that the samples miss: search it before falling back
+            self.commander.avo.rescue_empty = True
             on_odom = self._on_odom_realtime
             # no odometry for 1.5 periods: decide anyway (a safe stop, if it comes to that)
             self._timer = self.create_watchdog(self._tick)
