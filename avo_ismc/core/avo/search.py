@@ -26,15 +26,16 @@ compiled kernel takes the draws and runs the whole search in one call.
 When no candidate is admissible (V_AV empty, or too thin for the samples), the decision is the
 candidate with the **largest predicted minimum clearance** from ``delta`` to ``tau`` (the least
 penetration: min over obstacles and segments of ``distance - inflation - rho_AB``; ties broken by
-closeness to v^p), and :class:`Decision` reports ``admissible=False`` with that clearance.
-With ``rescue_empty`` (the realtime guidance), an empty search first tries :func:`rescue` from the
-previous decision and from v^p: the optimum of (12) has up to three active hulls in 3-D, and
-the geometric candidates above reach two. Before
+closeness to v^p), and :class:`Decision` reports ``admissible=False`` with that clearance. Before
 ``delta`` the filter has not yet moved the vehicle much whatever vcheck is, so that part would
 only tie the candidates. The decision never raises. With peer vehicles
 (:mod:`avo_ismc.core.reciprocal`) the obstacles come first: if some tested candidate is
 outside every obstacle's AVO, the fallback is the one of those with the least penetration of
 the peers (as moving obstacles), since the peers give way and the obstacles do not.
+
+With ``rescue_empty`` (the realtime guidance) an empty search first tries :func:`rescue`, from
+the previous decision and from v^p: the optimum of (12) can have three active hulls in 3-D, or
+two and the speed bound, and the geometric candidates above reach two hulls from v^p.
 """
 
 import itertools
