@@ -149,6 +149,30 @@ def test_every_field_of_the_core_sets_has_a_spec():
         assert [f.name for f in dataclasses.fields(cls)] == [n for n, *_ in schema(cls)]
 
 
+def test_the_recorders_progress_moves_once_a_step_is_whole_whatever_the_order():
+    """
+    StepProgress (the recorder's lockstep window) advances to step k only once every message of
+    steps 0..k is in: messages of later steps that come first are counted and wait, and one
+    message completing several steps at once moves it over all of them.
+    """
+    from avo_ismc.ros.orchestration.recorder import StepProgress
+    periods = {'obstacle_odom': 0.1, 'obstacle_markers': 0.1, 'vehicle_markers': 0.05,
+               'obstacle_states': 0.0}
+    progress = StepProgress(0.01, periods, 3, n_vehicles=2)
+    dt = 10_000_000
+    need = [progress.expected(k * dt) for k in range(4)]
+    assert all(n > 0 for n in need)
+    moves = []
+    # step 1 and 2 complete before step 0 does; step 3 one message short
+    for k in (1, 2):
+        moves += [progress.record(k * dt) for _ in range(need[k])]
+    moves += [progress.record(3 * dt) for _ in range(need[3] - 1)]
+    assert set(moves) == {None} and progress.progress_ns == -dt
+    moves = [progress.record(0) for _ in range(need[0])]
+    assert moves[:-1] == [None] * (need[0] - 1) and moves[-1] == 2 * dt
+    assert progress.record(3 * dt) == 3 * dt and progress.progress_ns == 3 * dt
+
+
 def test_expected_messages_per_stamp_follow_the_rates_of_the_table():
     periods = {'obstacle_odom': 0.1, 'obstacle_markers': 0.1, 'vehicle_markers': 0.05,
                'obstacle_states': 0.0}

@@ -43,6 +43,9 @@ class StepProgress:
         self.progress_ns = -self.dt_ns
         self.final_ns = None
         self._counts = {}
+        # the count the next step waits for, computed once per step rather than per message
+        # (it walks the interface table: a quarter of the recorder's CPU at 8 vehicles)
+        self._next = (None, 0)
 
     def expected(self, t_ns, final=False):
         """Messages that carry stamp ``t_ns`` (the final state has no disturbance)."""
@@ -55,7 +58,9 @@ class StepProgress:
         advanced = False
         while True:
             following = self.progress_ns + self.dt_ns
-            if self._counts.get(following, 0) < self.expected(following):
+            if self._next[0] != following:
+                self._next = (following, self.expected(following))
+            if self._counts.get(following, 0) < self._next[1]:
                 break
             self.progress_ns = following
             del self._counts[following]
