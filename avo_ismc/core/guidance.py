@@ -94,9 +94,9 @@ class AvoGuidance:
         #: evaluate only the fallback candidates that can win (realtime: the same choice up to
         #: the last bit of the clearances; lockstep keeps the exact reference)
         self.prune_fallback = False
-        #: before an empty decision, rescue the search from the previous decision and v^p
-        #: (:func:`~avo_ismc.core.avo.search.rescue`; realtime, where asynchronous peers make
-        #: slivers that samples miss; lockstep keeps the exact reference)
+        #: before an empty decision of the refined minimiser, rescue the search from the
+        #: previous decision and v^p (:func:`~avo_ismc.core.avo.search.rescue`; realtime, where
+        #: asynchronous peers make slivers that samples miss; lockstep keeps the exact reference)
         self.rescue_empty = False
 
     @property
