@@ -26,7 +26,7 @@ from .avo import compiled
 from .avo.conservative import ConservativeAvoTest
 from .avo.hulls import ConeSet, norm3
 from .avo.search import (ball_draws, clip_to_ball, least_penetration, refined_minimum,
-                         uniform_ball)
+                         RefinedSearch, rescue_into, uniform_ball)
 from .params import GuidanceParams
 from .reciprocal import pair_constraints
 
@@ -235,20 +235,38 @@ class AvoGuidance:
         if self.kernel == 'compiled':
             found = compiled.decide(self, r, v_ref0, target, obs_pos, obs_vel, obs_radius,
                                     peers, draws)
-        if found is None or (self.rescue_empty and not found[2]):
-            # the compiled kernel has no rescue: an empty decision is searched again in numpy
+        if found is not None and self.rescue_empty and not found[2] and draws is not None:
+            # the compiled kernel has no rescue: only the rescue runs in numpy, the kernel's
+            # fallback stands if it finds nothing
+            found = self._rescued(r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers,
+                                  draws, found)
+        if found is None:
             found = self._minimise(r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers,
                                    draws)
         self._previous = found[0]
         return Decision(*found)
 
-    def _minimise(self, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers, draws):
+    def _rescued(self, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers, draws, found):
         """
-        Run (12) with numpy; return ``(v_check, v_pref, admissible, clearance_m, n, n_kept)``.
+        Return the kernel's empty decision ``found`` rescued (refined from the point found), or
+        ``found`` itself if :func:`~avo_ismc.core.avo.search.rescue` finds nothing.
+        """
+        p = self.params
+        v_pref, cones, _ = self._hulls(r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers)
+        search = RefinedSearch(cones, v_pref, p.v_max_mps)
+        seeds = [v_pref] if self._previous is None else [self._previous, v_pref]
+        if not rescue_into(search, cones, seeds, p.v_max_mps):
+            return found
+        search.refine(*draws)
+        n_tested = found[4] + sum(len(c) for c in search.tested)
+        return clip_to_ball(search.best, p.v_max_mps)[0], v_pref, True, math.inf, n_tested, \
+            found[5]
 
-        ``peers``: None or ``(position, (r_ab, v_b, rho, bound or None))``; the reciprocal
-        half-spaces replace the peers' obstacle hulls, and at reciprocity 1 (no bound) the
-        peers are moving obstacles. The fallback's clearance counts them as moving obstacles.
+    def _hulls(self, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers):
+        """
+        Return ``(v_pref, cones, (r_ab, v_b, rho, keep, split))``: (12)'s hulls, in numpy.
+
+        ``peers`` as :meth:`_minimise` takes them; the last item is what its fallback needs.
         """
         p = self.params
         v_pref = preferred_velocity(r, target, p.v_max_mps, p.slowdown_radius_m)
@@ -271,6 +289,20 @@ class AvoGuidance:
             obstacle_cones = self.avo_test.cones(r_ab[:n_obstacles], v_b[:n_obstacles], v_ref0,
                                                  rho[:n_obstacles], p.v_max_mps)
             cones = ConeSet.concatenate([obstacle_cones, peer_cones])
+        split = None if peer_cones is None else (n_obstacles, obstacle_cones.inside)
+        return v_pref, cones, (r_ab, v_b, rho, keep, split)
+
+    def _minimise(self, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers, draws):
+        """
+        Run (12) with numpy; return ``(v_check, v_pref, admissible, clearance_m, n, n_kept)``.
+
+        ``peers``: None or ``(position, (r_ab, v_b, rho, bound or None))``; the reciprocal
+        half-spaces replace the peers' obstacle hulls, and at reciprocity 1 (no bound) the
+        peers are moving obstacles. The fallback's clearance counts them as moving obstacles.
+        """
+        p = self.params
+        v_pref, cones, (r_ab, v_b, rho, keep, split) = self._hulls(
+            r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers)
         if p.minimizer == 'uniform':
             cands = np.concatenate([v_pref[None], uniform_ball(self.rng, p.n_samples,
                                                                p.v_max_mps)])
@@ -286,7 +318,6 @@ class AvoGuidance:
         if best is not None:
             v_check = clip_to_ball(best, p.v_max_mps)[0]
             return v_check, v_pref, True, math.inf, n_tested, len(keep)
-        split = None if peer_cones is None else (n_obstacles, obstacle_cones.inside)
         v, clearance = least_penetration(self.avo_test, np.concatenate(tested), v_pref, v_ref0,
                                          (r_ab, v_b, rho), split, min(p.delta_s, p.tau_s),
                                          self.prune_fallback)

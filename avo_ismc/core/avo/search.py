@@ -372,17 +372,30 @@ def refined_minimum(cones: ConeSet, v_pref, previous, v_max, draws, rng, n_sampl
         search.project_out(cones, np.flatnonzero(blocking[0]))
     if search.best is None:
         search.sample(uniform_ball(rng, n_samples, v_max))
-    if search.best is None and rescue_empty and not cones.contains_all:
-        for seed in seeds[::-1]:        # the previous decision first: the sliver is near it
-            found = rescue(cones, seed, v_max)
-            if found is not None:
-                search.tested.append(found[None])
-                search.consider(found[None], np.ones(1, dtype=bool))
-                break
+    if search.best is None and rescue_empty:
+        rescue_into(search, cones, seeds[::-1], v_max)
     if search.best is None:
         return None, search.tested
     search.refine(*draws)
     return search.best, search.tested
+
+
+def rescue_into(search: RefinedSearch, cones: ConeSet, seeds, v_max):
+    """
+    Step 3a of :func:`refined_minimum`: the first point :func:`rescue` finds from ``seeds``.
+
+    ``seeds`` in the order tried (the previous decision first: the sliver is near it). A point
+    found is recorded as tested and becomes the incumbent of ``search``; return whether one was.
+    """
+    if cones.contains_all:
+        return False
+    for seed in seeds:
+        found = rescue(cones, seed, v_max)
+        if found is not None:
+            search.tested.append(found[None])
+            search.consider(found[None], np.ones(1, dtype=bool))
+            return True
+    return False
 
 
 def rescue(cones: ConeSet, seed, v_max):
