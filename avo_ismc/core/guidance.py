@@ -248,8 +248,10 @@ class AvoGuidance:
 
     def _rescued(self, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers, draws, found):
         """
-        Return the kernel's empty decision ``found`` rescued (refined from the point found), or
-        ``found`` itself if :func:`~avo_ismc.core.avo.search.rescue` finds nothing.
+        Return the kernel's empty decision ``found`` rescued, or ``found`` itself.
+
+        Rescued: refined from the point :func:`~avo_ismc.core.avo.search.rescue` finds; if it
+        finds none, the kernel's fallback stands.
         """
         p = self.params
         v_pref, cones, _ = self._hulls(r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers)

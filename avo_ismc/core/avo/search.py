@@ -382,10 +382,26 @@ def refined_minimum(cones: ConeSet, v_pref, previous, v_max, draws, rng, n_sampl
 
 def rescue_into(search: RefinedSearch, cones: ConeSet, seeds, v_max):
     """
-    Step 3a of :func:`refined_minimum`: the first point :func:`rescue` finds from ``seeds``.
+    Run step 3a of :func:`refined_minimum`: the first point :func:`rescue` finds from ``seeds``.
 
-    ``seeds`` in the order tried (the previous decision first: the sliver is near it). A point
-    found is recorded as tested and becomes the incumbent of ``search``; return whether one was.
+    A point found is recorded as tested and becomes the incumbent of ``search``.
+
+    Parameters
+    ----------
+    search : RefinedSearch
+        The search to rescue.
+    cones : ConeSet
+        Every hull of the decision.
+    seeds : sequence of numpy.ndarray, (3,)
+        Where to start, in the order tried (the previous decision first: the sliver is near it).
+    v_max : float
+        The speed bound [m/s].
+
+    Returns
+    -------
+    bool
+        Whether a point was found.
+
     """
     if cones.contains_all:
         return False
