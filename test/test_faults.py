@@ -509,6 +509,10 @@ def _status_values(msg):
     return {kv.key: kv.value for kv in msg.status[0].values}
 
 
+def _stamp_ns(msg):
+    return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+
+
 def _realtime_node(nodes, module, *params):
     """Start node ``module`` in realtime on wall time; return its process."""
     nodes.start(module, module, '-p', 'mode:=realtime', '-p', 'use_sim_time:=false', *params)
@@ -590,8 +594,13 @@ def test_realtime_controller_gives_the_hover_thrust_when_odometry_goes_stale(obs
     obs.wait_for(lambda: sum(_status_values(m)['odom_stale'] == 'false'
                              for m in obs.since('controller/status', 0)) >= 20, 60,
                  '20 forces on fresh odometry')
-    fresh = [m.wrench.force.x for _, m in obs.log['wrench'][-5:]]
-    assert fresh and all(x == pytest.approx(1.0) for x in fresh)   # -K sign(v - vbar)
+    # Judge the forces whose status (same stamp) says both inputs were fresh: on a loaded host
+    # the feed itself may stall past command_timeout_s, and then the hover thrust is right.
+    both_fresh = {_stamp_ns(m) for _, m in obs.log['controller/status']
+                  if _status_values(m)['odom_stale'] == 'false'
+                  and _status_values(m)['command_stale'] == 'false'}
+    fresh = [m.wrench.force.x for _, m in obs.log['wrench'] if _stamp_ns(m) in both_fresh][-5:]
+    assert len(fresh) == 5 and all(x == pytest.approx(1.0) for x in fresh)   # -K sign(v - vbar)
     feed['odom'] = False
     stopped = time.monotonic()
     obs.wait_for(lambda: any(_status_values(m)['odom_stale'] == 'true'
