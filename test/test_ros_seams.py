@@ -336,3 +336,70 @@ def test_a_lockstep_obstacle_publisher_steps_with_a_best_effort_clock(nodes, obs
     stamps = [c.header.stamp.nanosec for c in clouds]
     assert stamps == sorted(set(stamps)) and all(s % 10_000_000 == 0 for s in stamps)
     assert clouds[-1].width == 45 and clouds[-1].header.frame_id == 'world'
+
+
+class _CountingWriter:
+    """What the recorder writes to: counts the messages of each topic, keeps nothing else."""
+
+    def __init__(self):
+        self.counts = {}
+
+    def add_topic(self, *_):
+        pass
+
+    def write(self, topic, _data, _t_ns):
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+
+
+def test_the_recorder_reads_inputs_statuses_from_any_diagnostics_publisher(domain, observer):
+    """
+    A realtime start waits for every node's ``inputs`` status to name no unmatched input. The
+    recorder takes them from ``/diagnostics`` as anyone publishes them (here a plain rclpy
+    publisher with default QoS), records every array, and keeps the last word of each node.
+    """
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from diagnostic_msgs.msg import KeyValue
+    from avo_ismc.ros.orchestration.recorder import Recorder
+    from avo_ismc.ros.wire import interface
+    rclpy.init(domain_id=domain.domain_id)
+    writer = _CountingWriter()
+    recorder = executor = None
+    try:
+        recorder = Recorder(writer, True, graph=interface.fleet_graph(['v00'], True),
+                            starters=[('/v00', interface.PLANT)], finishers=[])
+        executor = SingleThreadedExecutor()
+        executor.add_node(recorder.node)
+        pub = observer.node.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        waiting = [w.split(' ')[0] for w in recorder.unready_inputs()]
+        assert '/v00/guidance' in waiting and '/v00/velocity_controller' in waiting
+
+        def publish(node, unmatched, other='x'):
+            values = [KeyValue(key='rejected_total', value='0'), KeyValue(key=other, value='1')]
+            if unmatched is not None:
+                values.append(KeyValue(key='unmatched_inputs', value=unmatched))
+            array = DiagnosticArray()
+            array.status = [DiagnosticStatus(name=f'{node}: inputs', hardware_id='/v00',
+                                             values=values)]
+            before = writer.counts.get('/diagnostics', 0)
+            pub.publish(array)
+            observer.wait_for(lambda: executor.spin_once(timeout_sec=0.01) or writer.counts.get(
+                '/diagnostics', 0) > before, 10, 'the array recorded')
+
+        def still_waiting():
+            return [w for w in recorder.unready_inputs() if w.startswith('/v00/guidance ')]
+        publish('guidance', '/obstacles/cloud')
+        assert still_waiting() == ['/v00/guidance (/obstacles/cloud)']
+        publish('guidance', None)          # an inputs status without the key: no change
+        assert still_waiting() == ['/v00/guidance (/obstacles/cloud)']
+        publish('guidance', '')
+        assert still_waiting() == []
+        publish('guidance', '/v00/odom')    # a publisher lost again
+        assert still_waiting() == ['/v00/guidance (/v00/odom)']
+        assert writer.counts['/diagnostics'] == 4
+    finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=0)
+        if recorder is not None:
+            recorder.node.destroy_node()
+        rclpy.try_shutdown()
