@@ -11,10 +11,10 @@ Cases (the proposed method, ``ismc``; sphere of radius 8 m around (0, 0, 5) m, t
 * the swap of n = 2, 4, 8, 16, 32 in process, reciprocity 0.5;
 * reciprocity 1.0 (peers as moving obstacles) for n = 4 and 16;
 * among the paper's 45 obstacles (seed 2023, moved to the sphere's centre) for n = 4, 16, 32;
-* the swaps of ``--dds-sizes`` (4 and 8) over DDS in lockstep, n = 4 in both process layouts
-  (``--processes node`` and ``vehicle``), larger ones in the vehicle layout, each compared with
-  the in-process run (the largest position difference over the run), with the real-time
-  factor and the orchestrator's CPU per step of each process;
+* the swaps of ``--dds-sizes`` (4 and 8) over DDS in lockstep, n = 4 in the three process
+  layouts (``--processes node``, ``vehicle`` and ``packed``), larger ones in the last two, each
+  compared with the in-process run (the largest position difference over the run), with the
+  real-time factor and the orchestrator's CPU per step of each process;
 * the swaps of ``--kernel-sizes`` (8 and 32; 4 with ``--quick``) in process with each decision
   kernel (``guidance.kernel``: numpy, then compiled, side by side): the wall times, their ratio
   and the largest position difference between the two runs (cases ``kernels_<n>``). The peers'
@@ -204,7 +204,8 @@ def main():
             with tempfile.TemporaryDirectory(prefix='avo_ismc_fleet_') as root:
                 for n in args.dds_sizes:
                     reference = results[n] if n in results else in_process(n)[1]
-                    for processes in ('node', 'vehicle') if n <= 4 else ('vehicle',):
+                    for processes in (('node', 'vehicle', 'packed') if n <= 4
+                                      else ('vehicle', 'packed')):
                         name = f'dds_antipodal_{n}_{processes}'
                         cases[name] = over_dds(n, processes, reference, root)
                         print(f'DDS, {n} vehicles, {processes} processes: '

@@ -25,10 +25,11 @@ the ground namespace. From the bag and the orchestrator:
   process, and the canary's late periods.
 
 A run with a pair in contact keeps its bag in ``runs/swarm_contacts/``, to be explained.
-``--lockstep-sizes``: the lockstep figures of ``benchmarks/fleet.py`` over DDS for those sizes
-(vehicle layout): the real-time factor of the run (``run_real_time_factor``, the orchestrator's
-speed line, which the 0.6x target is judged on; ``real_time_factor`` counts the start-up of every
-process too) and the CPU per step of each process. ``--quick``: two
+``--lockstep-sizes``: the lockstep figures of ``benchmarks/fleet.py`` over DDS for those sizes,
+in the vehicle layout (``lockstep_8``) and the packed one (``lockstep_8_packed``: the vehicles in
+one process per core): the real-time factor of the run (``run_real_time_factor``, the
+orchestrator's speed line, which the 0.6x target is judged on; ``real_time_factor`` counts the
+start-up of every process too) and the CPU per step of each process. ``--quick``: two
 vehicles across a 4 m sphere, in the host layout if root (else the vehicle layout), no lockstep
 run. ``--dt 0.02``: the realtime runs at 50 Hz (every node at 1/dt; the cases are named
 ``realtime_8_host_50hz``, ...; the canary stays at 100 Hz). By default the orchestrator shares
@@ -159,11 +160,11 @@ def realtime_case_alone(n, layout, radius_m, time_limit_s, dt_s=None, rate_hz=No
     return json.loads(lines[-1])
 
 
-def lockstep_case(n, root):
-    """Return the lockstep figures of benchmarks/fleet.py over DDS (vehicle layout)."""
+def lockstep_case(n, root, layout='vehicle'):
+    """Return the lockstep figures of benchmarks/fleet.py over DDS (``layout``)."""
     import fleet
     _, reference = fleet.in_process(n)
-    return fleet.over_dds(n, 'vehicle', reference, root)
+    return fleet.over_dds(n, layout, reference, root)
 
 
 def targets(cases):
@@ -233,9 +234,10 @@ def main(argv=None):
                 print(f'{name}: {json.dumps(json_ready(cases[name]))}', flush=True)
     with tempfile.TemporaryDirectory(prefix='avo_ismc_swarm_') as root:
         for n in args.lockstep_sizes:
-            cases[f'lockstep_{n}'] = lockstep_case(n, root)
-            print(f'lockstep_{n}: {json.dumps(json_ready(cases[f"lockstep_{n}"]))}',
-                  flush=True)
+            for layout in ('vehicle', 'packed'):
+                name = f'lockstep_{n}' + ('' if layout == 'vehicle' else f'_{layout}')
+                cases[name] = lockstep_case(n, root, layout)
+                print(f'{name}: {json.dumps(json_ready(cases[name]))}', flush=True)
     print(json.dumps(json_ready({'cases': cases, 'targets': targets(cases)})))
 
 

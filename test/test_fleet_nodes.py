@@ -1,5 +1,5 @@
 """
-Several vehicles over DDS: namespaced nodes in lockstep, both process layouts, one bag.
+Several vehicles over DDS: namespaced nodes in lockstep, three process layouts, one bag.
 
 Each lockstep run of the antipodal swap of 4 is read back with rosbags (an independent reader)
 and compared with the in-process fleet loop, and its bag is checked message by message.
@@ -24,7 +24,7 @@ N = 4
 SWAP_RADIUS_M = 4.0     # the swap across a sphere of 4 m takes 9.07 s
 LIMIT_S = 4.0           # this cuts it at 400 steps, past the encounter, before anyone arrives
 #: the time limit of each process layout's run: the vehicle layout runs to the stepper's own end
-LAYOUTS = {'node': LIMIT_S, 'vehicle': None}
+LAYOUTS = {'node': LIMIT_S, 'vehicle': None, 'packed': LIMIT_S}
 
 
 @functools.lru_cache(maxsize=None)
@@ -105,9 +105,17 @@ def test_one_bag_holds_every_vehicles_topics_once_per_step(fleet_run, bag_messag
     reason = 'time limit' if LAYOUTS[layout] else 'every vehicle at its target'
     assert len(finished) == 1 and reason in finished[0].status[0].message
     logs = sorted(os.listdir(os.path.join(bag, 'logs')))
+    shared = ['lockstep_stepper.log', 'obstacle_publisher.log']
     if layout == 'vehicle':       # one process per vehicle, and the two shared nodes
-        assert logs == sorted([f'{v}.log' for v in reference.ids]
-                              + ['lockstep_stepper.log', 'obstacle_publisher.log'])
+        assert logs == sorted([f'{v}.log' for v in reference.ids] + shared)
+    elif layout == 'packed':      # the vehicles in one process per core, in order
+        from avo_ismc.ros.orchestration.run_config import available_cores
+        packs = min(N, available_cores())
+        assert logs == sorted([f'pack{k}.log' for k in range(packs)] + shared)
+        heads = [open(os.path.join(bag, 'logs', f'pack{k}.log')).read() for k in range(packs)]
+        for k, head in enumerate(heads):     # each pack's nodes log their namespaces
+            members = reference.ids[k * N // packs:(k + 1) * N // packs]
+            assert all(f'[{vid}.guidance]' in head for vid in members), (k, head[:2000])
     else:
         assert len(logs) == 3 * N + 2
     # as ros2 bag info opens it, every vehicle's goal_pose channel and /diagnostics in it
@@ -124,12 +132,39 @@ def test_the_orchestrator_names_what_does_not_fit_a_fleet_run(orchestrate, tmp_p
             (('--scenario', str(path), '--fault', 'kill:v00@1'), 'realtime run of several'),
             (('--scenario', str(path), '--realtime', '--fault', 'cut:v00@1+1'),
              'needs --processes host'),
+            (('--scenario', str(path), '--realtime', '--processes', 'packed'),
+             "'packed' is for lockstep"),
             (('--scenario', str(path), '--realtime', '--fault', 'stop:v09@1+1'),
              "no vehicle 'v09'"),
             (('--scenario', str(path), '--realtime', '--fault', 'stop:v00'),
              'expected KIND:VEHICLE@AT')):
         run = orchestrate.run(*args)
         assert run.code == 2 and words in run.stderr, (args, run.stderr)
+
+
+@pytest.mark.parametrize('n, cores, sizes', [(8, 2, [4, 4]), (5, 2, [2, 3]), (3, 4, [1, 1, 1]),
+                                             (7, 3, [2, 2, 3])])
+def test_packed_puts_the_vehicles_in_order_in_one_process_per_core(n, cores, sizes):
+    from avo_ismc.ros.orchestration.layout import Fleet
+    from avo_ismc.ros.orchestration.run_config import RunConfig
+    scenario = antipodal(n, SWAP_RADIUS_M)
+    fleet = Fleet(RunConfig('ismc', scenario, processes='packed', cores=cores))
+    packs = fleet.packs()
+    assert [len(p) for p in packs] == sizes and sum(packs, []) == fleet.ids()
+    commands = fleet.commands('params.yaml')
+    assert sorted(commands) == sorted(['/obstacle_publisher', '/lockstep_stepper']
+                                      + [f'/pack{k}' for k in range(len(sizes))])
+    for k, pack in enumerate(packs):
+        args = commands[f'/pack{k}']
+        assert args[args.index('avo_ismc.ros.nodes.vehicle_process') + 1:][:len(pack) + 1] == (
+            pack + ['--ros-args'])
+
+
+@pytest.mark.parametrize('ids', [[], ['v00', 'v00'], ['1v'], ['v00', 'a-b']])
+def test_vehicle_process_refuses_a_bad_or_repeated_id(ids, capsys):
+    from avo_ismc.ros.nodes import vehicle_process
+    assert vehicle_process.main(['vehicle_process', *ids, '--ros-args']) == 2
+    assert 'usage: vehicle_process <vehicle id> [<vehicle id> ...]' in capsys.readouterr().err
 
 
 def test_a_guidance_given_a_fleet_checks_it(tmp_path):

@@ -333,12 +333,13 @@ def _run_node(factory, args):
     return run_nodes([factory], args)
 
 
-def run_nodes(factories, args=None, namespace=None, name='nodes'):
+def run_nodes(factories, args=None, namespaces=(None,), name='nodes'):
     """
     Run several nodes in one process and one executor, as ROS 2 composition does.
 
-    Each stays a node of its own in the graph (``namespace`` for all of them, if given); the
-    process ends, as :func:`run_node`'s, on Ctrl-C, on shutdown or on an invalid parameter.
+    Each stays a node of its own in the graph: one of each factory in each of ``namespaces``
+    (None: the one given by the arguments), created in that order. The process ends, as
+    :func:`run_node`'s, on Ctrl-C, on shutdown or on an invalid parameter.
 
     A factory's ``prepare()``, if it has one, runs first, before ROS takes over the signals:
     the guidance loads (on a new install, compiles) its kernel there, and numba, which runs
@@ -356,14 +357,15 @@ def run_nodes(factories, args=None, namespace=None, name='nodes'):
     nodes = []
     code = 0
     factory = None
-    kwargs = {} if namespace is None else {'namespace': namespace}
     shared = shared_keys(sys.argv if args is None else args)
     try:
-        for factory in factories:
-            node = factory(**kwargs)
-            nodes.append(node)
-            node.parameter_set.reject_unknown(shared)
-            executor.add_node(node)
+        for namespace in namespaces:
+            kwargs = {} if namespace is None else {'namespace': namespace}
+            for factory in factories:
+                node = factory(**kwargs)
+                nodes.append(node)
+                node.parameter_set.reject_unknown(shared)
+                executor.add_node(node)
         # what start-up created lives as long as the node: keep it out of the collector's
         # walks, so that a collection pauses a realtime node for less
         gc.collect()

@@ -6,6 +6,12 @@ vehicle's ``plant_simulator``, ``velocity_controller`` and ``guidance`` in names
 with one executor. They stay three nodes in the graph, with the topics, parameters and
 behaviour they have in processes of their own; only the process (and its executor and DDS
 participant) is shared. The orchestrator's ``--processes vehicle`` starts one per vehicle.
+
+``vehicle_process <id> <id> ...`` runs several vehicles so, each under its namespace, in one
+executor: for lockstep simulation, where one participant for several vehicles takes about a
+quarter less CPU than a process each (``--processes packed``, one per core). A vehicle that
+flies in real time wants a process of its own: in one executor, one vehicle's decision delays
+the others' control.
 """
 
 import sys
@@ -24,14 +30,18 @@ FACTORIES = (PlantSimulatorNode, VelocityControllerNode, GuidanceNode)
 
 
 def main(argv=None):
-    """Entry point: ``vehicle_process <id> [--ros-args ...]``."""
+    """Entry point: ``vehicle_process <id> [<id> ...] [--ros-args ...]``."""
     argv = list(sys.argv if argv is None else argv)
-    if len(argv) < 2 or not VEHICLE_ID_PATTERN.fullmatch(argv[1]):
-        print('usage: vehicle_process <vehicle id> [--ros-args ...] (the id: letters, digits '
-              'and _, not starting with a digit)', file=sys.stderr)
+    ids = []
+    while len(argv) > 1 and not argv[1].startswith('-'):
+        ids.append(argv.pop(1))
+    if (not ids or not all(VEHICLE_ID_PATTERN.fullmatch(v) for v in ids)
+            or len(set(ids)) < len(ids)):
+        print('usage: vehicle_process <vehicle id> [<vehicle id> ...] [--ros-args ...] (each '
+              'id once: letters, digits and _, not starting with a digit)', file=sys.stderr)
         return 2
-    vehicle_id = argv.pop(1)
-    return run_nodes(FACTORIES, argv, namespace=f'/{vehicle_id}', name=f'/{vehicle_id}')
+    return run_nodes(FACTORIES, argv, namespaces=[f'/{v}' for v in ids],
+                     name=' '.join(f'/{v}' for v in ids))
 
 
 if __name__ == '__main__':

@@ -14,8 +14,9 @@ recording and the read-back (:func:`avo_ismc.bag.reader.read_run`) are the same 
   ``/clock`` and end). In realtime each plant runs on its own timer from its own ``~/start``.
   ``processes``: ``node``, every node its own process (3 V + 2); ``vehicle``, one process per
   vehicle with its three nodes in one executor (:mod:`avo_ismc.ros.nodes.vehicle_process`), V + 2;
-  ``host``, as ``vehicle``, each vehicle's process on a host of its own
-  (:mod:`avo_ismc.ros.orchestration.hosts`).
+  ``packed`` (lockstep), the vehicles in as many such processes as there are cores, in order
+  (:meth:`Fleet.packs`), ``/pack0``, ``/pack1``, ...; ``host``, as ``vehicle``, each vehicle's
+  process on a host of its own (:mod:`avo_ismc.ros.orchestration.hosts`).
 """
 
 import sys
@@ -136,8 +137,18 @@ class Fleet(OneVehicle):
         """Return the full name of vehicle ``vid``'s ``plant/status``."""
         return interface.vehicle_topic_name('plant_status', vid)
 
+    def packs(self):
+        """
+        ``packed``: the vehicles of each process, in order, as many processes as cores.
+
+        The sizes differ by one at most: 8 vehicles on 2 cores are v00-v03 and v04-v07.
+        """
+        ids = self.ids()
+        n = min(len(ids), self.config.core_count)
+        return [ids[k * len(ids) // n:(k + 1) * len(ids) // n] for k in range(n)]
+
     def vehicle_of(self, child_name):
-        """Return the vehicle id of a child process (None: a shared node)."""
+        """Return the vehicle id of a child process (None: a shared node, or a pack)."""
         head = child_name.strip('/').split('/')[0]
         return head if head in self.ids() else None
 
@@ -153,6 +164,10 @@ class Fleet(OneVehicle):
         if self.config.realtime:        # the obstacles start with the first vehicle
             out[f'/{OBSTACLES}'] += ['-r', f'{interface.topic("plant_status").name}:='
                                      f'{self.status_topic(self.ids()[0])}']
+        if self.config.processes == 'packed':
+            for k, pack in enumerate(self.packs()):
+                out[f'/pack{k}'] = [sys.executable, '-m', VEHICLE_MODULE, *pack] + tail + shared
+            return out
         for vid in self.ids():
             if self.config.processes == 'node':
                 for name in VEHICLE_NODES:

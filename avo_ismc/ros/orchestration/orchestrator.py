@@ -6,7 +6,7 @@
     orchestrator --method {ismc,avo} [--scenario FILE] [--seed N] [--output DIR]
                  [--time-limit S] [--realtime] [--domain-id N]
                  [--discovery-range {localhost,subnet}] [--waypoints FILE]
-                 [--force-limit FX FY FZ] [--processes {node,vehicle,host}]
+                 [--force-limit FX FY FZ] [--processes {node,vehicle,packed,host}]
                  [--fault KIND:VEHICLE@AT[+FOR] ...]
 
 A scenario with ``vehicles`` runs every vehicle's nodes in its namespace, in lockstep or in
@@ -67,9 +67,10 @@ def build_parser():
                    help="the controller's per-axis actuator bound [N] (0: none on that axis)")
     p.add_argument('--processes', choices=PROCESS_LAYOUTS, default='node',
                    help='with several vehicles: node (default), every node its own process; '
-                   "vehicle, each vehicle's three nodes in one process and executor; host, as "
-                   'vehicle, each vehicle in a network namespace of its own on one bridge '
-                   '(needs root)')
+                   "vehicle, each vehicle's three nodes in one process and executor; packed "
+                   '(lockstep), the vehicles in as many such processes as there are cores; '
+                   'host, as vehicle, each vehicle in a network namespace of its own on one '
+                   'bridge (needs root)')
     p.add_argument('--fault', action='append', default=[], metavar='KIND:VEHICLE@AT[+FOR]',
                    help='realtime fleet: at AT s of the run, cut VEHICLE\'s link (cut, host '
                    'layout), stop its process (stop) for FOR s, or kill it (kill); repeatable, '

@@ -28,7 +28,7 @@ RECORDER_WINDOW_STEPS = 5         # the plant never runs further ahead of the re
 #: the --discovery-range choices, as ROS_AUTOMATIC_DISCOVERY_RANGE values
 DISCOVERY_RANGES = ('localhost', 'subnet')
 #: how the nodes of a run of several vehicles are laid out in processes (and hosts)
-PROCESS_LAYOUTS = ('node', 'vehicle', 'host')
+PROCESS_LAYOUTS = ('node', 'vehicle', 'packed', 'host')
 
 
 @dataclass(frozen=True)
@@ -75,6 +75,9 @@ class RunConfig:
         if self.processes != 'node' and not self.scenario.is_fleet:
             raise ValueError(f"processes {self.processes!r} needs a scenario with vehicles: a "
                              'single vehicle runs its nodes in processes of their own')
+        if self.processes == 'packed' and self.realtime:
+            raise ValueError("processes 'packed' is for lockstep: in real time one vehicle's "
+                             "decision would delay the others' control; use vehicle or host")
 
     @property
     def mode(self) -> str:
