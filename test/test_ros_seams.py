@@ -374,8 +374,8 @@ def test_the_recorder_reads_inputs_statuses_from_any_diagnostics_publisher(domai
         waiting = [w.split(' ')[0] for w in recorder.unready_inputs()]
         assert '/v00/guidance' in waiting and '/v00/velocity_controller' in waiting
 
-        def publish(node, unmatched, other='x'):
-            values = [KeyValue(key='rejected_total', value='0'), KeyValue(key=other, value='1')]
+        def publish(node, unmatched):
+            values = [KeyValue(key='rejected_total', value='0')]
             if unmatched is not None:
                 values.append(KeyValue(key='unmatched_inputs', value=unmatched))
             array = DiagnosticArray()
