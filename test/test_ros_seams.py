@@ -371,6 +371,11 @@ def test_the_recorder_reads_inputs_statuses_from_any_diagnostics_publisher(domai
         executor = SingleThreadedExecutor()
         executor.add_node(recorder.node)
         pub = observer.node.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        # volatile, like most publishers: what it publishes before both sides match is lost
+        sub = recorder.subscriptions['/diagnostics']
+        observer.wait_for(lambda: executor.spin_once(timeout_sec=0.01) or (
+            pub.get_subscription_count() > 0 and sub.get_publisher_count() > 0), 30,
+            'the publisher and the recorder matched')
         waiting = [w.split(' ')[0] for w in recorder.unready_inputs()]
         assert '/v00/guidance' in waiting and '/v00/velocity_controller' in waiting
 
