@@ -8,8 +8,8 @@ behaviour they have in processes of their own; only the process (and its executo
 participant) is shared. The orchestrator's ``--processes vehicle`` starts one per vehicle.
 
 ``vehicle_process <id> <id> ...`` runs several vehicles so, each under its namespace, in one
-executor: for lockstep simulation, where one participant for several vehicles takes about a
-quarter less CPU than a process each (``--processes packed``, one per core). A vehicle that
+executor: for lockstep simulation, where one participant for several vehicles takes a sixth to
+a quarter less CPU than a process each (``--processes packed``, one per core). A vehicle that
 flies in real time wants a process of its own: in one executor, one vehicle's decision delays
 the others' control.
 """
