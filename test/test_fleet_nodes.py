@@ -7,6 +7,7 @@ and compared with the in-process fleet loop, and its bag is checked message by m
 
 import functools
 import os
+from pathlib import Path
 import time
 
 import numpy as np
@@ -112,7 +113,7 @@ def test_one_bag_holds_every_vehicles_topics_once_per_step(fleet_run, bag_messag
         from avo_ismc.ros.orchestration.run_config import available_cores
         packs = min(N, available_cores())
         assert logs == sorted([f'pack{k}.log' for k in range(packs)] + shared)
-        heads = [open(os.path.join(bag, 'logs', f'pack{k}.log')).read() for k in range(packs)]
+        heads = [Path(bag, 'logs', f'pack{k}.log').read_text() for k in range(packs)]
         for k, head in enumerate(heads):     # each pack's nodes log their namespaces
             members = reference.ids[k * N // packs:(k + 1) * N // packs]
             assert all(f'[{vid}.guidance]' in head for vid in members), (k, head[:2000])

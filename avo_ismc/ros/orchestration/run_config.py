@@ -91,7 +91,11 @@ class RunConfig:
 
     @property
     def core_count(self) -> int:
-        """The cores a realtime fleet shares: ``cores``, or those this process may run on."""
+        """
+        The cores a fleet on this machine shares: ``cores``, or those this process may run on.
+
+        A realtime fleet's rate is shared out among them; ``packed`` runs one process on each.
+        """
         return self.cores or available_cores()
 
     @property
