@@ -7,6 +7,7 @@ and compared with the in-process fleet loop, and its bag is checked message by m
 
 import functools
 import os
+import re
 from pathlib import Path
 import time
 
@@ -112,11 +113,15 @@ def test_one_bag_holds_every_vehicles_topics_once_per_step(fleet_run, bag_messag
     elif layout == 'packed':      # the vehicles in one process per core, in order
         from avo_ismc.ros.orchestration.run_config import available_cores
         packs = min(N, available_cores())
-        assert logs == sorted([f'pack{k}.log' for k in range(packs)] + shared)
+        # the stepper in the first, the obstacle publisher in the last
+        assert logs == sorted(f'pack{k}.log' for k in range(packs))
         heads = [Path(bag, 'logs', f'pack{k}.log').read_text() for k in range(packs)]
         for k, head in enumerate(heads):     # each pack's nodes log their namespaces
             members = reference.ids[k * N // packs:(k + 1) * N // packs]
             assert all(f'[{vid}.guidance]' in head for vid in members), (k, head[:2000])
+        assert '[lockstep_stepper]: run complete after' in heads[0], heads[0][-2000:]
+        assert re.search(r'\[obstacle_publisher\]: \d+ obstacles from', heads[-1]), (
+            heads[-1][:2000])
     else:
         assert len(logs) == 3 * N + 2
     # as ros2 bag info opens it, every vehicle's goal_pose channel and /diagnostics in it
@@ -144,7 +149,7 @@ def test_the_orchestrator_names_what_does_not_fit_a_fleet_run(orchestrate, tmp_p
 
 
 @pytest.mark.parametrize('n, cores, sizes', [(8, 2, [4, 4]), (5, 2, [2, 3]), (3, 4, [1, 1, 1]),
-                                             (7, 3, [2, 2, 3])])
+                                             (7, 3, [2, 2, 3]), (2, 1, [2])])
 def test_packed_puts_the_vehicles_in_order_in_one_process_per_core(n, cores, sizes):
     from avo_ismc.ros.orchestration.layout import Fleet
     from avo_ismc.ros.orchestration.run_config import RunConfig
@@ -153,19 +158,26 @@ def test_packed_puts_the_vehicles_in_order_in_one_process_per_core(n, cores, siz
     packs = fleet.packs()
     assert [len(p) for p in packs] == sizes and sum(packs, []) == fleet.ids()
     commands = fleet.commands('params.yaml')
-    assert sorted(commands) == sorted(['/obstacle_publisher', '/lockstep_stepper']
-                                      + [f'/pack{k}' for k in range(len(sizes))])
+    # the shared nodes in the packs: the stepper in the first, the obstacle publisher in the last
+    assert sorted(commands) == [f'/pack{k}' for k in range(len(sizes))]
+    hosted = [[] for _ in packs]
+    hosted[0] += ['--with', 'lockstep_stepper']
+    hosted[-1] += ['--with', 'obstacle_publisher']
     for k, pack in enumerate(packs):
         args = commands[f'/pack{k}']
-        assert args[args.index('avo_ismc.ros.nodes.vehicle_process') + 1:][:len(pack) + 1] == (
-            pack + ['--ros-args'])
+        start = args.index('avo_ismc.ros.nodes.vehicle_process') + 1
+        assert args[start:args.index('--ros-args') + 1] == pack + hosted[k] + ['--ros-args']
 
 
-@pytest.mark.parametrize('ids', [[], ['v00', 'v00'], ['1v'], ['v00', 'a-b']])
-def test_vehicle_process_refuses_a_bad_or_repeated_id(ids, capsys):
+@pytest.mark.parametrize('ids', [[], ['v00', 'v00'], ['1v'], ['v00', 'a-b'], ['v00', '--with'],
+                                 ['v00', '--with', 'guidance'], ['--with', 'lockstep_stepper'],
+                                 ['v00', '--with', 'obstacle_publisher', '--with',
+                                  'obstacle_publisher']])
+def test_vehicle_process_refuses_a_bad_or_repeated_id_or_shared_node(ids, capsys):
     from avo_ismc.ros.nodes import vehicle_process
     assert vehicle_process.main(['vehicle_process', *ids, '--ros-args']) == 2
-    assert 'usage: vehicle_process <vehicle id> [<vehicle id> ...]' in capsys.readouterr().err
+    assert 'usage: vehicle_process <vehicle id> [<vehicle id> ...] [--with' in (
+        capsys.readouterr().err)
 
 
 def test_a_guidance_given_a_fleet_checks_it(tmp_path):

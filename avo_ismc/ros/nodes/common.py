@@ -333,12 +333,13 @@ def _run_node(factory, args):
     return run_nodes([factory], args)
 
 
-def run_nodes(factories, args=None, namespaces=(None,), name='nodes'):
+def run_nodes(factories, args=None, namespaces=(None,), name='nodes', shared=()):
     """
     Run several nodes in one process and one executor, as ROS 2 composition does.
 
     Each stays a node of its own in the graph: one of each factory in each of ``namespaces``
-    (None: the one given by the arguments), created in that order. The process ends, as
+    (None: the one given by the arguments), created in that order, after one of each of
+    ``shared`` in the namespace the arguments give. The process ends, as
     :func:`run_node`'s, on Ctrl-C, on shutdown or on an invalid parameter.
 
     A factory's ``prepare()``, if it has one, runs first, before ROS takes over the signals:
@@ -346,7 +347,7 @@ def run_nodes(factories, args=None, namespaces=(None,), name='nodes'):
     callbacks of its own while it compiles, could swallow a Ctrl-C that came then.
     """
     try:
-        for factory in factories:
+        for factory in (*shared, *factories):
             getattr(factory, 'prepare', lambda: None)()
     except KeyboardInterrupt:       # a Ctrl-C while starting: a clean end
         return 0
@@ -357,15 +358,15 @@ def run_nodes(factories, args=None, namespaces=(None,), name='nodes'):
     nodes = []
     code = 0
     factory = None
-    shared = shared_keys(sys.argv if args is None else args)
+    keys = shared_keys(sys.argv if args is None else args)
+    plan = [(factory, None) for factory in shared] + [
+        (factory, namespace) for namespace in namespaces for factory in factories]
     try:
-        for namespace in namespaces:
-            kwargs = {} if namespace is None else {'namespace': namespace}
-            for factory in factories:
-                node = factory(**kwargs)
-                nodes.append(node)
-                node.parameter_set.reject_unknown(shared)
-                executor.add_node(node)
+        for factory, namespace in plan:
+            node = factory(**({} if namespace is None else {'namespace': namespace}))
+            nodes.append(node)
+            node.parameter_set.reject_unknown(keys)
+            executor.add_node(node)
         # what start-up created lives as long as the node: keep it out of the collector's
         # walks, so that a collection pauses a realtime node for less
         gc.collect()

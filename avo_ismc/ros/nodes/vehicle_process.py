@@ -12,6 +12,11 @@ executor: for lockstep simulation, where one participant for several vehicles ta
 a quarter less CPU than a process each (``--processes packed``, one per core). A vehicle that
 flies in real time wants a process of its own: in one executor, one vehicle's decision delays
 the others' control.
+
+``--with NODE`` (``lockstep_stepper``, ``obstacle_publisher``; repeatable) adds one of the
+run's shared nodes to the process, in the namespace the arguments give: the packed layout hosts
+the stepper in its first process and the obstacle publisher in its last, so that their
+messages to and from the vehicles of that process do not cross processes.
 """
 
 import sys
@@ -19,6 +24,8 @@ import sys
 from avo_ismc.core.scenario import VEHICLE_ID_PATTERN
 from avo_ismc.ros.nodes.common import run_nodes
 from avo_ismc.ros.nodes.guidance_node import GuidanceNode
+from avo_ismc.ros.nodes.lockstep_stepper_node import LockstepStepperNode
+from avo_ismc.ros.nodes.obstacle_publisher_node import ObstaclePublisherNode
 from avo_ismc.ros.nodes.plant_simulator_node import PlantSimulatorNode
 from avo_ismc.ros.nodes.velocity_controller_node import VelocityControllerNode
 
@@ -27,21 +34,30 @@ from avo_ismc.ros.nodes.velocity_controller_node import VelocityControllerNode
 #: not wait for a decision (the median latency from the odometry's stamp to the wrench of a
 #: realtime fleet at 50 Hz fell from 4-6 ms to under 2 ms).
 FACTORIES = (PlantSimulatorNode, VelocityControllerNode, GuidanceNode)
+#: the shared nodes that ``--with`` may add
+SHARED = {f.NODE_NAME: f for f in (LockstepStepperNode, ObstaclePublisherNode)}
+USAGE = ('usage: vehicle_process <vehicle id> [<vehicle id> ...] [--with {' + ','.join(SHARED)
+         + '} ...] [--ros-args ...] (each id once: letters, digits and _, not starting with a '
+         'digit)')
 
 
 def main(argv=None):
-    """Entry point: ``vehicle_process <id> [<id> ...] [--ros-args ...]``."""
+    """Entry point: ``vehicle_process <id> [<id> ...] [--with NODE ...] [--ros-args ...]``."""
     argv = list(sys.argv if argv is None else argv)
-    ids = []
+    ids, shared = [], []
     while len(argv) > 1 and not argv[1].startswith('-'):
         ids.append(argv.pop(1))
+    while len(argv) > 2 and argv[1] == '--with':
+        shared.append(argv.pop(2))
+        argv.pop(1)
     if (not ids or not all(VEHICLE_ID_PATTERN.fullmatch(v) for v in ids)
-            or len(set(ids)) < len(ids)):
-        print('usage: vehicle_process <vehicle id> [<vehicle id> ...] [--ros-args ...] (each '
-              'id once: letters, digits and _, not starting with a digit)', file=sys.stderr)
+            or len(set(ids)) < len(ids) or not set(shared) <= set(SHARED)
+            or len(set(shared)) < len(shared) or argv[1:2] == ['--with']):
+        print(USAGE, file=sys.stderr)
         return 2
     return run_nodes(FACTORIES, argv, namespaces=[f'/{v}' for v in ids],
-                     name=' '.join(f'/{v}' for v in ids))
+                     name=' '.join(f'/{v}' for v in ids),
+                     shared=[SHARED[s] for s in shared])
 
 
 if __name__ == '__main__':

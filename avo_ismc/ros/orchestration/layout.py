@@ -15,8 +15,9 @@ recording and the read-back (:func:`avo_ismc.bag.reader.read_run`) are the same 
   ``processes``: ``node``, every node its own process (3 V + 2); ``vehicle``, one process per
   vehicle with its three nodes in one executor (:mod:`avo_ismc.ros.nodes.vehicle_process`), V + 2;
   ``packed`` (lockstep), the vehicles in as many such processes as there are cores, in order
-  (:meth:`Fleet.packs`), ``/pack0``, ``/pack1``, ...; ``host``, as ``vehicle``, each vehicle's
-  process on a host of its own (:mod:`avo_ismc.ros.orchestration.hosts`).
+  (:meth:`Fleet.packs`), ``/pack0``, ``/pack1``, ..., the stepper in the first of them and the
+  obstacle publisher in the last (``vehicle_process --with``); ``host``, as ``vehicle``, each
+  vehicle's process on a host of its own (:mod:`avo_ismc.ros.orchestration.hosts`).
 """
 
 import sys
@@ -153,21 +154,31 @@ class Fleet(OneVehicle):
         return head if head in self.ids() else None
 
     def commands(self, params_path):
-        """Return the commands of the shared nodes, then each vehicle's process or nodes."""
+        """
+        Return the commands of the shared nodes, then each vehicle's process or nodes.
+
+        ``packed`` (lockstep only): the packs' commands alone, the stepper hosted by the first
+        and the obstacle publisher by the last.
+        """
         tail = ['--ros-args', '--params-file', params_path]
         # the vehicles' nodes take the shared obstacle topics from the root namespace
         shared = [arg for t in interface.TOPICS if t.publisher == OBSTACLES
                   for arg in ('-r', f'{t.name}:=/{t.name}')]
+        if self.config.processes == 'packed':
+            packs = self.packs()
+            hosted = [[] for _ in packs]
+            hosted[0].append(STEPPER)
+            hosted[-1].append(OBSTACLES)
+            return {f'/pack{k}': ([sys.executable, '-m', VEHICLE_MODULE, *pack]
+                                  + [a for name in hosted[k] for a in ('--with', name)]
+                                  + tail + shared)
+                    for k, pack in enumerate(packs)}
         shared_nodes = (OBSTACLES,) if self.config.realtime else (OBSTACLES, STEPPER)
         out = {f'/{name}': [sys.executable, '-m', NODE_MODULES[name]] + tail
                for name in shared_nodes}
         if self.config.realtime:        # the obstacles start with the first vehicle
             out[f'/{OBSTACLES}'] += ['-r', f'{interface.topic("plant_status").name}:='
                                      f'{self.status_topic(self.ids()[0])}']
-        if self.config.processes == 'packed':
-            for k, pack in enumerate(self.packs()):
-                out[f'/pack{k}'] = [sys.executable, '-m', VEHICLE_MODULE, *pack] + tail + shared
-            return out
         for vid in self.ids():
             if self.config.processes == 'node':
                 for name in VEHICLE_NODES:

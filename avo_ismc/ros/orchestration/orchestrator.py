@@ -68,7 +68,8 @@ def build_parser():
     p.add_argument('--processes', choices=PROCESS_LAYOUTS, default='node',
                    help='with several vehicles: node (default), every node its own process; '
                    "vehicle, each vehicle's three nodes in one process and executor; packed "
-                   '(lockstep), the vehicles in as many such processes as there are cores; '
+                   '(lockstep), the vehicles in as many such processes as there are cores, '
+                   'with the stepper and the obstacle publisher; '
                    'host, as vehicle, each vehicle in a network namespace of its own on one '
                    'bridge (needs root)')
     p.add_argument('--fault', action='append', default=[], metavar='KIND:VEHICLE@AT[+FOR]',
