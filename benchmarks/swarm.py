@@ -25,19 +25,19 @@ the ground namespace. From the bag and the orchestrator:
   process, and the canary's late periods.
 
 A run with a pair in contact keeps its bag in ``runs/swarm_contacts/``, to be explained.
-``--lockstep-sizes``: the lockstep figures of ``benchmarks/fleet.py`` over DDS for those sizes,
-in the vehicle layout (``lockstep_8``) and the packed one (``lockstep_8_packed``: the vehicles in
-one process per core): the real-time factor of the run (``run_real_time_factor``, the
-orchestrator's speed line, which the 0.6x target is judged on; ``real_time_factor`` counts the
-start-up of every process too) and the CPU per step of each process. ``--quick``: two
-vehicles across a 4 m sphere, in the host layout if root (else the vehicle layout), no lockstep
-run. ``--dt 0.02``: the realtime runs at 50 Hz (every node at 1/dt; the cases are named
-``realtime_8_host_50hz``, ...; the canary stays at 100 Hz). By default the orchestrator shares
-1 / dt out among this machine's cores (``RunConfig.realtime_rate_hz``: 4 vehicles on 2 cores fly
-at 50 Hz); ``--rate 100`` flies every node at that rate instead (cases ``..._at_100hz``). Each
-case gives its ``rate_hz``; its speed bound is v_max plus the sliding band of a controller at
-that rate. The last line is one JSON object: ``cases`` and ``targets`` (each target of the
-issue: met or not).
+``--lockstep-sizes``: the lockstep figures of ``benchmarks/fleet.py`` over DDS for those sizes, in
+the vehicle layout (``lockstep_8``) and the packed one (``lockstep_8_packed``: the vehicles in one
+process per core, with the stepper and the obstacle publisher): the real-time factor of the run
+(``run_real_time_factor``, the orchestrator's speed line, which the 0.6x target is judged on;
+``real_time_factor`` counts the start-up of every process too) and the CPU per step of each
+process. ``--quick``: two vehicles across a 4 m sphere, in the host layout if root (else the
+vehicle layout), no lockstep run. ``--dt 0.02``: the realtime runs at 50 Hz (every node at 1/dt;
+the cases are named ``realtime_8_host_50hz``, ...; the canary stays at 100 Hz). By default the
+orchestrator shares 1 / dt out among this machine's cores (``RunConfig.realtime_rate_hz``: 4
+vehicles on 2 cores fly at 50 Hz); ``--rate 100`` flies every node at that rate instead (cases
+``..._at_100hz``). Each case gives its ``rate_hz``; its speed bound is v_max plus the sliding band
+of a controller at that rate. The last line is one JSON object: ``cases`` and ``targets`` (each
+target of the issue: met or not).
 """
 
 import argparse
