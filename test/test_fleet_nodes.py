@@ -169,10 +169,11 @@ def test_packed_puts_the_vehicles_in_order_in_one_process_per_core(n, cores, siz
         assert args[start:args.index('--ros-args') + 1] == pack + hosted[k] + ['--ros-args']
 
 
-@pytest.mark.parametrize('ids', [[], ['v00', 'v00'], ['1v'], ['v00', 'a-b'], ['v00', '--with'],
-                                 ['v00', '--with', 'guidance'], ['--with', 'lockstep_stepper'],
-                                 ['v00', '--with', 'obstacle_publisher', '--with',
-                                  'obstacle_publisher']])
+@pytest.mark.parametrize('ids', [
+    [], ['v00', 'v00'], ['1v'], ['v00', 'a-b'], ['v00', '--verbose'], ['v00', '--with'],
+    ['v00', '--with', 'guidance'], ['--with', 'lockstep_stepper'],
+    ['v00', '--with', 'obstacle_publisher', '--with', 'obstacle_publisher'],
+    ['v00', '--with', 'lockstep_stepper', 'v01']])
 def test_vehicle_process_refuses_a_bad_or_repeated_id_or_shared_node(ids, capsys):
     from avo_ismc.ros.nodes import vehicle_process
     assert vehicle_process.main(['vehicle_process', *ids, '--ros-args']) == 2

@@ -52,7 +52,7 @@ def main(argv=None):
         argv.pop(1)
     if (not ids or not all(VEHICLE_ID_PATTERN.fullmatch(v) for v in ids)
             or len(set(ids)) < len(ids) or not set(shared) <= set(SHARED)
-            or len(set(shared)) < len(shared) or argv[1:2] == ['--with']):
+            or len(set(shared)) < len(shared) or argv[1:2] not in ([], ['--ros-args'])):
         print(USAGE, file=sys.stderr)
         return 2
     return run_nodes(FACTORIES, argv, namespaces=[f'/{v}' for v in ids],
