@@ -91,6 +91,31 @@ def test_diagnostic_array_writer_is_what_rclpy_serialises():
                                    values=[KeyValue(key=k, value=v) for k, v in kv])
                   for lv, n, m, h, kv in statuses]
     _same(cdr.write_diagnostic_array(T, 'world', statuses), msg)
+    # and read back from rclpy's bytes: the same statuses, levels as integers
+    sec, nanosec, frame, read = cdr.read_diagnostic_array(serialize_message(msg))
+    assert (sec * 1_000_000_000 + nanosec, frame) == (T, 'world')
+    assert read == [(lv, n, m, h, list(kv)) for lv, n, m, h, kv in statuses]
+    with pytest.raises(cdr.CdrError):
+        cdr.read_diagnostic_array(serialize_message(msg)[:60])
+
+
+def test_a_parameter_event_is_read_from_what_rclpy_serialises():
+    """Every value type; rclpy pads the message after its end, which the reader ignores."""
+    from rcl_interfaces.msg import Parameter, ParameterEvent, ParameterValue
+    values = [(1, 'bool_value', True), (2, 'integer_value', -7), (3, 'double_value', 1.25),
+              (4, 'string_value', 'refined'), (6, 'bool_array_value', [True, False]),
+              (7, 'integer_array_value', [1, -2]), (8, 'double_array_value', [22.0, 0.5]),
+              (9, 'string_array_value', ['a', 'bc'])]
+    params = [Parameter(name=f'p{kind}', value=ParameterValue(type=kind, **{field: value}))
+              for kind, field, value in values]
+    msg = ParameterEvent(node='/uav1/guidance', new_parameters=params[:4],
+                         changed_parameters=params[4:],
+                         deleted_parameters=[Parameter(name='gone')])
+    msg.stamp.sec, msg.stamp.nanosec = 3, 45
+    sec, nanosec, node, new, changed, deleted = cdr.read_parameter_event(serialize_message(msg))
+    assert (sec, nanosec, node) == (3, 45, '/uav1/guidance')
+    assert new + changed == [(f'p{kind}', kind, value) for kind, _f, value in values]
+    assert deleted == [('gone', 0, None)]
 
 
 @pytest.mark.parametrize('frame', FRAMES)

@@ -185,6 +185,74 @@ def read_clock(data):
     return Reader(data).stamp()
 
 
+def read_diagnostic_array(data):
+    """
+    Read a diagnostic_msgs/DiagnosticArray.
+
+    Returns ``(sec, nanosec, frame_id, statuses)``, each status ``(level, name, message,
+    hardware_id, [(key, value), ...])``, as :func:`write_diagnostic_array` takes them.
+    """
+    r = Reader(data)
+    sec, nanosec, frame = r.header()
+    statuses = []
+    for _ in range(r.u32()):
+        level = r.u8()
+        name, message, hardware_id = r.string(), r.string(), r.string()
+        n = r.u32()
+        if n > len(r.buf):
+            raise CdrError(f'{n} key-values at byte {r.pos} do not fit in {len(r.buf)}')
+        values = [(r.string(), r.string()) for _ in range(n)]
+        statuses.append((level, name, message, hardware_id, values))
+    return sec, nanosec, frame, statuses
+
+
+def _parameter_value(r):
+    """Read an rcl_interfaces/ParameterValue: ``(type, value)`` of its type (None: not set)."""
+    kind = r.u8()
+    flag = r.u8()
+    integer = r._unpack('q', 8)[0]
+    double = r._unpack('d', 8)[0]
+    text = r.string()
+    arrays = []
+    for fmt, size in (('B', 1), ('B', 1), ('q', 8), ('d', 8)):
+        n = r.u32()
+        if n * size > len(r.buf):
+            raise CdrError(f'{n} array elements at byte {r.pos} do not fit')
+        arrays.append(list(r._unpack(fmt * n, size)) if n else [])
+    n = r.u32()
+    if n > len(r.buf):
+        raise CdrError(f'{n} strings at byte {r.pos} do not fit')
+    strings = [r.string() for _ in range(n)]
+    values = {1: bool(flag), 2: integer, 3: double, 4: text, 5: bytes(arrays[0]),
+              6: [bool(x) for x in arrays[1]], 7: arrays[2], 8: arrays[3], 9: strings}
+    return kind, values.get(kind)
+
+
+def read_parameter_event(data):
+    """
+    Read an rcl_interfaces/ParameterEvent (what ``/parameter_events`` carries).
+
+    Returns ``(sec, nanosec, node, new, changed, deleted)``, each of the last three a list of
+    ``(name, type, value)``; ``value`` is a Python value of the parameter's type (None for
+    ``PARAMETER_NOT_SET``). Bytes after the message (rmw implementations pad it) are ignored.
+    """
+    r = Reader(data)
+    sec, nanosec = r.stamp()
+    node = r.string()
+    lists = []
+    for _ in range(3):
+        n = r.u32()
+        if n > len(r.buf):
+            raise CdrError(f'{n} parameters at byte {r.pos} do not fit')
+        items = []
+        for _ in range(n):
+            name = r.string()
+            kind, value = _parameter_value(r)
+            items.append((name, kind, value))
+        lists.append(items)
+    return (sec, nanosec, node) + tuple(lists)
+
+
 def padding_mask(write):
     """
     Return ``(bytes, mask)`` of what ``write(pad)`` writes, and which of its bytes are not padding.
