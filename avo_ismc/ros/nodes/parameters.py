@@ -11,15 +11,12 @@ run), a subset a :class:`types.SimpleNamespace` of checked values. Invalid value
 to the node; a rejected update changes nothing and reports the reason.
 """
 
-import dataclasses
 import sys
-import types
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 
-from avo_ismc.core.params import check_value
-from avo_ismc.ros.wire.node_config import RENAMED, SCHEMAS
+from avo_ismc.ros.wire.node_config import build_groups, RENAMED, SCHEMAS
 
 _INT64 = (-(2 ** 63), 2 ** 63 - 1)
 
@@ -51,10 +48,6 @@ def descriptor(ros_name, kind, spec, read_only) -> ParameterDescriptor:
     return desc
 
 
-def _from_ros(kind, value):
-    return tuple(value) if kind == 'vector3' else value
-
-
 class ParameterSet:
     """
     The declared parameters of one node, grouped as in :data:`node_config.SCHEMAS`.
@@ -64,7 +57,8 @@ class ParameterSet:
 
     def __init__(self, node, schema_name=None):
         self.node = node
-        self.groups = SCHEMAS[schema_name or node.get_name()]
+        self.schema_name = schema_name or node.get_name()
+        self.groups = SCHEMAS[self.schema_name]
         self.entries = {}           # ROS name -> (group, field, kind, spec)
         raw = {}
         for group in self.groups:
@@ -80,32 +74,11 @@ class ParameterSet:
                 raw[ros_name] = value
         self.values = self._build(raw)
 
-    def _check(self, ros_name, value):
-        _group, _name, kind, spec = self.entries[ros_name]
-        try:
-            return check_value(f'parameter {ros_name!r}', kind, spec, _from_ros(kind, value))
-        except ValueError as exc:
-            raise ConfigError(str(exc)) from None
-
     def _build(self, raw, base=None):
-        checked = {n: self._check(n, v) for n, v in raw.items()}
-        out = dict(base or {})
-        for group in self.groups:
-            mine = {name: checked[ros_name] for ros_name, (g, name, _k, _s)
-                    in self.entries.items() if g is group and ros_name in checked}
-            if not mine and group.key in out:
-                continue
-            try:
-                if group.whole:
-                    current = out.get(group.key)
-                    out[group.key] = (dataclasses.replace(current, **mine) if current is not None
-                                      else group.cls(**mine))
-                else:
-                    previous = vars(out[group.key]) if group.key in out else {}
-                    out[group.key] = types.SimpleNamespace(**{**previous, **mine})
-            except ValueError as exc:       # a cross-field rule of the dataclass
-                raise ConfigError(str(exc)) from None
-        return out
+        try:
+            return build_groups(self.schema_name, raw, base)
+        except ValueError as exc:       # a range, a choice, or a cross-field rule
+            raise ConfigError(str(exc)) from None
 
     def names(self):
         """Return the names of every declared parameter."""

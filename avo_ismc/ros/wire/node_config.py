@@ -12,13 +12,15 @@ A group may take a subset of a dataclass's fields and prefix their names (the pl
 ``disturbance_kind`` is :class:`~avo_ismc.core.params.DisturbanceParams` ``kind``). No rclpy here.
 """
 
+import dataclasses
 from dataclasses import dataclass, is_dataclass
+import types
 from typing import Optional, Tuple
 
 from avo_ismc.core.method import METHOD_NAMES
-from avo_ismc.core.params import (ControllerParams, DisturbanceParams, GuidanceParams,
-                                  parameter, schema, SimulationParams, TaskParams,
-                                  validate_fields, VehicleParams, Vector3)
+from avo_ismc.core.params import (check_value, ControllerParams, DisturbanceParams,
+                                  GuidanceParams, parameter, schema, SimulationParams,
+                                  TaskParams, validate_fields, VehicleParams, Vector3)
 from avo_ismc.ros.wire.validation import DEFAULT_MAX_OBSTACLES
 
 MODES = ('lockstep', 'realtime')
@@ -287,4 +289,45 @@ def ros_parameters(node_name, values):
             raise TypeError(f'{node_name}: group {group.key!r} needs a {group.cls.__name__}')
         for ros_name, name, _kind, _default, _spec in group.entries():
             out[ros_name] = ros_value(getattr(source, name))
+    return out
+
+
+def entries(node_name):
+    """Return ``{ROS name: (group, field, kind, spec)}`` of every parameter of a node."""
+    return {ros_name: (group, name, kind, spec) for group in SCHEMAS[node_name]
+            for ros_name, name, kind, _default, spec in group.entries()}
+
+
+def build_groups(node_name, raw, base=None):
+    """
+    Return a node's groups from ROS parameter values: ``{group key: values}``.
+
+    ``raw`` maps ROS names to values (lists for vectors); names the node does not declare
+    are ignored. A whole group is its dataclass (so its cross-field rules run), a subset a
+    :class:`types.SimpleNamespace`; a group without a value in ``raw`` is ``base``'s, or its
+    defaults. Raises ValueError naming the parameter and what it allows. What the nodes build
+    their parameters with (:mod:`avo_ismc.ros.nodes.parameters`), and what ``analyze`` reads a
+    parameters file or a bag's parameters with.
+    """
+    table = entries(node_name)
+    checked = {}
+    for ros_name, value in raw.items():
+        if ros_name in table:
+            _group, _name, kind, spec = table[ros_name]
+            checked[ros_name] = check_value(f'parameter {ros_name!r}', kind, spec,
+                                            tuple(value) if kind == 'vector3' else value)
+    out = dict(base or {})
+    for group in SCHEMAS[node_name]:
+        mine = {name: checked[ros_name] for ros_name, (g, name, _k, _s) in table.items()
+                if g is group and ros_name in checked}
+        if not mine and group.key in out:
+            continue
+        if group.whole:
+            current = out.get(group.key)
+            out[group.key] = (dataclasses.replace(current, **mine) if current is not None
+                              else group.cls(**mine))
+        else:
+            previous = vars(out[group.key]) if group.key in out else {
+                name: default for _r, name, _k, default, _s in group.entries()}
+            out[group.key] = types.SimpleNamespace(**{**previous, **mine})
     return out
