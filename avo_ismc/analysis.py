@@ -91,6 +91,21 @@ def _distances(run):
     return np.linalg.norm(diff, axis=2)
 
 
+def _nearest(run):
+    """(K+1,) the first vehicle's clearance to its nearest obstacle (NaN where none)."""
+    least = run.clearance.by_vehicle[:, 0] if run.clearance is not None else np.full(
+        len(run.t), np.inf)
+    return np.where(np.isfinite(least), least, np.nan)
+
+
+def per_instant_clearance(run):
+    """(K+1,) the smallest clearance to any obstacle of any vehicle (inf where none)."""
+    if run.clearance is not None:
+        return run.clearance.per_instant
+    return obstacle_clearances(run.r, run.radius, run.obstacle_position,
+                               run.obstacle_radius).min(axis=(1, 2), initial=np.inf)
+
+
 def figure(run, path, metrics=None):
     """Draw ``run`` to ``path``: :func:`method_figure` for one vehicle, else the trajectories."""
     if len(run.ids) == 1:
@@ -144,11 +159,19 @@ def method_figure(run, path):
            ylabel='[m/s]')
     ax.legend()
     ax = panels.pop(0)
-    ax.plot(t, dist, lw=0.6)
-    ax.axhline(float(np.min(rho)) if len(rho) else 0.0, color='r', lw=1.0,
-               label=r'$\rho_{AB}$')
-    ax.set(title=f'({"e" if ismc else "d"}) distance to every obstacle', xlabel='t [s]',
-           ylabel='[m]', ylim=(0, max(10.0, float(np.min(rho)) * 2 if len(rho) else 1.0)))
+    letter = 'e' if ismc else 'd'
+    if dist.shape[1]:
+        ax.plot(t, dist, lw=0.6)
+        ax.axhline(float(np.min(rho)) if len(rho) else 0.0, color='r', lw=1.0,
+                   label=r'$\rho_{AB}$')
+        ax.set(title=f'({letter}) distance to every obstacle', xlabel='t [s]', ylabel='[m]',
+               ylim=(0, max(10.0, float(np.min(rho)) * 2 if len(rho) else 1.0)))
+    else:           # the obstacles reduced to the nearest at read time (a long bag)
+        ax.plot(t, _nearest(run) * 1e3, lw=0.8, label='nearest obstacle')
+        ax.axhline(0.0, color='r', lw=1.0, label='contact')
+        ax.set(title=f'({letter}) clearance to the nearest obstacle (distance - '
+               + r'$\rho_{AB}$)', xlabel='t [s]', ylabel='[mm]')
+        ax.set_yscale('symlog', linthresh=1.0)
     ax.legend()
     if not ismc:
         ax = panels.pop(0)
@@ -160,6 +183,13 @@ def method_figure(run, path):
             ax.axhline(rho[j], color='r', lw=1.0, label=r'$\rho_{AB}$')
             span = max(abs(clear[i, j]) * 3, 2e-3)
             ax.set(ylim=(rho[j] - span, rho[j] + span))
+        elif np.isfinite(_nearest(run)).any():
+            nearest = _nearest(run)
+            i = int(np.nanargmin(nearest))
+            lo, hi = max(0, i - 100), min(len(t), i + 100)
+            ax.plot(t[lo:hi], nearest[lo:hi] * 1e3, label='nearest obstacle')
+            ax.axhline(0.0, color='r', lw=1.0, label='contact')
+            ax.set(ylabel='clearance [mm]')
         ax.set(title='(e) zoom on the closest approach', xlabel='t [s]', ylabel='[m]')
         ax.legend()
     fig.suptitle('Proposed method (AVO + filter + integral SMC)' if ismc
@@ -181,8 +211,7 @@ def comparison_figure(runs_by_method, path):
         t = np.asarray(run.t)
         axes[0].plot(t, np.linalg.norm(run.v, axis=-1).max(axis=1),
                      label=f'{method}: ' + r'$\|v\|$')
-        clear = obstacle_clearances(run.r, run.radius, run.obstacle_position,
-                                    run.obstacle_radius).min(axis=(1, 2), initial=np.inf)
+        clear = per_instant_clearance(run)
         axes[1].plot(t, np.where(np.isfinite(clear), clear, np.nan) * 1e3, label=f'{method}')
     v_max = next(iter(runs_by_method.values())).scenario.params.guidance.v_max_mps
     axes[0].axhline(v_max, color='k', lw=0.8, label='$v^{max}$')

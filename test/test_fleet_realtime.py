@@ -17,7 +17,8 @@ import sys
 import numpy as np
 import pytest
 
-from avo_ismc.bag.reader import _odom_rows, _row_stamps, read_run, read_run_metadata
+from avo_ismc.bag.reader import read_run, read_run_metadata
+from avo_ismc.bag.series import odom_rows, row_stamps, table_of
 from avo_ismc.core.generators import antipodal
 from avo_ismc.core.scenario import load_scenario, save_scenario
 from avo_ismc.ros.orchestration import hosts
@@ -189,10 +190,10 @@ def test_vehicles_on_timers_of_their_own_are_brought_to_common_rows():
     a = {k * DT_NS: (tuple(va * k * 0.01), tuple(va)) for k in range(50)}
     b = {k * DT_NS + 3_000_000: (tuple(vb * (k * 0.01 + 0.003)), tuple(vb)) for k in range(40)
          if not 10 <= k < 15}          # b's plant caught up after a stall: 5 steps unpublished
-    t = _row_stamps([a, b])
+    t = row_stamps([table_of(a, 6), table_of(b, 6)])
     # the rows: a's stamps (heard longest), from when both are heard
     assert t[0] == DT_NS and t[-1] == 49 * DT_NS and len(t) == 49
-    pos, vel = _odom_rows(t, b, DT_NS)
+    pos, vel = odom_rows(t, table_of(b, 6), DT_NS)
     heard = t <= 39 * DT_NS + 3_000_000 + 2 * DT_NS
     # interpolated across the stall, moved on for two periods after the last
     assert np.allclose(pos[heard], vb * (t[heard, None] * 1e-9), atol=1e-12)
@@ -201,12 +202,12 @@ def test_vehicles_on_timers_of_their_own_are_brought_to_common_rows():
     assert np.allclose(pos[~heard], last) and (~heard).sum() == 8
     assert np.allclose(vel, vb)
     # a vehicle's own stamps give its own odometry, unchanged
-    pos_a, _ = _odom_rows(t, a, DT_NS)
+    pos_a, _ = odom_rows(t, table_of(a, 6), DT_NS)
     assert np.array_equal(pos_a, np.array([a[s][0] for s in t]))
-    assert len(_row_stamps([a, {}])) == 0
+    assert len(row_stamps([table_of(a, 6), table_of({}, 6)])) == 0
     # accelerating: interpolation between the two around a row, not the velocity of the first
     c = {0: ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), 2 * DT_NS: ((0.0, 0.0, 1.0), (0.0, 0.0, 2.0))}
-    pos_c, vel_c = _odom_rows(np.array([DT_NS]), c, DT_NS)
+    pos_c, vel_c = odom_rows(np.array([DT_NS]), table_of(c, 6), DT_NS)
     assert np.allclose(pos_c, [[0, 0, 0.5]]) and np.allclose(vel_c, [[0, 0, 1.0]])
 
 

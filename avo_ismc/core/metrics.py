@@ -10,7 +10,9 @@ and gives, all SI, time in s:
   (the obstacles, and the other vehicles); ``min_clearance_per_obstacle_m`` and
   ``closest_obstacle`` over the vehicles. ``collision_steps`` (instants with any overlap),
   ``collision_time_s`` (steps x dt) and ``max_penetration_m``.
-* ``max_speed_mps`` over every vehicle and instant, and ``time_above_v_max_s``.
+* ``max_speed_mps`` over every vehicle and instant, and ``time_above_v_max_s``;
+  ``speed_bound_mps``: v_max plus the sliding band ``|dt (K 1 + d_max) / m|`` at the run's step
+  dt, the chattering the proposed method is allowed, and ``time_above_speed_bound_s``.
 * ``s_max_mps``, ``s_rms_mps`` and ``chattering_amplitude_mps`` of |s| = |v - vbar| over
   t > 0 and the vehicles. The chattering amplitude is the 99th percentile of |s(t)|: the height
   of the band that |s| chatters in, as in the paper's Figure 3(b), whose "maximum amplitude" is
@@ -102,22 +104,102 @@ def first_arrival(t, r, target, tolerance_m):
     return np.where(seen, np.asarray(t)[first], np.nan)
 
 
-def _obstacle_terms(r, radius, obstacle_position, obstacle_radius):
-    """Min clearance per instant (K+1,), per vehicle (V,), per obstacle (M,); NaN as none."""
-    k, n = r.shape[:2]
-    m = len(obstacle_radius)
-    per_instant, per_vehicle = np.full(k, np.inf), np.full(n, np.inf)
-    per_obstacle = np.full(m, np.inf)
-    if not m:
-        return per_instant, per_vehicle, per_obstacle
-    for lo in range(0, k, _CHUNK):     # bounded memory: (chunk, V, M) at a time
-        gap = obstacle_clearances(r[lo:lo + _CHUNK], radius, obstacle_position[lo:lo + _CHUNK],
-                                  obstacle_radius)
+@dataclass
+class ObstacleClearance:
+    """
+    The clearance of every vehicle to the obstacles, reduced over the obstacles per instant.
+
+    ``by_vehicle`` (K+1, V): min over the obstacles of distance - (r_vehicle + r_obstacle) [m],
+    inf where there is none; ``closest`` (K+1, V): the column (in ``ids``) of that obstacle, -1
+    where there is none; ``per_obstacle`` (M,): each obstacle's least clearance to any vehicle
+    at any instant (inf: never near one); ``ids`` (M,): the obstacles' names. A run read back
+    from a long bag keeps only this of its obstacles (:class:`ClearanceAccumulator` fills it
+    while the bag streams by); one in process has it from its arrays (:meth:`of_arrays`).
+    """
+
+    by_vehicle: np.ndarray
+    closest: np.ndarray
+    per_obstacle: np.ndarray
+    ids: tuple
+
+    @staticmethod
+    def of_arrays(r, radius, obstacle_position, obstacle_radius, ids=()):
+        """Reduce full series: ``r`` (K+1, V, 3), ``obstacle_position`` (K+1, M, 3)."""
+        r = np.asarray(r, dtype=float)
+        acc = ClearanceAccumulator(r.shape[0], r.shape[1],
+                                   ids if len(ids) else range(len(obstacle_radius)))
+        position = np.asarray(obstacle_position, dtype=float)
+        columns = np.arange(len(obstacle_radius))
+        for lo in range(0, r.shape[0], _CHUNK):     # bounded memory: (chunk, V, M) at a time
+            acc.add(lo, r[lo:lo + _CHUNK], radius, columns, position[lo:lo + _CHUNK],
+                    obstacle_radius)
+        return acc.result()
+
+    @property
+    def per_instant(self):
+        """(K+1,) min over the vehicles and obstacles (inf where there is none)."""
+        return self.by_vehicle.min(axis=1, initial=np.inf)
+
+    @property
+    def per_vehicle(self):
+        """(V,) each vehicle's least clearance over the run (inf where there is none)."""
+        return self.by_vehicle.min(axis=0, initial=np.inf)
+
+
+class ClearanceAccumulator:
+    """
+    Fill an :class:`ObstacleClearance` a block of instants at a time; obstacles may be added.
+
+    :meth:`add` takes instants ``lo .. lo + n - 1``: the vehicles there (``r`` (n, V, 3),
+    ``radius`` (V,)) and the obstacles seen there (``position`` (n, M', 3) or (M', 3) for all n,
+    ``obstacle_radius`` (M',), ``columns`` (M',) their columns). Each instant is filled once,
+    with :func:`obstacle_clearances`, the arithmetic of the in-process metrics. NaN positions
+    (an obstacle not seen at that instant) count as far away.
+    """
+
+    def __init__(self, instants, vehicles, ids=()):
+        self.by_vehicle = np.full((instants, vehicles), np.inf)
+        self.closest = np.full((instants, vehicles), -1, dtype=np.int64)
+        self.ids = [str(i) for i in ids]
+        self._columns = {ident: j for j, ident in enumerate(self.ids)}
+        self.per_obstacle = np.full(len(self.ids), np.inf)
+
+    def columns(self, idents):
+        """Return the column of each of ``idents`` (an array), adding the new obstacles."""
+        new = [str(i) for i in dict.fromkeys(idents) if str(i) not in self._columns]
+        if new:
+            for ident in new:
+                self._columns[ident] = len(self.ids)
+                self.ids.append(ident)
+            self.per_obstacle = np.concatenate([self.per_obstacle, np.full(len(new), np.inf)])
+        return np.array([self._columns[str(i)] for i in idents], dtype=np.int64)
+
+    def column_of(self, ident):
+        """Return the column of obstacle ``ident`` (-1 when it is not one of them)."""
+        return self._columns.get(str(ident), -1)
+
+    def add(self, lo, r, radius, columns, position, obstacle_radius):
+        """Fill the instants from ``lo`` with the obstacles ``columns`` (class docstring)."""
+        r = np.asarray(r, dtype=float)
+        n = r.shape[0]
+        columns = np.asarray(columns, dtype=np.int64)
+        if not n or not len(columns):
+            return
+        position = np.asarray(position, dtype=float)
+        if position.ndim == 2:
+            position = np.broadcast_to(position, (n,) + position.shape)
+        gap = obstacle_clearances(r, radius, position, obstacle_radius)      # (n, V, M')
         gap = np.where(np.isfinite(gap), gap, np.inf)
-        per_instant[lo:lo + _CHUNK] = gap.min(axis=(1, 2))
-        per_vehicle = np.minimum(per_vehicle, gap.min(axis=(0, 2)))
-        per_obstacle = np.minimum(per_obstacle, gap.min(axis=(0, 1)))
-    return per_instant, per_vehicle, per_obstacle
+        nearest = np.argmin(gap, axis=2)
+        least = np.take_along_axis(gap, nearest[..., None], axis=2)[..., 0]
+        self.by_vehicle[lo:lo + n] = least
+        self.closest[lo:lo + n] = np.where(np.isfinite(least), columns[nearest], -1)
+        np.minimum.at(self.per_obstacle, columns, gap.min(axis=(0, 1)))
+
+    def result(self) -> ObstacleClearance:
+        """Return what was filled."""
+        return ObstacleClearance(self.by_vehicle, self.closest, self.per_obstacle.copy(),
+                                 tuple(self.ids))
 
 
 def run_metrics(run, tolerance_m: float = None) -> dict:
@@ -146,9 +228,14 @@ def run_metrics(run, tolerance_m: float = None) -> dict:
     n, steps = r.shape[1], max(0, len(t) - 1)
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
     dist = np.linalg.norm(r - target[None], axis=-1)
+    bound = float(v_max + np.linalg.norm(p.sliding_band_mps(dt if dt > 0 else None)))
     within = np.flatnonzero((dist <= tol).all(axis=1))
-    per_instant, per_vehicle, per_obstacle = _obstacle_terms(
-        r, radius, np.asarray(run.obstacle_position, float), run.obstacle_radius)
+    clearance = run.clearance
+    if clearance is None:
+        clearance = ObstacleClearance.of_arrays(r, radius, run.obstacle_position,
+                                                run.obstacle_radius, run.obstacle_ids)
+    per_instant, per_vehicle = clearance.per_instant, clearance.per_vehicle
+    per_obstacle = clearance.per_obstacle
     obstacle_contact = per_instant < 0.0
     gap, pairs = pair_clearances(r, radius)         # (K+1, 0) for one vehicle
     gap = np.where(np.isfinite(gap), gap, np.inf)
@@ -161,7 +248,7 @@ def run_metrics(run, tolerance_m: float = None) -> dict:
     u = np.asarray(run.u, float)[:steps].reshape(-1, 3)
     u = u[np.all(np.isfinite(u), axis=1)]
     decided = np.asarray(run.admissible, float)[:steps]
-    ids = list(run.obstacle_ids)
+    ids = list(clearance.ids)
     out = {
         'method': run.method,
         'steps': int(steps),
@@ -178,6 +265,8 @@ def run_metrics(run, tolerance_m: float = None) -> dict:
         'max_speed_mps': float(speed.max()) if speed.size else 0.0,
         'v_max_mps': float(v_max),
         'time_above_v_max_s': float(np.count_nonzero((speed > v_max).any(axis=1)) * dt),
+        'speed_bound_mps': bound,
+        'time_above_speed_bound_s': float(np.count_nonzero((speed > bound).any(axis=1)) * dt),
         's_max_mps': float(s.max()) if len(s) else math.nan,
         's_rms_mps': float(np.sqrt(np.mean(s ** 2))) if len(s) else math.nan,
         'chattering_amplitude_mps': (float(np.percentile(s, CHATTER_PERCENTILE)) if len(s)

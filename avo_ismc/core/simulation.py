@@ -62,7 +62,10 @@ class RunResult:
     ``obstacle_ids``; ``radius`` (V,), ``target`` (V, 3) and ``methods`` per vehicle;
     ``reached``: every vehicle within the tolerance at one instant; ``decision_s`` (K+1, V):
     the wall time of each decision in process (None from a bag); ``recording``: what a bag
-    adds (None in process).
+    adds (None in process); ``clearance``: the obstacles reduced to each vehicle's nearest at
+    each instant (:class:`~avo_ismc.core.metrics.ObstacleClearance`), for a run read back from
+    a bag too long to hold its obstacles (then ``obstacle_position`` and ``obstacle_velocity``
+    have no columns); None where the metrics reduce the arrays themselves.
     """
 
     scenario: Scenario
@@ -89,6 +92,7 @@ class RunResult:
     wall_time_s: float = math.nan
     decision_s: Optional[np.ndarray] = None
     recording: Optional[object] = None
+    clearance: Optional[object] = None
 
     @property
     def steps(self) -> int:
