@@ -69,20 +69,18 @@ warned about and changes nothing. The first odometry initialises the filter, vba
 (Assumption 2).
 """
 
-import dataclasses
 import math
 
 import numpy as np
 from std_srvs.srv import SetBool
 
 from avo_ismc.core.avo import kernel
-from avo_ismc.core.dynamics import realtime_filter_step_s
-from avo_ismc.core.method import get_method, latency_margin_m, obstacle_change_margin_m
-from avo_ismc.core.reciprocal import peer_change_margin_m
+from avo_ismc.core.method import get_method
 from avo_ismc.core.timebase import due, dt_to_ns, ns_to_s
 from avo_ismc.ros.inputs.deadlines import DeadlineMonitor
-from avo_ismc.ros.inputs.obstacle_input import CloudInput, ObstacleAssembler, ObstacleSet
+from avo_ismc.ros.inputs.obstacle_input import CloudInput, ObstacleAssembler
 from avo_ismc.ros.inputs.peer_input import PeerInputs, RealtimePeers
+from avo_ismc.ros.inputs.realtime_view import RealtimeView
 from avo_ismc.ros.inputs.stamp_join import LockstepInputs, RealtimeInputs
 from avo_ismc.ros.nodes import diagnostics
 from avo_ismc.ros.nodes.common import AvoNode, ConfigError, run_node
@@ -130,15 +128,13 @@ class GuidanceNode(AvoNode):
         self.decisions = 0
         self.safe_stops = 0             # realtime decisions replaced by a safe stop
         self.fallbacks = 0              # decisions without an admissible velocity
-        self.restarts = 0               # realtime: filter restarts at the measured velocity
         self.hold = False               # ~/hold: command the safe stop until released
         self._distance = math.nan       # to the target, at the last decision
         self._stale = ()                # the inputs that were stale at the last realtime tick
-        self._last_tick_ns = None
         self._peer_state = ((), ())     # the stale and dropped peers last named
         self._markers_ns = None         # stamp of the last vehicle/markers
         self.pubs = {key: self.publisher(key) for key in OUTPUTS}
-        self.deadlines = None
+        self.deadlines = self.view = None
         self.peers = self._load_peers(node)
         if self.mode == 'lockstep':
             self.inputs = LockstepInputs(('odom', 'obstacles') + self.peers.streams,
@@ -151,16 +147,13 @@ class GuidanceNode(AvoNode):
                                 'and obstacle publisher, in step with /clock)')
         else:
             self.inputs = RealtimeInputs(('odom',))
-            self.realtime_peers = RealtimePeers(self.peers.ids, values['guidance'].delta_s)
-            self.peers.subscribe(self, self.realtime_peers.take, node.world_frame)
+            realtime_peers = RealtimePeers(self.peers.ids, values['guidance'].delta_s)
+            self.peers.subscribe(self, realtime_peers.take, node.world_frame)
             self._obstacle_sets = _newest_taken_by_the_timer
             self.deadlines = DeadlineMonitor(1.0 / node.rate_hz)
-            # a fallback that costs its decision's period raises the latency, the margins and
-            # so the next fallbacks: evaluate only the candidates that can win
-            self.commander.avo.prune_fallback = True
-            # peers' states of different ages can leave a sliver between their half-spaces
-            # that the samples miss: search it before falling back
-            self.commander.avo.rescue_empty = True
+            self.view = RealtimeView(node, realtime_peers, self.deadlines, self.dt,
+                                     interface.topic('obstacle_markers').name)
+            RealtimeView.configure(self.commander)
             on_odom = self._on_odom_realtime
             # no odometry for 1.5 periods: decide anyway (a safe stop, if it comes to that)
             self._timer = self.create_watchdog(self._tick)
@@ -215,7 +208,8 @@ class GuidanceNode(AvoNode):
         target = self._target_values()
         return [diagnostics.decision_task(self.decisions, self.safe_stops, self.fallbacks,
                                           window, {'hold': str(self.hold).lower(),
-                                                   'filter_restarts': str(self.restarts),
+                                                   'filter_restarts': str(
+                                                       self.view.restarts if self.view else 0),
                                                    **target})
                 ] + self.deadline_tasks(window)
 
@@ -310,60 +304,27 @@ class GuidanceNode(AvoNode):
         if odom is None:
             return          # no state to act on yet
         now_ns = self.get_clock().now().nanoseconds
-        timeout = self.values['node'].input_timeout_s
-        snapshot = self.obstacles.snapshot()
-        stale = self.inputs.stale(now_ns, {'odom': timeout})
-        if snapshot is None or (now_ns - snapshot.t_ns) * 1e-9 > timeout:
-            stale += ('obstacles',)
-        if not self.obstacles.markers_seen:
-            stale += (interface.topic('obstacle_markers').name,)
+        view = self.view.prepare(now_ns, (odom.t_ns,) + tuple(odom.value),
+                                 self.obstacles.snapshot(), self.obstacles.markers_seen,
+                                 self.commander)
+        stale = view.stale
         if stale:
             self.safe_stops += 1
             if stale != self._stale:
                 self.get_logger().warning(
-                    f'safe stop: no fresh {", ".join(stale)} within {timeout} s; '
-                    'commanding zero velocity through the filter')
+                    f'safe stop: no fresh {", ".join(stale)} within '
+                    f'{self.values["node"].input_timeout_s} s; commanding zero velocity through '
+                    'the filter')
         elif self._stale:
             self.get_logger().info('inputs fresh again: guidance resumed')
         self._stale = stale
-        dt = self.dt if self._last_tick_ns is None else (now_ns - self._last_tick_ns) * 1e-9
-        self._last_tick_ns = now_ns
-        r, v = odom.value
-        node = self.values['node']
-        obstacles = snapshot or ObstacleSet.empty(now_ns)
-        error, restarted = self.commander.resync(v, (now_ns - odom.t_ns) * 1e-9,
-                                                 node.tracking_tolerance_mps)
-        if restarted:
-            self.restarts += 1
-            self.warn_every('restart', f'tracking lost (|v - vbar| = {error:.3f} m/s on an axis): '
-                            'the filter restarts at the measured velocity')
-        ages = {'odom_age_ms': f'{(now_ns - odom.t_ns) * 1e-6:.3f}',
-                'obstacles_age_ms': f'{1e3 * obstacles.age_s(now_ns):.3f}',
-                'tracking_error_mps': f'{error:.4f}', 'filter_restarts': str(self.restarts)}
-        # the state and the obstacles at the time the command applies: now
-        r = r + v * ((now_ns - odom.t_ns) * 1e-9)
-        obstacle_ages_s = (now_ns - obstacles.stamps_ns) * 1e-9
-        obstacles = obstacles.at(now_ns)
-        delay = self._command_delay_s(timeout)
-        period = self.deadlines.period_ns * 1e-9
-        p = self.commander.params
-        margin = latency_margin_m(p.v_max_mps, p.delta_s, delay)
-        # each obstacle may have changed velocity since its stamp (the obstacle model's bound)
-        change = obstacle_change_margin_m(node.obstacle_velocity_change_mps, obstacle_ages_s,
-                                          delay, period)
-        ages['latency_margin_mm'] = f'{1e3 * margin:.3f}'
-        ages['obstacle_change_margin_mm'] = f'{1e3 * (change.max() if len(change) else 0.0):.3f}'
-        obstacles = dataclasses.replace(obstacles, radius=obstacles.radius + margin + change)
-        view = self.realtime_peers.at(
-            now_ns, node.peer_timeout_s, node.peer_drop_s,
-            lambda age: margin + peer_change_margin_m(p.v_max_mps, p.delta_s, age, delay,
-                                                      period))
-        ages.update(view.values())
-        self._note_peers(view)
-        obstacles = obstacles.with_rows(*view.obstacles)
-        self._announce(now_ns, r, v)
-        self._decide(now_ns, r, v, obstacles, realtime_filter_step_s(dt, p.delta_s), stale, ages,
-                     odom.t_ns, view.peers)
+        if view.restarted:
+            self.warn_every('restart', f'tracking lost (|v - vbar| = {view.tracking_error:.3f} '
+                            'm/s on an axis): the filter restarts at the measured velocity')
+        self._note_peers(view.peer_view)
+        self._announce(now_ns, view.r, view.v)
+        self._decide(now_ns, view.r, view.v, view.obstacles, view.dt, stale, view.values,
+                     view.odom_ns, view.peers)
 
     def _note_peers(self, view):
         """Log when a peer goes stale, is dropped, or cooperates again."""
@@ -376,17 +337,6 @@ class GuidanceNode(AvoNode):
             elif any(self._peer_state):
                 self.get_logger().info('every peer cooperating again')
             self._peer_state = state
-
-    #: the seconds of decisions whose latency the margins' delay is the p99 of: recent enough
-    #: that a stall long past (a start-up) does not inflate every obstacle for good
-    MARGIN_WINDOW_S = 5.0
-
-    def _command_delay_s(self, timeout):
-        """Return the command delay the margins cover: the recent p99 latency and one period."""
-        period = self.deadlines.period_ns * 1e-9
-        recent = max(1, round(self.MARGIN_WINDOW_S * 1e9 / self.deadlines.period_ns))
-        p99 = self.deadlines.latency_s(99.0, recent=recent)
-        return min(timeout, (p99 if math.isfinite(p99) else period) + period)
 
     # ------------------------------------------------------------------ the decision
     def _decide(self, t_ns, r, v, obstacles, dt, stale=(), realtime=None, odom_ns=None,
