@@ -275,13 +275,20 @@ def read_bag(bag, topics=None):
     return out
 
 
-def analyze(bag, out_dir):
-    """Run ``analyze BAG --out OUT_DIR``; return ``(its process, the bag's metrics.json)``."""
+def analyze(bag, out_dir, *args, code=0):
+    """
+    Run ``analyze BAG --out OUT_DIR ARGS``; return ``(its process, the bag's metrics.json)``.
+
+    ``code``: the exit status it must have (then with no metrics unless it is 0).
+    """
     import json
     proc = subprocess.run([sys.executable, '-m', 'avo_ismc.cli.analyze', str(bag), '--out',
-                           str(out_dir)], env=repo_env(), capture_output=True, text=True,
-                          timeout=300)
-    assert proc.returncode == 0, proc.stderr
-    with open(os.path.join(str(out_dir), os.path.basename(str(bag)), 'metrics.json'),
-              encoding='utf-8') as f:
+                           str(out_dir), *args], env=repo_env(), capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == code, proc.stdout + proc.stderr
+    if code:
+        return proc, None
+    name = os.path.splitext(os.path.basename(os.path.normpath(str(bag))))[0]
+    with open(os.path.join(str(out_dir), name, 'redecide.json' if '--redecide' in args
+                           else 'metrics.json'), encoding='utf-8') as f:
         return proc, json.load(f)

@@ -1,26 +1,41 @@
 """
-``analyze``: metrics, the paper's figures and method comparisons from recorded bags; campaigns.
+``analyze``: metrics, figures and comparisons of recorded flights, re-decisions, campaigns.
 
 ::
 
-    analyze BAG [BAG ...] [--out DIR] [--tolerance M]
+    analyze BAG [BAG ...] [--out DIR] [--tolerance M] [--odom TOPIC ...] [--obstacles TOPIC]
+            [--command TOPIC ...] [--world-frame FRAME] [--params FILE]
+    analyze --redecide BAG [--params FILE] [--kernel {compiled,numpy}] [--out DIR] [...]
     analyze --campaign N [--seed S] [--jobs J | --scheduler tcp://HOST:PORT] [--dds]
             [--time-limit S] [--vehicles V] [--out DIR]
 
-A bag of several vehicles also gets the pair clearances and each vehicle's figures in its
-metrics, and its figure shows the 3-D trajectories with a top view.
+A bag is any rosbag2 recording that rosbags reads (:mod:`avo_ismc.bag.storage`): one the
+orchestrator recorded, or one of your own flight (``ros2 bag record``). The vehicles, their
+commands and the obstacles are found by type and name, or named with ``--odom``,
+``--command`` (each repeatable, one per vehicle) and ``--obstacles``
+(:mod:`avo_ismc.bag.layout`); every input must be in ``--world-frame``; the method's
+parameters come from ``--params`` (a node parameters file), from the bag, or are the defaults
+(:mod:`avo_ismc.bag.run_parameters`). For each bag it writes ``<out>/<bag name>/metrics.json``
+(the run's metrics, and under ``flight`` each vehicle's clearance, speed, tracking and input
+ages: :mod:`avo_ismc.flight_report`) and ``figure.png`` (for a run of the orchestrator with one
+vehicle the layout of the paper's Figure 3 for ismc, Figure 4 for the baseline; for several,
+the 3-D trajectories with a top view; for another recorder's flight its path, speeds,
+clearance and tracking error), and prints a table and each vehicle's figures. Given one bag of
+each method it also writes ``comparison.md`` and ``comparison.png``.
 
-With bags it reads only the bags (the topics, and the run's ``avo_ismc.run`` metadata record
-for the target, v_max and the radii). For each bag it writes ``<out>/<bag name>/metrics.json`` and
-``figure.png`` (for one vehicle the layout of the paper's Figure 3 for an ismc run, Figure 4 for
-a baseline run) and prints a table. Given one bag of each method it also writes
-``comparison.md`` and ``comparison.png``.
+With ``--redecide`` it runs the guidance in process, open loop, on the bag's own odometry and
+obstacles at their stamps, with the bag's parameters or ``--params``, and writes what it would
+have commanded beside what was commanded (``redecide.csv``, ``redecide.png``,
+``redecide.json``: :mod:`avo_ismc.bag.redecide`).
 
 With ``--campaign N`` it runs seeds S..S+N-1 with both methods (in process; ``--dds`` runs each
 case through the orchestrator), each case a task of a Dask cluster: the one at ``--scheduler``,
 or a local one of ``--jobs`` worker processes; with ``--vehicles V`` each case is a swap of V
 vehicles among that seed's obstacles. It writes ``campaign.csv``, ``campaign.md`` and
 ``campaign.json``, and exits 1 if a case failed (after a retry), naming its seed and method.
+
+A bag that cannot be read, an option that names a topic the bag lacks or of another type, and
+a bag without a vehicle's odometry exit 2 with one line that says why.
 """
 
 import argparse
@@ -35,10 +50,31 @@ def build_parser():
     p = argparse.ArgumentParser(prog='analyze', description=(
         'Analyse recorded runs (metrics, the paper\'s Figures 3 and 4, comparison), or run a '
         'seeded Monte Carlo campaign of both methods.'))
-    p.add_argument('bags', nargs='*', metavar='BAG', help='rosbag2 bag directories')
+    p.add_argument('bags', nargs='*', metavar='BAG',
+                   help='rosbag2 bags: directories, or .mcap or .db3 files')
     p.add_argument('--out', metavar='DIR', default='analysis', help='output directory')
     p.add_argument('--tolerance', type=float, default=0.1, metavar='M',
                    help='distance to the target that counts as reached [m] (default 0.1)')
+    p.add_argument('--odom', action='append', default=[], metavar='TOPIC',
+                   help="a vehicle's nav_msgs/Odometry (repeatable; default: every Odometry "
+                        'topic but obstacles/odom, one vehicle per namespace)')
+    p.add_argument('--obstacles', metavar='TOPIC',
+                   help='the obstacles: a sensor_msgs/PointCloud2 (default: obstacles/cloud, '
+                        'or the one cloud that is not a peer_state)')
+    p.add_argument('--command', action='append', default=[], metavar='TOPIC',
+                   help="a vehicle's cmd_vel (geometry_msgs/TwistStamped), one per --odom in "
+                        "its order (default: cmd_vel in the vehicle's namespace)")
+    p.add_argument('--world-frame', metavar='FRAME',
+                   help="the frame every input must be in (default: the guidance's world_frame"
+                        ' parameter, world)')
+    p.add_argument('--params', metavar='FILE',
+                   help='a node parameters file (as --ros-args --params-file takes): the '
+                        "method's parameters, before the bag's own and the defaults")
+    p.add_argument('--redecide', action='store_true',
+                   help='re-decide the recorded flight in process with the bag\'s or --params '
+                        'parameters, and compare with the recorded commands')
+    p.add_argument('--kernel', choices=('compiled', 'numpy'),
+                   help='--redecide: who decides (default: the parameters\' kernel)')
     p.add_argument('--campaign', type=int, metavar='N', help='run N seeded cases per method')
     p.add_argument('--seed', type=int, default=0, metavar='S', help='first seed (default 0)')
     p.add_argument('--jobs', type=int, default=2, metavar='J',
@@ -53,25 +89,39 @@ def build_parser():
     return p
 
 
+def _read(args, bag, keep='auto'):
+    from avo_ismc.bag.flight import read_flight
+    return read_flight(bag, odom=tuple(args.odom), obstacles=args.obstacles,
+                       commands=tuple(args.command), world_frame=args.world_frame,
+                       params_file=args.params, keep_obstacles=keep)
+
+
 def _analyse_bags(args):
-    from avo_ismc.bag.reader import read_run
+    from avo_ismc.bag.storage import BagError
     from avo_ismc.core.metrics import fleet_lines, run_metrics
+    from avo_ismc.flight_report import flight_figure, flight_lines, flight_summary
     columns, runs = [], {}
     for bag in args.bags:
-        name = os.path.basename(os.path.normpath(bag))
+        name = os.path.splitext(os.path.basename(os.path.normpath(bag)))[0]
         try:
-            rec = read_run(bag)
+            flight = _read(args, bag)
+            rec = flight.run
             metrics = run_metrics(rec, args.tolerance)
-        except (OSError, ValueError, KeyError) as exc:
+        except (BagError, OSError, ValueError, KeyError) as exc:
             print(f'analyze: {bag}: cannot analyse: {exc}', file=sys.stderr)
             return 2
+        metrics['flight'] = flight_summary(flight, metrics)
         out = os.path.join(args.out, name)
         os.makedirs(out, exist_ok=True)
         analysis.write_json(metrics, os.path.join(out, 'metrics.json'))
-        analysis.figure(rec, os.path.join(out, 'figure.png'), metrics)
+        if flight.own:
+            analysis.figure(rec, os.path.join(out, 'figure.png'), metrics)
+        else:
+            flight_figure(rec, os.path.join(out, 'figure.png'), metrics['flight'])
         columns.append((f'{metrics["method"]} ({name})', metrics))
         runs.setdefault(metrics['method'], rec)
         print(f'{bag}: {out}/metrics.json, {out}/figure.png')
+        print('\n'.join(flight_lines(metrics['flight'])))
     print(analysis.format_table(columns))
     for title, metrics in columns:
         if 'fleet' in metrics:
@@ -147,6 +197,15 @@ def main(argv=None):
         parser.error('give at least one bag directory, or --campaign N')
     if not args.tolerance > 0:
         parser.error('--tolerance must be > 0')
+    if args.command and len(args.command) != len(args.odom):
+        parser.error('give one --command per --odom, in the same order')
+    if args.redecide:
+        if len(args.bags) != 1:
+            parser.error('--redecide takes one bag')
+        from avo_ismc.bag.redecide import main_redecide
+        return main_redecide(args)
+    if args.kernel:
+        parser.error('--kernel is an option of --redecide')
     return _analyse_bags(args)
 
 
