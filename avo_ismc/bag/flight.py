@@ -51,8 +51,10 @@ from avo_ismc.ros.wire.node_config import CONTROLLER, GUIDANCE, PLANT
 __all__ = ['Flight', 'FlightSetup', 'read_flight', 'Recording', 'setup', 'stamp_ns',
            'VehicleRecord']
 
+#: libyaml's loader where PyYAML has it: a scenario of 1,000 obstacles in a fifth of the memory
+_LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
 #: at most this many obstacle rows x columns are kept whole by ``keep_obstacles='auto'``
-KEEP_BUDGET = 2_000_000
+KEEP_BUDGET = 250_000
 
 
 @dataclass
@@ -158,7 +160,7 @@ def read_flight(path, odom=(), obstacles=None, commands=(), world_frame=None, pa
 
 def _own_scenario(path, record):
     try:
-        return scenario_from_dict(yaml.safe_load(record['scenario']),
+        return scenario_from_dict(yaml.load(record['scenario'], Loader=_LOADER),
                                   source=f'{path} run metadata')
     except (KeyError, yaml.YAMLError, ScenarioError) as exc:
         raise BagError(f'{path}: the run metadata has no readable scenario: {exc}') from None

@@ -30,6 +30,7 @@ are in :meth:`Bag.records`.
 from dataclasses import dataclass
 import heapq
 import os
+import struct
 from pathlib import Path
 from typing import Dict, List, Tuple
 
@@ -266,13 +267,64 @@ class Bag:
         return self._typestore
 
 
+_MAGIC = b'\x89MCAP0\r\n'
+_FOOTER, _METADATA, _METADATA_INDEX, _SUMMARY_OFFSET = 0x02, 0x0C, 0x0D, 0x0E
+
+
 def _mcap_metadata(path):
-    from mcap.reader import make_reader
+    """
+    Return ``{name: {key: value}}`` of an MCAP file's metadata records.
+
+    Through the summary's metadata index: only those records are read, not the chunk indexes
+    (thousands in a long bag, tens of MB as the mcap library's objects). A file without a
+    summary (its writer was killed) is read as a stream.
+    """
     try:
-        with open(path, 'rb') as f:
-            return {r.name: dict(r.metadata) for r in make_reader(f).iter_metadata()}
-    except Exception:               # noqa: B902 (no summary: a killed writer; read the stream)
+        return _indexed_metadata(path)
+    except (OSError, ValueError, struct.error):
         return recover_metadata(path)
+
+
+def _read_string(data, pos):
+    n = struct.unpack_from('<I', data, pos)[0]
+    return data[pos + 4:pos + 4 + n].decode(), pos + 4 + n
+
+
+def _indexed_metadata(path):
+    with open(path, 'rb') as f:
+        f.seek(0, os.SEEK_END)
+        size = f.tell()
+        f.seek(size - 8 - 29)
+        footer = f.read(29 + 8)
+        if footer[-8:] != _MAGIC or footer[0] != _FOOTER:
+            raise ValueError('no footer')
+        summary_start, offset_start = struct.unpack_from('<QQ', footer, 9)
+        if not summary_start:
+            return {}
+        end = (offset_start or size - 8 - 29)
+        f.seek(summary_start)
+        summary = f.read(end - summary_start)
+        offsets, pos = [], 0
+        while pos + 9 <= len(summary):
+            opcode, length = summary[pos], struct.unpack_from('<Q', summary, pos + 1)[0]
+            if opcode == _METADATA_INDEX:
+                offset, rec_len = struct.unpack_from('<QQ', summary, pos + 9)
+                offsets.append((offset, rec_len))
+            pos += 9 + length
+        out = {}
+        for offset, rec_len in offsets:
+            f.seek(offset)
+            record = f.read(rec_len)
+            if len(record) < 9 or record[0] != _METADATA:
+                raise ValueError('metadata index points at another record')
+            name, at = _read_string(record, 9)
+            count = struct.unpack_from('<I', record, at)[0]
+            at, stop, values = at + 4, at + 4 + count, {}
+            while at < stop:
+                key, at = _read_string(record, at)
+                values[key], at = _read_string(record, at)
+            out.setdefault(name, values)
+        return out
 
 
 def _has_summary(path):
