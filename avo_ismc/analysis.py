@@ -79,6 +79,44 @@ def format_table(columns, markdown=False):
 
 # ----------------------------------------------------------------------------- figures
 
+#: a line of more points than this is drawn as its envelope (each bin's least and largest),
+#: which looks the same at a figure's resolution and keeps a long flight's figure small
+MAX_POINTS = 8000
+
+
+def envelope(t, y, max_points=MAX_POINTS):
+    """
+    Return ``(t, y)`` of a 1-D series as it is drawn: itself, or its envelope if it is long.
+
+    The envelope keeps, of each of ``max_points / 2`` bins, the samples where ``y`` is least
+    and largest, in time order: every extreme is still drawn.
+    """
+    t, y = np.asarray(t), np.asarray(y)
+    n = len(y)
+    if n <= max_points:
+        return t, y
+    size = -(-n // (max_points // 2))
+    pad = (-n) % size
+    filled = np.concatenate([np.where(np.isfinite(y), y, np.nan), np.full(pad, np.nan)])
+    blocks = filled.reshape(-1, size)
+    valid = np.isfinite(blocks).any(axis=1)
+    lo = np.where(valid, np.nanargmin(np.where(valid[:, None], blocks, 0.0), axis=1), 0)
+    hi = np.where(valid, np.nanargmax(np.where(valid[:, None], blocks, 0.0), axis=1), 0)
+    base = np.arange(len(blocks)) * size
+    idx = np.unique(np.concatenate([base + lo, base + hi, [n - 1]]))
+    idx = idx[idx < n]
+    return t[idx], y[idx]
+
+
+def path_points(points, max_points=MAX_POINTS):
+    """Return every k-th row of a path (and its last), at most about ``max_points`` rows."""
+    points = np.asarray(points)
+    if len(points) <= max_points:
+        return points
+    step = -(-len(points) // max_points)
+    return np.concatenate([points[::step], points[-1:]])
+
+
 def _plt():
     import matplotlib
     matplotlib.use('Agg')
@@ -134,26 +172,27 @@ def method_figure(run, path):
     colors = ('tab:blue', 'tab:orange', 'tab:green')
     ax = axes[0]
     for i, name in enumerate('xyz'):
-        ax.plot(t, v[:, i], color=colors[i], label=f'$v_{name}$')
-        ax.plot(t, v_bar[:, i], '--', color=colors[i],
+        ax.plot(*envelope(t, v[:, i]), color=colors[i], label=f'$v_{name}$')
+        ax.plot(*envelope(t, v_bar[:, i]), '--', color=colors[i],
                 label=(r'$\bar v_' if ismc else r'$\check v_') + name + '$')
     ax.set(title='(a) velocity components and commands', xlabel='t [s]', ylabel='[m/s]')
     ax.legend(ncol=3, fontsize='small')
     panels = list(axes[1:])
     if ismc:
         ax = panels.pop(0)
-        ax.plot(t, np.linalg.norm(v - v_bar, axis=1), label=r'$\|s\|$')
+        ax.plot(*envelope(t, np.linalg.norm(v - v_bar, axis=1)), label=r'$\|s\|$')
         ax.set(title='(b) sliding variable', xlabel='t [s]', ylabel=r'$\|v - \bar v\|$ [m/s]')
         ax.legend()
     ax = panels.pop(0)
     for i, name in enumerate('xyz'):
-        ax.plot(t, u[:, i], color=colors[i], label=f'$u_{name}$')
+        ax.plot(*envelope(t, u[:, i]), color=colors[i], label=f'$u_{name}$')
     ax.set(title=f'({"c" if ismc else "b"}) control components', xlabel='t [s]',
            ylabel='[N]')
     ax.legend(ncol=3)
     ax = panels.pop(0)
-    ax.plot(t, np.linalg.norm(v, axis=1), label=r'$\|v\|$')
-    ax.plot(t, np.linalg.norm(v_check, axis=1), '--', label='target speed \u2016v\u030c\u2016')
+    ax.plot(*envelope(t, np.linalg.norm(v, axis=1)), label=r'$\|v\|$')
+    ax.plot(*envelope(t, np.linalg.norm(v_check, axis=1)), '--',
+            label='target speed \u2016v\u030c\u2016')
     ax.axhline(v_max, color='k', lw=0.8, label='$v^{max}$')
     ax.set(title=f'({"d" if ismc else "c"}) speed and target speed', xlabel='t [s]',
            ylabel='[m/s]')
@@ -161,13 +200,14 @@ def method_figure(run, path):
     ax = panels.pop(0)
     letter = 'e' if ismc else 'd'
     if dist.shape[1]:
-        ax.plot(t, dist, lw=0.6)
+        for j in range(dist.shape[1]):
+            ax.plot(*envelope(t, dist[:, j]), lw=0.6)
         ax.axhline(float(np.min(rho)) if len(rho) else 0.0, color='r', lw=1.0,
                    label=r'$\rho_{AB}$')
         ax.set(title=f'({letter}) distance to every obstacle', xlabel='t [s]', ylabel='[m]',
                ylim=(0, max(10.0, float(np.min(rho)) * 2 if len(rho) else 1.0)))
     else:           # the obstacles reduced to the nearest at read time (a long bag)
-        ax.plot(t, _nearest(run) * 1e3, lw=0.8, label='nearest obstacle')
+        ax.plot(*envelope(t, _nearest(run) * 1e3), lw=0.8, label='nearest obstacle')
         ax.axhline(0.0, color='r', lw=1.0, label='contact')
         ax.set(title=f'({letter}) clearance to the nearest obstacle (distance - '
                + r'$\rho_{AB}$)', xlabel='t [s]', ylabel='[mm]')
@@ -209,10 +249,11 @@ def comparison_figure(runs_by_method, path):
     fig, axes = plt.subplots(2, 1, figsize=(8, 7), sharex=True, constrained_layout=True)
     for method, run in runs_by_method.items():
         t = np.asarray(run.t)
-        axes[0].plot(t, np.linalg.norm(run.v, axis=-1).max(axis=1),
+        axes[0].plot(*envelope(t, np.linalg.norm(run.v, axis=-1).max(axis=1)),
                      label=f'{method}: ' + r'$\|v\|$')
         clear = per_instant_clearance(run)
-        axes[1].plot(t, np.where(np.isfinite(clear), clear, np.nan) * 1e3, label=f'{method}')
+        axes[1].plot(*envelope(t, np.where(np.isfinite(clear), clear, np.nan) * 1e3),
+                     label=f'{method}')
     v_max = next(iter(runs_by_method.values())).scenario.params.guidance.v_max_mps
     axes[0].axhline(v_max, color='k', lw=0.8, label='$v^{max}$')
     axes[0].set(title='speed', ylabel='[m/s]')
@@ -237,7 +278,7 @@ def trajectories_figure(run, path, metrics=None):
     top = fig.add_subplot(1, 2, 2)
     colours = plt.cm.viridis(np.linspace(0.0, 1.0, max(len(ids), 2)))
     for i, vid in enumerate(ids):
-        r = r_all[:, i]
+        r = path_points(r_all[:, i])
         ax3.plot(r[:, 0], r[:, 1], r[:, 2], color=colours[i], lw=1.0)
         ax3.scatter(*r[0], color=colours[i], marker='o', s=12)
         ax3.scatter(*target[i], color=colours[i], marker='x', s=20)
@@ -247,8 +288,9 @@ def trajectories_figure(run, path, metrics=None):
     obstacles = np.asarray(run.obstacle_position)
     if obstacles.size:
         for j in range(obstacles.shape[1]):
-            ax3.plot(*obstacles[:, j].T, color='0.6', lw=0.5)
-            top.plot(obstacles[:, j, 0], obstacles[:, j, 1], color='0.6', lw=0.5)
+            track = path_points(obstacles[:, j])
+            ax3.plot(*track.T, color='0.6', lw=0.5)
+            top.plot(track[:, 0], track[:, 1], color='0.6', lw=0.5)
     pair = m.get('closest_pair') or []
     if pair:
         k = int(np.argmin(np.abs(np.asarray(run.t) - m['min_pair_clearance_t_s'])))

@@ -135,7 +135,7 @@ def flight_lines(summary):
 
 def flight_figure(run, path, summary=None):
     """Write the path (top view), speeds, clearance and tracking error of every vehicle."""
-    from avo_ismc.analysis import _plt
+    from avo_ismc.analysis import _plt, envelope, path_points
     plt = _plt()
     t, r, v = np.asarray(run.t), np.asarray(run.r), np.asarray(run.v)
     n = r.shape[1]
@@ -146,22 +146,24 @@ def flight_figure(run, path, summary=None):
     bound = (summary or {}).get('vehicles', {})
     for i, vid in enumerate(run.ids):
         c = colours[i]
-        top.plot(r[:, i, 0], r[:, i, 1], color=c, lw=1.0, label=vid)
+        path = path_points(r[:, i])
+        top.plot(path[:, 0], path[:, 1], color=c, lw=1.0, label=vid)
         if len(r):
             top.plot(*r[0, i, :2], 'o', color=c, ms=4)
             target = np.asarray(run.target)[i]
             if np.isfinite(target).all():
                 top.plot(*target[:2], 'x', color=c, ms=6)
-        speed.plot(t, np.linalg.norm(v[:, i], axis=1), color=c, lw=0.8, label=f'{vid} |v|')
+        speed.plot(*envelope(t, np.linalg.norm(v[:, i], axis=1)), color=c, lw=0.8,
+                   label=f'{vid} |v|')
         vbar = np.linalg.norm(np.asarray(run.v_bar)[:, i], axis=1)
         if np.isfinite(vbar).any():
-            speed.plot(t, vbar, '--', color=c, lw=0.8, label=f'{vid} |vbar|')
-            track.plot(t, np.linalg.norm(v[:, i] - np.asarray(run.v_bar)[:, i], axis=1),
-                       color=c, lw=0.6, label=vid)
+            speed.plot(*envelope(t, vbar), '--', color=c, lw=0.8, label=f'{vid} |vbar|')
+            track.plot(*envelope(t, np.linalg.norm(v[:, i] - np.asarray(run.v_bar)[:, i],
+                                                   axis=1)), color=c, lw=0.6, label=vid)
         if run.clearance is not None:
             least = run.clearance.by_vehicle[:, i]
-            clear.plot(t, np.where(np.isfinite(least), least, np.nan) * 1e3, color=c, lw=0.8,
-                       label=vid)
+            clear.plot(*envelope(t, np.where(np.isfinite(least), least, np.nan) * 1e3), color=c,
+                       lw=0.8, label=vid)
     speed.axhline(v_max, color='k', lw=0.8, label='v_max')
     first = next(iter(bound.values()), None)
     if first:

@@ -512,7 +512,7 @@ def write_outputs(result: Redecision, out_dir):
 
 def figure(result: Redecision, path):
     """Draw the recorded and re-decided commands per vehicle, their difference, empty sets."""
-    from avo_ismc.analysis import _plt
+    from avo_ismc.analysis import _plt, envelope
     plt = _plt()
     ids = list(dict.fromkeys(r['vehicle'] for r in result.rows))
     fig, axes = plt.subplots(len(ids), 2, figsize=(13, 3.6 * len(ids)), squeeze=False,
@@ -521,9 +521,9 @@ def figure(result: Redecision, path):
         rows = [r for r in result.rows if r['vehicle'] == vid]
         t = np.array([r['t_s'] for r in rows])
         for c, colour in zip('xyz', ('tab:blue', 'tab:orange', 'tab:green')):
-            left.plot(t, [r[f'recorded_vbar_{c}'] for r in rows], color=colour, lw=1.0,
+            left.plot(*envelope(t, [r[f'recorded_vbar_{c}'] for r in rows]), color=colour, lw=1.0,
                       label=f'recorded vbar_{c}')
-            left.plot(t, [r[f'new_vbar_{c}'] for r in rows], '--', color=colour, lw=1.0,
+            left.plot(*envelope(t, [r[f'new_vbar_{c}'] for r in rows]), '--', color=colour, lw=1.0,
                       label=f're-decided vbar_{c}')
         for key, marker, label in (('recorded_admissible', 'v', 'empty set (recorded)'),
                                    ('new_admissible', '^', 'empty set (re-decided)')):
@@ -536,7 +536,7 @@ def figure(result: Redecision, path):
         diff = np.array([r['difference_mps'] for r in rows], dtype=float)
         shown = np.where(diff > 0, diff, np.nan)
         if np.isfinite(shown).any():
-            right.semilogy(t, shown, lw=0.8, label='max |new - recorded| per axis')
+            right.semilogy(*envelope(t, shown), lw=0.8, label='max |new - recorded| per axis')
         right.axhline(DIFFERENCE_MPS, color='k', lw=0.8, ls=':', label='1e-9 m/s')
         same = int(np.count_nonzero(diff <= DIFFERENCE_MPS))
         right.set(title=f'{vid}: difference ({same} of {len(rows)} decisions within 1e-9 m/s)',
