@@ -118,3 +118,16 @@ def test_host_costs_benchmark_quick_run():
     for key in keys:
         assert math.isfinite(figures[key]), key
         assert figures[key] > 0 or key in ('timers_pct_0', 'publish_us_0'), (key, figures[key])
+
+
+@pytest.mark.slow
+def test_analyze_memory_benchmark_quick_run():
+    """Both bags are analysed, and the longer one within the issue's 300 MB (no timing)."""
+    figures = quick_run('analyze_memory.py', 300)
+    assert figures['obstacles'] == 200
+    for name in ('0_166667min', '1min'):
+        assert figures[f'bag_mb_{name}'] > 0 and figures[f's_per_mb_{name}'] > 0, name
+    # a minute of 200 obstacles at 100 Hz is six times the rows of the short bag, and the
+    # obstacles are reduced while they stream by: the memory of the rows only
+    assert figures['bag_mb_1min'] > 5 * figures['bag_mb_0_166667min']
+    assert figures['peak_mb_1min'] < 300
