@@ -148,6 +148,31 @@ def rewrite_with_mcap_ros2(src, dst_file, topics=None):
     return dst_file
 
 
+def rewrite_unchunked(src, dst_file, topics=None):
+    """
+    Write ``src``'s messages of ``topics`` again with ``mcap``'s writer, unchunked, uncompressed.
+
+    What ``ros2 bag record --storage-preset-profile fastwrite`` leaves: the messages in the data
+    section, no chunks and no message index, in log-time order; one ``.mcap`` file.
+    """
+    from mcap.writer import CompressionType, IndexType, Writer
+    from rosbags.rosbag2 import Reader
+    os.makedirs(os.path.dirname(dst_file), exist_ok=True)
+    with Reader(Path(src)) as reader, open(dst_file, 'wb') as out:
+        writer = Writer(out, compression=CompressionType.NONE, use_chunking=False,
+                        index_types=IndexType.NONE)
+        writer.start(profile='ros2', library='fastwrite-like')
+        wanted = [c for c in reader.connections if topics is None or c.topic in topics]
+        channels = {}
+        for c in wanted:
+            schema = writer.register_schema(c.msgtype, 'ros2msg', c.msgdef.data.encode())
+            channels[c.id] = writer.register_channel(c.topic, 'cdr', schema)
+        for c, log_ns, data in reader.messages(connections=wanted):
+            writer.add_message(channels[c.id], log_ns, data, log_ns)
+        writer.finish()
+    return dst_file
+
+
 def tracker_cloud_cdr(t_ns, position, velocity=None, radius=None, ids=None, float32=True,
                       bigendian=False, frame='world', reorder=False, pad=0):
     """

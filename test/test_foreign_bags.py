@@ -2,8 +2,9 @@
 ``analyze`` on bags that the package's recorder did not write, and ``analyze --redecide``.
 
 One orchestrated paper run (lockstep) is the source: its topics are written again by rosbags'
-own rosbag2 writer (MCAP with zstd chunks, sqlite3, a bag split over two files) and by
-``mcap_ros2``'s writer (lz4 chunks, one ``.mcap`` and no ``metadata.yaml``), which is what
+own rosbag2 writer (MCAP with zstd chunks, sqlite3, a bag split over two files), by
+``mcap_ros2``'s writer (lz4 chunks, one ``.mcap`` and no ``metadata.yaml``) and by ``mcap``'s
+unchunked and unindexed (``--storage-preset-profile fastwrite``), which is what
 ``ros2 bag record`` of a flown vehicle leaves: the same messages, without the orchestrator's
 run record. Each must give the metrics of the run's own bag; bags with less in them give what
 their data allows and say what is missing; bad input exits 2 with one line.
@@ -16,8 +17,8 @@ import pathlib
 
 import numpy as np
 import pytest
-from foreign_bags import (FLIGHT_TOPICS, rewrite_with_mcap_ros2, rewrite_with_rosbags,
-                          tracker_cloud_cdr)
+from foreign_bags import (FLIGHT_TOPICS, rewrite_unchunked, rewrite_with_mcap_ros2,
+                          rewrite_with_rosbags, tracker_cloud_cdr)
 from ros_helpers import analyze
 
 from avo_ismc.bag.reader import read_run
@@ -67,7 +68,7 @@ def _close(ours, theirs, keys, tol=1e-9):
 
 
 @pytest.mark.parametrize('writer', ['rosbags-mcap-zstd', 'rosbags-sqlite3', 'rosbags-split',
-                                    'mcap_ros2-lz4'])
+                                    'mcap_ros2-lz4', 'mcap-unchunked'])
 def test_a_flight_recorded_by_another_writer_gives_the_runs_own_metrics(paper, tmp_path,
                                                                         writer):
     bag, own = paper
@@ -80,8 +81,10 @@ def test_a_flight_recorded_by_another_writer_gives_the_runs_own_metrics(paper, t
     elif writer == 'rosbags-split':
         path = rewrite_with_rosbags(bag, dst, FLIGHT_TOPICS, split_at=8_000_000_000)
         assert len(list(pathlib.Path(path).glob('*.mcap'))) == 2
-    else:
+    elif writer == 'mcap_ros2-lz4':
         path = rewrite_with_mcap_ros2(bag, str(dst / 'flight.mcap'), FLIGHT_TOPICS)
+    else:           # the file itself, not a directory
+        path = rewrite_unchunked(bag, str(dst / 'flight.mcap'), FLIGHT_TOPICS)
     proc, theirs = analyze(path, tmp_path / 'out')
     _close(own, theirs, FLIGHT_METRICS)
     # per obstacle: the same clearances, named by the tracker's ids (no obstacles/names here)
