@@ -146,8 +146,8 @@ def flight_figure(run, path, summary=None):
     bound = (summary or {}).get('vehicles', {})
     for i, vid in enumerate(run.ids):
         c = colours[i]
-        path = path_points(r[:, i])
-        top.plot(path[:, 0], path[:, 1], color=c, lw=1.0, label=vid)
+        track_xy = path_points(r[:, i])
+        top.plot(track_xy[:, 0], track_xy[:, 1], color=c, lw=1.0, label=vid)
         if len(r):
             top.plot(*r[0, i, :2], 'o', color=c, ms=4)
             target = np.asarray(run.target)[i]
