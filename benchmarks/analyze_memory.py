@@ -84,8 +84,8 @@ def write_bag(path, seconds, n_obstacles, seed=0):
                           0.0])
             v_bar = v + rng.normal(0.0, 0.005, 3)
             w.write('/odom', cdr.write_odometry(stamp, 'world', 'base_link', r, v), log)
-            cloud_ns = T0_NS + k * STEP_NS + 3_000_000
-            pos, vel = field.state(t + 0.003)
+            cloud_ns = T0_NS + k * STEP_NS - 3_000_000   # the tracker's, 3 ms before
+            pos, vel = field.state(max(t - 0.003, 0.0))
             w.write('/obstacles/cloud', conversions.obstacle_cloud_cdr(
                 cloud_ns, ids, pos, vel, field.radius), cloud_ns + 300_000)
             decided = stamp + 1_500_000

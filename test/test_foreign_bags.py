@@ -139,6 +139,61 @@ def test_parameters_come_from_a_file_then_from_parameter_events(paper, tmp_path)
         '--params (1 parameters); /parameter_events (target_position_m)')
 
 
+def test_a_realtime_flight_recorded_by_another_writer_gives_its_own_metrics(tmp_path):
+    """
+    A realtime bag, as the orchestrator records one (stamps on a jittered 100 Hz timer, the
+    clouds 3 ms before the odometry, log times after the stamps; benchmarks/analyze_memory.py
+    writes it): its copy by rosbags gives the same clearance (each obstacle moved from its
+    cloud's stamp to the odometry's), speed, tracking and input ages.
+    """
+    import sys
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(__file__)), 'benchmarks'))
+    from analyze_memory import write_bag
+    bag = write_bag(str(tmp_path / 'realtime'), 10.0, 60)
+    _proc, own = analyze(bag, tmp_path / 'own')
+    copy = rewrite_with_rosbags(bag, tmp_path / 'copy', FLIGHT_TOPICS + ('/guidance/status',))
+    _proc, theirs = analyze(copy, tmp_path / 'out')
+    _close(own, theirs, FLIGHT_METRICS)
+    mine, other = (m['flight']['vehicles']['vehicle'] for m in (own, theirs))
+    assert set(mine['input_ages_ms']) == {'odom_age_ms', 'obstacles_age_ms', 'latency_ms'}
+    assert other['input_ages_ms'] == mine['input_ages_ms']
+    # the writer's statuses: decisions 1.5 ms after the odometry, stamped 0-2 ms late itself,
+    # and the clouds' 3 ms before it
+    assert 4.5 <= other['input_ages_ms']['obstacles_age_ms']['median'] < 6.5
+    assert other['input_ages_ms']['latency_ms']['max'] == 1.6
+    assert math.isfinite(own['min_clearance_m']) and own['time_to_target_s'] is None
+    # re-decided in realtime at each recorded command's stamp, with the defaults; the target
+    # is the user's to give: neither the statuses nor the bag say it
+    proc, _ = analyze(copy, tmp_path / 'redecided', '--redecide', code=2)
+    assert 'no target to decide for' in proc.stderr
+    params = tmp_path / 'target.yaml'
+    params.write_text('/**:\n  ros__parameters:\n    target_position_m: [20.0, 0.0, 5.0]\n')
+    _proc, summary = analyze(copy, tmp_path / 'redecided', '--redecide', '--params', str(params))
+    assert summary['mode'] == 'realtime' and summary['decisions'] == summary['compared'] == 1000
+    assert summary['max_speed_redecided_mps'] <= 1.5 + 1e-12
+
+
+def test_the_last_goal_pose_is_the_target_and_its_distance_is_reported(paper, tmp_path):
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.serialization import serialize_message
+    bag, own = paper
+    goals = []
+    for t_s, x in ((0.0, 11.0), (5.0, 22.0)):
+        goal = PoseStamped()
+        goal.header.frame_id = 'world'
+        goal.header.stamp.sec = int(t_s)
+        goal.pose.position.x, goal.pose.position.z = x, 5.0
+        goals.append((int(t_s * 1e9), serialize_message(goal)))
+    path = rewrite_with_rosbags(bag, tmp_path / 'goals', FLIGHT_TOPICS, extra=[
+        ('/goal_pose', 'geometry_msgs/msg/PoseStamped', goals)])
+    proc, theirs = analyze(path, tmp_path / 'out')
+    row = theirs['flight']['vehicles']['vehicle']
+    assert row['goals'] == 2 and row['last_goal_m'] == [22.0, 0.0, 5.0]
+    assert row['goal_distance_m'] == pytest.approx(own['final_distance_to_target_m'], abs=1e-9)
+    _close(own, theirs, TARGET_METRICS)
+    assert 'last goal_pose [22.0, 0.0, 5.0] of 2:' in proc.stdout
+
+
 def test_a_bag_of_odometry_only_gives_the_speeds_and_says_what_is_missing(paper, tmp_path):
     bag, own = paper
     path = rewrite_with_rosbags(bag, tmp_path / 'odom', ('/odom',))

@@ -264,6 +264,10 @@ class _Vehicle:
             self.target = np.array(self.goals.pop(0)[1], dtype=float)
         if self.lockstep:
             self._apply_events(t_ns)
+        if not np.isfinite(self.target).all():
+            raise BagError(f'vehicle {self.id}: no target to decide for at {ns_to_s(t_ns):.3f} s '
+                           '(no goal_pose before it, and neither the bag nor --params gives '
+                           'target_position_m)')
         recorded = self.status.get(t_ns)
         hold = recorded is not None and recorded[2]
         if stale or hold:
