@@ -177,13 +177,13 @@ class FirstPass:
             if series.first_status is None:
                 series.first_status = values
             series.admissible.put(t_ns, (1.0 if values.get('admissible') == 'true' else 0.0,))
-            series.ages.put(t_ns, [_number(values.get(k)) for k in AGE_KEYS])
+            series.ages.put(t_ns, [number(values.get(k)) for k in AGE_KEYS])
             series.outputs['guidance'].put(t_ns, (0.0 if values.get('stale_inputs') else 1.0,
-                                                  _number(values.get('latency_ms')) * 1e-3))
+                                                  number(values.get('latency_ms')) * 1e-3))
         else:
             fresh = (values.get('command_stale') != 'true' and values.get('odom_stale') != 'true')
             series.outputs['velocity_controller'].put(
-                t_ns, (1.0 if fresh else 0.0, _number(values.get('latency_ms')) * 1e-3))
+                t_ns, (1.0 if fresh else 0.0, number(values.get('latency_ms')) * 1e-3))
 
     def _parameter_event(self, topic, data):
         try:
@@ -207,7 +207,8 @@ def parameter_event(data):
     return (node, sec * 1_000_000_000 + nanosec, changes) if changes else None
 
 
-def _number(text):
+def number(text):
+    """Return a status value as a float (NaN when it is none)."""
     try:
         return float(text)
     except (TypeError, ValueError):

@@ -46,7 +46,7 @@ import numpy as np
 
 from avo_ismc.bag import run_parameters as rp
 from avo_ismc.bag.flight import setup
-from avo_ismc.bag.flight_streams import parameter_event, Rejections, VECTOR_CHECKS
+from avo_ismc.bag.flight_streams import number, parameter_event, Rejections, VECTOR_CHECKS
 from avo_ismc.bag.storage import BagError, open_bag
 from avo_ismc.core.method import get_method
 from avo_ismc.core.timebase import dt_to_ns, ns_to_s
@@ -455,8 +455,8 @@ def _stream(bag, found, vehicles, source):
                 admissible = values.get('admissible')
                 vehicle.status[sec * 1_000_000_000 + nanosec] = (
                     None if admissible is None else admissible == 'true',
-                    _number(values.get('predicted_clearance_m')),
-                    values.get('hold') == 'true', _number(values.get('latency_ms')))
+                    number(values.get('predicted_clearance_m')),
+                    values.get('hold') == 'true', number(values.get('latency_ms')))
             elif key == 'goal_pose':
                 t_ns, position = check_goal_pose(decode(topic, data), world)
                 vehicle.goals.append((t_ns, position))
@@ -490,13 +490,6 @@ def _stream(bag, found, vehicles, source):
             rejections.add(topic, getattr(exc, 'kind', 'malformed'))
     for v in by_id.values():
         v.ready(final=True)
-
-
-def _number(text):
-    try:
-        return float(text)
-    except (TypeError, ValueError):
-        return math.nan
 
 
 def write_outputs(result: Redecision, out_dir):

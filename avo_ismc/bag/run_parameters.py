@@ -26,6 +26,7 @@ import yaml
 from avo_ismc.bag.storage import BagError
 from avo_ismc.core.params import ControllerParams, DisturbanceParams, GuidanceParams
 from avo_ismc.core.params import MethodParams, SimulationParams, VehicleParams
+from avo_ismc.core.scenario import read_yaml
 from avo_ismc.ros.wire.node_config import (build_groups, CONTROLLER, entries, GUIDANCE,
                                            GuidanceNodeConfig)
 
@@ -80,13 +81,7 @@ def file_parameters(content, node_fqn):
 
 def load_parameters_file(path):
     """Read a node parameters file; :class:`BagError` (an input error) when it is not one."""
-    try:
-        with open(path, encoding='utf-8') as f:
-            content = yaml.safe_load(f)
-    except OSError as exc:
-        raise BagError(f'--params {path}: cannot read it: {exc.strerror}') from None
-    except yaml.YAMLError as exc:
-        raise BagError(f'--params {path}: not valid YAML: {exc}') from None
+    content = read_yaml(path, BagError, f'--params {path}')
     if not isinstance(content, dict) or not any(
             isinstance(v, dict) and 'ros__parameters' in v for v in content.values()):
         raise BagError(f'--params {path}: not a node parameters file (no section with '

@@ -356,17 +356,22 @@ def save_scenario(scenario: Scenario, path: str, note: str = '') -> None:
         f.write(text)
 
 
+def read_yaml(path, error=ValueError, what=None):
+    """Return a YAML file's content; ``error`` (naming ``what``, default the path) if it cannot."""
+    what = what or path
+    try:
+        with open(path, encoding='utf-8') as f:
+            return yaml.safe_load(f)
+    except OSError as exc:
+        raise error(f'{what}: cannot read: {exc.strerror}') from None
+    except yaml.YAMLError as exc:
+        raise error(f'{what}: not valid YAML: {exc}') from None
+
+
 def load_scenario(path: str = None) -> Scenario:
     """Load a scenario from YAML; ``None`` loads the installed default (the paper's)."""
     path = path or default_scenario_path()
-    try:
-        with open(path, encoding='utf-8') as f:
-            data = yaml.safe_load(f)
-    except OSError as exc:
-        raise ScenarioError(f'{path}: cannot read: {exc.strerror}') from None
-    except yaml.YAMLError as exc:
-        raise ScenarioError(f'{path}: not valid YAML: {exc}') from None
-    return scenario_from_dict(data, source=path)
+    return scenario_from_dict(read_yaml(path, ScenarioError), source=path)
 
 
 def config_dirs():
