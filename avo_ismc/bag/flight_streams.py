@@ -342,11 +342,11 @@ class ObstaclePass:
                 self.table.replace(t_ns, self._cloud_columns(ids), pos, vel, radius)
         else:
             decode = self.bag.decoder(self.bag.type_of(topic))
+            check = (check_obstacle_states if key == 'obstacle_states' else
+                     lambda m, _n, w: check_odometry(m, w))
             for _topic, _log, data in self.bag.messages([topic]):
-                msg = decode(data)
-                check = (check_obstacle_states if key == 'obstacle_states' else
-                         lambda m, _n, w: check_odometry(m, w))
-                out = rejections.checked(topic, lambda m: check(m, ANY_COUNT, self.world), msg)
+                out = rejections.checked(topic, lambda d: check(decode(d), ANY_COUNT,
+                                                                self.world), data)
                 if out is None:
                     continue
                 if key == 'obstacle_states':

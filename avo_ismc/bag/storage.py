@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Dict, List, Tuple
 
 from avo_ismc.bag.recording import recover_metadata, _stream_records
+from avo_ismc.ros.wire.validation import Rejected
 
 #: the suffixes of the storage files that rosbag2 writes
 STORAGE_SUFFIXES = ('.mcap', '.db3')
@@ -227,7 +228,9 @@ class Bag:
         """
         Return ``decode(bytes) -> message`` of ``type_name``, from the bag's own definition.
 
-        Raises :class:`BagError` when neither the bag nor rosbags knows the type.
+        Raises :class:`BagError` when neither the bag nor rosbags knows the type; ``decode``
+        raises :class:`~avo_ismc.ros.wire.validation.Rejected` (malformed) for bytes that are
+        not a message of the type, as the nodes' checks refuse them.
         """
         found = self._decoders.get(type_name)
         if found is not None:
@@ -238,7 +241,10 @@ class Bag:
                            'does not know it')
 
         def decode(data, _store=store, _type=type_name):
-            return _store.deserialize_cdr(data, _type)
+            try:
+                return _store.deserialize_cdr(data, _type)
+            except Exception as exc:    # noqa: B902 (rosbags' serde raises several kinds)
+                raise Rejected('malformed', 'cdr', f'not a {_type}: {exc}') from None
 
         self._decoders[type_name] = decode
         return decode
