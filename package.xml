@@ -28,9 +28,12 @@
   <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <exec_depend>python3-dask</exec_depend>
-  <exec_depend>python3-distributed</exec_depend>
+  <!-- reading any rosbag2 bag (analyze): a pip key of rosdep's python.yaml -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- pip only, no rosdep key (README): mcap (the recorder's MCAP writer), dask and
+       distributed (campaigns) -->
 
+  <test_depend>mcap-ros2-support</test_depend>
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>

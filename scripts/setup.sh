@@ -29,22 +29,21 @@ fi
 echo "[setup] colcon build"
 # shellcheck disable=SC1091
 source "$venv/bin/activate"
+# (its install step compiles the decision kernel into the install tree: setup.py)
 colcon --log-base log build --base-paths "$repo" --build-base build --install-base install \
   --event-handlers console_direct- >/dev/null
-# Compile the decision kernel for the source tree, and give the install tree the same cache:
-# numba caches next to each copy and keys the cache on the source file's time and size, which
-# the build keeps. Then load it in both (a compile only if the copy did not hold), so that no
-# node compiles it at start-up.
-echo "[setup] compiling the decision kernel"
+# colcon's install compiled the decision kernel into the install tree (setup.py). numba
+# caches next to each copy and keys the cache on the source file's time and size, which the
+# build keeps: give the source tree (where the tests import the package from) the same cache,
+# then load it there (a compile only if the copy did not hold).
+echo "[setup] the decision kernel in the source tree"
 installed=("$repo"/install/avo_ismc/lib/python3*/site-packages)
-for tree in "$repo" "${installed[@]}"; do
-  if [[ "$tree" != "$repo" && -d "$repo/avo_ismc/core/avo/__pycache__" ]]; then
-    mkdir -p "$tree/avo_ismc/core/avo/__pycache__"
-    cp -p "$repo"/avo_ismc/core/avo/__pycache__/kernel.*.nb[ic] \
-      "$tree/avo_ismc/core/avo/__pycache__/" 2>/dev/null || true
-  fi
-  (cd "$tree" && PYTHONPATH="$tree" "$venv/bin/python" -c \
-    'import sys; from avo_ismc.core.avo import kernel; sys.exit(kernel.load())') \
-    || echo "[setup] warning: numpy will decide (the compiled kernel is unavailable)" >&2
-done
+if [[ -d "${installed[0]}/avo_ismc/core/avo/__pycache__" ]]; then
+  mkdir -p "$repo/avo_ismc/core/avo/__pycache__"
+  cp -p "${installed[0]}"/avo_ismc/core/avo/__pycache__/kernel.*.nb[ic] \
+    "$repo/avo_ismc/core/avo/__pycache__/" 2>/dev/null || true
+fi
+(cd "$repo" && PYTHONPATH="$repo" "$venv/bin/python" -c \
+  'import sys; from avo_ismc.core.avo import kernel; sys.exit(kernel.load())') \
+  || echo "[setup] warning: numpy will decide (the compiled kernel is unavailable)" >&2
 echo "[setup] done: installed into $repo/install"

@@ -50,10 +50,14 @@ def colcon_install(tmp_path_factory):
     src = base / 'src' / 'avo_ismc'
     shutil.copytree(REPO, src, ignore=shutil.ignore_patterns(
         '.venv', 'build', 'install', 'log', '.git', '__pycache__', '*.egg-info', 'runs'))
+    # its install would compile the decision kernel (setup.py, 25 s here): the source tree's
+    # cache is copied in instead; test_a_plain_colcon_build_starts_a_node_without_compiling
+    # checks the compile of the build itself, on the workspace's own install
     proc = subprocess.run(
         [colcon, '--log-base', str(base / 'log'), 'build', '--base-paths', str(base / 'src'),
          '--build-base', str(base / 'build'), '--install-base', str(base / 'install')],
-        cwd=base, capture_output=True, text=True, timeout=600)
+        cwd=base, capture_output=True, text=True, timeout=600,
+        env=dict(os.environ, AVO_ISMC_SKIP_KERNEL_BUILD='1'))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert 'avo_ismc' in proc.stdout
     _copy_kernel_cache(base / 'install')
@@ -136,6 +140,41 @@ def test_ros2_run_lookup_finds_every_executable(colcon_install):
                 proc.wait(timeout=10)
         for domain in domains:
             domain.release()
+
+
+def test_a_plain_colcon_build_starts_a_node_without_compiling():
+    """
+    The workspace's install (``colcon build`` in scripts/setup.sh, which only runs colcon for
+    it): its install step compiled the decision kernel (setup.py), so guidance_node loads every
+    kernel function from numba's cache and compiles none (numba's own cache log says so).
+    """
+    from ros_helpers import IsolatedDomain, LineReader
+    site = os.path.join(REPO, 'install', 'avo_ismc', 'lib',
+                        f'python{sys.version_info[0]}.{sys.version_info[1]}', 'site-packages')
+    cache = os.path.join(site, 'avo_ismc', 'core', 'avo', '__pycache__')
+    assert any(name.startswith('kernel.') and name.endswith('.nbc')
+               for name in os.listdir(cache)), cache
+    domain = IsolatedDomain()
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain.domain_id), NUMBA_DEBUG_CACHE='1',
+               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
+    proc = subprocess.Popen(['bash', os.path.join(REPO, 'scripts', 'ros2_run.sh'), 'avo_ismc',
+                             'guidance_node'], env=env, text=True, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT)
+    try:
+        lines = LineReader(proc.stdout)
+        lines.wait_for('realtime guidance for ismc', 120)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=30) == 0
+        log = lines.text(5.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+        domain.release()
+    assert 'kernel compiled' in log and 'data loaded from' in log, log
+    loaded = [line for line in log.splitlines() if 'data loaded from' in line]
+    assert all(site in line for line in loaded), loaded[:3]
+    assert 'data saved to' not in log, [line for line in log.splitlines() if 'saved' in line]
 
 
 def test_installed_share_holds_package_xml_and_config(colcon_install):
