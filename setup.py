@@ -81,6 +81,7 @@ setup(
             'vehicle_process = avo_ismc.ros.nodes.vehicle_process:main',
             'orchestrator = avo_ismc.ros.orchestration.orchestrator:main',
             'analyze = avo_ismc.cli.analyze:main',
+            'px4_bridge_node = avo_ismc.ros.nodes.px4_bridge_node:main',
         ],
     },
 )

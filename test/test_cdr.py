@@ -39,6 +39,12 @@ def test_odometry_writer_is_what_rclpy_serialises(frame):
     msg.twist.twist.linear.x, msg.twist.twist.linear.y = 0.25, -1e-9
     data = cdr.write_odometry(T, frame, frame + '_child', (1.5, -2, 3e5), (0.25, -1e-9, 0))
     _same(data, msg)
+    # with an orientation (the PX4 bridge's): x, y, z, w in ROS's order
+    q = (0.0, 0.0, math.sin(0.3), math.cos(0.3))
+    o = msg.pose.pose.orientation
+    o.x, o.y, o.z, o.w = q
+    _same(cdr.write_odometry(T, frame, frame + '_child', (1.5, -2, 3e5), (0.25, -1e-9, 0), q),
+          msg)
 
 
 @pytest.mark.parametrize('cls, first, second', [

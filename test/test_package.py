@@ -1,6 +1,7 @@
 """Layer 4: the package as ROS tools see it: package.xml, colcon build, `ros2 run` lookup."""
 
 import configparser
+import importlib.util
 import os
 import re
 import shutil
@@ -15,10 +16,12 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # Every executable `ros2 run avo_ismc <name>` must find.
 EXECUTABLES = ['simulate', 'guidance_node', 'velocity_controller_node',
                'plant_simulator_node', 'obstacle_publisher_node', 'lockstep_stepper',
-               'vehicle_process', 'orchestrator', 'analyze']
+               'vehicle_process', 'orchestrator', 'analyze', 'px4_bridge_node']
 # the arguments an executable needs to start (vehicle_process: the vehicle's id)
 START_ARGS = {'vehicle_process': ['v00']}
 CLI_EXECUTABLES = {'simulate', 'orchestrator', 'analyze'}
+# a node that needs px4_msgs, which the PyPI wheels lack: without it, it says so and exits 2
+HAVE_PX4_MSGS = importlib.util.find_spec('px4_msgs') is not None
 ROS_DEPENDENCIES = {'rclpy', 'nav_msgs', 'geometry_msgs', 'rosgraph_msgs', 'visualization_msgs',
                     'python3-numpy'}
 
@@ -126,11 +129,14 @@ def test_ros2_run_lookup_finds_every_executable(colcon_install):
             if name in CLI_EXECUTABLES:
                 out, err = item.communicate(timeout=120)
                 assert item.returncode == 0 and 'usage:' in out, (name, err)
+            elif name == 'px4_bridge_node' and not HAVE_PX4_MSGS:
+                assert item[0].wait(timeout=120) == 2, item[1].text(5.0)
+                assert 'px4_bridge_node needs px4_msgs' in item[1].text(5.0)
             else:
                 item[1].wait_for('[INFO]', 120)     # the node's start-up log line
                 item[0].send_signal(signal.SIGINT)
         for name, item in started.items():
-            if name not in CLI_EXECUTABLES:
+            if name not in CLI_EXECUTABLES and (name != 'px4_bridge_node' or HAVE_PX4_MSGS):
                 assert item[0].wait(timeout=30) == 0, (name, item[1].text(5.0))
     finally:
         for item in started.values():

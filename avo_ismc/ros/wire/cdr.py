@@ -337,12 +337,18 @@ def read_point_cloud(data):
 
 # ----------------------------------------------------------------------------- writers
 
-def write_odometry(t_ns, frame_id, child_frame_id, position, velocity):
-    """Write a nav_msgs/Odometry: identity orientation, zero covariances and angular rate."""
+def write_odometry(t_ns, frame_id, child_frame_id, position, velocity,
+                   orientation=(0.0, 0.0, 0.0, 1.0)):
+    """
+    Write a nav_msgs/Odometry: zero covariances and angular rate.
+
+    ``orientation`` ``x, y, z, w`` (default the identity); ``velocity`` is the twist, in
+    ``child_frame_id`` as nav_msgs/Odometry defines it.
+    """
     w = Writer()
     w.header(t_ns, frame_id)
     w.string(child_frame_id)
-    w.pack('7d', 8, *map(float, position), 0.0, 0.0, 0.0, 1.0)
+    w.pack('7d', 8, *map(float, position), *map(float, orientation))
     w.pack('36d', 8, *_ZEROS36)
     w.pack('6d', 8, *map(float, velocity), 0.0, 0.0, 0.0)
     w.pack('36d', 8, *_ZEROS36)

@@ -34,6 +34,7 @@ GUIDANCE = 'guidance'
 CONTROLLER = 'velocity_controller'
 RECORDER = 'avo_ismc_recorder'
 STEPPER = 'lockstep_stepper'
+PX4_BRIDGE = 'px4_bridge'
 NODES = (PLANT, OBSTACLES, GUIDANCE, CONTROLLER)
 #: the nodes of each vehicle of a fleet, in its namespace /<id>
 VEHICLE_NODES = (PLANT, GUIDANCE, CONTROLLER)
@@ -219,6 +220,43 @@ class ControllerNodeConfig:
 
 
 @dataclass(frozen=True)
+class Px4BridgeNodeConfig:
+    """The PX4 bridge's topics, clocks, rates and command settings (px4_bridge_node)."""
+
+    world_frame: str = _world_frame()
+    base_frame: str = _base_frame()
+    px4_namespace: str = parameter('', "the PX4 client's namespace (UXRCE_DDS_NS): '' for "
+                                   "/fmu/..., 'px4_1' for /px4_1/fmu/...", read_only=True)
+    versioned_topics: bool = parameter(True, 'name the topics of versioned messages with their '
+                                       'MESSAGE_VERSION (vehicle_status_v4), as PX4 v1.16 and '
+                                       'later do; false for an older PX4', read_only=True)
+    stamp_source: str = parameter(
+        'reception', "how PX4's microsecond timestamps reach the node's clock: reception (the "
+        "least reception - timestamp over offset_window_s, whichever clock the bridge uses), "
+        'timesync (timesync_status.estimated_offset) or none (the bridge stamps in the '
+        "node's clock already)", choices=('reception', 'timesync', 'none'), read_only=True)
+    offset_window_s: float = parameter(2.0, 'reception: the window of the offset estimate',
+                                       unit='s', low=0.01, high=3600.0, read_only=True)
+    offboard_rate_hz: float = parameter(
+        20.0, 'OffboardControlMode (and, without a fresh command, a hold setpoint) streams at '
+        'this rate from the start: PX4 enters and keeps offboard only while it comes at more '
+        'than 2 Hz', unit='Hz', low=2.5, high=1000.0, read_only=True)
+    command_timeout_s: float = parameter(0.1, "a guidance command older than this by its stamp "
+                                         'is replaced by zero velocity (a hold)', unit='s',
+                                         low=1e-3, high=1e3)
+    yaw_mode: str = parameter('hold', 'hold: the heading at engagement; fixed: yaw_deg',
+                              choices=('hold', 'fixed'))
+    yaw_deg: float = parameter(0.0, 'yaw_mode fixed: the heading, in the pose frame (NED: 0 '
+                               'north, 90 east)', unit='deg', low=-360.0, high=360.0)
+    target_system: int = parameter(1, "VehicleCommand's target_system (PX4's MAV_SYS_ID)",
+                                   low=0, high=255)
+    target_component: int = parameter(1, "VehicleCommand's target_component", low=0, high=255)
+
+    def __post_init__(self):
+        validate_fields(self, PX4_BRIDGE)
+
+
+@dataclass(frozen=True)
 class Group:
     """Fields ``only`` (all by default) of dataclass ``cls``, named ``prefix + field``."""
 
@@ -258,6 +296,7 @@ SCHEMAS = {
     CONTROLLER: (Group('node', ControllerNodeConfig), _VEHICLE_MODEL,
                  Group('controller', ControllerParams),
                  Group('guidance', GuidanceParams, only=('delta_s',))),
+    PX4_BRIDGE: (Group('node', Px4BridgeNodeConfig),),
 }
 
 
