@@ -1,7 +1,6 @@
 """Layer 4: the package as ROS tools see it: package.xml, colcon build, `ros2 run` lookup."""
 
 import configparser
-import importlib.util
 import os
 import re
 import shutil
@@ -21,7 +20,7 @@ EXECUTABLES = ['simulate', 'guidance_node', 'velocity_controller_node',
 START_ARGS = {'vehicle_process': ['v00']}
 CLI_EXECUTABLES = {'simulate', 'orchestrator', 'analyze'}
 # a node that needs px4_msgs, which the PyPI wheels lack: without it, it says so and exits 2
-HAVE_PX4_MSGS = importlib.util.find_spec('px4_msgs') is not None
+PX4_BRIDGE = 'px4_bridge_node'
 ROS_DEPENDENCIES = {'rclpy', 'nav_msgs', 'geometry_msgs', 'rosgraph_msgs', 'visualization_msgs',
                     'python3-numpy'}
 
@@ -108,6 +107,8 @@ def test_ros2_run_lookup_finds_every_executable(colcon_install):
     assert proc.returncode == 0, proc.stderr
     paths = proc.stdout.split()
     assert len(paths) == len(EXECUTABLES)
+    px4_msgs = subprocess.run([sys.executable, '-c', 'import px4_msgs'], env=env,
+                              capture_output=True, timeout=60).returncode == 0
     assert all(path.startswith(str(colcon_install)) for path in paths)
     # every executable at once: the commands print their usage, the nodes start and stop
     from ros_helpers import IsolatedDomain, LineReader
@@ -129,14 +130,14 @@ def test_ros2_run_lookup_finds_every_executable(colcon_install):
             if name in CLI_EXECUTABLES:
                 out, err = item.communicate(timeout=120)
                 assert item.returncode == 0 and 'usage:' in out, (name, err)
-            elif name == 'px4_bridge_node' and not HAVE_PX4_MSGS:
+            elif name == PX4_BRIDGE and not px4_msgs:
                 assert item[0].wait(timeout=120) == 2, item[1].text(5.0)
                 assert 'px4_bridge_node needs px4_msgs' in item[1].text(5.0)
             else:
                 item[1].wait_for('[INFO]', 120)     # the node's start-up log line
                 item[0].send_signal(signal.SIGINT)
         for name, item in started.items():
-            if name not in CLI_EXECUTABLES and (name != 'px4_bridge_node' or HAVE_PX4_MSGS):
+            if name not in CLI_EXECUTABLES and (name != PX4_BRIDGE or px4_msgs):
                 assert item[0].wait(timeout=30) == 0, (name, item[1].text(5.0))
     finally:
         for item in started.values():

@@ -17,8 +17,8 @@ The conversions are :mod:`avo_ismc.ros.wire.px4`'s.
   ``command_timeout_s`` is replaced by zero velocity (a hold).
 * **Offboard stream.** ``/fmu/in/offboard_control_mode`` (velocity) goes out at
   ``offboard_rate_hz`` from the start, in a hold or a safe stop too: PX4 accepts the switch to
-  offboard only while that stream comes, and leaves offboard when it stops for 0.5 s
-  (COM_OF_LOSS_T). While no fresh command is forwarded, the stream carries a zero-velocity
+  offboard only while that stream comes, and leaves offboard when it stops for longer than
+  ``COM_OF_LOSS_T``. While no fresh command is forwarded, the stream carries a zero-velocity
   setpoint beside it.
 * **State.** ``/fmu/out/vehicle_status`` says whether the guidance is in charge: armed and in
   offboard. Otherwise the setpoints are zero velocity, and ``/diagnostics`` says why (``px4_bridge:
@@ -228,7 +228,7 @@ class Px4BridgeNode(AvoNode):
         self.counts['holds' if hold else 'forwarded'] += 1
 
     def _stream(self):
-        """The offboard stream; a hold setpoint beside it while no fresh command is sent."""
+        """Send the offboard stream, and a hold setpoint beside it while no command is fresh."""
         now = self._now_ns()
         mode = self.msgs['OffboardControlMode'](timestamp=self.clock_offset.to_px4_us(now),
                                                 velocity=True)

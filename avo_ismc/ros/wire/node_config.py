@@ -227,9 +227,10 @@ class Px4BridgeNodeConfig:
     base_frame: str = _base_frame()
     px4_namespace: str = parameter('', "the PX4 client's namespace (UXRCE_DDS_NS): '' for "
                                    "/fmu/..., 'px4_1' for /px4_1/fmu/...", read_only=True)
-    versioned_topics: bool = parameter(True, 'name the topics of versioned messages with their '
-                                       'MESSAGE_VERSION (vehicle_status_v4), as PX4 v1.16 and '
-                                       'later do; false for an older PX4', read_only=True)
+    versioned_topics: bool = parameter(
+        True, 'name the topics of versioned messages with their MESSAGE_VERSION '
+        '(vehicle_status_v4), as a PX4 with message versioning does; false for an older PX4',
+        read_only=True)
     stamp_source: str = parameter(
         'reception', "how PX4's microsecond timestamps reach the node's clock: reception (the "
         "least reception - timestamp over offset_window_s, whichever clock the bridge uses), "

@@ -238,7 +238,7 @@ class ClockOffset:
 
     @property
     def known(self):
-        """Whether the offset is known (``none``: always)."""
+        """Return whether the offset is known; with ``none`` it always is."""
         if self.source == 'none':
             return True
         return bool(self._samples) if self.source == 'reception' else self._timesync is not None

@@ -1,12 +1,16 @@
 """
-The PX4 bridge: its conversions against hand-worked cases, and a flight through PX4's topics.
+Real autopilots: the PX4 bridge and the MAVROS recipe, each flown through a stand-in.
 
-The conversions (:mod:`avo_ismc.ros.wire.px4`) need no px4_msgs and always run. The flight
-needs px4_msgs, which the PyPI ROS wheels lack and which this repository does not carry (it is
-PX4's, built in the user's workspace to match their firmware): where it is importable, the
-paper's scenario flies through ``guidance_node`` -> ``px4_bridge_node`` -> the PX4 stand-in
-(``test/px4_standin.py``) and back; elsewhere that test is skipped, saying so, and fails
-instead with ``AVO_ISMC_REQUIRE_PX4_MSGS=1``.
+The PX4 bridge's conversions (:mod:`avo_ismc.ros.wire.px4`) need no px4_msgs and always run.
+Its flight needs px4_msgs, which the PyPI ROS wheels lack and which this repository does not
+carry (it is PX4's, built in the user's workspace to match their firmware): where it is
+importable, the paper's scenario flies through ``guidance_node`` -> ``px4_bridge_node`` -> the
+PX4 stand-in (``test/autopilot_standin.py px4``) and back; elsewhere that test is skipped,
+saying so, and fails instead with ``AVO_ISMC_REQUIRE_PX4_MSGS=1``.
+
+The MAVROS recipe (docs/interface.md) needs no message package of MAVROS's: ``guidance_node``
+remapped onto MAVROS's names flies the paper's scenario through the MAVROS stand-in
+(``test/autopilot_standin.py mavros``), whose endpoints have MAVROS's QoS and frames.
 """
 
 import importlib.util
@@ -187,19 +191,18 @@ def test_the_paper_scenario_flies_through_px4s_topics(nodes, observer, standin):
     guidance_node -> px4_bridge_node -> the PX4 stand-in and back, in realtime: PX4 disarmed in
     position mode at first; offboard and arming asked for through the bridge's services; the
     vehicle reaches the target with no contact, within 1.2x of the in-process arrival
-    (17.65 s), and the stand-in's modes change as PX4's would.
+    (17.65 s), and the stand-in's modes change as PX4's would. Offboard is asked for once the
+    guidance says its inputs are fresh, as a pilot would.
     """
     from std_srvs.srv import SetBool, Trigger
     nodes.start('obstacles', 'obstacle_publisher_node', '-p', 'mode:=realtime', '-p',
                 'start_with_plant:=true')
     nodes.start('guidance', 'guidance_node')
     bridge = nodes.start('bridge', 'px4_bridge_node')
-    proc = subprocess.Popen([sys.executable, os.path.join(HERE, 'px4_standin.py'), *standin],
-                            env=nodes.domain.env(), stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
-    try:
-        lines = LineReader(proc.stdout)
+
+    def engage():
         bridge.wait_for('PX4: disarmed, POSCTL', 60)
+        _wait_until_guidance_is_ready(observer)
         # PX4 accepts offboard only once the stream has come for a while: ask until it does,
         # as a pilot would; then arm
         for name, cls, request, answer in (
@@ -214,16 +217,85 @@ def test_the_paper_scenario_flies_through_px4s_topics(nodes, observer, standin):
                 observer.wait_for(future.done, 10, name)
                 assert future.result().success, name
                 observer.spin(0.5)
+    events = _fly_through(nodes, ['px4', *standin], engage)
+    modes = [(e['armed'], e['nav_state']) for e in events if e['event'] == 'mode']
+    assert modes == [(False, 'OFFBOARD'), (True, 'OFFBOARD')], modes
+    assert 'engaged: the guidance flies the vehicle' in nodes.log('bridge')
+
+
+@pytest.mark.slow
+@pytest.mark.realtime
+def test_the_paper_scenario_flies_through_mavros_names(nodes, observer):
+    """
+    The recipe of docs/interface.md, as it stands: ``guidance_node`` with ``odom`` and
+    ``cmd_vel`` remapped onto MAVROS's topics and ``world_frame:=map`` flies the paper's scenario
+    through the MAVROS stand-in (best-effort odometry in ``map``, the twist in a ``base_link``
+    turned 30 degrees; a best-effort setpoint subscription), engaged once the guidance says its
+    inputs are fresh, with no contact and within 1.2x of the in-process arrival; its setpoints
+    say ``map``, and it rejects nothing.
+    """
+    nodes.start('obstacles', 'obstacle_publisher_node', '-p', 'mode:=realtime', '-p',
+                'start_with_plant:=true', '-p', 'world_frame:=map')
+    guidance = nodes.start('guidance', 'guidance_node', *MAVROS_RECIPE)
+    guidance.wait_for('realtime guidance', 60)
+    statuses = {}
+
+    def engage():
+        # the pilot switches to offboard and arms once the guidance says its inputs are fresh
+        statuses.update(inputs=_wait_until_guidance_is_ready(observer))
+        from std_srvs.srv import Trigger
+        client = observer.node.create_client(Trigger, '/mavros_standin/engage')
+        assert client.wait_for_service(timeout_sec=30)
+        future = client.call_async(Trigger.Request())
+        observer.wait_for(future.done, 10, 'engage')
+    events = _fly_through(nodes, ['mavros', '--yaw-deg', '30'], engage)
+    frames = [e['frame_id'] for e in events if e['event'] == 'setpoint_frame']
+    assert frames == ['map'], frames
+    values = {kv.key: kv.value for kv in statuses['inputs']['guidance: inputs'].values}
+    assert values['rejected_total'] == '0' and values['incompatible_qos_total'] == '0', values
+
+
+#: docs/interface.md's MAVROS recipe, word for word
+MAVROS_RECIPE = ('-r', 'odom:=/mavros/local_position/odom',
+                 '-r', 'cmd_vel:=/mavros/setpoint_velocity/cmd_vel',
+                 '-p', 'world_frame:=map')
+
+
+def _wait_until_guidance_is_ready(observer):
+    """Wait for ``guidance: inputs`` OK on /diagnostics; return the newest status of each name."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    latest = {}
+
+    def keep(msg):
+        for status in msg.status:
+            latest[status.name] = status
+    observer.node.create_subscription(DiagnosticArray, '/diagnostics', keep, 10)
+    observer.wait_for(lambda: 'guidance: inputs' in latest
+                      and latest['guidance: inputs'].level == DiagnosticStatus.OK, 60,
+                      'the guidance with fresh inputs')
+    return latest
+
+
+def _fly_through(nodes, standin_args, engage):
+    """
+    Run the stand-in with ``standin_args``, ``engage()`` it, wait for the arrival; check no
+    contact and the arrival within 1.2x of the in-process one (17.65 s); return its events.
+    """
+    proc = subprocess.Popen([sys.executable, os.path.join(HERE, 'autopilot_standin.py'),
+                             *standin_args], env=nodes.domain.env(), stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    try:
+        lines = LineReader(proc.stdout)
+        engage()
         lines.wait_for('"event": "arrived"', 60)
     finally:
         proc.send_signal(2)
         proc.wait(timeout=20)
     text = lines.text(5.0)
-    with open(os.path.join(nodes.log_dir, 'px4_standin.log'), 'w', encoding='utf-8') as f:
+    with open(os.path.join(nodes.log_dir, f'{standin_args[0]}_standin.log'), 'w',
+              encoding='utf-8') as f:
         f.write(text)
     events = [json.loads(line) for line in text.splitlines() if line.startswith('{')]
-    modes = [(e['armed'], e['nav_state']) for e in events if e['event'] == 'mode']
-    assert modes == [(False, 'OFFBOARD'), (True, 'OFFBOARD')], modes
     arrived = next(e for e in events if e['event'] == 'arrived')
     assert arrived['t_s'] <= 1.2 * 17.65 and arrived['clearance_m'] > 0.0, arrived
-    assert 'engaged: the guidance flies the vehicle' in nodes.log('bridge')
+    return events
