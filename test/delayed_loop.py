@@ -2,18 +2,27 @@
 The in-process closed loop with late inputs, as a realtime guidance gets them (for the tests).
 
 Each decision at t_k sees the obstacles as they were ``obstacle_delay_steps`` earlier (their
-stamp), brought to t_k at constant velocity, as the guidance node does, with every radius
-inflated by the margins of :mod:`avo_ismc.core.method`; its command reaches the controller
-``command_delay_steps`` later (until then the previous one holds, brought forward along the
-filter as the controller does). The contacts are judged against the true obstacles.
+stamp), and its command reaches the controller ``command_delay_steps`` later (until then the
+previous one holds, brought forward along the filter as the controller does). The decision is
+prepared by the guidance node's own :class:`~avo_ismc.ros.inputs.realtime_view.RealtimeView`
+(the obstacles brought to t_k at constant velocity, every radius inflated by the margins of
+:mod:`avo_ismc.core.method`, with the obstacle model's bound ``velocity_change_mps``), whose
+deadline monitor is told that each decision took ``command_delay_steps - 1`` periods to publish
+(the margins' command delay is that latency plus one period), and made by its
+:func:`~avo_ismc.ros.inputs.realtime_view.decide`. The contacts are judged against the true
+obstacles.
 """
 
 import numpy as np
 
 from avo_ismc.core.dynamics import PlantState, plant_step
-from avo_ismc.core.method import latency_margin_m, obstacle_change_margin_m
 from avo_ismc.core.simulation import ClosedLoop
 from avo_ismc.core.timebase import ns_to_s
+from avo_ismc.ros.inputs.deadlines import DeadlineMonitor
+from avo_ismc.ros.inputs.obstacle_input import ObstacleSet
+from avo_ismc.ros.inputs.peer_input import RealtimePeers
+from avo_ismc.ros.inputs.realtime_view import decide, RealtimeView
+from avo_ismc.ros.wire.node_config import GuidanceNodeConfig
 
 
 class DelayedLoop(ClosedLoop):
@@ -26,22 +35,32 @@ class DelayedLoop(ClosedLoop):
         self.commander, self.controller = self.commanders[0], self.controllers[0]
         self.target = self.target[0]
         self.obstacle_delay, self.command_delay = obstacle_delay_steps, command_delay_steps
-        self.velocity_change = velocity_change_mps
+        node = GuidanceNodeConfig(mode='realtime',
+                                  obstacle_velocity_change_mps=velocity_change_mps)
+        self.deadlines = DeadlineMonitor(self.dt)
+        self.view = RealtimeView(node, RealtimePeers((), scenario.params.guidance.delta_s),
+                                 self.deadlines, self.dt)
+        RealtimeView.configure(self.commander)
         self.commands = []          # (v_bar, v_bar_dot) of each decision, by step
         self.clearance = []         # min over obstacles of |r - p| - rho, per state
 
     def step(self, k):
-        t = ns_to_s(k * self.dt_ns)
+        t_ns = k * self.dt_ns
+        t = ns_to_s(t_ns)
         p = self.scenario.params
-        age = self.obstacle_delay * self.dt
-        seen_pos, seen_vel = self.obstacles.state(max(0.0, t - age))
-        brought = seen_pos + seen_vel * min(age, t)
-        delay = self.command_delay * self.dt
-        latency = latency_margin_m(p.guidance.v_max_mps, p.guidance.delta_s, delay)
-        change = obstacle_change_margin_m(self.velocity_change, min(age, t), delay, self.dt)
-        radius = self.obstacles.radius + latency + change
+        seen_ns = max(0, k - self.obstacle_delay) * self.dt_ns
+        seen_pos, seen_vel = self.obstacles.state(ns_to_s(seen_ns))
+        n = len(seen_pos)
+        snapshot = ObstacleSet(seen_ns, tuple(range(n)), seen_pos, seen_vel,
+                               self.obstacles.radius, np.full(n, seen_ns, dtype=np.int64))
         r, v = self.state.r[0], self.state.v[0]
-        cmd = self.commander.command(r, v, self.target, brought, seen_vel, radius, self.dt)
+        inputs = self.view.prepare(t_ns, (t_ns, r, v), snapshot, True, self.commander)
+        assert not inputs.stale, inputs.stale
+        cmd = decide(self.commander, self.target, inputs.r, inputs.v, inputs.obstacles,
+                     inputs.dt, inputs.peers)
+        # the decision's publication, command_delay - 1 periods after its odometry
+        latency_ns = max(0, self.command_delay - 1) * self.dt_ns
+        self.deadlines.output(t_ns + latency_ns, t_ns)
         self.commands.append((cmd.v_bar, cmd.v_bar_dot))
         j = k - self.command_delay
         if j >= 0:      # the command made j steps ago, brought to now along the filter

@@ -53,7 +53,7 @@ from avo_ismc.core.timebase import dt_to_ns, ns_to_s
 from avo_ismc.ros.inputs.deadlines import DeadlineMonitor
 from avo_ismc.ros.inputs.obstacle_input import CloudInput, ObstacleAssembler
 from avo_ismc.ros.inputs.peer_input import RealtimePeers
-from avo_ismc.ros.inputs.realtime_view import RealtimeView
+from avo_ismc.ros.inputs.realtime_view import decide, RealtimeView
 from avo_ismc.ros.inputs.stamp_join import LockstepInputs
 from avo_ismc.ros.wire import cdr
 from avo_ismc.ros.wire.node_config import build_groups, entries, GUIDANCE
@@ -270,11 +270,8 @@ class _Vehicle:
                            'target_position_m)')
         recorded = self.status.get(t_ns)
         hold = recorded is not None and recorded[2]
-        if stale or hold:
-            cmd = self.commander.safe_stop(v, dt)
-        else:
-            cmd = self.commander.command(r, v, self.target, obstacles.position,
-                                         obstacles.velocity, obstacles.radius, dt, peers)
+        cmd = decide(self.commander, self.target, r, v, obstacles, dt, peers,
+                     stop=bool(stale) or bool(hold))
         rec = self.recorded['cmd_vel'].pop(t_ns, None)
         rec_check = self.recorded['target_vel'].pop(t_ns, None)
         dec = cmd.decision

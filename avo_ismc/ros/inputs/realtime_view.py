@@ -22,7 +22,8 @@ them to ``now`` and adds the margins the realtime guarantee calls for
   (:func:`~avo_ismc.core.reciprocal.peer_change_margin_m`); peers too old to cooperate become
   moving obstacles (:class:`~avo_ismc.ros.inputs.peer_input.RealtimePeers`).
 
-:attr:`DecisionInputs.values` are the figures ``guidance/status`` carries.
+:attr:`DecisionInputs.values` are the figures ``guidance/status`` carries. :func:`decide` is
+the decision itself, a safe stop or (12), in the node, the re-decision and the tests' rollouts.
 """
 
 import dataclasses
@@ -171,3 +172,19 @@ class RealtimeView:
         return DecisionInputs(now_ns, r, v, obstacles, view.peers, view, stale,
                               realtime_filter_step_s(dt, p.delta_s), odom_ns, error, restarted,
                               values)
+
+
+def decide(commander, target, r, v, obstacles, dt, peers=None, stop=False):
+    """
+    Return one decision's :class:`~avo_ismc.core.method.Command`: a safe stop or (12).
+
+    ``stop`` (stale inputs, or ``~/hold``): zero velocity through the filter; otherwise the AVO
+    decision towards ``target`` from the state ``(r, v)``, the ``obstacles`` (an
+    :class:`~avo_ismc.ros.inputs.obstacle_input.ObstacleSet`, or anything with ``position``,
+    ``velocity`` and ``radius``) and the cooperating ``peers``; either advances the filter by
+    ``dt``.
+    """
+    if stop:
+        return commander.safe_stop(v, dt)
+    return commander.command(r, v, target, obstacles.position, obstacles.velocity,
+                             obstacles.radius, dt, peers)

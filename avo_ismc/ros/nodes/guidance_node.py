@@ -80,7 +80,7 @@ from avo_ismc.core.timebase import due, dt_to_ns, ns_to_s
 from avo_ismc.ros.inputs.deadlines import DeadlineMonitor
 from avo_ismc.ros.inputs.obstacle_input import CloudInput, ObstacleAssembler
 from avo_ismc.ros.inputs.peer_input import PeerInputs, RealtimePeers
-from avo_ismc.ros.inputs.realtime_view import RealtimeView
+from avo_ismc.ros.inputs.realtime_view import decide, RealtimeView
 from avo_ismc.ros.inputs.stamp_join import LockstepInputs, RealtimeInputs
 from avo_ismc.ros.nodes import diagnostics
 from avo_ismc.ros.nodes.common import AvoNode, ConfigError, run_node
@@ -342,11 +342,8 @@ class GuidanceNode(AvoNode):
     def _decide(self, t_ns, r, v, obstacles, dt, stale=(), realtime=None, odom_ns=None,
                 peers=None):
         """Decide (or, with ``stale`` inputs, stop safely), advance the filter, publish."""
-        if stale or self.hold:
-            cmd = self.commander.safe_stop(v, dt)
-        else:
-            cmd = self.commander.command(r, v, self.target, obstacles.position,
-                                         obstacles.velocity, obstacles.radius, dt, peers)
+        cmd = decide(self.commander, self.target, r, v, obstacles, dt, peers,
+                     stop=bool(stale) or self.hold)
         if not cmd.finite:
             self.get_logger().error(f'non-finite command at t = {ns_to_s(t_ns):.2f} s; '
                                     'commanding zero velocity')
