@@ -84,6 +84,8 @@ class InputGuard:
     """
 
     WARN_PERIOD_S = 1.0
+    #: the subscriptions whose topics' publishers :meth:`check_types` looks at, per period
+    TYPE_CHECKS = 16
 
     def __init__(self, node, tasks=None):
         self.node = node
@@ -92,6 +94,8 @@ class InputGuard:
         self.qos_events = QosEvents(node.get_logger())
         self._tasks = tasks or (lambda: [])
         self.required = []              # (topic, subscription) of the inputs the node needs
+        self._other_types = set()       # (topic, gid) of publishers of another type, counted
+        self._type_turn = 0             # the next subscription check_types looks at
         self._window = diagnostics.Window()
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.clock import Clock, ClockType
@@ -136,8 +140,35 @@ class InputGuard:
             self.order.accept(key, values[0])
         return on_message
 
+    def check_types(self):
+        """
+        Count the publishers of another message type on the node's input topics, once each.
+
+        DDS matches no endpoints of different types, so their messages never arrive to be
+        rejected, and Fast DDS (Jazzy) raises no incompatible-type event: the graph is asked
+        instead, once per diagnostics period, for :data:`TYPE_CHECKS` of the subscriptions in
+        turn (a guidance in a fleet of hundreds has a subscription per peer).
+        """
+        node = self.node
+        subs = list(node.subscriptions)
+        if not subs:
+            return
+        first = self._type_turn % len(subs)
+        turn = (subs + subs)[first:first + min(self.TYPE_CHECKS, len(subs))]
+        self._type_turn = first + len(turn)
+        for sub in turn:
+            cls = sub.msg_type
+            ours = f'{cls.__module__.split(".")[0]}/msg/{cls.__name__}'
+            for info in node.get_publishers_info_by_topic(sub.topic_name):
+                key = (sub.topic_name, tuple(info.endpoint_gid))
+                if info.topic_type != ours and key not in self._other_types:
+                    self._other_types.add(key)
+                    self.qos_events.other_type(sub.topic_name, 'subscription', info.topic_type,
+                                               info.node_name)
+
     def inputs_task(self):
         """Return the ``inputs`` task of the last period (:func:`diagnostics.inputs_task`)."""
+        self.check_types()
         stale_total, stale_what = self.node.stale_outputs()
         return diagnostics.inputs_task(self.counts, self.qos_events, self._window, stale_total,
                                        stale_what, self.unmatched())

@@ -9,12 +9,16 @@ vehicle's: ``/uav1``; ``/`` for a single vehicle). The tasks:
 task           nodes                  level
 =============  =====================  =========================================================
 ``inputs``     all                    WARN when a message was rejected, or an endpoint with an
-                                      incompatible QoS appeared, in the last period; ERROR when
+                                      incompatible QoS or of another message type appeared, in
+                                      the last period; ERROR when
                                       the node acted on stale inputs in the last period
 ``deadlines``  realtime nodes         WARN when more than :data:`MISSED_WARN_FRACTION` of the
                                       last period's periods were missed
 ``decision``   guidance               ERROR when a safe stop was commanded in the last period,
                                       WARN when a decision found no admissible velocity
+``force``      velocity controller    WARN when a force was saturated (``force_limit_n``) in
+                                      the last period
+``vehicle``    PX4 bridge             :func:`~avo_ismc.ros.nodes.px4_bridge_node.vehicle_task`
 =============  =====================  =========================================================
 
 The level comes from the last period alone, so it goes back to OK once the cause is gone; the
@@ -67,6 +71,7 @@ def inputs_task(counts, qos_events, window, stale_total=0, stale_what='', unmatc
     total = sum(counts.values())
     rejected = window.delta('rejected', total)
     incompatible = window.delta('incompatible_qos', qos_events.total)
+    other_type = window.delta('incompatible_type', qos_events.type_total)
     stale = window.delta('stale', stale_total)
     values = {'rejected_total': str(total), 'rejected_last_period': str(rejected)}
     for (topic, kind), n in sorted(counts.items()):
@@ -76,9 +81,10 @@ def inputs_task(counts, qos_events, window, stale_total=0, stale_what='', unmatc
     values['unmatched_inputs'] = ' '.join(unmatched)
     if stale:
         return Task('inputs', ERROR, f'stale inputs: {stale_what or "yes"}', values)
-    if rejected or incompatible:
+    if rejected or incompatible or other_type:
         parts = ([f'{rejected} input messages rejected'] if rejected else []) + (
-            [f'{incompatible} endpoints with incompatible QoS'] if incompatible else [])
+            [f'{incompatible} endpoints with incompatible QoS'] if incompatible else []) + (
+            [f'{other_type} endpoints of another message type'] if other_type else [])
         return Task('inputs', WARN, '; '.join(parts), values)
     return Task('inputs', OK, f'ok ({total} rejected in all)', values)
 
@@ -106,6 +112,16 @@ def decision_task(decisions, safe_stops, fallbacks, window, values=None):
         return Task('decision', WARN, f'no admissible velocity in {empty} decisions '
                     '(least-penetration fallback)', out)
     return Task('decision', OK, 'ok', out)
+
+
+def force_task(saturations, window):
+    """Return the controller's ``force`` task from its total of saturated outputs."""
+    saturated = window.delta('saturations', saturations)
+    values = {'saturations': str(saturations)}
+    if saturated:
+        return Task('force', WARN, f"saturated in {saturated} of the last period's outputs",
+                    values)
+    return Task('force', OK, 'ok', values)
 
 
 def status_array(stamp_ns, node_name, namespace, tasks):

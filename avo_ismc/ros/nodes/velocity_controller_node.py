@@ -91,12 +91,7 @@ class VelocityControllerNode(AvoNode):
 
     def diagnostic_tasks(self, window):
         """Report the saturations and the deadlines (realtime), besides the inputs."""
-        saturated = window.delta('saturations', self.saturations)
-        force = diagnostics.Task(
-            'force', diagnostics.WARN if saturated else diagnostics.OK,
-            f'saturated in {saturated} of the last period\'s outputs' if saturated else 'ok',
-            {'saturations': str(self.saturations)})
-        return [force] + self.deadline_tasks(window)
+        return [diagnostics.force_task(self.saturations, window)] + self.deadline_tasks(window)
 
     def _apply_updates(self, values, changed):
         if 'force_limit_n' in changed:

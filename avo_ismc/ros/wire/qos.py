@@ -30,7 +30,9 @@ for history, depth, reliability and durability, so that a user sets them per top
 parameters ``qos_overrides.<topic>.<publisher|subscription>.<policy>`` (read-only, at start).
 
 A subscription or publisher whose peer offers or requests an incompatible QoS gets one warning per
-(topic, policy) naming both, and the count goes to ``/diagnostics`` (:class:`QosEvents`).
+(topic, policy) naming both, and the count goes to ``/diagnostics`` (:class:`QosEvents`); so does
+a publisher of another message type on an input's topic, which the graph shows (one warning per
+topic).
 """
 
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
@@ -101,7 +103,27 @@ class QosEvents:
     def __init__(self, logger):
         self.logger = logger
         self.counts = {}                # (topic, 'offered'|'requested', policy) -> events
+        self.types = {}                 # (topic, 'publisher'|'subscription') -> events
         self.new = 0                    # events since the last take_new()
+
+    def other_type(self, topic, side, their_type, their_node):
+        """
+        Count an endpoint of another message type on ``topic`` (one warning per topic, side).
+
+        ``side``: this node's (``subscription``: a publisher of ``their_type`` on an input).
+        The middleware matches nothing between them, so no message arrives to be rejected:
+        only the graph shows it (:meth:`~avo_ismc.ros.nodes.common.InputGuard.check_types`).
+        """
+        key = (topic, side)
+        first = key not in self.types
+        self.types[key] = self.types.get(key, 0) + 1
+        self.new += 1
+        if first:
+            other = 'publisher' if side == 'subscription' else 'subscription'
+            self.logger.warning(
+                f'{topic}: a {other} of another message type is on this topic ({their_type}, '
+                f'node {their_node!r}); no messages pass between them. Check its type against '
+                'docs/interface.md, or remap one of them')
 
     def _on_event(self, topic, side, info):
         policy = policy_name(info.last_policy_kind)
@@ -132,6 +154,11 @@ class QosEvents:
         """Incompatible-QoS events so far."""
         return sum(self.counts.values())
 
+    @property
+    def type_total(self):
+        """Events of an endpoint of another message type on a topic of the node's, so far."""
+        return sum(self.types.values())
+
     def take_new(self):
         """Return the events since the last call, and start counting anew."""
         new, self.new = self.new, 0
@@ -139,7 +166,10 @@ class QosEvents:
 
     def values(self):
         """Return the counts as status values."""
-        out = {'incompatible_qos_total': str(self.total)}
+        out = {'incompatible_qos_total': str(self.total),
+               'incompatible_type_total': str(self.type_total)}
         for (topic, side, policy), n in sorted(self.counts.items()):
             out[f'incompatible_qos {topic} {side} {policy}'] = str(n)
+        for (topic, side), n in sorted(self.types.items()):
+            out[f'incompatible_type {topic} {side}'] = str(n)
         return out
