@@ -1,6 +1,7 @@
 """Helpers of the multi-process ROS tests: isolated domains and steady-clock deadlines."""
 
 import os
+import pathlib
 import queue
 import subprocess
 import sys
@@ -292,3 +293,56 @@ def analyze(bag, out_dir, *args, code=0):
     with open(os.path.join(str(out_dir), name, 'redecide.json' if '--redecide' in args
                            else 'metrics.json'), encoding='utf-8') as f:
         return proc, json.load(f)
+
+
+def messages_in_complete_chunks(mcap_file):
+    """
+    Return ``(messages, chunks)``: the messages in the chunks that lie whole in the file.
+
+    It walks MCAP's records by hand (opcode, length, content; chunks zstd-compressed): an
+    oracle apart from the mcap library that the package reads and reindexes with.
+    """
+    import struct
+
+    import zstandard
+    data = pathlib.Path(mcap_file).read_bytes()
+    assert data[:8] == b'\x89MCAP0\r\n'
+    pos, count, chunks = 8, 0, 0
+    while pos + 9 <= len(data):
+        opcode, length = data[pos], struct.unpack_from('<Q', data, pos + 1)[0]
+        start, end = pos + 9, pos + 9 + length
+        if end > len(data):
+            break                                   # the record the kill cut short
+        if opcode == 0x06:                          # Chunk
+            size = struct.unpack_from('<Q', data, start + 16)[0]
+            n = struct.unpack_from('<I', data, start + 28)[0]
+            compression = data[start + 32:start + 32 + n].decode()
+            body_len = struct.unpack_from('<Q', data, start + 32 + n)[0]
+            body = data[start + 40 + n:start + 40 + n + body_len]
+            assert compression == 'zstd'
+            records = zstandard.ZstdDecompressor().decompress(body, max_output_size=size)
+            inner = 0
+            while inner < len(records):
+                op, ln = records[inner], struct.unpack_from('<Q', records, inner + 1)[0]
+                count += op == 0x05                 # Message
+                inner += 9 + ln
+            chunks += 1
+        elif opcode == 0x05:
+            count += 1
+        pos = end
+    return count, chunks
+
+
+def require_root(reason):
+    """
+    Skip the calling test without root, saying ``reason``.
+
+    Where ``AVO_ISMC_REQUIRE_ROOT=1`` (CI, which runs as root) it fails instead, so that no
+    root test vanishes.
+    """
+    import pytest
+    if os.geteuid() == 0:
+        return
+    if os.environ.get('AVO_ISMC_REQUIRE_ROOT') == '1':
+        pytest.fail(f'{reason}, and AVO_ISMC_REQUIRE_ROOT=1 requires it')
+    pytest.skip(reason)

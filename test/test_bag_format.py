@@ -7,6 +7,8 @@ the same :func:`rosbag2_v9.check_bag` in the tests that record them.
 
 import os
 import shutil
+import subprocess
+import sys
 
 from mcap.reader import make_reader
 import pytest
@@ -19,6 +21,7 @@ import yaml
 
 from avo_ismc.bag.recording import BagWriter, qos_dict, reindex, type_hash
 from avo_ismc.ros.wire import conversions
+from ros_helpers import messages_in_complete_chunks, repo_env
 import rosbag2_v9
 
 TOPICS = (('/odom', 'nav_msgs/msg/Odometry', True, True, 50),
@@ -155,9 +158,16 @@ def test_a_bag_cut_off_without_its_summary_is_reindexed_into_a_complete_one(tmp_
     shutil.copytree(bag, cut)            # as a SIGKILL leaves it: no summary, no metadata.yaml
     w.close()
     assert not (cut / 'metadata.yaml').exists()
-    kept = reindex(str(cut))
-    assert 0 < kept <= 40
+    # the documented command (docs/interface.md), on the cut bag: it keeps every message of
+    # every complete chunk, as an MCAP walk by hand counts them, and no other
+    (mcap_file,) = cut.glob('*.mcap')
+    expected, chunks = messages_in_complete_chunks(mcap_file)
+    assert chunks >= 2 and 0 < expected < 40
+    proc = subprocess.run([sys.executable, '-m', 'avo_ismc.bag.recording', 'reindex', str(cut)],
+                          env=repo_env(), capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert f'{expected} messages reindexed' in proc.stdout, proc.stdout
     meta = rosbag2_v9.check_bag(str(cut))
-    assert meta['topics']['/odom']['message_count'] == kept
+    assert meta['topics']['/odom']['message_count'] == expected
     assert reindex(str(cut)) is None        # complete now: left alone
     assert (cut / 'bag_0.mcap.truncated').exists()

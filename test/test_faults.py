@@ -75,7 +75,13 @@ def test_bad_messages_on_every_input_are_rejected_counted_and_the_run_goes_on(
         for node in RECEIVERS[topic]:
             for kind, n in kinds.items():
                 assert counted[node].get((topic, kind)) == n, (node, topic, kind, counted[node])
-    assert sum(n for kinds in sent.values() for n in kinds.values()) >= 30
+    # and the injector sent its whole plan: every fault of every kind, none left out
+    from fault_injector import faults
+    plan = {}
+    for topic, kind, _msg in faults(0):
+        plan.setdefault(topic, {}).setdefault(kind, 0)
+        plan[topic][kind] += 1
+    assert sent == plan
     # with a warning naming the topic and the field (the first one of each topic; the rest
     # are throttled to one per second)
     guidance_log = (logs / 'guidance.log').read_text()
@@ -163,7 +169,6 @@ def test_diagnostics_carry_the_rejection_counts(observer, nodes):
                  30, f'the counts {expected} on /diagnostics')
     for n in names:
         total = sum(int(c) for c in expected[n].values())
-        assert total > 0
         values = {kv.key: kv.value for kv in latest[inputs[n]].values}
         assert values['rejected_total'] == str(total)
         # the periods in which the rejections came were WARN, and named them

@@ -279,8 +279,14 @@ def test_analyze_gives_per_vehicle_metrics_and_a_3d_figure_of_a_fleet_bag(fleet_
     out = tmp_path / os.path.basename(bag)
     metrics = metrics['fleet']
     assert sorted(metrics['per_vehicle']) == list(reference.ids)
-    gap = np.linalg.norm(reference.r[:, 0] - reference.r[:, 1], axis=-1) - 1.0
-    assert metrics['per_vehicle']['v00']['min_pair_clearance_m'] <= gap.min() + 1e-9
+    # each vehicle's least clearance to any other (radii 0.5 each), over the run's steps: the
+    # bag's states are the in-process run's to 1e-9 m
+    r = reference.r
+    for i, vid in enumerate(reference.ids):
+        others = [j for j in range(N) if j != i]
+        gap = np.linalg.norm(r[:, [i]] - r[:, others], axis=-1) - 1.0
+        assert metrics['per_vehicle'][vid]['min_pair_clearance_m'] == pytest.approx(
+            gap.min(), abs=1e-8), vid
     assert metrics['pair_contact_steps'] == 0 and metrics['vehicles'] == N
     assert (out / 'figure.png').stat().st_size > 10_000
 

@@ -26,8 +26,8 @@ from avo_ismc.core.simulation import run_reference
 from avo_ismc.core.timebase import due_phased_in_lockstep
 from avo_ismc.ros.orchestration.run_config import write_default_params
 from avo_ismc.ros.wire import obstacle_cloud
-from ros_helpers import (analyze, config_errors, Deadline, node_pids, Observer, read_bag,
-                         REPO, wait_until_recording)
+from ros_helpers import (analyze, config_errors, Deadline, messages_in_complete_chunks,
+                         node_pids, Observer, read_bag, REPO, wait_until_recording)
 import rosbag2_v9
 
 NODE_PARAMS = os.path.join(REPO, 'config', 'node_params.yaml')
@@ -418,7 +418,13 @@ def test_realtime_mode_runs_on_wall_clock_timers(orchestrate):
         assert f'{f["rate_hz"]:.1f} Hz, {f["missed"]} of {f["outputs"] + f["late"]} periods' \
             in line, (line, f)
         assert ('p99 latency' in line) == (node in ('guidance', 'velocity_controller')), line
-        assert f['outputs'] > 0 and 0.0 <= f['miss_pct'] <= 100.0
+        assert f['outputs'] > 0 and f['missed'] == f['late'] + f['stale'], (node, f)
+        assert f['miss_pct'] == pytest.approx(100.0 * f['missed'] / (f['outputs'] + f['late']))
+    # the plant's figures recounted from its odometry stamps, apart from the deadline monitor:
+    # a gap of g steps between two outputs is g - 1 late periods
+    steps = np.diff(rec.t_ns) // 10_000_000
+    plant = deadlines['plant_simulator']
+    assert (plant['outputs'], plant['late']) == (len(rec.t_ns), int(np.sum(steps - 1))), plant
     degraded = any(deadlines[n]['miss_pct'] > 1.0 for n in deadlines)
     assert ('DEGRADED' in proc.stdout) == degraded
     rosbag2_v9.check_bag(bag)
@@ -496,43 +502,6 @@ def test_ctrl_c_stops_cleanly_with_a_readable_bag_and_no_orphans(orchestrate):
     assert not node_pids(run.out_dir)
 
 
-def _messages_in_complete_chunks(mcap_file):
-    """
-    Count the messages in the chunks that lie whole in the file, by walking MCAP's records by
-    hand (opcode, length, content; chunks zstd-compressed): an oracle apart from the mcap
-    library that recover_messages reads with.
-    """
-    import struct
-
-    import zstandard
-    data = pathlib.Path(mcap_file).read_bytes()
-    assert data[:8] == b'\x89MCAP0\r\n'
-    pos, count, chunks = 8, 0, 0
-    while pos + 9 <= len(data):
-        opcode, length = data[pos], struct.unpack_from('<Q', data, pos + 1)[0]
-        start, end = pos + 9, pos + 9 + length
-        if end > len(data):
-            break                                   # the record the kill cut short
-        if opcode == 0x06:                          # Chunk
-            size = struct.unpack_from('<Q', data, start + 16)[0]
-            n = struct.unpack_from('<I', data, start + 28)[0]
-            compression = data[start + 32:start + 32 + n].decode()
-            body_len = struct.unpack_from('<Q', data, start + 32 + n)[0]
-            body = data[start + 40 + n:start + 40 + n + body_len]
-            assert compression == 'zstd'
-            records = zstandard.ZstdDecompressor().decompress(body, max_output_size=size)
-            inner = 0
-            while inner < len(records):
-                op, ln = records[inner], struct.unpack_from('<Q', records, inner + 1)[0]
-                count += op == 0x05                 # Message
-                inner += 9 + ln
-            chunks += 1
-        elif opcode == 0x05:
-            count += 1
-        pos = end
-    return count, chunks
-
-
 def test_sigkill_of_the_orchestrator_leaves_recoverable_messages(orchestrate):
     """
     No metadata.yaml and no MCAP summary: recover_messages returns every message of every
@@ -550,7 +519,7 @@ def test_sigkill_of_the_orchestrator_leaves_recoverable_messages(orchestrate):
     assert not (bag / 'metadata.yaml').exists()
     mcap_file = next(f for f in bag.iterdir() if f.suffix == '.mcap')
     messages = list(recover_messages(str(mcap_file)))
-    expected, chunks = _messages_in_complete_chunks(mcap_file)
+    expected, chunks = messages_in_complete_chunks(mcap_file)
     assert chunks >= 2 and len(messages) == expected
     odom = sorted(t for topic, _, t, _ in messages if topic == '/odom')
     assert len(odom) > 10

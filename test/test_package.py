@@ -18,6 +18,16 @@ EXECUTABLES = ['simulate', 'guidance_node', 'velocity_controller_node',
                'vehicle_process', 'orchestrator', 'analyze', 'px4_bridge_node']
 # the arguments an executable needs to start (vehicle_process: the vehicle's id)
 START_ARGS = {'vehicle_process': ['v00']}
+# the start-up lines of each node executable, started bare: each node's own, in realtime
+START_LINES = {'guidance_node': ['] [guidance]: realtime guidance for ismc'],
+               'velocity_controller_node': ['] [velocity_controller]: realtime ismc controller'],
+               'plant_simulator_node': ['] [plant_simulator]: realtime plant, dt 0.01 s'],
+               'obstacle_publisher_node': ['] [obstacle_publisher]: 45 obstacles from paper '
+                                           'scenario, realtime'],
+               'lockstep_stepper': ['] [lockstep_stepper]: lockstep stepper of'],
+               'vehicle_process': ['] [v00.guidance]: ', '] [v00.velocity_controller]: ',
+                                   '] [v00.plant_simulator]: '],
+               'px4_bridge_node': ['] [px4_bridge]: PX4 bridge: /fmu/out/vehicle_odometry']}
 CLI_EXECUTABLES = {'simulate', 'orchestrator', 'analyze'}
 # a node that needs px4_msgs, which the PyPI wheels lack: without it, it says so and exits 2
 PX4_BRIDGE = 'px4_bridge_node'
@@ -134,7 +144,8 @@ def test_ros2_run_lookup_finds_every_executable(colcon_install):
                 assert item[0].wait(timeout=120) == 2, item[1].text(5.0)
                 assert 'px4_bridge_node needs px4_msgs' in item[1].text(5.0)
             else:
-                item[1].wait_for('[INFO]', 120)     # the node's start-up log line
+                for line in START_LINES[name]:      # the node's own start-up log lines
+                    item[1].wait_for(line, 120)
                 item[0].send_signal(signal.SIGINT)
         for name, item in started.items():
             if name not in CLI_EXECUTABLES and (name != PX4_BRIDGE or px4_msgs):

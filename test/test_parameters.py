@@ -38,24 +38,42 @@ def _node(context, name, **overrides):
 
 @pytest.mark.parametrize('name', NODES)
 def test_every_parameter_is_declared_from_its_spec(context, name):
+    """
+    What a client meets: each parameter's default and description, and a node that refuses
+    what its spec forbids. First by the descriptors alone, as rclpy applies them (read-only,
+    the float and integer ranges), then with the node's own validation of updates (the
+    choices, and the ranges again).
+    """
     node = _node(context, name)
     try:
         declared = ParameterSet(node, name)
-        for group in SCHEMAS[name]:
-            for ros_name, _field, kind, default, spec in group.entries():
-                desc = node.describe_parameter(ros_name)
-                assert desc.description == spec.text()
-                read_only = spec.read_only if group.read_only is None else group.read_only
-                assert desc.read_only == read_only, ros_name
-                if kind == 'float' and (spec.high is not None):
-                    assert desc.floating_point_range[0].to_value == spec.high, ros_name
-                if kind == 'int' and spec.low is not None:
-                    assert desc.integer_range[0].from_value == spec.low, ros_name
-                if spec.choices:
-                    assert all(c in desc.additional_constraints for c in spec.choices)
-                value = node.get_parameter(ros_name).value
-                assert (list(value) if kind == 'vector3' else value) == (
-                    list(default) if kind == 'vector3' else default), ros_name
+        entries = [(ros_name, kind, default, spec,
+                    spec.read_only if group.read_only is None else group.read_only)
+                   for group in SCHEMAS[name]
+                   for ros_name, _field, kind, default, spec in group.entries()]
+
+        def refuses(ros_name, bad):
+            value = node.get_parameter(ros_name).value
+            result = node.set_parameters([Parameter(ros_name, value=bad)])[0]
+            return not result.successful and node.get_parameter(ros_name).value == value
+
+        for ros_name, kind, default, spec, read_only in entries:
+            value = node.get_parameter(ros_name).value
+            assert (list(value) if kind == 'vector3' else value) == (
+                list(default) if kind == 'vector3' else default), ros_name
+            assert node.describe_parameter(ros_name).description, ros_name
+            same = node.set_parameters([Parameter(ros_name, value=value)])[0]
+            assert same.successful is not read_only, (ros_name, same.reason)
+            if read_only:
+                continue
+            if kind == 'float' and spec.high is not None:
+                assert refuses(ros_name, float(spec.high) + abs(float(spec.high)) + 1.0), ros_name
+            if kind == 'int' and spec.low is not None:
+                assert refuses(ros_name, int(spec.low) - 1), ros_name
+        declared.on_update()            # run-time updates are validated, as every node does
+        for ros_name, kind, _default, spec, read_only in entries:
+            if spec.choices and not read_only:
+                assert refuses(ros_name, 'not_one_of_the_choices'), ros_name
         # what the node declares is exactly the schema's names, besides rclpy's own
         schema = {ros_name for group in SCHEMAS[name] for ros_name, *_ in group.entries()}
         on_node = set(node.get_parameters_by_prefix('')) - {'use_sim_time',

@@ -84,6 +84,12 @@ def test_a_bare_guidance_is_fed_by_ordinary_publishers(nodes, observer, odom_qos
     values = _values(statuses['guidance: inputs'])
     assert values['incompatible_qos_total'] == '0' and values['rejected_total'] == '0'
     assert statuses['guidance: inputs'].hardware_id == '/'
+    # it decides on each odometry, at 50 Hz here: every other period of its 100 Hz is missed,
+    # and its deadlines say so
+    obs.wait_for(lambda: 'guidance: deadlines' in statuses
+                 and statuses['guidance: deadlines'].level == DiagnosticStatus.WARN, 10,
+                 'the deadlines status WARN')
+    assert 'periods missed' in statuses['guidance: deadlines'].message
 
 
 def test_without_numba_the_guidance_says_so_once_and_numpy_flies(nodes, observer, tmp_path):
@@ -115,11 +121,14 @@ def test_the_controller_reads_the_odometry_twist_in_the_child_frame(nodes, obser
     Yaw 90 degrees and twist.linear.x = 1 is the world velocity (0, 1, 0). With the command
     vbar = (0.5, 0.5, 0) the sliding variable v - vbar is (-0.5, 0.5, 0), so the law
     u = m g e3 - K sign(v - vbar) pushes +x and -y; read as a world velocity (1, 0, 0) it
-    would push -x and +y.
+    would push -x and +y. The horizontal force is bounded at 0.5 N (``force_limit_n``): the K of
+    1 N saturates, and ``velocity_controller: force`` says so (WARN).
     """
-    log = nodes.start('controller', 'velocity_controller_node')
+    log = nodes.start('controller', 'velocity_controller_node', '-p',
+                      'force_limit_n:=[0.5, 0.5, 0.0]')
     log.wait_for('realtime ismc controller', 60)
     obs = observer
+    statuses = _statuses(obs)
     odom = obs.node.create_publisher(Odometry, '/odom', SENSOR)
     cmd = obs.node.create_publisher(TwistStamped, '/cmd_vel', DEFAULT)
     accel = obs.node.create_publisher(AccelStamped, '/cmd_accel', DEFAULT)
@@ -139,8 +148,12 @@ def test_the_controller_reads_the_odometry_twist_in_the_child_frame(nodes, obser
                  'a wrench of the command')
     f = forces[-1].wrench.force
     assert forces[-1].header.frame_id == 'world'
-    assert f.x > 0.1 and f.y < -0.1 and f.x == -f.y
+    assert f.x == pytest.approx(0.5) and f.y == pytest.approx(-0.5)
     assert f.z == pytest.approx(9.81)
+    obs.wait_for(lambda: 'velocity_controller: force' in statuses
+                 and statuses['velocity_controller: force'].level == DiagnosticStatus.WARN, 10,
+                 'the force status WARN')
+    assert 'saturated in' in statuses['velocity_controller: force'].message
 
 
 def test_odometry_in_another_frame_is_rejected_counted_and_named(nodes, observer):
@@ -161,6 +174,29 @@ def test_odometry_in_another_frame_is_rejected_counted_and_named(nodes, observer
     assert statuses['guidance: inputs'].level == DiagnosticStatus.WARN
     # odom has a publisher (it is rejected, not missing); nothing publishes the obstacles
     assert _values(statuses['guidance: inputs'])['unmatched_inputs'] == '/obstacles/cloud'
+
+
+def test_a_publisher_of_another_type_on_an_input_is_named_and_counted(nodes, observer):
+    """
+    A std_msgs/String publisher on /odom (a wrong remap): DDS matches nothing, so no message
+    reaches the node to be rejected; the node sees it in the graph, warns once naming the
+    topic, the type and the publisher's node, and counts it.
+    """
+    from std_msgs.msg import String
+    log = nodes.start('guidance', 'guidance_node')
+    log.wait_for('realtime guidance', 60)
+    obs = observer
+    statuses = _statuses(obs)
+    wrong = obs.node.create_publisher(String, '/odom', DEFAULT)
+    obs.every(0.05, lambda: wrong.publish(String(data='not an odometry')))
+    obs.wait_for(lambda: 'guidance: inputs' in statuses and _values(
+        statuses['guidance: inputs']).get('incompatible_type /odom subscription', '0') != '0',
+        30, 'the other type counted on /diagnostics')
+    status = statuses['guidance: inputs']
+    assert _values(status)['rejected_total'] == '0'       # nothing arrived to be rejected
+    assert int(_values(status)['incompatible_type_total']) >= 1
+    log.wait_for('/odom: a publisher of another message type is on this topic '
+                 "(std_msgs/msg/String, node 'observer", 10)
 
 
 def test_goal_pose_moves_the_target_and_hold_stops_until_released(nodes, observer):
@@ -187,6 +223,17 @@ def test_goal_pose_moves_the_target_and_hold_stops_until_released(nodes, observe
     assert abs(float(values['target_distance_m']) - 0.05) < 1e-9
     assert values['reached'] == 'true'          # within target_tolerance_m (0.1 m)
     log.wait_for('goal_pose: new target [0.0, 0.05, 5.0]', 5)
+    # a far target again: the guidance commands motion, until ~/hold stops it
+    commands = []
+    obs.node.create_subscription(TwistStamped, '/cmd_vel', commands.append, DEFAULT)
+    statuses = _statuses(obs)
+    pose.pose.position.x, pose.pose.position.y = 22.0, 0.0
+    goal.publish(_stamped(pose, obs))
+
+    def speed(msg):
+        return math.sqrt(msg.twist.linear.x ** 2 + msg.twist.linear.y ** 2
+                         + msg.twist.linear.z ** 2)
+    obs.wait_for(lambda: commands and speed(commands[-1]) > 0.1, 15, 'a command to the target')
     client = obs.node.create_client(SetBool, '/guidance/hold')
     obs.wait_for(client.service_is_ready, 30, 'the ~/hold service')
     for hold, message in ((True, 'safe stop: hold (~/hold)'), (False, 'admissible')):
@@ -195,6 +242,19 @@ def test_goal_pose_moves_the_target_and_hold_stops_until_released(nodes, observe
         assert future.result().success
         obs.wait_for(lambda m=message: status[-1].message == m, 15, f'status {message!r}')
         assert _values(status[-1])['hold'] == str(hold).lower()
+        if hold:
+            # a safe stop: the decision task says so
+            obs.wait_for(lambda: 'guidance: decision' in statuses
+                         and statuses['guidance: decision'].level == DiagnosticStatus.ERROR,
+                         10, 'the decision status ERROR while held')
+            # the filter brings vbar to rest (delta 0.2 s), and it stays there: the next
+            # 50 commands (0.5 s) are all at rest
+            obs.wait_for(lambda: speed(commands[-1]) < 0.02, 5, 'vbar at rest while held')
+            held = len(commands)
+            obs.wait_for(lambda: len(commands) >= held + 50, 5, '50 commands while held')
+            assert max(speed(m) for m in commands[held:]) < 0.02
+        else:
+            obs.wait_for(lambda: speed(commands[-1]) > 0.1, 5, 'motion again once released')
 
 
 @pytest.mark.parametrize('tolerance', [0.0, 0.05])
@@ -275,28 +335,62 @@ def test_a_remaining_mismatch_warns_once_naming_topic_and_policy(nodes, observer
 
 
 def test_qos_overrides_set_a_topics_policies(nodes, observer, tmp_path):
-    """qos_overrides in a shared parameters file (the /** section) and on the command line."""
+    """
+    qos_overrides in a shared parameters file (the /** section) and on the command line, on
+    each of the four nodes: reliability, durability and depth, each where it is asked for and
+    nowhere else (a key of the shared section for another node's topic is left to that node).
+    """
     params = tmp_path / 'params.yaml'
     params.write_text(
         '/**:\n  ros__parameters:\n    qos_overrides:\n'
         '      /cmd_vel:\n        publisher:\n          reliability: best_effort\n'
         '          depth: 3\n'
-        '      /wrench:\n        publisher:\n          reliability: best_effort\n')
-    log = nodes.start('guidance', 'guidance_node', '--params-file', str(params), '-p',
-                      'qos_overrides./odom.subscription.reliability:=reliable')
-    log.wait_for('realtime guidance', 60)
+        '      /wrench:\n        publisher:\n          durability: volatile\n'
+        '      /odom:\n        publisher:\n          durability: volatile\n'
+        '      /obstacles/cloud:\n        publisher:\n          reliability: best_effort\n')
+    shared = ('--params-file', str(params))
+    logs = [nodes.start('guidance', 'guidance_node', *shared, '-p',
+                        'qos_overrides./odom.subscription.reliability:=reliable'),
+            nodes.start('controller', 'velocity_controller_node', *shared),
+            nodes.start('plant', 'plant_simulator_node', *shared, '-p', 'mode:=realtime',
+                        '-p', 'autostart:=false'),
+            nodes.start('obstacles', 'obstacle_publisher_node', *shared)]
+    for log in logs:
+        log.wait_for('[INFO]', 60)
     obs = observer
-    obs.wait_for(lambda: obs.node.get_publishers_info_by_topic('/cmd_vel'), 30,
-                 'the cmd_vel publisher')
-    (info,) = obs.node.get_publishers_info_by_topic('/cmd_vel')
-    assert info.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
-    assert info.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL    # not overridden
-    # each endpoint is discovered on its own: the publisher may be seen before the subscription
-    obs.wait_for(lambda: obs.node.get_subscriptions_info_by_topic('/odom'), 30,
-                 'the odom subscription')
-    (sub,) = obs.node.get_subscriptions_info_by_topic('/odom')
-    assert sub.qos_profile.reliability == ReliabilityPolicy.RELIABLE
-    # /wrench is not the guidance's: the shared section's key is for another node
+
+    def endpoint(kind, topic, node):
+        """The QoS of ``node``'s publisher or subscription on ``topic``, as discovery gives it."""
+        get = (obs.node.get_publishers_info_by_topic if kind == 'publisher'
+               else obs.node.get_subscriptions_info_by_topic)
+        # each endpoint is discovered on its own: wait for this one
+        obs.wait_for(lambda: any(i.node_name == node for i in get(topic)), 30,
+                     f"{node}'s {kind} on {topic}")
+        return next(i.qos_profile for i in get(topic) if i.node_name == node)
+
+    best, reliable = ReliabilityPolicy.BEST_EFFORT, ReliabilityPolicy.RELIABLE
+    volatile, latched = DurabilityPolicy.VOLATILE, DurabilityPolicy.TRANSIENT_LOCAL
+    cases = (('publisher', '/cmd_vel', 'guidance', best, latched),
+             ('publisher', '/target_vel', 'guidance', reliable, latched),     # not overridden
+             ('subscription', '/odom', 'guidance', reliable, volatile),
+             ('publisher', '/wrench', 'velocity_controller', reliable, volatile),
+             ('subscription', '/odom', 'velocity_controller', best, volatile),
+             ('publisher', '/odom', 'plant_simulator', reliable, volatile),
+             ('publisher', '/obstacles/cloud', 'obstacle_publisher', best, latched))
+    for kind, topic, node, reliability, durability in cases:
+        qos = endpoint(kind, topic, node)
+        assert (qos.reliability, qos.durability) == (reliability, durability), (kind, topic,
+                                                                                node)
+    # the depth is not in discovery: the node's own read-only parameter says what it took
+    from rcl_interfaces.srv import GetParameters
+    getter = obs.node.create_client(GetParameters, '/guidance/get_parameters')
+    obs.wait_for(getter.service_is_ready, 30, '/guidance/get_parameters')
+    names = ['qos_overrides./cmd_vel.publisher.depth',
+             'qos_overrides./target_vel.publisher.depth']
+    answer = getter.call_async(GetParameters.Request(names=names))
+    obs.wait_for(answer.done, 30, 'the depths')
+    depths = [v.integer_value for v in answer.result().values]
+    assert depths[0] == 3 and depths[1] != 3, depths
 
 
 def test_an_unknown_qos_override_in_a_nodes_own_section_is_refused():
