@@ -28,12 +28,11 @@ from avo_ismc.ros.orchestration.run_config import (CORE_BUDGET, fleet_load,
                                                    RunConfig)
 from avo_ismc.ros.wire import interface
 from avo_ismc.ros.wire.node_config import CONTROLLER, GUIDANCE, OBSTACLES, PLANT
-from ros_helpers import REPO, repo_env
+from ros_helpers import REPO, repo_env, require_root
 import rosbag2_v9
 
 SWAP_RADIUS_M = 4.0
 DT_NS = 10_000_000
-ROOT = os.geteuid() == 0
 
 
 # ----------------------------------------------------------------------------- faults
@@ -218,8 +217,8 @@ def test_without_root_the_host_layout_says_what_it_needs(monkeypatch):
         hosts.require_root()
 
 
-@pytest.mark.skipif(not ROOT, reason='network namespaces need root')
 def test_namespaces_of_a_dead_run_are_removed_and_those_of_a_live_one_kept():
+    require_root('network namespaces need root')
     dead = subprocess.Popen(['true'])
     dead.wait()
     gone = f'{hosts.PREFIX}-{dead.pid}-{hosts.GROUND}'
@@ -237,8 +236,7 @@ def test_namespaces_of_a_dead_run_are_removed_and_those_of_a_live_one_kept():
 # ----------------------------------------------------------------------------- a run
 @pytest.fixture(scope='module')
 def fault_run(module_runs, tmp_path_factory):
-    if not ROOT:
-        pytest.skip('the host layout needs root')
+    require_root('the host layout needs root')
     path = tmp_path_factory.mktemp('scenario') / 'antipodal_3.yaml'
     save_scenario(antipodal(3, SWAP_RADIUS_M), str(path))
     before = set(hosts.namespaces())
