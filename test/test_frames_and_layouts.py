@@ -16,6 +16,7 @@ from avo_ismc.core.method import METHOD_NAMES
 from avo_ismc.ros.wire import conversions, obstacle_cloud
 from avo_ismc.ros.wire.validation import (check_goal_pose, check_obstacle_cloud, check_odometry,
                                           Rejected)
+import tracker_clouds
 
 IDS = np.array([4, 9, 2])
 POS = np.array([[1.0, 2.0, 3.0], [-4.5, 0.25, 6.0], [7.0, -8.0, 0.5]])
@@ -95,25 +96,7 @@ def test_a_goal_pose_gives_its_position_in_the_world_frame():
 # ----------------------------------------------------------------------------- tracker clouds
 def _cloud(layout, point_step, bigendian=False, ids=IDS, radius=RADIUS, vel=VEL):
     """A PointCloud2 of POS with ``layout`` = [(name, offset, 'f4'|'f8'|'u2'|...)]."""
-    order = '>' if bigendian else '<'
-    dtype = np.dtype({'names': [n for n, _, _ in layout],
-                      'formats': [order + f for _, _, f in layout],
-                      'offsets': [o for _, o, _ in layout], 'itemsize': point_step})
-    points = np.zeros(len(POS), dtype)
-    values = {'x': POS[:, 0], 'y': POS[:, 1], 'z': POS[:, 2], 'vx': vel[:, 0],
-              'vy': vel[:, 1], 'vz': vel[:, 2], 'radius': radius, 'id': ids,
-              'intensity': np.full(len(POS), 7.0)}
-    for name in dtype.names:
-        points[name] = values[name]
-    kinds = {'i1': 1, 'u1': 2, 'i2': 3, 'u2': 4, 'i4': 5, 'u4': 6, 'f4': 7, 'f8': 8}
-    msg = PointCloud2()
-    msg.header.frame_id = 'world'
-    msg.height, msg.width = 1, len(POS)
-    msg.fields = [PointField(name=n, offset=o, datatype=kinds[f], count=1) for n, o, f in layout]
-    msg.is_bigendian, msg.point_step = bigendian, point_step
-    msg.row_step, msg.is_dense = point_step * len(POS), True
-    msg.data = points.tobytes()
-    return msg
+    return tracker_clouds.cloud(layout, point_step, POS, vel, ids, radius, bigendian)
 
 
 STANDARD = conversions.obstacle_cloud(0, IDS.astype(np.uint32), POS, VEL, RADIUS)
@@ -131,42 +114,27 @@ def _same(got, ids=IDS, pos=POS, vel=VEL, radius=RADIUS, rtol=0.0):
     np.testing.assert_allclose(g_radius, radius, rtol=rtol)
 
 
-LAYOUTS = {
-    'float32, reordered, padded': ([('id', 0, 'u2'), ('radius', 4, 'f4'), ('z', 8, 'f4'),
-                                    ('y', 12, 'f4'), ('x', 16, 'f4'), ('intensity', 20, 'f4'),
-                                    ('vz', 24, 'f4'), ('vy', 28, 'f4'), ('vx', 32, 'f4')], 48),
-    'float64 and int32 id, padded': ([('x', 0, 'f8'), ('y', 8, 'f8'), ('z', 16, 'f8'),
-                                      ('vx', 32, 'f8'), ('vy', 40, 'f8'), ('vz', 48, 'f8'),
-                                      ('radius', 56, 'f8'), ('id', 64, 'i4')], 72),
-    'mixed float32 and float64': ([('x', 0, 'f4'), ('y', 4, 'f4'), ('z', 8, 'f4'),
-                                   ('radius', 16, 'f8'), ('vx', 24, 'f8'), ('vy', 32, 'f8'),
-                                   ('vz', 40, 'f8'), ('id', 48, 'u1')], 52),
-}
-
-
 def test_the_standard_layout_reads_back_exactly():
     _same(_read(STANDARD))
 
 
-@pytest.mark.parametrize('name', sorted(LAYOUTS))
+@pytest.mark.parametrize('name', sorted(tracker_clouds.LAYOUTS))
 @pytest.mark.parametrize('bigendian', [False, True], ids=['little', 'big'])
 def test_tracker_layouts_read_as_the_standard_one(name, bigendian):
-    layout, step = LAYOUTS[name]
+    layout, step = tracker_clouds.LAYOUTS[name]
     # float32 holds these values exactly (multiples of 1/4), so the comparison is exact
     _same(_read(_cloud(layout, step, bigendian)))
 
 
 def test_a_cloud_without_radius_takes_the_default_or_is_rejected():
-    layout = [('x', 0, 'f4'), ('y', 4, 'f4'), ('z', 8, 'f4'), ('vx', 12, 'f4'),
-              ('vy', 16, 'f4'), ('vz', 20, 'f4'), ('id', 24, 'u4')]
-    msg = _cloud(layout, 28)
+    msg = _cloud(*tracker_clouds.NO_RADIUS)
     _same(_read(msg, default_radius=0.8), radius=np.full(3, 0.8))
     with pytest.raises(Rejected, match="no field 'radius'"):
         _read(msg)
 
 
 def test_a_cloud_without_velocities_or_ids_is_static_and_numbered_by_index():
-    msg = _cloud([('x', 0, 'f8'), ('y', 8, 'f8'), ('z', 16, 'f8'), ('radius', 24, 'f8')], 32)
+    msg = _cloud(*tracker_clouds.STATIC)
     _same(_read(msg), ids=[0, 1, 2], vel=np.zeros((3, 3)))
 
 
@@ -181,7 +149,7 @@ def test_a_partial_velocity_or_position_is_rejected_by_name():
 
 
 def test_tracker_clouds_go_through_the_same_checks():
-    layout, step = LAYOUTS['float32, reordered, padded']
+    layout, step = tracker_clouds.LAYOUTS['float32, reordered, padded']
     bad = _cloud(layout, step, radius=np.array([0.5, -1.0, 0.75]))
     with pytest.raises(Rejected, match=r'data\[1\].radius'):
         _read(bad)

@@ -13,6 +13,7 @@ import os
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry
+import numpy as np
 import pytest
 from rclpy.qos import (DurabilityPolicy, qos_profile_sensor_data, QoSProfile,
                        ReliabilityPolicy)
@@ -40,6 +41,10 @@ def _odometry(obs, yaw=0.0, v=(0.0, 0.0, 0.0), frame='world'):
     msg.pose.pose.orientation.w = math.cos(yaw / 2)
     msg.twist.twist.linear.x, msg.twist.twist.linear.y, msg.twist.twist.linear.z = v
     return msg
+
+
+def _ns(header):
+    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
 
 
 def _values(status):
@@ -90,6 +95,61 @@ def test_a_bare_guidance_is_fed_by_ordinary_publishers(nodes, observer, odom_qos
                  and statuses['guidance: deadlines'].level == DiagnosticStatus.WARN, 10,
                  'the deadlines status WARN')
     assert 'periods missed' in statuses['guidance: deadlines'].message
+
+
+def test_a_running_guidance_takes_every_tracker_layout(nodes, observer):
+    """
+    Clouds from a tracker, into a running guidance, in every layout the cloud reader accepts
+    (float32 or float64, fields reordered and padded, either byte order, any integer id or
+    none, no velocities, no radius with ``default_obstacle_radius_m``): each is decided on
+    with all its obstacles (a different count each, in the status), none is rejected, and they
+    are where the cloud says: in a row on the way to the target, so the target velocity turns
+    aside (a cloud misread, say in the wrong byte order, puts them near the origin, 5 m below
+    the vehicle, and the target velocity heads straight for the target).
+    """
+    import tracker_clouds
+    log = nodes.start('guidance', 'guidance_node', '-p', 'default_obstacle_radius_m:=0.8')
+    log.wait_for('realtime guidance', 60)
+    obs = observer
+    odom = obs.node.create_publisher(Odometry, '/odom', DEFAULT)
+    cloud = obs.node.create_publisher(PointCloud2, '/obstacles/cloud', SENSOR)
+    status, target = [], {}
+    obs.node.create_subscription(DiagnosticArray, '/guidance/status',
+                                 lambda m: status.append((_ns(m.header), m.status[0])), DEFAULT)
+    obs.node.create_subscription(TwistStamped, '/target_vel',
+                                 lambda m: target.__setitem__(_ns(m.header), m.twist.linear),
+                                 DEFAULT)
+    statuses = _statuses(obs)
+    cases = [(f'{name}, {"big" if big else "little"}-endian', layout, big)
+             for name, layout in sorted(tracker_clouds.LAYOUTS.items())
+             for big in (False, True)]
+    cases += [('no radius', tracker_clouds.NO_RADIUS, True),
+              ('no velocities, no ids', tracker_clouds.STATIC, False)]
+    current = {}
+
+    def publish():
+        if current:
+            msg = _stamped(current['msg'], obs)
+            cloud.publish(msg)
+    obs.every(0.02, lambda: odom.publish(_odometry(obs)))
+    obs.every(0.05, publish)
+    for n, (name, (layout, step), big) in enumerate(cases, start=2):
+        k = np.arange(n)
+        pos = np.stack([3.0 + k, np.zeros(n), np.full(n, 5.0)], axis=1)
+        vel = np.stack([np.zeros(n), np.full(n, -0.25), np.zeros(n)], axis=1)
+        current['msg'] = tracker_clouds.cloud(layout, step, pos, vel, 10 + k, np.full(n, 0.5),
+                                              big)
+        obs.wait_for(lambda n=n: status and _values(status[-1][1]).get('obstacles_input') ==
+                     str(n) and _values(status[-1][1])['stale_inputs'] == '', 30,
+                     f'a decision on the {n} obstacles of the {name} cloud')
+        # that decision's own target velocity (the same stamp; the topics come apart)
+        stamp = status[-1][0]
+        obs.wait_for(lambda s=stamp: s in target, 5, 'the decision\'s target_vel')
+        aside = math.hypot(target[stamp].y, target[stamp].z)
+        assert aside > 0.1, (name, target[stamp])
+    obs.wait_for(lambda: 'guidance: inputs' in statuses, 10, 'the inputs status')
+    assert _values(statuses['guidance: inputs'])['rejected_total'] == '0'
+    assert _values(status[-1][1])['rejected_messages'] == '0'
 
 
 def test_without_numba_the_guidance_says_so_once_and_numpy_flies(nodes, observer, tmp_path):

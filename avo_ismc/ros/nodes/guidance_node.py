@@ -362,6 +362,7 @@ class GuidanceNode(AvoNode):
             self.deadlines.output(self.get_clock().now().nanoseconds, odom_ns, not stale)
             self._timer.reset()
         extra = {'rejected_messages': self.guard.total, 'stale_inputs': ','.join(stale),
+                 'obstacles_input': str(len(obstacles.radius)),
                  **(realtime or {}), **(self.deadlines.values() if self.deadlines else {}),
                  **self._target_values(), 'hold': str(self.hold).lower()}
         v_max = self.commander.params.v_max_mps
