@@ -661,3 +661,171 @@ def test_realtime_plant_failsafe_once_the_wrench_goes_stale(observer, nodes, los
     assert t[-1] - t[0] > 1.0
     assert np.polyfit(t[after], vz[after], 1)[0] == pytest.approx(slope_after, abs=0.1)
     assert node.poll() is None
+
+
+def _bad_message(type_name):
+    """Return ``(message, why)``: a message of ``type_name`` that every check of it refuses."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import (AccelStamped, PoseStamped, TwistStamped, WrenchStamped)
+    from nav_msgs.msg import Odometry
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import MultiDOFJointState, PointCloud2
+    from visualization_msgs.msg import MarkerArray
+    nan = math.nan
+    if type_name == 'nav_msgs/msg/Odometry':
+        msg = Odometry()
+        msg.header.frame_id, msg.pose.pose.position.x = 'world', nan
+        return msg, 'a NaN position'
+    if type_name in ('geometry_msgs/msg/TwistStamped', 'geometry_msgs/msg/AccelStamped',
+                     'geometry_msgs/msg/WrenchStamped', 'geometry_msgs/msg/PoseStamped'):
+        cls = {'TwistStamped': TwistStamped, 'AccelStamped': AccelStamped,
+               'WrenchStamped': WrenchStamped, 'PoseStamped': PoseStamped}[
+                   type_name.rsplit('/', 1)[1]]
+        msg = cls()
+        msg.header.frame_id = 'world'
+        part = {'TwistStamped': lambda m: m.twist.linear, 'AccelStamped': lambda m: m.accel.linear,
+                'WrenchStamped': lambda m: m.wrench.force,
+                'PoseStamped': lambda m: m.pose.position}[cls.__name__](msg)
+        part.x = nan
+        return msg, 'a NaN vector'
+    if type_name == 'sensor_msgs/msg/PointCloud2':
+        msg = PointCloud2()                 # points, but no fields to read them by
+        msg.header.frame_id = 'world'
+        msg.height, msg.width, msg.point_step, msg.row_step = 1, 2, 8, 16
+        msg.data = bytes(16)
+        return msg, 'points without fields'
+    if type_name == 'sensor_msgs/msg/MultiDOFJointState':
+        msg = MultiDOFJointState()
+        msg.header.frame_id, msg.joint_names = 'world', ['obs_00']   # no transform for it
+        return msg, 'a name without a transform'
+    if type_name == 'visualization_msgs/msg/MarkerArray':
+        return MarkerArray(), 'no marker'
+    if type_name == 'rosgraph_msgs/msg/Clock':
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = 3, 1_500_000_001
+        return msg, 'nanoseconds beyond a second'
+    if type_name == 'diagnostic_msgs/msg/DiagnosticArray':
+        return DiagnosticArray(), 'no status'
+    raise AssertionError(f'no bad message for {type_name}: a new input type needs one')
+
+
+@pytest.mark.slow
+def test_every_subscription_of_every_node_refuses_a_bad_message_and_names_a_wrong_type(
+        observer, nodes, domain, tmp_path):
+    """
+    Every node, in every input mode, idle: the plant (alone, and a fleet's, on the stepper's
+    /clock), the obstacle publisher (realtime with start_with_plant, and lockstep), the guidance (cloud in a fleet with peers, states,
+    odometry), the controller and the lockstep stepper. Their subscriptions are taken from the
+    graph, so none is left out: each gets a message of its type that its check refuses, and a
+    publisher of another type (std_msgs/String) on the same topic. Each node counts the
+    rejection under that topic and the other type's publisher on /diagnostics, and keeps
+    running (the fixture checks that each exits 0 at the end).
+    """
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+    from avo_ismc.core.generators import antipodal
+    from avo_ismc.core.scenario import save_scenario
+    from avo_ismc.ros.nodes.common import message_class
+    from ros_helpers import Observer
+    fleet = tmp_path / 'swap3.yaml'
+    save_scenario(antipodal(3, 4.0), str(fleet))
+    started = {             # (process, node name, namespace, arguments)
+        'plant': ('plant_simulator_node', '/', ('-p', 'mode:=lockstep', '-p', 'autostart:=false',
+                                                '-p', 'recorder_window_steps:=20')),
+        'plant_fleet': ('plant_simulator_node', '/v01', ('-p', 'mode:=lockstep', '-p',
+                                                         'fleet_member:=true', '-p',
+                                                         'autostart:=false')),
+        'obstacles': ('obstacle_publisher_node', '/', ('-p', 'start_with_plant:=true')),
+        'obstacles_lockstep': ('obstacle_publisher_node', '/ls', ('-p', 'mode:=lockstep')),
+        'guidance_fleet': ('guidance_node', '/v00', ('-p', f'fleet_file:={fleet}')),
+        'guidance_states': ('guidance_node', '/gs', ('-p', 'obstacle_input:=states')),
+        'guidance_odometry': ('guidance_node', '/go', ('-p', 'obstacle_input:=odometry')),
+        'controller': ('velocity_controller_node', '/', ()),
+        'stepper': ('lockstep_stepper', '/', ('-p', f'scenario_file:={fleet}', '-p',
+                                              'autostart:=false')),
+    }
+    names = {'plant_simulator_node': 'plant_simulator',
+             'obstacle_publisher_node': 'obstacle_publisher', 'guidance_node': 'guidance',
+             'velocity_controller_node': 'velocity_controller',
+             'lockstep_stepper': 'lockstep_stepper'}
+    for key, (module, ns, args) in started.items():
+        module = 'lockstep_stepper_node' if module == 'lockstep_stepper' else module
+        nodes.start(key, module, '-r', f'__ns:={ns}', *args)
+    obs = observer
+    latest = {}
+
+    def on_diagnostics(msg):
+        for status in msg.status:
+            latest[(status.hardware_id, status.name)] = status
+    obs.node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 100)
+    # each node's subscriptions, as the graph gives them (rclpy's own left aside); discovery
+    # brings them in one by one: until the inputs this must cover are all there, and then a
+    # second more
+    subscriptions = {}
+
+    def graph():
+        for key, (module, ns, _args) in started.items():
+            subscriptions[key] = {
+                topic: types[0] for topic, types in
+                obs.node.get_subscriber_names_and_types_by_node(names[module], ns)
+                if topic != '/parameter_events'}
+        return {t: ty for subs in subscriptions.values() for t, ty in subs.items()}
+    covered = {'/v00/odom', '/v00/goal_pose', '/v01/peer_state', '/v02/peer_state',
+               '/gs/obstacles/states', '/gs/obstacles/markers', '/go/obstacles/odom',
+               '/plant/status', '/clock', '/wrench', '/cmd_vel', '/cmd_accel',
+               '/recorder/progress', '/v01/odom', '/v00/obstacles/cloud', '/v01/wrench'}
+
+    def complete():
+        try:
+            return covered <= set(graph())
+        except Exception:              # a node not discovered yet
+            return False
+    try:
+        obs.wait_for(complete, 60, 'the subscriptions to cover in the graph')
+    except AssertionError:
+        raise AssertionError(f'missing {sorted(covered - set(graph()))}; the graph: '
+                             f'{subscriptions}') from None
+    obs.spin(1.0)
+    every = graph()
+    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    pubs = {t: obs.node.create_publisher(message_class(ty), t, qos) for t, ty in every.items()}
+    bad = {t: _bad_message(ty) for t, ty in every.items()}
+    # another program, another participant: a publisher of another type on every input topic
+    other = Observer(domain, name='wrong_types')
+    try:
+        wrong = {t: other.node.create_publisher(String, t, qos) for t in every}
+
+        def resolved(ns, topic):
+            return topic if topic.startswith('/') else f'{ns.rstrip("/")}/{topic}'
+
+        def counted(key):
+            module, ns, _args = started[key]
+            status = latest.get((ns, f'{names[module]}: inputs'))
+            if status is None:
+                return set(), set()
+            values = {kv.key: kv.value for kv in status.values}
+            rejected = {resolved(ns, k.split(' ')[1]) for k in values
+                        if k.startswith('rejected ') and not k.startswith('rejected_')}
+            other_type = {k.split(' ')[1] for k in values
+                          if k.startswith('incompatible_type ')}
+            return rejected, other_type
+
+        def done():
+            for t, pub in pubs.items():      # again, for a reader that matched late
+                pub.publish(bad[t][0])
+            for t, pub in wrong.items():
+                pub.publish(String(data='not this topic\'s type'))
+            return all(counted(k) == (set(subs), set(subs)) for k, subs in subscriptions.items())
+        deadline = Deadline(60)
+        while not done() and not deadline.passed():
+            obs.spin(0.5)
+            other.spin(0.05)
+        missing = {k: (sorted(set(subs) - counted(k)[0]), sorted(set(subs) - counted(k)[1]))
+                   for k, subs in subscriptions.items() if counted(k) != (set(subs), set(subs))}
+        assert not missing, f'(not rejected, other type not named) per node: {missing}'
+    finally:
+        other.close()
+    dead = [key for key in started if nodes.procs[key].poll() is not None]
+    assert not dead, f'nodes died: {dead}'
