@@ -714,8 +714,9 @@ def test_every_subscription_of_every_node_refuses_a_bad_message_and_names_a_wron
         observer, nodes, domain, tmp_path):
     """
     Every node, in every input mode, idle: the plant (alone, and a fleet's, on the stepper's
-    /clock), the obstacle publisher (realtime with start_with_plant, and lockstep), the guidance (cloud in a fleet with peers, states,
-    odometry), the controller and the lockstep stepper. Their subscriptions are taken from the
+    /clock), the obstacle publisher (realtime with start_with_plant, and lockstep), the
+    guidance (cloud in a fleet with peers, states, odometry), the controller and the lockstep
+    stepper. Their subscriptions are taken from the
     graph, so none is left out: each gets a message of its type that its check refuses, and a
     publisher of another type (std_msgs/String) on the same topic. Each node counts the
     rejection under that topic and the other type's publisher on /diagnostics, and keeps
