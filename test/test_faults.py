@@ -209,12 +209,13 @@ def test_stale_obstacles_stop_the_guidance_and_a_dead_guidance_makes_the_control
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import TwistStamped
     from nav_msgs.msg import Odometry
-    from avo_ismc.ros.nodes.common import qos_profile
+    from rclpy.qos import qos_profile_sensor_data, QoSProfile
     obs = observer
-    obs.listen('odom', Odometry, qos_profile('state'))
-    obs.listen('cmd_vel', TwistStamped, qos_profile('command'))
-    obs.listen('guidance/status', DiagnosticArray, qos_profile('status'))
-    obs.listen('controller/status', DiagnosticArray, qos_profile('status'))
+    # foreign clients: rclpy's defaults and sensor data, not the package's profiles
+    obs.listen('odom', Odometry, qos_profile_sensor_data)
+    obs.listen('cmd_vel', TwistStamped, QoSProfile(depth=100))
+    obs.listen('guidance/status', DiagnosticArray, QoSProfile(depth=100))
+    obs.listen('controller/status', DiagnosticArray, QoSProfile(depth=100))
     procs = _realtime_nodes(nodes)
     # flying towards the target, on fresh inputs (the observer takes each topic in its
     # own order, so both are waited for, not read off at one moment)

@@ -7,9 +7,11 @@ message and values).
 The times are ``time.monotonic()``, which is the same clock in every process, so a test can line
 them up with the moments it stopped a node.
 
-With ``--start`` (a lockstep plant with ``autostart: false``) it waits until every topic it
-watches has a publisher, then starts step 0 through the plant's ``~/start`` service, so that
-nothing is published before it listens (the status topics are volatile). It prints
+Its subscriptions are a foreign client's: rclpy's QoS defaults (reliable, volatile), never the
+package's profiles. With ``--start`` (a lockstep plant with ``autostart: false``) it waits until
+every topic it watches has a publisher, and a second more for the publishers to match it, then
+starts step 0 through the plant's ``~/start`` service, so that nothing is published before it
+listens. It prints
 ``{"started": true}`` then, or exits 1 if that does not happen within 60 s.
 
 With ``--until-finished`` it ends once the plant has said on ``plant/status`` that the run is
@@ -23,8 +25,8 @@ import time
 
 import rclpy
 from rclpy.node import Node
+from rclpy.qos import QoSProfile
 
-from avo_ismc.ros.nodes.common import qos_profile
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
@@ -44,7 +46,9 @@ def main():
     def speed(v):
         return math.sqrt(v.x * v.x + v.y * v.y + v.z * v.z)
 
-    qos = qos_profile('status')
+    # a foreign client's QoS: rclpy's defaults (reliable, volatile), deep enough for a
+    # lockstep run's bursts; not the package's own profiles
+    qos = QoSProfile(depth=1000)
     node.create_subscription(TwistStamped, 'cmd_vel',
                              lambda m: emit('cmd_vel', speed=speed(m.twist.linear)), qos)
     node.create_subscription(Odometry, 'odom',
@@ -60,8 +64,7 @@ def main():
         def on_plant(m):
             finished[0] = finished[0] or any(kv.key == 'finished' and kv.value == 'true'
                                              for kv in m.status[0].values)
-        node.create_subscription(DiagnosticArray, 'plant/status', on_plant,
-                                 qos_profile('scene'))
+        node.create_subscription(DiagnosticArray, 'plant/status', on_plant, qos)
     if '--start' in sys.argv[2:] and not _start_when_matched(node):
         print(json.dumps({'started': False}), flush=True)
         node.destroy_node()
@@ -87,6 +90,11 @@ def _start_when_matched(node, timeout_s=60.0):
     while time.monotonic() < deadline:
         rclpy.spin_once(node, timeout_sec=0.05)
         if all(s.get_publisher_count() > 0 for s in subscriptions) and client.service_is_ready():
+            # a reader sees a writer before that writer has matched the reader, and a volatile
+            # reader gets nothing sent before the match: a second for both sides
+            settle = time.monotonic() + 1.0
+            while time.monotonic() < settle:
+                rclpy.spin_once(node, timeout_sec=0.05)
             future = client.call_async(Trigger.Request())
             while not future.done() and time.monotonic() < deadline:
                 rclpy.spin_once(node, timeout_sec=0.05)
