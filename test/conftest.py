@@ -9,6 +9,7 @@ orchestrated run still going is killed, and any process it left behind fails the
 import contextlib
 import fcntl
 import io
+import json
 import os
 import signal
 import subprocess
@@ -208,6 +209,48 @@ def orchestrate(tmp_path):
 def module_runs(tmp_path_factory):
     """Give the same factory to a module's fixtures (one run shared by its tests)."""
     yield from _runs_under(tmp_path_factory.mktemp('runs'))
+
+
+class _Finished:
+    """A run another worker made: its exit code, output and bag, as :class:`Orchestrated`."""
+
+    def __init__(self, record):
+        self.code, self.stdout, self.stderr = record['code'], record['stdout'], record['stderr']
+
+    bag = Orchestrated.bag
+
+
+@pytest.fixture(scope='session')
+def paper_runs(tmp_path_factory, worker_id):
+    """
+    Give ``run(method)``: the paper's lockstep run of ``method``, made once for the session.
+
+    Several modules read the same run (a bag is only read); under pytest-xdist the workers
+    share it through a directory beside their own and a file lock: the first to ask makes it,
+    the others wait for it and read its record.
+    """
+    base = tmp_path_factory.getbasetemp()
+    root = (base.parent if worker_id != 'master' else base) / 'paper_runs'
+    root.mkdir(exist_ok=True)
+    runs = Runs(root / worker_id)
+
+    def run(method):
+        record = root / f'{method}.json'
+        with open(root / f'{method}.lock', 'a') as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            try:
+                if not record.exists():
+                    done = runs.run(method=method)
+                    record.write_text(json.dumps({'code': done.code, 'stdout': done.stdout,
+                                                  'stderr': done.stderr}))
+                return _Finished(json.loads(record.read_text()))
+            finally:
+                fcntl.flock(lock, fcntl.LOCK_UN)
+    try:
+        yield run
+    finally:
+        orphans = runs.close()
+    assert not orphans, f'processes left behind: {orphans}'
 
 
 @pytest.fixture(scope='session')

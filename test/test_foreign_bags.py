@@ -36,9 +36,9 @@ TARGET_METRICS = ('reached', 'time_to_target_s', 'final_distance_to_target_m')
 
 
 @pytest.fixture(scope='module')
-def paper(module_runs, tmp_path_factory):
+def paper(paper_runs, tmp_path_factory):
     """The paper's lockstep run: its bag, and its own analysis."""
-    run = module_runs.run()
+    run = paper_runs('ismc')
     assert run.code == 0, run.stdout + run.stderr
     out = tmp_path_factory.mktemp('own')
     _proc, metrics = analyze(run.bag, out)

@@ -40,9 +40,9 @@ TOPICS = ['/odom', '/obstacles/cloud', '/obstacles/names', '/obstacles/states', 
 
 
 @pytest.fixture(scope='module', params=['ismc', 'avo'])
-def lockstep_run(request, module_runs):
+def lockstep_run(request, paper_runs):
     method = request.param
-    run = module_runs.run(method=method)
+    run = paper_runs(method)
     assert run.code == 0, run.stdout + run.stderr
     return method, run.bag, run.stdout, run_reference(load_scenario(), method)
 
