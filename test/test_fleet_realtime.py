@@ -340,3 +340,38 @@ def test_every_process_of_a_host_run_drops_a_udp_send_that_would_block():
     assert participant.find('.//d:useBuiltinTransports', ns).text == 'false'
     assert participant.find('.//d:userTransports/d:transport_id', ns).text == \
         transport.find('d:transport_id', ns).text
+
+
+@pytest.mark.slow
+@pytest.mark.realtime
+def test_a_stopped_vehicle_process_in_the_vehicle_layout_flies_on_after_it_continues(
+        orchestrate, tmp_path, bag_messages):
+    """
+    ``--fault stop`` without network hosts (no root needed): v02's process is stopped for
+    0.5 s at 3 s and continued. Its peers avoid it as a stale peer meanwhile and name it;
+    every vehicle arrives, no pair touches, and the fault is in the bag.
+    """
+    path = tmp_path / 'antipodal_3.yaml'
+    save_scenario(antipodal(3, SWAP_RADIUS_M), str(path))
+    run = orchestrate.run('--scenario', str(path), '--realtime', '--processes', 'vehicle',
+                          '--time-limit', '40', '--fault', 'stop:v02@3+0.5', timeout=300)
+    assert run.code == 0, run.stdout + run.stderr
+    for text in ('v02: stopped (SIGSTOP)', 'v02: continued (SIGCONT)'):
+        assert text in run.stdout, run.stdout
+    rec = read_run(run.bag)
+    gaps = np.linalg.norm(rec.r[:, :, None] - rec.r[:, None, :], axis=-1)
+    pairs = np.triu_indices(3, 1)
+    clearance = gaps[:, pairs[0], pairs[1]] - (rec.radius[pairs[0]] + rec.radius[pairs[1]])
+    assert clearance.min() > 0, clearance.min()
+    target = np.array([v.target_position_m for v in rec.scenario.vehicles])
+    arrived = (np.linalg.norm(rec.r - target[None], axis=-1)
+               <= rec.scenario.params.simulation.target_tolerance_m).any(axis=0)
+    assert arrived.all(), arrived
+    events = [text for _t, text in rec.recording.faults['events']]
+    assert events == ['v02: stopped (SIGSTOP)', 'v02: continued (SIGCONT)'], events
+    # while v02 was stopped its peers heard nothing from it: stale, named in their status
+    by_topic = bag_messages(run.bag, ['/v00/guidance/status', '/v01/guidance/status'])
+    for vid in ('v00', 'v01'):
+        stale = [{kv.key: kv.value for kv in m.status[0].values}.get('peers_stale', '')
+                 for _, m in by_topic[f'/{vid}/guidance/status']]
+        assert any('v02' in s for s in stale), vid
