@@ -23,6 +23,12 @@ from ros_helpers import (IsolatedDomain, LineReader, Observer, processes_mention
 
 from avo_ismc.bag.reader import read_run
 
+# Every DDS participant of the tests stays on this host: the observers made in this process,
+# and every child that inherits its environment (a test that builds network namespaces gives
+# its processes their own range, hosts.environment()). Without it rclpy's default range is the
+# subnet, and discovery would multicast beyond loopback.
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+
 
 @contextlib.contextmanager
 def _alone_or_together(config, alone):
