@@ -831,3 +831,44 @@ def test_every_subscription_of_every_node_refuses_a_bad_message_and_names_a_wron
         other.close()
     dead = [key for key in started if nodes.procs[key].poll() is not None]
     assert not dead, f'nodes died: {dead}'
+
+
+@pytest.mark.slow
+def test_hold_in_lockstep_brings_vbar_to_rest_and_release_flies_on(orchestrate):
+    """
+    ``~/hold`` during the paper's lockstep run, from a client of ours it is not: the held
+    steps are safe stops whose vbar comes to rest (under 0.02 m/s) and stays there; once
+    released the vehicle flies on and reaches the target.
+    """
+    import types
+    from std_srvs.srv import SetBool
+    from ros_helpers import Observer
+    run = orchestrate.start()
+    first = run.proc.stdout.readline()             # run: ..., ROS_DOMAIN_ID=<n>
+    domain_id = first.strip().rsplit('ROS_DOMAIN_ID=', 1)[-1]
+    assert domain_id.isdigit(), first
+    obs = Observer(types.SimpleNamespace(domain_id=int(domain_id)), name='pilot')
+    try:
+        client = obs.node.create_client(SetBool, '/guidance/hold')
+        obs.wait_for(client.service_is_ready, 60, 'the ~/hold service')
+        wait_until_recording(run.out_dir, run.proc, Deadline(120))
+        for hold, seconds in ((True, 4.0), (False, 0.0)):
+            future = client.call_async(SetBool.Request(data=hold))
+            obs.wait_for(future.done, 15, f'the answer to hold {hold}')
+            assert future.result().success
+            obs.spin(seconds)
+    finally:
+        obs.close()
+    run.wait(timeout=300)
+    assert run.code == 0 and 'reached target        : yes' in run.stdout, run.stdout + run.stderr
+    msgs = read_bag(run.bag, ['/guidance/status', '/cmd_vel'])
+    held = sorted(t for t, m in msgs['/guidance/status']
+                  if m.status[0].message == 'safe stop: hold (~/hold)')
+    speed = {t: float(np.linalg.norm(_vec(m.twist.linear))) for t, m in msgs['/cmd_vel']}
+    assert len(held) > 150, len(held)           # 4 s of wall time, at least 1.5 s of steps
+    # contiguous steps, vbar at rest from 1 s into the hold (5 time constants) to its end
+    assert np.all(np.diff(held) == STEP_NS)
+    settled = [t for t in held if t >= held[0] + 1_000_000_000]
+    assert settled and max(speed[t] for t in settled) < 0.02
+    after = [speed[t] for t in speed if t > held[-1]]
+    assert max(after) > 0.1
