@@ -152,6 +152,31 @@ def test_a_running_guidance_takes_every_tracker_layout(nodes, observer):
     assert _values(status[-1][1])['rejected_messages'] == '0'
 
 
+def test_a_guidance_with_no_admissible_velocity_falls_back_and_says_so(nodes, observer):
+    """
+    An obstacle a tracker reports overlapping the vehicle (0.3 m away, radii 0.5 + 0.5): no
+    velocity is admissible, the decision falls back to the least penetration, and both the
+    decision's status and ``guidance: decision`` say so (WARN), not a safe stop (ERROR).
+    """
+    log = nodes.start('guidance', 'guidance_node')
+    log.wait_for('realtime guidance', 60)
+    obs = observer
+    odom = obs.node.create_publisher(Odometry, '/odom', DEFAULT)
+    cloud = obs.node.create_publisher(PointCloud2, '/obstacles/cloud', SENSOR)
+    statuses = _statuses(obs)
+    from avo_ismc.ros.wire import conversions
+    overlapping = conversions.obstacle_cloud(0, np.array([7]), np.array([[0.3, 0.0, 5.0]]),
+                                             np.zeros((1, 3)), np.array([0.5]))
+    obs.every(0.02, lambda: odom.publish(_odometry(obs)))
+    obs.every(0.05, lambda: cloud.publish(_stamped(overlapping, obs)))
+    obs.wait_for(lambda: 'guidance: decision' in statuses
+                 and statuses['guidance: decision'].level == DiagnosticStatus.WARN, 30,
+                 'the decision status WARN')
+    assert 'no admissible velocity in' in statuses['guidance: decision'].message
+    assert int(_values(statuses['guidance: decision'])['fallbacks']) > 0
+    log.wait_for('least-penetration fallback', 5)
+
+
 def test_without_numba_the_guidance_says_so_once_and_numpy_flies(nodes, observer, tmp_path):
     """A machine where numba cannot load: one warning, the reason, and the same service."""
     shadow = tmp_path / 'shadow'
