@@ -27,7 +27,7 @@ from avo_ismc.core.timebase import due_phased_in_lockstep
 from avo_ismc.ros.orchestration.run_config import write_default_params
 from avo_ismc.ros.wire import obstacle_cloud
 from ros_helpers import (analyze, config_errors, Deadline, messages_in_complete_chunks,
-                         node_pids, Observer, read_bag, REPO, wait_until_recording)
+                         node_pids, Observer, read_bag, REPO, repo_env, wait_until_recording)
 import rosbag2_v9
 
 NODE_PARAMS = os.path.join(REPO, 'config', 'node_params.yaml')
@@ -360,6 +360,56 @@ def test_orchestrator_takes_domain_0_and_the_subnet_range():
     assert config.domain_id == 0 and config.discovery_range == 'subnet'
     assert config_from_args(build_parser().parse_args(
         ['--method', 'avo'])).discovery_range == 'localhost'
+
+
+def test_a_run_on_domain_0_with_subnet_discovery_gives_its_children_both(tmp_path):
+    """
+    ``--domain-id 0 --discovery-range subnet`` end to end. Subnet discovery multicasts on every
+    interface, so the run is made in a network namespace of its own with only its loopback
+    (multicast on, a route for 224.0.0.0/4): nothing leaves it. Every node process gets
+    ROS_DOMAIN_ID=0 and ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET, and the run completes.
+    """
+    from ros_helpers import require_root
+    require_root('a network namespace needs root')
+    name = f'avo_ismc_d0_{os.getpid()}'
+    subprocess.run(['ip', 'netns', 'add', name], check=True)
+    try:
+        for args in (('link', 'set', 'lo', 'up'), ('link', 'set', 'lo', 'multicast', 'on'),
+                     ('route', 'add', '224.0.0.0/4', 'dev', 'lo')):
+            subprocess.run(['ip', '-n', name, *args], check=True)
+        out = tmp_path / 'd0'
+        out.mkdir()
+        proc = subprocess.Popen(
+            ['ip', 'netns', 'exec', name, sys.executable, '-m',
+             'avo_ismc.ros.orchestration.orchestrator', '--method', 'ismc', '--output',
+             str(out), '--domain-id', '0', '--discovery-range', 'subnet', '--time-limit', '2'],
+            env=repo_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        environments = {}
+        deadline = Deadline(120)
+        while proc.poll() is None and len(environments) < 4 and not deadline.passed():
+            for module, pid in node_pids(out).items():
+                if module not in environments:
+                    try:
+                        raw = pathlib.Path(f'/proc/{pid}/environ').read_bytes()
+                    except OSError:
+                        continue
+                    environments[module] = dict(item.split('=', 1) for item in
+                                                raw.decode().split('\0') if '=' in item)
+            time.sleep(0.05)
+        stdout, stderr = proc.communicate(timeout=deadline.left() + 30)
+    finally:
+        if 'proc' in locals() and proc.poll() is None:
+            proc.kill()                 # its nodes die with it
+            proc.communicate(timeout=30)
+        subprocess.run(['ip', 'netns', 'del', name], capture_output=True)
+    assert not node_pids(out), 'node processes left behind'
+    assert proc.returncode == 0, stdout + stderr
+    assert 'ROS_DOMAIN_ID=0' in stdout.splitlines()[0], stdout
+    assert sorted(environments) == ['guidance_node', 'obstacle_publisher_node',
+                                    'plant_simulator_node', 'velocity_controller_node']
+    for module, env in environments.items():
+        assert (env.get('ROS_DOMAIN_ID'), env.get('ROS_AUTOMATIC_DISCOVERY_RANGE')) == (
+            '0', 'SUBNET'), module
 
 
 def test_a_domain_that_another_run_holds_is_refused():
