@@ -40,7 +40,8 @@ import math
 
 import numpy as np
 
-from avo_ismc.ros.wire.validation import (POSITION_LIMIT_M, Rejected, VELOCITY_LIMIT_MPS)
+from avo_ismc.ros.wire.validation import (_bounded, _finite, POSITION_LIMIT_M,
+                                          QUATERNION_TOLERANCE, Rejected, VELOCITY_LIMIT_MPS)
 
 # px4_msgs/VehicleOdometry's enums
 POSE_FRAME_UNKNOWN, POSE_FRAME_NED, POSE_FRAME_FRD = 0, 1, 2
@@ -100,13 +101,6 @@ def yaw_of(q_wxyz):
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
-def _finite3(name, values):
-    vec = np.asarray(values, dtype=float).reshape(3)
-    if not np.all(np.isfinite(vec)):
-        raise Rejected('non-finite', name, 'not finite (NaN or Inf: PX4 does not know it)')
-    return vec
-
-
 def odometry(pose_frame, position, q_wxyz, velocity_frame, velocity, locked_frame=None):
     """
     Return ``(r_world, q_xyzw, v_child)`` of a VehicleOdometry, or raise Rejected.
@@ -141,15 +135,14 @@ def odometry(pose_frame, position, q_wxyz, velocity_frame, velocity, locked_fram
                        f'pose frame {POSE_FRAMES[pose_frame]}, after the first odometry came '
                        f'in {POSE_FRAMES[locked_frame]}: the world frame would jump')
     world = WORLD_OF[pose_frame]
-    r = world @ _finite3('position', position)
-    if float(np.linalg.norm(r)) > POSITION_LIMIT_M:
-        raise Rejected('absurd magnitude', 'position', f'beyond {POSITION_LIMIT_M:.0e} m')
-    v = _finite3('velocity', velocity)
+    r = _bounded('position', world @ _finite('position', position).reshape(3),
+                 POSITION_LIMIT_M, 'm')
+    v = _finite('velocity', velocity).reshape(3)
     q = np.asarray(q_wxyz, dtype=float).reshape(4)
     attitude = bool(np.all(np.isfinite(q)))
     if attitude:
         norm = float(np.linalg.norm(q))
-        if abs(norm - 1.0) > 0.01:
+        if abs(norm - 1.0) > QUATERNION_TOLERANCE:
             raise Rejected('malformed', 'q', f'not a unit quaternion (norm {norm:.4g})')
         r_pose_frd = matrix_of(q / norm)
         r_world_flu = world @ r_pose_frd @ FRD_FLU
@@ -166,8 +159,7 @@ def odometry(pose_frame, position, q_wxyz, velocity_frame, velocity, locked_fram
         raise Rejected('wrong frame', 'velocity_frame',
                        f'velocity frame {velocity_frame} beside pose frame '
                        f'{POSE_FRAMES[pose_frame]}: neither the pose frame, nor the body frame')
-    if float(np.linalg.norm(v_world)) > VELOCITY_LIMIT_MPS:
-        raise Rejected('absurd magnitude', 'velocity', f'beyond {VELOCITY_LIMIT_MPS:.0e} m/s')
+    _bounded('velocity', v_world, VELOCITY_LIMIT_MPS, 'm/s')
     if not attitude:            # the child frame's axes are the world frame's
         return r, np.array([0.0, 0.0, 0.0, 1.0]), v_world
     return r, quaternion_of(r_world_flu), r_world_flu.T @ v_world
