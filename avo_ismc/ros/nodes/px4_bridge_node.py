@@ -117,10 +117,15 @@ class Px4BridgeNode(AvoNode):
             event_callbacks=self.guard.qos_events.publisher(self.names[key]))
             for key, _b, direction, cls in PX4_TOPICS if direction == 'in'}
         self.odom_pub = self.publisher('odom')
-        for key, handler in (('odometry', self._on_odometry), ('status', self._on_status),
-                             ('timesync', self._on_timesync), ('ack', self._on_ack)):
-            cls = dict((k, c) for k, _b, _d, c in PX4_TOPICS)[key]
-            self._px4_subscription(key, cls, handler)
+        # the odometry through the input guard, as every node's inputs: checked, in order,
+        # counted when refused; the state messages as they come
+        callbacks = {'odometry': self.guard.callback(self.names['odometry'],
+                                                     self._check_odometry, self._on_odometry),
+                     'status': self._on_status, 'timesync': self._on_timesync,
+                     'ack': self._on_ack}
+        for key, _base, direction, cls in PX4_TOPICS:
+            if direction == 'out':
+                self._px4_subscription(key, cls, callbacks[key])
         world = self.world
         self.subscribe('cmd_vel', lambda m: check_twist_stamped(m, world),
                        lambda t, v: self._on_command('cmd_vel', t, v))
@@ -134,26 +139,21 @@ class Px4BridgeNode(AvoNode):
             f'{self.names["setpoint"]}, {self.names["mode"]} at {node.offboard_rate_hz:g} Hz; '
             f'stamps by {node.stamp_source}; offboard and arming on ~/offboard and ~/arm')
 
-    def _px4_subscription(self, key, cls, handler):
+    def _px4_subscription(self, key, cls, callback):
         name = self.names[key]
         sub = self.create_subscription(
-            self.msgs[cls], name, lambda msg: self._guarded(name, handler, msg), sensor_qos(),
+            self.msgs[cls], name, callback, sensor_qos(),
             qos_overriding_options=overriding_options(),
             event_callbacks=self.guard.qos_events.subscription(name))
         if key in ('odometry', 'status'):       # what the bridge cannot work without
             self.guard.required.append((self.resolve_topic_name(name), sub))
 
-    def _guarded(self, topic, handler, msg):
-        try:
-            handler(msg)
-        except Rejected as exc:
-            self.guard.reject(topic, exc)
-
     def _now_ns(self):
         return self.get_clock().now().nanoseconds
 
     # ---------------------------------------------------------------- PX4 to the guidance
-    def _on_odometry(self, msg):
+    def _check_odometry(self, msg):
+        """Return ``(t_ns, pose frame, r, q, v, heading)`` of a VehicleOdometry, or refuse it."""
         self.clock_offset.observe(self._now_ns(), msg.timestamp)
         if not self.clock_offset.known:
             raise Rejected('malformed', 'timestamp', 'no timesync_status yet: the stamp '
@@ -161,15 +161,15 @@ class Px4BridgeNode(AvoNode):
         r, q, v = px4.odometry(msg.pose_frame, msg.position, msg.q, msg.velocity_frame,
                                msg.velocity, self.pose_frame)
         t_ns = self.clock_offset.to_node_ns(msg.timestamp_sample or msg.timestamp)
-        key = (self.names['odometry'], None)
-        self.guard.order.check(key, t_ns)
-        self.guard.order.accept(key, t_ns)
+        heading = px4.yaw_of(msg.q) if np.all(np.isfinite(msg.q)) else self.heading
+        return t_ns, int(msg.pose_frame), r, q, v, heading
+
+    def _on_odometry(self, t_ns, pose_frame, r, q, v, heading):
         if self.pose_frame is None:
-            self.pose_frame = int(msg.pose_frame)
-            self.get_logger().info(f'PX4 odometry in pose frame {px4.POSE_FRAMES[self.pose_frame]}'
+            self.pose_frame = pose_frame
+            self.get_logger().info(f'PX4 odometry in pose frame {px4.POSE_FRAMES[pose_frame]}'
                                    f'; world frame {self.world!r} is its z-up counterpart')
-        if np.all(np.isfinite(msg.q)):
-            self.heading = px4.yaw_of(msg.q)
+        self.heading = heading
         self.odom_ns = t_ns
         self.counts['odometry'] += 1
         self.odom_pub.publish(cdr.write_odometry(t_ns, self.world, self.base, r, v, q))
