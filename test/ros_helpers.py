@@ -193,6 +193,21 @@ class Observer:
         self.log = {}
         self._timers = []
 
+    def statuses(self):
+        """
+        Keep the newest status of each name on /diagnostics; return that dict, kept current.
+
+        The subscription has rclpy's default QoS, as ``ros2 topic echo /diagnostics`` would.
+        """
+        from diagnostic_msgs.msg import DiagnosticArray
+        latest = {}
+
+        def keep(msg):
+            for status in msg.status:
+                latest[status.name] = status
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', keep, 10)
+        return latest
+
     def listen(self, topic, cls, qos):
         """Keep every message of ``topic``."""
         self.log.setdefault(topic, [])

@@ -263,13 +263,8 @@ MAVROS_RECIPE = ('-r', 'odom:=/mavros/local_position/odom',
 
 def _wait_until_guidance_is_ready(observer):
     """Wait for ``guidance: inputs`` OK on /diagnostics; return the newest status of each name."""
-    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-    latest = {}
-
-    def keep(msg):
-        for status in msg.status:
-            latest[status.name] = status
-    observer.node.create_subscription(DiagnosticArray, '/diagnostics', keep, 10)
+    from diagnostic_msgs.msg import DiagnosticStatus
+    latest = observer.statuses()
     observer.wait_for(lambda: 'guidance: inputs' in latest
                       and latest['guidance: inputs'].level == DiagnosticStatus.OK, 60,
                       'the guidance with fresh inputs')

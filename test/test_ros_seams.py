@@ -51,17 +51,6 @@ def _values(status):
     return {kv.key: kv.value for kv in status.values}
 
 
-def _statuses(obs):
-    """{status name: newest DiagnosticStatus} of /diagnostics, as the observer takes them."""
-    latest = {}
-
-    def keep(msg):
-        for status in msg.status:
-            latest[status.name] = status
-    obs.node.create_subscription(DiagnosticArray, '/diagnostics', keep, DEFAULT)
-    return latest
-
-
 @pytest.mark.parametrize('odom_qos,cloud_qos', [('default', 'sensor_data'),
                                                 ('sensor_data', 'default')])
 def test_a_bare_guidance_is_fed_by_ordinary_publishers(nodes, observer, odom_qos, cloud_qos):
@@ -75,7 +64,7 @@ def test_a_bare_guidance_is_fed_by_ordinary_publishers(nodes, observer, odom_qos
     for name, qos in PROFILES.items():
         obs.node.create_subscription(TwistStamped, '/cmd_vel',
                                      lambda m, n=name: got[n].append(m), qos)
-    statuses = _statuses(obs)
+    statuses = obs.statuses()
     obs.every(0.02, lambda: odom.publish(_odometry(obs)))
     obs.every(0.05, lambda: cloud.publish(_stamped(PointCloud2(), obs)))
     obs.wait_for(lambda: len(got['default']) > 20 and len(got['sensor_data']) > 20, 60,
@@ -119,7 +108,7 @@ def test_a_running_guidance_takes_every_tracker_layout(nodes, observer):
     obs.node.create_subscription(TwistStamped, '/target_vel',
                                  lambda m: target.__setitem__(_ns(m.header), m.twist.linear),
                                  DEFAULT)
-    statuses = _statuses(obs)
+    statuses = obs.statuses()
     cases = [(f'{name}, {"big" if big else "little"}-endian', layout, big)
              for name, layout in sorted(tracker_clouds.LAYOUTS.items())
              for big in (False, True)]
@@ -163,7 +152,7 @@ def test_a_guidance_with_no_admissible_velocity_falls_back_and_says_so(nodes, ob
     obs = observer
     odom = obs.node.create_publisher(Odometry, '/odom', DEFAULT)
     cloud = obs.node.create_publisher(PointCloud2, '/obstacles/cloud', SENSOR)
-    statuses = _statuses(obs)
+    statuses = obs.statuses()
     from avo_ismc.ros.wire import conversions
     overlapping = conversions.obstacle_cloud(0, np.array([7]), np.array([[0.3, 0.0, 5.0]]),
                                              np.zeros((1, 3)), np.array([0.5]))
@@ -213,7 +202,7 @@ def test_the_controller_reads_the_odometry_twist_in_the_child_frame(nodes, obser
                       'force_limit_n:=[0.5, 0.5, 0.0]')
     log.wait_for('realtime ismc controller', 60)
     obs = observer
-    statuses = _statuses(obs)
+    statuses = obs.statuses()
     odom = obs.node.create_publisher(Odometry, '/odom', SENSOR)
     cmd = obs.node.create_publisher(TwistStamped, '/cmd_vel', DEFAULT)
     accel = obs.node.create_publisher(AccelStamped, '/cmd_accel', DEFAULT)
@@ -246,7 +235,7 @@ def test_odometry_in_another_frame_is_rejected_counted_and_named(nodes, observer
     log.wait_for('realtime guidance', 60)
     obs = observer
     odom = obs.node.create_publisher(Odometry, '/odom', DEFAULT)
-    statuses = _statuses(obs)
+    statuses = obs.statuses()
     obs.every(0.05, lambda: odom.publish(_odometry(obs, frame='odom')))
     obs.wait_for(lambda: log.has("odom: rejected a message (wrong frame): header.frame_id: "
                                  "frame 'odom' is not the world frame 'world'"), 30,
@@ -271,7 +260,7 @@ def test_a_publisher_of_another_type_on_an_input_is_named_and_counted(nodes, obs
     log = nodes.start('guidance', 'guidance_node')
     log.wait_for('realtime guidance', 60)
     obs = observer
-    statuses = _statuses(obs)
+    statuses = obs.statuses()
     wrong = obs.node.create_publisher(String, '/odom', DEFAULT)
     obs.every(0.05, lambda: wrong.publish(String(data='not an odometry')))
     obs.wait_for(lambda: 'guidance: inputs' in statuses and _values(
@@ -311,7 +300,7 @@ def test_goal_pose_moves_the_target_and_hold_stops_until_released(nodes, observe
     # a far target again: the guidance commands motion, until ~/hold stops it
     commands = []
     obs.node.create_subscription(TwistStamped, '/cmd_vel', commands.append, DEFAULT)
-    statuses = _statuses(obs)
+    statuses = obs.statuses()
     pose.pose.position.x, pose.pose.position.y = 22.0, 0.0
     goal.publish(_stamped(pose, obs))
 
@@ -361,7 +350,7 @@ def test_a_vehicle_that_does_not_follow_vbar_restarts_the_filter_only_when_asked
                                  lambda m: status.append(_values(m.status[0])), DEFAULT)
     obs.node.create_subscription(TwistStamped, '/cmd_vel',
                                  lambda m: commands.append(m.twist.linear.x), DEFAULT)
-    statuses = _statuses(obs)
+    statuses = obs.statuses()
     obs.every(0.02, lambda: odom.publish(_odometry(obs)))
     obs.every(0.05, lambda: cloud.publish(_stamped(PointCloud2(), obs)))
     obs.wait_for(lambda: sum(s['stale_inputs'] == '' for s in status) > 100, 60,
@@ -398,7 +387,7 @@ def test_a_remaining_mismatch_warns_once_naming_topic_and_policy(nodes, observer
     log = nodes.start('controller', 'velocity_controller_node', '-p', 'mode:=lockstep')
     log.wait_for('lockstep ismc controller', 60)
     obs = observer
-    statuses = _statuses(obs)
+    statuses = obs.statuses()
     pub = obs.node.create_publisher(TwistStamped, '/cmd_vel', DEFAULT)
     obs.wait_for(lambda: log.has('/cmd_vel: a publisher offers an incompatible QoS (policy '
                                  'DURABILITY)'), 30, 'the warning')
