@@ -732,27 +732,24 @@ def test_every_subscription_of_every_node_refuses_a_bad_message_and_names_a_wron
     from ros_helpers import Observer
     fleet = tmp_path / 'swap3.yaml'
     save_scenario(antipodal(3, 4.0), str(fleet))
-    started = {             # (process, node name, namespace, arguments)
-        'plant': ('plant_simulator_node', '/', ('-p', 'mode:=lockstep', '-p', 'autostart:=false',
-                                                '-p', 'recorder_window_steps:=20')),
-        'plant_fleet': ('plant_simulator_node', '/v01', ('-p', 'mode:=lockstep', '-p',
-                                                         'fleet_member:=true', '-p',
-                                                         'autostart:=false')),
-        'obstacles': ('obstacle_publisher_node', '/', ('-p', 'start_with_plant:=true')),
-        'obstacles_lockstep': ('obstacle_publisher_node', '/ls', ('-p', 'mode:=lockstep')),
-        'guidance_fleet': ('guidance_node', '/v00', ('-p', f'fleet_file:={fleet}')),
-        'guidance_states': ('guidance_node', '/gs', ('-p', 'obstacle_input:=states')),
-        'guidance_odometry': ('guidance_node', '/go', ('-p', 'obstacle_input:=odometry')),
-        'controller': ('velocity_controller_node', '/', ()),
-        'stepper': ('lockstep_stepper', '/', ('-p', f'scenario_file:={fleet}', '-p',
-                                              'autostart:=false')),
+    from avo_ismc.ros.wire.node_config import CONTROLLER, GUIDANCE, OBSTACLES, PLANT, STEPPER
+    started = {             # (module, node name, namespace, arguments)
+        'plant': ('plant_simulator_node', PLANT, '/', (
+            '-p', 'mode:=lockstep', '-p', 'autostart:=false', '-p', 'recorder_window_steps:=20')),
+        'plant_fleet': ('plant_simulator_node', PLANT, '/v01', (
+            '-p', 'mode:=lockstep', '-p', 'fleet_member:=true', '-p', 'autostart:=false')),
+        'obstacles': ('obstacle_publisher_node', OBSTACLES, '/', ('-p', 'start_with_plant:=true')),
+        'obstacles_lockstep': ('obstacle_publisher_node', OBSTACLES, '/ls',
+                               ('-p', 'mode:=lockstep')),
+        'guidance_fleet': ('guidance_node', GUIDANCE, '/v00', ('-p', f'fleet_file:={fleet}')),
+        'guidance_states': ('guidance_node', GUIDANCE, '/gs', ('-p', 'obstacle_input:=states')),
+        'guidance_odometry': ('guidance_node', GUIDANCE, '/go',
+                              ('-p', 'obstacle_input:=odometry')),
+        'controller': ('velocity_controller_node', CONTROLLER, '/', ()),
+        'stepper': ('lockstep_stepper_node', STEPPER, '/', (
+            '-p', f'scenario_file:={fleet}', '-p', 'autostart:=false')),
     }
-    names = {'plant_simulator_node': 'plant_simulator',
-             'obstacle_publisher_node': 'obstacle_publisher', 'guidance_node': 'guidance',
-             'velocity_controller_node': 'velocity_controller',
-             'lockstep_stepper': 'lockstep_stepper'}
-    for key, (module, ns, args) in started.items():
-        module = 'lockstep_stepper_node' if module == 'lockstep_stepper' else module
+    for key, (module, _name, ns, args) in started.items():
         nodes.start(key, module, '-r', f'__ns:={ns}', *args)
     obs = observer
     latest = {}
@@ -767,10 +764,10 @@ def test_every_subscription_of_every_node_refuses_a_bad_message_and_names_a_wron
     subscriptions = {}
 
     def graph():
-        for key, (module, ns, _args) in started.items():
+        for key, (_module, name, ns, _args) in started.items():
             subscriptions[key] = {
                 topic: types[0] for topic, types in
-                obs.node.get_subscriber_names_and_types_by_node(names[module], ns)
+                obs.node.get_subscriber_names_and_types_by_node(name, ns)
                 if topic != '/parameter_events'}
         return {t: ty for subs in subscriptions.values() for t, ty in subs.items()}
     covered = {'/v00/odom', '/v00/goal_pose', '/v01/peer_state', '/v02/peer_state',
@@ -803,8 +800,8 @@ def test_every_subscription_of_every_node_refuses_a_bad_message_and_names_a_wron
             return topic if topic.startswith('/') else f'{ns.rstrip("/")}/{topic}'
 
         def counted(key):
-            module, ns, _args = started[key]
-            status = latest.get((ns, f'{names[module]}: inputs'))
+            _module, name, ns, _args = started[key]
+            status = latest.get((ns, f'{name}: inputs'))
             if status is None:
                 return set(), set()
             values = {kv.key: kv.value for kv in status.values}
