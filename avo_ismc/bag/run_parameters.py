@@ -27,7 +27,7 @@ from avo_ismc.bag.storage import BagError
 from avo_ismc.core.params import ControllerParams, DisturbanceParams, GuidanceParams
 from avo_ismc.core.params import MethodParams, SimulationParams, VehicleParams
 from avo_ismc.core.scenario import read_yaml
-from avo_ismc.ros.wire.node_config import (build_groups, CONTROLLER, entries, GUIDANCE,
+from avo_ismc.ros.wire.node_config import (build_groups, CONTROLLER, entries, flatten, GUIDANCE,
                                            GuidanceNodeConfig)
 
 FILE, RECORD, EVENTS, STATUS, DEFAULT = ('--params', 'the run record', '/parameter_events',
@@ -48,18 +48,6 @@ def _node_pattern(key):
         else:
             regex += '/' + '[^/]*'.join(re.escape(part) for part in token.split('*'))
     return re.compile(regex + r'\Z')
-
-
-def flatten(values, prefix=''):
-    """Return ``{dotted name: value}`` of a nested ``ros__parameters`` mapping."""
-    out = {}
-    for key, value in (values or {}).items():
-        name = f'{prefix}{key}'
-        if isinstance(value, dict):
-            out.update(flatten(value, name + '.'))
-        else:
-            out[name] = value
-    return out
 
 
 def file_parameters(content, node_fqn):

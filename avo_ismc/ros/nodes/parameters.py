@@ -16,7 +16,7 @@ import sys
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 
-from avo_ismc.ros.wire.node_config import build_groups, RENAMED, SCHEMAS
+from avo_ismc.ros.wire.node_config import build_groups, flatten, RENAMED, SCHEMAS
 
 _INT64 = (-(2 ** 63), 2 ** 63 - 1)
 
@@ -160,18 +160,8 @@ def shared_keys(args):
             continue
         section = content.get('/**', {}) if isinstance(content, dict) else {}
         values = section.get('ros__parameters', {}) if isinstance(section, dict) else {}
-        keys |= set(_flatten(values))
+        keys |= set(flatten(values))
     return keys
-
-
-def _flatten(values, prefix=''):
-    """Yield the dotted names of a nested ``ros__parameters`` mapping."""
-    for key, value in (values or {}).items():
-        name = f'{prefix}{key}'
-        if isinstance(value, dict):
-            yield from _flatten(value, name + '.')
-        else:
-            yield name
 
 
 def _to_ros_default(default):

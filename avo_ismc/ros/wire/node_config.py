@@ -338,6 +338,18 @@ def entries(node_name):
             for ros_name, name, kind, _default, spec in group.entries()}
 
 
+def flatten(values, prefix=''):
+    """Return ``{dotted name: value}`` of a nested ``ros__parameters`` mapping."""
+    out = {}
+    for key, value in (values or {}).items():
+        name = f'{prefix}{key}'
+        if isinstance(value, dict):
+            out.update(flatten(value, name + '.'))
+        else:
+            out[name] = value
+    return out
+
+
 def build_groups(node_name, raw, base=None):
     """
     Return a node's groups from ROS parameter values: ``{group key: values}``.
