@@ -11,8 +11,9 @@ foreign layouts a tracker publishes.
 import os
 from pathlib import Path
 
-import numpy as np
 import yaml
+
+import tracker_clouds
 
 #: the topics of the issue's probe: what a user records of a vehicle that flies guidance_node
 FLIGHT_TOPICS = ('/odom', '/obstacles/cloud', '/cmd_vel', '/cmd_accel', '/wrench')
@@ -182,9 +183,7 @@ def tracker_cloud_cdr(t_ns, position, velocity=None, radius=None, ids=None, floa
     order than the package's (``reorder``), padded, either byte order.
     """
     from rclpy.serialization import serialize_message
-    from sensor_msgs.msg import PointCloud2, PointField
-    kind = PointField.FLOAT32 if float32 else PointField.FLOAT64
-    size = 4 if float32 else 8
+    kind, size = ('f4', 4) if float32 else ('f8', 8)
     names = ['x', 'y', 'z']
     if velocity is not None:
         names += ['vx', 'vy', 'vz']
@@ -192,33 +191,12 @@ def tracker_cloud_cdr(t_ns, position, velocity=None, radius=None, ids=None, floa
         names += ['radius']
     if reorder:
         names = names[::-1]
-    fields, offset = [], pad
-    for name in names:
-        fields.append(PointField(name=name, offset=offset, datatype=kind, count=1))
-        offset += size
+    layout = [(name, pad + size * k, kind) for k, name in enumerate(names)]
+    offset = pad + size * len(names)
     if ids is not None:
-        fields.append(PointField(name='id', offset=offset, datatype=PointField.UINT32, count=1))
+        layout.append(('id', offset, 'u4'))
         offset += 4
-    step = offset + pad
-    n = len(position)
-    order = '>' if bigendian else '<'
-    dtype = np.dtype({'names': [f.name for f in fields],
-                      'formats': [order + ('u4' if f.name == 'id' else
-                                           ('f4' if float32 else 'f8')) for f in fields],
-                      'offsets': [f.offset for f in fields], 'itemsize': step})
-    points = np.zeros(n, dtype)
-    position = np.asarray(position, dtype=float).reshape(n, 3)
-    for j, c in enumerate('xyz'):
-        points[c] = position[:, j]
-    if velocity is not None:
-        for j, c in enumerate(('vx', 'vy', 'vz')):
-            points[c] = np.asarray(velocity, dtype=float).reshape(n, 3)[:, j]
-    if radius is not None:
-        points['radius'] = radius
-    if ids is not None:
-        points['id'] = ids
-    msg = PointCloud2(height=1, width=n, fields=fields, is_bigendian=bigendian,
-                      point_step=step, row_step=step * n, data=points.tobytes(), is_dense=True)
+    msg = tracker_clouds.cloud(layout, offset + pad, position, velocity, ids, radius,
+                               bigendian, frame)
     msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(t_ns), 1_000_000_000)
-    msg.header.frame_id = frame
     return serialize_message(msg)

@@ -30,17 +30,25 @@ KINDS = {'i1': 1, 'u1': 2, 'i2': 3, 'u2': 4, 'i4': 5, 'u4': 6, 'f4': 7, 'f8': 8}
 
 
 def cloud(layout, point_step, pos, vel, ids, radius, bigendian=False, frame='world'):
-    """Return a PointCloud2 of the obstacles ``pos`` (M, 3), ... in ``layout``."""
+    """
+    Return a PointCloud2 of the obstacles ``pos`` (M, 3), ... in ``layout``.
+
+    ``vel`` (M, 3), ``ids`` and ``radius`` (M,) are read only where the layout has their fields
+    (None otherwise).
+    """
     order = '>' if bigendian else '<'
     dtype = np.dtype({'names': [n for n, _, _ in layout],
                       'formats': [order + f for _, _, f in layout],
                       'offsets': [o for _, o, _ in layout], 'itemsize': point_step})
+    pos = np.asarray(pos, dtype=float).reshape(-1, 3)
     points = np.zeros(len(pos), dtype)
-    values = {'x': pos[:, 0], 'y': pos[:, 1], 'z': pos[:, 2], 'vx': vel[:, 0],
-              'vy': vel[:, 1], 'vz': vel[:, 2], 'radius': radius, 'id': ids,
-              'intensity': np.full(len(pos), 7.0)}
+    columns = {'x': lambda: pos[:, 0], 'y': lambda: pos[:, 1], 'z': lambda: pos[:, 2],
+               'vx': lambda: np.asarray(vel, float)[:, 0],
+               'vy': lambda: np.asarray(vel, float)[:, 1],
+               'vz': lambda: np.asarray(vel, float)[:, 2], 'radius': lambda: radius,
+               'id': lambda: ids, 'intensity': lambda: np.full(len(pos), 7.0)}
     for name in dtype.names:
-        points[name] = values[name]
+        points[name] = columns[name]()
     msg = PointCloud2()
     msg.header.frame_id = frame
     msg.height, msg.width = 1, len(pos)
