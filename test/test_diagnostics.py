@@ -69,7 +69,7 @@ def test_deadlines_task_warns_above_one_percent_of_missed_periods():
     assert (task.level, task.values['missed_last_period']) == (WARN, '5')
 
 
-def test_decision_task_errs_on_a_safe_stop_and_warns_on_a_fallback():
+def test_decision_task_errs_on_a_safe_stop_and_warns_on_a_fallback_or_a_hold():
     window = diagnostics.Window()
     assert diagnostics.decision_task(10, 0, 0, window).level == OK
     task = diagnostics.decision_task(20, 0, 3, window, {'kernel': 'compiled'})
@@ -80,6 +80,13 @@ def test_decision_task_errs_on_a_safe_stop_and_warns_on_a_fallback():
     assert (task.level, task.message) == (ERROR, 'safe stop (1 in the last period)')
     task = diagnostics.decision_task(40, 1, 4, window)
     assert (task.level, task.values['safe_stops'], task.values['fallbacks']) == (OK, '1', '4')
+    # decisions held by ~/hold: commanded, a WARN; a stale stop in the same period outranks it
+    task = diagnostics.decision_task(50, 1, 4, window, held=7)
+    assert (task.level, task.message, task.values['held_decisions']) == (
+        WARN, 'held by ~/hold (7 safe stops in the last period)', '7')
+    task = diagnostics.decision_task(60, 2, 4, window, held=9)
+    assert (task.level, task.message) == (ERROR, 'safe stop (1 in the last period)')
+    assert diagnostics.decision_task(70, 2, 4, window, held=9).level == OK
 
 
 def test_force_task_warns_on_a_saturation():

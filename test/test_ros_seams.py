@@ -317,10 +317,12 @@ def test_goal_pose_moves_the_target_and_hold_stops_until_released(nodes, observe
         obs.wait_for(lambda m=message: status[-1].message == m, 15, f'status {message!r}')
         assert _values(status[-1])['hold'] == str(hold).lower()
         if hold:
-            # a safe stop: the decision task says so
+            # a commanded safe stop: the decision task says so, as a WARN (not a fault)
             obs.wait_for(lambda: 'guidance: decision' in statuses
-                         and statuses['guidance: decision'].level == DiagnosticStatus.ERROR,
-                         10, 'the decision status ERROR while held')
+                         and statuses['guidance: decision'].message.startswith('held by'),
+                         10, 'the decision status held')
+            assert statuses['guidance: decision'].level == DiagnosticStatus.WARN
+            assert int(_values(statuses['guidance: decision'])['held_decisions']) > 0
             # the filter brings vbar to rest (delta 0.2 s), and it stays there: the next
             # 50 commands (0.5 s) are all at rest
             obs.wait_for(lambda: speed(commands[-1]) < 0.02, 5, 'vbar at rest while held')

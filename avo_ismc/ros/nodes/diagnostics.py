@@ -100,14 +100,23 @@ def deadlines_task(monitor, window):
     return Task('deadlines', OK, f'ok ({monitor.missed} missed in all)', values)
 
 
-def decision_task(decisions, safe_stops, fallbacks, window, values=None):
-    """Return the guidance's ``decision`` task from its totals."""
+def decision_task(decisions, safe_stops, fallbacks, window, values=None, held=0):
+    """
+    Return the guidance's ``decision`` task from its totals.
+
+    ``safe_stops`` are the stops forced by stale inputs (a fault: ERROR); ``held`` the
+    decisions an operator's ``~/hold`` made safe stops (commanded, not a fault: WARN).
+    """
     stops = window.delta('safe_stops', safe_stops)
+    holds = window.delta('held', held)
     empty = window.delta('fallbacks', fallbacks)
     out = {'decisions': str(decisions), 'safe_stops': str(safe_stops),
-           'fallbacks': str(fallbacks), **(values or {})}
+           'held_decisions': str(held), 'fallbacks': str(fallbacks), **(values or {})}
     if stops:
         return Task('decision', ERROR, f'safe stop ({stops} in the last period)', out)
+    if holds:
+        return Task('decision', WARN, f'held by ~/hold ({holds} safe stops in the last period)',
+                    out)
     if empty:
         return Task('decision', WARN, f'no admissible velocity in {empty} decisions '
                     '(least-penetration fallback)', out)

@@ -128,6 +128,7 @@ class GuidanceNode(AvoNode):
         self.decisions = 0
         self.safe_stops = 0             # realtime decisions replaced by a safe stop
         self.fallbacks = 0              # decisions without an admissible velocity
+        self.held = 0                   # decisions made safe stops by ~/hold
         self.hold = False               # ~/hold: command the safe stop until released
         self._distance = math.nan       # to the target, at the last decision
         self._stale = ()                # the inputs that were stale at the last realtime tick
@@ -210,7 +211,7 @@ class GuidanceNode(AvoNode):
                                           window, {'hold': str(self.hold).lower(),
                                                    'filter_restarts': str(
                                                        self.view.restarts if self.view else 0),
-                                                   **target})
+                                                   **target}, held=self.held)
                 ] + self.deadline_tasks(window)
 
     def stale_outputs(self):
@@ -368,6 +369,7 @@ class GuidanceNode(AvoNode):
         v_max = self.commander.params.v_max_mps
         if dec is None:
             why = 'stale ' + ', '.join(stale) if stale else 'hold (~/hold)'
+            self.held += not stale
             status = conversions.decision_status_cdr(
                 t_ns, False, math.nan, 0, len(obstacles.radius), self.method.name, v_max,
                 self.radius, extra=extra, message='safe stop: ' + why)
