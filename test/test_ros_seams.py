@@ -572,6 +572,18 @@ def test_the_recorder_reads_inputs_statuses_from_any_diagnostics_publisher(domai
         publish('guidance', '/v00/odom')    # a publisher lost again
         assert still_waiting() == ['/v00/guidance (/v00/odom)']
         assert writer.counts['/diagnostics'] == 4
+        # bytes that are no DiagnosticArray (a publisher of the wrong layout): recorded as they
+        # came, like every message, rejected, counted and named; the next array still counts
+        raw = observer.node.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        observer.wait_for(lambda: executor.spin_once(timeout_sec=0.01) or (
+            sub.get_publisher_count() > 1), 30, 'the second publisher matched')
+        raw.publish(b'\x00\x01\x00\x00\xff\xff\xff\x7f')
+        observer.wait_for(lambda: executor.spin_once(timeout_sec=0.01) or writer.counts.get(
+            '/diagnostics', 0) > 4, 10, 'the bytes recorded')
+        assert recorder.rejected == {'/diagnostics': 1}
+        assert still_waiting() == ['/v00/guidance (/v00/odom)']
+        publish('guidance', '')
+        assert still_waiting() == [] and writer.counts['/diagnostics'] == 6
     finally:
         if executor is not None:
             executor.shutdown(timeout_sec=0)

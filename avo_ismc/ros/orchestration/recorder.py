@@ -149,7 +149,8 @@ class Recorder:
                 lambda data, full=full, topic=topic: self._record(full, topic, data),
                 qos, raw=True)
         status_type = message_class(interface.topic('plant_status').type_name)
-        self._status = lambda data: deserialize_message(data, status_type)
+        self._deserialize = lambda data: deserialize_message(data, status_type)
+        self.rejected = {}              # topic -> messages it read that were no status array
         self.unmatched = {}             # (namespace, node) -> its unmatched_inputs, reported
         self._clock = conversions.clock
         progress_topic = interface.topic('recorder_progress')
@@ -166,8 +167,9 @@ class Recorder:
             t_ns = self.last_stamp_ns or 0
         self.writer.write(full, data, t_ns)
         if full not in self._waited:
-            if topic.key == 'diagnostics':
-                self._on_diagnostics(self._status(data))
+            msg = self._status(full, data) if topic.key == 'diagnostics' else None
+            if msg is not None:
+                self._on_diagnostics(msg)
             return          # goals and diagnostics: not part of the run's progress
         self.last_message_s = time.monotonic()
         if topic.key == 'odom':
@@ -177,11 +179,29 @@ class Recorder:
             if self.on_odom is not None:
                 self.on_odom(t_ns, data)
         elif full in self.finishers:
-            self._on_plant_status(full, t_ns, self._status(data))
+            msg = self._status(full, data)
+            if msg is not None:
+                self._on_plant_status(full, t_ns, msg)
         if self.progress is not None and topic.rate in COUNTED_RATES:
             advanced = self.progress.record(t_ns)
             if advanced is not None:
                 self.progress_pub.publish(self._clock(advanced))
+
+    def _status(self, full, data):
+        """
+        The DiagnosticArray of ``data`` on ``full``, or None if it is none (counted, warned once).
+
+        The bytes are recorded all the same: the bag keeps what came, as ``ros2 bag record``.
+        """
+        try:
+            return self._deserialize(data)
+        except RuntimeError as exc:     # rclpy's RMWError: not a DiagnosticArray's CDR
+            self.rejected[full] = self.rejected.get(full, 0) + 1
+            if self.rejected[full] == 1:
+                self.node.get_logger().warning(
+                    f'{full}: a message that is not a DiagnosticArray ({len(data)} bytes: '
+                    f'{exc}); recorded as it came, and not read (warned once, counted)')
+            return None
 
     def _on_plant_status(self, full, t_ns, msg):
         values = {kv.key: kv.value for kv in msg.status[0].values} if msg.status else {}
