@@ -495,15 +495,23 @@ def test_a_replayed_old_command_is_stale_by_its_stamp(domain, nodes):
             spin_for(0.05)
         # the replayed command reached the controller (reliable: it acknowledged it) ...
         assert cmd_vel.wait_for_all_acked(Duration(seconds=5))
-        spin_for(1.0)
-        held = [x for t, x in forces if t >= replayed_from]
-        # ... and was judged stale: hold position, no force along x
-        assert len(held) > 20 and all(x == 0.0 for x in held), held[:20]
+
+        def since(t0):
+            return [x for t, x in forces if t >= t0]
+        acked = time.monotonic()
+        while len(since(acked)) < 50 and not deadline.passed():
+            spin_for(0.05)
+        held = since(replayed_from)
+        # ... and was judged stale: the 50 wrenches after it arrived hold position, no force
+        # along x
+        assert len(since(acked)) >= 50 and all(x == 0.0 for x in held), held[:20]
         fresh_from = time.monotonic()
         cmd_vel.publish(conversions.twist_stamped(clock.now().nanoseconds, (1.0, 0.0, 0.0)))
         cmd_accel.publish(conversions.accel_stamped(clock.now().nanoseconds, (0.0, 0.0, 0.0)))
-        spin_for(0.3)
-        tracked = [x for t, x in forces if t >= fresh_from]
+        while (not any(x == pytest.approx(1.0) for x in since(fresh_from))
+               and not deadline.passed()):
+            spin_for(0.05)
+        tracked = since(fresh_from)
         assert any(x == pytest.approx(1.0) for x in tracked), tracked[:20]
     finally:
         executor.shutdown(timeout_sec=0)
@@ -846,14 +854,22 @@ def test_hold_in_lockstep_brings_vbar_to_rest_and_release_flies_on(orchestrate):
     assert domain_id.isdigit(), first
     obs = Observer(types.SimpleNamespace(domain_id=int(domain_id)), name='pilot')
     try:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.qos import QoSProfile
+        seen = []
+        obs.node.create_subscription(DiagnosticArray, '/guidance/status',
+                                     lambda m: seen.append(m.status[0].message),
+                                     QoSProfile(depth=100))
         client = obs.node.create_client(SetBool, '/guidance/hold')
         obs.wait_for(client.service_is_ready, 60, 'the ~/hold service')
         wait_until_recording(run.out_dir, run.proc, Deadline(120))
-        for hold, seconds in ((True, 4.0), (False, 0.0)):
+        for hold in (True, False):
             future = client.call_async(SetBool.Request(data=hold))
             obs.wait_for(future.done, 15, f'the answer to hold {hold}')
             assert future.result().success
-            obs.spin(seconds)
+            if hold:            # held for 200 steps (2 s of the run), counted as they come
+                obs.wait_for(lambda: seen.count('safe stop: hold (~/hold)') >= 200, 120,
+                             '200 held steps')
     finally:
         obs.close()
     run.wait(timeout=300)
@@ -862,7 +878,7 @@ def test_hold_in_lockstep_brings_vbar_to_rest_and_release_flies_on(orchestrate):
     held = sorted(t for t, m in msgs['/guidance/status']
                   if m.status[0].message == 'safe stop: hold (~/hold)')
     speed = {t: float(np.linalg.norm(_vec(m.twist.linear))) for t, m in msgs['/cmd_vel']}
-    assert len(held) > 150, len(held)           # 4 s of wall time, at least 1.5 s of steps
+    assert len(held) >= 200, len(held)          # every held step the pilot saw is recorded
     # contiguous steps, vbar at rest from 1 s into the hold (5 time constants) to its end
     assert np.all(np.diff(held) == STEP_NS)
     settled = [t for t in held if t >= held[0] + 1_000_000_000]

@@ -456,10 +456,16 @@ def test_realtime_mode_runs_on_wall_clock_timers(orchestrate):
     # stall for tens of milliseconds; the loop stays bounded
     assert np.linalg.norm(v, axis=1).max() < 2 * 1.5
     np.testing.assert_array_equal(r[0], [0.0, 0.0, 5.0])   # held until the first wrench
-    # times count from the plant's start, and the plant keeps to the clock: one step of
-    # 0.01 s for each 0.01 s of the run (late ticks integrate the steps they missed)
-    assert 0.0 < rec.t[0] <= 0.2 and 3.5 < rec.t[-1] <= 4.2
+    # the plant keeps to the clock: its stamps advance in whole steps of 0.01 s, as many as
+    # the recorder's own receive times say have passed (late ticks integrate the steps they
+    # missed, so a stall delays a stamp, and does not lose the time)
     np.testing.assert_allclose(np.diff(rec.t_ns) % 10_000_000, 0)
+    odom = read_bag(bag, ['/odom'])['/odom']
+    stamps = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in odom])
+    received = np.array([t for t, _ in odom])
+    span, received_span = stamps[-1] - stamps[0], received[-1] - received[0]
+    assert abs(span - received_span) < 0.1 * received_span, (span, received_span)
+    assert np.all(received - stamps >= 0)      # nothing is stamped ahead of its arrival
     # the summary gives each node's rate, missed periods and (guidance, controller) latency,
     # as the bag's outputs give them when read back
     for node in ('plant_simulator', 'obstacle_publisher', 'guidance', 'velocity_controller'):
