@@ -622,9 +622,8 @@ def test_realtime_controller_gives_the_hover_thrust_when_odometry_goes_stale(obs
                  'a force on stale odometry')
     first = next(t for t, m in obs.log['controller/status']
                  if t >= stopped and _status_values(m)['odom_stale'] == 'true')
-    obs.spin(0.5)
+    obs.wait_for(lambda: len(obs.since('wrench', first)) >= 20, 10, '20 forces since')
     hover = [m.wrench.force for m in obs.since('wrench', first)]
-    assert len(hover) >= 5
     assert all((f.x, f.y, f.z) == (0.0, 0.0, pytest.approx(9.81)) for f in hover)
     assert node.poll() is None
 
