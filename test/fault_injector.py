@@ -24,11 +24,11 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from avo_ismc.bag.reader import stamp_ns
 from avo_ismc.core.scenario import load_scenario
-from avo_ismc.ros.wire import conversions
 from geometry_msgs.msg import AccelStamped, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import PointCloud2, PointField
+import messages
 
 QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                  depth=1000, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -50,7 +50,7 @@ def faults(now_ns):
     out = []
 
     def odom(r=(0.0, 0.0, 5.0), v=(0.0, 0.0, 0.0), t=past):
-        return conversions.odometry(t, r, v)
+        return messages.odometry(t, r, v)
 
     out += [('odom', 'non-finite', odom(r=(NAN, 0, 5))),
             ('odom', 'non-finite', odom(v=(0, INF, 0)))]
@@ -66,7 +66,7 @@ def faults(now_ns):
 
     def cloud(p=pos, v=vel, r=radius, cloud_ids=None, t=past):
         cloud_ids = np.arange(len(p)) if cloud_ids is None else cloud_ids
-        return conversions.obstacle_cloud(t, cloud_ids, p, v, r)
+        return messages.obstacle_cloud(t, cloud_ids, p, v, r)
 
     bad = pos.copy()
     bad[3, 1] = NAN
@@ -104,12 +104,12 @@ def faults(now_ns):
     out.append(('obstacles/cloud', 'malformed', m))
     n = 10_001
     out.append(('obstacles/cloud', 'oversized',
-                conversions.obstacle_cloud(past, np.arange(n), np.zeros((n, 3)),
-                                           np.zeros((n, 3)), np.full(n, 0.5))))
+                messages.obstacle_cloud(past, np.arange(n), np.zeros((n, 3)),
+                                        np.zeros((n, 3)), np.full(n, 0.5))))
 
-    for topic, make, limit in (('cmd_vel', conversions.twist_stamped, 2e3),
-                               ('cmd_accel', conversions.accel_stamped, 2e4),
-                               ('wrench', conversions.wrench_stamped, 2e6)):
+    for topic, make, limit in (('cmd_vel', messages.twist_stamped, 2e3),
+                               ('cmd_accel', messages.accel_stamped, 2e4),
+                               ('wrench', messages.wrench_stamped, 2e6)):
         out += [(topic, 'non-finite', make(past, (NAN, 0.0, 0.0))),
                 (topic, 'non-finite', make(past, (0.0, 0.0, -INF))),
                 (topic, 'absurd magnitude', make(past, (0.0, limit, 0.0))),

@@ -20,6 +20,7 @@ from avo_ismc.core.scenario import load_scenario, Obstacle, scenario_to_dict
 from avo_ismc.ros.wire import conversions
 from avo_ismc.ros.wire.interface import recorded_topics
 from ros_helpers import repo_env
+import messages
 
 DT_NS = 10_000_000
 EMPTY_AT = (10, 20, 30)
@@ -52,15 +53,15 @@ def write_synthetic_bag(path, method='ismc'):
         t = k * DT_NS
         r = np.array([0.01 * k, 0.0, 0.0])
         v = np.array([1.6 if 50 <= k < 100 else 1.0, 0.0, 0.0])
-        put('/odom', conversions.odometry(t, r, v), t)
-        put('/obstacles/odom', conversions.odometry(t, [1.0, 0.9, 0.0], [0, 0, 0],
-                                                    child_frame_id='obs_a'), t)
+        put('/odom', messages.odometry(t, r, v), t)
+        put('/obstacles/odom', messages.odometry(t, [1.0, 0.9, 0.0], [0, 0, 0],
+                                                 child_frame_id='obs_a'), t)
         put('/obstacles/markers', MarkerArray(markers=[
             conversions.sphere_marker(t, 'obs_a', 0, [1.0, 0.9, 0.0], 0.5)]), t)
-        put('/cmd_vel', conversions.twist_stamped(t, v - [0.01, 0, 0]), t)
-        put('/target_vel', conversions.twist_stamped(t, v), t)
-        put('/wrench', conversions.wrench_stamped(t, [0.0, 0.0, 9.81]), t)
-        put('/guidance/status', conversions.decision_status(
+        put('/cmd_vel', messages.twist_stamped(t, v - [0.01, 0, 0]), t)
+        put('/target_vel', messages.twist_stamped(t, v), t)
+        put('/wrench', messages.wrench_stamped(t, [0.0, 0.0, 9.81]), t)
+        w.write('/guidance/status', conversions.decision_status_cdr(
             t, k not in EMPTY_AT, math.inf, 10, 1, method, 1.5, 0.5), t)
         put('/vehicle/markers',
             conversions.vehicle_markers(t, r, v, v, [1.5, 0.0, 0.0], 0.5), t)

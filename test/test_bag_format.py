@@ -20,9 +20,9 @@ from rosbags.typesys import get_typestore, Stores
 import yaml
 
 from avo_ismc.bag.recording import BagWriter, qos_dict, reindex, type_hash
-from avo_ismc.ros.wire import conversions
 from ros_helpers import messages_in_complete_chunks, repo_env
 import rosbag2_v9
+import messages
 
 TOPICS = (('/odom', 'nav_msgs/msg/Odometry', True, True, 50),
           ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', True, False, 10),
@@ -36,7 +36,7 @@ def _write_ours(path, close=True):
         w.add_topic(name, type_name, [qos_dict(reliable, latched, depth)])
     for k in range(40):
         t = START_NS + k * 10_000_000
-        w.write('/odom', serialize_message(conversions.odometry(t, [k, 0, 0], [1, 0, 0])), t)
+        w.write('/odom', serialize_message(messages.odometry(t, [k, 0, 0], [1, 0, 0])), t)
     if close:
         w.close()
     return w
@@ -58,7 +58,7 @@ def _write_rosbags(path):
         for k in range(40):
             t = START_NS + k * 10_000_000
             w.write(conns['/odom'], t,
-                    serialize_message(conversions.odometry(t, [k, 0, 0], [1, 0, 0])))
+                    serialize_message(messages.odometry(t, [k, 0, 0], [1, 0, 0])))
 
 
 def _shape(node):

@@ -454,7 +454,7 @@ def test_a_replayed_old_command_is_stale_by_its_stamp(domain, nodes):
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     import rclpy
-    from avo_ismc.ros.wire import conversions
+    import messages
     from avo_ismc.ros.nodes.common import qos_profile
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain.domain_id)
@@ -475,7 +475,7 @@ def test_a_replayed_old_command_is_stale_by_its_stamp(domain, nodes):
             # fresh odometry at 50 Hz; every wrench taken as it comes (one callback per spin)
             end = time.monotonic() + seconds
             while time.monotonic() < end:
-                odom.publish(conversions.odometry(clock.now().nanoseconds, (0, 0, 5), (0, 0, 0)))
+                odom.publish(messages.odometry(clock.now().nanoseconds, (0, 0, 5), (0, 0, 0)))
                 tick = time.monotonic() + 0.02
                 while time.monotonic() < tick:
                     executor.spin_once(timeout_sec=0.002)
@@ -488,8 +488,8 @@ def test_a_replayed_old_command_is_stale_by_its_stamp(domain, nodes):
         cmd_vel = node.create_publisher(TwistStamped, 'cmd_vel', qos_profile('command'))
         cmd_accel = node.create_publisher(AccelStamped, 'cmd_accel', qos_profile('command'))
         t_old = clock.now().nanoseconds - 1_500_000_000
-        cmd_vel.publish(conversions.twist_stamped(t_old, (1.0, 0.0, 0.0)))
-        cmd_accel.publish(conversions.accel_stamped(t_old, (0.0, 0.0, 0.0)))
+        cmd_vel.publish(messages.twist_stamped(t_old, (1.0, 0.0, 0.0)))
+        cmd_accel.publish(messages.accel_stamped(t_old, (0.0, 0.0, 0.0)))
         replayed_from = time.monotonic()
         while not cmd_vel.get_subscription_count() and not deadline.passed():
             spin_for(0.05)
@@ -506,8 +506,8 @@ def test_a_replayed_old_command_is_stale_by_its_stamp(domain, nodes):
         # along x
         assert len(since(acked)) >= 50 and all(x == 0.0 for x in held), held[:20]
         fresh_from = time.monotonic()
-        cmd_vel.publish(conversions.twist_stamped(clock.now().nanoseconds, (1.0, 0.0, 0.0)))
-        cmd_accel.publish(conversions.accel_stamped(clock.now().nanoseconds, (0.0, 0.0, 0.0)))
+        cmd_vel.publish(messages.twist_stamped(clock.now().nanoseconds, (1.0, 0.0, 0.0)))
+        cmd_accel.publish(messages.accel_stamped(clock.now().nanoseconds, (0.0, 0.0, 0.0)))
         while (not any(x == pytest.approx(1.0) for x in since(fresh_from))
                and not deadline.passed()):
             spin_for(0.05)
@@ -540,7 +540,7 @@ def test_realtime_guidance_stops_safely_when_odometry_goes_stale(observer, nodes
     from geometry_msgs.msg import TwistStamped
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import PointCloud2
-    from avo_ismc.ros.wire import conversions
+    import messages
     from avo_ismc.ros.nodes.common import qos_profile
     obs = observer
     odom = obs.node.create_publisher(Odometry, 'odom', qos_profile('state'))
@@ -551,10 +551,10 @@ def test_realtime_guidance_stops_safely_when_odometry_goes_stale(observer, nodes
 
     def publish():
         now = obs.now_ns()
-        cloud.publish(conversions.obstacle_cloud(now, [0], [[50.0, 50.0, 50.0]],
-                                                 [[0.0, 0.0, 0.0]], [0.5]))
+        cloud.publish(messages.obstacle_cloud(now, [0], [[50.0, 50.0, 50.0]],
+                                              [[0.0, 0.0, 0.0]], [0.5]))
         if feed['odom']:
-            odom.publish(conversions.odometry(now, (0, 0, 5), (1.0, 0, 0)))
+            odom.publish(messages.odometry(now, (0, 0, 5), (1.0, 0, 0)))
     obs.every(0.02, publish)
     node = _realtime_node(nodes, 'guidance_node')
 
@@ -587,7 +587,7 @@ def test_realtime_controller_gives_the_hover_thrust_when_odometry_goes_stale(obs
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import AccelStamped, TwistStamped, WrenchStamped
     from nav_msgs.msg import Odometry
-    from avo_ismc.ros.wire import conversions
+    import messages
     from avo_ismc.ros.nodes.common import qos_profile
     obs = observer
     odom = obs.node.create_publisher(Odometry, 'odom', qos_profile('state'))
@@ -599,10 +599,10 @@ def test_realtime_controller_gives_the_hover_thrust_when_odometry_goes_stale(obs
 
     def publish():
         now = obs.now_ns()
-        cmd_vel.publish(conversions.twist_stamped(now, (0.5, 0, 0)))
-        cmd_accel.publish(conversions.accel_stamped(now, (0, 0, 0)))
+        cmd_vel.publish(messages.twist_stamped(now, (0.5, 0, 0)))
+        cmd_accel.publish(messages.accel_stamped(now, (0, 0, 0)))
         if feed['odom']:
-            odom.publish(conversions.odometry(now, (0, 0, 5), (0, 0, 0)))
+            odom.publish(messages.odometry(now, (0, 0, 5), (0, 0, 0)))
     obs.every(0.02, publish)
     node = _realtime_node(nodes, 'velocity_controller_node')
     obs.wait_for(lambda: sum(_status_values(m)['odom_stale'] == 'false'
@@ -637,7 +637,7 @@ def test_realtime_plant_failsafe_once_the_wrench_goes_stale(observer, nodes, los
     """
     from geometry_msgs.msg import WrenchStamped
     from nav_msgs.msg import Odometry
-    from avo_ismc.ros.wire import conversions
+    import messages
     from avo_ismc.ros.nodes.common import qos_profile
     obs = observer
     wrench = obs.node.create_publisher(WrenchStamped, 'wrench', qos_profile('command'))
@@ -646,7 +646,7 @@ def test_realtime_plant_failsafe_once_the_wrench_goes_stale(observer, nodes, los
 
     def publish():
         if feed['wrench']:
-            wrench.publish(conversions.wrench_stamped(obs.now_ns(), (0.0, 0.0, 10.81)))
+            wrench.publish(messages.wrench_stamped(obs.now_ns(), (0.0, 0.0, 10.81)))
     obs.every(0.02, publish)
     # a timeout well above this host's stalls (100-180 ms seen, CI failed once on a 60 ms
     # fall at the default 0.1 s): the climb must not see a gap in its own feed

@@ -321,7 +321,7 @@ def test_a_realtime_guidance_reports_its_peers_ages_and_avoids_a_silent_one(
     from nav_msgs.msg import Odometry
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import PointCloud2
-    from avo_ismc.ros.wire import conversions
+    import messages
     path = tmp_path / 'antipodal_3.yaml'
     save_scenario(antipodal(3, SWAP_RADIUS_M), str(path))
     obs = observer
@@ -333,9 +333,9 @@ def test_a_realtime_guidance_reports_its_peers_ages_and_avoids_a_silent_one(
 
     def publish():
         now = obs.node.get_clock().now()
-        cloud.publish(conversions.obstacle_cloud(now.nanoseconds, [0], [[50.0, 50.0, 50.0]],
-                                                 [[0.0, 0.0, 0.0]], [0.5]))
-        odom.publish(conversions.odometry(now.nanoseconds, (0, 0, 5), (0.5, 0, 0)))
+        cloud.publish(messages.obstacle_cloud(now.nanoseconds, [0], [[50.0, 50.0, 50.0]],
+                                              [[0.0, 0.0, 0.0]], [0.5]))
+        odom.publish(messages.odometry(now.nanoseconds, (0, 0, 5), (0.5, 0, 0)))
         if feed['peer']:
             peer.publish(_peer_cloud(now.to_msg(), (6.0, 0.0, 5.0), (-0.5, 0.0, 0.0)))
     obs.every(0.02, publish)

@@ -17,6 +17,7 @@ from avo_ismc.ros.wire import conversions, obstacle_cloud
 from avo_ismc.ros.wire.validation import (check_goal_pose, check_obstacle_cloud, check_odometry,
                                           Rejected)
 import tracker_clouds
+import messages
 
 IDS = np.array([4, 9, 2])
 POS = np.array([[1.0, 2.0, 3.0], [-4.5, 0.25, 6.0], [7.0, -8.0, 0.5]])
@@ -99,7 +100,7 @@ def _cloud(layout, point_step, bigendian=False, ids=IDS, radius=RADIUS, vel=VEL)
     return tracker_clouds.cloud(layout, point_step, POS, vel, ids, radius, bigendian)
 
 
-STANDARD = conversions.obstacle_cloud(0, IDS.astype(np.uint32), POS, VEL, RADIUS)
+STANDARD = messages.obstacle_cloud(0, IDS.astype(np.uint32), POS, VEL, RADIUS)
 
 
 def _read(msg, default_radius=None):

@@ -153,9 +153,9 @@ def test_a_guidance_with_no_admissible_velocity_falls_back_and_says_so(nodes, ob
     odom = obs.node.create_publisher(Odometry, '/odom', DEFAULT)
     cloud = obs.node.create_publisher(PointCloud2, '/obstacles/cloud', SENSOR)
     statuses = obs.statuses()
-    from avo_ismc.ros.wire import conversions
-    overlapping = conversions.obstacle_cloud(0, np.array([7]), np.array([[0.3, 0.0, 5.0]]),
-                                             np.zeros((1, 3)), np.array([0.5]))
+    import messages
+    overlapping = messages.obstacle_cloud(0, np.array([7]), np.array([[0.3, 0.0, 5.0]]),
+                                          np.zeros((1, 3)), np.array([0.5]))
     obs.every(0.02, lambda: odom.publish(_odometry(obs)))
     obs.every(0.05, lambda: cloud.publish(_stamped(overlapping, obs)))
     obs.wait_for(lambda: 'guidance: decision' in statuses

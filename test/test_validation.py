@@ -12,6 +12,7 @@ from avo_ismc.ros.wire.validation import (check_accel_stamped, check_clock, chec
                                           StampOrder)
 from rosgraph_msgs.msg import Clock
 from visualization_msgs.msg import MarkerArray
+import messages
 
 NAN, INF = math.nan, math.inf
 T = 1_230_000_000
@@ -34,13 +35,13 @@ def _markers(n=3, radius=0.5):
 
 
 def test_valid_messages_pass_with_their_values():
-    t, r, v, child = check_odometry(conversions.odometry(T, [1, 2, 3], [0.1, 0.2, 0.3]))
+    t, r, v, child = check_odometry(messages.odometry(T, [1, 2, 3], [0.1, 0.2, 0.3]))
     assert t == T and child == 'base_link'
     np.testing.assert_array_equal(r, [1, 2, 3])
     np.testing.assert_array_equal(v, [0.1, 0.2, 0.3])
-    assert check_twist_stamped(conversions.twist_stamped(T, [1, 0, 0]))[0] == T
-    assert check_accel_stamped(conversions.accel_stamped(T, [1, 0, 0]))[0] == T
-    wrench = conversions.wrench_stamped(T, [0, 0, 9.81])
+    assert check_twist_stamped(messages.twist_stamped(T, [1, 0, 0]))[0] == T
+    assert check_accel_stamped(messages.accel_stamped(T, [1, 0, 0]))[0] == T
+    wrench = messages.wrench_stamped(T, [0, 0, 9.81])
     np.testing.assert_array_equal(check_wrench_stamped(wrench)[1], [0, 0, 9.81])
     t, ids, pos, vel = check_obstacle_states(_states())
     assert ids == ['obs_0', 'obs_1', 'obs_2'] and pos.shape == vel.shape == (3, 3)
@@ -57,7 +58,7 @@ def test_valid_messages_pass_with_their_values():
                                   'twist.twist.linear.y', 'twist.twist.angular.z'])
 @pytest.mark.parametrize('bad', [NAN, INF, -INF])
 def test_odometry_with_a_non_finite_field_is_rejected(path, bad):
-    msg = conversions.odometry(T, [1, 2, 3], [0, 0, 0])
+    msg = messages.odometry(T, [1, 2, 3], [0, 0, 0])
     *parents, leaf = path.split('.')
     obj = msg
     for p in parents:
@@ -68,7 +69,7 @@ def test_odometry_with_a_non_finite_field_is_rejected(path, bad):
 
 
 def test_covariance_nan_is_rejected():
-    msg = conversions.odometry(T, [1, 2, 3], [0, 0, 0])
+    msg = messages.odometry(T, [1, 2, 3], [0, 0, 0])
     cov = np.zeros(36)
     cov[7] = NAN
     msg.twist.covariance = cov
@@ -76,15 +77,15 @@ def test_covariance_nan_is_rejected():
 
 
 def test_absurd_magnitudes_are_rejected():
-    assert _reason(check_odometry, conversions.odometry(T, [2e6, 0, 0], [0, 0, 0])).kind == \
+    assert _reason(check_odometry, messages.odometry(T, [2e6, 0, 0], [0, 0, 0])).kind == \
         'absurd magnitude'
-    err = _reason(check_odometry, conversions.odometry(T, [0, 0, 0], [0, 2e3, 0]))
+    err = _reason(check_odometry, messages.odometry(T, [0, 0, 0], [0, 2e3, 0]))
     assert err.kind == 'absurd magnitude' and err.field == 'twist.twist.linear'
-    assert _reason(check_twist_stamped, conversions.twist_stamped(T, [1e4, 0, 0])).kind == \
+    assert _reason(check_twist_stamped, messages.twist_stamped(T, [1e4, 0, 0])).kind == \
         'absurd magnitude'
-    assert _reason(check_accel_stamped, conversions.accel_stamped(T, [0, 0, 1e5])).kind == \
+    assert _reason(check_accel_stamped, messages.accel_stamped(T, [0, 0, 1e5])).kind == \
         'absurd magnitude'
-    assert _reason(check_wrench_stamped, conversions.wrench_stamped(T, [0, 0, 1e7])).kind == \
+    assert _reason(check_wrench_stamped, messages.wrench_stamped(T, [0, 0, 1e7])).kind == \
         'absurd magnitude'
     states = conversions.obstacle_states(T, ['a', 'b'], [[0, 0, 0], [0, 3e6, 0]], np.zeros((2, 3)))
     err = _reason(check_obstacle_states, states)
@@ -95,7 +96,7 @@ def test_absurd_magnitudes_are_rejected():
     markers.markers[2].pose.position.z = -1e7
     assert _reason(check_obstacle_markers, markers).field == 'markers[2].pose.position'
     # just inside the limits is fine
-    check_odometry(conversions.odometry(T, [9.9e5, 0, 0], [0, 999.0, 0]))
+    check_odometry(messages.odometry(T, [9.9e5, 0, 0], [0, 999.0, 0]))
 
 
 @pytest.mark.parametrize('make', [
@@ -141,11 +142,11 @@ def test_empty_oversized_and_anonymous_marker_arrays_are_rejected():
 
 
 def test_non_finite_commands_and_forces_are_rejected():
-    for check, msg in ((check_twist_stamped, conversions.twist_stamped(T, [NAN, 0, 0])),
-                       (check_accel_stamped, conversions.accel_stamped(T, [0, INF, 0])),
-                       (check_wrench_stamped, conversions.wrench_stamped(T, [0, 0, NAN]))):
+    for check, msg in ((check_twist_stamped, messages.twist_stamped(T, [NAN, 0, 0])),
+                       (check_accel_stamped, messages.accel_stamped(T, [0, INF, 0])),
+                       (check_wrench_stamped, messages.wrench_stamped(T, [0, 0, NAN]))):
         assert _reason(check, msg).kind == 'non-finite'
-    msg = conversions.wrench_stamped(T, [0, 0, 1])
+    msg = messages.wrench_stamped(T, [0, 0, 1])
     msg.wrench.torque.x = NAN
     assert _reason(check_wrench_stamped, msg).field == 'wrench.torque'
 
@@ -154,7 +155,7 @@ def test_invalid_times_are_malformed():
     clock = Clock()
     clock.clock.sec, clock.clock.nanosec = 1, 2_000_000_000
     assert _reason(check_clock, clock).kind == 'malformed'
-    msg = conversions.twist_stamped(T, [0, 0, 0])
+    msg = messages.twist_stamped(T, [0, 0, 0])
     msg.header.stamp.sec = -5
     assert _reason(check_twist_stamped, msg).kind == 'malformed'
 

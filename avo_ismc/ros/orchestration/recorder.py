@@ -189,7 +189,7 @@ class Recorder:
 
     def _status(self, full, data):
         """
-        The DiagnosticArray of ``data`` on ``full``, or None if it is none (counted, warned once).
+        Return the DiagnosticArray of ``data`` on ``full``, or None (counted, warned once).
 
         The bytes are recorded all the same: the bag keeps what came, as ``ros2 bag record``.
         """

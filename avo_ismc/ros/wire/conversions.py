@@ -4,9 +4,10 @@ numpy -> message mapping for the nodes, and integer nanoseconds -> stamp.
 The other direction, message -> numpy, goes through the checks of
 :mod:`avo_ismc.ros.wire.validation`, which return the arrays of a message or reject it.
 
-Each per-step message has two builders: a message object (``odometry``), and its CDR bytes
-(``odometry_cdr``, :mod:`avo_ismc.ros.wire.cdr`), which the nodes publish: the bytes cost a tenth
-of the object to build and none to serialise. Both carry the same fields.
+The per-step messages are built as CDR bytes (``odometry_cdr``, :mod:`avo_ismc.ros.wire.cdr`),
+which the nodes publish: the bytes cost a tenth of a message object to build and none to
+serialise. The tests build the same messages as rclpy objects (``test/messages.py``) and
+compare.
 
 The vehicle model is translational (3-DOF), so ``base_link`` keeps the identity orientation:
 its axes are the ``world`` axes, and the Odometry twist (which ROS defines in the child frame)
@@ -15,11 +16,10 @@ is the world-frame velocity. Every float that goes into a message passes through
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import AccelStamped, Transform, Twist, TwistStamped, Vector3, WrenchStamped
-from nav_msgs.msg import Odometry
+from geometry_msgs.msg import Transform, Twist, Vector3
 import numpy as np
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import MultiDOFJointState, PointCloud2, PointField
+from sensor_msgs.msg import MultiDOFJointState
 from visualization_msgs.msg import Marker, MarkerArray
 
 from avo_ismc.core.method import METHOD_NAMES
@@ -42,44 +42,28 @@ def vector3(v) -> Vector3:
     return Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
 
-def all_finite(*arrays) -> bool:
-    """Whether every value of every array is finite."""
-    return all(np.all(np.isfinite(a)) for a in arrays)
-
-
-def odometry(t_ns, r, v, frame_id=WORLD_FRAME, child_frame_id=BODY_FRAME) -> Odometry:
-    """Position and velocity as nav_msgs/Odometry (identity orientation)."""
-    msg = _stamped(Odometry(), t_ns, frame_id)
-    msg.child_frame_id = child_frame_id
-    p = msg.pose.pose.position
-    p.x, p.y, p.z = float(r[0]), float(r[1]), float(r[2])
-    msg.pose.pose.orientation.w = 1.0
-    msg.twist.twist.linear = vector3(v)
-    return msg
-
-
 def odometry_cdr(t_ns, r, v, frame_id=WORLD_FRAME, child_frame_id=BODY_FRAME) -> bytes:
-    """:func:`odometry` as CDR bytes."""
+    """Return position and velocity as nav_msgs/Odometry CDR bytes (identity orientation)."""
     return cdr.write_odometry(t_ns, frame_id, child_frame_id, r, v)
 
 
 def twist_stamped_cdr(t_ns, v, frame_id=WORLD_FRAME) -> bytes:
-    """:func:`twist_stamped` as CDR bytes."""
+    """Return a geometry_msgs/TwistStamped of a linear velocity, as CDR bytes."""
     return cdr.write_vector_pair(t_ns, frame_id, v)
 
 
 def accel_stamped_cdr(t_ns, a, frame_id=WORLD_FRAME) -> bytes:
-    """:func:`accel_stamped` as CDR bytes."""
+    """Return a geometry_msgs/AccelStamped of a linear acceleration, as CDR bytes."""
     return cdr.write_vector_pair(t_ns, frame_id, a)
 
 
 def wrench_stamped_cdr(t_ns, force, frame_id=WORLD_FRAME) -> bytes:
-    """:func:`wrench_stamped` as CDR bytes."""
+    """Return a geometry_msgs/WrenchStamped of a force (zero torque), as CDR bytes."""
     return cdr.write_vector_pair(t_ns, frame_id, force)
 
 
 def clock_cdr(t_ns) -> bytes:
-    """:func:`clock` as CDR bytes."""
+    """Return a rosgraph_msgs/Clock as CDR bytes."""
     return cdr.write_clock(t_ns)
 
 
@@ -107,24 +91,13 @@ def obstacle_states(t_ns, ids, positions, velocities,
     return msg
 
 
-_CLOUD_FIELDS = [PointField(name=name, offset=offset, datatype=datatype, count=1)
-                 for name, offset, datatype in cloud_layout.LAYOUT]
-
-
-def obstacle_cloud(t_ns, ids, positions, velocities, radii,
-                   frame_id=WORLD_FRAME) -> PointCloud2:
+def obstacle_cloud_cdr(t_ns, ids, positions, velocities, radii, frame_id=WORLD_FRAME) -> bytes:
     """
-    Build the obstacles of one update as sensor_msgs/PointCloud2 (:mod:`.obstacle_cloud`).
+    Return the obstacles of one update as PointCloud2 CDR bytes (:mod:`.obstacle_cloud`).
 
     One point per obstacle: x y z vx vy vz radius (float64) and id (uint32). Packed with
     numpy, whatever the number of obstacles.
     """
-    data = cloud_layout.pack(ids, positions, velocities, radii)
-    return _cloud_message(t_ns, data, frame_id)
-
-
-def obstacle_cloud_cdr(t_ns, ids, positions, velocities, radii, frame_id=WORLD_FRAME) -> bytes:
-    """:func:`obstacle_cloud` as CDR bytes."""
     return cdr.write_point_cloud(t_ns, frame_id, cloud_layout.LAYOUT, cloud_layout.POINT_STEP,
                                  cloud_layout.pack(ids, positions, velocities, radii))
 
@@ -142,18 +115,6 @@ def peer_state_cdr(t_ns, position, velocity, v_bar, v_bar_dot, radius, reciproci
                                                   reciprocity, method))
 
 
-def _cloud_message(t_ns, data, frame_id):
-    msg = _stamped(PointCloud2(), t_ns, frame_id)
-    msg.height, msg.width = 1, len(data) // cloud_layout.POINT_STEP
-    msg.fields = _CLOUD_FIELDS
-    msg.is_bigendian = False
-    msg.point_step = cloud_layout.POINT_STEP
-    msg.row_step = len(data)
-    msg.data = data
-    msg.is_dense = True
-    return msg
-
-
 def obstacle_names(t_ns, names) -> DiagnosticArray:
     """
     Build the latched map from a cloud's obstacle ids to their names (DiagnosticArray).
@@ -169,27 +130,6 @@ def obstacle_names(t_ns, names) -> DiagnosticArray:
 def _stamped(msg, t_ns, frame_id):
     msg.header.stamp = ns_to_stamp(t_ns)
     msg.header.frame_id = frame_id
-    return msg
-
-
-def twist_stamped(t_ns, v, frame_id=WORLD_FRAME) -> TwistStamped:
-    """Build a geometry_msgs/TwistStamped of a linear velocity."""
-    msg = _stamped(TwistStamped(), t_ns, frame_id)
-    msg.twist.linear = vector3(v)
-    return msg
-
-
-def accel_stamped(t_ns, a, frame_id=WORLD_FRAME) -> AccelStamped:
-    """Build a geometry_msgs/AccelStamped of a linear acceleration."""
-    msg = _stamped(AccelStamped(), t_ns, frame_id)
-    msg.accel.linear = vector3(a)
-    return msg
-
-
-def wrench_stamped(t_ns, force, frame_id=WORLD_FRAME) -> WrenchStamped:
-    """Build a geometry_msgs/WrenchStamped of a force (zero torque)."""
-    msg = _stamped(WrenchStamped(), t_ns, frame_id)
-    msg.wrench.force = vector3(force)
     return msg
 
 
@@ -258,9 +198,9 @@ def _decision_status(admissible, predicted_clearance_m, n_candidates, n_obstacle
             list(values.items()))
 
 
-def decision_status(t_ns, *args, **kwargs) -> DiagnosticArray:
+def decision_status_cdr(t_ns, *args, **kwargs) -> bytes:
     """
-    Build the guidance's per-decision status as diagnostic_msgs/DiagnosticArray.
+    Return the guidance's per-decision status as DiagnosticArray CDR bytes.
 
     Arguments: ``admissible, predicted_clearance_m, n_candidates, n_obstacles, method,
     v_max_mps, vehicle_radius_m, extra=None, message=None``. One DiagnosticStatus named
@@ -269,11 +209,6 @@ def decision_status(t_ns, *args, **kwargs) -> DiagnosticArray:
     Its values: ``admissible``, ``predicted_clearance_m``, ``n_candidates``, ``n_obstacles``,
     ``method``, ``v_max_mps`` and ``vehicle_radius_m``, then the items of ``extra``.
     """
-    return _status_array(t_ns, _decision_status(*args, **kwargs))
-
-
-def decision_status_cdr(t_ns, *args, **kwargs) -> bytes:
-    """:func:`decision_status` as CDR bytes."""
     return _status_array_cdr(t_ns, _decision_status(*args, **kwargs))
 
 
@@ -293,20 +228,15 @@ def _controller_status(saturated, saturation_count, rejected, command_stale, odo
             'velocity_controller', list(values.items()))
 
 
-def controller_status(t_ns, *args, **kwargs) -> DiagnosticArray:
+def controller_status_cdr(t_ns, *args, **kwargs) -> bytes:
     """
-    Build the controller's per-wrench status (DiagnosticArray, status ``avo_ismc/controller``).
+    Return the controller's per-wrench status (DiagnosticArray CDR bytes).
 
     Arguments: ``saturated, saturation_count, rejected, command_stale, odom_stale=False,
     extra=None``. Level WARN with the reason when the force was saturated or a command or the
     odometry was stale; values ``saturated``, ``saturation_count``, ``rejected_messages``,
     ``command_stale``, ``odom_stale``, then the items of ``extra``.
     """
-    return _status_array(t_ns, _controller_status(*args, **kwargs))
-
-
-def controller_status_cdr(t_ns, *args, **kwargs) -> bytes:
-    """:func:`controller_status` as CDR bytes."""
     return _status_array_cdr(t_ns, _controller_status(*args, **kwargs))
 
 
