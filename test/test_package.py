@@ -303,8 +303,9 @@ def test_the_import_graph_has_no_cycle_and_the_core_imports_at_the_top():
 
 
 #: the packages of avo_ismc, each allowed to import only those listed after it (and itself)
-LAYERS = ('avo_ismc.cli', 'avo_ismc.ros.orchestration', 'avo_ismc.ros.nodes', 'avo_ismc.bag',
-          'avo_ismc.ros.inputs', 'avo_ismc.ros.wire', 'avo_ismc.core')
+LAYERS = ('avo_ismc.cli', 'avo_ismc.campaign', 'avo_ismc.ros.orchestration', 'avo_ismc.ros.nodes',
+          'avo_ismc.flight_report', 'avo_ismc.bag', 'avo_ismc.analysis', 'avo_ismc.ros.inputs',
+          'avo_ismc.ros.wire', 'avo_ismc.core')
 
 
 def _layer(module):
@@ -320,7 +321,8 @@ def test_the_packages_depend_one_way_and_no_folder_is_crowded():
               if _layer(name) is not None and _layer(target) is not None
               and _layer(target) < _layer(name)]
     assert not upward, '\n'.join(upward)
-    outside = [name for name in modules if name.count('.') >= 2 and _layer(name) is None]
+    outside = [name for name in modules if name not in ('avo_ismc', 'avo_ismc.ros')
+               and _layer(name) is None]
     assert not outside, f'in no package of LAYERS: {outside}'
     folders = {}
     for path in modules.values():
