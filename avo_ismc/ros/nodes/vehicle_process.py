@@ -31,8 +31,7 @@ from avo_ismc.ros.nodes.velocity_controller_node import VelocityControllerNode
 
 #: the vehicle's nodes, in the order they are created. The controller before the guidance: both
 #: act on each odometry, and the executor runs their callbacks in this order, so the wrench does
-#: not wait for a decision (the median latency from the odometry's stamp to the wrench of a
-#: realtime fleet at 50 Hz fell from 4-6 ms to under 2 ms).
+#: not wait for a decision (docs/benchmarks.md, "A fleet in real time").
 FACTORIES = (PlantSimulatorNode, VelocityControllerNode, GuidanceNode)
 #: the shared nodes that ``--with`` may add
 SHARED = {f.NODE_NAME: f for f in (LockstepStepperNode, ObstaclePublisherNode)}

@@ -104,11 +104,11 @@ class RunConfig:
         The rate of every realtime node: ``rate_hz``, or 1 / dt_s divided to fit the cores.
 
         A realtime fleet on one machine (any ``processes`` layout, the host rehearsal included)
-        shares its cores. At 1 / dt_s, four vehicles, their recorder and the obstacles saturated
-        two cores and stalled every process (latencies of 0.1-0.5 s, contacts). Unless
-        ``rate_hz`` is given, a fleet runs at 1 / (k dt_s) with the smallest k whose load
-        (:func:`fleet_load`) stays within :data:`CORE_BUDGET` of the cores: on 2 cores, 2
-        vehicles at 100 Hz, 3-4 at 50, 5 at 33, 6 at 25, 7 at 20 and 8 at 16.7 Hz. It is the
+        shares its cores; at 1 / dt_s a few vehicles saturate two (docs/benchmarks.md, "The
+        realtime fleet's load model"). Unless ``rate_hz`` is given, a fleet runs at
+        1 / (k dt_s) with the smallest k whose load (:func:`fleet_load`) stays within
+        :data:`CORE_BUDGET` of the cores: on 2 cores, 2 vehicles at 100 Hz, 3-4 at 50, 5 at 33,
+        6 at 25, 7 at 20 and 8 at 16.7 Hz. It is the
         nodes' rate, not the plant's step: the plant integrates at dt_s whatever the rate
         (:mod:`~avo_ismc.ros.nodes.plant_simulator_node`). On a vehicle's own computer
         ``vehicle_process`` runs at the rate its parameters say.
@@ -181,15 +181,12 @@ def node_parameters(config: RunConfig, scenario_path: str, autostart=False):
     return {name: _node_values(name, values[name], not config.realtime) for name in NODES}
 
 
-#: the CPU of a vehicle process per update [s]: a base and one more per peer, and the
-#: recorder's per vehicle update, measured on the 2-core host (docs/benchmarks.md): 5.25 ms
-#: at 4 vehicles (4.7-5.5 in swarm.py at 50 Hz; 7 % of a core at 10 Hz, 28 at 50), 8.5 at 8
-#: among 43 obstacles at 20 Hz; the recorder 23-25 % of a core at 200 vehicle updates a second
+#: the CPU of a vehicle process per update [s] (a base, and one more per peer) and the
+#: recorder's per vehicle update, as measured (docs/benchmarks.md, "The realtime fleet's
+#: load model")
 VEHICLE_UPDATE_CPU_S = (3.0e-3, 0.75e-3)
 RECORDER_UPDATE_CPU_S = 1.2e-3
-#: the share of the cores a realtime fleet's nodes may load: at 84 % (8 vehicles among 43
-#: obstacles at 20 Hz) every process stalled now and then for 0.1-0.3 s, and two touched an
-#: obstacle; at 65 % (4 vehicles among 44 at 50 Hz) none did
+#: the share of the cores a realtime fleet's nodes may load (the same section)
 CORE_BUDGET = 0.7
 #: the slowest a fleet is slowed: 1 / (20 dt_s), 5 Hz at the paper's step
 MAX_RATE_DIVISOR = 20
