@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from avo_ismc.ros.inputs.obstacle_input import ObstacleAssembler
+from avo_ismc.ros.inputs.obstacle_input import (ObstacleAssembler, obstacle_source,
+                                                SOURCE_OF_TOPIC, SourceLimits)
 from avo_ismc.ros.inputs.stamp_join import ExactTimeJoin, LockstepInputs, RealtimeInputs
 from avo_ismc.ros.wire.validation import Rejected
 
@@ -148,3 +149,42 @@ def test_a_whole_set_message_replaces_the_snapshot_so_a_removed_obstacle_is_gone
     assert asm.snapshot().ids == (ids[0],)
     asm.on_states(15, ids, pos, vel)                        # older: the snapshot stays
     assert asm.snapshot().ids == (ids[0],)
+
+
+@pytest.mark.parametrize('kind', ['cloud', 'states', 'odometry'])
+def test_each_obstacle_source_reads_its_own_messages_into_the_same_set(kind):
+    """
+    The three sources of ``obstacle_input``, each fed what its publisher sends (the cloud; the
+    states or one odometry per obstacle, then the markers with the radii): the same obstacles.
+    """
+    from visualization_msgs.msg import MarkerArray
+    from avo_ismc.ros.wire import conversions
+    names, pos, vel = _states()
+    radii = np.array([0.25, 0.5, 0.75])
+    t = 1_000_000_000
+    source = obstacle_source(kind)
+    assert source.kind == kind and isinstance(source, SOURCE_OF_TOPIC[source.key])
+    messages = {
+        'obstacle_cloud': [conversions.obstacle_cloud_cdr(t, [7, 8, 9], pos, vel, radii)],
+        'obstacle_states': [conversions.obstacle_states(t, names, pos, vel)],
+        'obstacle_odom': [conversions.odometry_cdr(t, p, v, child_frame_id=name)
+                          for name, p, v in zip(names, pos, vel)],
+        'obstacle_markers': [MarkerArray(markers=[
+            conversions.sphere_marker(t, name, i, p, r)
+            for i, (name, p, r) in enumerate(zip(names, pos, radii))])]}
+    done = []
+    limits = SourceLimits(max_obstacles=3)
+    for given in source.inputs:             # the states before the markers, as may happen
+        for message in messages[given.key]:
+            sets, rejected = source.take(given.key, given.check(message, 'world', limits))
+            assert list(rejected) == []
+            done += sets
+    assert [s.t_ns for s in done] == [t]
+    np.testing.assert_array_equal(done[0].position, pos)
+    np.testing.assert_array_equal(done[0].velocity, vel)
+    np.testing.assert_array_equal(done[0].radius, radii)
+    # the limits are the source's checks': one obstacle too many is refused
+    first = source.inputs[0]
+    if first.key != 'obstacle_odom':
+        with pytest.raises(Rejected, match='obstacles'):
+            first.check(messages[first.key][0], 'world', SourceLimits(max_obstacles=2))

@@ -51,15 +51,15 @@ from avo_ismc.bag.storage import BagError, open_bag
 from avo_ismc.core.method import get_method
 from avo_ismc.core.timebase import dt_to_ns, ns_to_s
 from avo_ismc.ros.inputs.deadlines import DeadlineMonitor
-from avo_ismc.ros.inputs.obstacle_input import CloudInput, ObstacleAssembler
+from avo_ismc.ros.inputs.obstacle_input import (CloudSource, ObstacleSet, SOURCE_OF_TOPIC,
+                                                SourceInput, SourceLimits)
 from avo_ismc.ros.inputs.peer_input import RealtimePeers
 from avo_ismc.ros.inputs.realtime_view import decide, RealtimeView
 from avo_ismc.ros.inputs.stamp_join import LockstepInputs
 from avo_ismc.ros.wire import cdr
 from avo_ismc.ros.wire.node_config import build_groups, entries, GUIDANCE
-from avo_ismc.ros.wire.validation import (check_goal_pose, check_obstacle_cloud,
-                                          check_obstacle_markers, check_obstacle_states,
-                                          check_odometry, check_peer_state, Rejected)
+from avo_ismc.ros.wire.validation import (check_goal_pose, check_odometry, check_peer_state,
+                                          Rejected)
 
 #: a decision is made once its vehicle's odometry has reached this far past it [s]: the
 #: messages of its stamp (the obstacles, the peers, the recorded command) are in by then
@@ -133,8 +133,7 @@ class _Vehicle:
         self.dt = ns_to_s(dt_to_ns(params.guidance['simulation'].dt_s))
         self.lockstep = lockstep
         self.peer_ids = tuple(peer_ids)
-        self.obstacles = (CloudInput() if source == 'obstacle_cloud' else
-                          ObstacleAssembler(per_obstacle=source == 'obstacle_odom'))
+        self.obstacles = SOURCE_OF_TOPIC.get(source, CloudSource)()
         self.recorded = {'cmd_vel': {}, 'target_vel': {}}
         self.status = {}                       # stamp -> (admissible, predicted, hold, latency)
         self.goals = []                        # (stamp, position), in stamp order
@@ -418,11 +417,10 @@ def _stream(bag, found, vehicles, source):
         for key in ('cmd_vel', 'target_vel', 'guidance_status', 'goal_pose', 'peer_state'):
             if key in vt.topics:
                 handlers[vt.topics[key]] = (key, vehicle)
-    if source is not None:
-        handlers[topics.shared[source]] = (source, None)
-    if source in ('obstacle_states', 'obstacle_odom') and 'obstacle_markers' in topics.shared:
-        handlers[topics.shared['obstacle_markers']] = ('obstacle_markers', None)
-    default_radius = vehicles[0].params.node.default_obstacle_radius_m or None
+    for given in SOURCE_OF_TOPIC[source].inputs if source is not None else ():
+        if given.key in topics.shared:
+            handlers[topics.shared[given.key]] = (given, None)
+    limits = SourceLimits(ANY_COUNT, vehicles[0].params.node.default_obstacle_radius_m or None)
     decoders = {}
     no_obstacles = source is None
 
@@ -434,13 +432,19 @@ def _stream(bag, found, vehicles, source):
     for topic, _log, data in bag.messages(list(handlers)):
         key, vehicle = handlers[topic]
         try:
-            if key == 'odom':
+            if isinstance(key, SourceInput):        # the obstacles, of whichever source
+                values = key.check(data if key.raw else decode(topic, data), world, limits)
+                for n, v in enumerate(vehicles):
+                    sets, rejected = v.obstacles.take(key.key, values)
+                    for rejection in rejected if n == 0 else ():
+                        rejections.add(topics.shared[source], rejection.kind)
+                    v.on_sets(sets)
+            elif key == 'odom':
                 t_ns, r, v, _child = check_odometry(data, world)
                 rejections.order.check(topic, t_ns)
                 rejections.order.accept(topic, t_ns)
                 vehicle.on_odom(t_ns, r, v)
                 if no_obstacles:
-                    from avo_ismc.ros.inputs.obstacle_input import ObstacleSet
                     vehicle.on_sets([ObstacleSet.empty(t_ns)])
                 vehicle.ready()
             elif key in ('cmd_vel', 'target_vel'):
@@ -463,26 +467,6 @@ def _stream(bag, found, vehicles, source):
                 for other in vehicles:
                     if vehicle.id in other.peer_ids:
                         other.on_peer(vehicle.id, t_ns, state)
-            elif key == 'obstacle_cloud':
-                t_ns, ids, pos, vel, radius = check_obstacle_cloud(data, ANY_COUNT, world,
-                                                                   default_radius)
-                for v in vehicles:
-                    v.on_sets(v.obstacles.on_cloud(t_ns, ids, pos, vel, radius))
-            elif key == 'obstacle_states':
-                t_ns, ids, pos, vel = check_obstacle_states(decode(topic, data), ANY_COUNT,
-                                                            world)
-                for v in vehicles:
-                    v.on_sets(v.obstacles.on_states(t_ns, ids, pos, vel))
-            elif key == 'obstacle_odom':
-                t_ns, r, v_, ident = check_odometry(decode(topic, data), world)
-                for v in vehicles:
-                    v.on_sets(v.obstacles.on_odometry(t_ns, ident, r, v_))
-            elif key == 'obstacle_markers':
-                _t, radii, clear = check_obstacle_markers(decode(topic, data), ANY_COUNT,
-                                                          world)
-                for v in vehicles:
-                    done, _rejected = v.obstacles.on_markers(radii, clear)
-                    v.on_sets(done)
         except (Rejected, cdr.CdrError) as exc:
             rejections.add(topic, getattr(exc, 'kind', 'malformed'))
     for v in by_id.values():

@@ -15,14 +15,21 @@ as one MultiDOFJointState per update (``obstacles/states``) or one Odometry per 
 
 A state naming an obstacle that no marker has given a radius is rejected as an unknown id once
 markers have come; states that arrive before the first markers wait for them.
+
+**Sources** (as nav2's collision monitor has one per kind): :func:`obstacle_source` picks, once,
+the :class:`CloudSource`, :class:`StatesSource` or :class:`OdometrySource` of an
+``obstacle_input``. Each names its inputs (:class:`SourceInput`: the topic, the check, raw CDR
+or a message) and takes what they carry (:meth:`ObstacleSource.take`), so that the guidance
+node and ``analyze --redecide`` subscribe and read the same way, with no branch on the kind.
 """
 
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Optional, Sequence
 
 import numpy as np
 
-from avo_ismc.ros.wire.validation import Rejected
+from avo_ismc.ros.wire.validation import (check_obstacle_cloud, check_obstacle_markers,
+                                          check_obstacle_states, check_odometry, Rejected)
 
 
 @dataclass(frozen=True)
@@ -205,3 +212,111 @@ class ObstacleAssembler:
         ids = [i for i in self._newest if i in self.radii]
         t_ns = max(t for t, _, _ in self._newest.values())
         return self._set(t_ns, ids, self._newest)
+
+
+@dataclass(frozen=True)
+class SourceLimits:
+    """What an obstacle message may hold: its count, and the radius of a cloud without one."""
+
+    max_obstacles: int
+    default_radius_m: Optional[float] = None      # None: a cloud without radii is rejected
+
+
+@dataclass(frozen=True)
+class SourceInput:
+    """
+    One input of an obstacle source.
+
+    ``key``: its topic (:mod:`avo_ismc.ros.wire.interface`); ``check(message, world, limits)``
+    returns the values it carries or raises Rejected; ``raw``: the check reads CDR bytes (else
+    a deserialised message); ``stream``: which of the values names an independent stream (one
+    obstacle's odometry), for the stamp-order check.
+    """
+
+    key: str
+    check: Callable
+    raw: bool = True
+    stream: Optional[Callable] = None
+
+
+def _markers(message, world, limits):
+    return check_obstacle_markers(message, limits.max_obstacles, world)
+
+
+MARKERS = SourceInput('obstacle_markers', _markers, raw=False)
+
+
+class ObstacleSource:
+    """
+    The obstacles of one kind of input (see the module docstring).
+
+    :meth:`take` returns ``(completed sets, rejections)``: the rejections are of earlier
+    messages on ``key`` that a later one (markers without their radius) settles.
+    """
+
+    kind = ''
+    key = ''                    # the topic of the obstacle states
+    inputs = ()                 # its SourceInputs
+
+    def take(self, key, values):
+        """Take the checked ``values`` of input ``key``; return (sets, rejections)."""
+        raise NotImplementedError
+
+
+class CloudSource(CloudInput, ObstacleSource):
+    """``obstacles/cloud``: PointCloud2, radii included (``obstacle_input: cloud``)."""
+
+    kind, key = 'cloud', 'obstacle_cloud'
+    inputs = (SourceInput('obstacle_cloud', lambda m, world, limits: check_obstacle_cloud(
+        m, limits.max_obstacles, world, limits.default_radius_m)),)
+
+    def take(self, key, values):
+        """Take one cloud: a complete set."""
+        return self.on_cloud(*values), ()
+
+
+class _WithMarkers(ObstacleAssembler, ObstacleSource):
+    def take(self, key, values):
+        """Take states (completing sets whose radii are known) or markers (their radii)."""
+        if key == 'obstacle_markers':
+            _t_ns, radii, clear = values
+            return self.on_markers(radii, clear)
+        return self._take_states(*values), ()
+
+
+class StatesSource(_WithMarkers):
+    """``obstacles/states``: one MultiDOFJointState per update, radii from the markers."""
+
+    kind, key = 'states', 'obstacle_states'
+    inputs = (SourceInput('obstacle_states', lambda m, world, limits: check_obstacle_states(
+        m, limits.max_obstacles, world), raw=False), MARKERS)
+
+    def __init__(self):
+        super().__init__(per_obstacle=False)
+
+    def _take_states(self, t_ns, ids, position, velocity):
+        return self.on_states(t_ns, ids, position, velocity)
+
+
+class OdometrySource(_WithMarkers):
+    """``obstacles/odom``: one Odometry per obstacle (``child_frame_id``: its id)."""
+
+    kind, key = 'odometry', 'obstacle_odom'
+    inputs = (SourceInput('obstacle_odom', lambda m, world, _limits: check_odometry(m, world),
+                          stream=lambda values: values[3]), MARKERS)
+
+    def __init__(self):
+        super().__init__(per_obstacle=True)
+
+    def _take_states(self, t_ns, r, v, ident):
+        return self.on_odometry(t_ns, ident, r, v)
+
+
+SOURCES = {source.kind: source for source in (CloudSource, StatesSource, OdometrySource)}
+#: the source of each obstacle topic
+SOURCE_OF_TOPIC = {source.key: source for source in SOURCES.values()}
+
+
+def obstacle_source(kind) -> ObstacleSource:
+    """Return a new source of ``obstacle_input`` ``kind`` (cloud, states or odometry)."""
+    return SOURCES[kind]()

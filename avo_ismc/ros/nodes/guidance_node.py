@@ -78,7 +78,7 @@ from avo_ismc.core.avo import kernel
 from avo_ismc.core.method import get_method
 from avo_ismc.core.timebase import due, dt_to_ns, ns_to_s
 from avo_ismc.ros.inputs.deadlines import DeadlineMonitor
-from avo_ismc.ros.inputs.obstacle_input import CloudInput, ObstacleAssembler
+from avo_ismc.ros.inputs.obstacle_input import obstacle_source, SourceLimits
 from avo_ismc.ros.inputs.peer_input import PeerInputs, RealtimePeers
 from avo_ismc.ros.inputs.realtime_view import decide, RealtimeView
 from avo_ismc.ros.inputs.stamp_join import LockstepInputs, RealtimeInputs
@@ -86,15 +86,10 @@ from avo_ismc.ros.nodes import diagnostics
 from avo_ismc.ros.nodes.common import AvoNode, ConfigError, run_node
 from avo_ismc.ros.wire import conversions, interface
 from avo_ismc.ros.wire.node_config import GUIDANCE
-from avo_ismc.ros.wire.validation import (check_goal_pose, check_obstacle_cloud,
-                                          check_obstacle_markers, check_obstacle_states,
-                                          check_odometry)
+from avo_ismc.ros.wire.validation import check_goal_pose, check_odometry
 
 OUTPUTS = ('cmd_vel', 'cmd_accel', 'target_vel', 'guidance_status', 'vehicle_markers',
            'peer_state')
-#: the topic of each obstacle input
-INPUT_TOPICS = {'cloud': 'obstacle_cloud', 'states': 'obstacle_states',
-                'odometry': 'obstacle_odom'}
 
 
 class GuidanceNode(AvoNode):
@@ -120,9 +115,7 @@ class GuidanceNode(AvoNode):
             self.commander = self.method.commander(values['guidance'], self.radius)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
-        self.obstacle_input = node.obstacle_input
-        self.obstacles = (CloudInput() if node.obstacle_input == 'cloud' else
-                          ObstacleAssembler(per_obstacle=node.obstacle_input == 'odometry'))
+        self.obstacles = obstacle_source(node.obstacle_input)
         self.world = node.world_frame
         self.tolerance = values['simulation'].target_tolerance_m
         self.decisions = 0
@@ -160,22 +153,10 @@ class GuidanceNode(AvoNode):
             self._timer = self.create_watchdog(self._tick)
         world = self.world
         self.subscribe('odom', lambda m: check_odometry(m, world), on_odom)
-        max_obstacles = lambda: self.values['node'].max_obstacles      # noqa: E731
-        if node.obstacle_input == 'cloud':
-            self.subscribe(INPUT_TOPICS['cloud'], lambda m: check_obstacle_cloud(
-                m, max_obstacles(), world, self.values['node'].default_obstacle_radius_m or None),
-                self._on_cloud)
-        elif node.obstacle_input == 'states':
-            self.subscribe(INPUT_TOPICS['states'],
-                           lambda m: check_obstacle_states(m, max_obstacles(), world),
-                           self._on_states, raw=False)
-        else:
-            self.subscribe(INPUT_TOPICS['odometry'], lambda m: check_odometry(m, world),
-                           self._on_obstacle_odometry, stream=lambda values: values[3])
-        if node.obstacle_input != 'cloud':
-            self.subscribe('obstacle_markers',
-                           lambda m: check_obstacle_markers(m, max_obstacles(), world),
-                           self._on_markers, raw=False)
+        for source in self.obstacles.inputs:
+            self.subscribe(source.key, lambda m, check=source.check: check(m, world, self.limits),
+                           lambda *values, key=source.key: self._take_obstacles(key, values),
+                           stream=source.stream, raw=source.raw)
         self.subscribe('goal_pose', lambda m: check_goal_pose(m, world), self._on_goal,
                        raw=False, required=False)
         self.hold_srv = self.create_service(SetBool, '~/hold', self._on_hold)
@@ -251,26 +232,17 @@ class GuidanceNode(AvoNode):
             self.target = np.array(values['task'].target_position_m, dtype=float)
 
     # ------------------------------------------------------------------ inputs
-    def _on_cloud(self, t_ns, ids, position, velocity, radius):
-        self._obstacle_sets(self.obstacles.on_cloud(t_ns, ids, position, velocity, radius))
-
-    def _on_states(self, t_ns, ids, position, velocity):
-        self._obstacle_sets(self.obstacles.on_states(t_ns, ids, position, velocity))
-
-    def _on_obstacle_odometry(self, t_ns, r, v, ident):
-        self._obstacle_sets(self.obstacles.on_odometry(t_ns, ident, r, v))
-
-    def _on_markers(self, _t_ns, radii, clear):
-        done, rejections = self.obstacles.on_markers(radii, clear)
-        topic = self.obstacles_topic
-        for rejection in rejections:
-            self.guard.reject(topic, rejection)
-        self._obstacle_sets(done)
-
     @property
-    def obstacles_topic(self):
-        """The topic that carries the obstacle states."""
-        return interface.topic(INPUT_TOPICS[self.obstacle_input]).name
+    def limits(self):
+        """What an obstacle message may hold, as the parameters say now."""
+        node = self.values['node']
+        return SourceLimits(node.max_obstacles, node.default_obstacle_radius_m or None)
+
+    def _take_obstacles(self, key, values):
+        sets, rejections = self.obstacles.take(key, values)
+        for rejection in rejections:        # earlier states that the markers settle
+            self.guard.reject(interface.topic(self.obstacles.key).name, rejection)
+        self._obstacle_sets(sets)
 
     def _join_obstacles(self, sets):
         for s in sets:
