@@ -43,6 +43,18 @@ class PeerInputs:
             raise ValueError(f'{path}: no vehicle {vehicle_id!r} among {", ".join(ids)}')
         return cls(tuple(vid for vid in ids if vid != vehicle_id))
 
+    @classmethod
+    def of_guidance(cls, node, namespace) -> 'PeerInputs':
+        """
+        Return a guidance's peers: ``node.fleet_file`` (none if empty) but itself.
+
+        Itself is ``node.vehicle_id``, or the last part of its ``namespace``.
+        """
+        if not node.fleet_file:
+            return cls.none()
+        return cls.from_file(node.fleet_file,
+                             node.vehicle_id or namespace.rstrip('/').rsplit('/', 1)[-1])
+
     def __len__(self):
         return len(self.ids)
 

@@ -210,6 +210,14 @@ class AvoNode(Node):
         self._warned = {}               # warn_every: key -> when it last warned
         self.guard = InputGuard(self, tasks=self.diagnostic_tasks)
 
+    def say(self, level, text):
+        """Log ``text`` at ``level`` ('info' or 'warning'), as a pure object's notice asks."""
+        # rclpy holds each call site to one severity: a call of its own for each
+        if level == 'warning':
+            self.get_logger().warning(text)
+        else:
+            self.get_logger().info(text)
+
     def warn_every(self, key, text, period_s=1.0):
         """
         Log ``text`` as a warning at most once per ``period_s`` (steady clock) for ``key``.
