@@ -17,64 +17,18 @@ distance to the target: full speed towards the target, then a linear ramp to zer
 ``slowdown_radius`` (an exponential approach with time constant slowdown_radius / v_max).
 """
 
-from dataclasses import dataclass
 import math
 
 import numpy as np
 
 from .avo import compiled
 from .avo.conservative import ConservativeAvoTest
+from .avo.decision import Decision, preferred_velocity, Setting
 from .avo.hulls import ConeSet, norm3
 from .avo.search import (ball_draws, clip_to_ball, least_penetration, refined_minimum,
                          RefinedSearch, rescue_into, uniform_ball)
 from .params import GuidanceParams
 from .reciprocal import pair_constraints
-
-
-def preferred_velocity(r, target, v_max_mps, slowdown_radius_m):
-    """
-    Return v^p: v_max towards the target, ramped down linearly inside ``slowdown_radius_m``.
-
-    Parameters
-    ----------
-    r, target : array_like, (3,)
-        The vehicle's position and its target [m].
-    v_max_mps : float
-        The speed bound [m/s].
-    slowdown_radius_m : float
-        The distance within which the speed ramps down to zero [m].
-
-    Returns
-    -------
-    numpy.ndarray, (3,)
-        v^p [m/s]; zero at the target.
-
-    """
-    e = np.asarray(target, dtype=float) - np.asarray(r, dtype=float)
-    dist = norm3(e)
-    if dist < 1e-12:
-        return np.zeros(3)
-    return e / dist * (v_max_mps * min(1.0, dist / slowdown_radius_m))
-
-
-@dataclass(frozen=True)
-class Decision:
-    """
-    One guidance decision.
-
-    ``v_check``: the target velocity [m/s]; ``v_pref``: v^p [m/s]; ``admissible``: False when no
-    admissible sample existed and the least-penetration fallback was used;
-    ``predicted_clearance_m``: for a fallback, the predicted minimum of distance - rho_AB of
-    ``v_check`` from delta to tau; inf for an admissible decision; ``n_candidates``:
-    samples tested; ``n_obstacles``: obstacles left after pruning.
-    """
-
-    v_check: np.ndarray
-    v_pref: np.ndarray
-    admissible: bool
-    predicted_clearance_m: float
-    n_candidates: int
-    n_obstacles: int
 
 
 class AvoGuidance:
@@ -233,9 +187,13 @@ class AvoGuidance:
             peers = None
         found = None
         if self.kernel == 'compiled':
-            found = compiled.decide(self, r, v_ref0, target, obs_pos, obs_vel, obs_radius,
+            setting = Setting(self.params, self.avo_test, self.segment_table(),
+                              self.vehicle_radius_m, self._previous, self.rng,
+                              self.prune_fallback)
+            found = compiled.decide(setting, r, v_ref0, target, obs_pos, obs_vel, obs_radius,
                                     peers, draws)
-        if found is not None and self.rescue_empty and not found[2] and draws is not None:
+        if (found is not None and self.rescue_empty and not found.admissible
+                and draws is not None):
             # the compiled kernel has no rescue: only the rescue runs in numpy, the kernel's
             # fallback stands if it finds nothing
             found = self._rescued(r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers,
@@ -243,8 +201,8 @@ class AvoGuidance:
         if found is None:
             found = self._minimise(r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers,
                                    draws)
-        self._previous = found[0]
-        return Decision(*found)
+        self._previous = found.v_check
+        return found
 
     def _rescued(self, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers, draws, found):
         """
@@ -260,9 +218,9 @@ class AvoGuidance:
         if not rescue_into(search, cones, seeds, p.v_max_mps):
             return found
         search.refine(*draws)
-        n_tested = found[4] + sum(len(c) for c in search.tested)
-        return clip_to_ball(search.best, p.v_max_mps)[0], v_pref, True, math.inf, n_tested, \
-            found[5]
+        return Decision(clip_to_ball(search.best, p.v_max_mps)[0], v_pref, True, math.inf,
+                        found.n_candidates + sum(len(c) for c in search.tested),
+                        found.n_obstacles)
 
     def _hulls(self, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers):
         """
@@ -296,7 +254,7 @@ class AvoGuidance:
 
     def _minimise(self, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers, draws):
         """
-        Run (12) with numpy; return ``(v_check, v_pref, admissible, clearance_m, n, n_kept)``.
+        Run (12) with numpy; return its :class:`Decision`.
 
         ``peers``: None or ``(position, (r_ab, v_b, rho, bound or None))``; the reciprocal
         half-spaces replace the peers' obstacle hulls, and at reciprocity 1 (no bound) the
@@ -318,12 +276,13 @@ class AvoGuidance:
                                            self.rng, p.n_samples, self.rescue_empty)
         n_tested = sum(len(c) for c in tested)
         if best is not None:
-            v_check = clip_to_ball(best, p.v_max_mps)[0]
-            return v_check, v_pref, True, math.inf, n_tested, len(keep)
+            return Decision(clip_to_ball(best, p.v_max_mps)[0], v_pref, True, math.inf,
+                            n_tested, len(keep))
         v, clearance = least_penetration(self.avo_test, np.concatenate(tested), v_pref, v_ref0,
                                          (r_ab, v_b, rho), split, min(p.delta_s, p.tau_s),
                                          self.prune_fallback)
-        return clip_to_ball(v, p.v_max_mps)[0], v_pref, False, clearance, n_tested, len(keep)
+        return Decision(clip_to_ball(v, p.v_max_mps)[0], v_pref, False, clearance, n_tested,
+                        len(keep))
 
     def _refinement_draws(self):
         """

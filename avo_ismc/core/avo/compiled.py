@@ -11,6 +11,7 @@ import math
 import numpy as np
 
 from . import kernel
+from .decision import Decision
 from .hulls import norm3
 from .search import clip_to_ball, least_penetration, uniform_ball
 
@@ -67,9 +68,9 @@ def plain(x):
     return x if x.flags.writeable else x.copy()
 
 
-def decide(guidance, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers, draws):
+def decide(setting, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers, draws):
     """
-    Decide as ``guidance`` would, through the compiled kernel, or return None to leave it to numpy.
+    Decide as the guidance of ``setting`` would, through the compiled kernel, or return None.
 
     None comes where every velocity is inside (a segment within ``H_MIN_S`` of contact, for
     obstacles or peers), before any other draw, so that the numpy path consumes the sampler's
@@ -77,8 +78,8 @@ def decide(guidance, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers, dra
 
     Parameters
     ----------
-    guidance : AvoGuidance
-        The guidance whose parameters, test, sampler and warm start the decision uses.
+    setting : avo_ismc.core.avo.decision.Setting
+        The guidance's parameters, test, segment table, radius, warm start and sampler.
     r, v_ref0, target, obs_pos, obs_vel, obs_radius
         As :meth:`avo_ismc.core.guidance.AvoGuidance.decide` takes them.
     peers : tuple or None
@@ -90,19 +91,17 @@ def decide(guidance, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers, dra
 
     Returns
     -------
-    tuple or None
-        ``(v_check, v_pref, admissible, clearance_m, n_tested, n_kept)``, the fields of a
-        :class:`~avo_ismc.core.guidance.Decision`; or None.
+    Decision or None
+        The decision; None to leave it to numpy.
 
     """
-    p, t = guidance.params, guidance.avo_test
-    table = guidance.segment_table()
+    p, t, table = setting.params, setting.test, setting.table
     r, v_ref0, target = plain(r), plain(v_ref0), plain(target)
     obs_pos, obs_vel = plain(obs_pos).reshape(-1, 3), plain(obs_vel).reshape(-1, 3)
     obs_radius = plain(obs_radius).reshape(-1)
     if len(obs_radius) not in (1, len(obs_pos)):
         raise ValueError(f'{len(obs_radius)} obstacle radii for {len(obs_pos)} obstacles')
-    radius, margin = guidance.vehicle_radius_m, p.safety_margin_m
+    radius, margin = setting.vehicle_radius_m, p.safety_margin_m
     extra, peer_rows = kernel.NO_ROWS, None
     if peers is not None:
         position, (pr, pv, prho, bound) = peers
@@ -120,22 +119,23 @@ def decide(guidance, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers, dra
             if everything:
                 return None
             peer_rows = (pr, pv, prho)
-    previous = guidance.previous
+    previous = setting.previous
     normals, roots = _NO_DRAWS if draws is None else draws
-    status, best, v_pref, cost, near, n_tested, tested, kept, cones = kernel.start(
+    s = kernel.Start._make(kernel.start(
         r, target, p.v_max_mps, p.slowdown_radius_m, v_ref0, obs_pos, obs_vel, obs_radius,
         radius, margin, _ZERO3 if previous is None else plain(previous), previous is not None,
-        t.tau_s, t.c_max, table, extra, draws is not None, normals, roots)
-    if status < 0:
+        t.tau_s, t.c_max, table, extra, draws is not None, normals, roots))
+    if s.status == kernel.EVERY_INSIDE:
         return None
+    v_pref, kept, cones = s.v_pref, s.kept, s.cones
     peer_kept = None
     if peer_rows is not None:
         # the peers left by pruning: counted in n_obstacles, and the fallback's rows
         peer_kept = kernel.prune(plain(peer_rows[0]), plain(peer_rows[1]), plain(peer_rows[2]),
                                  norm3(v_ref0), p.v_max_mps, t.tau_s, t.c_max)
     n_kept = len(kept) + (0 if peer_kept is None else len(peer_kept))
-    if status == 0:
-        return best, v_pref, True, math.inf, n_tested, n_kept
+    if s.status == kernel.DECIDED:
+        return Decision(s.best, v_pref, True, math.inf, s.n_tested, n_kept)
 
     def fallback(cands, n_tested):
         rho = radius + np.broadcast_to(obs_radius, (len(obs_pos),)) + margin
@@ -148,24 +148,26 @@ def decide(guidance, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers, dra
             every = np.arange(len(obstacles))
             split = (len(kept), lambda v: kernel.inside_any(obstacles, every, v))
         v, clearance = least_penetration(t, cands, v_pref, v_ref0, relative, split,
-                                         min(p.delta_s, p.tau_s), guidance.prune_fallback)
-        return clip_to_ball(v, p.v_max_mps)[0], v_pref, False, clearance, n_tested, n_kept
+                                         min(p.delta_s, p.tau_s), setting.prune_fallback)
+        return Decision(clip_to_ball(v, p.v_max_mps)[0], v_pref, False, clearance, n_tested,
+                        n_kept)
 
-    if status == 3:
+    if s.status == kernel.NOT_SEARCHED:
         # the uniform minimiser
-        cands = np.concatenate([v_pref[None], uniform_ball(guidance.rng, p.n_samples,
+        cands = np.concatenate([v_pref[None], uniform_ball(setting.rng, p.n_samples,
                                                            p.v_max_mps)])
         i = kernel.nearest_admissible(cones, cands, v_pref)
         if i < 0:
             return fallback(cands, len(cands))
-        return clip_to_ball(cands[i], p.v_max_mps)[0], v_pref, True, math.inf, len(cands), n_kept
-    # status 2: no incumbent yet; uniform samples of V, then the rounds
-    samples = uniform_ball(guidance.rng, p.n_samples, p.v_max_mps)
-    cost, near, n = kernel.search_samples(cones, samples, v_pref, best, cost, near)
-    n_tested += n
+        return Decision(clip_to_ball(cands[i], p.v_max_mps)[0], v_pref, True, math.inf,
+                        len(cands), n_kept)
+    # NO_INCUMBENT: uniform samples of V, then the rounds
+    samples = uniform_ball(setting.rng, p.n_samples, p.v_max_mps)
+    cost, near, n = kernel.search_samples(cones, samples, v_pref, s.best, s.cost, s.near)
+    n_tested = s.n_tested + n
     if cost == math.inf:
         ordered = samples[np.argsort(np.linalg.norm(samples - v_pref, axis=1))]
-        return fallback(np.concatenate([tested, ordered]), n_tested)
-    v_check, n = kernel.search_refine(cones, normals, roots, v_pref, best, cost, near,
+        return fallback(np.concatenate([s.tested, ordered]), n_tested)
+    v_check, n = kernel.search_refine(cones, normals, roots, v_pref, s.best, cost, near,
                                       p.v_max_mps)
-    return v_check, v_pref, True, math.inf, n_tested + n, n_kept
+    return Decision(v_check, v_pref, True, math.inf, n_tested + n, n_kept)

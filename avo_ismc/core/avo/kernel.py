@@ -36,11 +36,21 @@ this file, or in numba's user cache, or ``NUMBA_CACHE_DIR``): compiling them all
 35 s (``scripts/setup.sh`` does it), loading them about a second.
 """
 
+from collections import namedtuple
 import math
 
 import numpy as np
 
 from ..dynamics import gamma
+
+# What start() and search_geometric() report, by name (literals here, as the constants below)
+EVERY_INSIDE = -1           # every velocity is inside: nothing searched, numpy decides
+DECIDED = 0                 # ``best`` is the decision
+INCUMBENT = 1               # search_geometric: an admissible candidate to refine from
+NO_INCUMBENT = 2            # none after the geometric candidates: uniform samples next
+NOT_SEARCHED = 3            # the uniform minimiser: the hulls only, its samples in Python
+#: the fields of :func:`start`'s result
+Start = namedtuple('Start', 'status best v_pref cost near n_tested tested kept cones')
 
 # The constants of avo_ismc.core.avo.search, .conservative and avo_ismc.core.reciprocal, here
 # as literals: numba freezes a global into the compiled code, and its cache is keyed by this
@@ -516,10 +526,11 @@ def start(r, target, v_max, slowdown, v_ref0, obs_pos, obs_vel, obs_radius, radi
     minimiser), :func:`search_geometric` and, with an incumbent, :func:`search_refine` on the
     rounds' draws ``normals`` (R, S, 3) and ``roots`` (R, S).
 
-    Returns ``(status, best, v_pref, cost, near, n_tested, tested, kept, cones)``: status 0
-    with the decision ``best`` (clipped to V), -1 when every velocity is inside (nothing
-    searched, for the numpy path), 2 without an incumbent after the geometric candidates
-    (uniform samples next; ``tested`` holds every candidate tested), 3 when not searched.
+    Returns the fields of :data:`Start`, ``(status, best, v_pref, cost, near, n_tested,
+    tested, kept, cones)``: status :data:`DECIDED` with the decision ``best`` (clipped to V),
+    :data:`EVERY_INSIDE` when every velocity is inside (nothing searched, for the numpy
+    path), :data:`NO_INCUMBENT` after the geometric candidates (uniform samples next;
+    ``tested`` holds every candidate tested), :data:`NOT_SEARCHED` for the uniform minimiser.
     """
     v_pref = _preferred(r, target, v_max, slowdown)
     speed_ref = _norm3(v_ref0[0], v_ref0[1], v_ref0[2])
@@ -534,15 +545,16 @@ def start(r, target, v_max, slowdown, v_ref0, obs_pos, obs_vel, obs_radius, radi
         cones = np.concatenate((cones, extra))
     none = np.zeros((0, 3))
     if contains_all or not geometric:
-        return -1 if contains_all else 3, v_pref, v_pref, math.inf, kept, 0, none, kept, cones
+        return (EVERY_INSIDE if contains_all else NOT_SEARCHED, v_pref, v_pref, math.inf, kept,
+                0, none, kept, cones)
     status, best, cost, near, n_tested, tested = search_geometric(cones, v_pref, previous,
                                                                   has_previous, v_max)
-    if status == 0:
+    if status == DECIDED:
         _clip_row(v_pref, v_max, best)
-    elif status == 1:
+    elif status == INCUMBENT:
         best, n = search_refine(cones, normals, roots, v_pref, best, cost, near, v_max)
         n_tested += n
-        status = 0
+        status = DECIDED
     return status, best, v_pref, cost, near, n_tested, tested, kept, cones
 
 
@@ -551,9 +563,10 @@ def search_geometric(cones, v_pref, previous, has_previous, v_max):
     """
     Run steps 1 and 2 of ``AvoGuidance._refined``: v^p, the warm start, ``project_out``.
 
-    Returns ``(status, best, cost, near, n_tested, tested)``: status 0 when v^p is admissible,
-    1 with an incumbent, 2 without one (``tested`` then holds every candidate tested, for the
-    sampling and the fallback that follow).
+    Returns ``(status, best, cost, near, n_tested, tested)``: status :data:`DECIDED` when v^p
+    is admissible, :data:`INCUMBENT` with an incumbent, :data:`NO_INCUMBENT` without one
+    (``tested`` then holds every candidate tested, for the sampling and the fallback that
+    follow).
     """
     n_cones = cones.shape[0]
     every = np.arange(n_cones)
@@ -570,7 +583,7 @@ def search_geometric(cones, v_pref, previous, has_previous, v_max):
             n_contain += 1
     if n_contain == 0:
         best[:] = v_pref
-        return 0, best, 0.0, every, seeds.shape[0], seeds
+        return DECIDED, best, 0.0, every, seeds.shape[0], seeds
     ok = np.zeros(seeds.shape[0], np.bool_)
     if has_previous:
         ok[1] = not _inside_any(cones, every, seeds[1, 0], seeds[1, 1], seeds[1, 2])
@@ -596,7 +609,8 @@ def search_geometric(cones, v_pref, previous, has_previous, v_max):
     order = np.argsort(fcost)[:n_first]
     tested = seeds
     if n_first == 0:
-        return (1 if cost < math.inf else 2), best, cost, near, n_tested, tested
+        return ((INCUMBENT if cost < math.inf else NO_INCUMBENT), best, cost, near, n_tested,
+                tested)
     first, feet, normals = first[order], feet[order], normals[order]
     old_near = near
     # the membership matrix of the feet in the hulls of ``near``: whole rows while the pairs
@@ -648,7 +662,7 @@ def search_geometric(cones, v_pref, previous, has_previous, v_max):
         if old_cost == math.inf and n:
             # every candidate was kept (no incumbent bounds them)
             tested = np.concatenate((tested, pts[:n_pts]))
-    return (1 if cost < math.inf else 2), best, cost, near, n_tested, tested
+    return (INCUMBENT if cost < math.inf else NO_INCUMBENT), best, cost, near, n_tested, tested
 
 
 @_jit
