@@ -24,6 +24,9 @@ Names carry the orchestrator's pid (``avo_ismc-<pid>-ground``, ``avo_ismc-<pid>-
 runs never meet, and the leftovers of a run killed by SIGKILL (whose pid is gone) are removed by
 the next run (:func:`remove_stale`). :meth:`Hosts.remove` runs on every other way out.
 
+:class:`SameHost` is the layout of every other run: all on this machine's network, where each
+of those steps does nothing.
+
 Making namespaces needs root (CAP_SYS_ADMIN and CAP_NET_ADMIN) and iproute2's ``ip``;
 :func:`require_root` says so clearly. On real vehicles none of this is needed: each computer runs
 ``vehicle_process <id>`` (see the README).
@@ -129,8 +132,42 @@ def _setns(path):
         os.close(fd)
 
 
-class Hosts:
+class SameHost:
+    """Every process on this machine's own network: the host steps of a run do nothing."""
+
+    separate = False            # whether the vehicles have hosts of their own
+    set_link = None             # no links to cut
+
+    def environment(self):
+        """Return the environment of the run's processes: nothing to add."""
+        return {}
+
+    def create(self):
+        """Make nothing."""
+        return self
+
+    def remove(self):
+        """Remove nothing."""
+
+    def enter_ground(self):
+        """Stay where this process is."""
+
+    def leave_ground(self):
+        """Stay where this process is."""
+
+    def preexec(self, _vid):
+        """Return no ``preexec_fn``: a child stays on this host."""
+        return None
+
+    def watch_command(self, env):
+        """Return how another terminal watches the run: the environment ``env`` exported."""
+        return f'export {env}'
+
+
+class Hosts(SameHost):
     """The namespaces, bridge and links of one run (module docstring)."""
+
+    separate = True
 
     def __init__(self, vehicle_ids, pid=None):
         if len(vehicle_ids) > MAX_VEHICLES:
@@ -141,6 +178,15 @@ class Hosts:
         self.names = {vid: f'{PREFIX}-{pid}-{vid}' for vid in self.ids}
         self.made = []
         self._home = None
+
+    def environment(self):
+        """Return the environment of every process of the run (:func:`environment`)."""
+        return environment()
+
+    def watch_command(self, env):
+        """Return how to watch the run: from the ground station's host, with its profile."""
+        return (f'sudo ip netns exec {self.ground} env {env} '
+                f'FASTRTPS_DEFAULT_PROFILES_FILE={profile_path()} ros2 topic list')
 
     def address(self, vid):
         """Return vehicle ``vid``'s address."""

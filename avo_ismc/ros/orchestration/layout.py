@@ -22,7 +22,7 @@ recording and the read-back (:func:`avo_ismc.bag.reader.read_run`) are the same 
 
 import sys
 
-from avo_ismc.ros.orchestration.hosts import Hosts
+from avo_ismc.ros.orchestration.hosts import Hosts, SameHost
 from avo_ismc.ros.orchestration.recorder import Recorder, StepProgress
 from avo_ismc.ros.orchestration.run_config import (fleet_node_parameters, fleet_params_file,
                                                    node_parameters, params_file, RunConfig)
@@ -40,11 +40,10 @@ VEHICLE_MODULE = 'avo_ismc.ros.nodes.vehicle_process'
 class OneVehicle:
     """The four nodes of one vehicle in the root namespace (module docstring)."""
 
-    #: the network hosts of the vehicles (:class:`~avo_ismc.ros.orchestration.hosts.Hosts`)
-    hosts = None
-
     def __init__(self, config: RunConfig):
         self.config = config
+        #: the vehicles' network hosts (:mod:`~avo_ismc.ros.orchestration.hosts`): this one's
+        self.hosts = SameHost()
 
     def vehicle_of(self, child_name):
         """Return the vehicle of a child process whose loss the run survives (None: none)."""
@@ -91,7 +90,7 @@ class Fleet(OneVehicle):
     def enter(self, child_name):
         """Return the ``preexec_fn`` that moves a vehicle's process onto its host (or None)."""
         vid = self.vehicle_of(child_name)
-        return None if self.hosts is None or vid is None else self.hosts.preexec(vid)
+        return None if vid is None else self.hosts.preexec(vid)
 
     def describe(self):
         """Name the vehicles and the process layout."""

@@ -3,8 +3,12 @@ An orchestrated run as an API: :func:`run` starts the nodes, records the run, su
 
 The ``orchestrator`` command is a thin layer over it
 (:mod:`avo_ismc.ros.orchestration.orchestrator`). What differs between one vehicle and several is
-the run's layout (:mod:`avo_ismc.ros.orchestration.layout`): the nodes' parameters, the commands
-and the recorder's expectations. A run:
+the run's layout (:mod:`avo_ismc.ros.orchestration.layout`): the nodes' parameters, the commands,
+the recorder's expectations and the hosts (:class:`~avo_ismc.ros.orchestration.hosts.Hosts`, or
+this machine's :class:`~avo_ismc.ros.orchestration.hosts.SameHost`, whose steps do nothing). A
+run goes through named phases (``_bag_phase``, ``_children_phase``, ``_graph_phase``,
+``_run_phase``, ``_end_phase``); its children come from an injectable ``spawn``, so that a unit
+test drives the phases without processes or DDS (``test/test_run_phases.py``). It:
 
 1. takes a ``ROS_DOMAIN_ID`` of its own
    (:func:`~avo_ismc.ros.orchestration.supervisor.acquire_domain_id`) and localhost-only discovery,
@@ -39,7 +43,6 @@ from avo_ismc.core.scenario import save_scenario, scenario_to_dict
 from avo_ismc.ros.nodes.common import make_executor, spin_for
 from avo_ismc.ros.orchestration import report
 from avo_ismc.ros.orchestration.faults import FaultPlan
-from avo_ismc.ros.orchestration import hosts as host_layout
 from avo_ismc.ros.orchestration.layout import layout_for
 from avo_ismc.ros.orchestration.run_config import run_directory, RunConfig
 from avo_ismc.ros.orchestration.supervisor import (acquire_domain_id, check_children, Child,
@@ -79,13 +82,15 @@ class Run:
     """One orchestrated run; see the module docstring. Call :meth:`execute`."""
 
     def __init__(self, config: RunConfig, interrupts: Interrupts, out=sys.stdout,
-                 err=sys.stderr):
+                 err=sys.stderr, spawn=Child):
         self.config, self.interrupts, self.out, self.err = config, interrupts, out, err
+        #: starts a child: ``spawn(name, command, env, log path, preexec) -> Child``
+        self.spawn = spawn
         self.layout = layout_for(config)
         self.children = []
         self.wall_started = self.wall_ended = time.monotonic()
         self.cpu_s = None
-        self.hosts = self.layout.hosts       # network hosts of the vehicles, or None
+        self.hosts = self.layout.hosts       # the vehicles' network hosts (or this one)
         self.faults = None                   # the FaultPlan of a run that rehearses faults
         self.lost = {}                       # vehicle id -> why it was lost
         self._gone = set()                   # the children whose exit is accounted for
@@ -102,14 +107,14 @@ class Run:
             raise RunError('this process already ran a --processes host run: Fast DDS keeps '
                            "the ground namespace's interfaces for the life of a process, so "
                            'another run here would not be found; start it in a new process')
-        _HOSTS_USED = self.hosts is not None
+        _HOSTS_USED = self.hosts.separate
         domain_id, _lock = acquire_domain_id(config.domain_id)
         os.environ['ROS_DOMAIN_ID'] = str(domain_id)
         discovery = config.discovery_range.upper()
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery
         # the host layout's DDS settings, for this run only (a later run in this process
         # must not inherit UDPv4 only)
-        host_env = host_layout.environment() if self.hosts is not None else {}
+        host_env = self.hosts.environment()
         before = {key: os.environ.get(key) for key in host_env}
         if host_env:
             os.environ.update(host_env)
@@ -117,17 +122,15 @@ class Run:
         bag_dir = run_directory(config, domain_id)
         os.makedirs(config.output_dir, exist_ok=True)
         try:
-            if self.hosts is not None:
-                self.hosts.create()
-            failure = self._write(bag_dir, domain_id, discovery)
+            self.hosts.create()
+            failure = self._bag_phase(bag_dir, domain_id, discovery)
         finally:
-            if self.hosts is not None:
-                self.hosts.remove()
-                for key, value in before.items():
-                    if value is None:
-                        os.environ.pop(key, None)
-                    else:
-                        os.environ[key] = value
+            self.hosts.remove()
+            for key, value in before.items():
+                if value is None:
+                    os.environ.pop(key, None)
+                else:
+                    os.environ[key] = value
         self.interrupts.release()       # the bag is closed: Ctrl-C may interrupt from here on
         if self.interrupts.kill:
             failure = KILLED
@@ -148,7 +151,11 @@ class Run:
         self._print(f'bag: {bag_dir}')
         return RunOutcome(1 if failure else 0, bag_dir, failure, summary, self.cpu_s)
 
-    def _write(self, bag_dir, domain_id, discovery):
+    # ------------------------------------------------------------------ the phases
+    # bag: the directory, the scenario copy, the parameters and the run record; then, in one
+    # ROS context, children: the nodes' processes; graph: every endpoint matched, every input
+    # ready, the start; run: record until the end; end: stop the children, close the context
+    def _bag_phase(self, bag_dir, domain_id, discovery):
         """Record the run into its bag directory; return the failure (None: complete)."""
         config = self.config
         with BagWriter(bag_dir) as writer:
@@ -163,16 +170,11 @@ class Run:
             self._print(f'run: {get_method(config.method).label}, {self.layout.describe()}, '
                         f'{len(config.scenario.obstacles)} obstacles, '
                         f'{config.rate_description()}, ROS_DOMAIN_ID={domain_id}')
-            watch = f'ROS_DOMAIN_ID={domain_id} ROS_AUTOMATIC_DISCOVERY_RANGE={discovery}'
-            if self.hosts is not None:      # only from the ground station's host
-                watch = (f'sudo ip netns exec {self.hosts.ground} env {watch} '
-                         f'FASTRTPS_DEFAULT_PROFILES_FILE={host_layout.profile_path()} '
-                         'ros2 topic list')
-            else:
-                watch = f'export {watch}'
+            watch = self.hosts.watch_command(
+                f'ROS_DOMAIN_ID={domain_id} ROS_AUTOMATIC_DISCOVERY_RANGE={discovery}')
             self._print(f'watch it from another terminal: {watch}'
                         + ('' if config.realtime else '; its clock is /clock (use_sim_time)'))
-            failure = self._record(writer, bag_dir, parameters, params_path, domain_id)
+            failure = self._ros_phases(writer, bag_dir, parameters, params_path, domain_id)
             if self.faults is not None and self.faults.events:
                 writer.add_metadata(FAULTS_METADATA, {
                     'events': yaml.safe_dump([[round(t, 3), text]
@@ -201,12 +203,11 @@ class Run:
             self._print(f'  lost                  : {vid}: {why}')
         return summary
 
-    # ------------------------------------------------------------------ the run
-    def _record(self, writer, bag_dir, parameters, params_path, domain_id):
+    def _ros_phases(self, writer, bag_dir, parameters, params_path, domain_id):
+        """Run the children, graph, run and end phases, in the run's ROS context."""
         import rclpy
         from rclpy.signals import SignalHandlerOptions
-        if self.hosts is not None:      # the recorder is on the ground station's host
-            self.hosts.enter_ground()
+        self.hosts.enter_ground()       # the recorder is on the ground station's host
         rclpy.init(domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
         recorder = executor = None
         try:
@@ -218,42 +219,46 @@ class Run:
                 recorder.on_odom = feeder.on_odom
             executor = make_executor()
             executor.add_node(recorder.node)
-            self._start_children(bag_dir, params_path)
-            return self._loop(executor, recorder)
+            self._children_phase(bag_dir, params_path)
+            return self._graph_phase(executor, recorder) or self._run_phase(executor, recorder)
         except RunError as exc:
             return str(exc)
         finally:
-            self.wall_ended = time.monotonic()
-            if self.faults is not None:
-                self.faults.restore()   # a stopped vehicle continues, to stop on SIGINT
-            if self.interrupts.stop and not self.interrupts.kill:
-                self._print(f'interrupted: stopping the nodes (SIGINT, SIGTERM after '
-                            f'{STOP_TIMEOUTS_S[0]:.0f} s); a second Ctrl-C kills them at once',
-                            err=True)
-            for name, sig in stop_children(self.children, interrupts=self.interrupts):
-                self._print(f'{name} did not stop on SIGINT within {STOP_TIMEOUTS_S[0]:.0f} s:'
-                            f' stopped by {sig}', err=True)
-            # the executor goes before the node it spins: the events executor holds callbacks
-            # on the node's subscriptions, which DDS may still call as the peers go away
-            if executor is not None:
-                executor.shutdown(timeout_sec=0)
-            if recorder is not None:
-                recorder.destroy()
-            rclpy.try_shutdown()
-            if self.hosts is not None:
-                self.hosts.leave_ground()
+            self._end_phase(executor, recorder)
 
-    def _start_children(self, bag_dir, params_path):
+    def _end_phase(self, executor, recorder):
+        """Stop the children (SIGINT, then harder), the executor and the recorder."""
+        import rclpy
+        self.wall_ended = time.monotonic()
+        if self.faults is not None:
+            self.faults.restore()   # a stopped vehicle continues, to stop on SIGINT
+        if self.interrupts.stop and not self.interrupts.kill:
+            self._print(f'interrupted: stopping the nodes (SIGINT, SIGTERM after '
+                        f'{STOP_TIMEOUTS_S[0]:.0f} s); a second Ctrl-C kills them at once',
+                        err=True)
+        for name, sig in stop_children(self.children, interrupts=self.interrupts):
+            self._print(f'{name} did not stop on SIGINT within {STOP_TIMEOUTS_S[0]:.0f} s:'
+                        f' stopped by {sig}', err=True)
+        # the executor goes before the node it spins: the events executor holds callbacks
+        # on the node's subscriptions, which DDS may still call as the peers go away
+        if executor is not None:
+            executor.shutdown(timeout_sec=0)
+        if recorder is not None:
+            recorder.destroy()
+        rclpy.try_shutdown()
+        self.hosts.leave_ground()
+
+    def _children_phase(self, bag_dir, params_path):
+        """Start the layout's processes, each logging to ``logs/<name>.log``."""
         log_dir = os.path.join(bag_dir, 'logs')
         os.makedirs(log_dir, exist_ok=True)
         env = dict(os.environ)
         for name, cmd in self.layout.commands(params_path).items():
             log = os.path.join(log_dir, name.strip('/').replace('/', '.') + '.log')
-            self.children.append(Child(name, cmd, env, log, self.layout.enter(name)))
+            self.children.append(self.spawn(name, cmd, env, log, self.layout.enter(name)))
         if self.config.faults:
-            self.faults = FaultPlan(
-                self.config.faults, self._signal_vehicle,
-                self.hosts.set_link if self.hosts is not None else None)
+            self.faults = FaultPlan(self.config.faults, self._signal_vehicle,
+                                    self.hosts.set_link)
 
     def _signal_vehicle(self, vid, sig):
         """Send ``sig`` to every process of vehicle ``vid``."""
@@ -304,7 +309,12 @@ class Run:
         return self._spin_until(executor, done, MATCH_TIMEOUT_S,
                                 lambda: f'{what}: ' + ', '.join(left))
 
-    def _loop(self, executor, recorder):
+    def _graph_phase(self, executor, recorder):
+        """
+        Wait until the graph is matched and the inputs ready, then start the run.
+
+        Return None once started, or why not (an interrupt); raise RunError on a timeout.
+        """
         from std_srvs.srv import Trigger
         if not self._spin_until_none(executor, recorder.missing_endpoints,
                                      'endpoints not matched'):
@@ -329,6 +339,10 @@ class Run:
         for name, future in zip(names, futures):
             if not future.result().success:
                 raise RunError(f'{name} refused to start: {future.result().message}')
+        return None
+
+    def _run_phase(self, executor, recorder):
+        """Record until the run ends; return the failure (None: complete)."""
         self.wall_started = started = time.monotonic()
         recorder.last_message_s = started
         before = self._cpu()
