@@ -49,6 +49,7 @@ sys.path.insert(0, REPO)
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from avo_ismc.core.avo.search import ball_draws  # noqa: E402
+from avo_ismc.core.avo.decision import Obstacles  # noqa: E402
 from avo_ismc.core.avo.exact import ExactAvo, reference_optimum  # noqa: E402
 from avo_ismc.core.generators import generate_scenario  # noqa: E402
 from avo_ismc.core.guidance import AvoGuidance, preferred_velocity  # noqa: E402
@@ -106,7 +107,8 @@ def collect_states(scenario, n_states, t_final_s, t_first_s=0.0):
 def decide(guidance, st):
     """One decision at ``st``, warm-started from the run's previous decision."""
     guidance.warm_start(st.previous)
-    return guidance.decide(st.r, st.v_ref0, st.target, st.obs_pos, st.obs_vel, st.obs_radius)
+    return guidance.decide(st.r, st.v_ref0, st.target,
+                           Obstacles(st.obs_pos, st.obs_vel, st.obs_radius))
 
 
 def time_decisions(guidance, states, repeats):
@@ -219,7 +221,7 @@ def accuracy(guidance, states, rng, n_global, n_local, rounds):
     gaps, unsafe, fallbacks, missed = [], 0, 0, 0
     for st in states:
         dec = decide(guidance, st)
-        exact = ExactAvo(st.r, st.v_ref0, st.obs_pos, st.obs_vel, st.obs_radius, p,
+        exact = ExactAvo(st.r, st.v_ref0, Obstacles(st.obs_pos, st.obs_vel, st.obs_radius), p,
                          guidance.vehicle_radius_m)
         v_pref = preferred_velocity(st.r, st.target, p.v_max_mps, p.slowdown_radius_m)
         ref = reference_optimum(exact, v_pref, p.v_max_mps, rng, n_global, n_local, rounds)
@@ -243,7 +245,7 @@ def unsafe_picks(guidance, states):
         dec = decide(guidance, st)
         if not dec.admissible:
             continue
-        exact = ExactAvo(st.r, st.v_ref0, st.obs_pos, st.obs_vel, st.obs_radius, p,
+        exact = ExactAvo(st.r, st.v_ref0, Obstacles(st.obs_pos, st.obs_vel, st.obs_radius), p,
                          guidance.vehicle_radius_m)
         unsafe += bool(exact.precise_clearance(dec.v_check) < 0.0
                        or np.linalg.norm(dec.v_check) > p.v_max_mps * (1.0 + 1e-12))

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from avo_ismc.core.avo.conservative import ConservativeAvoTest
+from avo_ismc.core.avo.decision import Obstacles
 from avo_ismc.core.avo.hulls import ConeSet
 from avo_ismc.core.avo.search import (least_penetration, nearest_in_halfspaces,
                                       nearest_outside_two_halfspaces, uniform_ball)
@@ -189,7 +190,7 @@ def test_chosen_velocity_is_admissible_by_rollout_and_within_speed_bound(minimiz
     admissible, cases = 0, []
     for _ in range(25):
         r, v_ref0, target, obs_pos, obs_vel, radius = _scene(rng, 8)
-        dec = guide.decide(r, v_ref0, target, obs_pos, obs_vel, radius)
+        dec = guide.decide(r, v_ref0, target, Obstacles(obs_pos, obs_vel, radius))
         assert np.linalg.norm(dec.v_check) <= params.v_max_mps + 1e-12
         assert np.all(np.isfinite(dec.v_check))
         if not dec.admissible:
@@ -213,7 +214,7 @@ def _blocked_scenes(rng, n):
         r, v_ref0, target, obs_pos, obs_vel, radius = scene
         v_pref = preferred_velocity(r, target, 1.5, 2.0)
         probe = AvoGuidance(GuidanceParams(tau_s=TAU), 0.5)
-        if probe.inside_avo(v_pref[None], r, v_ref0, obs_pos, obs_vel, radius)[0]:
+        if probe.inside_avo(v_pref[None], r, v_ref0, Obstacles(obs_pos, obs_vel, radius))[0]:
             scenes.append(scene)
     return scenes
 
@@ -230,7 +231,7 @@ def test_refined_minimizer_is_near_the_exact_optimum_and_closer_than_uniform_sam
     gaps = {'uniform': [], 'refined': []}
     for r, v_ref0, target, obs_pos, obs_vel, radius in _blocked_scenes(rng, 8):
         params = GuidanceParams(tau_s=TAU)
-        exact = ExactAvo(r, v_ref0, obs_pos, obs_vel, radius, params, 0.5)
+        exact = ExactAvo(r, v_ref0, Obstacles(obs_pos, obs_vel, radius), params, 0.5)
         v_pref = preferred_velocity(r, target, 1.5, 2.0)
         ref = reference_optimum(exact, v_pref, 1.5, np.random.default_rng(0), 2000, 200, 12)
         assert ref is not None                       # these scenes have an admissible set
@@ -238,7 +239,7 @@ def test_refined_minimizer_is_near_the_exact_optimum_and_closer_than_uniform_sam
         assert best > 0.0                            # and v^p is not in it
         for name in gaps:
             guide = AvoGuidance(GuidanceParams(tau_s=TAU, minimizer=name), 0.5)
-            dec = guide.decide(r, v_ref0, target, obs_pos, obs_vel, radius)
+            dec = guide.decide(r, v_ref0, target, Obstacles(obs_pos, obs_vel, radius))
             assert dec.admissible
             assert exact.precise_clearance(dec.v_check) >= 0.0      # and it is safe
             gaps[name].append(np.linalg.norm(dec.v_check - v_pref) - best)
@@ -252,7 +253,8 @@ def test_decisions_are_deterministic_for_a_seed():
 
     def picks(seed):
         guide = AvoGuidance(GuidanceParams(tau_s=TAU, minimizer='uniform', seed=seed), 0.5)
-        return np.array([guide.decide(*scene).v_check for _ in range(5)])
+        return np.array([guide.decide(*scene[:3], Obstacles(*scene[3:])).v_check
+                         for _ in range(5)])
 
     np.testing.assert_array_equal(picks(1), picks(1))
     assert not np.array_equal(picks(1), picks(2))
@@ -266,8 +268,8 @@ def test_empty_admissible_set_falls_back_to_least_penetration():
     obs_pos = direction * 1.6
     obs_vel = -direction * 0.4
     guide = AvoGuidance(GuidanceParams(tau_s=TAU), 0.5)
-    dec = guide.decide(np.zeros(3), np.zeros(3), np.array([5.0, 0, 0]), obs_pos, obs_vel,
-                       np.full(60, 0.5))
+    dec = guide.decide(np.zeros(3), np.zeros(3), np.array([5.0, 0, 0]),
+                       Obstacles(obs_pos, obs_vel, np.full(60, 0.5)))
     assert not dec.admissible
     assert np.all(np.isfinite(dec.v_check)) and np.linalg.norm(dec.v_check) <= 1.5
     assert dec.predicted_clearance_m < 0.0
@@ -319,8 +321,8 @@ def test_overlapping_obstacle_gives_the_fastest_way_out():
     """Already overlapping (rho_AB = 1, distance 0.9): every velocity is in the AVO."""
     guide = AvoGuidance(GuidanceParams(tau_s=TAU), 0.5)
     obs = np.array([[0.9, 0.0, 0.0]])
-    dec = guide.decide(np.zeros(3), np.zeros(3), np.array([5.0, 0, 0]), obs, np.zeros((1, 3)),
-                       [0.5])
+    dec = guide.decide(np.zeros(3), np.zeros(3), np.array([5.0, 0, 0]),
+                       Obstacles(obs, np.zeros((1, 3)), [0.5]))
     assert not dec.admissible
     # straight out, away from the obstacle, although the target is behind it
     assert dec.v_check[0] < -1.3          # within 30 degrees of straight out
@@ -337,8 +339,8 @@ def test_preferred_velocity_law():
 def test_free_space_decision_is_the_preferred_velocity():
     guide = AvoGuidance(GuidanceParams(), 0.5)
     far = np.array([[100.0, 100.0, 100.0]])
-    dec = guide.decide(np.zeros(3), np.zeros(3), np.array([22.0, 0, 0]), far, np.zeros((1, 3)),
-                       [0.5])
+    dec = guide.decide(np.zeros(3), np.zeros(3), np.array([22.0, 0, 0]),
+                       Obstacles(far, np.zeros((1, 3)), [0.5]))
     np.testing.assert_allclose(dec.v_check, [1.5, 0, 0])
     assert dec.n_obstacles == 0       # pruned: unreachable within tau
 

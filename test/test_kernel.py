@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from avo_ismc.core.avo import kernel
+from avo_ismc.core.avo.decision import Obstacles
 from avo_ismc.core.avo.exact import ExactAvo
 from avo_ismc.core.generators import generate_scenario
 from avo_ismc.core.guidance import AvoGuidance
@@ -76,8 +77,8 @@ def compare_on(scenario, states, minimizer='refined'):
         a.warm_start(previous)
         b.warm_start(previous)
         assert b.kernel == 'compiled'
-        da = a.decide(r, v_ref0, target, pos, vel, radius)
-        db = b.decide(r, v_ref0, target, pos, vel, radius)
+        da = a.decide(r, v_ref0, target, Obstacles(pos, vel, radius))
+        db = b.decide(r, v_ref0, target, Obstacles(pos, vel, radius))
         out.append((da, db))
         if not same(da, db):
             differ.append(i)
@@ -90,7 +91,7 @@ def check_differences(scenario, states, differ, decisions):
     p = scenario.params
     for i in differ:
         r, v_ref0, _, pos, vel, radius, _ = states[i]
-        exact = ExactAvo(r, v_ref0, pos, vel, radius, p.guidance, p.vehicle.radius_m)
+        exact = ExactAvo(r, v_ref0, Obstacles(pos, vel, radius), p.guidance, p.vehicle.radius_m)
         for dec in decisions[i]:
             assert dec.admissible and exact.precise_clearance(dec.v_check) >= 0.0
 
@@ -165,8 +166,8 @@ def test_same_decisions_on_random_scenes_with_peers_and_trapped_vehicles(scene):
         # the second decision warm-starts from the first, and continues the sampler's stream
         a.warm_start(previous)
         b.warm_start(previous)
-        da = a.decide(r, v_ref0, target, pos, vel, radius, peers=peers)
-        db = b.decide(r, v_ref0, target, pos, vel, radius, peers=peers)
+        da = a.decide(r, v_ref0, target, Obstacles(pos, vel, radius), peers=peers)
+        db = b.decide(r, v_ref0, target, Obstacles(pos, vel, radius), peers=peers)
         assert same(da, db), (da, db)
         previous = da.v_check
     # the generators' streams are where they would be: the next draws agree
@@ -177,7 +178,8 @@ def test_read_only_and_strided_inputs_compile_nothing_new():
     # a message's buffer is read-only, a column is strided: numba would compile anew for them
     # (seconds, mid-run); the guidance hands the kernel plain arrays instead
     guide = AvoGuidance(GuidanceParams(), 0.5)
-    guide.decide(np.zeros(3), np.zeros(3), [20.0, 0, 0], [[2.0, 0, 0]], [[0, 0, 0]], [0.5])
+    guide.decide(np.zeros(3), np.zeros(3), [20.0, 0, 0],
+                 Obstacles([[2.0, 0, 0]], [[0, 0, 0]], [0.5]))
     before = {name: len(getattr(kernel, name).signatures)
               for name in ('start', 'search_samples', 'search_refine')}
     buffer = np.frombuffer(np.array([[2.0, 0.3, 0.0, 9.0], [4.0, -0.5, 0.2, 9.0]]).tobytes())
@@ -187,7 +189,7 @@ def test_read_only_and_strided_inputs_compile_nothing_new():
     v_ref0 = np.array([[0.1, 0.0, 0.0, 7.0]])[0, :3]
     guide.warm_start(np.frombuffer(np.array([1.0, 0.5, 0.0]).tobytes()))
     for velocity in (np.zeros((2, 3)), pos[::-1]):
-        guide.decide(r, v_ref0, [20.0, 0, 0], pos, velocity, np.frombuffer(b'\0' * 16))
+        guide.decide(r, v_ref0, [20.0, 0, 0], Obstacles(pos, velocity, np.frombuffer(b'\0' * 16)))
     after = {name: len(getattr(kernel, name).signatures) for name in before}
     assert after == before
 
@@ -199,8 +201,8 @@ def test_a_trapped_vehicle_gets_the_same_fallback_from_both_kernels():
     directions /= np.linalg.norm(directions, axis=1, keepdims=True)
     pos, vel = 1.6 * directions, -1.0 * directions
     a, b = pair(GuidanceParams(), 0.5, 3)
-    da = a.decide(np.zeros(3), np.zeros(3), [20.0, 0, 0], pos, vel, np.full(10, 0.5))
-    db = b.decide(np.zeros(3), np.zeros(3), [20.0, 0, 0], pos, vel, np.full(10, 0.5))
+    da = a.decide(np.zeros(3), np.zeros(3), [20.0, 0, 0], Obstacles(pos, vel, np.full(10, 0.5)))
+    db = b.decide(np.zeros(3), np.zeros(3), [20.0, 0, 0], Obstacles(pos, vel, np.full(10, 0.5)))
     assert not da.admissible and math.isfinite(da.predicted_clearance_m)
     assert same(da, db)
 
@@ -225,10 +227,11 @@ def test_the_paper_run_is_the_same_closed_loop_with_both_kernels():
 
 def test_without_numba_the_compiled_kernel_falls_back_to_numpy_and_says_why():
     code = ('import sys; sys.modules["numba"] = None\n'
-            'from avo_ismc.core.guidance import AvoGuidance\n'
+            'from avo_ismc.core.guidance import AvoGuidance, Obstacles\n'
             'from avo_ismc.core.params import GuidanceParams\n'
             'g = AvoGuidance(GuidanceParams(), 0.5)\n'
-            'd = g.decide([0, 0, 5], [0, 0, 0], [22, 0, 5], [[3, 0, 5]], [[0, 0, 0]], [0.5])\n'
+            'd = g.decide([0, 0, 5], [0, 0, 0], [22, 0, 5], Obstacles([[3, 0, 5]], [[0, 0, 0]],'
+            ' [0.5]))\n'
             'print(g.kernel, d.admissible, abs(d.v_check[1]) + abs(d.v_check[2]) > 0)\n'
             'print(g.kernel_note)\n')
     proc = subprocess.run([sys.executable, '-c', code], cwd=REPO, capture_output=True,

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from avo_ismc.core.avo.decision import Obstacles
 from avo_ismc.core.dynamics import E3, plant_step, PlantState
 from avo_ismc.core.method import AVO, get_method, ISMC, METHOD_NAMES
 from avo_ismc.core.params import ControllerParams, GuidanceParams, VehicleParams
@@ -27,14 +28,14 @@ def test_the_two_methods_by_name():
 def test_ismc_filters_the_decision_and_the_baseline_commands_it_directly():
     r, v = np.array([0.0, 0.0, 5.0]), np.array([0.3, 0.0, 0.0])
     ismc = _commander(ISMC)
-    cmd = ismc.command(r, v, TARGET, *FAR, 0.01)
+    cmd = ismc.command(r, v, TARGET, Obstacles(*FAR), 0.01)
     # free space: vcheck = v^p = (1.5, 0, 0); the filter starts at vbar(0) = v(0)
     np.testing.assert_allclose(cmd.v_check, [1.5, 0, 0])
     np.testing.assert_allclose(cmd.v_bar, v)
     np.testing.assert_allclose(cmd.v_bar_dot, (cmd.v_check - v) / 0.2)
     np.testing.assert_allclose(ismc.filter.v_bar, v + 0.01 * cmd.v_bar_dot)   # advanced by dt
     baseline = _commander(AVO)
-    cmd = baseline.command(r, v, TARGET, *FAR, 0.01)
+    cmd = baseline.command(r, v, TARGET, Obstacles(*FAR), 0.01)
     np.testing.assert_allclose(cmd.v_bar, cmd.v_check)
     np.testing.assert_array_equal(cmd.v_bar_dot, 0.0)
 
@@ -56,12 +57,12 @@ def test_a_safe_stop_commands_zero_through_the_filter():
 def test_a_non_finite_command_becomes_zero_velocity_and_restarts_the_filter():
     c = _commander(ISMC)
     c.filter.v_bar = np.array([np.nan, 0.0, 0.0])     # a corrupted filter state
-    cmd = c.command(np.zeros(3), np.zeros(3), TARGET, *FAR, 0.01)
+    cmd = c.command(np.zeros(3), np.zeros(3), TARGET, Obstacles(*FAR), 0.01)
     assert not cmd.finite
     for vec in (cmd.v_check, cmd.v_bar, cmd.v_bar_dot):
         np.testing.assert_array_equal(vec, 0.0)
     np.testing.assert_array_equal(c.filter.v_bar, 0.0)
-    assert c.command(np.zeros(3), np.zeros(3), TARGET, *FAR, 0.01).finite
+    assert c.command(np.zeros(3), np.zeros(3), TARGET, Obstacles(*FAR), 0.01).finite
 
 
 def _controller(method, limit=(0.0, 0.0, 0.0)):

@@ -16,7 +16,7 @@ import pytest
 from avo_ismc.core.dynamics import (Disturbance, filtered_position,
                                     IntegralSlidingModeController, PlantState, plant_step,
                                     ProportionalController, VelocityFilter)
-from avo_ismc.core.guidance import AvoGuidance
+from avo_ismc.core.guidance import AvoGuidance, Obstacles
 from avo_ismc.core.params import (ControllerParams, DisturbanceParams, GuidanceParams,
                                   KERNELS, VehicleParams)
 
@@ -61,7 +61,7 @@ def test_decisions_are_finite_bounded_and_outside_every_avo(kernel, scene):
     params = GuidanceParams(tau_s=TAU, minimizer=minimizer, n_samples=200, kernel=kernel)
     guide = AvoGuidance(params, 0.5)
     assert guide.kernel == kernel
-    dec = guide.decide(r, v_ref0, target, pos, vel, radius)
+    dec = guide.decide(r, v_ref0, target, Obstacles(pos, vel, radius))
     assert np.all(np.isfinite(dec.v_check)) and np.all(np.isfinite(dec.v_pref))
     assert np.linalg.norm(dec.v_check) <= params.v_max_mps * (1 + 1e-12)
     if dec.admissible:
@@ -71,7 +71,7 @@ def test_decisions_are_finite_bounded_and_outside_every_avo(kernel, scene):
     else:
         assert math.isfinite(dec.predicted_clearance_m)
     # a second decision warm-starts from the first and keeps the same guarantees
-    again = guide.decide(r, v_ref0, target, pos, vel, radius)
+    again = guide.decide(r, v_ref0, target, Obstacles(pos, vel, radius))
     assert np.linalg.norm(again.v_check) <= params.v_max_mps * (1 + 1e-12)
 
 
@@ -154,7 +154,8 @@ def test_pruning_drops_only_obstacles_that_no_velocity_can_reach(kernel, scene):
     dropped = np.setdiff1d(np.arange(len(pos)), keep)
     reach = _reach(-pos, vel, v_ref0, params.delta_s)
     assert np.all(reach[dropped] >= rho[dropped] - GRID_TOL_M), (reach[dropped], dropped)
-    dec = guide.decide(np.zeros(3), v_ref0, pos[0] * 2.0, pos, vel, np.full(len(pos), 0.5))
+    dec = guide.decide(np.zeros(3), v_ref0, pos[0] * 2.0,
+                       Obstacles(pos, vel, np.full(len(pos), 0.5)))
     if dec.admissible:
         assert _exact_clearance(dec.v_check, np.zeros(3), v_ref0, pos, vel,
                                 np.full(len(pos), 0.5), 0.5, params.delta_s) >= -GRID_TOL_M

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from avo_ismc.core.avo.conservative import ConservativeAvoTest
+from avo_ismc.core.avo.decision import Obstacles
 from avo_ismc.core.avo.search import uniform_ball
 from avo_ismc.core.dynamics import gamma
 from avo_ismc.core.generators import fleet_params
@@ -108,14 +109,14 @@ def test_the_announced_reference_is_the_last_command_advanced_by_one_step():
     v_bar, v_bar_dot = commander.reference_state(v0)
     assert v_bar.tolist() == v0.tolist() and v_bar_dot.tolist() == [0.0, 0.0, 0.0]
     cmd = commander.command(np.array([0.0, 0.0, 5.0]), v0, np.array([22.0, 0.0, 5.0]),
-                            np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), 0.01)
+                            Obstacles(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)), 0.01)
     v_bar, v_bar_dot = commander.reference_state(v0)
     assert np.array_equal(v_bar, cmd.v_bar + 0.01 * cmd.v_bar_dot)
     assert np.array_equal(v_bar_dot, cmd.v_bar_dot)
     # the baseline's reference is its measured velocity
     baseline = get_method('avo').commander(params, 0.5)
     baseline.command(np.array([0.0, 0.0, 5.0]), v0, np.array([22.0, 0.0, 5.0]),
-                     np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), 0.01)
+                     Obstacles(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)), 0.01)
     assert baseline.reference_state(v0)[0].tolist() == v0.tolist()
 
 
@@ -274,7 +275,7 @@ def test_an_empty_looking_decision_is_rescued_from_its_sliver(kernel):
         guidance.warm_start(SLIVER['previous'])
         guidance.rescue_empty = rescue
         decisions[rescue] = guidance.decide(SLIVER['r'], SLIVER['v_ref0'], SLIVER['target'],
-                                            *none, peers)
+                                            Obstacles(*none), peers)
     r_ab, v_b, rho, bound = guidance._peer_states(SLIVER['r'], SLIVER['v_ref0'], peers)
     cones = pair_constraints(guidance.avo_test, r_ab, SLIVER['v_ref0'] - v_b, rho, bound,
                              SLIVER['v_ref0'], params.reciprocity, params.v_max_mps)

@@ -23,7 +23,7 @@ import numpy as np
 
 from .avo import compiled
 from .avo.conservative import ConservativeAvoTest
-from .avo.decision import Decision, preferred_velocity, Setting
+from .avo.decision import Decision, Obstacles, preferred_velocity, Setting
 from .avo.hulls import ConeSet, norm3
 from .avo.search import (ball_draws, clip_to_ball, least_penetration, refined_minimum,
                          RefinedSearch, rescue_into, uniform_ball)
@@ -105,7 +105,8 @@ class AvoGuidance:
         """
         self._previous = None if v_check is None else np.asarray(v_check, dtype=float)
 
-    def _relative(self, r, obs_pos, obs_vel, obs_radius):
+    def _relative(self, r, obstacles):
+        obs_pos, obs_vel, obs_radius = obstacles
         obs_pos = np.asarray(obs_pos, dtype=float).reshape(-1, 3)
         r_ab = np.asarray(r, dtype=float)[None, :] - obs_pos
         v_b = np.asarray(obs_vel, dtype=float).reshape(-1, 3)
@@ -113,7 +114,7 @@ class AvoGuidance:
                + self.params.safety_margin_m)
         return r_ab, v_b, rho
 
-    def inside_avo(self, candidates, r, v_ref0, obs_pos, obs_vel, obs_radius):
+    def inside_avo(self, candidates, r, v_ref0, obstacles):
         """
         Return whether each candidate lies in the conservative union of the obstacles' AVOs.
 
@@ -125,10 +126,8 @@ class AvoGuidance:
             The vehicle's position [m].
         v_ref0 : array_like, (3,)
             The filter state vbar(t0) (the measured velocity for the baseline).
-        obs_pos, obs_vel : array_like, (M, 3)
-            The obstacles' positions [m] and velocities [m/s].
-        obs_radius : array_like, (M,)
-            Their radii [m].
+        obstacles : Obstacles
+            The obstacles' positions [m], velocities [m/s] and radii [m].
 
         Returns
         -------
@@ -136,7 +135,7 @@ class AvoGuidance:
             True where a candidate is inside (the test is built for the candidates' largest speed).
 
         """
-        r_ab, v_b, rho = self._relative(r, obs_pos, obs_vel, obs_radius)
+        r_ab, v_b, rho = self._relative(r, Obstacles.of(obstacles))
         candidates = np.asarray(candidates, dtype=float).reshape(-1, 3)
         bound = float(np.linalg.norm(candidates, axis=1).max(initial=0.0)) * (1.0 + 1e-12)
         cones = self.avo_test.cones(r_ab, v_b, v_ref0, rho, max(bound, 1e-12))
@@ -145,8 +144,8 @@ class AvoGuidance:
     def _peer_states(self, r, v_ref0, peers):
         """Return the peers relative to this vehicle: ``(r_ab, v_b, rho, bound or None)``."""
         p = self.params
-        r_ab, v_b, _ = self._relative(r, peers.position, peers.reference_velocity,
-                                      peers.radius)
+        r_ab, v_b, _ = self._relative(r, Obstacles(peers.position, peers.reference_velocity,
+                                                   peers.radius))
         rho = self.vehicle_radius_m + peers.radius + 2.0 * p.safety_margin_m
         if p.reciprocity >= 1.0:
             return r_ab, v_b, rho, None
@@ -154,7 +153,7 @@ class AvoGuidance:
                  + (norm3(v_ref0) + np.linalg.norm(v_b, axis=1)))
         return r_ab, v_b, rho, bound
 
-    def decide(self, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers=None) -> Decision:
+    def decide(self, r, v_ref0, target, obstacles, peers=None) -> Decision:
         """
         Select vcheck by (12).
 
@@ -166,10 +165,9 @@ class AvoGuidance:
             The filter state vbar(t0), or the measured velocity for the baseline [m/s].
         target : array_like, (3,)
             The target position [m].
-        obs_pos, obs_vel : array_like, (M, 3)
-            The obstacles' positions [m] and velocities [m/s], at the decision time.
-        obs_radius : array_like, (M,) or (1,)
-            Their radii [m] (one for all when of length 1).
+        obstacles : Obstacles
+            The obstacles' positions (M, 3) [m] and velocities (M, 3) [m/s], at the decision
+            time, and their radii (M,) [m] (or (1,), one for all).
         peers : Peers, optional
             The other vehicles that run this guidance (:class:`~avo_ismc.core.reciprocal.Peers`).
 
@@ -180,6 +178,7 @@ class AvoGuidance:
 
         """
         v_ref0 = np.asarray(v_ref0, dtype=float)
+        obstacles = Obstacles.of(obstacles)
         draws = self._refinement_draws()
         if peers is not None and len(peers):
             peers = (peers.position, self._peer_states(r, v_ref0, peers))
@@ -190,21 +189,18 @@ class AvoGuidance:
             setting = Setting(self.params, self.avo_test, self.segment_table(),
                               self.vehicle_radius_m, self._previous, self.rng,
                               self.prune_fallback)
-            found = compiled.decide(setting, r, v_ref0, target, obs_pos, obs_vel, obs_radius,
-                                    peers, draws)
+            found = compiled.decide(setting, r, v_ref0, target, obstacles, peers, draws)
         if (found is not None and self.rescue_empty and not found.admissible
                 and draws is not None):
             # the compiled kernel has no rescue: only the rescue runs in numpy, the kernel's
             # fallback stands if it finds nothing
-            found = self._rescued(r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers,
-                                  draws, found)
+            found = self._rescued(r, v_ref0, target, obstacles, peers, draws, found)
         if found is None:
-            found = self._minimise(r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers,
-                                   draws)
+            found = self._minimise(r, v_ref0, target, obstacles, peers, draws)
         self._previous = found.v_check
         return found
 
-    def _rescued(self, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers, draws, found):
+    def _rescued(self, r, v_ref0, target, obstacles, peers, draws, found):
         """
         Return the kernel's empty decision ``found`` rescued, or ``found`` itself.
 
@@ -212,7 +208,7 @@ class AvoGuidance:
         finds none, the kernel's fallback stands.
         """
         p = self.params
-        v_pref, cones, _ = self._hulls(r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers)
+        v_pref, cones, _ = self._hulls(r, v_ref0, target, obstacles, peers)
         search = RefinedSearch(cones, v_pref, p.v_max_mps)
         seeds = [v_pref] if self._previous is None else [self._previous, v_pref]
         if not rescue_into(search, cones, seeds, p.v_max_mps):
@@ -222,7 +218,7 @@ class AvoGuidance:
                         found.n_candidates + sum(len(c) for c in search.tested),
                         found.n_obstacles)
 
-    def _hulls(self, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers):
+    def _hulls(self, r, v_ref0, target, obstacles, peers):
         """
         Return ``(v_pref, cones, (r_ab, v_b, rho, keep, split))``: (12)'s hulls, in numpy.
 
@@ -230,7 +226,7 @@ class AvoGuidance:
         """
         p = self.params
         v_pref = preferred_velocity(r, target, p.v_max_mps, p.slowdown_radius_m)
-        r_ab, v_b, rho = self._relative(r, obs_pos, obs_vel, obs_radius)
+        r_ab, v_b, rho = self._relative(r, obstacles)
         n_all_obstacles = len(rho)
         peer_cones = None
         if peers is not None:
@@ -252,7 +248,7 @@ class AvoGuidance:
         split = None if peer_cones is None else (n_obstacles, obstacle_cones.inside)
         return v_pref, cones, (r_ab, v_b, rho, keep, split)
 
-    def _minimise(self, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers, draws):
+    def _minimise(self, r, v_ref0, target, obstacles, peers, draws):
         """
         Run (12) with numpy; return its :class:`Decision`.
 
@@ -261,8 +257,8 @@ class AvoGuidance:
         peers are moving obstacles. The fallback's clearance counts them as moving obstacles.
         """
         p = self.params
-        v_pref, cones, (r_ab, v_b, rho, keep, split) = self._hulls(
-            r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers)
+        v_pref, cones, (r_ab, v_b, rho, keep, split) = self._hulls(r, v_ref0, target, obstacles,
+                                                                   peers)
         if p.minimizer == 'uniform':
             cands = np.concatenate([v_pref[None], uniform_ball(self.rng, p.n_samples,
                                                                p.v_max_mps)])

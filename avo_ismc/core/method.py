@@ -188,16 +188,17 @@ class Commander:
             return error, True
         return error, False
 
-    def command(self, r, v, target, obs_pos, obs_vel, obs_radius, dt, peers=None) -> Command:
+    def command(self, r, v, target, obstacles, dt, peers=None) -> Command:
         """
         Decide (12) from the state (r, v), the obstacles and the peer vehicles, if any.
 
-        Then advance the filter by dt. ``peers``: :class:`~avo_ismc.core.reciprocal.Peers`.
+        Then advance the filter by dt. ``obstacles``: an
+        :class:`~avo_ismc.core.avo.decision.Obstacles` (or anything with its three fields);
+        ``peers``: :class:`~avo_ismc.core.reciprocal.Peers`.
         """
         if self.filter is None:
             self.start(v)
-        dec = self.avo.decide(r, self.reference_velocity(v), target, obs_pos, obs_vel,
-                              obs_radius, peers)
+        dec = self.avo.decide(r, self.reference_velocity(v), target, obstacles, peers)
         return self._send(dec.v_check, dt, dec)
 
     def safe_stop(self, v, dt) -> Command:

@@ -37,6 +37,7 @@ from typing import Optional, Tuple
 
 import numpy as np
 
+from .avo.decision import Obstacles
 from .dynamics import Disturbance, PlantState, plant_step
 from .method import get_method
 from .reciprocal import Peers
@@ -162,6 +163,7 @@ class ClosedLoop:
         """Advance every vehicle from t_k to t_{k+1}; return the per-step record."""
         t = ns_to_s(k * self.dt_ns)
         obs_pos, obs_vel = self.obstacles.state(t)
+        obstacles = Obstacles(obs_pos, obs_vel, self.obstacles.radius)
         r, v = self.state.r, self.state.v
         reference = self.references(v)
         n = len(self)
@@ -171,8 +173,7 @@ class ClosedLoop:
         for i, (commander, controller) in enumerate(zip(self.commanders, self.controllers)):
             # one decision per vehicle, as each vehicle's own guidance node takes it
             start = time.perf_counter()
-            cmd = commander.command(r[i], v[i], self.target[i], obs_pos, obs_vel,
-                                    self.obstacles.radius, self.dt,
+            cmd = commander.command(r[i], v[i], self.target[i], obstacles, self.dt,
                                     self.peers_of(i, r, reference))
             out['decision_s'][i] = time.perf_counter() - start
             out['v_bar'][i], out['v_bar_dot'][i] = cmd.v_bar, cmd.v_bar_dot

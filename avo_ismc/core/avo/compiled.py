@@ -68,7 +68,7 @@ def plain(x):
     return x if x.flags.writeable else x.copy()
 
 
-def decide(setting, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers, draws):
+def decide(setting, r, v_ref0, target, obstacles, peers, draws):
     """
     Decide as the guidance of ``setting`` would, through the compiled kernel, or return None.
 
@@ -80,8 +80,9 @@ def decide(setting, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers, draw
     ----------
     setting : avo_ismc.core.avo.decision.Setting
         The guidance's parameters, test, segment table, radius, warm start and sampler.
-    r, v_ref0, target, obs_pos, obs_vel, obs_radius
-        As :meth:`avo_ismc.core.guidance.AvoGuidance.decide` takes them.
+    r, v_ref0, target, obstacles
+        As :meth:`avo_ismc.core.guidance.AvoGuidance.decide` takes them (``obstacles`` an
+        :class:`~avo_ismc.core.avo.decision.Obstacles`).
     peers : tuple or None
         ``(position, (r_ab, v_b, rho, bound or None))``: the peers' positions and their states
         relative to the vehicle (``AvoGuidance._peer_states``).
@@ -97,8 +98,9 @@ def decide(setting, r, v_ref0, target, obs_pos, obs_vel, obs_radius, peers, draw
     """
     p, t, table = setting.params, setting.test, setting.table
     r, v_ref0, target = plain(r), plain(v_ref0), plain(target)
-    obs_pos, obs_vel = plain(obs_pos).reshape(-1, 3), plain(obs_vel).reshape(-1, 3)
-    obs_radius = plain(obs_radius).reshape(-1)
+    obs_pos = plain(obstacles.position).reshape(-1, 3)
+    obs_vel = plain(obstacles.velocity).reshape(-1, 3)
+    obs_radius = plain(obstacles.radius).reshape(-1)
     if len(obs_radius) not in (1, len(obs_pos)):
         raise ValueError(f'{len(obs_radius)} obstacle radii for {len(obs_pos)} obstacles')
     radius, margin = setting.vehicle_radius_m, p.safety_margin_m

@@ -1,5 +1,5 @@
 """
-What one AVO decision is: the preferred velocity it starts from, and its named result.
+What one AVO decision is made of: its obstacles, its preferred velocity, its named result.
 
 Both deciders return a :class:`Decision`: the numpy reference
 (:meth:`avo_ismc.core.guidance.AvoGuidance.decide`) and the compiled kernel
@@ -8,11 +8,32 @@ Both deciders return a :class:`Decision`: the numpy reference
 """
 
 from dataclasses import dataclass
-from typing import Any, Optional
+from typing import Any, NamedTuple, Optional
 
 import numpy as np
 
 from .hulls import norm3
+
+
+class Obstacles(NamedTuple):
+    """
+    The obstacles one decision avoids, at its time, each a row.
+
+    ``position`` (M, 3) [m], ``velocity`` (M, 3) [m/s], ``radius`` (M,), or (1,) for one radius
+    of all [m]; array_like, taken as given (the deciders convert them). Anything with these
+    three attributes decides alike (:meth:`of`).
+    """
+
+    position: Any
+    velocity: Any
+    radius: Any
+
+    @classmethod
+    def of(cls, obstacles) -> 'Obstacles':
+        """Return ``obstacles`` (an Obstacles, or anything with its three attributes) as one."""
+        if isinstance(obstacles, cls):
+            return obstacles
+        return cls(obstacles.position, obstacles.velocity, obstacles.radius)
 
 
 def preferred_velocity(r, target, v_max_mps, slowdown_radius_m):

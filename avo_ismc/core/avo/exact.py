@@ -28,14 +28,16 @@ class ExactAvo:
     """
     The exact AVO of one state on a fine time grid (see the module docstring).
 
-    ``r``, ``v_ref0`` (vbar0, or v for the baseline), and the obstacles' positions (M, 3),
-    velocities (M, 3) and radii (M,); ``params`` the guidance's (tau, delta, margin).
+    ``r``, ``v_ref0`` (vbar0, or v for the baseline), and the ``obstacles``
+    (:class:`~avo_ismc.core.avo.decision.Obstacles`: positions (M, 3), velocities (M, 3) and
+    radii (M,)); ``params`` the guidance's (tau, delta, margin).
     """
 
     GRID_ERROR_M = 1e-5
     CHUNK = 32          # obstacles per block of the grid (M x S x 3 would not fit at M = 1,000)
 
-    def __init__(self, r, v_ref0, obs_pos, obs_vel, obs_radius, params, vehicle_radius_m):
+    def __init__(self, r, v_ref0, obstacles, params, vehicle_radius_m):
+        obs_pos, obs_vel, obs_radius = obstacles
         self.p = params
         self.s = np.concatenate([np.arange(0.0, 2.0, 1e-3),
                                  np.arange(2.0, params.tau_s, 2e-3), [params.tau_s]])[1:]

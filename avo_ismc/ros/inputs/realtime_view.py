@@ -186,5 +186,4 @@ def decide(commander, target, r, v, obstacles, dt, peers=None, stop=False):
     """
     if stop:
         return commander.safe_stop(v, dt)
-    return commander.command(r, v, target, obstacles.position, obstacles.velocity,
-                             obstacles.radius, dt, peers)
+    return commander.command(r, v, target, obstacles, dt, peers)
