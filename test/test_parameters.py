@@ -151,9 +151,9 @@ def test_run_time_updates_go_through_the_same_checks(context):
         good = node.set_parameters([Parameter('v_max_mps', value=1.2)])[0]
         assert good.successful
         values, changed = applied[-1]
-        assert changed == {'v_max_mps'} and values['guidance'].v_max_mps == 1.2
-        assert declared.values['guidance'].v_max_mps == 1.2
-        assert values['guidance'].tau_s == 15.0                  # the rest unchanged
+        assert changed == {'v_max_mps'} and values.guidance.v_max_mps == 1.2
+        assert declared.values.guidance.v_max_mps == 1.2
+        assert values.guidance.tau_s == 15.0                  # the rest unchanged
         ro = node.set_parameters([Parameter('delta_s', value=0.3)])[0]
         assert not ro.successful and 'read-only' in ro.reason.lower()
     finally:
@@ -229,3 +229,31 @@ def test_recorded_topic_names_map_to_the_table_with_or_without_a_namespace():
     assert keys == {'/odom': 'odom', '/uav1/odom': 'odom', '/uav1/obstacles/odom': 'obstacle_odom',
                     '/clock': 'clock', '/obstacles/states': 'obstacle_states',
                     '/uav1/guidance/status': 'guidance_status'}
+
+
+def test_each_node_has_typed_values_built_from_its_schema():
+    """One frozen dataclass per node: a field per group, typed with its dataclass or part."""
+    import dataclasses
+    import pickle
+    from avo_ismc.core.params import GuidanceParams
+    from avo_ismc.ros.wire import node_config
+    for name, groups in node_config.SCHEMAS.items():
+        cls = node_config.values_class(name)
+        assert [f.name for f in dataclasses.fields(cls)] == [g.key for g in groups]
+        values = node_config.build_groups(name, {})
+        for group in groups:
+            part = getattr(values, group.key)
+            if group.whole:
+                assert isinstance(part, group.cls)
+            else:
+                assert [f.name for f in dataclasses.fields(part)] == list(group.only)
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            values.node = None
+    values = node_config.build_groups(node_config.GUIDANCE, {'v_max_mps': 1.2,
+                                                             'vehicle_radius_m': 0.3})
+    assert isinstance(values.guidance, GuidanceParams) and values.guidance.v_max_mps == 1.2
+    assert type(values.vehicle).__name__ == 'GuidanceVehicle' and values.vehicle.radius_m == 0.3
+    again = node_config.build_groups(node_config.GUIDANCE, {'tau_s': 12.0}, base=values)
+    assert (again.guidance.tau_s, again.guidance.v_max_mps, again.vehicle.radius_m) == (
+        12.0, 1.2, 0.3)
+    assert pickle.loads(pickle.dumps(again)) == again       # a campaign's workers take them

@@ -130,7 +130,7 @@ class _Vehicle:
         except ValueError as exc:
             raise BagError(f'vehicle {vid}: {exc}') from None
         self.target = np.array(params.target, dtype=float)
-        self.dt = ns_to_s(dt_to_ns(params.guidance['simulation'].dt_s))
+        self.dt = ns_to_s(dt_to_ns(params.guidance.simulation.dt_s))
         self.lockstep = lockstep
         self.peer_ids = tuple(peer_ids)
         self.obstacles = SOURCE_OF_TOPIC.get(source, CloudSource)()
@@ -247,13 +247,13 @@ class _Vehicle:
                 groups = build_groups(GUIDANCE, changes, self.params.guidance)
             except ValueError:
                 continue                        # the node refused it too
-            if groups['guidance'] != self.params.guidance['guidance']:
-                self.commander.with_params(groups['guidance'])
+            if groups.guidance != self.params.guidance.guidance:
+                self.commander.with_params(groups.guidance)
             if 'target_position_m' in changes:
-                self.target = np.array(groups['task'].target_position_m, dtype=float)
+                self.target = np.array(groups.task.target_position_m, dtype=float)
             self.params = replace(self.params, guidance=groups)
             if not self.lockstep:
-                self.view.node = groups['node']
+                self.view.node = groups.node
 
     def _decide(self, t_ns, r, v, obstacles, dt, stale, peers):
         if not self.commander.started:

@@ -111,15 +111,15 @@ class FlightParameters:
     (the rest are defaults); ``target_known``: whether a source gave the target.
     """
 
-    guidance: dict
-    controller: dict
+    guidance: object             # GuidanceValues (node_config.values_class)
+    controller: object           # VelocityControllerValues
     sources: Dict[str, str] = field(default_factory=dict)
     target_known: bool = True
 
     @property
     def node(self) -> GuidanceNodeConfig:
         """The guidance node's own settings."""
-        return self.guidance['node']
+        return self.guidance.node
 
     @property
     def method(self) -> str:
@@ -129,30 +129,30 @@ class FlightParameters:
     @property
     def params(self) -> GuidanceParams:
         """The decision's parameters."""
-        return self.guidance['guidance']
+        return self.guidance.guidance
 
     @property
     def radius_m(self) -> float:
         """rho_A."""
-        return float(self.guidance['vehicle'].radius_m)
+        return float(self.guidance.vehicle.radius_m)
 
     @property
     def target(self) -> Tuple[float, float, float]:
         """The target at the start (NaN when no source gave one)."""
         if not self.target_known:
             return (math.nan,) * 3
-        return tuple(self.guidance['task'].target_position_m)
+        return tuple(self.guidance.task.target_position_m)
 
     def method_params(self, dt_s) -> MethodParams:
         """Return the :class:`MethodParams` of these settings, stepping at ``dt_s``."""
         c = self.controller
-        d_max = tuple(float(x) for x in c['node'].d_max_n)
-        sim = self.guidance['simulation']
+        d_max = tuple(float(x) for x in c.node.d_max_n)
+        sim = self.guidance.simulation
         return MethodParams(
-            vehicle=VehicleParams(mass_kg=c['vehicle'].mass_kg,
-                                  gravity_mps2=c['vehicle'].gravity_mps2, radius_m=self.radius_m),
+            vehicle=VehicleParams(mass_kg=c.vehicle.mass_kg,
+                                  gravity_mps2=c.vehicle.gravity_mps2, radius_m=self.radius_m),
             disturbance=DisturbanceParams(kind='constant', amplitude_n=d_max),
-            controller=ControllerParams(k_gain_n=tuple(c['controller'].k_gain_n)),
+            controller=ControllerParams(k_gain_n=tuple(c.controller.k_gain_n)),
             guidance=self.params,
             simulation=SimulationParams(dt_s=dt_s, t_final_s=max(dt_s, 1e7),
                                         target_tolerance_m=sim.target_tolerance_m))
@@ -230,9 +230,8 @@ def describe(params: FlightParameters) -> str:
 
 def with_guidance(params: FlightParameters, **changes) -> FlightParameters:
     """Return ``params`` with some :class:`GuidanceParams` fields changed."""
-    groups = dict(params.guidance)
-    groups['guidance'] = replace(groups['guidance'], **changes)
-    return replace(params, guidance=groups)
+    return replace(params, guidance=replace(
+        params.guidance, guidance=replace(params.guidance.guidance, **changes)))
 
 
 def fqn(namespace, node):

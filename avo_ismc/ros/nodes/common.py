@@ -206,7 +206,7 @@ class AvoNode(Node):
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
         self.parameter_set = ParameterSet(self, self.NODE_NAME)
-        self.mode = getattr(self.values['node'], 'mode', 'lockstep')
+        self.mode = getattr(self.values.node, 'mode', 'lockstep')
         self._warned = {}               # warn_every: key -> when it last warned
         self.guard = InputGuard(self, tasks=self.diagnostic_tasks)
 

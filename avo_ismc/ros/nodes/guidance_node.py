@@ -52,14 +52,14 @@ class GuidanceNode(AvoNode):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         values = self.values
-        node = values['node']
+        node = values.node
         self.mode = node.mode
         self.method = get_method(node.method)
-        self.radius = values['vehicle'].radius_m
-        self.task = Task(values['task'].target_position_m, values['simulation'].target_tolerance_m)
-        self.dt = ns_to_s(dt_to_ns(values['simulation'].dt_s))
+        self.radius = values.vehicle.radius_m
+        self.task = Task(values.task.target_position_m, values.simulation.target_tolerance_m)
+        self.dt = ns_to_s(dt_to_ns(values.simulation.dt_s))
         try:
-            self.commander = self.method.commander(values['guidance'], self.radius)
+            self.commander = self.method.commander(values.guidance, self.radius)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
         self.obstacles = obstacle_source(node.obstacle_input)
@@ -82,7 +82,7 @@ class GuidanceNode(AvoNode):
                                 'and obstacle publisher, in step with /clock)')
         else:
             self.inputs = RealtimeInputs(('odom',))
-            realtime_peers = RealtimePeers(self.peers.ids, values['guidance'].delta_s)
+            realtime_peers = RealtimePeers(self.peers.ids, values.guidance.delta_s)
             self.peers.subscribe(self, realtime_peers.take, node.world_frame)
             self.deadlines = DeadlineMonitor(1.0 / node.rate_hz)
             self.view = RealtimeView(node, realtime_peers, self.deadlines, self.dt,
@@ -140,17 +140,17 @@ class GuidanceNode(AvoNode):
 
     def _apply_updates(self, values, changed):
         """Take validated parameter updates into use (guidance parameters as one set)."""
-        if values['guidance'] is not self.values['guidance']:
-            self.commander.with_params(values['guidance'])
+        if values.guidance is not self.values.guidance:
+            self.commander.with_params(values.guidance)
             self._note_kernel()
         if 'target_position_m' in changed:
-            self.task.set_target(values['task'].target_position_m)
+            self.task.set_target(values.task.target_position_m)
 
     # ------------------------------------------------------------------ inputs
     @property
     def limits(self):
         """What an obstacle message may hold, as the parameters say now."""
-        node = self.values['node']
+        node = self.values.node
         return SourceLimits(node.max_obstacles, node.default_obstacle_radius_m or None)
 
     def _take_obstacles(self, key, values):
@@ -192,7 +192,7 @@ class GuidanceNode(AvoNode):
         view = self.view.prepare(now_ns, (odom.t_ns,) + tuple(odom.value),
                                  self.obstacles.snapshot(), self.obstacles.markers_seen,
                                  self.commander)
-        for notice in (self.notices.of_inputs(view.stale, self.values['node'].input_timeout_s)
+        for notice in (self.notices.of_inputs(view.stale, self.values.node.input_timeout_s)
                        + self.notices.of_peers(view.peer_view)):
             self.say(*notice)
         if view.restarted:
@@ -235,7 +235,7 @@ class GuidanceNode(AvoNode):
         self.pubs['guidance_status'].publish(conversions.decision_status_cdr(
             t_ns, admissible, clearance, candidates, n_obstacles, self.method.name,
             self.commander.params.v_max_mps, self.radius, extra=extra, message=message))
-        if due(t_ns, self._markers_ns, dt_to_ns(self.values['node'].markers_period_s)):
+        if due(t_ns, self._markers_ns, dt_to_ns(self.values.node.markers_period_s)):
             self._markers_ns = t_ns
             self.pubs['vehicle_markers'].publish(conversions.vehicle_markers(
                 t_ns, r, v, cmd.v_check, task.target, self.radius, world))

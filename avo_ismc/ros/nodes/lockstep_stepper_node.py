@@ -39,7 +39,7 @@ class LockstepStepperNode(AvoNode):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        node, sim = self.values['node'], self.values['simulation']
+        node, sim = self.values.node, self.values.simulation
         try:
             scenario = load_scenario(node.scenario_file or None)
         except ScenarioError as exc:
@@ -77,7 +77,7 @@ class LockstepStepperNode(AvoNode):
             self._advance()
 
     def _maybe_autostart(self):
-        if not self.started and self.values['node'].autostart and \
+        if not self.started and self.values.node.autostart and \
                 self.clock_pub.get_subscription_count() > 0:
             self._begin()
 

@@ -60,7 +60,7 @@ class ObstaclePublisherNode(AvoNode):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        node = self.values['node']
+        node = self.values.node
         self.mode = node.mode
         try:
             scenario = load_scenario(node.scenario_file or None)
@@ -68,7 +68,7 @@ class ObstaclePublisherNode(AvoNode):
             raise ConfigError(f"parameter 'scenario_file': {exc}") from None
         self.field = scenario.obstacle_field()
         self.cloud_ids = np.arange(len(self.field), dtype=np.uint32)
-        self.dt_ns = dt_to_ns(self.values['simulation'].dt_s)
+        self.dt_ns = dt_to_ns(self.values.simulation.dt_s)
         self.last_t_ns = -1
         self._sent_ns = {'markers': None, 'odometry': None, 'states': None}   # the last of each
         self._t0_ns = None      # realtime: scenario time 0 is the first update
@@ -107,14 +107,14 @@ class ObstaclePublisherNode(AvoNode):
             self._t0_ns = t_ns
 
     def _on_clock(self, t_ns):
-        for k in range(self.values['node'].lookahead_steps + 1):
+        for k in range(self.values.node.lookahead_steps + 1):
             stamp = t_ns + k * self.dt_ns
             if stamp > self.last_t_ns:
                 self.publish_at(stamp)
 
     def _tick(self):
         now_ns = self.get_clock().now().nanoseconds
-        if self._t0_ns is None and not self.values['node'].start_with_plant:
+        if self._t0_ns is None and not self.values.node.start_with_plant:
             self._t0_ns = now_ns
         self.publish_at(now_ns, scenario_t_ns=0 if self._t0_ns is None else now_ns - self._t0_ns)
         self.deadlines.output(now_ns)
@@ -135,13 +135,13 @@ class ObstaclePublisherNode(AvoNode):
         """
         if not len(positions):
             return MarkerArray(markers=[conversions.delete_all_marker(
-                t_ns, frame_id=self.values['node'].world_frame)])
+                t_ns, frame_id=self.values.node.world_frame)])
         if self._marker_array is None:
             from rclpy.serialization import serialize_message
             sentinels = MarkerArray(markers=[
                 conversions.sphere_marker(
                     sec * 1_000_000_000 + nanosec, ident, i, sentinel_position(i),
-                    self.field.radius[i], frame_id=self.values['node'].world_frame)
+                    self.field.radius[i], frame_id=self.values.node.world_frame)
                 for i, ident in enumerate(self.field.ids)
                 for sec, nanosec in (sentinel_stamp(i),)])
             self._marker_array = CdrTemplate(serialize_message(sentinels), len(positions))
@@ -150,7 +150,7 @@ class ObstaclePublisherNode(AvoNode):
     def publish_at(self, t_ns, scenario_t_ns=None):
         """Publish the obstacles at ``t_ns`` (scenario time, if other): see the docstring."""
         self.last_t_ns = t_ns
-        node = self.values['node']
+        node = self.values.node
         pos, vel = self.field.state(ns_to_s(t_ns if scenario_t_ns is None else scenario_t_ns))
         ids = self.field.ids
         if self._due('markers', t_ns, node.markers_period_s):

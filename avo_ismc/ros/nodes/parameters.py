@@ -3,8 +3,9 @@ ROS parameters declared from the schema of :mod:`avo_ismc.ros.wire.node_config`.
 
 :class:`ParameterSet` declares every parameter of a node with a descriptor built from its field
 spec (description with unit, a floating-point or integer range, the choices, read-only), checks
-the values, and builds the groups: a whole group becomes its dataclass (so the cross-field rules
-run), a subset a :class:`types.SimpleNamespace` of checked values. Invalid values raise
+the values, and builds the node's typed values (one dataclass per node, from the schema): a
+whole group becomes its dataclass (so the cross-field rules run), a part the dataclass of its
+fields. Invalid values raise
 :class:`ConfigError`, whose message names the parameter and what it allows.
 
 :meth:`ParameterSet.on_update` validates run-time updates the same way and hands the new groups
@@ -52,7 +53,8 @@ class ParameterSet:
     """
     The declared parameters of one node, grouped as in :data:`node_config.SCHEMAS`.
 
-    ``values[group key]`` is the group's dataclass instance (whole groups) or namespace.
+    ``values`` is the node's typed values (:func:`~avo_ismc.ros.wire.node_config.values_class`):
+    ``values.<group key>`` the group's dataclass instance, or the dataclass of its part.
     """
 
     def __init__(self, node, schema_name=None):

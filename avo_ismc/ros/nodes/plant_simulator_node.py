@@ -75,14 +75,14 @@ class PlantSimulatorNode(AvoNode):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         values = self.values
-        node, sim, task = values['node'], values['simulation'], values['task']
+        node, sim, task = values.node, values.simulation, values.task
         self.mode = node.mode
         try:
-            self.vehicle = VehicleParams(mass_kg=values['vehicle'].mass_kg,
-                                         gravity_mps2=values['vehicle'].gravity_mps2)
+            self.vehicle = VehicleParams(mass_kg=values.vehicle.mass_kg,
+                                         gravity_mps2=values.vehicle.gravity_mps2)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
-        self.disturbance = Disturbance(values['disturbance'])
+        self.disturbance = Disturbance(values.disturbance)
         self.hover = hover_force(self.vehicle)      # command_loss: hover
         self.target = np.array(task.target_position_m)
         self.tolerance = sim.target_tolerance_m
@@ -160,7 +160,7 @@ class PlantSimulatorNode(AvoNode):
 
     # ------------------------------------------------------------------ lockstep
     def _maybe_autostart(self):
-        if self.started or not self.values['node'].autostart:
+        if self.started or not self.values.node.autostart:
             return
         if self.odom_pub.get_subscription_count() > 0 and self.wrench_sub.get_publisher_count():
             self._begin()
@@ -237,7 +237,7 @@ class PlantSimulatorNode(AvoNode):
         obstacles' does; the state is stamped with its own time, ``t0 + k dt``.
         """
         if not self.started:
-            if not self.values['node'].autostart:
+            if not self.values.node.autostart:
                 return          # nothing before ~/start
             self._begin()
         now_ns = self.get_clock().now().nanoseconds
@@ -258,7 +258,7 @@ class PlantSimulatorNode(AvoNode):
         # times of the run (from t0): the disturbance's time, and exact enough in float
         step_s = (self.k + np.arange(due)) * self.dt_ns / 1e9
         stamps_s = [ns_to_s(t - self._t0_ns) for t, _ in queue]
-        node = self.values['node']
+        node = self.values.node
         hover = node.command_loss == 'hover'
         self.state, fresh, index = steps_with_forces(
             self.state, stamps_s, [f for _, f in queue], step_s, node.command_timeout_s,

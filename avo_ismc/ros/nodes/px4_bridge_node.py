@@ -94,7 +94,7 @@ class Px4BridgeNode(AvoNode):
         super().__init__(**kwargs)
         from std_srvs.srv import SetBool, Trigger
         self.msgs = px4_messages()
-        node = self.values['node']
+        node = self.values.node
         self.mode = 'realtime'
         self.world, self.base = node.world_frame, node.base_frame
         self.clock_offset = px4.ClockOffset(node.stamp_source, node.offset_window_s)
@@ -186,7 +186,7 @@ class Px4BridgeNode(AvoNode):
                                    f'{px4.NAVIGATION_STATES.get(nav, nav)}')
         self.status = (armed, nav)
         if engaged and not self.engaged:
-            node = self.values['node']
+            node = self.values.node
             self.yaw = (math.radians(node.yaw_deg) if node.yaw_mode == 'fixed'
                         else self.heading)
             self.get_logger().info('engaged: the guidance flies the vehicle (yaw '
@@ -212,7 +212,7 @@ class Px4BridgeNode(AvoNode):
         if not self.engaged or self.pose_frame is None:
             return False
         ages = self.commands.stale(self._now_ns(), {
-            'cmd_vel': self.values['node'].command_timeout_s})
+            'cmd_vel': self.values.node.command_timeout_s})
         return not ages
 
     def _send_setpoint(self, v_world, a_world, hold=False):
@@ -239,7 +239,7 @@ class Px4BridgeNode(AvoNode):
             self._send_setpoint(np.zeros(3), np.zeros(3), hold=True)
 
     def _command(self, command, **params):
-        node = self.values['node']
+        node = self.values.node
         msg = self.msgs['VehicleCommand'](
             timestamp=self.clock_offset.to_px4_us(self._now_ns()), command=int(command),
             target_system=node.target_system, target_component=node.target_component,
@@ -271,7 +271,7 @@ class Px4BridgeNode(AvoNode):
         """Report the vehicle: who flies it, and why the guidance does not when it does not."""
         return [vehicle_task(self.status, self.odom_ns, self._now_ns(), self._fresh(),
                              self.engaged, self.counts, self.clock_offset, self.pose_frame,
-                             self.values['node'].command_timeout_s)]
+                             self.values.node.command_timeout_s)]
 
 
 def vehicle_task(status, odom_ns, now_ns, fresh, engaged, counts, clock_offset, pose_frame,

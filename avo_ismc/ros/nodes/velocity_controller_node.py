@@ -52,14 +52,14 @@ class VelocityControllerNode(AvoNode):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         values = self.values
-        node = values['node']
+        node = values.node
         self.mode = node.mode
         self.method = get_method(node.method)
         try:
-            vehicle = VehicleParams(mass_kg=values['vehicle'].mass_kg,
-                                    gravity_mps2=values['vehicle'].gravity_mps2)
-            self.controller = self.method.controller(vehicle, values['controller'], node.d_max_n,
-                                                     values['guidance'].delta_s,
+            vehicle = VehicleParams(mass_kg=values.vehicle.mass_kg,
+                                    gravity_mps2=values.vehicle.gravity_mps2)
+            self.controller = self.method.controller(vehicle, values.controller, node.d_max_n,
+                                                     values.guidance.delta_s,
                                                      node.force_limit_n)
         except ValueError as exc:
             raise ConfigError(f'parameter {exc}' if str(exc).startswith('force_limit_n')
@@ -96,7 +96,7 @@ class VelocityControllerNode(AvoNode):
     def _apply_updates(self, values, changed):
         if 'force_limit_n' in changed:
             self.controller.force_limit_n = self.controller.check_limit(
-                values['node'].force_limit_n)
+                values.node.force_limit_n)
 
     def _publish(self, t_ns, force, command_stale=False, odom_stale=False, odom_ns=None):
         """Publish the (bounded, finite) force, then the status of the same stamp."""
@@ -129,7 +129,7 @@ class VelocityControllerNode(AvoNode):
         if 'odom' not in self.inputs.latest:
             return
         now_ns = self.get_clock().now().nanoseconds
-        timeout = self.values['node'].command_timeout_s
+        timeout = self.values.node.command_timeout_s
         command_stale = self.inputs.age_s('cmd_vel', now_ns) > timeout
         odom_stale = self.inputs.age_s('odom', now_ns) > timeout
         if command_stale:

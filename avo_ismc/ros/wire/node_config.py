@@ -14,7 +14,7 @@ A group may take a subset of a dataclass's fields and prefix their names (the pl
 
 import dataclasses
 from dataclasses import dataclass, is_dataclass
-import types
+import functools
 from typing import Optional, Tuple
 
 from avo_ismc.core.method import METHOD_NAMES
@@ -350,13 +350,55 @@ def flatten(values, prefix=''):
     return out
 
 
+def _camel(name):
+    return ''.join(part.capitalize() for part in name.split('_'))
+
+
+def _named(cls):
+    """Make a generated class this module's (its instances pickle, for campaigns)."""
+    cls.__module__ = __name__
+    globals()[cls.__name__] = cls
+    return cls
+
+
+def _part_class(node_name, group):
+    """Return the frozen dataclass of the fields a part ``group`` takes (their types)."""
+    types_of = {f.name: f.type for f in dataclasses.fields(group.cls)}
+    only = [name for _r, name, _k, _d, _s in group.entries()]
+    return _named(dataclasses.make_dataclass(
+        f'{_camel(node_name)}{_camel(group.key)}', [(name, types_of[name]) for name in only],
+        frozen=True, namespace={'__doc__': f'The fields {", ".join(only)} of '
+                                           f'{group.cls.__name__}, as {node_name} takes them.'}))
+
+
+@functools.lru_cache(maxsize=None)
+def values_class(node_name):
+    """
+    Return the typed parameter values of node ``node_name``: one frozen dataclass per node.
+
+    Built from :data:`SCHEMAS`: a field per group, typed with the group's dataclass (a whole
+    group) or a dataclass of the fields it takes (a part), e.g. ``GuidanceValues.node`` a
+    :class:`GuidanceNodeConfig` and ``GuidanceValues.vehicle`` a ``GuidanceVehicle`` with
+    ``radius_m``.
+    """
+    fields = [(g.key, g.cls if g.whole else _part_class(node_name, g))
+              for g in SCHEMAS[node_name]]
+    return _named(dataclasses.make_dataclass(
+        f'{_camel(node_name)}Values', fields, frozen=True,
+        namespace={'__doc__': f'The parameter values of {node_name}, by group.'}))
+
+
+for _node_name in SCHEMAS:         # made at import: a process that unpickles finds them
+    values_class(_node_name)
+
+
 def build_groups(node_name, raw, base=None):
     """
-    Return a node's groups from ROS parameter values: ``{group key: values}``.
+    Return a node's parameter values (:func:`values_class`) from ROS parameter values.
 
     ``raw`` maps ROS names to values (lists for vectors); names the node does not declare
-    are ignored. A whole group is its dataclass (so its cross-field rules run), a subset a
-    :class:`types.SimpleNamespace`; a group without a value in ``raw`` is ``base``'s, or its
+    are ignored. A whole group is its dataclass (so its cross-field rules run), a part the
+    dataclass of its fields; a group without a value in ``raw`` is ``base``'s, or its
     defaults. Raises ValueError naming the parameter and what it allows. What the nodes build
     their parameters with (:mod:`avo_ismc.ros.nodes.parameters`), and what ``analyze`` reads a
     parameters file or a bag's parameters with.
@@ -368,7 +410,10 @@ def build_groups(node_name, raw, base=None):
             _group, _name, kind, spec = table[ros_name]
             checked[ros_name] = check_value(f'parameter {ros_name!r}', kind, spec,
                                             tuple(value) if kind == 'vector3' else value)
-    out = dict(base or {})
+    out = {} if base is None else {f.name: getattr(base, f.name)
+                                   for f in dataclasses.fields(base)}
+    values = values_class(node_name)
+    kinds = {f.name: f.type for f in dataclasses.fields(values)}
     for group in SCHEMAS[node_name]:
         mine = {name: checked[ros_name] for ros_name, (g, name, _k, _s) in table.items()
                 if g is group and ros_name in checked}
@@ -381,5 +426,5 @@ def build_groups(node_name, raw, base=None):
         else:
             previous = vars(out[group.key]) if group.key in out else {
                 name: default for _r, name, _k, default, _s in group.entries()}
-            out[group.key] = types.SimpleNamespace(**{**previous, **mine})
-    return out
+            out[group.key] = kinds[group.key](**{**previous, **mine})
+    return values(**out)
