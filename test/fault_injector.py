@@ -1,10 +1,12 @@
 """
 Publish bad messages into a running lockstep run, from a separate process (issue: robustness).
 
-Usage: python fault_injector.py SECONDS; the domain comes from the environment. Waits until the
-run is past t = 2 s (so that every input stream has accepted stamps), then publishes each fault
-of ``faults()`` once, stays until every reader has acknowledged every message (reliable QoS),
-and prints one JSON object: ``{topic: {kind: count}}`` of what it sent.
+Usage: python fault_injector.py SECONDS [VEHICLE]; the domain comes from the environment. With
+VEHICLE (a fleet's vehicle id) the vehicle's own topics are ``/<VEHICLE>/odom`` ..., and the
+shared ones (the obstacles, ``/clock``, ``recorder/progress``) stay in the root namespace.
+Waits until the run is past t = 2 s (so that every input stream has accepted stamps), then
+publishes each fault of ``faults()`` once, stays until every reader has acknowledged every
+message (reliable QoS), and prints one JSON object: ``{topic: {kind: count}}`` of what it sent.
 
 The stamps of the faults never equal a step's stamp (they are offset by 1 ns), so the recorder's
 per-step bookkeeping is not disturbed; the recorder still records them, as it records everything
@@ -123,14 +125,27 @@ def faults(now_ns):
     return out
 
 
+#: the topics of one vehicle; the rest are shared by a fleet's vehicles
+VEHICLE_TOPICS = ('odom', 'cmd_vel', 'cmd_accel', 'wrench')
+
+
+def full_name(topic, vehicle=None):
+    """Return the name the faults of ``topic`` go to: in ``/<vehicle>`` for its own topics."""
+    if vehicle is not None and topic in VEHICLE_TOPICS:
+        return f'/{vehicle}/{topic}'
+    return topic if topic.startswith('/') or vehicle is None else '/' + topic
+
+
 def main():
     seconds = float(sys.argv[1])
+    vehicle = sys.argv[2] if len(sys.argv) > 2 else None
     rclpy.init()
     node = Node('fault_injector')
     latest = [0]
-    node.create_subscription(Odometry, 'odom', lambda m: latest.__setitem__(
+    node.create_subscription(Odometry, full_name('odom', vehicle), lambda m: latest.__setitem__(
         0, max(latest[0], stamp_ns(m.header.stamp))), 10)
-    pubs = {t: node.create_publisher(cls, t, QOS) for t, (cls, _) in TOPICS.items()}
+    pubs = {t: node.create_publisher(cls, full_name(t, vehicle), QOS)
+            for t, (cls, _) in TOPICS.items()}
     end = time.monotonic() + seconds
 
     def spin_until(cond):

@@ -884,3 +884,67 @@ def test_hold_in_lockstep_brings_vbar_to_rest_and_release_flies_on(orchestrate):
     assert settled and max(speed[t] for t in settled) < 0.02
     after = [speed[t] for t in speed if t > held[-1]]
     assert max(after) > 0.1
+
+
+@pytest.mark.slow
+def test_bad_messages_into_a_fleet_run_are_rejected_by_each_receiver_and_change_nothing(
+        orchestrate, tmp_path):
+    """
+    The fault plan into one vehicle of a lockstep fleet (its own topics in ``/v00``) and the
+    topics the fleet shares (the obstacles, ``/clock``, ``recorder/progress``): every node that
+    subscribes to a topic rejects and counts each fault (the other vehicle's guidance the shared
+    obstacles, both plants ``/clock``, the stepper ``/v00/odom`` and the recorder's progress),
+    the run goes on to its end, and the bag reads back as the in-process fleet, to 1e-9 m.
+    """
+    from avo_ismc.core.generators import antipodal
+    from avo_ismc.core.scenario import save_scenario
+    from avo_ismc.core.simulation import run_reference
+    from fault_injector import faults
+    scenario = antipodal(2, 4.0)
+    path = tmp_path / 'swap2.yaml'
+    save_scenario(scenario, str(path))
+    run = orchestrate.start('--scenario', str(path))
+    first = run.proc.stdout.readline()
+    domain_id = first.strip().rsplit('ROS_DOMAIN_ID=', 1)[-1]
+    assert domain_id.isdigit(), first
+    injector = subprocess.run(
+        [sys.executable, os.path.join(REPO, 'test', 'fault_injector.py'), '120', 'v00'],
+        env=repo_env(ROS_DOMAIN_ID=domain_id, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST'),
+        capture_output=True, text=True, timeout=180)
+    run.wait(timeout=300)
+    sent = json.loads(injector.stdout.strip().splitlines()[-1])
+    assert 'error' not in sent, injector.stdout + injector.stderr
+    assert run.code == 0, first + run.stdout + run.stderr
+    plan = {}
+    for topic, kind, _msg in faults(0):
+        plan.setdefault(topic, {}).setdefault(kind, 0)
+        plan[topic][kind] += 1
+    assert sent == plan
+    logs = pathlib.Path(run.bag) / 'logs'
+    # (log, the topic as that node names it) of every receiver of each fault topic
+    receivers = {
+        'odom': [('v00.guidance', 'odom'), ('v00.velocity_controller', 'odom'),
+                 ('lockstep_stepper', '/v00/odom')],
+        'obstacles/cloud': [('v00.guidance', 'obstacles/cloud'),
+                            ('v01.guidance', 'obstacles/cloud')],
+        'cmd_vel': [('v00.velocity_controller', 'cmd_vel')],
+        'cmd_accel': [('v00.velocity_controller', 'cmd_accel')],
+        'wrench': [('v00.plant_simulator', 'wrench')],
+        '/clock': [('obstacle_publisher', '/clock'), ('v00.plant_simulator', '/clock'),
+                   ('v01.plant_simulator', '/clock')],
+        'recorder/progress': [('lockstep_stepper', 'recorder/progress')]}
+    assert set(receivers) == set(sent)
+    for topic, kinds in sent.items():
+        for log, name in receivers[topic]:
+            counted = _rejections(logs / f'{log}.log')
+            for kind, n in kinds.items():
+                assert counted.get((name, kind)) == n, (log, name, kind, counted)
+    # the other vehicle's own inputs saw none of it
+    assert not any(name.startswith(('odom', 'cmd_', 'wrench'))
+                   for name, _ in _rejections(logs / 'v01.velocity_controller.log'))
+    rec = read_run(run.bag)
+    steps = rec.t_ns % STEP_NS == 0                     # not the injected odometry
+    reference = run_reference(scenario, 'ismc')
+    assert rec.ids == reference.ids and rec.r[steps].shape == reference.r.shape
+    assert np.max(np.abs(rec.r[steps] - reference.r)) <= 1e-9
+    rosbag2_v9.check_bag(run.bag)

@@ -319,8 +319,17 @@ class ObstaclePass:
             pos = tbl.at(t[start:start + 256])
             self.acc.add(rows.start, self.r[rows], self.radius, tbl.columns, pos, tbl.radius)
             if self.keep:
+                self._grow(int(tbl.columns.max()) + 1)
                 self.position[rows][:, tbl.columns] = pos
                 self.velocity[rows][:, tbl.columns] = tbl.velocity[None]
+
+    def _grow(self, m):
+        """Give the kept series ``m`` columns: a tracker's obstacles appear as they come."""
+        have = self.position.shape[1]
+        if m > have:
+            pad = np.full((len(self.t_ns), m - have, 3), np.nan)
+            self.position = np.concatenate([self.position, pad], axis=1)
+            self.velocity = np.concatenate([self.velocity, pad], axis=1)
 
     def _update(self, t_ns):
         self._flush(t_ns)
@@ -365,4 +374,6 @@ class ObstaclePass:
                     self._update(t_ns)
                     self.table.put(t_ns, int(self._name_columns([name])[0]), p, v, rad)
         self._flush(None)
+        if self.keep:
+            self._grow(len(self.acc.ids))
         return self
