@@ -53,8 +53,7 @@ class GuidanceNode(AvoNode):
         super().__init__(**kwargs)
         values = self.values
         node = values.node
-        self.mode = node.mode
-        self.method = get_method(node.method)
+        self.method = get_method(node.method)      # self.mode: AvoNode's, from node.mode
         self.radius = values.vehicle.radius_m
         self.task = Task(values.task.target_position_m, values.simulation.target_tolerance_m)
         self.dt = ns_to_s(dt_to_ns(values.simulation.dt_s))

@@ -61,7 +61,6 @@ class ObstaclePublisherNode(AvoNode):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         node = self.values.node
-        self.mode = node.mode
         try:
             scenario = load_scenario(node.scenario_file or None)
         except ScenarioError as exc:

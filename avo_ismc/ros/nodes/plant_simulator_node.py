@@ -76,7 +76,6 @@ class PlantSimulatorNode(AvoNode):
         super().__init__(**kwargs)
         values = self.values
         node, sim, task = values.node, values.simulation, values.task
-        self.mode = node.mode
         try:
             self.vehicle = VehicleParams(mass_kg=values.vehicle.mass_kg,
                                          gravity_mps2=values.vehicle.gravity_mps2)

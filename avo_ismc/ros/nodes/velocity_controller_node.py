@@ -53,8 +53,7 @@ class VelocityControllerNode(AvoNode):
         super().__init__(**kwargs)
         values = self.values
         node = values.node
-        self.mode = node.mode
-        self.method = get_method(node.method)
+        self.method = get_method(node.method)      # self.mode: AvoNode's, from node.mode
         try:
             vehicle = VehicleParams(mass_kg=values.vehicle.mass_kg,
                                     gravity_mps2=values.vehicle.gravity_mps2)
