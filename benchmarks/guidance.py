@@ -339,8 +339,8 @@ def main(argv=None):
     subset = states[::max(1, len(states) // (3 if quick else 40))]
     start = time.perf_counter()
     gaps, unsafe, fallbacks, missed = accuracy(
-        guidance, subset, rng, n_global=1000 if quick else 4000,
-        n_local=100 if quick else 400, rounds=6 if quick else 14)
+        guidance, subset, rng, n_global=500 if quick else 4000,
+        n_local=50 if quick else 400, rounds=4 if quick else 14)
     hard = gaps[np.abs(gaps) > 0] if len(gaps) else gaps
     print(f'accuracy at {len(subset)} states ({time.perf_counter() - start:.1f} s): '
           f'sub-optimality median {np.median(gaps):.5f} m/s, max {gaps.max():.5f} m/s, '
@@ -371,7 +371,7 @@ def main(argv=None):
 
     figures['rtf_lockstep'] = figures['step_over_pingpong'] = None
     if not args.no_dds:
-        rtf, ratio, per_step, rtt = end_to_end(2.0 if quick else None,
+        rtf, ratio, per_step, rtt = end_to_end(1.0 if quick else None,
                                                100 if quick else 1000)
         print(f'lockstep DDS run: {per_step * 1e3:.2f} ms per step, real-time factor '
               f'{rtf:.2f}; ping-pong round trip {rtt * 1e3:.3f} ms; step / round trip '

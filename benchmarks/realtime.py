@@ -139,12 +139,12 @@ def main(argv=None):
         parser.error('--repeats must be >= 1')
     quick = args.quick
     figures = {}
-    p99, worst, late = bare_timer(2.0 if quick else 10.0)
+    p99, worst, late = bare_timer(1.0 if quick else 10.0)
     print(f'bare 100 Hz loop: lateness p99 {p99:.2f} ms, max {worst:.2f} ms, {late:.1f} % of '
           'the periods more than 5 ms late', flush=True)
     figures.update(bare_timer_p99_ms=round(p99, 3), bare_timer_late_pct=round(late, 2))
     for n in args.scenes:
-        limit = (3.0 if quick else None) if n == 45 else (3.0 if quick else args.time_limit)
+        limit = (2.0 if quick else None) if n == 45 else (3.0 if quick else args.time_limit)
         if quick and n == 1000:
             continue
         runs = []
@@ -190,7 +190,7 @@ def main(argv=None):
     rtt, _ = lockstep.ping(100 if quick else 1000)
     for n in (45, 1000):
         f = orchestrated(n, False, (1.0 if quick else 30.0) if n == 1000 else
-                         (2.0 if quick else None))
+                         (1.0 if quick else None))
         print(f'lockstep, {n} obstacles: {f["step_ms"]:.2f} ms per step, real-time factor '
               f'{f["rtf"]:.2f}, {f["collision_steps"]} steps in collision; cpu per step [ms] '
               f'{f["cpu_per_step_ms"]}', flush=True)
