@@ -46,22 +46,46 @@ def _vec(v):
     return np.array([v.x, v.y, v.z])
 
 
-@pytest.mark.slow
-def test_bad_messages_on_every_input_are_rejected_counted_and_the_run_goes_on(
-        orchestrate, bag_messages):
-    """Faults from a separate process, into every input topic of the four running nodes."""
-    run = orchestrate.start()
-    orch = run.proc
-    first = orch.stdout.readline()                 # run: ..., ROS_DOMAIN_ID=<n> (its domain)
+def _domain_of(run):
+    """Read a started run's first line (``run: ..., ROS_DOMAIN_ID=<n>``); return it and n."""
+    first = run.proc.stdout.readline()
     domain_id = first.strip().rsplit('ROS_DOMAIN_ID=', 1)[-1]
     assert domain_id.isdigit(), first
+    return first, domain_id
+
+
+def _inject_faults(run, *vehicle):
+    """
+    Run test/fault_injector.py into a started run (into ``vehicle``'s topics, if given), wait
+    for the run's end; return the run's first line and ``{topic: {kind: count}}`` sent.
+    """
+    first, domain_id = _domain_of(run)
     injector = subprocess.run(
-        [sys.executable, os.path.join(REPO, 'test', 'fault_injector.py'), '120'],
+        [sys.executable, os.path.join(REPO, 'test', 'fault_injector.py'), '120', *vehicle],
         env=repo_env(ROS_DOMAIN_ID=domain_id, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST'),
         capture_output=True, text=True, timeout=180)
     run.wait(timeout=300)
     sent = json.loads(injector.stdout.strip().splitlines()[-1])
     assert 'error' not in sent, injector.stdout + injector.stderr
+    return first, sent
+
+
+def _fault_plan():
+    """``{topic: {kind: count}}`` of the injector's whole plan."""
+    from fault_injector import faults
+    plan = {}
+    for topic, kind, _msg in faults(0):
+        plan.setdefault(topic, {}).setdefault(kind, 0)
+        plan[topic][kind] += 1
+    return plan
+
+
+@pytest.mark.slow
+def test_bad_messages_on_every_input_are_rejected_counted_and_the_run_goes_on(
+        orchestrate, bag_messages):
+    """Faults from a separate process, into every input topic of the four running nodes."""
+    run = orchestrate.start()
+    first, sent = _inject_faults(run)
     # the run went on to the target, as without the faults
     assert run.code == 0, first + run.stdout + run.stderr
     assert 'reached target        : yes' in run.stdout
@@ -76,12 +100,7 @@ def test_bad_messages_on_every_input_are_rejected_counted_and_the_run_goes_on(
             for kind, n in kinds.items():
                 assert counted[node].get((topic, kind)) == n, (node, topic, kind, counted[node])
     # and the injector sent its whole plan: every fault of every kind, none left out
-    from fault_injector import faults
-    plan = {}
-    for topic, kind, _msg in faults(0):
-        plan.setdefault(topic, {}).setdefault(kind, 0)
-        plan[topic][kind] += 1
-    assert sent == plan
+    assert sent == _fault_plan()
     # with a warning naming the topic and the field (the first one of each topic; the rest
     # are throttled to one per second)
     guidance_log = (logs / 'guidance.log').read_text()
@@ -848,9 +867,7 @@ def test_hold_in_lockstep_brings_vbar_to_rest_and_release_flies_on(orchestrate):
     from std_srvs.srv import SetBool
     from ros_helpers import Observer
     run = orchestrate.start()
-    first = run.proc.stdout.readline()             # run: ..., ROS_DOMAIN_ID=<n>
-    domain_id = first.strip().rsplit('ROS_DOMAIN_ID=', 1)[-1]
-    assert domain_id.isdigit(), first
+    _first, domain_id = _domain_of(run)
     obs = Observer(types.SimpleNamespace(domain_id=int(domain_id)), name='pilot')
     try:
         from diagnostic_msgs.msg import DiagnosticArray
@@ -899,27 +916,13 @@ def test_bad_messages_into_a_fleet_run_are_rejected_by_each_receiver_and_change_
     from avo_ismc.core.generators import antipodal
     from avo_ismc.core.scenario import save_scenario
     from avo_ismc.core.simulation import run_reference
-    from fault_injector import faults
     scenario = antipodal(2, 4.0)
     path = tmp_path / 'swap2.yaml'
     save_scenario(scenario, str(path))
     run = orchestrate.start('--scenario', str(path))
-    first = run.proc.stdout.readline()
-    domain_id = first.strip().rsplit('ROS_DOMAIN_ID=', 1)[-1]
-    assert domain_id.isdigit(), first
-    injector = subprocess.run(
-        [sys.executable, os.path.join(REPO, 'test', 'fault_injector.py'), '120', 'v00'],
-        env=repo_env(ROS_DOMAIN_ID=domain_id, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST'),
-        capture_output=True, text=True, timeout=180)
-    run.wait(timeout=300)
-    sent = json.loads(injector.stdout.strip().splitlines()[-1])
-    assert 'error' not in sent, injector.stdout + injector.stderr
+    first, sent = _inject_faults(run, 'v00')
     assert run.code == 0, first + run.stdout + run.stderr
-    plan = {}
-    for topic, kind, _msg in faults(0):
-        plan.setdefault(topic, {}).setdefault(kind, 0)
-        plan[topic][kind] += 1
-    assert sent == plan
+    assert sent == _fault_plan()
     logs = pathlib.Path(run.bag) / 'logs'
     # (log, the topic as that node names it) of every receiver of each fault topic
     receivers = {
