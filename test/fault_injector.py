@@ -36,9 +36,9 @@ QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.K
                  depth=1000, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 NAN, INF = math.nan, math.inf
 # topic -> (type, subscribers to wait for, the recorder included where it records the topic)
-TOPICS = {'odom': (Odometry, 3), 'obstacles/cloud': (PointCloud2, 2),
+TOPICS = {'odom': (Odometry, 4), 'obstacles/cloud': (PointCloud2, 2),
           'cmd_vel': (TwistStamped, 2),
-          'cmd_accel': (AccelStamped, 2), 'wrench': (WrenchStamped, 2), '/clock': (Clock, 2),
+          'cmd_accel': (AccelStamped, 2), 'wrench': (WrenchStamped, 2), '/clock': (Clock, 3),
           'recorder/progress': (Clock, 1)}
 
 

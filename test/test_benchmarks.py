@@ -59,8 +59,10 @@ def test_realtime_benchmark_quick_run():
     assert figures['collision_steps_lockstep_1000'] == 0
     for n in (45, 1000):
         cpu = figures[f'cpu_per_step_ms_{n}']
-        assert set(cpu) == {'plant_simulator', 'obstacle_publisher', 'guidance',
-                            'velocity_controller', 'recorder'} and min(cpu.values()) > 0
+        # every node of the run by its full name, the stepper too, and the recorder
+        assert set(cpu) == {'/plant_simulator', '/obstacle_publisher', '/guidance',
+                            '/velocity_controller', '/lockstep_stepper', 'recorder'} and \
+            min(cpu.values()) > 0
     assert figures['decision_hz_45'] > 0 and figures['step_over_pingpong_45'] > 0
     # one realtime run per scene by default, each reported
     for key in ('collision_steps_45', 'min_clearance_mm_45', 'obstacles_late_pct_45'):

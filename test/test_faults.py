@@ -25,10 +25,11 @@ import rosbag2_v9
 NODE_PARAMS = os.path.join(REPO, 'config', 'node_params.yaml')
 STEP_NS = 10_000_000
 # which node subscribes to which input topic
-RECEIVERS = {'odom': ('guidance', 'velocity_controller'), 'obstacles/cloud': ('guidance',),
+RECEIVERS = {'odom': ('guidance', 'velocity_controller', 'lockstep_stepper'),
+             'obstacles/cloud': ('guidance',),
              'cmd_vel': ('velocity_controller',), 'cmd_accel': ('velocity_controller',),
-             'wrench': ('plant_simulator',), 'recorder/progress': ('plant_simulator',),
-             '/clock': ('obstacle_publisher',)}
+             'wrench': ('plant_simulator',), 'recorder/progress': ('lockstep_stepper',),
+             '/clock': ('obstacle_publisher', 'plant_simulator')}
 
 
 def _rejections(log_file):
@@ -92,7 +93,8 @@ def test_bad_messages_on_every_input_are_rejected_counted_and_the_run_goes_on(
     bag = run.bag
     logs = pathlib.Path(bag) / 'logs'
     counted = {node: _rejections(logs / f'{node}.log') for node in
-               ('guidance', 'velocity_controller', 'plant_simulator', 'obstacle_publisher')}
+               ('guidance', 'velocity_controller', 'plant_simulator', 'obstacle_publisher',
+                'lockstep_stepper')}
     # every fault was rejected and counted by every node that subscribes to its topic
     assert set(sent) == set(RECEIVERS)
     for topic, kinds in sent.items():
@@ -116,9 +118,9 @@ def test_bad_messages_on_every_input_are_rejected_counted_and_the_run_goes_on(
     for topic in ('/cmd_vel', '/cmd_accel', '/wrench', '/guidance/status',
                   '/controller/status', '/obstacles/cloud'):
         stamps = sorted(t for t, _ in msgs[topic] if t % STEP_NS == 0)
-        # the obstacle publisher runs one step ahead of the clock (lookahead_steps 1)
-        ahead = 1 if topic == '/obstacles/cloud' else 0
-        assert stamps == [k * STEP_NS for k in range(steps + ahead)], topic
+        # the obstacle publisher runs one step ahead of the clock (lookahead_steps 1): the
+        # final state has its obstacles, and so its decision
+        assert stamps == [k * STEP_NS for k in range(steps)], topic
     injected = {t.lstrip('/'): sum(k.values()) for t, k in sent.items()}
     for topic, n in injected.items():
         if topic != 'recorder/progress':        # not a recorded topic
@@ -144,13 +146,14 @@ def test_bad_messages_on_every_input_are_rejected_counted_and_the_run_goes_on(
 
 def test_diagnostics_carry_the_rejection_counts(observer, nodes):
     """
-    The four nodes, idle (the plant not started); every fault that does not depend on an
+    The five nodes, idle (the stepper not started); every fault that does not depend on an
     accepted stamp, into each input: each node's ``<node>: inputs`` status on /diagnostics
     gives its counts exactly, is WARN for the period of the rejections, then OK again.
     """
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     from fault_injector import faults, QOS, TOPICS
-    names = ('plant_simulator', 'obstacle_publisher', 'guidance', 'velocity_controller')
+    names = ('plant_simulator', 'obstacle_publisher', 'guidance', 'velocity_controller',
+             'lockstep_stepper')
     obs = observer
     latest, history = {}, []
 
@@ -159,10 +162,10 @@ def test_diagnostics_carry_the_rejection_counts(observer, nodes):
             latest[status.name] = status
             history.append(status)
     obs.node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 100)
-    plant = ('-p', 'autostart:=false', '-p', 'recorder_window_steps:=20')
+    stepper = ('-p', 'autostart:=false', '-p', 'recorder_window_steps:=20')
     for n in names:
         nodes.start(n, f'{n}_node', '--params-file', NODE_PARAMS,
-                    *(plant if n == 'plant_simulator' else ()))
+                    *(stepper if n == 'lockstep_stepper' else ()))
     pubs = {t: obs.node.create_publisher(cls, t, QOS) for t, (cls, _) in TOPICS.items()}
     obs.wait_for(lambda: all(pubs[t].get_subscription_count() >= len(RECEIVERS[t])
                              for t in TOPICS), 60, 'every node to subscribe')
@@ -426,7 +429,7 @@ def test_a_killed_child_ends_the_run_naming_it_with_every_message_up_to_the_fail
     run.wait(timeout=60)
     assert run.code == 1
     name = victim[:-len('_node')]
-    assert f'node {name} died' in run.stderr
+    assert f'node /{name} died' in run.stderr
     bag = run.bag
     msgs = read_bag(bag)                         # rosbags reads it: metadata and summary
     n = _contiguous_odom(bag)
@@ -442,8 +445,9 @@ def test_a_killed_child_ends_the_run_naming_it_with_every_message_up_to_the_fail
 def test_guidance_takes_per_obstacle_odometry_in_lockstep(domain, nodes):
     """``obstacle_input: odometry``: one Odometry per obstacle and step, as a tracker sends."""
     params = ('--params-file', NODE_PARAMS)
-    nodes.start('plant', 'plant_simulator_node', *params, '-p', 't_final_s:=1.0', '-p',
+    nodes.start('stepper', 'lockstep_stepper_node', *params, '-p', 't_final_s:=1.0', '-p',
                 'autostart:=false')
+    nodes.start('plant', 'plant_simulator_node', *params)
     nodes.start('obstacles', 'obstacle_publisher_node', *params, '-p',
                 'odometry_period_s:=0.01', '-p', 'odometry_max_rate_hz:=1e6')
     nodes.start('guidance', 'guidance_node', *params, '-p', 'obstacle_input:=odometry')
@@ -455,7 +459,8 @@ def test_guidance_takes_per_obstacle_odometry_in_lockstep(domain, nodes):
     events = [json.loads(line) for line in watch.stdout.splitlines() if line.startswith('{')]
     assert {'started': True} in events, watch.stdout + watch.stderr
     status = [e for e in events if e.get('topic') == 'guidance/status']
-    assert len(status) == 101                      # every step of 1 s, and the final state
+    # every step of 1 s; none at the final state, which has no /clock and so no obstacles
+    assert len(status) == 100
     assert all(e['values']['n_obstacles'] == '45' and e['message'] == 'admissible'
                for e in status)
 
@@ -740,10 +745,11 @@ def _bad_message(type_name):
 def test_every_subscription_of_every_node_refuses_a_bad_message_and_names_a_wrong_type(
         observer, nodes, domain, tmp_path):
     """
-    Every node, in every input mode, idle: the plant (alone, and a fleet's, on the stepper's
+    Every node, in every input mode, idle: the lockstep plant (its wrench, and the stepper's
     /clock), the obstacle publisher (realtime with start_with_plant, and lockstep), the
     guidance (cloud in a fleet with peers, states, odometry), the controller and the lockstep
-    stepper. Their subscriptions are taken from the
+    stepper (a fleet's odometries, the recorder's progress). Their subscriptions are taken from
+    the
     graph, so none is left out: each gets a message of its type that its check refuses, and a
     publisher of another type (std_msgs/String) on the same topic. Each node counts the
     rejection under that topic and the other type's publisher on /diagnostics, and keeps
@@ -761,9 +767,7 @@ def test_every_subscription_of_every_node_refuses_a_bad_message_and_names_a_wron
     from avo_ismc.ros.wire.node_config import CONTROLLER, GUIDANCE, OBSTACLES, PLANT, STEPPER
     started = {             # (module, node name, namespace, arguments)
         'plant': ('plant_simulator_node', PLANT, '/', (
-            '-p', 'mode:=lockstep', '-p', 'autostart:=false', '-p', 'recorder_window_steps:=20')),
-        'plant_fleet': ('plant_simulator_node', PLANT, '/v01', (
-            '-p', 'mode:=lockstep', '-p', 'fleet_member:=true', '-p', 'autostart:=false')),
+            '-p', 'mode:=lockstep', '-p', 'autostart:=false')),
         'obstacles': ('obstacle_publisher_node', OBSTACLES, '/', ('-p', 'start_with_plant:=true')),
         'obstacles_lockstep': ('obstacle_publisher_node', OBSTACLES, '/ls',
                                ('-p', 'mode:=lockstep')),
@@ -773,7 +777,8 @@ def test_every_subscription_of_every_node_refuses_a_bad_message_and_names_a_wron
                               ('-p', 'obstacle_input:=odometry')),
         'controller': ('velocity_controller_node', CONTROLLER, '/', ()),
         'stepper': ('lockstep_stepper_node', STEPPER, '/', (
-            '-p', f'scenario_file:={fleet}', '-p', 'autostart:=false')),
+            '-p', f'scenario_file:={fleet}', '-p', 'autostart:=false', '-p',
+            'recorder_window_steps:=20')),
     }
     for key, (module, _name, ns, args) in started.items():
         nodes.start(key, module, '-r', f'__ns:={ns}', *args)
@@ -799,7 +804,7 @@ def test_every_subscription_of_every_node_refuses_a_bad_message_and_names_a_wron
     covered = {'/v00/odom', '/v00/goal_pose', '/v01/peer_state', '/v02/peer_state',
                '/gs/obstacles/states', '/gs/obstacles/markers', '/go/obstacles/odom',
                '/plant/status', '/clock', '/wrench', '/cmd_vel', '/cmd_accel',
-               '/recorder/progress', '/v01/odom', '/v00/obstacles/cloud', '/v01/wrench'}
+               '/recorder/progress', '/v01/odom', '/v00/obstacles/cloud'}
 
     def complete():
         try:

@@ -61,14 +61,17 @@ def test_a_fleet_over_dds_equals_the_in_process_loop(fleet_run, bag_messages):
                       for _, m in odom])
         assert r.shape == reference.r[:, i].shape
         assert np.abs(r - reference.r[:, i]).max() <= 1e-9
+        # the commands of every step (the final state's too, which steps nothing: the
+        # in-process loop has none there)
         target = sorted(by_topic[f'/{vid}/target_vel'], key=lambda x: x[0])
         v_check = np.array([[m.twist.linear.x, m.twist.linear.y, m.twist.linear.z]
                             for _, m in target])
-        assert np.abs(v_check - reference.v_check[:k, i]).max() <= 1e-9
+        assert len(v_check) == k + 1
+        assert np.abs(v_check[:k] - reference.v_check[:k, i]).max() <= 1e-9
         wrench = sorted(by_topic[f'/{vid}/wrench'], key=lambda x: x[0])
         u = np.array([[m.wrench.force.x, m.wrench.force.y, m.wrench.force.z]
                       for _, m in wrench])
-        assert np.abs(u - reference.u[:k, i]).max() <= 1e-9
+        assert len(u) == k + 1 and np.abs(u[:k] - reference.u[:k, i]).max() <= 1e-9
     # the package's own reader gives the same
     rec = read_run(bag)
     assert rec.ids == reference.ids and np.abs(rec.r - reference.r).max() <= 1e-9
@@ -86,21 +89,21 @@ def test_one_bag_holds_every_vehicles_topics_once_per_step(fleet_run, bag_messag
     by_topic = bag_messages(bag)
     k = reference.steps
     steps = np.arange(k) * 10_000_000
+    states = np.arange(k + 1) * 10_000_000
     for vid in reference.ids:
-        assert [t for t, _ in by_topic[f'/{vid}/odom']] == list(np.arange(k + 1) * 10_000_000)
+        assert [t for t, _ in by_topic[f'/{vid}/odom']] == list(states)
+        # a decision at every state, the final one included (its obstacles came one step
+        # ahead); a disturbance for every step taken
         for name in ('cmd_vel', 'cmd_accel', 'target_vel', 'guidance/status', 'wrench',
                      'controller/status', 'disturbance'):
             stamps = sorted(t for t, _ in by_topic[f'/{vid}/{name}'])
-            assert stamps == list(steps), (vid, name)
-        # a fleet member reports its own start and its time limit (not its target: the run's
-        # end is the stepper's)
-        assert [(t, m.status[0].message) for t, m in by_topic[f'/{vid}/plant/status']] == [
-            (0, 'running')] + ([(k * 10_000_000, 'finished: time limit')]
-                               if LAYOUTS[layout] else [])
-    # one /clock and one obstacle cloud per step, for every vehicle: no /clock for the
-    # final state, so nothing is stepped past it
+            assert stamps == list(steps if name == 'disturbance' else states), (vid, name)
+        # a lockstep plant says nothing of the run: its start and end are the stepper's
+        assert f'/{vid}/plant/status' not in by_topic
+    # one /clock per step: none for the final state, so nothing is stepped past it; an
+    # obstacle cloud for every state, one step ahead of the clock
     assert sorted(t for t, _ in by_topic['/clock']) == list(steps)
-    assert sorted(t for t, _ in by_topic['/obstacles/cloud']) == list(steps)
+    assert sorted(t for t, _ in by_topic['/obstacles/cloud']) == list(states)
     status = by_topic['/plant/status']
     finished = [m for _, m in status if {kv.key: kv.value for kv in m.status[0].values}
                 .get('finished') == 'true']
@@ -134,7 +137,7 @@ def test_the_orchestrator_names_what_does_not_fit_a_fleet_run(orchestrate, tmp_p
     path = tmp_path / 'antipodal_2.yaml'
     save_scenario(antipodal(2, SWAP_RADIUS_M), str(path))
     for args, words in (
-            (('--processes', 'vehicle'), 'needs a scenario with vehicles'),
+            (('--processes', 'vehicle'), 'lays out several vehicles'),
             (('--scenario', str(path), '--fault', 'kill:v00@1'), 'realtime run of several'),
             (('--scenario', str(path), '--realtime', '--fault', 'cut:v00@1+1'),
              'needs --processes host'),
@@ -151,12 +154,12 @@ def test_the_orchestrator_names_what_does_not_fit_a_fleet_run(orchestrate, tmp_p
 @pytest.mark.parametrize('n, cores, sizes', [(8, 2, [4, 4]), (5, 2, [2, 3]), (3, 4, [1, 1, 1]),
                                              (7, 3, [2, 2, 3]), (2, 1, [2])])
 def test_packed_puts_the_vehicles_in_order_in_one_process_per_core(n, cores, sizes):
-    from avo_ismc.ros.orchestration.layout import Fleet
+    from avo_ismc.ros.orchestration.layout import Layout
     from avo_ismc.ros.orchestration.run_config import RunConfig
     scenario = antipodal(n, SWAP_RADIUS_M)
-    fleet = Fleet(RunConfig('ismc', scenario, processes='packed', cores=cores))
+    fleet = Layout(RunConfig('ismc', scenario, processes='packed', cores=cores))
     packs = fleet.packs()
-    assert [len(p) for p in packs] == sizes and sum(packs, []) == fleet.ids()
+    assert [len(p) for p in packs] == sizes and sum(packs, []) == fleet.ids
     commands = fleet.commands('params.yaml')
     # the shared nodes in the packs: the stepper in the first, the obstacle publisher in the last
     assert sorted(commands) == [f'/pack{k}' for k in range(len(sizes))]

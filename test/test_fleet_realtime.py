@@ -23,8 +23,7 @@ from avo_ismc.core.generators import antipodal
 from avo_ismc.core.scenario import load_scenario, save_scenario
 from avo_ismc.ros.orchestration import hosts
 from avo_ismc.ros.orchestration.faults import Fault, FaultPlan, parse_fault
-from avo_ismc.ros.orchestration.run_config import (CORE_BUDGET, fleet_load,
-                                                   fleet_node_parameters, node_parameters,
+from avo_ismc.ros.orchestration.run_config import (CORE_BUDGET, fleet_load, node_parameters,
                                                    RunConfig)
 from avo_ismc.ros.wire import interface
 from avo_ismc.ros.wire.node_config import CONTROLLER, GUIDANCE, OBSTACLES, PLANT
@@ -83,7 +82,7 @@ def test_faults_that_do_not_fit_the_run_are_refused(tmp_path):
 # ----------------------------------------------------------------------------- the layout
 def test_a_realtime_fleet_has_no_stepper_and_no_clock_and_the_obstacles_follow_a_plant():
     ids = ['v00', 'v01', 'v02']
-    graph = interface.fleet_graph(ids, realtime=True)
+    graph = interface.run_graph(ids, realtime=True)
     names = {e.full_name for e in graph}
     assert '/clock' not in names and '/plant/status' not in names
     assert not any(interface.STEPPER in (e.publisher[1], *[s[1] for s in e.subscribers])
@@ -94,18 +93,18 @@ def test_a_realtime_fleet_has_no_stepper_and_no_clock_and_the_obstacles_follow_a
     peers = {e.full_name: e.subscribers for e in graph if e.topic.key == 'peer_state'}
     assert sorted(peers['/v01/peer_state']) == [('/v00', 'guidance'), ('/v02', 'guidance')]
     # the lockstep graph keeps its stepper
-    assert '/clock' in {e.full_name for e in interface.fleet_graph(ids)}
+    assert '/clock' in {e.full_name for e in interface.run_graph(ids)}
 
 
 def test_realtime_fleet_parameters_run_every_plant_on_its_own_timer_from_its_start():
     config = RunConfig('ismc', antipodal(2, SWAP_RADIUS_M), realtime=True,
                        processes='vehicle')
-    params = fleet_node_parameters(config, '/tmp/scenario.yaml')
+    params = node_parameters(config, '/tmp/scenario.yaml')
     assert '/lockstep_stepper' not in params
     for vid in ('v00', 'v01'):
         plant = params[f'/{vid}/plant_simulator']
         assert plant['mode'] == 'realtime' and plant['autostart'] is False
-        assert plant['fleet_member'] is False and plant['use_sim_time'] is False
+        assert 'fleet_member' not in plant and plant['use_sim_time'] is False
         assert params[f'/{vid}/guidance']['fleet_file'] == '/tmp/scenario.yaml'
     assert params['/obstacle_publisher']['start_with_plant'] is True
 
@@ -115,7 +114,7 @@ def test_realtime_runs_keep_every_node_at_the_scenarios_step():
     fleet = antipodal(2, SWAP_RADIUS_M)
     for scenario, rate in ((fleet, 100.0), (fleet.with_step(0.02), 50.0)):
         config = RunConfig('ismc', scenario, realtime=True, processes='vehicle', cores=2)
-        params = fleet_node_parameters(config, '/tmp/scenario.yaml')
+        params = node_parameters(config, '/tmp/scenario.yaml')
         rates = {name: values['rate_hz'] for name, values in params.items()
                  if 'rate_hz' in values}
         assert set(rates) == {'/obstacle_publisher'} | {
@@ -127,8 +126,8 @@ def test_realtime_runs_keep_every_node_at_the_scenarios_step():
     assert paper.params.simulation.dt_s == 0.01
     for scenario, rate in ((paper, 100.0), (paper.with_step(0.02), 50.0)):
         single = node_parameters(RunConfig('ismc', scenario, realtime=True), '/tmp/paper.yaml')
-        assert {single[name]['rate_hz'] for name in (OBSTACLES, GUIDANCE, CONTROLLER, PLANT)} \
-            == {rate}
+        assert {single['/' + name]['rate_hz']
+                for name in (OBSTACLES, GUIDANCE, CONTROLLER, PLANT)} == {rate}
 
 
 @pytest.mark.parametrize('n,cores,rate', [(2, 2, 100.0), (3, 2, 50.0), (4, 2, 50.0),
@@ -140,7 +139,7 @@ def test_a_fleet_on_one_machine_shares_its_cores_out(n, cores, rate):
     config = RunConfig('ismc', antipodal(n, SWAP_RADIUS_M), realtime=True, processes='host',
                        cores=cores)
     assert config.realtime_rate_hz == pytest.approx(rate)
-    params = fleet_node_parameters(config, '/tmp/scenario.yaml')
+    params = node_parameters(config, '/tmp/scenario.yaml')
     assert params['/v00/plant_simulator']['rate_hz'] == pytest.approx(rate)
     assert params['/v00/plant_simulator']['dt_s'] == 0.01
     assert params['/v00/guidance']['rate_hz'] == pytest.approx(rate)
@@ -154,7 +153,7 @@ def test_a_fleet_on_one_machine_shares_its_cores_out(n, cores, rate):
     assert chosen.realtime_rate_hz == 100.0
     lockstep = RunConfig('ismc', antipodal(n, SWAP_RADIUS_M), processes='vehicle', cores=cores)
     assert lockstep.realtime_rate_hz == 100.0
-    assert fleet_node_parameters(lockstep, '/tmp/s.yaml')['/v00/guidance'][
+    assert node_parameters(lockstep, '/tmp/s.yaml')['/v00/guidance'][
         'tracking_tolerance_mps'] == 0.0
 
 

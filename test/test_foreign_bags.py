@@ -267,7 +267,7 @@ def test_odometry_in_another_frame_is_refused_by_topic(paper, tmp_path):
     proc, theirs = analyze(path, tmp_path / 'map', '--world-frame', 'map', '--odom',
                            '/uav2/odom')
     assert list(theirs['flight']['vehicles']) == ['uav2']
-    assert theirs['flight']['rejected']['/obstacles/cloud'] == {'wrong frame': 1767}
+    assert theirs['flight']['rejected']['/obstacles/cloud'] == {'wrong frame': 1766}   # each state
     assert theirs['flight']['missing'] == ['obstacles', 'commands']
 
 

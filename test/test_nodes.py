@@ -105,10 +105,12 @@ def test_bag_holds_every_message_exactly_once(lockstep_run):
                 assert np.all(points['radius'] == ref.obstacle_radius)
     step_ns = [i * 10_000_000 for i in range(k)]
     state_ns = step_ns + [k * 10_000_000]
-    # the obstacle publisher runs one step ahead of /clock (lookahead_steps 1)
-    cloud_ns = state_ns + [(k + 1) * 10_000_000]
+    # the stepper's /clock for every step, none for the final state (nothing steps from it);
+    # the obstacle publisher runs one step ahead of /clock (lookahead_steps 1), so the final
+    # state has its obstacles, and its decision
+    cloud_ns = state_ns
     assert sorted(stamps['/odom']) == state_ns              # steps + 1, each once
-    assert sorted(stamps['/clock']) == state_ns
+    assert sorted(stamps['/clock']) == step_ns
     assert sorted(stamps['/obstacles/cloud']) == cloud_ns
     assert stamps['/obstacles/states'] == []                # not published by default
     assert names == dict(enumerate(o.id for o in ref.scenario.obstacles))
@@ -130,9 +132,9 @@ def test_bag_holds_every_message_exactly_once(lockstep_run):
         t: v for t, v in spread.items() if v}
     assert len(obstacle_ids[0]) == m
     assert max(len(v) for t, v in obstacle_ids.items() if t > 0) <= 1
-    # the plant's status: running from step 0, finished at the final state
+    # the run's status, the stepper's: running from step 0, finished at the final state
     assert sorted(stamps['/plant/status']) == [0, state_ns[-1]]
-    assert finished == [('false', 'running'), ('true', 'finished: target reached')]
+    assert finished == [('false', 'running'), ('true', 'finished: every vehicle at its target')]
     per_obstacle = {}
     for t, ids in obstacle_ids.items():
         for ident in ids:
@@ -206,7 +208,8 @@ def test_mcap_ros2_reads_the_same_bag_as_rosbags(lockstep_run):
 def test_nodes_run_on_their_own_beside_other_ros_tools(domain, nodes):
     """Each node started alone with defaults; an echo-like process with default QoS listens."""
     params = ('--params-file', NODE_PARAMS)
-    nodes.start('plant', 'plant_simulator_node', *params, '-p', 't_final_s:=30.0')
+    nodes.start('stepper', 'lockstep_stepper_node', *params, '-p', 't_final_s:=30.0')
+    nodes.start('plant', 'plant_simulator_node', *params)
     nodes.start('obstacles', 'obstacle_publisher_node', *params)
     nodes.start('guidance', 'guidance_node', *params)
     nodes.start('controller', 'velocity_controller_node', *params)
@@ -245,9 +248,9 @@ def test_analyze_reads_a_real_lockstep_bag(lockstep_run, tmp_path):
 @pytest.mark.slow
 def test_a_namespace_moves_every_topic_and_the_lockstep_run_is_the_same(domain, nodes):
     """
-    The four nodes under ``__ns:=/uav1`` with the installed parameters file: every topic and
+    The five nodes under ``__ns:=/uav1`` with the installed parameters file: every topic and
     service moves into /uav1 except /clock and /diagnostics, and the run is the reference run.
-    The test paces the plant as the recorder does (``recorder/progress``), so it loses nothing.
+    The test paces the stepper as the recorder does (``recorder/progress``), so it loses nothing.
     """
     from nav_msgs.msg import Odometry
     from diagnostic_msgs.msg import DiagnosticArray
@@ -255,7 +258,8 @@ def test_a_namespace_moves_every_topic_and_the_lockstep_run_is_the_same(domain, 
     from std_srvs.srv import Trigger
     from avo_ismc.ros.wire import interface
     from avo_ismc.ros.nodes.common import qos_profile
-    names = ('plant_simulator', 'obstacle_publisher', 'guidance', 'velocity_controller')
+    names = ('lockstep_stepper', 'plant_simulator', 'obstacle_publisher', 'guidance',
+             'velocity_controller')
     ns = ('-r', '__ns:=/uav1', '--params-file', NODE_PARAMS)
     obs = Observer(domain, events=True)
     try:
@@ -269,7 +273,7 @@ def test_a_namespace_moves_every_topic_and_the_lockstep_run_is_the_same(domain, 
         obs.node.create_subscription(Odometry, '/uav1/odom', on_odom, qos_profile('state'))
         obs.listen('/uav1/plant/status', DiagnosticArray, qos_profile('scene'))
         for n, extra in zip(names, (('-p', 'autostart:=false', '-p',
-                                     'recorder_window_steps:=20'), (), (), ())):
+                                     'recorder_window_steps:=20'), (), (), (), ())):
             nodes.start(n, f'{n}_node', *ns, *extra)
         # every topic of the table (obstacles/states is off by default) under /uav1, except the
         # two that are global by design
@@ -297,10 +301,10 @@ def test_a_namespace_moves_every_topic_and_the_lockstep_run_is_the_same(domain, 
             answer = getter.call_async(GetParameters.Request(names=['use_sim_time']))
             obs.wait_for(answer.done, 30, f'the parameters of {n}')
             assert [v.bool_value for v in answer.result().values] == [True], n
-        client = obs.node.create_client(Trigger, '/uav1/plant_simulator/start')
-        obs.wait_for(client.service_is_ready, 30, 'the /uav1/plant_simulator/start service')
+        client = obs.node.create_client(Trigger, '/uav1/lockstep_stepper/start')
+        obs.wait_for(client.service_is_ready, 30, 'the /uav1/lockstep_stepper/start service')
         obs.wait_for(lambda: obs.node.count_subscribers('/uav1/recorder/progress') > 0
-                     and obs.node.count_publishers('/uav1/odom') > 0, 30, 'the plant')
+                     and obs.node.count_publishers('/uav1/odom') > 0, 30, 'the stepper')
         future = client.call_async(Trigger.Request())
         obs.wait_for(future.done, 30, 'the answer of the start service')
         assert future.result().success, future.result().message
@@ -308,7 +312,7 @@ def test_a_namespace_moves_every_topic_and_the_lockstep_run_is_the_same(domain, 
         def finished():
             return any(kv.key == 'finished' and kv.value == 'true'
                        for _, m in obs.log['/uav1/plant/status'] for kv in m.status[0].values)
-        obs.wait_for(finished, 300, 'the plant to say the run is finished')
+        obs.wait_for(finished, 300, 'the stepper to say the run is finished')
         ref = run_reference(load_scenario(), 'ismc')
         obs.wait_for(lambda: len(obs.log['/uav1/odom']) >= len(ref.t), 30, 'the final state')
         odom = obs.log['/uav1/odom']
@@ -386,7 +390,7 @@ def test_a_run_on_domain_0_with_subnet_discovery_gives_its_children_both(tmp_pat
             env=repo_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         environments = {}
         deadline = Deadline(120)
-        while proc.poll() is None and len(environments) < 4 and not deadline.passed():
+        while proc.poll() is None and len(environments) < 5 and not deadline.passed():
             for module, pid in node_pids(out).items():
                 if module not in environments:
                     try:
@@ -405,8 +409,9 @@ def test_a_run_on_domain_0_with_subnet_discovery_gives_its_children_both(tmp_pat
     assert not node_pids(out), 'node processes left behind'
     assert proc.returncode == 0, stdout + stderr
     assert 'ROS_DOMAIN_ID=0' in stdout.splitlines()[0], stdout
-    assert sorted(environments) == ['guidance_node', 'obstacle_publisher_node',
-                                    'plant_simulator_node', 'velocity_controller_node']
+    assert sorted(environments) == ['guidance_node', 'lockstep_stepper_node',
+                                    'obstacle_publisher_node', 'plant_simulator_node',
+                                    'velocity_controller_node']
     for module, env in environments.items():
         assert (env.get('ROS_DOMAIN_ID'), env.get('ROS_AUTOMATIC_DISCOVERY_RANGE')) == (
             '0', 'SUBNET'), module
@@ -437,7 +442,7 @@ def test_orchestrator_reports_a_dead_node_and_keeps_the_bag(orchestrate):
     assert pid is not None, 'the run did not get under way'
     os.kill(pid, 9)
     run.wait(timeout=deadline.left() + 30)
-    assert run.code == 1 and 'node guidance died' in run.stderr
+    assert run.code == 1 and 'node /guidance died' in run.stderr
     assert len(run.read().t) > 10           # readable, with the steps up to the failure
 
 

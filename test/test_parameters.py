@@ -17,7 +17,7 @@ from avo_ismc.core.scenario import load_scenario
 from avo_ismc.ros.nodes.parameters import ConfigError, ParameterSet
 from avo_ismc.ros.orchestration.run_config import node_parameters, RunConfig
 from avo_ismc.ros.wire import interface
-from avo_ismc.ros.wire.node_config import NODES, SCHEMAS
+from avo_ismc.ros.wire.node_config import NODES, SCHEMAS, STEPPER
 from ros_helpers import IsolatedDomain
 
 
@@ -87,8 +87,10 @@ def test_every_parameter_is_declared_from_its_spec(context, name):
 def test_the_orchestrators_parameters_are_exactly_what_each_node_declares(context):
     config = RunConfig(method='avo', scenario=load_scenario())
     parameters = node_parameters(config, '/some/scenario.yaml')
-    for name in NODES:
-        values = parameters[name]
+    # one vehicle in the root namespace, the obstacle publisher and the lockstep stepper
+    assert set(parameters) == {'/' + name for name in NODES + (STEPPER,)}
+    for name in NODES + (STEPPER,):
+        values = parameters['/' + name]
         assert values.pop('use_sim_time') is True
         node = _node(context, name, **values)
         try:
@@ -99,7 +101,7 @@ def test_the_orchestrators_parameters_are_exactly_what_each_node_declares(contex
                 assert node.get_parameter(key).value == value, (name, key)
         finally:
             node.destroy_node()
-    assert parameters['velocity_controller']['method'] == 'avo'
+    assert parameters['/velocity_controller']['method'] == 'avo'
 
 
 def test_a_whole_group_is_its_dataclass_with_its_cross_field_rules(context):
@@ -209,9 +211,17 @@ def test_expected_messages_per_stamp_follow_the_rates_of_the_table():
         assert odometry[-1] == len(due), t
     assert sum(odometry[:10]) == sum(odometry[10:]) == 45
     assert set(odometry) == {4, 5}
-    # the final state has everything but the disturbance
-    assert interface.expected_messages(20_000_000, 0.01, periods, 45, final=True) == (
-        n - 1 + odometry[1])
+    # the final state: without the obstacles' lookahead only the odometry and the peer state;
+    # with it everything but the disturbance and /clock (no step follows); per vehicle
+    assert interface.expected_messages(20_000_000, 0.01, periods, 45, final=True) == 2
+    assert interface.expected_messages(20_000_000, 0.01, periods, 45, final=True,
+                                       n_vehicles=3) == 6
+    assert interface.expected_messages(20_000_000, 0.01, periods, 45, final=True,
+                                       lookahead_steps=1) == n - 2 + odometry[1]
+    vehicle_steps = [t for t in step_topics if interface.is_vehicle_topic(t)]
+    assert interface.expected_messages(20_000_000, 0.01, periods, 45, final=True, n_vehicles=3,
+                                       lookahead_steps=1) == (
+        n - 2 + 2 * (len(vehicle_steps) - 1) + odometry[1])
     nodes = {'obstacle_publisher': {'odometry_period_s': 1.0, 'markers_period_s': 0.5,
                                     'states_period_s': 0.0, 'odometry_max_rate_hz': 100.0},
              'guidance': {'markers_period_s': 0.2}}

@@ -536,7 +536,7 @@ def test_the_recorder_reads_inputs_statuses_from_any_diagnostics_publisher(domai
     writer = _CountingWriter()
     recorder = executor = None
     try:
-        recorder = Recorder(writer, True, graph=interface.fleet_graph(['v00'], True),
+        recorder = Recorder(writer, True, None, interface.run_graph(['v00', 'v01'], True),
                             starters=[('/v00', interface.PLANT)], finishers=[])
         executor = SingleThreadedExecutor()
         executor.add_node(recorder.node)

@@ -8,13 +8,13 @@ The times are ``time.monotonic()``, which is the same clock in every process, so
 them up with the moments it stopped a node.
 
 Its subscriptions are a foreign client's: rclpy's QoS defaults (reliable, volatile), never the
-package's profiles. With ``--start`` (a lockstep plant with ``autostart: false``) it waits until
-every topic it watches has a publisher, and a second more for the publishers to match it, then
-starts step 0 through the plant's ``~/start`` service, so that nothing is published before it
-listens. It prints
+package's profiles. With ``--start`` (a lockstep stepper with ``autostart: false``) it waits
+until every topic it watches has a publisher, and a second more for the publishers to match it,
+then starts step 0 through the stepper's ``~/start`` service, so that nothing is published
+before it listens. It prints
 ``{"started": true}`` then, or exits 1 if that does not happen within 60 s.
 
-With ``--until-finished`` it ends once the plant has said on ``plant/status`` that the run is
+With ``--until-finished`` it ends once the stepper has said on ``plant/status`` that the run is
 finished and nothing more came for a second (the last decisions are in), or at ``SECONDS``.
 """
 
@@ -86,7 +86,7 @@ def _start_when_matched(node, timeout_s=60.0):
     from std_srvs.srv import Trigger
     deadline = time.monotonic() + timeout_s
     subscriptions = list(node.subscriptions)
-    client = node.create_client(Trigger, '/plant_simulator/start')
+    client = node.create_client(Trigger, '/lockstep_stepper/start')
     while time.monotonic() < deadline:
         rclpy.spin_once(node, timeout_sec=0.05)
         if all(s.get_publisher_count() > 0 for s in subscriptions) and client.service_is_ready():

@@ -414,28 +414,25 @@ def _deadlines(series, vehicles, cloud_stamps, sections, start_ns):
 
     Keyed by node name; in a fleet each vehicle's nodes are keyed ``<id>/<node>``.
     """
-    params = sections or {}
-
-    def period(node, key='rate_hz'):
-        values = params.get(node, {})
+    def period(namespace, node, key='rate_hz'):
+        values = rp.record_node(sections, namespace, node) or {}
         if key == 'dt_s':       # the plant: its rate_hz (0 or absent: one update per step)
             return 1.0 / values['rate_hz'] if values.get('rate_hz') else values['dt_s']
         return 1.0 / values.get(key, 100.0)
 
-    publisher = '/obstacle_publisher' if '/obstacle_publisher' in params else 'obstacle_publisher'
     out = {'obstacle_publisher': deadlines.replay([t for t in cloud_stamps if t >= start_ns],
-                                                  period(publisher))}
+                                                  period('/', 'obstacle_publisher'))}
     for vehicle, s in zip(vehicles, series):
-        key, full = ('', '') if vehicle.namespace == '/' else (f'{vehicle.id}/',
-                                                               f'/{vehicle.id}/')
+        ns = vehicle.namespace
+        key = '' if ns == '/' else f'{vehicle.id}/'
         odom = s.odom.table().stamps
-        out[key + PLANT] = deadlines.replay(odom[odom >= start_ns], period(full + PLANT, 'dt_s'))
+        out[key + PLANT] = deadlines.replay(odom[odom >= start_ns], period(ns, PLANT, 'dt_s'))
         for node, stream in s.outputs.items():
             table = stream.table()
             if not len(table):
                 continue
             after = table.stamps >= start_ns
-            out[key + node] = deadlines.replay(table.stamps[after], period(full + node),
+            out[key + node] = deadlines.replay(table.stamps[after], period(ns, node),
                                                table.values[after, 0] > 0.5,
                                                table.values[after, 1])
     return out

@@ -124,13 +124,15 @@ def own_layout(bag, vehicle_ids) -> FlightTopics:
     """
     Return the topics of a bag the orchestrator recorded, for the vehicles ``vehicle_ids``.
 
-    ``[SINGLE_VEHICLE_ID]`` is the single vehicle of a scenario that lists none, at the root.
+    Each vehicle's topics are in its namespace
+    (:func:`~avo_ismc.ros.wire.interface.vehicle_namespaces`: the root for a fleet of one).
+    A bag of earlier versions may have its one listed vehicle under ``/<id>``: it is read there.
     """
     notes = []
-    single = list(vehicle_ids) == [SINGLE_VEHICLE_ID]
     vehicles = []
-    for vid in vehicle_ids:
-        ns = '/' if single else '/' + vid
+    for vid, ns in zip(vehicle_ids, interface.vehicle_namespaces(vehicle_ids)):
+        if bag.type_of(_join(ns, 'odom')) is None and bag.type_of(_join('/' + vid, 'odom')):
+            ns = '/' + vid
         topics = {}
         for key in VEHICLE_KEYS:
             _take(bag, notes, topics, key, _join(ns, interface.topic(key).name))

@@ -1,10 +1,11 @@
 """
-``lockstep_stepper``: holds the plants of several vehicles in step, and ends their run.
+``lockstep_stepper``: holds the plants of a lockstep run in step, and ends the run.
 
-In a lockstep run of several vehicles (each with its own ``plant_simulator`` in ``/<id>``, with
-``fleet_member: true``), this node is the one clock of the run. It joins every vehicle's
-``/<id>/odom`` by stamp (:class:`~avo_ismc.ros.inputs.stamp_join.ExactTimeJoin`); once all of step
-k are in, it either
+In a lockstep run, of one vehicle or several (each with its own lockstep ``plant_simulator``),
+this node is the one clock of the run. It joins every vehicle's ``odom`` by stamp
+(:class:`~avo_ismc.ros.inputs.stamp_join.ExactTimeJoin`): ``/<id>/odom`` of each vehicle of a
+fleet, or its own namespace's ``odom`` for a fleet of one
+(:func:`~avo_ismc.ros.wire.interface.vehicle_namespaces`); once all of step k are in, it either
 
 * publishes ``/clock`` = t_k: the obstacle publisher then publishes the obstacles of t_k, and
   each plant may take step k once its wrench of t_k arrives; or
@@ -12,9 +13,12 @@ k are in, it either
   t_k has reached ``t_final_s``: it publishes ``plant/status`` (latched) ``finished``, stamped
   t_k, and no ``/clock`` for it, so that no plant steps past t_k.
 
-The vehicles and their targets come from ``scenario_file`` (its ``vehicles``). With
-``recorder_window_steps`` = L > 0 it waits, before the ``/clock`` of step k, until
-``recorder/progress`` has reached step k - L, as the single plant does. Step 0 starts on
+The vehicles and their targets come from ``scenario_file`` (its ``vehicles``; "": the installed
+paper scenario, one vehicle). With ``recorder_window_steps`` = L > 0 (the orchestrator sets
+it) it waits, before the ``/clock`` of step k, until ``recorder/progress`` (rosgraph_msgs/Clock,
+the stamp of the last step the recorder has completely written) has reached step k - L: the
+recorder then never lags by more than L steps, so no publisher's history can overflow before
+it is recorded. Step 0 starts on
 ``~/start`` (std_srvs/Trigger), or by itself with ``autostart`` once ``/clock`` has a
 subscriber.
 """
@@ -58,9 +62,10 @@ class LockstepStepperNode(AvoNode):
         self.clock_pub = self.publisher('clock')
         self.status_pub = self.publisher('plant_status')
         for vid in self.ids:
+            # a fleet of one: the odom of the stepper's own namespace (the root, or a user's)
             self.subscribe('odom', check_odometry,
                            lambda t_ns, r, _v, _c, vid=vid: self._on_odom(vid, t_ns, r),
-                           vehicle=vid)
+                           vehicle=vid if len(self.ids) > 1 else None)
         if self.window:
             self.subscribe('recorder_progress', lambda m: (check_clock(m),), self._on_progress)
         self.start_srv = self.create_service(Trigger, '~/start', self._on_start)

@@ -2,20 +2,17 @@
 ``plant_simulator_node``: the 3-DOF translational plant (1)-(2) with its disturbance.
 
 Publishes ``odom`` (nav_msgs/Odometry), ``disturbance`` (geometry_msgs/WrenchStamped, the d(t)
-applied over the step), ``plant/status`` (latched: running, or finished and why) and, in lockstep
-mode, ``/clock``; subscribes to ``wrench``.
+applied over the step) and, in realtime, ``plant/status`` (latched: running, or the target
+reached); subscribes to ``wrench``, and in lockstep to ``/clock``.
 
-**lockstep** (default): the plant publishes ``/clock`` and ``odom`` for t_k, then advances one
-explicit Euler step only when the ``wrench`` stamped t_k has arrived. It stops stepping once
-the vehicle is within ``target_tolerance_m`` of ``target_position_m`` or at ``t_final_s``, after
-publishing the final ``odom``, and says so on ``plant/status``, stamped with the final state.
-Step 0 starts on the ``~/start`` service (std_srvs/Trigger), or by itself when ``autostart`` is
-true and ``odom`` has a subscriber and ``wrench`` a publisher.
-
-With ``recorder_window_steps`` = L > 0 (the orchestrator sets it), the plant also waits, before
-it publishes the state of step k, until ``recorder/progress`` (rosgraph_msgs/Clock, the stamp of
-the last step the recorder has completely written) has reached step k - L. The recorder then
-never lags by more than L steps, so no publisher's history can overflow before it is recorded.
+**lockstep** (default): the plant is stepped by the lockstep stepper
+(:mod:`avo_ismc.ros.nodes.lockstep_stepper_node`), which owns ``/clock``, the recorder window and
+the end of the run, for one vehicle as for many. The plant publishes ``odom`` of t_k and takes
+one explicit Euler step once both the ``wrench`` stamped t_k has arrived and ``/clock`` has
+reached t_k; so no plant steps past the run's final state (the stepper sends no ``/clock`` for
+it). It goes on holding its target while others fly, and stops stepping at ``t_final_s``. Step 0
+(the initial ``odom``) is published on the ``~/start`` service (std_srvs/Trigger), or by itself
+when ``autostart`` is true and ``odom`` has a subscriber and ``wrench`` a publisher.
 
 **realtime**: a timer at ``rate_hz`` (default 1/dt_s) on the node's clock, its periods counted
 from the start, integrates every step of dt_s up to now and publishes the state once (a vehicle
@@ -32,12 +29,6 @@ holds it until the first wrench arrives. Without it, the plant publishes nothing
 announced on ``plant/status`` (``running``, stamped with the start: the run's time 0, which the
 obstacle publisher can follow), and so is reaching the target; the plant goes on stepping. The
 missed periods and the achieved rate go to ``/diagnostics``.
-
-**fleet_member** (lockstep, one plant of several vehicles): the lockstep stepper
-(:mod:`avo_ismc.ros.nodes.lockstep_stepper_node`) publishes ``/clock`` once every vehicle's
-``odom`` of a step is in, and decides the end of the run; this plant publishes no ``/clock``, does
-not stop at its own target (it goes on holding it while the others fly), and takes step k only once
-``/clock`` has reached t_k, so no plant steps past the run's final state.
 
 **Frames**: ``odom`` is in ``world_frame`` with ``child_frame_id`` = ``base_frame``; the model is
 translational, so the orientation is the identity and the twist, which nav_msgs/Odometry gives
@@ -85,7 +76,6 @@ class PlantSimulatorNode(AvoNode):
         self.hover = hover_force(self.vehicle)      # command_loss: hover
         self.target = np.array(task.target_position_m)
         self.tolerance = sim.target_tolerance_m
-        self.window = node.recorder_window_steps
         self.dt_ns = dt_to_ns(sim.dt_s)
         self.dt = ns_to_s(self.dt_ns)
         self.n_max = int(round(sim.t_final_s / self.dt))
@@ -94,15 +84,11 @@ class PlantSimulatorNode(AvoNode):
         self.k = 0
         self.started = False
         self.done = False
-        self.recorded_ns = -1
-        self.pending = False
 
         self.frames = dict(frame_id=node.world_frame, child_frame_id=node.base_frame)
         self.odom_pub = self.publisher('odom')
         self.dist_pub = self.publisher('disturbance')
-        self.fleet_member = node.fleet_member and self.mode == 'lockstep'
-        self.clock_pub = None if self.fleet_member else self.publisher('clock')
-        self.status_pub = self.publisher('plant_status')
+        self.status_pub = None if self.mode == 'lockstep' else self.publisher('plant_status')
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._start_timer = None
         self._t0_ns = None              # realtime: the start; d(t) counts from it
@@ -111,8 +97,8 @@ class PlantSimulatorNode(AvoNode):
             on_wrench = self._step_lockstep
             self._start_timer = self.create_timer(0.05, self._maybe_autostart, clock=steady)
             self.watch_lockstep(lambda: (self.started, self.k),
-                                'the wrench of the current step (a lockstep controller), or the '
-                                '~/start service' + (', and /clock' if node.fleet_member else ''))
+                                'the wrench of the current step (a lockstep controller), /clock '
+                                '(the lockstep stepper), or the ~/start service')
         else:
             self.inputs = RealtimeInputs(('wrench',))
             on_wrench = self._on_wrench_realtime
@@ -120,15 +106,13 @@ class PlantSimulatorNode(AvoNode):
             self.deadlines = DeadlineMonitor(period)
             self._timer = self.create_timer(period, self._step_realtime)
         self.wrenches = []              # realtime: the wrenches since the last step, oldest first
-        self.clock_ns = -1              # fleet member: the newest /clock, the steps allowed
-        self.held = None                # fleet member: a wrench that came before its /clock
-        if self.fleet_member:
+        self.clock_ns = -1              # lockstep: the newest /clock, the steps allowed
+        self.held = None                # lockstep: a wrench that came before its /clock
+        if self.mode == 'lockstep':
             self.subscribe('clock', lambda m: (check_clock(m),), self._on_clock)
         self.wrench_sub = self.subscribe(
             'wrench', lambda m: check_wrench_stamped(m, node.world_frame), on_wrench)
         self.start_srv = self.create_service(Trigger, '~/start', self._on_start)
-        if self.window:
-            self.subscribe('recorder_progress', lambda m: (check_clock(m),), self._on_progress)
         self.parameter_set.on_update()
         self.get_logger().info(f'{self.mode} plant, dt {self.dt} s, mass {self.vehicle.mass_kg} '
                                f'kg, disturbance {self.disturbance.params.kind}')
@@ -143,10 +127,6 @@ class PlantSimulatorNode(AvoNode):
 
     def _reached(self):
         return bool(np.linalg.norm(self.state.r - self.target) <= self.tolerance)
-
-    def _finished(self):
-        """Whether the run ends at this state (a fleet member: only at t_final_s)."""
-        return self.k >= self.n_max or (not self.fleet_member and self._reached())
 
     def _on_clock(self, t_ns):
         self.clock_ns = max(self.clock_ns, t_ns)
@@ -178,7 +158,6 @@ class PlantSimulatorNode(AvoNode):
         if self._start_timer is not None:
             self._start_timer.cancel()
         if self.mode == 'lockstep':
-            self._status(0, False, 'running')
             self._publish_state()
         else:
             self._t0_ns = self.get_clock().now().nanoseconds
@@ -188,36 +167,19 @@ class PlantSimulatorNode(AvoNode):
             self._timer.reset()
             self._status(self._t0_ns, False, 'running')
 
-    def _on_progress(self, t_ns):
-        self.recorded_ns = max(self.recorded_ns, t_ns)
-        if self.pending:
-            self._publish_state()
-
     def _publish_state(self):
-        t_ns = step_stamp(self.k, self.dt_ns)
-        if self.window and self.recorded_ns < step_stamp(self.k - self.window, self.dt_ns):
-            self.pending = True     # published by _on_progress when the recorder catches up
-            return
-        self.pending = False
-        if not self.fleet_member:
-            self.clock_pub.publish(conversions.clock_cdr(t_ns))
-        self.odom_pub.publish(self._odometry(t_ns))
-        if self.done:
-            reason = 'target reached' if self._reached() else 'time limit'
-            self._status(t_ns, True, f'finished: {reason}')
-            self.get_logger().info(f'run complete after {self.k} steps at t = '
-                                   f'{ns_to_s(t_ns):.2f} s ({reason})')
+        self.odom_pub.publish(self._odometry(step_stamp(self.k, self.dt_ns)))
 
     def _step_lockstep(self, t_ns, force):
         if not self.started or self.done or t_ns != step_stamp(self.k, self.dt_ns):
             return      # not the wrench of the current step (stale or early)
-        if self.fleet_member and t_ns > self.clock_ns:
+        if t_ns > self.clock_ns:
             self.held = (t_ns, force)       # taken when /clock reaches t_ns
             return
         d = self.disturbance(ns_to_s(t_ns))
         self.state = plant_step(self.state, force, d, self.dt, self.vehicle)
         self.k += 1
-        self.done = self._finished()
+        self.done = self.k >= self.n_max
         self._publish_state()       # first: the next step waits for it
         self.dist_pub.publish(conversions.wrench_stamped_cdr(t_ns, d))
 

@@ -9,8 +9,9 @@
                  [--force-limit FX FY FZ] [--processes {node,vehicle,packed,host}]
                  [--fault KIND:VEHICLE@AT[+FOR] ...]
 
-A scenario with ``vehicles`` runs every vehicle's nodes in its namespace, in lockstep or in
-realtime (:class:`avo_ismc.ros.orchestration.layout.Fleet`); ``--processes host`` puts each
+One vehicle flies in the root namespace, and each vehicle of a scenario with several
+``vehicles`` in its own, in lockstep or in realtime
+(:class:`avo_ismc.ros.orchestration.layout.Layout`); ``--processes host`` puts each
 vehicle on a network host of its own (:mod:`avo_ismc.ros.orchestration.hosts`, needs root), and
 ``--fault`` rehearses a link cut, a stopped or a killed vehicle
 (:mod:`avo_ismc.ros.orchestration.faults`).

@@ -7,10 +7,10 @@ The orchestrator's recorder: every recorded topic of the interface, raw, into th
 * :class:`Recorder` is the node. It subscribes to every recorded topic with the topic's own QoS
   and writes the CDR bytes as received, with log time = the message's stamp. In lockstep it
   publishes its progress on ``recorder/progress``, which keeps the plant within a few steps
-  (the plant's ``recorder_window_steps``). It learns that the run is over from the
+  (the stepper's ``recorder_window_steps``). It learns that the run is over from the
   ``plant/status`` of the nodes that end it (its ``finishers``), stamped with the final state:
-  the plant of one vehicle, the lockstep stepper of a fleet, or every plant of a realtime
-  fleet (each vehicle flies on to the end; a vehicle lost on the way no longer counts).
+  the lockstep stepper, or every plant in realtime (each vehicle flies on to the end; a
+  vehicle lost on the way no longer counts).
 """
 
 import struct
@@ -18,10 +18,10 @@ import time
 
 from avo_ismc.core.timebase import dt_to_ns
 from avo_ismc.ros.wire import interface
-from avo_ismc.ros.wire.node_config import RECORDER
+from avo_ismc.ros.wire.node_config import RECORDER, VEHICLE_NODES
 
 COUNTED_RATES = ('step', 'periodic', 'per_obstacle')
-#: the run's status: the plant's in a single run, the lockstep stepper's in a lockstep fleet
+#: the run's status in lockstep: the lockstep stepper's
 RUN_STATUS = '/' + interface.topic('plant_status').name
 
 
@@ -29,13 +29,15 @@ class StepProgress:
     """
     The newest lockstep step up to which every step is completely recorded.
 
-    ``n_vehicles`` None: a single-vehicle run; a number: a fleet run of that many vehicles
-    (:func:`~avo_ismc.ros.wire.interface.expected_messages`). ``lookahead_steps``: the obstacle
-    publisher's; its messages of the stamps past the final state are part of the run too, so
-    the run is complete only once they are recorded (the bag then always ends the same way).
+    ``n_vehicles``: the vehicles of the run
+    (:func:`~avo_ismc.ros.wire.interface.expected_messages`). ``lookahead_steps`` L: the obstacle
+    publisher's; on the ``/clock`` of the step before the final state it publishes the obstacles
+    of the final state (from which the guidance then decides) and of the L - 1 stamps past it,
+    which are part of the run too: the run is complete only once they are recorded (the bag
+    then always ends the same way).
     """
 
-    def __init__(self, dt_s, periods_s, n_obstacles, n_vehicles=None, lookahead_steps=0):
+    def __init__(self, dt_s, periods_s, n_obstacles, n_vehicles=1, lookahead_steps=0):
         self.dt_s, self.periods_s, self.n_obstacles = dt_s, periods_s, n_obstacles
         self.n_vehicles = n_vehicles
         self.lookahead_steps = lookahead_steps
@@ -50,7 +52,8 @@ class StepProgress:
     def expected(self, t_ns, final=False):
         """Messages that carry stamp ``t_ns`` (the final state has no disturbance)."""
         return interface.expected_messages(t_ns, self.dt_s, self.periods_s, self.n_obstacles,
-                                           final, self.n_vehicles)
+                                           final, self.n_vehicles,
+                                           lookahead_steps=self.lookahead_steps)
 
     def record(self, t_ns):
         """Count one recorded message of stamp ``t_ns``; return the new progress if it moved."""
@@ -73,7 +76,7 @@ class StepProgress:
         if final is None or self.progress_ns < final - self.dt_ns \
                 or self._counts.get(final, 0) < self.expected(final, final=True):
             return False
-        past = [final + k * self.dt_ns for k in range(1, self.lookahead_steps + 1)]
+        past = [final + k * self.dt_ns for k in range(1, self.lookahead_steps)]
         return all(self._counts.get(t, 0) >= interface.expected_messages(
             t, self.dt_s, self.periods_s, self.n_obstacles, publishers=(interface.OBSTACLES,))
             for t in past)
@@ -106,14 +109,13 @@ class Recorder:
     The recorder node over a :class:`~avo_ismc.bag.recording.BagWriter` (see the module docstring).
 
     ``progress`` is a :class:`StepProgress` in lockstep, None in realtime. ``graph`` is the
-    run's graph (:func:`~avo_ismc.ros.wire.interface.single_graph` by default, or
-    :func:`~avo_ismc.ros.wire.interface.fleet_graph`); ``starters`` the nodes whose ``~/start``
-    begins the run (in lockstep one, which waits on ``recorder/progress``); ``finishers`` the
-    full names of the ``plant/status`` topics that end it once every one has said finished.
+    run's graph (:func:`~avo_ismc.ros.wire.interface.run_graph`); ``starters`` the nodes whose
+    ``~/start`` begins the run (in lockstep the stepper, which waits on ``recorder/progress``);
+    ``finishers`` the full names of the ``plant/status`` topics that end it once every one has
+    said finished.
     """
 
-    def __init__(self, writer, realtime, progress=None, graph=None,
-                 starters=((interface.ROOT, interface.PLANT),), finishers=(RUN_STATUS,)):
+    def __init__(self, writer, realtime, progress, graph, starters, finishers=(RUN_STATUS,)):
         from rclpy.node import Node
         from rclpy.serialization import deserialize_message
         from std_srvs.srv import Trigger
@@ -130,15 +132,14 @@ class Recorder:
         self.last_stamp_ns = None
         self.on_odom = None             # a hook on each recorded odometry: (t_ns, CDR bytes)
         self.last_message_s = time.monotonic()
-        self.graph = interface.single_graph(realtime) if graph is None else graph
+        self.graph = graph
         self.starters = tuple(starters)
         self.subscriptions = {}
         recorded = [(edge.full_name, edge.topic) for edge in self.graph
                     if interface.is_recorded(edge.topic, realtime)]
         # what anyone may publish (goals, diagnostics): recorded, but not waited for
-        vehicles = sorted({e.publisher[0].strip('/') for e in self.graph
-                           if e.publisher[0] != interface.ROOT}) or None
-        recorded += interface.open_topics(vehicles)
+        recorded += interface.open_topics(sorted({e.publisher[0] for e in self.graph
+                                                  if e.publisher[1] in VEHICLE_NODES}))
         self._waited = {e.full_name for e in self.graph}
         for full, topic in recorded:
             writer.add_topic(full, topic.type_name, offered_qos(topic.qos))

@@ -2,9 +2,9 @@
 An orchestrated run as an API: :func:`run` starts the nodes, records the run, summarises.
 
 The ``orchestrator`` command is a thin layer over it
-(:mod:`avo_ismc.ros.orchestration.orchestrator`). What differs between one vehicle and several is
-the run's layout (:mod:`avo_ismc.ros.orchestration.layout`): the nodes' parameters, the commands,
-the recorder's expectations and the hosts (:class:`~avo_ismc.ros.orchestration.hosts.Hosts`, or
+(:mod:`avo_ismc.ros.orchestration.orchestrator`). One vehicle is a fleet of one: the run's layout
+(:mod:`avo_ismc.ros.orchestration.layout`) gives the nodes' parameters, the commands, the
+recorder's expectations and the hosts (:class:`~avo_ismc.ros.orchestration.hosts.Hosts`, or
 this machine's :class:`~avo_ismc.ros.orchestration.hosts.SameHost`, whose steps do nothing). A
 run goes through named phases (``_bag_phase``, ``_children_phase``, ``_graph_phase``,
 ``_run_phase``, ``_end_phase``); its children come from an injectable ``spawn``, so that a unit
@@ -18,10 +18,11 @@ test drives the phases without processes or DDS (``test/test_run_phases.py``). I
    ``logs/``; the scenario, the parameters, the method and the package version also go into the bag
    as an MCAP metadata record, which :func:`avo_ismc.bag.reader.read_run` reads;
 3. starts the recorder and the nodes, waits until every publisher/subscriber pair of the
-   interface is in the graph, and starts step 0 (realtime: the clock) through the ``~/start``
-   of the plant (one vehicle) or of the lockstep stepper (several);
-4. records until the plant reports the end of the run (and, in lockstep, the final step is
-   completely recorded), the time limit (realtime), a signal, a dead node, or a stall;
+   interface is in the graph, and starts step 0 through the ``~/start`` of the lockstep stepper
+   (realtime: the clock, through every plant's);
+4. records until the stepper (realtime: every plant) reports the end of the run (and, in
+   lockstep, the final step is completely recorded), the time limit (realtime), a signal, a
+   dead node, or a stall;
 5. stops the children, closes the bag, and summarises the run from the bag as read back
    (:func:`avo_ismc.bag.reader.read_run`, :func:`avo_ismc.core.metrics.summarize`).
 """
@@ -43,7 +44,7 @@ from avo_ismc.core.scenario import save_scenario, scenario_to_dict
 from avo_ismc.ros.nodes.common import make_executor, spin_for
 from avo_ismc.ros.orchestration import report
 from avo_ismc.ros.orchestration.faults import FaultPlan
-from avo_ismc.ros.orchestration.layout import layout_for
+from avo_ismc.ros.orchestration.layout import Layout
 from avo_ismc.ros.orchestration.run_config import run_directory, RunConfig
 from avo_ismc.ros.orchestration.supervisor import (acquire_domain_id, check_children, Child,
                                                    cpu_seconds, Interrupts, RunError,
@@ -86,7 +87,7 @@ class Run:
         self.config, self.interrupts, self.out, self.err = config, interrupts, out, err
         #: starts a child: ``spawn(name, command, env, log path, preexec) -> Child``
         self.spawn = spawn
-        self.layout = layout_for(config)
+        self.layout = Layout(config)
         self.children = []
         self.wall_started = self.wall_ended = time.monotonic()
         self.cpu_s = None
@@ -285,7 +286,7 @@ class Run:
                 self._print(f'vehicle {vid} lost: {self.lost[vid]}; the others fly on',
                             err=True)
                 recorder.lose(self.layout.status_topic(vid))
-        if recorder is not None and self.lost and len(self.lost) == len(self.layout.ids()):
+        if recorder is not None and self.lost and len(self.lost) == len(self.layout.ids):
             raise RunError('every vehicle is lost: ' + '; '.join(self.lost.values()))
 
     def _spin_until(self, executor, ready, timeout_s, what):

@@ -2,9 +2,10 @@
 What one orchestrated run is, and the parameters it gives each node. No rclpy.
 
 :class:`RunConfig` holds the method, the scenario, the mode and the limits of a run.
-:func:`node_parameters` derives every parameter of the four nodes from it, through the schema
-of :mod:`avo_ismc.ros.wire.node_config`: the scenario's constants, the task, and the orchestrator's
-choices (the recorder handshake, an explicit start of step 0).
+:func:`node_parameters` derives every parameter of every node of the run from it (each vehicle's
+plant, guidance and controller, the obstacle publisher and in lockstep the stepper), through the
+schema of :mod:`avo_ismc.ros.wire.node_config`: the scenario's constants, the tasks, and the
+orchestrator's choices (the recorder handshake, an explicit start of step 0).
 """
 
 from dataclasses import dataclass, replace
@@ -19,8 +20,9 @@ from avo_ismc.core.method import get_method
 from avo_ismc.core.params import TaskParams
 from avo_ismc.core.scenario import Scenario
 from avo_ismc.ros.orchestration.faults import check_faults, Fault
+from avo_ismc.ros.wire import interface
 from avo_ismc.ros.wire.node_config import (CONTROLLER, ControllerNodeConfig, GUIDANCE,
-                                           GuidanceNodeConfig, NODES, OBSTACLES,
+                                           GuidanceNodeConfig, OBSTACLES,
                                            ObstacleNodeConfig, PLANT, PlantNodeConfig,
                                            ros_parameters, STEPPER, StepperNodeConfig)
 
@@ -66,15 +68,17 @@ class RunConfig:
         if self.discovery_range not in DISCOVERY_RANGES:
             raise ValueError(f'discovery_range must be one of {DISCOVERY_RANGES}, got '
                              f'{self.discovery_range!r}')
-        if self.waypoints and self.scenario.is_fleet:
+        vehicles = self.scenario.fleet()
+        if self.waypoints and len(vehicles) > 1:
             raise ValueError('--waypoints flies one vehicle; a scenario with vehicles has '
                              'their targets')
-        if self.waypoints and tuple(self.scenario.target_position_m) != self.waypoints[-1]:
-            raise ValueError("the scenario's target must be the last waypoint (the plant ends "
-                             'the run there)')
-        if self.processes != 'node' and not self.scenario.is_fleet:
-            raise ValueError(f"processes {self.processes!r} needs a scenario with vehicles: a "
-                             'single vehicle runs its nodes in processes of their own')
+        if self.waypoints and tuple(vehicles[0].target_position_m) != self.waypoints[-1]:
+            raise ValueError("the scenario's target must be the last waypoint (the run ends "
+                             'there)')
+        if self.processes != 'node' and len(vehicles) == 1:
+            raise ValueError(f"processes {self.processes!r} lays out several vehicles: one "
+                             'vehicle flies in the root namespace, its nodes in processes of '
+                             'their own')
         if self.processes == 'packed' and self.realtime:
             raise ValueError("processes 'packed' is for lockstep: in real time one vehicle's "
                              "decision would delay the others' control; use vehicle or host")
@@ -118,9 +122,7 @@ class RunConfig:
             return step_hz
         if self.rate_hz is not None:
             return float(self.rate_hz)
-        if not self.scenario.is_fleet:
-            return step_hz
-        n, budget = len(self.scenario.vehicles), CORE_BUDGET * self.core_count
+        n, budget = len(self.scenario.fleet()), CORE_BUDGET * self.core_count
         k = 1
         while k < MAX_RATE_DIVISOR and fleet_load(n, step_hz / k) > budget:
             k += 1
@@ -137,9 +139,7 @@ class RunConfig:
             return self.mode
         rate = self.realtime_rate_hz
         text = f'{self.mode} at {rate:.4g} Hz'
-        if not self.scenario.is_fleet:
-            return text
-        n, cores = len(self.scenario.vehicles), self.core_count
+        n, cores = len(self.scenario.fleet()), self.core_count
         if self.rate_hz is None and rate < self.step_hz:
             text += (f' (1 / dt_s = {self.step_hz:g} Hz shared among {n} vehicles on {cores} '
                      'cores; --rate to choose)')
@@ -158,27 +158,6 @@ class RunConfig:
         """``<method>_<date>_<time>_d<domain>``."""
         now = now or datetime.datetime.now()
         return f'{self.method}_{now.strftime("%Y%m%d_%H%M%S")}_d{domain_id}'
-
-
-def node_parameters(config: RunConfig, scenario_path: str, autostart=False):
-    """Return ``{node name: {parameter: value}}`` of the four nodes for ``config``."""
-    p = config.scenario.params
-    mode, task = config.mode, config.scenario.task
-    # the guidance starts towards the first waypoint; goal_pose gives it the others
-    goal = replace(task, target_position_m=tuple(config.waypoints[0])) if config.waypoints \
-        else task
-    values = _vehicle_groups(
-        config, config.method, p.vehicle, task, PlantNodeConfig(
-            mode=mode, autostart=autostart, rate_hz=_rate_hz(config) if config.realtime else 0.0,
-            recorder_window_steps=0 if config.realtime or autostart else RECORDER_WINDOW_STEPS),
-        GuidanceNodeConfig(mode=mode, method=config.method, rate_hz=_rate_hz(config),
-                           tracking_tolerance_mps=_tracking_tolerance_mps(config)), goal)
-    values[OBSTACLES] = dict(node=ObstacleNodeConfig(mode=mode, scenario_file=scenario_path,
-                                                     lookahead_steps=0 if autostart else 1,
-                                                     start_with_plant=not autostart,
-                                                     rate_hz=_rate_hz(config)),
-                             simulation=values[PLANT]['simulation'])
-    return {name: _node_values(name, values[name], not config.realtime) for name in NODES}
 
 
 #: the CPU of a vehicle process per update [s] (a base, and one more per peer) and the
@@ -237,14 +216,14 @@ def _tracking_tolerance_mps(config: RunConfig):
     return float(TRACKING_TOLERANCE_BANDS * band)
 
 
-def _vehicle_groups(config: RunConfig, method, vehicle, task, plant, guidance, goal=None):
+def _vehicle_groups(config: RunConfig, method, vehicle, task, plant, guidance, goal):
     """Return the parameter groups of one vehicle's plant, guidance and controller."""
     p = config.scenario.params
     simulation = replace(p.simulation, t_final_s=config.time_limit)
     return {PLANT: dict(node=plant, vehicle=vehicle, simulation=simulation,
                         disturbance=p.disturbance, task=task),
-            GUIDANCE: dict(node=guidance, vehicle=vehicle, task=goal or task,
-                           simulation=simulation, guidance=p.guidance),
+            GUIDANCE: dict(node=guidance, vehicle=vehicle, task=goal, simulation=simulation,
+                           guidance=p.guidance),
             CONTROLLER: dict(node=ControllerNodeConfig(
                 mode=config.mode, method=method, rate_hz=_rate_hz(config),
                 d_max_n=tuple(float(x) for x in p.disturbance.d_max_n),
@@ -257,73 +236,92 @@ def _node_values(name, groups, use_sim_time):
     return dict(use_sim_time=use_sim_time, **ros_parameters(name, groups))
 
 
-def fleet_node_parameters(config: RunConfig, scenario_path: str):
-    """
-    Return ``{full node name: {parameter: value}}`` of a run of several vehicles.
+def node_name(namespace, name):
+    """Return the full name of node ``name`` in ``namespace`` (``/`` or ``/<id>``)."""
+    return f'{namespace.rstrip("/")}/{name}'
 
-    Each vehicle's plant, guidance and controller under ``/<id>`` with its own task, radius
-    and method; the guidance takes its peers from the scenario copy. The obstacle publisher
-    sits in the root namespace. In lockstep the plants are fleet members, and the lockstep
-    stepper (root namespace) starts the run on ``~/start``, keeps within the recorder's window
-    and ends the run. In realtime there is no stepper: each plant runs on its own timer from
+
+def node_parameters(config: RunConfig, scenario_path: str, standalone=False):
+    """
+    Return ``{full node name: {parameter: value}}`` of every node of a run.
+
+    Each vehicle's plant, guidance and controller in its namespace
+    (:func:`~avo_ismc.ros.wire.interface.vehicle_namespaces`: the root for one vehicle,
+    ``/<id>`` for each of several) with its own task, radius and method; the guidance takes its
+    peers from the scenario copy. The obstacle publisher sits in the root namespace, and in
+    lockstep the lockstep stepper: the run's ``/clock``, its start on ``~/start``, the recorder's
+    window and its end. In realtime there is no stepper: each plant runs on its own timer from
     its own ``~/start``, and the obstacles start with the first vehicle's plant.
+
+    In lockstep the obstacle publisher publishes one step ahead of ``/clock``
+    (``lookahead_steps``), so that the obstacles are not on the critical path of a step.
+    ``standalone``: the nodes run by hand, without the orchestrator (``config/node_params.yaml``):
+    the stepper starts by itself and waits for no recorder, and the obstacles keep to the
+    clock.
     """
     sc = config.scenario
     p = sc.params
     mode, lockstep = config.mode, not config.realtime
     simulation = replace(p.simulation, t_final_s=config.time_limit)
+    fleet = sc.fleet()
     out = {}
-    for spec in sc.fleet():
+    for spec, ns in zip(fleet, interface.vehicle_namespaces([v.id for v in fleet])):
         method = spec.method or config.method
+        task = TaskParams(spec.start_position_m, spec.start_velocity_mps, spec.target_position_m)
+        # the guidance starts towards the first waypoint; goal_pose gives it the others
+        goal = replace(task, target_position_m=tuple(config.waypoints[0])) \
+            if config.waypoints else task
         groups = _vehicle_groups(
-            config, method, replace(p.vehicle, radius_m=spec.radius_m),
-            TaskParams(spec.start_position_m, spec.start_velocity_mps, spec.target_position_m),
-            PlantNodeConfig(mode=mode, fleet_member=lockstep, autostart=lockstep,
+            config, method, replace(p.vehicle, radius_m=spec.radius_m), task,
+            PlantNodeConfig(mode=mode, autostart=lockstep or standalone,
                             rate_hz=0.0 if lockstep else _rate_hz(config)),
             GuidanceNodeConfig(mode=mode, method=method, fleet_file=scenario_path,
-                               vehicle_id=spec.id, rate_hz=_rate_hz(config),
-                               tracking_tolerance_mps=_tracking_tolerance_mps(config)))
+                               vehicle_id=spec.id if scenario_path else '',
+                               rate_hz=_rate_hz(config),
+                               tracking_tolerance_mps=_tracking_tolerance_mps(config)), goal)
         for name, values in groups.items():
-            out[f'/{spec.id}/{name}'] = _node_values(name, values, lockstep)
-    out[f'/{OBSTACLES}'] = _node_values(OBSTACLES, dict(
+            out[node_name(ns, name)] = _node_values(name, values, lockstep)
+    out[node_name(interface.ROOT, OBSTACLES)] = _node_values(OBSTACLES, dict(
         node=ObstacleNodeConfig(mode=mode, scenario_file=scenario_path,
+                                lookahead_steps=1 if lockstep and not standalone else 0,
                                 start_with_plant=not lockstep, rate_hz=_rate_hz(config)),
         simulation=simulation), lockstep)
     if lockstep:
-        out[f'/{STEPPER}'] = _node_values(STEPPER, dict(
-            node=StepperNodeConfig(scenario_file=scenario_path, autostart=False,
-                                   recorder_window_steps=RECORDER_WINDOW_STEPS),
+        out[node_name(interface.ROOT, STEPPER)] = _node_values(STEPPER, dict(
+            node=StepperNodeConfig(scenario_file=scenario_path, autostart=standalone,
+                                   recorder_window_steps=0 if standalone
+                                   else RECORDER_WINDOW_STEPS),
             simulation=simulation), True)
     return out
 
 
-def fleet_params_file(parameters):
-    """Return the ``--params-file`` content of :func:`fleet_node_parameters` (full names)."""
+def params_file(parameters, any_namespace=False):
+    """
+    Return the ``--params-file`` content of :func:`node_parameters`, keyed by full node names.
+
+    ``any_namespace``: keyed ``/**/<node>`` instead, so that the values apply to a node in any
+    namespace (a plain ``/<node>`` key matches only the root namespace, and a node under
+    ``__ns:=/uav1`` would run on defaults): the nodes of one vehicle run by hand.
+    """
+    if any_namespace:
+        parameters = {'/**/' + name.rsplit('/', 1)[-1]: values
+                      for name, values in parameters.items()}
     return {name: {'ros__parameters': values} for name, values in parameters.items()}
-
-
-def params_file(parameters):
-    """
-    Return the ``--params-file`` content of :func:`node_parameters`.
-
-    Keyed ``/**/<node>``: the values apply to the node in any namespace (a plain ``<node>`` key
-    matches only the root namespace, and a node under ``__ns:=/uav1`` would run on defaults).
-    """
-    return {f'/**/{name}': {'ros__parameters': values} for name, values in parameters.items()}
 
 
 def write_default_params(path):
     """Write the nodes' parameters of the paper's scenario (``config/node_params.yaml``)."""
     from avo_ismc.core.scenario import default_scenario_path, load_scenario
     config = RunConfig(method='ismc', scenario=load_scenario(default_scenario_path()))
-    parameters = node_parameters(config, '', autostart=True)
+    parameters = node_parameters(config, '', standalone=True)
     with open(path, 'w', encoding='utf-8') as f:
-        f.write("# Parameters of the four nodes for the paper's scenario (lockstep, proposed "
-                'method).\n# For the baseline set method: avo for both the guidance and the '
-                'velocity_controller.\n# Generated by: python -m '
+        f.write("# Parameters of the nodes for the paper's scenario (lockstep, proposed method): "
+                'the vehicle\'s\n# plant, guidance and controller, the obstacle publisher and '
+                'the lockstep stepper.\n# For the baseline set method: avo for both the '
+                'guidance and the velocity_controller.\n# Generated by: python -m '
                 'avo_ismc.ros.orchestration.orchestrator --write-default-params '
                 'config/node_params.yaml\n')
-        yaml.safe_dump(params_file(parameters), f, sort_keys=False)
+        yaml.safe_dump(params_file(parameters, any_namespace=True), f, sort_keys=False)
 
 
 def load_waypoints(path):

@@ -103,6 +103,7 @@ class Topic:
     recorded: bool = True
     lockstep_only: bool = False
     final: bool = True          # in lockstep, also sent for the final state (no step follows)
+    #                             when its obstacles are there (expected_messages)
     stamp: str = 'header'       # where its stamp is: header, clock (a Clock), first_marker
     external: bool = False      # an input that may come from another program (see QoS roles)
 
@@ -144,12 +145,12 @@ TOPICS = (
           CONTROLLER, (), 'status'),
     Topic('disturbance', 'disturbance', 'geometry_msgs/msg/WrenchStamped', PLANT, (), 'status',
           final=False),
-    Topic('clock', '/clock', 'rosgraph_msgs/msg/Clock', PLANT, (OBSTACLES,), 'state',
-          lockstep_only=True, stamp='clock', external=True),
+    Topic('clock', '/clock', 'rosgraph_msgs/msg/Clock', STEPPER, (OBSTACLES, PLANT), 'state',
+          lockstep_only=True, final=False, stamp='clock', external=True),
     Topic('plant_status', 'plant/status', 'diagnostic_msgs/msg/DiagnosticArray', PLANT,
           (RECORDER,), 'scene', rate='event'),
-    Topic('recorder_progress', 'recorder/progress', 'rosgraph_msgs/msg/Clock', RECORDER, (PLANT,),
-          'command', rate='event', recorded=False, lockstep_only=True, stamp='clock'),
+    Topic('recorder_progress', 'recorder/progress', 'rosgraph_msgs/msg/Clock', RECORDER,
+          (STEPPER,), 'command', rate='event', recorded=False, lockstep_only=True, stamp='clock'),
     Topic('diagnostics', '/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', ANYONE, (),
           'diagnostics', rate='steady'),
 )
@@ -169,11 +170,27 @@ def vehicle_topic_name(key, vehicle_id) -> str:
     return f'/{vehicle_id}/{name}'
 
 
-def open_topics(vehicle_ids=None):
+def vehicle_namespaces(vehicle_ids):
+    """
+    Return the namespace of each vehicle of a run: ``/<id>``, or the root for a fleet of one.
+
+    One vehicle flies as a fleet of one, with the topics a user's own nodes would have
+    (``/odom``, ``/cmd_vel``, ...); several each have their own namespace.
+    """
+    return [ROOT] if len(vehicle_ids) == 1 else [ROOT + v for v in vehicle_ids]
+
+
+def namespaced(key, namespace) -> str:
+    """Return the full name of topic ``key`` in ``namespace`` (``/`` or ``/uav1``)."""
+    name = topic(key).name
+    return name if name.startswith('/') else f'{namespace.rstrip("/")}/{name}'
+
+
+def open_topics(namespaces):
     """
     Return ``[(full name, topic)]`` of the recorded topics that :data:`ANYONE` may publish.
 
-    ``vehicle_ids``: the vehicles of a fleet, each of which has its own relative ones.
+    Each of the vehicles' ``namespaces`` has its own relative ones.
     """
     out = []
     for t in TOPICS:
@@ -181,10 +198,8 @@ def open_topics(vehicle_ids=None):
             continue
         if t.name.startswith('/'):
             out.append((t.name, t))
-        elif vehicle_ids is None:
-            out.append((ROOT + t.name, t))
         else:
-            out += [(vehicle_topic_name(t.key, v), t) for v in vehicle_ids]
+            out += [(namespaced(t.key, ns), t) for ns in namespaces]
     return out
 
 
@@ -217,31 +232,34 @@ def topic_periods(node_parameters, n_obstacles=0):
     return out
 
 
-#: what each vehicle of a fleet sends of its final state: nothing is decided from it, but its
-#: plant publishes the odometry, and its guidance announces that state to its peers
-FLEET_FINAL = ('odom', 'peer_state')
+#: what each vehicle sends of a final state without obstacles: its plant publishes the
+#: odometry, and its guidance announces that state to its peers
+FINAL_MESSAGES = ('odom', 'peer_state')
 
 
-def expected_messages(t_ns, dt_s, periods_s, n_obstacles, final=False, n_vehicles=None,
-                      publishers=None):
+def expected_messages(t_ns, dt_s, periods_s, n_obstacles, final=False, n_vehicles=1,
+                      publishers=None, lookahead_steps=0):
     """
     Return how many recorded messages carry stamp ``t_ns`` in a lockstep run.
 
-    ``periods_s`` is :func:`topic_periods` of the nodes' parameters; ``final`` is True for the
-    final state, which gets no disturbance (no step follows it). Event topics are not counted.
-    ``n_vehicles``: a run of that many vehicles, whose own topics count once per vehicle;
-    its final state has only :data:`FLEET_FINAL` of each (the lockstep stepper sends no
-    ``/clock`` for it, so nothing is decided or stepped from it). ``publishers``: count only
-    the topics of those nodes.
+    ``periods_s`` is :func:`topic_periods` of the nodes' parameters; each vehicle's own topics
+    count once per vehicle (``n_vehicles``). Event topics are not counted. ``publishers``:
+    count only the topics of those nodes.
+
+    ``final`` is True for the final state: the lockstep stepper sends no ``/clock`` for it, so
+    nothing steps from it. Without the obstacle publisher's lookahead (``lookahead_steps`` 0)
+    its obstacles never come, and each vehicle sends only :data:`FINAL_MESSAGES`; with it they
+    came on the previous ``/clock``, each guidance decides at the final state too, and every
+    topic flagged ``final`` is sent (not the disturbance, as no step follows).
     """
-    if n_vehicles is not None and final:
-        return n_vehicles * len(FLEET_FINAL)
+    if final and not lookahead_steps:
+        return n_vehicles * len(FINAL_MESSAGES)
     dt_ns = dt_to_ns(dt_s)
     count = 0
     for t in recorded_topics():
         if publishers is not None and t.publisher not in publishers:
             continue
-        times = n_vehicles if n_vehicles is not None and is_vehicle_topic(t) else 1
+        times = n_vehicles if is_vehicle_topic(t) else 1
         if t.rate == 'step':
             count += 0 if final and not t.final else times
         elif t.rate == 'periodic':
@@ -273,51 +291,42 @@ def is_vehicle_topic(t: Topic) -> bool:
     return t.publisher in VEHICLE_NODES and not t.name.startswith('/')
 
 
-def single_graph(realtime=False):
-    """Return the graph of a single-vehicle run: every topic of the table at the root."""
-    out = []
-    for t in TOPICS:
-        if t.publisher not in NODES or (realtime and t.lockstep_only):
-            continue
-        full = t.name if t.name.startswith('/') else ROOT + t.name
-        out.append(Edge(full, t, (ROOT, t.publisher),
-                        tuple((ROOT, s) for s in t.subscribers if s in NODES)))
-    return out
-
-
-def fleet_graph(ids, realtime=False):
+def run_graph(ids, realtime=False):
     """
-    Return the graph of a run of the vehicles ``ids``.
+    Return the graph of a run of the vehicles ``ids`` (:func:`vehicle_namespaces`).
 
-    Each vehicle's topics are under ``/<id>``, with its own nodes as in a single run, and the
-    peers' guidance as subscribers of its ``peer_state``. In lockstep the lockstep stepper
-    publishes ``/clock`` (to the obstacle publisher and every plant) and the run's
-    ``/plant/status``, and subscribes to every odom. In realtime there is neither ``/clock`` nor
-    a stepper: the obstacle publisher starts with the first vehicle's ``plant/status``.
+    Each vehicle's plant, guidance and controller in its namespace, with the peers' guidance
+    as subscribers of its ``peer_state``, and the obstacle publisher at the root. In lockstep
+    the lockstep stepper (root) publishes ``/clock`` (to the obstacle publisher and every
+    plant) and the run's ``/plant/status``, and subscribes to every odom; the plants publish no
+    status. In realtime there is neither ``/clock`` nor a stepper: each plant says when it
+    started and arrived on its ``plant/status``, and the obstacle publisher starts with the
+    first vehicle's.
     """
     out = []
+    namespaces = vehicle_namespaces(ids)
     for t in TOPICS:
-        if t.publisher not in NODES or (realtime and t.lockstep_only):
+        if t.publisher not in NODES + (STEPPER,) or (realtime and t.lockstep_only):
             continue
         if is_vehicle_topic(t):
-            for vid in ids:
-                ns = ROOT + vid
+            if t.key == 'plant_status' and not realtime:
+                continue
+            for vid, ns in zip(ids, namespaces):
                 subs = [(ns, s) for s in t.subscribers if s in NODES]
                 if t.key == 'odom' and not realtime:
                     subs.append((ROOT, STEPPER))
                 elif t.key == 'peer_state':
-                    subs += [(ROOT + o, GUIDANCE) for o in ids if o != vid]
-                elif t.key == 'plant_status' and realtime and vid == ids[0]:
+                    subs += [(o_ns, GUIDANCE) for o, o_ns in zip(ids, namespaces) if o != vid]
+                elif t.key == 'plant_status' and ns == namespaces[0]:
                     subs.append((ROOT, OBSTACLES))
-                out.append(Edge(vehicle_topic_name(t.key, vid), t, (ns, t.publisher),
-                                tuple(subs)))
+                out.append(Edge(namespaced(t.key, ns), t, (ns, t.publisher), tuple(subs)))
         elif t.key == 'clock':
             out.append(Edge(t.name, t, (ROOT, STEPPER),
-                            ((ROOT, OBSTACLES),) + tuple((ROOT + v, PLANT) for v in ids)))
+                            ((ROOT, OBSTACLES),) + tuple((ns, PLANT) for ns in namespaces)))
         else:
-            subs = tuple((ROOT + v, s) for v in ids for s in t.subscribers if s in NODES)
-            out.append(Edge(ROOT + t.name, t, (ROOT, t.publisher), subs))
+            subs = tuple((ns, s) for ns in namespaces for s in t.subscribers if s in NODES)
+            out.append(Edge(namespaced(t.key, ROOT), t, (ROOT, t.publisher), subs))
     if not realtime:
         status = topic('plant_status')
-        out.append(Edge(ROOT + status.name, status, (ROOT, STEPPER), ()))
+        out.append(Edge(namespaced(status.key, ROOT), status, (ROOT, STEPPER), ()))
     return out

@@ -42,7 +42,9 @@ VEHICLE_NODES = (PLANT, GUIDANCE, CONTROLLER)
 #: parameters of earlier versions, with what replaced them (named in the unknown-key error)
 RENAMED = {'law': "'method' (ismc or avo)",
            'markers_every_n': "'markers_period_s' (a period in seconds, by stamp)",
-           'odometry_every_n': "'odometry_period_s' (a period in seconds, by stamp)"}
+           'odometry_every_n': "'odometry_period_s' (a period in seconds, by stamp)",
+           'fleet_member': 'gone: a lockstep plant always steps on /clock, which the '
+                           'lockstep_stepper publishes for one vehicle as for several'}
 
 
 def _mode():
@@ -76,9 +78,6 @@ class PlantNodeConfig:
     base_frame: str = _base_frame()
     autostart: bool = parameter(True, 'lockstep: start step 0 once odom and wrench are matched; '
                                 'realtime: start at once (false: both on the ~/start service)')
-    recorder_window_steps: int = parameter(
-        0, 'lockstep: wait for the recorder to be within this many steps (0: do not wait)',
-        low=0, high=100_000, read_only=True)
     command_timeout_s: float = parameter(0.1, 'realtime: a wrench older than this is dropped',
                                          unit='s', low=0.0, high=1e3)
     rate_hz: float = parameter(0.0, 'realtime: the odometry rate; each update integrates every '
@@ -89,10 +88,6 @@ class PlantNodeConfig:
         'hover (m g upwards: the vehicle holds its altitude and coasts, as a flight '
         "controller's failsafe holds it) or zero (the motors stop: it falls)",
         choices=COMMAND_LOSS)
-    fleet_member: bool = parameter(False, 'lockstep: one plant of several vehicles; the lockstep '
-                                   'stepper owns /clock, the recorder window and the end of the '
-                                   'run, and this plant takes step k only once /clock has reached '
-                                   't_k', read_only=True)
 
     def __post_init__(self):
         validate_fields(self, PLANT)
