@@ -101,8 +101,6 @@ def fleet_campaign_scenario(seed, n_vehicles):
     return dataclasses.replace(
         base, params=dataclasses.replace(base.params, disturbance=dist), vehicles=vehicles,
         obstacles=paper_obstacles_among(vehicles, centre, base.params, seed),
-        start_position_m=vehicles[0].start_position_m,
-        target_position_m=vehicles[0].target_position_m,
         generator=dict(base.generator, obstacle_seed=int(seed), rotation_seed=[int(seed), 2]),
         name=f'campaign-{n_vehicles}-vehicles-seed-{seed}')
 

@@ -62,7 +62,8 @@ def write_bag(path, seconds, n_obstacles, seed=0):
     field = scenario.obstacle_field()
     ids = np.arange(len(field))
     rng = np.random.default_rng(seed)
-    length = float(scenario.target_position_m[0])
+    (vehicle,) = scenario.vehicles
+    length = float(vehicle.target_position_m[0])
     with BagWriter(path) as w:
         for t in recorded_topics(realtime=True):
             w.add_topic('/' + t.name.lstrip('/'), t.type_name)
@@ -116,7 +117,7 @@ def write_bag(path, seconds, n_obstacles, seed=0):
                     for i in range(n_obstacles)])
                 w.write('/obstacles/markers', serialize_message(markers), cloud_ns + 500_000)
                 w.write('/vehicle/markers', serialize_message(conversions.vehicle_markers(
-                    decided, r, v, v_bar, scenario.target_position_m, 0.5)), decided + 1)
+                    decided, r, v, v_bar, vehicle.target_position_m, 0.5)), decided + 1)
     return path
 
 

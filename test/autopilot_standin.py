@@ -83,9 +83,9 @@ class StandIn(Node):
         from sensor_msgs.msg import PointCloud2
         self.scenario = load_scenario()
         p = self.scenario.params
-        self.state = PlantState(0.0, np.array([self.scenario.start_position_m]),
-                                np.zeros((1, 3)))
-        self.target = np.array(self.scenario.target_position_m)
+        (vehicle,) = self.scenario.vehicles
+        self.state = PlantState(0.0, np.array([vehicle.start_position_m]), np.zeros((1, 3)))
+        self.target = np.array(vehicle.target_position_m)
         self.disturbance = Disturbance(p.disturbance)
         method = get_method('ismc')
         self.controller = method.controller(p.vehicle, p.controller, p.disturbance.d_max_n,

@@ -41,7 +41,7 @@ def write_synthetic_bag(path, method='ismc'):
     for topic in recorded_topics():
         w.add_topic('/' + topic.name.lstrip('/'), topic.type_name)
     scenario = dataclasses.replace(
-        load_scenario(), target_position_m=(1.5, 0.0, 0.0), obstacles=(
+        load_scenario().with_target((1.5, 0.0, 0.0)), obstacles=(
             Obstacle('obs_a', 0.5, (1.0, 0.9, 0.0), ((0.0, (0.0, 0.0, 0.0)),)),))
     w.add_metadata(RUN_METADATA, {'method': method,
                                   'scenario': yaml.safe_dump(scenario_to_dict(scenario))})

@@ -44,7 +44,7 @@ def _switching_obstacle(switch_s):
     base = load_scenario()
     obstacle = Obstacle('switch', 0.5, (6.0, 0.75, 5.0), (
         (0.0, (0.0, 0.0, 0.0)), (switch_s, (0.0, -1.0, 0.0)), (switch_s + 1.5, (0.0, 0.0, 0.0))))
-    return dataclasses.replace(base, obstacles=(obstacle,), target_position_m=(12.0, 0.0, 5.0))
+    return dataclasses.replace(base.with_target((12.0, 0.0, 5.0)), obstacles=(obstacle,))
 
 
 # switch times at which the lockstep loop (no delay) stays clear of the obstacle; at others

@@ -21,9 +21,7 @@ def synthetic_run(t, r, radius, target, obstacle_position, obstacle_radius, deci
     obstacles = tuple(Obstacle(f'obs_{j}', float(rad), tuple(obstacle_position[0, j]),
                                ((0.0, (0.0, 0.0, 0.0)),))
                       for j, rad in enumerate(obstacle_radius))
-    scenario = Scenario('synthetic', MethodParams(), vehicles[0].start_position_m, (0, 0, 0),
-                        vehicles[0].target_position_m, obstacles, {},
-                        vehicles if n > 1 else ())
+    scenario = Scenario('synthetic', MethodParams(), vehicles, obstacles)
     nan = np.full((k, n, 3), np.nan)
     series = {name: nan for name in STEP_SERIES}
     if v_bar is not None:

@@ -221,8 +221,7 @@ def _head_on(reciprocity):
     params = fleet_params(reciprocity)
     vehicles = (VehicleSpec('a', (-6.0, 0.0, 5.0), (0.0, 0.0, 0.0), (6.0, 0.0, 5.0), 0.5),
                 VehicleSpec('b', (6.0, 0.0, 5.0), (0.0, 0.0, 0.0), (-6.0, 0.0, 5.0), 0.5))
-    return Scenario('head-on', params, vehicles[0].start_position_m, (0.0, 0.0, 0.0),
-                    vehicles[0].target_position_m, (), {}, vehicles)
+    return Scenario('head-on', params, vehicles, ())
 
 
 @pytest.mark.parametrize('reciprocity', [0.5, 1.0])

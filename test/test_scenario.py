@@ -56,8 +56,9 @@ def test_paper_file_is_the_documented_generator_output(paper):
 def test_paper_scenario_holds_every_constant_of_section_4(paper):
     p = paper.params
     assert (p.vehicle.mass_kg, p.vehicle.gravity_mps2, p.vehicle.radius_m) == (1.0, 9.81, 0.5)
-    assert paper.start_position_m == (0.0, 0.0, 5.0)
-    assert paper.target_position_m == (22.0, 0.0, 5.0)
+    (vehicle,) = paper.vehicles
+    assert vehicle.start_position_m == (0.0, 0.0, 5.0)
+    assert vehicle.target_position_m == (22.0, 0.0, 5.0)
     assert p.disturbance.kind == 'sinusoid'
     assert p.disturbance.amplitude_n == (0.6, -0.6, 0.6)
     assert p.disturbance.angular_frequency_radps == 0.2
@@ -73,14 +74,16 @@ def test_paper_scenario_holds_every_constant_of_section_4(paper):
 def test_no_overlap_at_start(paper):
     pos, _ = paper.obstacle_field().state(0.0)
     rho_ab = paper.params.vehicle.radius_m + 0.5
-    assert np.linalg.norm(pos - np.array(paper.start_position_m), axis=1).min() > rho_ab
+    assert np.linalg.norm(pos - np.array(paper.vehicles[0].start_position_m),
+                          axis=1).min() > rho_ab
     pair = np.linalg.norm(pos[:, None] - pos[None], axis=2) + 1e9 * np.eye(len(pos))
     assert pair.min() > 1.0
 
 
 def test_obstacles_cross_the_corridor_and_some_change_velocity(paper):
     field = paper.obstacle_field()
-    start, target = np.array(paper.start_position_m), np.array(paper.target_position_m)
+    start = np.array(paper.vehicles[0].start_position_m)
+    target = np.array(paper.vehicles[0].target_position_m)
     axis = (target - start) / np.linalg.norm(target - start)
     ts = np.arange(0.0, 40.0, 0.01)
     pos = np.array([field.state(t)[0] for t in ts])          # (T, M, 3)
@@ -170,12 +173,23 @@ def test_a_fleet_scenario_round_trips_and_the_single_vehicle_format_is_unchanged
         raw = yaml.safe_load(path.read_text())
         assert 'vehicles' in raw and 'start_position_m' not in raw
         back = load_scenario(str(path))
-        assert back.vehicles == sc.vehicles and back.is_fleet
+        assert back.vehicles == sc.vehicles
         assert scenario_to_dict(back) == scenario_to_dict(sc)
+    # one vehicle is a fleet of one; its file keeps the single-vehicle keys, and loads back
     single = generate_scenario(seed=2)
-    assert not single.is_fleet and 'vehicles' not in scenario_to_dict(single)
-    (only,) = single.fleet()
-    assert only.start_position_m == single.start_position_m
+    raw = scenario_to_dict(single)
+    assert 'vehicles' not in raw and 'start_position_m' in raw
+    (only,) = single.vehicles
+    assert only.id == 'vehicle' and only.radius_m == single.params.vehicle.radius_m
+    assert list(only.start_position_m) == raw['start_position_m']
+    path = tmp_path / 'single.yaml'
+    save_scenario(single, str(path))
+    assert load_scenario(str(path)) == single
+    # one vehicle listed under its own id, or of another radius, is written as a list
+    listed = dataclasses.replace(single, vehicles=(dataclasses.replace(only, id='uav1'),))
+    assert [v['id'] for v in scenario_to_dict(listed)['vehicles']] == ['uav1']
+    with pytest.raises(ScenarioError, match='one vehicle at least'):
+        dataclasses.replace(single, vehicles=())
 
 
 def test_antipodal_places_the_anchors_sphere_and_keeps_obstacles_off_the_starts():
@@ -219,7 +233,7 @@ def test_bad_fleet_files_name_the_vehicle_and_key(tmp_path, mutate, message):
 
 def test_one_vehicle_listed_flies_as_the_single_vehicle_of_the_same_task():
     single = generate_scenario(seed=3)
-    (spec,) = single.fleet()
+    (spec,) = single.vehicles
     listed = dataclasses.replace(single, vehicles=(dataclasses.replace(spec, id='uav1'),))
     a = run_reference(single, 'ismc', t_final_s=2.0)
     b = run_reference(listed, 'ismc', t_final_s=2.0)
@@ -234,5 +248,5 @@ def test_with_step_changes_the_step_and_nothing_else():
     slow = paper.with_step(0.02)
     assert slow.params.simulation.dt_s == 0.02 and paper.params.simulation.dt_s == 0.01
     assert slow.params.simulation.t_final_s == paper.params.simulation.t_final_s
-    assert (slow.params.guidance, slow.obstacles, slow.vehicles, slow.task) == (
-        paper.params.guidance, paper.obstacles, paper.vehicles, paper.task)
+    assert (slow.params.guidance, slow.obstacles, slow.vehicles) == (
+        paper.params.guidance, paper.obstacles, paper.vehicles)

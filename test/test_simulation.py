@@ -56,7 +56,7 @@ def test_time_series_shapes_and_timing(paper, runs):
     res = run.vehicle(0)
     assert res.r.shape == (k + 1, 3) and res.u.shape == (k, 3)
     np.testing.assert_allclose(np.diff(res.t), 0.01, atol=1e-12)
-    np.testing.assert_array_equal(res.v_bar[0], paper.start_velocity_mps)
+    np.testing.assert_array_equal(res.v_bar[0], paper.vehicles[0].start_velocity_mps)
     # the recorded disturbance is the paper's at every step
     np.testing.assert_allclose(res.d, np.array([0.6, -0.6, 0.6]) * np.sin(0.2 * res.t[:-1, None]))
 

@@ -200,7 +200,7 @@ def setup(bag, odom=(), obstacles=None, commands=(), world_frame=None, params_fi
     own = record is not None and not (odom or obstacles or commands)
     scenario = _own_scenario(bag.path, record) if own else None
     if own:
-        topics = own_layout(bag, [v.id for v in scenario.fleet()])
+        topics = own_layout(bag, [v.id for v in scenario.vehicles])
     else:
         topics = discover(bag, odom, obstacles, commands)
     content = rp.load_parameters_file(params_file) if params_file else None
@@ -255,7 +255,7 @@ def _read(bag, odom, obstacles, commands, world_frame, params_file, keep_obstacl
     n = len(vehicles)
     r = np.stack([p for p, _ in states], axis=1).reshape(len(t_ns), n, 3)
     v = np.stack([w for _, w in states], axis=1).reshape(len(t_ns), n, 3)
-    specs = scenario.fleet()
+    specs = scenario.vehicles
     radius = np.array([s.radius_m for s in specs], dtype=float)
     missing = []
     obstacle_ids = tuple(o.id for o in scenario.obstacles) if own else ()
@@ -377,12 +377,8 @@ def _flight_scenario(path, vehicles, parameters, odoms, series, t_ns):
         specs.append(VehicleSpec(vehicle.id, tuple(start[:3]), tuple(start[3:]),
                                  tuple(float(x) for x in target), p.radius_m, p.method))
     params = parameters[0].method_params(dt)
-    first = specs[0]
     return Scenario(name=os.path.basename(os.path.normpath(path)), params=params,
-                    start_position_m=first.start_position_m,
-                    start_velocity_mps=first.start_velocity_mps,
-                    target_position_m=first.target_position_m, obstacles=(),
-                    vehicles=tuple(specs))
+                    vehicles=tuple(specs), obstacles=())
 
 
 def _metadata_yaml(path):

@@ -48,7 +48,7 @@ from typing import List
 import numpy as np
 
 from .params import MethodParams
-from .scenario import DEFAULT_SEED, Obstacle, save_scenario, Scenario, VehicleSpec
+from .scenario import DEFAULT_SEED, Obstacle, one_vehicle, save_scenario, Scenario, VehicleSpec
 
 
 def _direction(rng, axis_cos_max):
@@ -133,9 +133,7 @@ def generate_scenario(seed: int = DEFAULT_SEED, n_obstacles: int = 45, n_static:
                      n_obstacles=n_obstacles, n_static=n_static, n_switching=n_switching,
                      obstacle_radius_m=float(obstacle_radius_m))
     return Scenario(name=name or f'generated-seed-{seed}', params=params,
-                    start_position_m=tuple(float(c) for c in start),
-                    start_velocity_mps=(0.0, 0.0, 0.0),
-                    target_position_m=tuple(float(c) for c in target),
+                    vehicles=(one_vehicle(params, start, target),),
                     obstacles=tuple(obstacles), generator=generator)
 
 
@@ -206,11 +204,8 @@ def _scenario(name, function, arguments, starts, targets, centre, vehicle_radius
         name += '-obstacles'
         obstacles = paper_obstacles_among(vehicles, centre, params, obstacle_seed)
         generator = dict(generator, obstacle_seed=int(obstacle_seed))
-    first = vehicles[0]
-    return Scenario(name=name, params=params, start_position_m=first.start_position_m,
-                    start_velocity_mps=first.start_velocity_mps,
-                    target_position_m=first.target_position_m, obstacles=obstacles,
-                    generator=generator, vehicles=vehicles)
+    return Scenario(name=name, params=params, vehicles=vehicles, obstacles=obstacles,
+                    generator=generator)
 
 
 def antipodal(n: int, radius_m: float = 8.0, centre=(0.0, 0.0, 5.0), vehicle_radius_m=0.5,

@@ -1,8 +1,9 @@
 """
 Scenarios: the vehicles' tasks, every constant, and moving spherical obstacles; YAML I/O.
 
-A scenario lists its vehicles (``vehicles``), or has one vehicle whose task is in its
-start/target fields; :meth:`Scenario.fleet` gives every vehicle either way. The seeded
+One vehicle is a fleet of one: a scenario lists its vehicles (``vehicles``, one at least). A
+file of one vehicle may give its task in top-level start/target keys instead, as files always
+could: it loads as the vehicle :data:`SINGLE_VEHICLE_ID`, and is written back so. The seeded
 generators that draw scenarios are in :mod:`avo_ismc.core.generators`.
 
 An obstacle's velocity is piecewise constant (``velocity_schedule``); its position is the exact
@@ -67,50 +68,54 @@ class VehicleSpec:
     radius_m: float
     method: Optional[str] = None
 
+    @property
+    def task(self) -> TaskParams:
+        """Its start and target as :class:`~avo_ismc.core.params.TaskParams`."""
+        return TaskParams(self.start_position_m, self.start_velocity_mps, self.target_position_m)
 
-#: The id of the vehicle of a single-vehicle scenario, where one is needed.
+
+#: The id of the vehicle of a file with the single-vehicle keys (its namespace is the root).
 SINGLE_VEHICLE_ID = 'vehicle'
+
+
+def one_vehicle(params: MethodParams, start_position_m, target_position_m,
+                start_velocity_mps=(0.0, 0.0, 0.0)) -> VehicleSpec:
+    """Return the one vehicle of a single-vehicle task: :data:`SINGLE_VEHICLE_ID`, its radius."""
+    return VehicleSpec(SINGLE_VEHICLE_ID, tuple(float(c) for c in start_position_m),
+                       tuple(float(c) for c in start_velocity_mps),
+                       tuple(float(c) for c in target_position_m), params.vehicle.radius_m)
 
 
 @dataclass(frozen=True)
 class Scenario:
     """
-    A complete, reproducible run description: constants, task(s) and obstacles.
+    A complete, reproducible run description: constants, vehicles and obstacles.
 
-    A single-vehicle scenario has ``vehicles == ()`` and its task in the start/target fields.
-    A fleet lists its vehicles; its start/target fields are then those of the
-    first vehicle, and the single-vehicle loop refuses it (see :meth:`fleet`).
+    ``vehicles`` has every vehicle, one at least (module docstring).
     """
 
     name: str
     params: MethodParams
-    start_position_m: Tuple[float, float, float]
-    start_velocity_mps: Tuple[float, float, float]
-    target_position_m: Tuple[float, float, float]
+    vehicles: Tuple[VehicleSpec, ...]
     obstacles: Tuple[Obstacle, ...]
     generator: dict = field(default_factory=dict)
-    vehicles: Tuple[VehicleSpec, ...] = ()
 
-    @property
-    def is_fleet(self) -> bool:
-        """Whether the scenario lists its vehicles (a fleet)."""
-        return bool(self.vehicles)
-
-    def fleet(self) -> Tuple[VehicleSpec, ...]:
-        """Every vehicle: the listed ones, or the single vehicle as ``SINGLE_VEHICLE_ID``."""
-        if self.vehicles:
-            return self.vehicles
-        return (VehicleSpec(SINGLE_VEHICLE_ID, self.start_position_m, self.start_velocity_mps,
-                            self.target_position_m, self.params.vehicle.radius_m),)
+    def __post_init__(self):
+        if not self.vehicles:
+            raise ScenarioError(f'{self.name}: a scenario has one vehicle at least')
 
     def obstacle_field(self) -> 'ObstacleField':
         """Return the obstacles as a vectorised :class:`ObstacleField`."""
         return ObstacleField(self.obstacles)
 
-    @property
-    def task(self) -> TaskParams:
-        """The vehicle's start and target as :class:`~avo_ismc.core.params.TaskParams`."""
-        return TaskParams(self.start_position_m, self.start_velocity_mps, self.target_position_m)
+    def with_target(self, target_position_m) -> 'Scenario':
+        """Return the scenario of one vehicle with another target (the last of its waypoints)."""
+        if len(self.vehicles) != 1:
+            raise ValueError('one target for one vehicle: this scenario has '
+                             f'{len(self.vehicles)}')
+        spec = replace(self.vehicles[0],
+                       target_position_m=tuple(float(c) for c in target_position_m))
+        return replace(self, vehicles=(spec,))
 
     def with_step(self, dt_s: float) -> 'Scenario':
         """Return the same scenario at another step ``dt_s`` [s] (a realtime run at 1/dt_s)."""
@@ -208,6 +213,13 @@ def _listify(value):
     return value
 
 
+def _written_as_single(scenario: Scenario) -> bool:
+    """Whether a scenario's file has the single-vehicle keys: it is what they load as."""
+    (spec, *others) = scenario.vehicles
+    return not others and spec == one_vehicle(scenario.params, spec.start_position_m,
+                                              spec.target_position_m, spec.start_velocity_mps)
+
+
 def scenario_to_dict(scenario: Scenario) -> dict:
     """Return a plain dictionary of ``scenario``, as written to YAML."""
     out = {'format_version': FORMAT_VERSION, 'name': scenario.name,
@@ -215,14 +227,15 @@ def scenario_to_dict(scenario: Scenario) -> dict:
     for section, _cls in _SECTIONS:
         values = asdict(getattr(scenario.params, section))
         out[section] = {k: _listify(v) for k, v in values.items()}
-    if scenario.vehicles:
+    if _written_as_single(scenario):
+        spec = scenario.vehicles[0]
+        out['start_position_m'] = list(spec.start_position_m)
+        out['start_velocity_mps'] = list(spec.start_velocity_mps)
+        out['target_position_m'] = list(spec.target_position_m)
+    else:
         out['vehicles'] = [
             {k: _listify(v) for k, v in asdict(spec).items() if v is not None}
             for spec in scenario.vehicles]
-    else:
-        out['start_position_m'] = list(scenario.start_position_m)
-        out['start_velocity_mps'] = list(scenario.start_velocity_mps)
-        out['target_position_m'] = list(scenario.target_position_m)
     out['obstacles'] = [
         {'id': o.id, 'radius_m': o.radius_m, 'position_m': list(o.position_m),
          'velocity_schedule': [{'t_s': t, 'velocity_mps': list(v)}
@@ -326,18 +339,13 @@ def scenario_from_dict(data: dict, source: str = '<dict>') -> Scenario:
     name = str(data.get('name', os.path.basename(source)))
     if fleet:
         vehicles = _vehicles_from(source, data['vehicles'])
-        first = vehicles[0]
-        return Scenario(name=name, params=params, start_position_m=first.start_position_m,
-                        start_velocity_mps=first.start_velocity_mps,
-                        target_position_m=first.target_position_m, obstacles=tuple(obstacles),
-                        generator=generator, vehicles=vehicles)
-    return Scenario(name=name, params=params,
-                    start_position_m=_vec(source, 'start_position_m', data['start_position_m']),
-                    start_velocity_mps=_vec(source, 'start_velocity_mps',
-                                            data.get('start_velocity_mps', [0.0, 0.0, 0.0])),
-                    target_position_m=_vec(source, 'target_position_m',
-                                           data['target_position_m']),
-                    obstacles=tuple(obstacles), generator=generator)
+    else:
+        vehicles = (one_vehicle(
+            params, _vec(source, 'start_position_m', data['start_position_m']),
+            _vec(source, 'target_position_m', data['target_position_m']),
+            _vec(source, 'start_velocity_mps', data.get('start_velocity_mps', [0.0, 0.0, 0.0]))),)
+    return Scenario(name=name, params=params, vehicles=vehicles, obstacles=tuple(obstacles),
+                    generator=generator)
 
 
 HEADER = """\

@@ -128,7 +128,7 @@ class ClosedLoop:
     def __init__(self, scenario: Scenario, method: str = 'ismc'):
         p = scenario.params
         self.scenario = scenario
-        self.vehicles = scenario.fleet()
+        self.vehicles = scenario.vehicles
         self.methods = tuple(get_method(spec.method or method) for spec in self.vehicles)
         self.dt_ns = dt_to_ns(p.simulation.dt_s)
         self.dt = ns_to_s(self.dt_ns)

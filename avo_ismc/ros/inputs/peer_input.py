@@ -37,7 +37,7 @@ class PeerInputs:
     @classmethod
     def from_file(cls, path, vehicle_id) -> 'PeerInputs':
         """Read the vehicles of scenario ``path`` but ``vehicle_id`` (which must be one)."""
-        fleet = load_scenario(path).fleet()
+        fleet = load_scenario(path).vehicles
         ids = [v.id for v in fleet]
         if vehicle_id not in ids:
             raise ValueError(f'{path}: no vehicle {vehicle_id!r} among {", ".join(ids)}')

@@ -48,7 +48,7 @@ class LockstepStepperNode(AvoNode):
             scenario = load_scenario(node.scenario_file or None)
         except ScenarioError as exc:
             raise ConfigError(f'scenario_file: {exc}') from None
-        self.fleet = scenario.fleet()
+        self.fleet = scenario.vehicles
         self.ids = [v.id for v in self.fleet]
         self.target = np.array([v.target_position_m for v in self.fleet], dtype=float)
         self.tolerance = sim.target_tolerance_m

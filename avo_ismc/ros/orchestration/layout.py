@@ -42,7 +42,7 @@ class Layout:
 
     def __init__(self, config: RunConfig):
         self.config = config
-        self.ids = [v.id for v in config.scenario.fleet()]
+        self.ids = [v.id for v in config.scenario.vehicles]
         self.namespaces = interface.vehicle_namespaces(self.ids)
         #: the vehicles' network hosts (:mod:`~avo_ismc.ros.orchestration.hosts`)
         self.hosts = Hosts(self.ids) if config.processes == 'host' else SameHost()

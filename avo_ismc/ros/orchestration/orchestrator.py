@@ -104,8 +104,12 @@ def config_from_args(args) -> RunConfig:
         raise ValueError(str(exc)) from None
     waypoints = load_waypoints(args.waypoints) if args.waypoints else ()
     faults = tuple(parse_fault(text) for text in args.fault)
-    if waypoints:       # the run ends at the last one: that is the plant's target
-        scenario = dataclasses.replace(scenario, target_position_m=waypoints[-1])
+    if waypoints:       # the run ends at the last one: that is the vehicle's target
+        try:
+            scenario = scenario.with_target(waypoints[-1])
+        except ValueError:
+            raise ValueError('--waypoints flies one vehicle; a scenario with vehicles has '
+                             'their targets') from None
     if args.seed is not None:
         guidance = dataclasses.replace(scenario.params.guidance, seed=args.seed)
         scenario = dataclasses.replace(

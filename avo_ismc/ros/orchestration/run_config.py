@@ -68,7 +68,7 @@ class RunConfig:
         if self.discovery_range not in DISCOVERY_RANGES:
             raise ValueError(f'discovery_range must be one of {DISCOVERY_RANGES}, got '
                              f'{self.discovery_range!r}')
-        vehicles = self.scenario.fleet()
+        vehicles = self.scenario.vehicles
         if self.waypoints and len(vehicles) > 1:
             raise ValueError('--waypoints flies one vehicle; a scenario with vehicles has '
                              'their targets')
@@ -122,7 +122,7 @@ class RunConfig:
             return step_hz
         if self.rate_hz is not None:
             return float(self.rate_hz)
-        n, budget = len(self.scenario.fleet()), CORE_BUDGET * self.core_count
+        n, budget = len(self.scenario.vehicles), CORE_BUDGET * self.core_count
         k = 1
         while k < MAX_RATE_DIVISOR and fleet_load(n, step_hz / k) > budget:
             k += 1
@@ -139,7 +139,7 @@ class RunConfig:
             return self.mode
         rate = self.realtime_rate_hz
         text = f'{self.mode} at {rate:.4g} Hz'
-        n, cores = len(self.scenario.fleet()), self.core_count
+        n, cores = len(self.scenario.vehicles), self.core_count
         if self.rate_hz is None and rate < self.step_hz:
             text += (f' (1 / dt_s = {self.step_hz:g} Hz shared among {n} vehicles on {cores} '
                      'cores; --rate to choose)')
@@ -263,7 +263,7 @@ def node_parameters(config: RunConfig, scenario_path: str, standalone=False):
     p = sc.params
     mode, lockstep = config.mode, not config.realtime
     simulation = replace(p.simulation, t_final_s=config.time_limit)
-    fleet = sc.fleet()
+    fleet = sc.vehicles
     out = {}
     for spec, ns in zip(fleet, interface.vehicle_namespaces([v.id for v in fleet])):
         method = spec.method or config.method
