@@ -6,7 +6,6 @@ Each fixture cleans up on every way out, a failed assertion included: the nodes 
 orchestrated run still going is killed, and any process it left behind fails the test.
 """
 
-import contextlib
 import fcntl
 import io
 import json
@@ -30,30 +29,103 @@ from avo_ismc.bag.reader import read_run
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 
-@contextlib.contextmanager
-def _alone_or_together(config, alone):
-    """
-    Across pytest-xdist workers, hold a readers-writer lock: shared, or alone if ``alone``.
+#: the scope of every ``realtime`` test in the scheduler (:func:`pytest_xdist_make_scheduler`)
+REALTIME_SCOPE = 'realtime'
+#: where the workers say which tests are realtime, for the controller's scheduler
+_REALTIME_IDS = 'AVO_ISMC_TEST_REALTIME_IDS'
 
-    A turnstile in front of the lock lets a waiting writer in before the next reader. Without
+
+def _is_realtime(item):
+    return item is not None and item.get_closest_marker('realtime') is not None
+
+
+def pytest_configure(config):
+    """Make, in the controller (xdist's, or a run in one process), a file for the workers."""
+    if not hasattr(config, 'workerinput') and _REALTIME_IDS not in os.environ:
+        handle, path = tempfile.mkstemp(prefix='avo_ismc_realtime_', suffix='.txt')
+        os.close(handle)
+        os.environ[_REALTIME_IDS] = path
+        config.add_cleanup(lambda: (os.unlink(path), os.environ.pop(_REALTIME_IDS, None)))
+
+
+def pytest_collection_modifyitems(config, items):
+    """Name, in a worker, the realtime tests for the controller's scheduler (each alike)."""
+    path = os.environ.get(_REALTIME_IDS)
+    if hasattr(config, 'workerinput') and path:
+        ids = '\n'.join(item.nodeid for item in items if _is_realtime(item))
+        temporary = f'{path}.{config.workerinput["workerid"]}'
+        with open(temporary, 'w', encoding='utf-8') as f:
+            f.write(ids)
+        os.replace(temporary, path)
+
+
+def pytest_xdist_make_scheduler(config, log):
+    """
+    ``--dist loadscope``, with every ``realtime`` test in one scope of its own.
+
+    Each module's tests stay together, so that its module fixtures are made once; the realtime
+    tests, wherever they are, form one scope, which one worker runs in a row while the others
+    wait (:func:`pytest_runtest_protocol`): the others then wait once for the block, rather
+    than once for each realtime test, each wait letting the test running there finish first.
+    """
+    if config.getvalue('dist') != 'loadscope':
+        return None
+    from xdist.scheduler import LoadScopeScheduling
+
+    class RealtimeBlock(LoadScopeScheduling):
+        """Module scopes, and the realtime tests' scope (read once, when the scheduling starts)."""
+
+        realtime = None
+
+        def _split_scope(self, nodeid):
+            if self.realtime is None:
+                with open(os.environ[_REALTIME_IDS], encoding='utf-8') as f:
+                    self.realtime = set(f.read().split('\n')) - {''}
+            return REALTIME_SCOPE if nodeid in self.realtime else super()._split_scope(nodeid)
+    return RealtimeBlock(config, log)
+
+
+class _Turn:
+    """
+    This worker's hold on a readers-writer lock shared by the pytest-xdist workers.
+
+    Held shared for a test, or alone (exclusive) for a run of consecutive realtime tests. A
+    turnstile in front of the lock lets a waiting writer in before the next reader. Without
     xdist (one process) it holds nothing.
     """
-    uid = getattr(config, 'workerinput', {}).get('testrunuid')
-    if uid is None:
-        yield
-        return
-    base = os.path.join(tempfile.gettempdir(), f'avo_ismc_tests_{uid}')
-    with open(base + '.turnstile', 'a') as turnstile, open(base + '.lock', 'a') as lock:
+
+    def __init__(self):
+        self.files, self.alone = None, None
+
+    def take(self, config, alone):
+        """Hold the lock shared, or alone; already held so, keep it."""
+        if self.files is not None and self.alone == alone:
+            return
+        self.give()
+        uid = getattr(config, 'workerinput', {}).get('testrunuid')
+        if uid is None:
+            return
+        base = os.path.join(tempfile.gettempdir(), f'avo_ismc_tests_{uid}')
+        turnstile, lock = open(base + '.turnstile', 'a'), open(base + '.lock', 'a')
         fcntl.flock(turnstile, fcntl.LOCK_EX)
         if not alone:
             fcntl.flock(turnstile, fcntl.LOCK_UN)
         fcntl.flock(lock, fcntl.LOCK_EX if alone else fcntl.LOCK_SH)
         if alone:
             fcntl.flock(turnstile, fcntl.LOCK_UN)
-        try:
-            yield
-        finally:
+        self.files, self.alone = (turnstile, lock), alone
+
+    def give(self):
+        """Let the lock go."""
+        if self.files is not None:
+            turnstile, lock = self.files
             fcntl.flock(lock, fcntl.LOCK_UN)
+            lock.close()
+            turnstile.close()
+        self.files, self.alone = None, None
+
+
+_TURN = _Turn()
 
 
 @pytest.hookimpl(hookwrapper=True)
@@ -62,10 +134,16 @@ def pytest_runtest_protocol(item, nextitem):
     Run a ``realtime`` test alone: the other workers wait until it ends, its set-up included.
 
     Realtime nodes keep to the wall clock, and their deadlines and ages are what these tests
-    judge; a lockstep test beside them on a 2-core machine would change what they measure.
+    judge; a lockstep test beside them on a 2-core machine would change what they measure. A
+    realtime test followed by another keeps the lock for it (the realtime group's block).
     """
-    with _alone_or_together(item.config, item.get_closest_marker('realtime') is not None):
+    alone = _is_realtime(item)
+    _TURN.take(item.config, alone)
+    try:
         yield
+    finally:
+        if not (alone and _is_realtime(nextitem)):
+            _TURN.give()
 
 
 @pytest.fixture
