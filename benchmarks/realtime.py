@@ -24,8 +24,9 @@ A run that touched an obstacle is explained from its bag (:mod:`avo_ismc.bag.con
 the inputs before it, the obstacle's velocity switches, the wrench gaps, the predicted
 clearance). ``--repeats N`` runs each realtime scene N times (``--scenes`` picks them,
 ``--no-lockstep`` skips part 3) and reports, per run and in total, the steps in collision, the
-minimum clearance and the obstacle publisher's late periods. ``--quick`` makes every part short,
-to check that it works. The last line is one JSON object.
+minimum clearance and the obstacle publisher's late periods. ``--quick`` makes every part short
+and flies only the 45-obstacle realtime scene (the others are the same code with more
+obstacles), to check that it works. The last line is one JSON object.
 """
 
 import argparse
@@ -145,7 +146,7 @@ def main(argv=None):
     figures.update(bare_timer_p99_ms=round(p99, 3), bare_timer_late_pct=round(late, 2))
     for n in args.scenes:
         limit = (2.0 if quick else None) if n == 45 else (3.0 if quick else args.time_limit)
-        if quick and n == 1000:
+        if quick and n != 45:
             continue
         runs = []
         for rep in range(args.repeats):

@@ -44,7 +44,7 @@ def test_guidance_benchmark_quick_run():
 
 
 REALTIME_KEYS = ('decision_hz_45', 'miss_pct_45', 'latency_ms_p99_45', 'collision_steps_45',
-                 'max_speed_mps_45', 'decision_hz_300', 'rtf_lockstep_45', 'rtf_lockstep_1000',
+                 'max_speed_mps_45', 'rtf_lockstep_45', 'rtf_lockstep_1000',
                  'step_over_pingpong_45', 'cpu_per_step_ms_45', 'cpu_per_step_ms_1000',
                  'obstacles_late_pct_45', 'min_clearance_mm_45')
 
