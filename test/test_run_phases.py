@@ -103,6 +103,39 @@ def test_the_children_phase_starts_the_layouts_processes_on_this_host(tmp_path):
            for n in ('plant_simulator', 'guidance', 'velocity_controller')])
 
 
+def test_one_vehicle_is_a_fleet_of_one_in_the_root_namespace_with_the_stepper(tmp_path):
+    from avo_ismc.core.scenario import load_scenario
+    config = RunConfig(method='ismc', scenario=load_scenario(), output_dir=str(tmp_path))
+    run = Run(config, Interrupts(), out=io.StringIO(), err=io.StringIO(), spawn=StandInChild)
+    run._children_phase(str(tmp_path / 'bag'), '/tmp/params.yaml')
+    names = [c.name for c in run.children]
+    assert names == ['/obstacle_publisher', '/lockstep_stepper', '/plant_simulator',
+                     '/guidance', '/velocity_controller']
+    for child in run.children:              # no namespace moved: the root's topics
+        assert not any(arg.startswith('__ns:=') for arg in child.cmd), child.cmd
+    # its loss is the run's: one vehicle is never "lost" while the others fly on
+    assert run.layout.vehicle_of('/guidance') is None
+    assert run.layout.status_topic('vehicle') == '/plant/status'
+
+
+def test_the_recorder_alone_gets_its_dds_profile_and_a_set_one_is_kept(monkeypatch):
+    import os
+    from avo_ismc.ros.orchestration.run import DDS_PROFILE_VARIABLES, recorder_profile
+    for key in DDS_PROFILE_VARIABLES:
+        monkeypatch.delenv(key, raising=False)
+    with recorder_profile():
+        paths = {os.environ.get(key) for key in DDS_PROFILE_VARIABLES}
+        (path,) = paths
+        assert path.endswith('fastdds_recorder.xml') and os.path.isfile(path)
+    # the children, spawned after, inherit none
+    assert not any(key in os.environ for key in DDS_PROFILE_VARIABLES)
+    monkeypatch.setenv('FASTRTPS_DEFAULT_PROFILES_FILE', '/users/own.xml')
+    with recorder_profile():
+        assert os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] == '/users/own.xml'
+        assert 'FASTDDS_DEFAULT_PROFILES_FILE' not in os.environ
+    assert os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] == '/users/own.xml'
+
+
 def test_a_dead_vehicle_is_lost_in_realtime_and_the_run_fails_once_all_are(tmp_path):
     run = _run(tmp_path, realtime=True, processes='vehicle')
     recorder = StandInRecorder()

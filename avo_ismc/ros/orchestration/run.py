@@ -27,6 +27,7 @@ test drives the phases without processes or DDS (``test/test_run_phases.py``). I
    (:func:`avo_ismc.bag.reader.read_run`, :func:`avo_ismc.core.metrics.summarize`).
 """
 
+import contextlib
 from dataclasses import dataclass
 import datetime
 import os
@@ -77,6 +78,33 @@ def run_metadata(config: RunConfig, parameters) -> dict:
             'scenario': yaml.safe_dump(scenario_to_dict(config.scenario), sort_keys=False),
             'node_parameters': yaml.safe_dump(parameters, sort_keys=False),
             'recorded_at': datetime.datetime.now(datetime.timezone.utc).isoformat()}
+
+
+#: the Fast DDS profiles' environment variables (Fast DDS 2.x, 3.x)
+DDS_PROFILE_VARIABLES = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
+RECORDER_PROFILE_FILE = 'fastdds_recorder.xml'
+
+
+@contextlib.contextmanager
+def recorder_profile():
+    """
+    Give the recorder's participant ``config/fastdds_recorder.xml``, and not the children.
+
+    Only where no profile is set (the host layout's, or the user's), and while the recorder's
+    participant is made: its announcements then cover the nodes' start (the file says why).
+    """
+    from avo_ismc.core.scenario import config_dirs
+    paths = [os.path.join(d, RECORDER_PROFILE_FILE) for d in config_dirs()]
+    path = next((p for p in paths if os.path.isfile(p)), None)
+    if path is None or any(os.environ.get(key) for key in DDS_PROFILE_VARIABLES):
+        yield
+        return
+    try:
+        os.environ.update({key: path for key in DDS_PROFILE_VARIABLES})
+        yield
+    finally:
+        for key in DDS_PROFILE_VARIABLES:
+            os.environ.pop(key, None)
 
 
 class Run:
@@ -209,10 +237,11 @@ class Run:
         import rclpy
         from rclpy.signals import SignalHandlerOptions
         self.hosts.enter_ground()       # the recorder is on the ground station's host
-        rclpy.init(domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
         recorder = executor = None
         try:
-            recorder = self.layout.recorder(writer, parameters)
+            with recorder_profile():
+                rclpy.init(domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
+                recorder = self.layout.recorder(writer, parameters)
             if self.config.waypoints:
                 from avo_ismc.ros.orchestration.waypoints import WaypointFeeder
                 feeder = WaypointFeeder(recorder.node, self.config.waypoints,
