@@ -46,6 +46,7 @@ from avo_ismc.core.scenario import Scenario, scenario_from_dict, ScenarioError, 
 from avo_ismc.core.simulation import RunResult
 from avo_ismc.core.timebase import dt_to_ns
 from avo_ismc.ros.inputs import deadlines
+from avo_ismc.ros.wire import interface
 from avo_ismc.ros.wire.node_config import CONTROLLER, GUIDANCE, PLANT
 
 __all__ = ['Flight', 'FlightSetup', 'read_flight', 'Recording', 'setup', 'stamp_ns',
@@ -209,8 +210,8 @@ def setup(bag, odom=(), obstacles=None, commands=(), world_frame=None, params_fi
     # the world frame: the option, else the guidance's parameter, else 'world'
     if world is None:
         ns = guidance_namespace(topics.vehicles[0], len(topics.vehicles) == 1)
-        given = (rp.file_parameters(content, rp.fqn(ns, GUIDANCE)) if content is not None
-                 else {})
+        given = (rp.file_parameters(content, interface.full_name(ns, GUIDANCE))
+                 if content is not None else {})
         if 'world_frame' not in given:
             given = rp.record_node(sections, ns, GUIDANCE) or {}
         world = str(given.get('world_frame', 'world'))
@@ -342,7 +343,7 @@ def guidance_namespace(vehicle, alone):
 
 def _parameters(ns, first_status, content, sections, events):
     """Resolve the parameters of the vehicle whose guidance is in ``ns`` (.run_parameters)."""
-    g_fqn, c_fqn = rp.fqn(ns, GUIDANCE), rp.fqn(ns, CONTROLLER)
+    g_fqn, c_fqn = interface.full_name(ns, GUIDANCE), interface.full_name(ns, CONTROLLER)
 
     def from_events(name):
         merged = {}

@@ -56,7 +56,7 @@ from avo_ismc.ros.inputs.obstacle_input import (CloudSource, ObstacleSet, SOURCE
 from avo_ismc.ros.inputs.peer_input import RealtimePeers
 from avo_ismc.ros.inputs.realtime_view import decide, RealtimeView
 from avo_ismc.ros.inputs.stamp_join import LockstepInputs
-from avo_ismc.ros.wire import cdr
+from avo_ismc.ros.wire import cdr, interface
 from avo_ismc.ros.wire.node_config import build_groups, entries, GUIDANCE
 from avo_ismc.ros.wire.validation import (check_goal_pose, check_odometry, check_peer_state,
                                           Rejected)
@@ -371,11 +371,11 @@ def _run(bag, found, kernel):
             raise BagError(f'{bag.path}: --redecide of a realtime flight takes its obstacles from '
                            'a cloud or obstacles/states, not one obstacles/odom per obstacle')
         ns = vt.namespace if not alone else '/'
-        g_fqn = rp.fqn(ns, GUIDANCE)
+        g_fqn = interface.full_name(ns, GUIDANCE)
         if 'guidance_status' in vt.topics:
             status = vt.topics['guidance_status']
             head = status[:-len('/guidance/status')]
-            g_fqn = rp.fqn(head or '/', GUIDANCE)
+            g_fqn = interface.full_name(head or '/', GUIDANCE)
         file_given = (rp.file_parameters(found.content, g_fqn) if found.content is not None
                       else {})
         mine = [] if found.content is not None and set(file_given) >= set(

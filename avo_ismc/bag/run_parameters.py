@@ -27,6 +27,7 @@ from avo_ismc.bag.storage import BagError
 from avo_ismc.core.params import ControllerParams, DisturbanceParams, GuidanceParams
 from avo_ismc.core.params import MethodParams, SimulationParams, VehicleParams
 from avo_ismc.core.scenario import read_yaml
+from avo_ismc.ros.wire import interface
 from avo_ismc.ros.wire.node_config import (build_groups, CONTROLLER, entries, flatten, GUIDANCE,
                                            GuidanceNodeConfig)
 
@@ -234,11 +235,6 @@ def with_guidance(params: FlightParameters, **changes) -> FlightParameters:
         params.guidance, guidance=replace(params.guidance.guidance, **changes)))
 
 
-def fqn(namespace, node):
-    """Return a node's full name in ``namespace`` (``/`` or ``/uav1``)."""
-    return f'/{node}' if namespace == '/' else f'{namespace}/{node}'
-
-
 def record_sections(record) -> Optional[dict]:
     """Return ``{node name: {parameter: value}}`` of a run record (None without one)."""
     if not record:
@@ -253,7 +249,7 @@ def record_node(sections, namespace, node):
     """Return the run record's values of ``node`` in ``namespace`` (None without them)."""
     if sections is None:
         return None
-    for key in (fqn(namespace, node), node if namespace == '/' else None):
+    for key in (interface.full_name(namespace, node), node if namespace == '/' else None):
         if key is not None and key in sections:
             return flatten(sections[key])
     return None

@@ -397,10 +397,15 @@ def config_dirs():
     return dirs
 
 
+def config_file(name) -> Optional[str]:
+    """Return the path of the package's config file ``name`` (:func:`config_dirs`), or None."""
+    return next((path for path in (os.path.join(d, name) for d in config_dirs())
+                 if os.path.isfile(path)), None)
+
+
 def default_scenario_path() -> str:
     """Path of the paper's scenario file, from the source tree or the installed share."""
-    for d in config_dirs():
-        candidate = os.path.join(d, DEFAULT_SCENARIO_FILE)
-        if os.path.isfile(candidate):
-            return candidate
-    raise ScenarioError(f'{DEFAULT_SCENARIO_FILE} not found in any of {config_dirs()}')
+    path = config_file(DEFAULT_SCENARIO_FILE)
+    if path is None:
+        raise ScenarioError(f'{DEFAULT_SCENARIO_FILE} not found in any of {config_dirs()}')
+    return path

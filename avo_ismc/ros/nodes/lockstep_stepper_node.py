@@ -31,7 +31,7 @@ from avo_ismc.core.scenario import load_scenario, ScenarioError
 from avo_ismc.core.timebase import dt_to_ns, ns_to_s, step_stamp
 from avo_ismc.ros.inputs.stamp_join import ExactTimeJoin
 from avo_ismc.ros.nodes.common import AvoNode, ConfigError, run_node
-from avo_ismc.ros.wire import conversions
+from avo_ismc.ros.wire import conversions, interface
 from avo_ismc.ros.wire.node_config import STEPPER
 from avo_ismc.ros.wire.validation import check_clock, check_odometry
 
@@ -61,11 +61,12 @@ class LockstepStepperNode(AvoNode):
         self.recorded_ns = -1
         self.clock_pub = self.publisher('clock')
         self.status_pub = self.publisher('plant_status')
-        for vid in self.ids:
-            # a fleet of one: the odom of the stepper's own namespace (the root, or a user's)
+        for vid, ns in zip(self.ids, interface.vehicle_namespaces(self.ids)):
+            # a vehicle at the root (a fleet of one): the odom of the stepper's own namespace
+            # (the root, or a user's)
             self.subscribe('odom', check_odometry,
                            lambda t_ns, r, _v, _c, vid=vid: self._on_odom(vid, t_ns, r),
-                           vehicle=vid if len(self.ids) > 1 else None)
+                           vehicle=None if ns == interface.ROOT else vid)
         if self.window:
             self.subscribe('recorder_progress', lambda m: (check_clock(m),), self._on_progress)
         self.start_srv = self.create_service(Trigger, '~/start', self._on_start)

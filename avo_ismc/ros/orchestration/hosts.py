@@ -72,12 +72,11 @@ def require_root():
 
 def profile_path():
     """Return the installed (or source) ``config/fastdds_vehicle.xml``."""
-    from avo_ismc.core.scenario import config_dirs
-    for d in config_dirs():
-        candidate = os.path.join(d, PROFILE_FILE)
-        if os.path.isfile(candidate):
-            return candidate
-    raise HostError(f'{PROFILE_FILE} not found in any of {config_dirs()}')
+    from avo_ismc.core.scenario import config_dirs, config_file
+    path = config_file(PROFILE_FILE)
+    if path is None:
+        raise HostError(f'{PROFILE_FILE} not found in any of {config_dirs()}')
+    return path
 
 
 def environment():

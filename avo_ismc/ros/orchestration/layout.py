@@ -24,8 +24,7 @@ import sys
 
 from avo_ismc.ros.orchestration.hosts import Hosts, SameHost
 from avo_ismc.ros.orchestration.recorder import Recorder, StepProgress
-from avo_ismc.ros.orchestration.run_config import (node_name, node_parameters, params_file,
-                                                   RunConfig)
+from avo_ismc.ros.orchestration.run_config import node_parameters, params_file, RunConfig
 from avo_ismc.ros.wire import interface
 from avo_ismc.ros.wire.node_config import OBSTACLES, STEPPER, VEHICLE_NODES
 
@@ -80,9 +79,9 @@ class Layout:
                             starters=[(ns, interface.PLANT) for ns in self.namespaces],
                             finishers=[self.status_topic(vid) for vid in ids])
         # the periods of the periodic topics, from one vehicle's nodes and the shared ones
-        by_node = {name: parameters[node_name(self.namespaces[0], name)]
+        by_node = {name: parameters[interface.full_name(self.namespaces[0], name)]
                    for name in VEHICLE_NODES}
-        by_node[OBSTACLES] = parameters[node_name(interface.ROOT, OBSTACLES)]
+        by_node[OBSTACLES] = parameters[interface.full_name(interface.ROOT, OBSTACLES)]
         progress = StepProgress(sc.params.simulation.dt_s,
                                 interface.topic_periods(by_node, len(sc.obstacles)),
                                 len(sc.obstacles), n_vehicles=len(ids),
@@ -111,7 +110,7 @@ class Layout:
         A vehicle of several, by its namespace; not a shared node, a pack or a fleet of one.
         """
         head = child_name.strip('/').split('/')[0]
-        return head if len(self.ids) > 1 and head in self.ids else None
+        return head if interface.full_name(interface.ROOT, head) in self.namespaces else None
 
     def commands(self, params_path):
         """
@@ -134,18 +133,18 @@ class Layout:
                                   + tail + shared)
                     for k, pack in enumerate(packs)}
         shared_nodes = (OBSTACLES,) if self.config.realtime else (OBSTACLES, STEPPER)
-        out = {node_name(interface.ROOT, name): [sys.executable, '-m', NODE_MODULES[name]] + tail
-               for name in shared_nodes}
+        out = {interface.full_name(interface.ROOT, name):
+               [sys.executable, '-m', NODE_MODULES[name]] + tail for name in shared_nodes}
         if self.config.realtime:        # the obstacles start with the first vehicle
-            out[node_name(interface.ROOT, OBSTACLES)] += [
+            out[interface.full_name(interface.ROOT, OBSTACLES)] += [
                 '-r', f'{interface.topic("plant_status").name}:='
                 f'{interface.namespaced("plant_status", self.namespaces[0])}']
         for vid, ns in zip(self.ids, self.namespaces):
             moved = [] if ns == interface.ROOT else ['-r', f'__ns:={ns}']
             if self.config.processes == 'node':
                 for name in VEHICLE_NODES:
-                    out[node_name(ns, name)] = ([sys.executable, '-m', NODE_MODULES[name]]
-                                                + tail + moved + shared)
+                    out[interface.full_name(ns, name)] = (
+                        [sys.executable, '-m', NODE_MODULES[name]] + tail + moved + shared)
             else:
                 out[ns] = [sys.executable, '-m', VEHICLE_MODULE, vid] + tail + shared
         return out

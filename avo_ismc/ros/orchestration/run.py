@@ -93,9 +93,8 @@ def recorder_profile():
     Only where no profile is set (the host layout's, or the user's), and while the recorder's
     participant is made: its announcements then cover the nodes' start (the file says why).
     """
-    from avo_ismc.core.scenario import config_dirs
-    paths = [os.path.join(d, RECORDER_PROFILE_FILE) for d in config_dirs()]
-    path = next((p for p in paths if os.path.isfile(p)), None)
+    from avo_ismc.core.scenario import config_file
+    path = config_file(RECORDER_PROFILE_FILE)
     if path is None or any(os.environ.get(key) for key in DDS_PROFILE_VARIABLES):
         yield
         return

@@ -236,11 +236,6 @@ def _node_values(name, groups, use_sim_time):
     return dict(use_sim_time=use_sim_time, **ros_parameters(name, groups))
 
 
-def node_name(namespace, name):
-    """Return the full name of node ``name`` in ``namespace`` (``/`` or ``/<id>``)."""
-    return f'{namespace.rstrip("/")}/{name}'
-
-
 def node_parameters(config: RunConfig, scenario_path: str, standalone=False):
     """
     Return ``{full node name: {parameter: value}}`` of every node of a run.
@@ -280,14 +275,14 @@ def node_parameters(config: RunConfig, scenario_path: str, standalone=False):
                                rate_hz=_rate_hz(config),
                                tracking_tolerance_mps=_tracking_tolerance_mps(config)), goal)
         for name, values in groups.items():
-            out[node_name(ns, name)] = _node_values(name, values, lockstep)
-    out[node_name(interface.ROOT, OBSTACLES)] = _node_values(OBSTACLES, dict(
+            out[interface.full_name(ns, name)] = _node_values(name, values, lockstep)
+    out[interface.full_name(interface.ROOT, OBSTACLES)] = _node_values(OBSTACLES, dict(
         node=ObstacleNodeConfig(mode=mode, scenario_file=scenario_path,
                                 lookahead_steps=1 if lockstep and not standalone else 0,
                                 start_with_plant=not lockstep, rate_hz=_rate_hz(config)),
         simulation=simulation), lockstep)
     if lockstep:
-        out[node_name(interface.ROOT, STEPPER)] = _node_values(STEPPER, dict(
+        out[interface.full_name(interface.ROOT, STEPPER)] = _node_values(STEPPER, dict(
             node=StepperNodeConfig(scenario_file=scenario_path, autostart=standalone,
                                    recorder_window_steps=0 if standalone
                                    else RECORDER_WINDOW_STEPS),

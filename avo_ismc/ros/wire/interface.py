@@ -180,10 +180,15 @@ def vehicle_namespaces(vehicle_ids):
     return [ROOT] if len(vehicle_ids) == 1 else [ROOT + v for v in vehicle_ids]
 
 
+def full_name(namespace, name) -> str:
+    """Return the full name of a node or relative topic ``name`` in ``namespace`` (``/uav1``)."""
+    return f'{namespace.rstrip("/")}/{name}'
+
+
 def namespaced(key, namespace) -> str:
-    """Return the full name of topic ``key`` in ``namespace`` (``/`` or ``/uav1``)."""
+    """Return the full name of topic ``key`` in ``namespace`` (an absolute one stays as it is)."""
     name = topic(key).name
-    return name if name.startswith('/') else f'{namespace.rstrip("/")}/{name}'
+    return name if name.startswith('/') else full_name(namespace, name)
 
 
 def open_topics(namespaces):
