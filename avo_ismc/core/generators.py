@@ -221,6 +221,71 @@ def antipodal(n: int, radius_m: float = 8.0, centre=(0.0, 0.0, 5.0), vehicle_rad
                      with_obstacles, obstacle_seed, params)
 
 
+def sphere_rings(radius_m: float = 100.0, spacing_m: float = 2.5, ring_step_rad: float = 0.1,
+                 centre=(0.0, 0.0, 0.0), vehicle_radius_m: float = 1.0, v_max_mps: float = 2.0,
+                 reciprocity: float = 0.5, params: MethodParams = None) -> Scenario:
+    """
+    RVO2-3D's ``examples/Sphere.cc``: vehicles on rings of a sphere, each to its antipode.
+
+    Ring j lies at the polar angle ``j ring_step_rad`` for every ``j ring_step_rad < pi``,
+    with radius ``rho_j = radius_m sin(j ring_step_rad)``. It holds Sphere.cc's number of
+    vehicles, ``ceil(rho_j / spacing_m)`` (812 with its 100 m and 2.5 m), spread evenly around
+    it: about ``2 pi spacing_m`` (15.7 m) apart, and never less than 5.9 m. Sphere.cc's own angle
+    step, ``2 pi spacing_m / rho_j``, leaves the last vehicle of a ring within 0.29 m of the first
+    (ring 24). The speed bound is Sphere.cc's 2 m/s (``v_max_mps``) and a vehicle has arrived
+    within two radii of its target, as there. Sphere.cc's agents have a radius of 1.5 m; the
+    default here is 1.0 m.
+    """
+    centre = np.asarray(centre, dtype=float)
+    starts = []
+    ring = 1                                  # ring 0, the pole, has a radius of 0: no vehicle
+    while ring * ring_step_rad < math.pi:
+        polar = ring * ring_step_rad
+        z, rho = radius_m * math.cos(polar), radius_m * math.sin(polar)
+        count = int(math.ceil(rho / spacing_m))
+        a = 2.0 * math.pi * np.arange(count) / count
+        starts.append(centre + np.stack([rho * np.cos(a), rho * np.sin(a),
+                                         np.full(count, z)], axis=1))
+        ring += 1
+    starts = np.concatenate(starts)
+    params = params or MethodParams()
+    params = replace(params, guidance=replace(params.guidance, v_max_mps=float(v_max_mps)),
+                     simulation=replace(params.simulation,
+                                        target_tolerance_m=2.0 * float(vehicle_radius_m)))
+    arguments = dict(radius_m=float(radius_m), spacing_m=float(spacing_m),
+                     ring_step_rad=float(ring_step_rad), v_max_mps=float(v_max_mps))
+    return _scenario(f'sphere-rings-{len(starts)}', 'sphere_rings', arguments, starts,
+                     2.0 * centre - starts, centre, vehicle_radius_m, reciprocity, False, 0,
+                     params)
+
+
+def circle(n: int = 10, radius_m: float = 10.0, centre=(0.0, 0.0, 5.0), vehicle_radius_m=0.5,
+           seed: int = None, jitter_m: float = 0.1, reciprocity: float = 0.5,
+           params: MethodParams = None) -> Scenario:
+    """
+    ``n`` vehicles evenly on a horizontal circle, each to its antipode (RMADER's scene).
+
+    With a ``seed``, each start moves by a random vector of length up to ``jitter_m``
+    (uniform in the ball, from ``numpy.random.default_rng(seed)``); the targets stay the
+    antipodes of the unmoved starts.
+    """
+    if n < 1:
+        raise ValueError(f'circle: n must be >= 1, got {n}')
+    centre = np.asarray(centre, dtype=float)
+    a = 2.0 * math.pi * np.arange(n) / n
+    ring = radius_m * np.stack([np.cos(a), np.sin(a), np.zeros(n)], axis=1)
+    starts = centre + ring
+    arguments = dict(n=int(n), radius_m=float(radius_m))
+    if seed is not None:
+        rng = np.random.default_rng(seed)
+        direction = rng.standard_normal((n, 3))
+        direction /= np.linalg.norm(direction, axis=1)[:, None]
+        starts = starts + jitter_m * np.cbrt(rng.random(n))[:, None] * direction
+        arguments = dict(arguments, seed=int(seed), jitter_m=float(jitter_m))
+    return _scenario(f'circle-{n}', 'circle', arguments, starts, centre - ring, centre,
+                     vehicle_radius_m, reciprocity, False, 0, params)
+
+
 def crossing(n_per_flow: int = 4, flows: int = 2, length_m: float = 16.0,
              spacing_m: float = 2.0, centre=(0.0, 0.0, 5.0), vehicle_radius_m=0.5,
              reciprocity: float = 0.5, with_obstacles: bool = False,
