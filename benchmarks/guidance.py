@@ -146,7 +146,7 @@ STAGES = {
                          'consider', 'test'),
     'projection': ('project', 'project_out', 'nearest_outside_two_halfspaces', 'refined_minimum',
                    'dot3'),
-    'sampling': ('uniform_ball', 'ball_points', '_refinement_draws', 'sample', 'refine',
+    'sampling': ('uniform_ball', 'ball_points', 'refinement_draws', 'sample', 'refine',
                  'clip_to_ball'),
     'fallback': ('evaluate', 'least_penetration'),
 }

@@ -73,6 +73,7 @@
     chord_step_s: 0.02
     seed: 0
     reciprocity: 0.5
+    max_peers: 10
     kernel: compiled
 /**/velocity_controller:
   ros__parameters:

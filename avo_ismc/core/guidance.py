@@ -27,8 +27,9 @@ from .avo.decision import Decision, Obstacles, preferred_velocity, Setting
 from .avo.hulls import ConeSet, norm3
 from .avo.search import (ball_draws, clip_to_ball, least_penetration, refined_minimum,
                          RefinedSearch, rescue_into, uniform_ball)
+from .neighbours import own_peers, selected
 from .params import GuidanceParams
-from .reciprocal import pair_constraints
+from .reciprocal import pair_constraints, Peers
 
 
 class AvoGuidance:
@@ -169,7 +170,9 @@ class AvoGuidance:
             The obstacles' positions (M, 3) [m] and velocities (M, 3) [m/s], at the decision
             time, and their radii (M,) [m] (or (1,), one for all).
         peers : Peers, optional
-            The other vehicles that run this guidance (:class:`~avo_ismc.core.reciprocal.Peers`).
+            The other vehicles that run this guidance (:class:`~avo_ismc.core.reciprocal.Peers`),
+            as this vehicle sees them; the decision takes those that ``max_peers`` selects
+            (:func:`~avo_ismc.core.neighbours.own_peers`).
 
         Returns
         -------
@@ -177,9 +180,36 @@ class AvoGuidance:
             The target velocity and how it was found; never raises for an empty admissible set.
 
         """
+        draws = self.refinement_draws()
+        k = self.params.max_peers
+        if peers is not None and 0 < k < len(peers):
+            peers = peers.subset(own_peers(r, peers.position, k))
+        return self.decide_drawn(r, v_ref0, target, obstacles, peers, draws)
+
+    def decide_drawn(self, r, v_ref0, target, obstacles, peers, draws) -> Decision:
+        """
+        Select vcheck by (12) with the rounds' draws taken and the peers selected.
+
+        :meth:`decide` after its first draws (:meth:`refinement_draws`) and its selection of
+        the peers.
+
+        Parameters
+        ----------
+        r, v_ref0, target, obstacles
+            As :meth:`decide` takes them.
+        peers : Peers or None
+            The peers to decide against, every one of them (selected already).
+        draws : tuple of numpy.ndarray or None
+            What :meth:`refinement_draws` drew for this decision.
+
+        Returns
+        -------
+        Decision
+            As :meth:`decide`'s.
+
+        """
         v_ref0 = np.asarray(v_ref0, dtype=float)
         obstacles = Obstacles.of(obstacles)
-        draws = self._refinement_draws()
         if peers is not None and len(peers):
             peers = (peers.position, self._peer_states(r, v_ref0, peers))
         else:
@@ -280,14 +310,118 @@ class AvoGuidance:
         return Decision(clip_to_ball(v, p.v_max_mps)[0], v_pref, False, clearance, n_tested,
                         len(keep))
 
-    def _refinement_draws(self):
+    def refinement_draws(self):
         """
-        Draw the samples of every refinement round: ``(normals (R, S, 3), roots (R, S))``.
+        Draw the samples of every refinement round, the first draws of a decision.
 
-        ``ball_points(normals[k], roots[k], ...)`` are round k's samples; None for the
-        ``uniform`` minimiser, which has no rounds.
+        Returns
+        -------
+        tuple of numpy.ndarray or None
+            ``(normals (R, S, 3), roots (R, S))``: ``ball_points(normals[k], roots[k], ...)``
+            are round k's samples; None for the ``uniform`` minimiser, which has no rounds.
+
         """
         p = self.params
         if p.minimizer != 'refined':
             return None
         return ball_draws(self.rng, (p.refine_rounds, p.refine_samples))
+
+
+def decide_fleet(guidances, r, v_ref0, target, obstacles):
+    """
+    Select every vehicle's vcheck by (12) at one step, each against its selected peers.
+
+    What each vehicle's :meth:`AvoGuidance.decide` gives with the others as its
+    :class:`~avo_ismc.core.reciprocal.Peers` (positions ``r``, references ``v_ref0``, radii),
+    decision for decision and draw for draw: each draws its rounds from its own sampler, takes
+    the peers of :func:`~avo_ismc.core.neighbours.selected`, and its warm start moves on. Where
+    every guidance decides with the compiled kernel and the refined minimiser, at a reciprocity
+    below 1 and with the same parameters, the fleet goes through one kernel call
+    (:func:`~avo_ismc.core.avo.kernel.fleet_start`, over numba's threads for
+    :data:`PARALLEL_FROM` vehicles or more) and the peers are selected over a grid
+    (:func:`~avo_ismc.core.avo.kernel.nearest_peers`); a vehicle that the call leaves
+    undecided (no admissible geometric candidate, a peer in contact) and every vehicle of any
+    other fleet decide through their own guidance.
+
+    Parameters
+    ----------
+    guidances : sequence of AvoGuidance
+        One per vehicle, in the fleet's order.
+    r, v_ref0, target : array_like, (V, 3)
+        Positions [m], references (vbar, or the measured velocity for the baseline) [m/s] and
+        targets [m].
+    obstacles : Obstacles
+        The obstacles at the decision time, which every vehicle avoids.
+
+    Returns
+    -------
+    list of Decision
+        One per vehicle.
+
+    """
+    n = len(guidances)
+    r, v_ref0, target = (np.ascontiguousarray(x, dtype=float).reshape(n, 3)
+                         for x in (r, v_ref0, target))
+    obstacles = Obstacles.of(obstacles)
+    radius = np.array([g.vehicle_radius_m for g in guidances])
+    draws = [g.refinement_draws() for g in guidances]
+    p = guidances[0].params
+    fast = (all(g.kernel == 'compiled' and (g.params is p or g.params == p) and not g.rescue_empty
+                for g in guidances)
+            and p.minimizer == 'refined' and p.reciprocity < 1.0)
+    k = p.max_peers if 0 < p.max_peers < n - 1 else 0
+    if fast:
+        kernel = compiled.kernel
+        if k:
+            indptr, indices = kernel.mutual_peers(kernel.nearest_peers(r, k))
+        else:
+            every = np.arange(n)
+            indices = np.concatenate([every[every != i] for i in range(n)])
+            indptr = (n - 1) * np.arange(n + 1)
+        status, best, v_pref, n_tested, n_kept = _fleet_call(guidances, r, v_ref0, target,
+                                                             obstacles, radius, draws,
+                                                             indptr, indices)
+        rows = [indices[indptr[i]:indptr[i + 1]] for i in range(n)]
+    else:
+        taken = selected(r, k)
+        rows = [np.flatnonzero(taken[i]) for i in range(n)]
+    out = []
+    for i, g in enumerate(guidances):
+        if fast and status[i] == compiled.kernel.DECIDED:
+            dec = Decision(best[i], v_pref[i], True, math.inf, int(n_tested[i]), int(n_kept[i]))
+            g.warm_start(dec.v_check)
+        else:
+            j = rows[i]
+            peers = Peers(r[j], v_ref0[j], radius[j]) if len(j) else None
+            dec = g.decide_drawn(r[i], v_ref0[i], target[i], obstacles, peers, draws[i])
+        out.append(dec)
+    return out
+
+
+#: the fleets that :func:`decide_fleet` spreads over numba's threads (smaller ones: one thread)
+PARALLEL_FROM = 16
+
+
+def _fleet_call(guidances, r, v_ref0, target, obstacles, radius, draws, indptr, indices):
+    """Run :func:`~avo_ismc.core.avo.kernel.fleet_start` for :func:`decide_fleet`."""
+    g0 = guidances[0]
+    p, t = g0.params, g0.avo_test
+    plain = compiled.plain
+    previous = np.zeros((len(guidances), 3))
+    has_previous = np.zeros(len(guidances), dtype=bool)
+    for i, g in enumerate(guidances):
+        if g.previous is not None:
+            previous[i] = g.previous
+            has_previous[i] = True
+    obs_pos = plain(obstacles.position).reshape(-1, 3)
+    obs_radius = plain(obstacles.radius).reshape(-1)
+    if len(obs_radius) not in (1, len(obs_pos)):
+        raise ValueError(f'{len(obs_radius)} obstacle radii for {len(obs_pos)} obstacles')
+    normals = np.stack([d[0] for d in draws])
+    roots = np.stack([d[1] for d in draws])
+    kernel = compiled.kernel
+    call = kernel.fleet_start if len(guidances) >= PARALLEL_FROM else kernel.fleet_start_serial
+    return call(r, v_ref0, target, radius, obs_pos, plain(obstacles.velocity).reshape(-1, 3),
+                obs_radius, p.safety_margin_m, p.v_max_mps, p.slowdown_radius_m, p.reciprocity,
+                t.tau_s, t.c_max, g0.segment_table(), previous, has_previous, normals, roots,
+                indptr, indices)

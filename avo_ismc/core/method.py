@@ -18,8 +18,8 @@ from typing import Optional
 
 import numpy as np
 
-from .dynamics import (command_after, E3, IntegralSlidingModeController, ProportionalController,
-                       VelocityFilter)
+from .dynamics import (command_after, E3, filter_derivative, IntegralSlidingModeController,
+                       ProportionalController, VelocityFilter)
 from .guidance import AvoGuidance, Decision
 from .params import ControllerParams, GuidanceParams, VehicleParams
 
@@ -201,6 +201,15 @@ class Commander:
         dec = self.avo.decide(r, self.reference_velocity(v), target, obstacles, peers)
         return self._send(dec.v_check, dt, dec)
 
+    def send(self, decision: Decision, dt) -> Command:
+        """
+        Send a decision taken for this vehicle elsewhere, then advance the filter by dt.
+
+        What :meth:`command` does after its decision, for one that
+        :func:`~avo_ismc.core.guidance.decide_fleet` took with the fleet's others.
+        """
+        return self._send(decision.v_check, dt, decision)
+
     def safe_stop(self, v, dt) -> Command:
         """Command vcheck = 0 (through the filter for ismc) without a decision."""
         if self.filter is None:
@@ -208,17 +217,54 @@ class Commander:
         return self._send(np.zeros(3), dt, None)
 
     def _send(self, v_check, dt, dec) -> Command:
-        if self.method.filtered:
-            v_bar, v_bar_dot = self.filter.output(v_check)
-            self.filter.advance(dt)
-        else:
-            v_bar, v_bar_dot = np.array(v_check, dtype=float), np.zeros(3)
-        if not (np.isfinite(v_bar).all() and np.isfinite(v_bar_dot).all()
-                and np.isfinite(v_check).all()):
-            # never send a non-finite command: stop, and restart the filter from rest
-            self.start(np.zeros(3))
-            return Command(np.zeros(3), np.zeros(3), np.zeros(3), dec, finite=False)
-        return Command(np.asarray(v_check, dtype=float), v_bar, v_bar_dot, dec)
+        v_bar, v_bar_dot, v_check, finite = send_all([self], np.reshape(v_check, (1, 3)), dt)
+        return Command(v_check[0], v_bar[0], v_bar_dot[0], dec, finite=bool(finite[0]))
+
+
+def send_all(commanders, v_check, dt):
+    """
+    Send each commander its target velocity, then advance its filter by dt: a fleet's step.
+
+    What :meth:`Commander.command` does after its decision, over the vehicle axis: the filter
+    (8) of every ``ismc`` commander, the command itself for the baseline, and the guard (a row
+    that is not finite sends zero velocity and restarts that filter from rest). One vehicle is
+    a fleet of one: :meth:`Commander.send` calls this with one row.
+
+    Parameters
+    ----------
+    commanders : sequence of Commander
+        Of one method and one filter constant, started.
+    v_check : array_like, (V, 3)
+        Each one's target velocity [m/s].
+    dt : float
+        The step [s].
+
+    Returns
+    -------
+    v_bar, v_bar_dot, v_check : numpy.ndarray, (V, 3)
+        What each one sends: the command, its derivative and the target velocity.
+    finite : numpy.ndarray of bool, (V,)
+        False where the computed command was not finite (zero was sent).
+
+    """
+    v_check = np.array(v_check, dtype=float).reshape(-1, 3)
+    method = commanders[0].method
+    if method.filtered:
+        delta = commanders[0].filter.delta_s
+        v_bar = np.array([c.filter.v_bar for c in commanders], dtype=float).reshape(-1, 3)
+        v_bar_dot = filter_derivative(v_check, v_bar, delta)
+        advanced = v_bar + dt * v_bar_dot
+        for c, now, rate in zip(commanders, advanced, v_bar_dot):
+            c.filter.v_bar, c.filter.v_bar_dot = now, rate.copy()
+    else:
+        v_bar, v_bar_dot = v_check.copy(), np.zeros_like(v_check)
+    finite = (np.isfinite(v_bar).all(axis=1) & np.isfinite(v_bar_dot).all(axis=1)
+              & np.isfinite(v_check).all(axis=1))
+    for i in np.flatnonzero(~finite):
+        # never send a non-finite command: stop, and restart the filter from rest
+        commanders[i].start(np.zeros(3))
+        v_bar[i] = v_bar_dot[i] = v_check[i] = 0.0
+    return v_bar, v_bar_dot, v_check, finite
 
 
 @dataclass(frozen=True)
@@ -267,19 +313,40 @@ class Controller:
         """
         if command_age_s > 0.0 and self.method.filtered:
             v_bar, v_bar_dot = command_after(v_bar, v_bar_dot, self.delta_s, command_age_s)
-        return self._bounded(self.law.force(v, v_bar, v_bar_dot))
+        u, saturated, finite = self.bounded(np.reshape(self.law.force(v, v_bar, v_bar_dot),
+                                                       (1, 3)))
+        return Force(u[0], bool(saturated[0]), bool(finite[0]))
+
+    def forces(self, v, v_bar, v_bar_dot):
+        """
+        Return the law's force for every vehicle of a fleet that this controller's law flies.
+
+        :meth:`force` over the vehicle axis, for commands of now (a fleet's step in process):
+        ``v``, ``v_bar``, ``v_bar_dot`` (V, 3). Returns ``(u, saturated, finite)``, (V, 3),
+        (V,), (V,), as :class:`Force`'s fields.
+        """
+        return self.bounded(self.law.force(np.asarray(v, dtype=float).reshape(-1, 3),
+                                           np.asarray(v_bar, dtype=float).reshape(-1, 3),
+                                           np.asarray(v_bar_dot, dtype=float).reshape(-1, 3)))
 
     def hover(self) -> Force:
         """Return the hover thrust m g e3 alone (no feedback)."""
-        return self._bounded(self.hover_n.copy())
+        u, saturated, finite = self.bounded(self.hover_n.reshape(1, 3).copy())
+        return Force(u[0], bool(saturated[0]), bool(finite[0]))
 
-    def _bounded(self, u) -> Force:
-        saturated = False
+    def bounded(self, u):
+        """
+        Bound each row of ``u`` (V, 3) per axis, and guard it: ``(u, saturated, finite)``.
+
+        A row that is not finite becomes the hover thrust (``finite`` False there).
+        """
+        u = np.array(u, dtype=float).reshape(-1, 3)
+        saturated = np.zeros(len(u), dtype=bool)
         bounded = self.force_limit_n > 0.0
         if bounded.any():
             clipped = np.where(bounded, np.clip(u, -self.force_limit_n, self.force_limit_n), u)
-            saturated = bool(np.any(clipped != u))
+            saturated = np.any(clipped != u, axis=1)
             u = clipped
-        if not np.all(np.isfinite(u)):
-            return Force(self.hover_n.copy(), saturated, finite=False)
-        return Force(u, saturated)
+        finite = np.isfinite(u).all(axis=1)
+        u[~finite] = self.hover_n
+        return u, saturated, finite

@@ -214,6 +214,9 @@ class GuidanceParams:
         as in reciprocal velocity obstacles, gives the pairwise guarantee when the peer takes
         the other half); 1.0 treats peers as moving obstacles. See
         :mod:`avo_ismc.core.reciprocal`. Obstacles are never reciprocal.
+    max_peers: the peers a decision takes: its k nearest and every peer that counts it among
+        its own k nearest (:mod:`avo_ismc.core.neighbours`; RVO2-3D's ``maxNeighbors``); 0
+        takes every peer.
     kernel: ``'compiled'`` (:mod:`avo_ismc.core.avo.kernel`, numba) or ``'numpy'`` (the readable
         reference in :mod:`avo_ismc.core.guidance`). Both give the same decisions to rounding;
         ``'compiled'`` falls back to numpy, and says why, where numba cannot load.
@@ -238,6 +241,8 @@ class GuidanceParams:
     reciprocity: float = parameter(0.5, 'share of the avoidance of a peer vehicle taken by '
                                    'this one; 1.0: peers are moving obstacles', positive=True,
                                    high=1.0)
+    max_peers: int = parameter(10, 'peers per decision: the k nearest, and those that count '
+                               'this vehicle among theirs (0: every peer)', low=0, high=100_000)
     kernel: str = parameter('compiled', 'decision kernel: compiled (numba; numpy if it cannot '
                             'load) or numpy (the reference)', choices=KERNELS)
 

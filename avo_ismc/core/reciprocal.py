@@ -109,6 +109,10 @@ class Peers:
     def __len__(self):
         return len(self.radius)
 
+    def subset(self, keep) -> 'Peers':
+        """Return the peers where ``keep`` (a boolean mask or rows) selects them."""
+        return Peers(self.position[keep], self.reference_velocity[keep], self.radius[keep])
+
     @classmethod
     def none(cls) -> 'Peers':
         """No peers."""

@@ -39,8 +39,8 @@ import numpy as np
 
 from .avo.decision import Obstacles
 from .dynamics import Disturbance, PlantState, plant_step
-from .method import get_method
-from .reciprocal import Peers
+from .guidance import decide_fleet
+from .method import get_method, send_all
 from .scenario import Scenario
 from .timebase import dt_to_ns, ns_to_s
 
@@ -62,7 +62,8 @@ class RunResult:
     ``obstacle_position`` and ``obstacle_velocity`` (K+1, M, 3) in the order of
     ``obstacle_ids``; ``radius`` (V,), ``target`` (V, 3) and ``methods`` per vehicle;
     ``reached``: every vehicle within the tolerance at one instant; ``decision_s`` (K+1, V):
-    the wall time of each decision in process (None from a bag); ``recording``: what a bag
+    in process, the wall time of the step's decisions (one call for the fleet) shared out
+    among its vehicles (None from a bag); ``recording``: what a bag
     adds (None in process); ``clearance``: the obstacles reduced to each vehicle's nearest at
     each instant (:class:`~avo_ismc.core.metrics.ObstacleClearance`), for a run read back from
     a bag too long to hold its obstacles (then ``obstacle_position`` and ``obstacle_velocity``
@@ -146,6 +147,10 @@ class ClosedLoop:
             self.commanders.append(commander)
             self.controllers.append(m.controller(p.vehicle, p.controller, p.disturbance.d_max_n,
                                                  p.guidance.delta_s))
+        #: the vehicles of each method, which step together: (method, rows)
+        names = [m.name for m in self.methods]
+        self.groups = [(name, np.flatnonzero(np.array(names) == name))
+                       for name in dict.fromkeys(names)]
 
     def __len__(self):
         return len(self.vehicles)
@@ -153,11 +158,6 @@ class ClosedLoop:
     def references(self, v):
         """(V, 3): what each vehicle's peers take as its reference velocity at this step."""
         return np.array([c.reference_velocity(vi) for c, vi in zip(self.commanders, v)])
-
-    def peers_of(self, i, r, reference) -> Peers:
-        """Vehicle ``i``'s view of the others."""
-        others = np.arange(len(self)) != i
-        return Peers(r[others], reference[others], self.radius[others])
 
     def step(self, k: int) -> dict:
         """Advance every vehicle from t_k to t_{k+1}; return the per-step record."""
@@ -169,17 +169,19 @@ class ClosedLoop:
         n = len(self)
         out = {key: np.zeros((n, 3)) for key in STEP_SERIES}
         out['admissible'] = np.zeros(n)
-        out['decision_s'] = np.zeros(n)
-        for i, (commander, controller) in enumerate(zip(self.commanders, self.controllers)):
-            # one decision per vehicle, as each vehicle's own guidance node takes it
-            start = time.perf_counter()
-            cmd = commander.command(r[i], v[i], self.target[i], obstacles, self.dt,
-                                    self.peers_of(i, r, reference))
-            out['decision_s'][i] = time.perf_counter() - start
-            out['v_bar'][i], out['v_bar_dot'][i] = cmd.v_bar, cmd.v_bar_dot
-            out['v_check'][i], out['v_pref'][i] = cmd.v_check, cmd.decision.v_pref
-            out['admissible'][i] = cmd.decision.admissible
-            out['u'][i] = controller.force(v[i], cmd.v_bar, cmd.v_bar_dot).u
+        # every vehicle's decision as its own guidance node takes it, the fleet in one call
+        start = time.perf_counter()
+        decisions = decide_fleet([c.avo for c in self.commanders], r, reference, self.target,
+                                 obstacles)
+        out['decision_s'] = np.full(n, (time.perf_counter() - start) / n)
+        v_check = np.array([d.v_check for d in decisions]).reshape(n, 3)
+        for _, rows in self.groups:
+            # the filter and the law over the vehicle axis, for the vehicles of one method
+            sent = send_all([self.commanders[i] for i in rows], v_check[rows], self.dt)
+            out['v_bar'][rows], out['v_bar_dot'][rows], out['v_check'][rows] = sent[:3]
+            out['u'][rows] = self.controllers[rows[0]].forces(v[rows], sent[0], sent[1])[0]
+        out['v_pref'][:] = [d.v_pref for d in decisions]
+        out['admissible'][:] = [d.admissible for d in decisions]
         out['d'][:] = self.disturbance(t)
         state = plant_step(self.state, out['u'], out['d'], self.dt, self.scenario.params.vehicle)
         self.state = PlantState(ns_to_s((k + 1) * self.dt_ns), state.r, state.v)

@@ -87,7 +87,7 @@ def decide(setting, r, v_ref0, target, obstacles, peers, draws):
         ``(position, (r_ab, v_b, rho, bound or None))``: the peers' positions and their states
         relative to the vehicle (``AvoGuidance._peer_states``).
     draws : tuple of numpy.ndarray or None
-        The rounds' samples (``AvoGuidance._refinement_draws``); None for the ``uniform``
+        The rounds' samples (``AvoGuidance.refinement_draws``); None for the ``uniform``
         minimiser.
 
     Returns

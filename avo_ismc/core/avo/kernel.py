@@ -16,7 +16,7 @@ What stays in Python (:mod:`avo_ismc.core.avo.compiled`):
 
 * the random draws: the kernels take the draws of ``numpy.random.Generator``
   (``standard_normal``, and ``random`` to the power 1/3: every refinement round's at the start
-  of a decision, ``AvoGuidance._refinement_draws``, and the uniform samples of V only when
+  of a decision, ``AvoGuidance.refinement_draws``, and the uniform samples of V only when
   the geometric candidates find nothing), so that both kernels consume one seeded stream
   identically (passing the Generator itself into numba costs 17-29 microseconds a call);
 * a segment within reach of ``s < _H_MIN_S`` (every velocity inside) and the least-penetration
@@ -72,16 +72,23 @@ N_COLUMNS = 22
 NO_ROWS = np.zeros((0, N_COLUMNS))
 
 
-#: (name, inline) of every function that load() compiles, in the order of definition
+#: (name, inline, parallel) of every function that load() compiles, in the order of definition
 _COMPILED = []
 _LOADED = {}
+#: the loop over vehicles: ``range`` in plain Python, ``numba.prange`` once compiled (load())
+prange = range
 
 
-def _jit(function=None, inline=False):
-    """Mark ``function`` for :func:`load` to compile (``inline``: into its callers)."""
+def _jit(function=None, inline=False, parallel=False):
+    """
+    Mark ``function`` for :func:`load` to compile (``inline``: into its callers).
+
+    ``parallel``: its ``prange`` loop runs on numba's threads; load() compiles a serial twin as
+    well, ``<name>_serial``, for a process that must not start them (a node deciding alone).
+    """
     if function is None:
-        return lambda f: _jit(f, inline)
-    _COMPILED.append((function.__name__, inline))
+        return lambda f: _jit(f, inline, parallel)
+    _COMPILED.append((function.__name__, inline, parallel))
     return function
 
 
@@ -104,13 +111,18 @@ def _load():
     except Exception as error:  # exercised with numba switched off (test_kernel)
         return f'numba could not be imported ({type(error).__name__}: {error})'
     names = globals()
-    for name, inline in _COMPILED:
+    names['prange'] = numba.prange
+    for name, inline, parallel in _COMPILED:
         # error_model='numpy': a division by zero gives inf or nan, as in numpy, not an
         # exception; inline: the small helpers are inlined into their callers (numba calls
         # them as separate functions otherwise, which made the membership loop 5x slower
         # than the same C++)
-        names[name] = numba.njit(cache=True, nogil=True, error_model='numpy',
-                                 inline='always' if inline else 'never')(names[name])
+        options = dict(cache=True, nogil=True, error_model='numpy',
+                       inline='always' if inline else 'never')
+        function = names[name]
+        names[name] = numba.njit(parallel=parallel, **options)(function)
+        if parallel:
+            names[name + '_serial'] = numba.njit(**options)(function)
     return _probe()
 
 
@@ -752,6 +764,233 @@ def nearest_admissible(cones, cands, v_pref):
     return -1
 
 
+@_jit(inline=True)
+def _before(d2, x, y, z, j, e2, ex, ey, ez, e):
+    """Whether row j (squared distance, position) comes before row e: neighbours' order."""
+    if d2 != e2:
+        return d2 < e2
+    if x != ex:
+        return x < ex
+    if y != ey:
+        return y < ey
+    if z != ez:
+        return z < ez
+    return j < e
+
+
+@_jit
+def nearest_peers(pos, k):
+    """
+    Return every row's k nearest other rows, -1 padded: ``neighbours.nearest`` over a grid.
+
+    The rows are binned into a uniform grid of about one row per cell; each row's search visits
+    the cells in rings of growing Chebyshev radius s about its own, and stops once it holds k
+    rows nearer than ``s * cell`` (every row of a farther ring is at least that far), or the
+    rings leave the grid. The order is :mod:`avo_ismc.core.neighbours`' (distance, position,
+    row), so the result is the reference's, row for row.
+    """
+    n = pos.shape[0]
+    out = np.full((n, k), -1, np.int64)
+    if n < 2 or k < 1:
+        return out
+    lo = np.empty(3)
+    hi = np.empty(3)
+    for d in range(3):
+        lo[d] = pos[0, d]
+        hi[d] = pos[0, d]
+    for i in range(n):
+        for d in range(3):
+            lo[d] = min(lo[d], pos[i, d])
+            hi[d] = max(hi[d], pos[i, d])
+    extent = max(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2])
+    per_axis = max(1, int(math.ceil(n ** (1.0 / 3.0))))
+    cell = extent / per_axis if extent > 0.0 else 1.0
+    dims = np.empty(3, np.int64)
+    for d in range(3):
+        dims[d] = min(per_axis, int((hi[d] - lo[d]) / cell)) + 1
+    n_cells = dims[0] * dims[1] * dims[2]
+    of = np.empty((n, 3), np.int64)
+    cell_of = np.empty(n, np.int64)
+    count = np.zeros(n_cells + 1, np.int64)
+    for i in range(n):
+        for d in range(3):
+            of[i, d] = min(dims[d] - 1, int((pos[i, d] - lo[d]) / cell))
+        c = (of[i, 0] * dims[1] + of[i, 1]) * dims[2] + of[i, 2]
+        cell_of[i] = c
+        count[c + 1] += 1
+    for c in range(n_cells):
+        count[c + 1] += count[c]
+    items = np.empty(n, np.int64)
+    fill = count[:-1].copy()
+    for i in range(n):
+        items[fill[cell_of[i]]] = i
+        fill[cell_of[i]] += 1
+    max_ring = max(dims[0], dims[1], dims[2])
+    for i in prange(n):
+        best = np.full(k, -1, np.int64)
+        best_d2 = np.full(k, np.inf)
+        held = 0
+        x, y, z = pos[i, 0], pos[i, 1], pos[i, 2]
+        for s in range(max_ring + 1):
+            for a in range(of[i, 0] - s, of[i, 0] + s + 1):
+                if a < 0 or a >= dims[0]:
+                    continue
+                for b in range(of[i, 1] - s, of[i, 1] + s + 1):
+                    if b < 0 or b >= dims[1]:
+                        continue
+                    for c in range(of[i, 2] - s, of[i, 2] + s + 1):
+                        if c < 0 or c >= dims[2]:
+                            continue
+                        if max(abs(a - of[i, 0]), abs(b - of[i, 1]), abs(c - of[i, 2])) != s:
+                            continue                    # an inner ring's cell: seen
+                        cc = (a * dims[1] + b) * dims[2] + c
+                        for q in range(count[cc], count[cc + 1]):
+                            j = items[q]
+                            if j == i:
+                                continue
+                            dx, dy, dz = pos[j, 0] - x, pos[j, 1] - y, pos[j, 2] - z
+                            d2 = dx * dx + dy * dy + dz * dz
+                            if held == k:
+                                e = best[k - 1]
+                                if not _before(d2, pos[j, 0], pos[j, 1], pos[j, 2], j,
+                                               best_d2[k - 1], pos[e, 0], pos[e, 1], pos[e, 2],
+                                               e):
+                                    continue
+                                slot = k - 1
+                            else:
+                                slot = held
+                                held += 1
+                            # insertion into the sorted rows
+                            while slot > 0:
+                                e = best[slot - 1]
+                                if not _before(d2, pos[j, 0], pos[j, 1], pos[j, 2], j,
+                                               best_d2[slot - 1], pos[e, 0], pos[e, 1],
+                                               pos[e, 2], e):
+                                    break
+                                best[slot] = e
+                                best_d2[slot] = best_d2[slot - 1]
+                                slot -= 1
+                            best[slot] = j
+                            best_d2[slot] = d2
+            # every row of ring s + 1 or beyond is at least s * cell away (less a rounding)
+            bound = s * cell * (1.0 - 1e-9)
+            if held == k and best_d2[k - 1] < bound * bound:
+                break
+        for q in range(k):
+            out[i, q] = best[q]
+    return out
+
+
+@_jit
+def mutual_peers(near):
+    """
+    Return ``neighbours.mutual`` of ``near`` (V, k) as sparse rows ``(indptr, indices)``.
+
+    Row i's peers are ``indices[indptr[i]:indptr[i + 1]]``, ascending: every j with j in
+    ``near[i]`` or i in ``near[j]``.
+    """
+    n, k = near.shape
+    degree = np.zeros(n, np.int64)
+    for i in range(n):
+        for q in range(k):
+            j = near[i, q]
+            if j >= 0:
+                degree[i] += 1
+                degree[j] += 1
+    start_of = np.zeros(n + 1, np.int64)
+    for i in range(n):
+        start_of[i + 1] = start_of[i] + degree[i]
+    both = np.empty(start_of[n], np.int64)
+    fill = start_of[:-1].copy()
+    for i in range(n):
+        for q in range(k):
+            j = near[i, q]
+            if j >= 0:
+                both[fill[i]] = j
+                fill[i] += 1
+                both[fill[j]] = i
+                fill[j] += 1
+    indptr = np.zeros(n + 1, np.int64)
+    indices = np.empty(start_of[n], np.int64)
+    m = 0
+    for i in range(n):
+        row = np.sort(both[start_of[i]:start_of[i + 1]])
+        for q in range(row.shape[0]):
+            if q == 0 or row[q] != row[q - 1]:
+                indices[m] = row[q]
+                m += 1
+        indptr[i + 1] = m
+    return indptr, indices[:m]
+
+
+@_jit(parallel=True)
+def fleet_start(r, v_ref, target, radius, obs_pos, obs_vel, obs_radius, margin, v_max,
+                slowdown, alpha, tau, c_max, table, previous, has_previous, normals, roots,
+                indptr, indices):
+    """
+    Run :func:`start` for every vehicle of a fleet, with its peers' half-spaces, in one call.
+
+    What ``compiled.decide`` does for each vehicle up to its first result, as that vehicle's
+    guidance would do it alone (``AvoGuidance._peer_states``, :func:`peer_rows`,
+    :func:`start`, :func:`prune` of the peers): the refined minimiser, reciprocity below 1.
+    Vehicle i takes the peers ``indices[indptr[i]:indptr[i + 1]]`` (ascending, as its own
+    guidance lists them), its row of ``r``, ``v_ref`` (the references, which its peers see as
+    well), ``target``, ``radius``, ``previous`` (``has_previous``), and its rounds' draws
+    ``normals[i]`` (R, S, 3), ``roots[i]`` (R, S).
+
+    Returns ``(status, best, v_pref, n_tested, n_kept)``, (V,), (V, 3), (V, 3), (V,), (V,):
+    :func:`start`'s status (:data:`EVERY_INSIDE` also when a peer excludes every velocity),
+    decision, v^p and candidates tested, and the obstacles and peers left by pruning. A vehicle
+    whose status is not :data:`DECIDED` is for its own guidance to finish.
+    """
+    n = r.shape[0]
+    status = np.empty(n, np.int64)
+    best = np.zeros((n, 3))
+    v_pref = np.zeros((n, 3))
+    n_tested = np.zeros(n, np.int64)
+    n_kept = np.zeros(n, np.int64)
+    for i in prange(n):
+        lo, hi = indptr[i], indptr[i + 1]
+        p = hi - lo
+        pr = np.empty((p, 3))
+        pv = np.empty((p, 3))
+        u = np.empty((p, 3))
+        prho = np.empty(p)
+        bound = np.empty(p)
+        speed = _norm3(v_ref[i, 0], v_ref[i, 1], v_ref[i, 2])
+        for q in range(p):
+            j = indices[lo + q]
+            for d in range(3):
+                pr[q, d] = r[i, d] - r[j, d]
+                pv[q, d] = v_ref[j, d]
+                u[q, d] = v_ref[i, d] - v_ref[j, d]
+            prho[q] = radius[i] + radius[j] + 2.0 * margin
+            bound[q] = 2.0 * v_max + (speed + _norm3(pv[q, 0], pv[q, 1], pv[q, 2]))
+        extra = np.zeros((0, N_COLUMNS))
+        if p:
+            everything, extra = peer_rows(pr, u, prho, bound, v_ref[i], alpha, v_max, tau,
+                                          c_max, table)
+            if everything:
+                status[i] = EVERY_INSIDE
+                continue
+        s = start(r[i], target[i], v_max, slowdown, v_ref[i], obs_pos, obs_vel, obs_radius,
+                  radius[i], margin, previous[i], has_previous[i], tau, c_max, table, extra,
+                  True, normals[i], roots[i])
+        status[i] = s[0]
+        for d in range(3):
+            best[i, d] = s[1][d]
+            v_pref[i, d] = s[2][d]
+        n_tested[i] = s[5]
+        n_kept[i] = s[7].shape[0]
+        if p:
+            n_kept[i] += prune(pr, pv, prho, speed, v_max, tau, c_max).shape[0]
+    return status, best, v_pref, n_tested, n_kept
+
+
+#: :func:`fleet_start` on one thread (load() compiles it without ``parallel``)
+fleet_start_serial = fleet_start
+
+
 def _probe():
     """Compile (or load from the cache) every kernel on a small problem; return why not."""
     try:
@@ -771,6 +1010,13 @@ def _probe():
         peer_rows(np.array([[3.0, 0.0, 0.0]]), np.array([[-1.0, 0.0, 0.0]]), np.ones(1),
                   np.full(1, 4.0), np.zeros(3), 0.5, 1.5, 15.0, 1e-4, table)
         prune(np.array([[3.0, 0.0, 0.0]]), np.zeros((1, 3)), np.ones(1), 0.0, 1.5, 15.0, 1e-4)
+        positions = np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 0.0], [0.0, 4.0, 0.0]])
+        indptr, indices = mutual_peers(nearest_peers(positions, 1))
+        for fleet in (fleet_start_serial, fleet_start):
+            fleet(positions, np.zeros((3, 3)), np.full((3, 3), 9.0), np.full(3, 0.3),
+                  np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), 0.0, 1.5, 2.0, 0.5, 15.0,
+                  1e-4, table, np.zeros((3, 3)), np.zeros(3, np.bool_), np.zeros((3, 1, 2, 3)),
+                  np.full((3, 1, 2), 0.5), indptr, indices)
     except Exception as error:  # compiling failed: say why, the numpy path stays
         return f'numba could not compile the kernel ({type(error).__name__}: {error})'
     return None

@@ -262,7 +262,7 @@ class RefinedSearch:
         Parameters
         ----------
         normals : numpy.ndarray, (R, S, 3)
-            Standard normal draws of the R rounds (``AvoGuidance._refinement_draws``).
+            Standard normal draws of the R rounds (``AvoGuidance.refinement_draws``).
         roots : numpy.ndarray, (R, S)
             Cube roots of uniform draws of the R rounds: round k's samples are
             ``ball_points(normals[k], roots[k], ...)``.
