@@ -150,9 +150,14 @@ def decide(setting, r, v_ref0, target, obstacles, peers, draws):
             every = np.arange(len(obstacles))
             split = (len(kept), lambda v: kernel.inside_any(obstacles, every, v))
         v, clearance = least_penetration(t, cands, v_pref, v_ref0, relative, split,
-                                         min(p.delta_s, p.tau_s), setting.prune_fallback)
+                                         min(p.delta_s, p.tau_s), setting.prune_fallback,
+                                         compiled_clearance)
         return Decision(clip_to_ball(v, p.v_max_mps)[0], v_pref, False, clearance, n_tested,
                         n_kept)
+
+    def compiled_clearance(c, r_ab, v_b, v_ref, rho, clearance_from_s):
+        return kernel.clearances(plain(c), plain(r_ab), plain(v_b), plain(v_ref), plain(rho),
+                                 table, t.c_max, clearance_from_s)
 
     if s.status == kernel.NOT_SEARCHED:
         # the uniform minimiser

@@ -764,6 +764,70 @@ def nearest_admissible(cones, cands, v_pref):
     return -1
 
 
+@_jit
+def clearances(cands, r_ab, v_b, v_ref0, rho, table, c_max, clearance_from_s):
+    """
+    Return each candidate's predicted clearance: ``ConservativeAvoTest.evaluate``'s, compiled.
+
+    ``cands`` (N, 3), ``r_ab``, ``v_b`` (M, 3), ``v_ref0`` (3,), ``rho`` (M,): a lower bound on
+    the minimum of distance - rho over ``[clearance_from_s, tau]`` for each candidate, the
+    minimum over the segments that any candidate may reach (``earliest_contact`` with the
+    candidates' largest |v| and |v - vbar0|) of ``sqrt(dist2) - rho - c |v - vbar0|``; inf
+    where none is. The same terms in the same order as the numpy test, but the dot products
+    summed in order where numpy multiplies matrices: the last bits may differ.
+    """
+    t0, t1, g0, g1, cc, h0, h1 = table
+    n = cands.shape[0]
+    out = np.full(n, np.inf)
+    if n == 0 or r_ab.shape[0] == 0:
+        return out
+    vv = np.empty(n)
+    dv = np.empty(n)
+    speed_max = 0.0
+    dv_max = 0.0
+    for i in range(n):
+        vx, vy, vz = cands[i, 0], cands[i, 1], cands[i, 2]
+        vv[i] = vx * vx + vy * vy + vz * vz
+        dv[i] = _norm3(vx - v_ref0[0], vy - v_ref0[1], vz - v_ref0[2])
+        speed_max = max(speed_max, vv[i])
+        dv_max = max(dv_max, dv[i])
+    speed_max = math.sqrt(speed_max)
+    for m in range(r_ab.shape[0]):
+        rx, ry, rz = r_ab[m, 0], r_ab[m, 1], r_ab[m, 2]
+        bx, by, bz = v_b[m, 0], v_b[m, 1], v_b[m, 2]
+        gap0 = _norm3(rx, ry, rz) - rho[m] - c_max * dv_max
+        rate = speed_max + _norm3(bx, by, bz) + dv_max
+        s_min = max(gap0, 0.0) / max(rate, 1e-12)
+        for j in range(t0.shape[0]):
+            if t1[j] < s_min or t1[j] < clearance_from_s:
+                continue
+            a0x = rx - t0[j] * bx - g0[j] * v_ref0[0]
+            a0y = ry - t0[j] * by - g0[j] * v_ref0[1]
+            a0z = rz - t0[j] * bz - g0[j] * v_ref0[2]
+            a1x = rx - t1[j] * bx - g1[j] * v_ref0[0]
+            a1y = ry - t1[j] * by - g1[j] * v_ref0[1]
+            a1z = rz - t1[j] * bz - g1[j] * v_ref0[2]
+            aa0 = a0x * a0x + a0y * a0y + a0z * a0z
+            aa1 = a1x * a1x + a1y * a1y + a1z * a1z
+            a01 = a0x * a1x + a0y * a1y + a0z * a1z
+            hh0, hh1 = h0[j], h1[j]
+            for i in range(n):
+                vx, vy, vz = cands[i, 0], cands[i, 1], cands[i, 2]
+                av0 = a0x * vx + a0y * vy + a0z * vz
+                av1 = a1x * vx + a1y * vy + a1z * vz
+                p00 = aa0 + 2.0 * hh0 * av0 + (hh0 * hh0) * vv[i]
+                p11 = aa1 + 2.0 * hh1 * av1 + (hh1 * hh1) * vv[i]
+                p01 = a01 + hh1 * av0 + hh0 * av1 + (hh0 * hh1) * vv[i]
+                pd = p01 - p00
+                dd = max(p11 - 2.0 * p01 + p00, 1e-300)
+                lam = min(max(-pd / dd, 0.0), 1.0)
+                dist2 = p00 + lam * (2.0 * pd + lam * dd)
+                gap = math.sqrt(max(dist2, 0.0)) - (rho[m] + cc[j] * dv[i])
+                if gap < out[i]:
+                    out[i] = gap
+    return out
+
+
 @_jit(inline=True)
 def _before(d2, x, y, z, j, e2, ex, ey, ez, e):
     """Whether row j (squared distance, position) comes before row e: neighbours' order."""
@@ -1010,6 +1074,8 @@ def _probe():
         peer_rows(np.array([[3.0, 0.0, 0.0]]), np.array([[-1.0, 0.0, 0.0]]), np.ones(1),
                   np.full(1, 4.0), np.zeros(3), 0.5, 1.5, 15.0, 1e-4, table)
         prune(np.array([[3.0, 0.0, 0.0]]), np.zeros((1, 3)), np.ones(1), 0.0, 1.5, 15.0, 1e-4)
+        clearances(np.zeros((2, 3)), np.array([[3.0, 0.0, 0.0]]), np.zeros((1, 3)),
+                   np.zeros(3), np.ones(1), table, 1e-4, 0.2)
         positions = np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 0.0], [0.0, 4.0, 0.0]])
         indptr, indices = mutual_peers(nearest_peers(positions, 1))
         for fleet in (fleet_start_serial, fleet_start):

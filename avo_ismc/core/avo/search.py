@@ -535,7 +535,8 @@ PRUNE_NEAREST = 2
 PRUNE_BATCH = 64
 
 
-def _clearances(avo_test, cands, r_ab, v_b, v_ref0, rho, clearance_from_s, prune):
+def _clearances(avo_test, cands, r_ab, v_b, v_ref0, rho, clearance_from_s, prune,
+                clearance=None):
     """
     Return ``(candidates, clearances)``: every candidate's, or (``prune``) those that can win.
 
@@ -546,15 +547,18 @@ def _clearances(avo_test, cands, r_ab, v_b, v_ref0, rho, clearance_from_s, prune
     The choice is the unpruned one; only the products' rounding in the last bit may differ, so
     lockstep, which must equal the in-process reference, does not prune.
     """
+    if clearance is None:
+        def clearance(c, r_ab, v_b, v_ref0, rho, clearance_from_s):
+            return avo_test.evaluate(c, r_ab, v_b, v_ref0, rho, need_clearance=True,
+                                     clearance_from_s=clearance_from_s)[1]
+
     def full(c):
-        return avo_test.evaluate(c, r_ab, v_b, v_ref0, rho, need_clearance=True,
-                                 clearance_from_s=clearance_from_s)[1]
+        return clearance(c, r_ab, v_b, v_ref0, rho, clearance_from_s)
 
     if not prune or len(cands) <= PRUNE_BATCH or len(r_ab) <= PRUNE_NEAREST:
         return cands, full(cands)
     near = np.argsort(np.linalg.norm(r_ab, axis=1) - rho, kind='stable')[:PRUNE_NEAREST]
-    _, bound = avo_test.evaluate(cands, r_ab[near], v_b[near], v_ref0, rho[near],
-                                 need_clearance=True, clearance_from_s=clearance_from_s)
+    bound = clearance(cands, r_ab[near], v_b[near], v_ref0, rho[near], clearance_from_s)
     order = np.argsort(-bound, kind='stable')
     chosen, clearances, best = [], [], -np.inf
     for start in range(0, len(order), PRUNE_BATCH):
@@ -571,7 +575,7 @@ def _clearances(avo_test, cands, r_ab, v_b, v_ref0, rho, clearance_from_s, prune
 
 
 def least_penetration(avo_test, cands, v_pref, v_ref0, relative, split, clearance_from_s,
-                      prune=False):
+                      prune=False, clearance=None):
     """
     Return the tested candidate of least penetration, and its predicted clearance.
 
@@ -597,6 +601,10 @@ def least_penetration(avo_test, cands, v_pref, v_ref0, relative, split, clearanc
         The clearance is the predicted minimum of distance - rho from then to tau [s].
     prune : bool
         Evaluate only the candidates that can win (the same choice, faster).
+    clearance : callable, optional
+        ``clearance(cands, r_ab, v_b, v_ref0, rho, clearance_from_s)``: each candidate's
+        predicted clearance; ``avo_test.evaluate``'s by default (the compiled kernel passes
+        :func:`~avo_ismc.core.avo.kernel.clearances`).
 
     Returns
     -------
@@ -613,9 +621,9 @@ def least_penetration(avo_test, cands, v_pref, v_ref0, relative, split, clearanc
         free = ~inside_obstacles(cands)
         if free.any():
             cands, rows = cands[free], slice(n_obstacles, None)
-    cands, clearance = _clearances(avo_test, cands, r_ab[rows], v_b[rows], v_ref0, rho[rows],
-                                   clearance_from_s, prune)
+    cands, found = _clearances(avo_test, cands, r_ab[rows], v_b[rows], v_ref0, rho[rows],
+                               clearance_from_s, prune, clearance)
     cost = np.linalg.norm(cands - v_pref, axis=1)
-    top = clearance.max()
-    near_top = np.flatnonzero(clearance >= top - 1e-12)
+    top = found.max()
+    near_top = np.flatnonzero(found >= top - 1e-12)
     return cands[near_top[np.argmin(cost[near_top])]], float(top)
