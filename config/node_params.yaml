@@ -74,6 +74,8 @@
     seed: 0
     reciprocity: 0.5
     max_peers: 10
+    stall_time_s: 5.0
+    stall_offset_rad: 0.5
     kernel: compiled
 /**/velocity_controller:
   ros__parameters:

@@ -22,6 +22,7 @@ from .dynamics import (command_after, E3, filter_derivative, IntegralSlidingMode
                        ProportionalController, VelocityFilter)
 from .guidance import AvoGuidance, Decision
 from .params import ControllerParams, GuidanceParams, VehicleParams
+from .stall import Stall
 
 
 @dataclass(frozen=True)
@@ -112,6 +113,8 @@ class Commander:
         self.method = method
         self.avo = AvoGuidance(params, vehicle_radius_m)
         self.filter = None
+        #: the stall watch and tie-break of this vehicle (:mod:`avo_ismc.core.stall`)
+        self.stall = Stall(params)
 
     @property
     def params(self) -> GuidanceParams:
@@ -130,6 +133,7 @@ class Commander:
     def with_params(self, params: GuidanceParams):
         """Take new guidance parameters into use; the filter and the warm start carry over."""
         self.avo = self.avo.with_params(params)
+        self.stall = Stall(params)
 
     def reference_velocity(self, v) -> np.ndarray:
         """vbar(t0) for ismc, the measured v(t0) for the baseline: where the AVO starts from."""
@@ -192,13 +196,16 @@ class Commander:
         """
         Decide (12) from the state (r, v), the obstacles and the peer vehicles, if any.
 
-        Then advance the filter by dt. ``obstacles``: an
+        Towards ``target``, or, while the vehicle is stalled, the tie-break's turned target
+        (:attr:`stall`). Then advance the filter by dt. ``obstacles``: an
         :class:`~avo_ismc.core.avo.decision.Obstacles` (or anything with its three fields);
         ``peers``: :class:`~avo_ismc.core.reciprocal.Peers`.
         """
         if self.filter is None:
             self.start(v)
-        dec = self.avo.decide(r, self.reference_velocity(v), target, obstacles, peers)
+        aim = self.stall.aim(r, target)[0]
+        dec = self.avo.decide(r, self.reference_velocity(v), aim, obstacles, peers)
+        self.stall.observe(r, target, [dec.admissible], dt)
         return self._send(dec.v_check, dt, dec)
 
     def send(self, decision: Decision, dt) -> Command:
@@ -214,6 +221,7 @@ class Commander:
         """Command vcheck = 0 (through the filter for ismc) without a decision."""
         if self.filter is None:
             self.start(v)
+        self.stall.restart()
         return self._send(np.zeros(3), dt, None)
 
     def _send(self, v_check, dt, dec) -> Command:

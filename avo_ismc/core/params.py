@@ -217,6 +217,10 @@ class GuidanceParams:
     max_peers: the peers a decision takes: its k nearest and every peer that counts it among
         its own k nearest (:mod:`avo_ismc.core.neighbours`; RVO2-3D's ``maxNeighbors``); 0
         takes every peer.
+    stall_time_s: a vehicle that, with admissible decisions, has not closed 10 % of what full
+        speed would on its target for this long is stalled and takes the tie-break
+        (:mod:`avo_ismc.core.stall`); 0 never.
+    stall_offset_rad: the tie-break turns a stalled vehicle's v^p this far to the right.
     kernel: ``'compiled'`` (:mod:`avo_ismc.core.avo.kernel`, numba) or ``'numpy'`` (the readable
         reference in :mod:`avo_ismc.core.guidance`). Both give the same decisions to rounding;
         ``'compiled'`` falls back to numpy, and says why, where numba cannot load.
@@ -243,6 +247,10 @@ class GuidanceParams:
                                    high=1.0)
     max_peers: int = parameter(10, 'peers per decision: the k nearest, and those that count '
                                'this vehicle among theirs (0: every peer)', low=0, high=100_000)
+    stall_time_s: float = parameter(5.0, 'time without progress that makes a stall (0: never)',
+                                    unit='s', low=0.0, high=1e4)
+    stall_offset_rad: float = parameter(0.5, 'the tie-break turns v^p this far to the right',
+                                        unit='rad', low=0.0, high=1.5)
     kernel: str = parameter('compiled', 'decision kernel: compiled (numba; numpy if it cannot '
                             'load) or numpy (the reference)', choices=KERNELS)
 

@@ -14,7 +14,9 @@ Step k (states r_k, v_k at t_k; obstacles at t_k), for all vehicles together:
    (:class:`~avo_ismc.core.reciprocal.Peers`; a single vehicle has none); over DDS each
    vehicle sends its own filter state in its ``peer_state``
    (:meth:`~avo_ismc.core.method.Commander.reference_state`), the same numbers;
-2. each vehicle decides among the obstacles and its peers:
+2. each vehicle decides among the obstacles and its peers (towards its target, or while it is
+   stalled the tie-break's, :mod:`avo_ismc.core.stall`), the fleet in one call
+   (:func:`~avo_ismc.core.guidance.decide_fleet`):
 
    * ``ismc`` (proposed): ``vcheck_k`` = AVO decision from (r_k, vbar_k); the filter gives
      ``vbar_k`` and ``dvbar_k = (vcheck_k - vbar_k) / delta``; ``u_k`` by eq. (6);
@@ -42,6 +44,7 @@ from .dynamics import Disturbance, PlantState, plant_step
 from .guidance import decide_fleet
 from .method import get_method, send_all
 from .scenario import Scenario
+from .stall import Stall
 from .timebase import dt_to_ns, ns_to_s
 
 #: the per-step series of a run: (K+1, V, 3), a NaN row where there is no command
@@ -147,6 +150,8 @@ class ClosedLoop:
             self.commanders.append(commander)
             self.controllers.append(m.controller(p.vehicle, p.controller, p.disturbance.d_max_n,
                                                  p.guidance.delta_s))
+        #: every vehicle's stall watch and tie-break (:mod:`avo_ismc.core.stall`)
+        self.stall = Stall(p.guidance, len(self.vehicles))
         #: the vehicles of each method, which step together: (method, rows)
         names = [m.name for m in self.methods]
         self.groups = [(name, np.flatnonzero(np.array(names) == name))
@@ -171,9 +176,10 @@ class ClosedLoop:
         out['admissible'] = np.zeros(n)
         # every vehicle's decision as its own guidance node takes it, the fleet in one call
         start = time.perf_counter()
-        decisions = decide_fleet([c.avo for c in self.commanders], r, reference, self.target,
-                                 obstacles)
+        decisions = decide_fleet([c.avo for c in self.commanders], r, reference,
+                                 self.stall.aim(r, self.target), obstacles)
         out['decision_s'] = np.full(n, (time.perf_counter() - start) / n)
+        self.stall.observe(r, self.target, [d.admissible for d in decisions], self.dt)
         v_check = np.array([d.v_check for d in decisions]).reshape(n, 3)
         for _, rows in self.groups:
             # the filter and the law over the vehicle axis, for the vehicles of one method

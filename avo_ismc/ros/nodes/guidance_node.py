@@ -228,7 +228,7 @@ class GuidanceNode(AvoNode):
         extra = {'rejected_messages': self.guard.total, 'stale_inputs': ','.join(stale),
                  'obstacles_input': str(len(obstacles.radius)),
                  **(realtime or {}), **(self.deadlines.values() if self.deadlines else {}),
-                 **task.values()}
+                 **task.values(), **self.commander.stall.values()}
         admissible, clearance, candidates, n_obstacles, message = status_of(
             dec, stale, len(obstacles.radius))
         self.pubs['guidance_status'].publish(conversions.decision_status_cdr(
