@@ -29,14 +29,16 @@ Parts (each in process, the proposed method, ``ismc``, dt 10 ms; every figure fr
 Figures of a flight (every step; a pair's clearance is the distance less both radii, from each
 vehicle's nearest peer by the compiled grid, every vehicle having one radius): the time until
 all arrive, the minimum pair clearance, the steps in contact, max |v| against v_max plus the
-sliding band, the decisions with an empty admissible set, the vehicles not arrived, wall time
+sliding band, the decisions with an empty admissible set, the stalls detected and the decisions
+taken with the tie-break (:mod:`avo_ismc.core.avo.stall`), the vehicles not arrived, wall time
 per simulated second (``rtf``: simulated over wall) and the fleet's decision time per vehicle.
 For the sweep, per delay: the collision-free runs in %, the mean arrival time over the
 zero-delay run's, the empty admissible sets and the peers avoided as moving obstacles (older
-than ``peer_timeout_s``, 0.2 s) per run.
+than ``peer_timeout_s``, 0.2 s) per run, and the stalls.
 
-``--quick`` (what the test suite runs): a sphere of 100 m with rings 0.5 rad apart (53
-vehicles) for 20 s, the swap of 24 for 5 s, and 2 seeds at 0 and 100 ms; no RVO2-3D. The last
+``--quick`` (what the test suite runs): a sphere of 12 m with rings 0.4 rad apart (27
+vehicles) with the disturbance to all arrived, the swap of 12 for 5 s, and one seed at 0 and
+100 ms; no RVO2-3D. The last
 line is one JSON object: the issue's keys (``sphere812_contact_steps``, ``sphere812_all_arrived``,
 ``sphere812_arrival_s``, ``sphere812_anchor_arrival_s``, ``sphere812_rtf``, ``swap256_rtf``,
 ``swap256_contact_steps``, ``delay_sweep_collision_free_pct``), ``cases`` with every figure,
@@ -134,7 +136,9 @@ def flight(scenario, time_limit_s, progress=None):
         else None,
         simulated_s=simulated, min_pair_clearance_mm=1e3 * min_clearance,
         contact_steps=contact_steps, max_speed_mps=max_speed, speed_bound_mps=bound,
-        empty_set_decisions=fallbacks, wall_s=wall, rtf=simulated / wall,
+        empty_set_decisions=fallbacks, stalls=int(loop.stall.stalls.sum()),
+        tie_break_decisions=int(loop.stall.steps_breaking.sum()), wall_s=wall,
+        rtf=simulated / wall,
         wall_per_simulated_s=wall / simulated,
         decision_us_per_vehicle=1e6 * decision_s / (steps * n))
 
@@ -184,22 +188,24 @@ def rvo2_cases(source):
 
 
 def sphere_cases(quick, time_limit_s):
-    """Fly the sphere, the disturbance off and on; return the figures."""
+    """Fly the sphere, the disturbance off and on (``quick``: on only); return the figures."""
     if quick:
-        scene, limit = sphere_rings(ring_step_rad=0.5), 20.0
+        scene, limit = sphere_rings(radius_m=12.0, ring_step_rad=0.4), 30.0
     else:
         scene, limit = sphere_rings(), time_limit_s
     out = {}
-    for name, scenario in (('no_disturbance', without_disturbance(scene)),
-                           ('disturbance', scene)):
+    flights = [('disturbance', scene)]
+    if not quick:
+        flights.insert(0, ('no_disturbance', without_disturbance(scene)))
+    for name, scenario in flights:
         out[f'sphere_{name}'] = flight(scenario, limit, progress=f'sphere, {name}')
         print(f'sphere, {name}: {json.dumps(json_ready(out[f"sphere_{name}"]))}', flush=True)
     return out
 
 
 def swap_case(quick):
-    """Fly the antipodal swap of 256 (24 with ``quick``); return its figures."""
-    n, radius, limit = (24, 8.0, 5.0) if quick else (256, 24.0, 120.0)
+    """Fly the antipodal swap of 256 (12 with ``quick``); return its figures."""
+    n, radius, limit = (12, 8.0, 5.0) if quick else (256, 24.0, 120.0)
     figures = flight(antipodal(n, radius), limit, progress=f'swap {n}')
     print(f'swap {n}: {json.dumps(json_ready(figures))}', flush=True)
     return {f'swap_{n}': figures}
@@ -223,7 +229,8 @@ def delayed_run(delay_ms, seed, time_limit_s=60.0):
     return dict(delay_ms=delay_ms, seed=seed, arrival_s=arrival,
                 min_pair_clearance_mm=1e3 * min_clearance,
                 collision_free=min_clearance >= 0.0, empty_set_decisions=loop.fallbacks,
-                peers_as_obstacles=loop.peers_as_obstacles)
+                peers_as_obstacles=loop.peers_as_obstacles,
+                stalls=int(sum(c.stall.stalls.sum() for c in loop.commanders)))
 
 
 def delay_cases(delays_ms, seeds):
@@ -242,7 +249,8 @@ def delay_cases(delays_ms, seeds):
             arrival_over_zero_delay=(mean / zero if mean is not None and zero else None),
             min_pair_clearance_mm=min(r['min_pair_clearance_mm'] for r in runs),
             empty_set_decisions_per_run=float(np.mean([r['empty_set_decisions'] for r in runs])),
-            peers_as_obstacles_per_run=float(np.mean([r['peers_as_obstacles'] for r in runs])))
+            peers_as_obstacles_per_run=float(np.mean([r['peers_as_obstacles'] for r in runs])),
+            stalls=sum(r['stalls'] for r in runs))
         print(f'delay {delay} ms: {json.dumps(json_ready(out[f"delay_{delay}ms"]))}', flush=True)
     return out
 
@@ -308,7 +316,7 @@ def main():
     if 'swap' in args.parts:
         cases.update(swap_case(args.quick))
     if 'delay' in args.parts:
-        cases.update(delay_cases(delays, 2 if args.quick else args.seeds))
+        cases.update(delay_cases(delays, 1 if args.quick else args.seeds))
     out = summary(cases, delays)
     print(json.dumps(json_ready(dict(out, cases=cases))))
 

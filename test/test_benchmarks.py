@@ -118,3 +118,30 @@ def test_analyze_memory_benchmark_quick_run():
     # obstacles are reduced while they stream by: the memory of the rows only
     assert figures['bag_mb_1min'] > 5 * figures['bag_mb_0_166667min']
     assert figures['peak_mb_1min'] < 300
+
+
+@pytest.mark.slow
+def test_anchors_benchmark_quick_run():
+    """The anchors' scenes, small: every figure, no contact in process (no timing asserted)."""
+    figures = quick_run('anchors.py', 600)
+    cases = figures['cases']
+    for name in ('sphere_disturbance', 'swap_12'):
+        case = cases[name]
+        # in process every vehicle decides from exact states: the guarantee holds
+        assert case['contact_steps'] == 0 and case['min_pair_clearance_mm'] > 0.0, name
+        assert case['max_speed_mps'] <= case['speed_bound_mps'], name
+        assert case['simulated_s'] > 0.0 and case['rtf'] > 0.0, name
+    # the quick sphere: 27 vehicles through the centre of a 12 m sphere, every one arrives
+    assert cases['sphere_disturbance']['vehicles'] == 27
+    assert cases['sphere_disturbance']['all_arrived']
+    assert cases['sphere_disturbance']['arrival_s'] <= 30.0
+    assert cases['swap_12']['vehicles'] == 12
+    assert 'sphere812_arrival_s' not in figures          # only the 812 report those
+    sweep = figures['delay_sweep_collision_free_pct']
+    assert set(sweep) == {'0', '100'}
+    for delay in (0, 100):
+        case = cases[f'delay_{delay}ms']
+        assert case['runs'] == 1 and case['all_arrived_runs'] == 1, delay
+        assert sweep[str(delay)] == 100.0 and case['min_pair_clearance_mm'] > 0.0, delay
+    assert cases['delay_0ms']['arrival_over_zero_delay'] == 1.0
+    assert figures['targets']['delay_sweep_100_pct'] is True

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from avo_ismc.core.generators import circle
-from avo_ismc.core.neighbours import squared_distances
+from avo_ismc.core.avo.neighbours import squared_distances
 from avo_ismc.ros.inputs.delayed_fleet import DelayedFleet
 from avo_ismc.ros.inputs.obstacle_input import ObstacleSet
 

@@ -2,7 +2,7 @@
 Layer 1: a fleet's step in one kernel call, and the peers each vehicle selects.
 
 * The grid's k nearest and their mutual closure (``kernel.nearest_peers``, ``mutual_peers``)
-  against the brute-force reference of :mod:`avo_ismc.core.neighbours`, on random clouds, on a
+  against the brute-force reference of :mod:`avo_ismc.core.avo.neighbours`, on random clouds, on a
   lattice (exact ties) and on coincident points.
 * ``decide_fleet`` against every vehicle deciding alone, as its guidance node does
   (``AvoGuidance.decide`` with the others as its peers): decision for decision, bit for bit,
@@ -15,8 +15,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from avo_ismc.core import neighbours
-from avo_ismc.core.avo import kernel
+from avo_ismc.core.avo import kernel, neighbours
 from avo_ismc.core.avo.decision import Obstacles
 from avo_ismc.core.generators import antipodal, circle, fibonacci_sphere, sphere_rings
 from avo_ismc.core.guidance import decide_fleet, PARALLEL_FROM

@@ -323,7 +323,7 @@ def test_redecide_with_another_v_max_differs_and_keeps_the_new_bound(paper, tmp_
     # every command after the first (v(0) = 0, the same for both) differs
     assert summary['differ'] == 1765 and summary['max_difference_mps'] > 0.1
     assert summary['max_speed_redecided_mps'] <= 1.2 + 1e-12
-    assert '--params (1 parameters); the run record (31 parameters)' in proc.stdout
+    assert '--params (1 parameters); the run record (34 parameters)' in proc.stdout
     name = os.path.basename(bag)
     with open(tmp_path / 'out' / name / 'redecide.json', encoding='utf-8') as f:
         assert json.load(f)['differ'] == 1765

@@ -1,5 +1,5 @@
 """
-Layer 1: the stall watch and its tie-break (:mod:`avo_ismc.core.stall`) against their rule.
+Layer 1: the stall watch and its tie-break (:mod:`avo_ismc.core.avo.stall`) against their rule.
 
 A vehicle that, with admissible decisions, closes less than 10 % of full speed on its target
 for ``stall_time_s`` is stalled at that decision, not one before; stalled, it decides towards
@@ -22,7 +22,7 @@ from avo_ismc.core.params import GuidanceParams
 from avo_ismc.core.scenario import Obstacle, one_vehicle, Scenario
 from avo_ismc.core.simulation import ClosedLoop
 from avo_ismc.core.timebase import ns_to_s
-from avo_ismc.core.stall import PROGRESS, Stall
+from avo_ismc.core.avo.stall import PROGRESS, Stall
 
 P = GuidanceParams()
 DT = 0.01

@@ -27,7 +27,7 @@ from .avo.decision import Decision, Obstacles, preferred_velocity, Setting
 from .avo.hulls import ConeSet, norm3
 from .avo.search import (ball_draws, clip_to_ball, least_penetration, refined_minimum,
                          RefinedSearch, rescue_into, uniform_ball)
-from .neighbours import own_peers, selected
+from .avo.neighbours import own_peers, selected
 from .params import GuidanceParams
 from .reciprocal import pair_constraints, Peers
 
@@ -172,7 +172,7 @@ class AvoGuidance:
         peers : Peers, optional
             The other vehicles that run this guidance (:class:`~avo_ismc.core.reciprocal.Peers`),
             as this vehicle sees them; the decision takes those that ``max_peers`` selects
-            (:func:`~avo_ismc.core.neighbours.own_peers`).
+            (:func:`~avo_ismc.core.avo.neighbours.own_peers`).
 
         Returns
         -------
@@ -334,7 +334,7 @@ def decide_fleet(guidances, r, v_ref0, target, obstacles):
     What each vehicle's :meth:`AvoGuidance.decide` gives with the others as its
     :class:`~avo_ismc.core.reciprocal.Peers` (positions ``r``, references ``v_ref0``, radii),
     decision for decision and draw for draw: each draws its rounds from its own sampler, takes
-    the peers of :func:`~avo_ismc.core.neighbours.selected`, and its warm start moves on. Where
+    the peers of :func:`~avo_ismc.core.avo.neighbours.selected`, and its warm start moves on. Where
     every guidance decides with the compiled kernel and the refined minimiser, at a reciprocity
     below 1 and with the same parameters, the fleet goes through one kernel call
     (:func:`~avo_ismc.core.avo.kernel.fleet_start`, over numba's threads for

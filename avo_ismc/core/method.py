@@ -22,7 +22,7 @@ from .dynamics import (command_after, E3, filter_derivative, IntegralSlidingMode
                        ProportionalController, VelocityFilter)
 from .guidance import AvoGuidance, Decision
 from .params import ControllerParams, GuidanceParams, VehicleParams
-from .stall import Stall
+from .avo.stall import Stall
 
 
 @dataclass(frozen=True)
@@ -113,7 +113,7 @@ class Commander:
         self.method = method
         self.avo = AvoGuidance(params, vehicle_radius_m)
         self.filter = None
-        #: the stall watch and tie-break of this vehicle (:mod:`avo_ismc.core.stall`)
+        #: the stall watch and tie-break of this vehicle (:mod:`avo_ismc.core.avo.stall`)
         self.stall = Stall(params)
 
     @property

@@ -215,11 +215,11 @@ class GuidanceParams:
         the other half); 1.0 treats peers as moving obstacles. See
         :mod:`avo_ismc.core.reciprocal`. Obstacles are never reciprocal.
     max_peers: the peers a decision takes: its k nearest and every peer that counts it among
-        its own k nearest (:mod:`avo_ismc.core.neighbours`; RVO2-3D's ``maxNeighbors``); 0
+        its own k nearest (:mod:`avo_ismc.core.avo.neighbours`; RVO2-3D's ``maxNeighbors``); 0
         takes every peer.
     stall_time_s: a vehicle that, with admissible decisions, has not closed 10 % of what full
         speed would on its target for this long is stalled and takes the tie-break
-        (:mod:`avo_ismc.core.stall`); 0 never.
+        (:mod:`avo_ismc.core.avo.stall`); 0 never.
     stall_offset_rad: the tie-break turns a stalled vehicle's v^p this far to the right.
     kernel: ``'compiled'`` (:mod:`avo_ismc.core.avo.kernel`, numba) or ``'numpy'`` (the readable
         reference in :mod:`avo_ismc.core.guidance`). Both give the same decisions to rounding;

@@ -15,7 +15,7 @@ Step k (states r_k, v_k at t_k; obstacles at t_k), for all vehicles together:
    vehicle sends its own filter state in its ``peer_state``
    (:meth:`~avo_ismc.core.method.Commander.reference_state`), the same numbers;
 2. each vehicle decides among the obstacles and its peers (towards its target, or while it is
-   stalled the tie-break's, :mod:`avo_ismc.core.stall`), the fleet in one call
+   stalled the tie-break's, :mod:`avo_ismc.core.avo.stall`), the fleet in one call
    (:func:`~avo_ismc.core.guidance.decide_fleet`):
 
    * ``ismc`` (proposed): ``vcheck_k`` = AVO decision from (r_k, vbar_k); the filter gives
@@ -44,7 +44,7 @@ from .dynamics import Disturbance, PlantState, plant_step
 from .guidance import decide_fleet
 from .method import get_method, send_all
 from .scenario import Scenario
-from .stall import Stall
+from .avo.stall import Stall
 from .timebase import dt_to_ns, ns_to_s
 
 #: the per-step series of a run: (K+1, V, 3), a NaN row where there is no command
@@ -150,7 +150,7 @@ class ClosedLoop:
             self.commanders.append(commander)
             self.controllers.append(m.controller(p.vehicle, p.controller, p.disturbance.d_max_n,
                                                  p.guidance.delta_s))
-        #: every vehicle's stall watch and tie-break (:mod:`avo_ismc.core.stall`)
+        #: every vehicle's stall watch and tie-break (:mod:`avo_ismc.core.avo.stall`)
         self.stall = Stall(p.guidance, len(self.vehicles))
         #: the vehicles of each method, which step together: (method, rows)
         names = [m.name for m in self.methods]

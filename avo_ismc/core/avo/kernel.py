@@ -850,7 +850,7 @@ def nearest_peers(pos, k):
     The rows are binned into a uniform grid of about one row per cell; each row's search visits
     the cells in rings of growing Chebyshev radius s about its own, and stops once it holds k
     rows nearer than ``s * cell`` (every row of a farther ring is at least that far), or the
-    rings leave the grid. The order is :mod:`avo_ismc.core.neighbours`' (distance, position,
+    rings leave the grid. The order is :mod:`avo_ismc.core.avo.neighbours`' (distance, position,
     row), so the result is the reference's, row for row.
     """
     n = pos.shape[0]
