@@ -341,7 +341,9 @@ def decide_fleet(guidances, r, v_ref0, target, obstacles):
     :data:`PARALLEL_FROM` vehicles or more) and the peers are selected over a grid
     (:func:`~avo_ismc.core.avo.kernel.nearest_peers`); a vehicle that the call leaves
     undecided (no admissible geometric candidate, a peer in contact) and every vehicle of any
-    other fleet decide through their own guidance.
+    other fleet decide through their own guidance (a fleet's undecided vehicles in threads,
+    numba's count of them: the kernels release the GIL, and each vehicle has its own guidance,
+    sampler and rows, so the decisions are those of one thread).
 
     Parameters
     ----------
@@ -385,17 +387,43 @@ def decide_fleet(guidances, r, v_ref0, target, obstacles):
     else:
         taken = selected(r, k)
         rows = [np.flatnonzero(taken[i]) for i in range(n)]
-    out = []
+    out = [None] * n
+    alone = []
     for i, g in enumerate(guidances):
         if fast and status[i] == compiled.kernel.DECIDED:
-            dec = Decision(best[i], v_pref[i], True, math.inf, int(n_tested[i]), int(n_kept[i]))
-            g.warm_start(dec.v_check)
+            out[i] = Decision(best[i], v_pref[i], True, math.inf, int(n_tested[i]),
+                              int(n_kept[i]))
+            g.warm_start(out[i].v_check)
         else:
-            j = rows[i]
-            peers = Peers(r[j], v_ref0[j], radius[j]) if len(j) else None
-            dec = g.decide_drawn(r[i], v_ref0[i], target[i], obstacles, peers, draws[i])
-        out.append(dec)
+            alone.append(i)
+
+    def finish(i):
+        j = rows[i]
+        peers = Peers(r[j], v_ref0[j], radius[j]) if len(j) else None
+        out[i] = guidances[i].decide_drawn(r[i], v_ref0[i], target[i], obstacles, peers,
+                                           draws[i])
+
+    if fast and n >= PARALLEL_FROM and len(alone) > 1:
+        # each on its own guidance, sampler and rows: the kernels release the GIL, and the
+        # decisions are those of one thread
+        list(_finishers().map(finish, alone))
+    else:
+        for i in alone:
+            finish(i)
     return out
+
+
+_FINISHERS = []
+
+
+def _finishers():
+    """Return the threads that finish a fleet's undecided vehicles (numba's thread count)."""
+    if not _FINISHERS:
+        import concurrent.futures
+        import numba
+        _FINISHERS.append(concurrent.futures.ThreadPoolExecutor(
+            max_workers=numba.config.NUMBA_NUM_THREADS, thread_name_prefix='avo_ismc_finish'))
+    return _FINISHERS[0]
 
 
 #: the fleets that :func:`decide_fleet` spreads over numba's threads (smaller ones: one thread)

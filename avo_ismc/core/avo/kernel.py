@@ -83,8 +83,7 @@ def _jit(function=None, inline=False, parallel=False):
     """
     Mark ``function`` for :func:`load` to compile (``inline``: into its callers).
 
-    ``parallel``: its ``prange`` loop runs on numba's threads; load() compiles a serial twin as
-    well, ``<name>_serial``, for a process that must not start them (a node deciding alone).
+    ``parallel``: its ``prange`` loop runs on numba's threads.
     """
     if function is None:
         return lambda f: _jit(f, inline, parallel)
@@ -119,10 +118,7 @@ def _load():
         # than the same C++)
         options = dict(cache=True, nogil=True, error_model='numpy',
                        inline='always' if inline else 'never')
-        function = names[name]
-        names[name] = numba.njit(parallel=parallel, **options)(function)
-        if parallel:
-            names[name + '_serial'] = numba.njit(**options)(function)
+        names[name] = numba.njit(parallel=parallel, **options)(names[name])
     return _probe()
 
 
@@ -1008,51 +1004,80 @@ def fleet_start(r, v_ref, target, radius, obs_pos, obs_vel, obs_radius, margin, 
     whose status is not :data:`DECIDED` is for its own guidance to finish.
     """
     n = r.shape[0]
-    status = np.empty(n, np.int64)
-    best = np.zeros((n, 3))
-    v_pref = np.zeros((n, 3))
-    n_tested = np.zeros(n, np.int64)
-    n_kept = np.zeros(n, np.int64)
+    out = _fleet_outputs(n)
     for i in prange(n):
-        lo, hi = indptr[i], indptr[i + 1]
-        p = hi - lo
-        pr = np.empty((p, 3))
-        pv = np.empty((p, 3))
-        u = np.empty((p, 3))
-        prho = np.empty(p)
-        bound = np.empty(p)
-        speed = _norm3(v_ref[i, 0], v_ref[i, 1], v_ref[i, 2])
-        for q in range(p):
-            j = indices[lo + q]
-            for d in range(3):
-                pr[q, d] = r[i, d] - r[j, d]
-                pv[q, d] = v_ref[j, d]
-                u[q, d] = v_ref[i, d] - v_ref[j, d]
-            prho[q] = radius[i] + radius[j] + 2.0 * margin
-            bound[q] = 2.0 * v_max + (speed + _norm3(pv[q, 0], pv[q, 1], pv[q, 2]))
-        extra = np.zeros((0, N_COLUMNS))
-        if p:
-            everything, extra = peer_rows(pr, u, prho, bound, v_ref[i], alpha, v_max, tau,
-                                          c_max, table)
-            if everything:
-                status[i] = EVERY_INSIDE
-                continue
-        s = start(r[i], target[i], v_max, slowdown, v_ref[i], obs_pos, obs_vel, obs_radius,
-                  radius[i], margin, previous[i], has_previous[i], tau, c_max, table, extra,
-                  True, normals[i], roots[i])
-        status[i] = s[0]
+        _fleet_one(i, r, v_ref, target, radius, obs_pos, obs_vel, obs_radius, margin, v_max,
+                   slowdown, alpha, tau, c_max, table, previous, has_previous, normals, roots,
+                   indptr, indices, out[0], out[1], out[2], out[3], out[4])
+    return out
+
+
+@_jit
+def fleet_start_serial(r, v_ref, target, radius, obs_pos, obs_vel, obs_radius, margin, v_max,
+                       slowdown, alpha, tau, c_max, table, previous, has_previous, normals,
+                       roots, indptr, indices):
+    """
+    Run :func:`fleet_start` on one thread.
+
+    A function of its own, not ``fleet_start`` compiled without ``parallel``: numba's cache
+    keeps one entry per function, whatever its options, so a twin of the same function would
+    load the other's code.
+    """
+    n = r.shape[0]
+    out = _fleet_outputs(n)
+    for i in range(n):
+        _fleet_one(i, r, v_ref, target, radius, obs_pos, obs_vel, obs_radius, margin, v_max,
+                   slowdown, alpha, tau, c_max, table, previous, has_previous, normals, roots,
+                   indptr, indices, out[0], out[1], out[2], out[3], out[4])
+    return out
+
+
+@_jit(inline=True)
+def _fleet_outputs(n):
+    """Return the arrays of :func:`fleet_start`'s result, for ``n`` vehicles."""
+    return (np.empty(n, np.int64), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n, np.int64),
+            np.zeros(n, np.int64))
+
+
+@_jit
+def _fleet_one(i, r, v_ref, target, radius, obs_pos, obs_vel, obs_radius, margin, v_max,
+               slowdown, alpha, tau, c_max, table, previous, has_previous, normals, roots,
+               indptr, indices, status, best, v_pref, n_tested, n_kept):
+    """Vehicle ``i`` of :func:`fleet_start`, into its rows of the outputs."""
+    lo, hi = indptr[i], indptr[i + 1]
+    p = hi - lo
+    pr = np.empty((p, 3))
+    pv = np.empty((p, 3))
+    u = np.empty((p, 3))
+    prho = np.empty(p)
+    bound = np.empty(p)
+    speed = _norm3(v_ref[i, 0], v_ref[i, 1], v_ref[i, 2])
+    for q in range(p):
+        j = indices[lo + q]
         for d in range(3):
-            best[i, d] = s[1][d]
-            v_pref[i, d] = s[2][d]
-        n_tested[i] = s[5]
-        n_kept[i] = s[7].shape[0]
-        if p:
-            n_kept[i] += prune(pr, pv, prho, speed, v_max, tau, c_max).shape[0]
-    return status, best, v_pref, n_tested, n_kept
-
-
-#: :func:`fleet_start` on one thread (load() compiles it without ``parallel``)
-fleet_start_serial = fleet_start
+            pr[q, d] = r[i, d] - r[j, d]
+            pv[q, d] = v_ref[j, d]
+            u[q, d] = v_ref[i, d] - v_ref[j, d]
+        prho[q] = radius[i] + radius[j] + 2.0 * margin
+        bound[q] = 2.0 * v_max + (speed + _norm3(pv[q, 0], pv[q, 1], pv[q, 2]))
+    extra = np.zeros((0, N_COLUMNS))
+    if p:
+        everything, extra = peer_rows(pr, u, prho, bound, v_ref[i], alpha, v_max, tau, c_max,
+                                      table)
+        if everything:
+            status[i] = EVERY_INSIDE
+            return
+    s = start(r[i], target[i], v_max, slowdown, v_ref[i], obs_pos, obs_vel, obs_radius,
+              radius[i], margin, previous[i], has_previous[i], tau, c_max, table, extra, True,
+              normals[i], roots[i])
+    status[i] = s[0]
+    for d in range(3):
+        best[i, d] = s[1][d]
+        v_pref[i, d] = s[2][d]
+    n_tested[i] = s[5]
+    n_kept[i] = s[7].shape[0]
+    if p:
+        n_kept[i] += prune(pr, pv, prho, speed, v_max, tau, c_max).shape[0]
 
 
 def _probe():
