@@ -20,7 +20,7 @@ from setuptools.command.install import install
 PACKAGE = 'avo_ismc'
 #: compile the kernel in a fresh interpreter, from the tree ``sys.argv[1]`` only
 COMPILE = ('import sys; sys.path.insert(0, sys.argv[1]); '
-           'from avo_ismc.core.avo import kernel; why = kernel.load(); '
+           'from avo_ismc.core.avo import kernel; why = kernel.load() or kernel.load_fleet(); '
            'print(why or "compiled the decision kernel (numba) into " + kernel.__file__)')
 
 

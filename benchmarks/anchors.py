@@ -4,7 +4,8 @@ The anchors' own scenes: RVO2-3D's sphere of 812, a swap of 256, RMADER's delay 
 Usage (from the repository, in the workspace environment)::
 
     bash scripts/env.sh python benchmarks/anchors.py [--quick] [--parts sphere swap delay]
-        [--rvo2-source DIR] [--sphere-time-limit S] [--seeds N] [--delays-ms 0 50 100 200 300]
+        [--rvo2-source DIR] [--no-rvo2] [--sphere-time-limit S]
+        [--sphere-flights no_disturbance disturbance] [--seeds N] [--delays-ms 0 50 100 200 300]
 
 Parts (each in process, the proposed method, ``ismc``, dt 10 ms; every figure from this run):
 
@@ -187,17 +188,16 @@ def rvo2_cases(source):
     return out
 
 
-def sphere_cases(quick, time_limit_s):
+def sphere_cases(quick, time_limit_s, which=('no_disturbance', 'disturbance')):
     """Fly the sphere, the disturbance off and on (``quick``: on only); return the figures."""
     if quick:
-        scene, limit = sphere_rings(radius_m=12.0, ring_step_rad=0.4), 30.0
+        scene, limit, which = sphere_rings(radius_m=12.0, ring_step_rad=0.4), 30.0, ['disturbance']
     else:
         scene, limit = sphere_rings(), time_limit_s
     out = {}
-    flights = [('disturbance', scene)]
-    if not quick:
-        flights.insert(0, ('no_disturbance', without_disturbance(scene)))
-    for name, scenario in flights:
+    flights = {'no_disturbance': without_disturbance(scene), 'disturbance': scene}
+    for name in which:
+        scenario = flights[name]
         out[f'sphere_{name}'] = flight(scenario, limit, progress=f'sphere, {name}')
         print(f'sphere, {name}: {json.dumps(json_ready(out[f"sphere_{name}"]))}', flush=True)
     return out
@@ -300,19 +300,23 @@ def main():
                         help='RVO2-3D sources: a checkout or a git directory')
     parser.add_argument('--sphere-time-limit', type=float, default=400.0,
                         help='simulated seconds before a sphere flight stops [s]')
+    parser.add_argument('--sphere-flights', nargs='+', default=['no_disturbance', 'disturbance'],
+                        choices=['no_disturbance', 'disturbance'],
+                        help='which sphere flights (to run them in processes side by side)')
+    parser.add_argument('--no-rvo2', action='store_true', help='not RVO2-3D on the sphere')
     parser.add_argument('--seeds', type=int, default=20, help='runs per delay')
     parser.add_argument('--delays-ms', type=int, nargs='+', default=list(DELAYS_MS))
     args = parser.parse_args()
-    if kernel.load() is not None:
-        raise SystemExit(f'the compiled kernel is needed here: {kernel.load()}')
+    if kernel.load_fleet() is not None:
+        raise SystemExit(f'the compiled fleet kernel is needed here: {kernel.load_fleet()}')
     cases = {}
     delays = [0, 100] if args.quick else args.delays_ms
     if 'sphere' in args.parts:
-        if not args.quick:
+        if not args.quick and not args.no_rvo2:
             cases.update(rvo2_cases(args.rvo2_source))
             print(json.dumps(json_ready({k: v for k, v in cases.items()
                                          if k.startswith('rvo2')})), flush=True)
-        cases.update(sphere_cases(args.quick, args.sphere_time_limit))
+        cases.update(sphere_cases(args.quick, args.sphere_time_limit, args.sphere_flights))
     if 'swap' in args.parts:
         cases.update(swap_case(args.quick))
     if 'delay' in args.parts:

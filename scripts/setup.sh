@@ -44,6 +44,6 @@ if [[ -d "${installed[0]}/avo_ismc/core/avo/__pycache__" ]]; then
     "$repo/avo_ismc/core/avo/__pycache__/" 2>/dev/null || true
 fi
 (cd "$repo" && PYTHONPATH="$repo" "$venv/bin/python" -c \
-  'import sys; from avo_ismc.core.avo import kernel; sys.exit(kernel.load())') \
+  'import sys; from avo_ismc.core.avo import kernel; sys.exit(kernel.load() or kernel.load_fleet())') \
   || echo "[setup] warning: numpy will decide (the compiled kernel is unavailable)" >&2
 echo "[setup] done: installed into $repo/install"

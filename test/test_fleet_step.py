@@ -22,7 +22,7 @@ from avo_ismc.core.guidance import decide_fleet, PARALLEL_FROM
 from avo_ismc.core.reciprocal import Peers
 from avo_ismc.core.simulation import ClosedLoop
 
-pytestmark = pytest.mark.skipif(kernel.load() is not None, reason='the compiled kernel')
+pytestmark = pytest.mark.skipif(kernel.load_fleet() is not None, reason='the compiled kernel')
 
 
 def clouds():

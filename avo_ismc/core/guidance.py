@@ -370,7 +370,8 @@ def decide_fleet(guidances, r, v_ref0, target, obstacles):
     p = guidances[0].params
     fast = (all(g.kernel == 'compiled' and (g.params is p or g.params == p) and not g.rescue_empty
                 for g in guidances)
-            and p.minimizer == 'refined' and p.reciprocity < 1.0)
+            and p.minimizer == 'refined' and p.reciprocity < 1.0
+            and compiled.kernel.load_fleet() is None)
     k = p.max_peers if 0 < p.max_peers < n - 1 else 0
     if fast:
         kernel = compiled.kernel

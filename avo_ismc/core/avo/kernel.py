@@ -31,9 +31,12 @@ under a microsecond; a tuple of ten costs about ten). The peers' reciprocal half
 
 Importing this module imports neither numba nor anything compiled: :func:`load` does, once per
 process, and returns None when the kernel is ready, else why not (numba cannot be imported or
-cannot compile here). Compiled functions are cached on disk (numba's ``cache=True``: next to
-this file, or in numba's user cache, or ``NUMBA_CACHE_DIR``): compiling them all takes about
-35 s (``scripts/setup.sh`` does it), loading them about a second.
+cannot compile here). The fleet's one call (:func:`fleet_start`, the grid of
+:func:`nearest_peers`), which runs on numba's threads, is compiled by :func:`load_fleet`
+only, so that a node deciding alone neither loads it nor starts those threads. Compiled
+functions are cached on disk (numba's ``cache=True``: next to this file, or in numba's user
+cache, or ``NUMBA_CACHE_DIR``): compiling them all takes about 45 s (``scripts/setup.sh``
+does it), loading them about a second.
 """
 
 from collections import namedtuple
@@ -72,22 +75,25 @@ N_COLUMNS = 22
 NO_ROWS = np.zeros((0, N_COLUMNS))
 
 
-#: (name, inline, parallel) of every function that load() compiles, in the order of definition
+#: (name, inline, parallel, fleet) of every function that load() or (``fleet``) load_fleet()
+#: compiles, in the order of definition
 _COMPILED = []
 _LOADED = {}
 #: the loop over vehicles: ``range`` in plain Python, ``numba.prange`` once compiled (load())
 prange = range
 
 
-def _jit(function=None, inline=False, parallel=False):
+def _jit(function=None, inline=False, parallel=False, fleet=False):
     """
     Mark ``function`` for :func:`load` to compile (``inline``: into its callers).
 
-    ``parallel``: its ``prange`` loop runs on numba's threads.
+    ``parallel``: its ``prange`` loop runs on numba's threads. ``fleet``: a function of the
+    fleet's one call, which :func:`load_fleet` compiles (a node deciding alone never loads it,
+    nor starts numba's threads).
     """
     if function is None:
-        return lambda f: _jit(f, inline, parallel)
-    _COMPILED.append((function.__name__, inline, parallel))
+        return lambda f: _jit(f, inline, parallel, fleet)
+    _COMPILED.append((function.__name__, inline, parallel, fleet))
     return function
 
 
@@ -104,14 +110,27 @@ def load():
     return _LOADED['reason']
 
 
-def _load():
+def load_fleet():
+    """
+    Compile the fleet's one call as well (:func:`fleet_start`, the grid), once; return why not.
+
+    None when :func:`load` and this are ready; else why not.
+    """
+    if 'fleet' not in _LOADED:
+        _LOADED['fleet'] = load() or _load(fleet=True)
+    return _LOADED['fleet']
+
+
+def _load(fleet=False):
     try:
         import numba
     except Exception as error:  # exercised with numba switched off (test_kernel)
         return f'numba could not be imported ({type(error).__name__}: {error})'
     names = globals()
     names['prange'] = numba.prange
-    for name, inline, parallel in _COMPILED:
+    for name, inline, parallel, of_fleet in _COMPILED:
+        if of_fleet != fleet:
+            continue
         # error_model='numpy': a division by zero gives inf or nan, as in numpy, not an
         # exception; inline: the small helpers are inlined into their callers (numba calls
         # them as separate functions otherwise, which made the membership loop 5x slower
@@ -119,7 +138,7 @@ def _load():
         options = dict(cache=True, nogil=True, error_model='numpy',
                        inline='always' if inline else 'never')
         names[name] = numba.njit(parallel=parallel, **options)(names[name])
-    return _probe()
+    return _probe_fleet() if fleet else _probe()
 
 
 @_jit(inline=True)
@@ -824,7 +843,7 @@ def clearances(cands, r_ab, v_b, v_ref0, rho, table, c_max, clearance_from_s):
     return out
 
 
-@_jit(inline=True)
+@_jit(inline=True, fleet=True)
 def _before(d2, x, y, z, j, e2, ex, ey, ez, e):
     """Whether row j (squared distance, position) comes before row e: neighbours' order."""
     if d2 != e2:
@@ -838,7 +857,7 @@ def _before(d2, x, y, z, j, e2, ex, ey, ez, e):
     return j < e
 
 
-@_jit
+@_jit(parallel=True, fleet=True)
 def nearest_peers(pos, k):
     """
     Return every row's k nearest other rows, -1 padded: ``neighbours.nearest`` over a grid.
@@ -941,7 +960,7 @@ def nearest_peers(pos, k):
     return out
 
 
-@_jit
+@_jit(fleet=True)
 def mutual_peers(near):
     """
     Return ``neighbours.mutual`` of ``near`` (V, k) as sparse rows ``(indptr, indices)``.
@@ -983,7 +1002,7 @@ def mutual_peers(near):
     return indptr, indices[:m]
 
 
-@_jit(parallel=True)
+@_jit(parallel=True, fleet=True)
 def fleet_start(r, v_ref, target, radius, obs_pos, obs_vel, obs_radius, margin, v_max,
                 slowdown, alpha, tau, c_max, table, previous, has_previous, normals, roots,
                 indptr, indices):
@@ -1012,7 +1031,7 @@ def fleet_start(r, v_ref, target, radius, obs_pos, obs_vel, obs_radius, margin, 
     return out
 
 
-@_jit
+@_jit(fleet=True)
 def fleet_start_serial(r, v_ref, target, radius, obs_pos, obs_vel, obs_radius, margin, v_max,
                        slowdown, alpha, tau, c_max, table, previous, has_previous, normals,
                        roots, indptr, indices):
@@ -1032,14 +1051,14 @@ def fleet_start_serial(r, v_ref, target, radius, obs_pos, obs_vel, obs_radius, m
     return out
 
 
-@_jit(inline=True)
+@_jit(inline=True, fleet=True)
 def _fleet_outputs(n):
     """Return the arrays of :func:`fleet_start`'s result, for ``n`` vehicles."""
     return (np.empty(n, np.int64), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n, np.int64),
             np.zeros(n, np.int64))
 
 
-@_jit
+@_jit(fleet=True)
 def _fleet_one(i, r, v_ref, target, radius, obs_pos, obs_vel, obs_radius, margin, v_max,
                slowdown, alpha, tau, c_max, table, previous, has_previous, normals, roots,
                indptr, indices, status, best, v_pref, n_tested, n_kept):
@@ -1101,6 +1120,18 @@ def _probe():
         prune(np.array([[3.0, 0.0, 0.0]]), np.zeros((1, 3)), np.ones(1), 0.0, 1.5, 15.0, 1e-4)
         clearances(np.zeros((2, 3)), np.array([[3.0, 0.0, 0.0]]), np.zeros((1, 3)),
                    np.zeros(3), np.ones(1), table, 1e-4, 0.2)
+    except Exception as error:  # compiling failed: say why, the numpy path stays
+        return f'numba could not compile the kernel ({type(error).__name__}: {error})'
+    return None
+
+
+def _probe_fleet():
+    """Compile (or load from the cache) the fleet's kernels on a small problem; return why not."""
+    try:
+        breaks = np.array([0.0, 0.1, 0.5])
+        g = gamma(breaks, 0.2)
+        t0, t1 = breaks[:-1], breaks[1:]
+        table = np.stack([t0, t1, g[:-1], g[1:], np.full(2, 1e-4), t0 + g[:-1], t1 + g[1:]])
         positions = np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 0.0], [0.0, 4.0, 0.0]])
         indptr, indices = mutual_peers(nearest_peers(positions, 1))
         for fleet in (fleet_start_serial, fleet_start):
@@ -1108,6 +1139,6 @@ def _probe():
                   np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), 0.0, 1.5, 2.0, 0.5, 15.0,
                   1e-4, table, np.zeros((3, 3)), np.zeros(3, np.bool_), np.zeros((3, 1, 2, 3)),
                   np.full((3, 1, 2), 0.5), indptr, indices)
-    except Exception as error:  # compiling failed: say why, the numpy path stays
-        return f'numba could not compile the kernel ({type(error).__name__}: {error})'
+    except Exception as error:  # compiling failed: say why, the fleet decides vehicle by vehicle
+        return f'numba could not compile the fleet kernel ({type(error).__name__}: {error})'
     return None
