@@ -5,7 +5,8 @@ Usage (from the repository, in the workspace environment)::
 
     bash scripts/env.sh python benchmarks/anchors.py [--quick] [--parts sphere swap delay]
         [--rvo2-source DIR] [--no-rvo2] [--sphere-time-limit S]
-        [--sphere-flights no_disturbance disturbance] [--seeds N] [--delays-ms 0 50 100 200 300]
+        [--sphere-flights no_disturbance disturbance] [--swap N RADIUS] [--swap-time-limit S]
+        [--max-peers K] [--seeds N] [--delays-ms 0 50 100 200 300]
 
 Parts (each in process, the proposed method, ``ismc``, dt 10 ms; every figure from this run):
 
@@ -21,7 +22,8 @@ Parts (each in process, the proposed method, ``ismc``, dt 10 ms; every figure fr
   Sphere.cc's layout and on ours (each ring's vehicles spread evenly), at Sphere.cc's
   preferred speed of 1 m/s and at our v^p's 2 m/s.
 * ``swap``: the antipodal swap of 256 vehicles on a Fibonacci sphere of radius 24 m (the
-  spacing of the 32-vehicle swap at 8 m), radius 0.5 m, the paper's constants.
+  spacing of the 32-vehicle swap at 8 m), radius 0.5 m, the paper's constants (``--swap N
+  RADIUS`` another; ``--max-peers`` its ``guidance.max_peers``, 0 for every peer).
 * ``delay``: RMADER's scene, 10 vehicles on a circle of radius 10 m, each to its antipode, the
   seed moving every start by up to 0.1 m, with every ``peer_state`` link delayed by 0, 50,
   100, 200 and 300 ms (:class:`~avo_ismc.ros.inputs.delayed_fleet.DelayedFleet`: each vehicle
@@ -29,8 +31,10 @@ Parts (each in process, the proposed method, ``ismc``, dt 10 ms; every figure fr
 
 Figures of a flight (every step; a pair's clearance is the distance less both radii, from each
 vehicle's nearest peer by the compiled grid, every vehicle having one radius): the time until
-all arrive, the minimum pair clearance, the steps in contact, max |v| against v_max plus the
-sliding band, the decisions with an empty admissible set, the stalls detected and the decisions
+all arrive, the minimum pair clearance, the steps in contact and the pairs found in contact
+(a vehicle and its nearest peer: whether the two had selected each other at that step's
+decisions, and whether either decision was a fallback), max |v| against v_max plus the sliding
+band, the decisions with an empty admissible set, the stalls detected and the decisions
 taken with the tie-break (:mod:`avo_ismc.core.avo.stall`), the vehicles not arrived, wall time
 per simulated second (``rtf``: simulated over wall) and the fleet's decision time per vehicle.
 For the sweep, per delay: the collision-free runs in %, the mean arrival time over the
@@ -104,11 +108,15 @@ def flight(scenario, time_limit_s, progress=None):
     tol = p.simulation.target_tolerance_m
     bound = p.guidance.v_max_mps + float(np.linalg.norm(p.sliding_band_mps()))
     n = len(loop)
+    k_peers = p.guidance.max_peers if 0 < p.guidance.max_peers < n - 1 else n - 1
     arrived_at = np.full(n, np.nan)
     min_clearance, contact_steps, fallbacks, max_speed = math.inf, 0, 0, 0.0
     decision_s, steps, all_arrived_s = 0.0, 0, None
+    # each pair found in contact: (selected at the step's decisions, either decision a fallback)
+    pairs = {'selected': 0, 'dropped': 0, 'with_a_fallback': 0}
     start = time.perf_counter()
     for k in range(int(round(time_limit_s / dt))):
+        before = np.ascontiguousarray(loop.state.r)
         rec = loop.step(k)
         steps += 1
         decision_s += float(rec['decision_s'].sum())
@@ -116,7 +124,17 @@ def flight(scenario, time_limit_s, progress=None):
         r = loop.state.r
         c = nearest_clearance(r, radius)
         min_clearance = min(min_clearance, float(c.min()))
-        contact_steps += bool((c < 0.0).any())
+        if (c < 0.0).any():
+            contact_steps += 1
+            near = kernel.nearest_peers(np.ascontiguousarray(r), 1)[:, 0]
+            indptr, indices = kernel.mutual_peers(kernel.nearest_peers(before, k_peers))
+            for i in np.flatnonzero(c < 0.0):
+                j = near[i]
+                if i < j or c[j] >= 0.0 or near[j] != i:    # each pair once
+                    chosen = j in indices[indptr[i]:indptr[i + 1]]
+                    pairs['selected' if chosen else 'dropped'] += 1
+                    pairs['with_a_fallback'] += bool(rec['admissible'][i] == 0.0
+                                                     or rec['admissible'][j] == 0.0)
         max_speed = max(max_speed, float(np.linalg.norm(loop.state.v, axis=1).max()))
         within = np.linalg.norm(r - loop.target, axis=1) <= tol
         arrived_at[within & np.isnan(arrived_at)] = loop.state.t
@@ -136,7 +154,8 @@ def flight(scenario, time_limit_s, progress=None):
         median_arrival_s=float(np.nanmedian(arrived_at)) if not np.isnan(arrived_at).all()
         else None,
         simulated_s=simulated, min_pair_clearance_mm=1e3 * min_clearance,
-        contact_steps=contact_steps, max_speed_mps=max_speed, speed_bound_mps=bound,
+        contact_steps=contact_steps, contact_pairs=pairs, max_speed_mps=max_speed,
+        speed_bound_mps=bound,
         empty_set_decisions=fallbacks, stalls=int(loop.stall.stalls.sum()),
         tie_break_decisions=int(loop.stall.steps_breaking.sum()), wall_s=wall,
         rtf=simulated / wall,
@@ -203,12 +222,20 @@ def sphere_cases(quick, time_limit_s, which=('no_disturbance', 'disturbance')):
     return out
 
 
-def swap_case(quick):
-    """Fly the antipodal swap of 256 (12 with ``quick``); return its figures."""
-    n, radius, limit = (12, 8.0, 5.0) if quick else (256, 24.0, 120.0)
-    figures = flight(antipodal(n, radius), limit, progress=f'swap {n}')
-    print(f'swap {n}: {json.dumps(json_ready(figures))}', flush=True)
-    return {f'swap_{n}': figures}
+def swap_case(quick, n=256, radius_m=24.0, max_peers=None, time_limit_s=120.0):
+    """Fly the antipodal swap of ``n`` (12 with ``quick``); return its figures."""
+    if quick:
+        n, radius_m, time_limit_s = 12, 8.0, 5.0
+    scenario = antipodal(n, radius_m)
+    name = f'swap_{n}'
+    if max_peers is not None:
+        p = scenario.params
+        scenario = dataclasses.replace(scenario, params=dataclasses.replace(
+            p, guidance=dataclasses.replace(p.guidance, max_peers=max_peers)))
+        name += f'_max_peers_{max_peers}'
+    figures = flight(scenario, time_limit_s, progress=name)
+    print(f'{name}: {json.dumps(json_ready(figures))}', flush=True)
+    return {name: figures}
 
 
 def delayed_run(delay_ms, seed, time_limit_s=60.0):
@@ -304,6 +331,12 @@ def main():
                         choices=['no_disturbance', 'disturbance'],
                         help='which sphere flights (to run them in processes side by side)')
     parser.add_argument('--no-rvo2', action='store_true', help='not RVO2-3D on the sphere')
+    parser.add_argument('--swap', type=float, nargs=2, default=[256, 24.0],
+                        metavar=('N', 'RADIUS'), help='the swap: vehicles, sphere radius [m]')
+    parser.add_argument('--swap-time-limit', type=float, default=120.0,
+                        help='simulated seconds before the swap stops [s]')
+    parser.add_argument('--max-peers', type=int, default=None,
+                        help="the swap's guidance.max_peers (default: the parameter's, 10)")
     parser.add_argument('--seeds', type=int, default=20, help='runs per delay')
     parser.add_argument('--delays-ms', type=int, nargs='+', default=list(DELAYS_MS))
     args = parser.parse_args()
@@ -318,7 +351,8 @@ def main():
                                          if k.startswith('rvo2')})), flush=True)
         cases.update(sphere_cases(args.quick, args.sphere_time_limit, args.sphere_flights))
     if 'swap' in args.parts:
-        cases.update(swap_case(args.quick))
+        cases.update(swap_case(args.quick, int(args.swap[0]), args.swap[1], args.max_peers,
+                               args.swap_time_limit))
     if 'delay' in args.parts:
         cases.update(delay_cases(delays, 1 if args.quick else args.seeds))
     out = summary(cases, delays)
