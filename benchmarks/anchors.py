@@ -11,7 +11,8 @@ Usage (from the repository, in the workspace environment)::
 Parts (each in process, the proposed method, ``ismc``, dt 10 ms; every figure from this run):
 
 * ``sphere``: the layout of RVO2-3D's ``examples/Sphere.cc`` (812 vehicles on rings of a
-  100 m sphere, each to its antipode, speed bound 2 m/s, at most 10 peers, arrived within two
+  100 m sphere, each to its antipode, speed bound 2 m/s, at most 10 peers (``max_peers``, as
+  Sphere.cc's neighbours), arrived within two
   radii; :func:`~avo_ismc.core.generators.sphere_rings`, radius 1.0 m), through the in-process
   fleet loop with our dynamics, filter and ISMC, with the paper's disturbance switched off and
   on. Beside it, RVO2-3D (kinematic ORCA) on the same scene: ``benchmarks/anchors/
@@ -23,7 +24,8 @@ Parts (each in process, the proposed method, ``ismc``, dt 10 ms; every figure fr
   preferred speed of 1 m/s and at our v^p's 2 m/s.
 * ``swap``: the antipodal swap of 256 vehicles on a Fibonacci sphere of radius 24 m (the
   spacing of the 32-vehicle swap at 8 m), radius 0.5 m, the paper's constants (``--swap N
-  RADIUS`` another; ``--max-peers`` its ``guidance.max_peers``, 0 for every peer).
+  RADIUS`` another; ``--max-peers`` its ``guidance.max_peers``: RVO2-3D's 10 by default, 0 for
+  every peer).
 * ``delay``: RMADER's scene, 10 vehicles on a circle of radius 10 m, each to its antipode, the
   seed moving every start by up to 0.1 m, with every ``peer_state`` link delayed by 0, 50,
   100, 200 and 300 ms (:class:`~avo_ismc.ros.inputs.delayed_fleet.DelayedFleet`: each vehicle
@@ -85,6 +87,13 @@ def without_disturbance(scenario):
     p = scenario.params
     return dataclasses.replace(scenario, params=dataclasses.replace(
         p, disturbance=dataclasses.replace(p.disturbance, kind='none')))
+
+
+def with_max_peers(scenario, k):
+    """Return ``scenario`` with ``guidance.max_peers`` k."""
+    p = scenario.params
+    return dataclasses.replace(scenario, params=dataclasses.replace(
+        p, guidance=dataclasses.replace(p.guidance, max_peers=int(k))))
 
 
 def nearest_clearance(r, radius):
@@ -210,9 +219,10 @@ def rvo2_cases(source):
 def sphere_cases(quick, time_limit_s, which=('no_disturbance', 'disturbance')):
     """Fly the sphere, the disturbance off and on (``quick``: on only); return the figures."""
     if quick:
-        scene, limit, which = sphere_rings(radius_m=12.0, ring_step_rad=0.4), 30.0, ['disturbance']
+        scene = with_max_peers(sphere_rings(radius_m=12.0, ring_step_rad=0.4), 10)
+        limit, which = 30.0, ['disturbance']
     else:
-        scene, limit = sphere_rings(), time_limit_s
+        scene, limit = with_max_peers(sphere_rings(), 10), time_limit_s
     out = {}
     flights = {'no_disturbance': without_disturbance(scene), 'disturbance': scene}
     for name in which:
@@ -222,17 +232,12 @@ def sphere_cases(quick, time_limit_s, which=('no_disturbance', 'disturbance')):
     return out
 
 
-def swap_case(quick, n=256, radius_m=24.0, max_peers=None, time_limit_s=120.0):
+def swap_case(quick, n=256, radius_m=24.0, max_peers=10, time_limit_s=120.0):
     """Fly the antipodal swap of ``n`` (12 with ``quick``); return its figures."""
     if quick:
         n, radius_m, time_limit_s = 12, 8.0, 5.0
-    scenario = antipodal(n, radius_m)
-    name = f'swap_{n}'
-    if max_peers is not None:
-        p = scenario.params
-        scenario = dataclasses.replace(scenario, params=dataclasses.replace(
-            p, guidance=dataclasses.replace(p.guidance, max_peers=max_peers)))
-        name += f'_max_peers_{max_peers}'
+    scenario = with_max_peers(antipodal(n, radius_m), max_peers)
+    name = f'swap_{n}' if max_peers == 10 else f'swap_{n}_max_peers_{max_peers}'
     figures = flight(scenario, time_limit_s, progress=name)
     print(f'{name}: {json.dumps(json_ready(figures))}', flush=True)
     return {name: figures}
@@ -335,8 +340,8 @@ def main():
                         metavar=('N', 'RADIUS'), help='the swap: vehicles, sphere radius [m]')
     parser.add_argument('--swap-time-limit', type=float, default=120.0,
                         help='simulated seconds before the swap stops [s]')
-    parser.add_argument('--max-peers', type=int, default=None,
-                        help="the swap's guidance.max_peers (default: the parameter's, 10)")
+    parser.add_argument('--max-peers', type=int, default=10,
+                        help="the swap's guidance.max_peers (default RVO2-3D's 10; 0: every peer)")
     parser.add_argument('--seeds', type=int, default=20, help='runs per delay')
     parser.add_argument('--delays-ms', type=int, nargs='+', default=list(DELAYS_MS))
     args = parser.parse_args()

@@ -73,7 +73,7 @@
     chord_step_s: 0.02
     seed: 0
     reciprocity: 0.5
-    max_peers: 10
+    max_peers: 0
     stall_time_s: 5.0
     stall_offset_rad: 0.5
     kernel: compiled

@@ -216,7 +216,7 @@ class GuidanceParams:
         :mod:`avo_ismc.core.reciprocal`. Obstacles are never reciprocal.
     max_peers: the peers a decision takes: its k nearest and every peer that counts it among
         its own k nearest (:mod:`avo_ismc.core.avo.neighbours`; RVO2-3D's ``maxNeighbors``); 0
-        takes every peer.
+        (the default) takes every peer, which the pairwise guarantee needs over the horizon.
     stall_time_s: a vehicle that, with admissible decisions, has not closed 10 % of what full
         speed would on its target for this long is stalled and takes the tie-break
         (:mod:`avo_ismc.core.avo.stall`); 0 never.
@@ -245,7 +245,7 @@ class GuidanceParams:
     reciprocity: float = parameter(0.5, 'share of the avoidance of a peer vehicle taken by '
                                    'this one; 1.0: peers are moving obstacles', positive=True,
                                    high=1.0)
-    max_peers: int = parameter(10, 'peers per decision: the k nearest, and those that count '
+    max_peers: int = parameter(0, 'peers per decision: the k nearest, and those that count '
                                'this vehicle among theirs (0: every peer)', low=0, high=100_000)
     stall_time_s: float = parameter(5.0, 'time without progress that makes a stall (0: never)',
                                     unit='s', low=0.0, high=1e4)
