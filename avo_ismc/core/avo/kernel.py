@@ -162,6 +162,14 @@ def _reach_time(rx, ry, rz, vx, vy, vz, rho, v_max, dv_max, c_max):
     return max(gap, 0.0) / max(rate, 1e-12)
 
 
+@_jit(inline=True)
+def _segment_ends(rx, ry, rz, vx, vy, vz, v_ref0, t0, t1, g0, g1):
+    """Return the ends a0, a1 of a segment of the relative path, ``r_AB - t v_B - g(t) vbar0``."""
+    return (rx - t0 * vx - g0 * v_ref0[0], ry - t0 * vy - g0 * v_ref0[1],
+            rz - t0 * vz - g0 * v_ref0[2], rx - t1 * vx - g1 * v_ref0[0],
+            ry - t1 * vy - g1 * v_ref0[1], rz - t1 * vz - g1 * v_ref0[2])
+
+
 @_jit
 def build_cones(r, obs_pos, obs_vel, rho, v_ref0, speed_ref, v_max, tau, c_max, table):
     """
@@ -203,12 +211,8 @@ def build_cones(r, obs_pos, obs_vel, rho, v_ref0, speed_ref, v_max, tau, c_max, 
         for j in range(ns):
             if t1[j] < smin[q]:
                 continue
-            a0x = rx - t0[j] * vbx - g0[j] * v_ref0[0]
-            a0y = ry - t0[j] * vby - g0[j] * v_ref0[1]
-            a0z = rz - t0[j] * vbz - g0[j] * v_ref0[2]
-            a1x = rx - t1[j] * vbx - g1[j] * v_ref0[0]
-            a1y = ry - t1[j] * vby - g1[j] * v_ref0[1]
-            a1z = rz - t1[j] * vbz - g1[j] * v_ref0[2]
+            a0x, a0y, a0z, a1x, a1y, a1z = _segment_ends(rx, ry, rz, vbx, vby, vbz, v_ref0,
+                                                         t0[j], t1[j], g0[j], g1[j])
             thr = rho[i] + cc[j] * dv_max
             dx, dy, dz = a1x - a0x, a1y - a0y, a1z - a0z
             lam = -(a0x * dx + a0y * dy + a0z * dz) / max(dx * dx + dy * dy + dz * dz, 1e-300)
@@ -810,18 +814,12 @@ def clearances(cands, r_ab, v_b, v_ref0, rho, table, c_max, clearance_from_s):
     for m in range(r_ab.shape[0]):
         rx, ry, rz = r_ab[m, 0], r_ab[m, 1], r_ab[m, 2]
         bx, by, bz = v_b[m, 0], v_b[m, 1], v_b[m, 2]
-        gap0 = _norm3(rx, ry, rz) - rho[m] - c_max * dv_max
-        rate = speed_max + _norm3(bx, by, bz) + dv_max
-        s_min = max(gap0, 0.0) / max(rate, 1e-12)
+        s_min = _reach_time(rx, ry, rz, bx, by, bz, rho[m], speed_max, dv_max, c_max)
         for j in range(t0.shape[0]):
             if t1[j] < s_min or t1[j] < clearance_from_s:
                 continue
-            a0x = rx - t0[j] * bx - g0[j] * v_ref0[0]
-            a0y = ry - t0[j] * by - g0[j] * v_ref0[1]
-            a0z = rz - t0[j] * bz - g0[j] * v_ref0[2]
-            a1x = rx - t1[j] * bx - g1[j] * v_ref0[0]
-            a1y = ry - t1[j] * by - g1[j] * v_ref0[1]
-            a1z = rz - t1[j] * bz - g1[j] * v_ref0[2]
+            a0x, a0y, a0z, a1x, a1y, a1z = _segment_ends(rx, ry, rz, bx, by, bz, v_ref0,
+                                                         t0[j], t1[j], g0[j], g1[j])
             aa0 = a0x * a0x + a0y * a0y + a0z * a0z
             aa1 = a1x * a1x + a1y * a1y + a1z * a1z
             a01 = a0x * a1x + a0y * a1y + a0z * a1z
