@@ -18,8 +18,8 @@ from typing import Optional
 
 import numpy as np
 
-from .dynamics import (command_after, E3, filter_derivative, IntegralSlidingModeController,
-                       ProportionalController, VelocityFilter)
+from .dynamics import (command_after, E3, IntegralSlidingModeController, ProportionalController,
+                       VelocityFilter)
 from .guidance import AvoGuidance, Decision
 from .params import ControllerParams, GuidanceParams, VehicleParams
 from .avo.stall import Stall
@@ -258,11 +258,12 @@ def send_all(commanders, v_check, dt):
     v_check = np.array(v_check, dtype=float).reshape(-1, 3)
     method = commanders[0].method
     if method.filtered:
-        delta = commanders[0].filter.delta_s
-        v_bar = np.array([c.filter.v_bar for c in commanders], dtype=float).reshape(-1, 3)
-        v_bar_dot = filter_derivative(v_check, v_bar, delta)
-        advanced = v_bar + dt * v_bar_dot
-        for c, now, rate in zip(commanders, advanced, v_bar_dot):
+        # the filters of the fleet as one VelocityFilter over the vehicle axis, then back
+        fleet = VelocityFilter(commanders[0].filter.delta_s,
+                               np.array([c.filter.v_bar for c in commanders]).reshape(-1, 3))
+        v_bar, v_bar_dot = fleet.output(v_check)
+        fleet.advance(dt)
+        for c, now, rate in zip(commanders, fleet.v_bar, fleet.v_bar_dot):
             c.filter.v_bar, c.filter.v_bar_dot = now, rate.copy()
     else:
         v_bar, v_bar_dot = v_check.copy(), np.zeros_like(v_check)
