@@ -378,16 +378,19 @@ def decide_fleet(guidances, r, v_ref0, target, obstacles):
         if k:
             indptr, indices = kernel.mutual_peers(kernel.nearest_peers(r, k))
         else:
-            every = np.arange(n)
-            indices = np.concatenate([every[every != i] for i in range(n)])
+            indices = np.nonzero(~np.eye(n, dtype=bool))[1]       # row-major: ascending
             indptr = (n - 1) * np.arange(n + 1)
         status, best, v_pref, n_tested, n_kept = _fleet_call(guidances, r, v_ref0, target,
                                                              obstacles, radius, draws,
                                                              indptr, indices)
-        rows = [indices[indptr[i]:indptr[i + 1]] for i in range(n)]
+
+        def peers_of(i):
+            return indices[indptr[i]:indptr[i + 1]]
     else:
         taken = selected(r, k)
-        rows = [np.flatnonzero(taken[i]) for i in range(n)]
+
+        def peers_of(i):
+            return np.flatnonzero(taken[i])
     out = [None] * n
     alone = []
     for i, g in enumerate(guidances):
@@ -399,13 +402,13 @@ def decide_fleet(guidances, r, v_ref0, target, obstacles):
             alone.append(i)
 
     def finish(i):
-        j = rows[i]
+        j = peers_of(i)
         peers = Peers(r[j], v_ref0[j], radius[j]) if len(j) else None
         out[i] = guidances[i].decide_drawn(r[i], v_ref0[i], target[i], obstacles, peers,
                                            draws[i])
 
     if fast and n >= PARALLEL_FROM and len(alone) > 1:
-        # each on its own guidance, sampler and rows: the kernels release the GIL, and the
+        # each on its own guidance, sampler and peers: the kernels release the GIL, and the
         # decisions are those of one thread
         list(_finishers().map(finish, alone))
     else:
